@@ -1,0 +1,467 @@
+"""Camera intrinsics: parsing every accepted format, EXIF focal length, the prior.
+
+All intrinsics here use OpenCV's pixel convention (the centre of the top-left pixel is
+(0, 0)), the same as the SIFT keypoints. COLMAP puts that centre at (0.5, 0.5), so its
+principal points are shifted by -0.5 on reading (and +0.5 when writing a COLMAP database).
+
+Accepted ``--K`` values (:func:`load_intrinsics`):
+
+- inline numbers: ``fx,fy,cx,cy``, ``f,cx,cy`` or 9 numbers of a row-major 3 x 3 matrix;
+- a text file with a 3 x 3 matrix, or the 9 (or 4) numbers on one line (``#`` comments);
+- an OpenCV FileStorage YAML / XML file with a ``camera_matrix`` (or ``K``,
+  ``cameraMatrix``) node and optionally ``distortion_coefficients``;
+- a COLMAP ``cameras.txt`` (SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV),
+  one camera chosen by id (default: the first).
+
+Without a K the focal length comes from EXIF (35 mm equivalent, or focal length and
+focal-plane resolution) when present, else the prior ``f = 1.2 max(w, h)``.
+"""
+
+from __future__ import annotations
+
+import re
+import struct
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+PRIOR_FOCAL_FACTOR = 1.2
+FULL_FRAME_DIAGONAL_MM = float(np.hypot(36.0, 24.0))
+# COLMAP models supported: name -> (model id, parameter names). Distortion parameters map
+# onto OpenCV's (k1, k2, p1, p2).
+COLMAP_MODELS: dict[str, tuple[int, tuple[str, ...]]] = {
+    "SIMPLE_PINHOLE": (0, ("f", "cx", "cy")),
+    "PINHOLE": (1, ("fx", "fy", "cx", "cy")),
+    "SIMPLE_RADIAL": (2, ("f", "cx", "cy", "k")),
+    "RADIAL": (3, ("f", "cx", "cy", "k1", "k2")),
+    "OPENCV": (4, ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2")),
+}
+YAML_MATRIX_NODES = ("camera_matrix", "K", "cameraMatrix")
+YAML_DISTORTION_NODES = ("distortion_coefficients", "dist_coeffs", "distCoeffs", "D")
+INTRINSICS_SOURCES = ("file", "inline", "exif", "prior")
+_NUMBER = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
+class IntrinsicsError(ValueError):
+    """Intrinsics that cannot be parsed or used; the message names the file or option."""
+
+
+@dataclass(frozen=True, eq=False)
+class Intrinsics:
+    """A pinhole camera, optionally with lens distortion.
+
+    ``K``: 3 x 3 float64 (OpenCV pixel convention); ``source``: one of
+    :data:`INTRINSICS_SOURCES`; ``origin``: where it came from (a file name, ``--K``,
+    "EXIF of a.jpg"...); ``distortion``: OpenCV coefficients (k1, k2, p1, p2[, k3...])
+    or None; ``model``: the COLMAP model the parameters fit; ``size``: (width, height)
+    the calibration is for, when the format says; ``camera_id``: COLMAP camera id.
+    """
+
+    K: np.ndarray
+    source: str
+    origin: str
+    distortion: np.ndarray | None = None
+    model: str = "PINHOLE"
+    size: tuple[int, int] | None = None
+    camera_id: int | None = None
+    notes: tuple[str, ...] = field(default=())
+
+    @property
+    def has_distortion(self) -> bool:
+        return self.distortion is not None and bool(np.any(self.distortion != 0))
+
+    def undistort(self, kpts: np.ndarray) -> np.ndarray:
+        """Remove lens distortion from pixel keypoints: N x 2 -> N x 2 (still pixels)."""
+        kpts = np.asarray(kpts, np.float64).reshape(-1, 2)
+        if not self.has_distortion or len(kpts) == 0:
+            return kpts
+        out = cv2.undistortPoints(kpts.reshape(-1, 1, 2), self.K, self.distortion, P=self.K)
+        return out.reshape(-1, 2)
+
+    def for_image_size(self, width: int, height: int) -> "Intrinsics":
+        """These intrinsics for an image of ``width`` x ``height``: scaled when the
+        calibration was for another size of the same aspect ratio, with a note either way."""
+        if self.size is None or tuple(self.size) == (width, height):
+            return self
+        cw, ch = self.size
+        sx, sy = width / cw, height / ch
+        if abs(sx / sy - 1) > 0.01:
+            note = f"{self.origin}: calibrated for {cw}x{ch}, image is {width}x{height} (aspect differs; K used as is)"
+            return replace(self, notes=self.notes + (note,))
+        S = np.diag([sx, sy, 1.0])
+        K = S @ self.K
+        # pixel centres: x' + 0.5 = s (x + 0.5)
+        K[0, 2] = sx * (self.K[0, 2] + 0.5) - 0.5
+        K[1, 2] = sy * (self.K[1, 2] + 0.5) - 0.5
+        note = f"{self.origin}: calibrated for {cw}x{ch}, scaled to the {width}x{height} image"
+        return replace(self, K=K, size=(width, height), notes=self.notes + (note,))
+
+    def to_dict(self) -> dict:
+        return {
+            "K": self.K.tolist(),
+            "source": self.source,
+            "origin": self.origin,
+            "distortion": None if self.distortion is None else self.distortion.ravel().tolist(),
+            "model": self.model,
+            "camera_id": self.camera_id,
+        }
+
+
+def validate_K(K: np.ndarray, origin: str) -> np.ndarray:
+    """Check a 3 x 3 intrinsics matrix; returns it as float64. Raises IntrinsicsError."""
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3):
+        raise IntrinsicsError(f"{origin}: intrinsics must be a 3x3 matrix, got shape {K.shape}")
+    if not np.all(np.isfinite(K)):
+        raise IntrinsicsError(f"{origin}: intrinsics contain non-finite numbers")
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise IntrinsicsError(f"{origin}: non-positive focal length (fx={K[0, 0]:g}, fy={K[1, 1]:g})")
+    if abs(np.linalg.det(K)) <= 1e-12 * max(np.abs(K).max(), 1.0) ** 3:
+        raise IntrinsicsError(f"{origin}: singular intrinsics matrix")
+    if np.any(np.abs(K[[1, 2, 2], [0, 0, 1]]) > 1e-9) or abs(K[2, 2] - 1) > 1e-9:
+        raise IntrinsicsError(f"{origin}: not an intrinsics matrix (need zeros below the diagonal and K[2,2] = 1)")
+    return K
+
+
+def K_from_numbers(values: list[float], origin: str) -> np.ndarray:
+    """``fx,fy,cx,cy`` (4), ``f,cx,cy`` (3) or a row-major 3 x 3 (9) -> validated K."""
+    if len(values) == 9:
+        K = np.array(values, np.float64).reshape(3, 3)
+    elif len(values) == 4:
+        fx, fy, cx, cy = values
+        K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+    elif len(values) == 3:
+        f, cx, cy = values
+        K = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]])
+    else:
+        raise IntrinsicsError(f"{origin}: expected 9 numbers (3x3 matrix), 4 (fx,fy,cx,cy) or 3 (f,cx,cy), got {len(values)}")
+    return validate_K(K, origin)
+
+
+def _numbers(text: str) -> list[float] | None:
+    """All whitespace / comma / semicolon separated tokens as floats, or None if any is not a number."""
+    tokens = [t for t in re.split(r"[\s,;\[\]]+", text) if t]
+    if not tokens or not all(_NUMBER.match(t) for t in tokens):
+        return None
+    return [float(t) for t in tokens]
+
+
+# ------------------------------------------------------------------- COLMAP ---
+
+
+@dataclass(frozen=True)
+class ColmapCamera:
+    """One line of a COLMAP ``cameras.txt``; ``params`` in COLMAP's pixel convention."""
+
+    camera_id: int
+    model: str
+    width: int
+    height: int
+    params: tuple[float, ...]
+
+
+def read_colmap_cameras(path: str | Path) -> list[ColmapCamera]:
+    """Every camera line of a COLMAP ``cameras.txt`` (models not checked here)."""
+    path = Path(path)
+    cams = []
+    for lineno, line in enumerate(_read_text(path).splitlines(), 1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        tok = line.split()
+        try:
+            cams.append(ColmapCamera(int(tok[0]), tok[1], int(tok[2]), int(tok[3]), tuple(float(v) for v in tok[4:])))
+        except (ValueError, IndexError):
+            raise IntrinsicsError(f"{path}: line {lineno} is not a COLMAP camera (CAMERA_ID MODEL WIDTH HEIGHT PARAMS[])") from None
+    if not cams:
+        raise IntrinsicsError(f"{path}: no camera in COLMAP cameras file")
+    return cams
+
+
+def intrinsics_from_colmap(cam: ColmapCamera, origin: str) -> Intrinsics:
+    """A COLMAP camera as :class:`Intrinsics` (principal point shifted to OpenCV's convention)."""
+    if cam.model not in COLMAP_MODELS:
+        raise IntrinsicsError(f"{origin}: unsupported COLMAP camera model {cam.model!r} for camera {cam.camera_id} "
+                              f"(supported: {', '.join(COLMAP_MODELS)})")
+    names = COLMAP_MODELS[cam.model][1]
+    if len(cam.params) != len(names):
+        raise IntrinsicsError(f"{origin}: COLMAP {cam.model} camera {cam.camera_id} needs {len(names)} parameters "
+                              f"({', '.join(names)}), got {len(cam.params)}")
+    p = dict(zip(names, cam.params))
+    fx, fy = p.get("fx", p.get("f")), p.get("fy", p.get("f"))
+    K = validate_K(np.array([[fx, 0, p["cx"] - 0.5], [0, fy, p["cy"] - 0.5], [0, 0, 1.0]]), origin)
+    dist = None
+    if cam.model != "PINHOLE" and cam.model != "SIMPLE_PINHOLE":
+        dist = np.array([p.get("k1", p.get("k", 0.0)), p.get("k2", 0.0), p.get("p1", 0.0), p.get("p2", 0.0)])
+    return Intrinsics(K, "file", origin, dist, cam.model, (cam.width, cam.height), cam.camera_id)
+
+
+def _looks_like_colmap(text: str) -> bool:
+    for line in text.splitlines():
+        tok = line.split("#", 1)[0].split()
+        if len(tok) >= 4:
+            return tok[0].isdigit() and bool(re.match(r"^[A-Z][A-Z0-9_]*$", tok[1]))
+    return False
+
+
+# ---------------------------------------------------------------- files ---
+
+
+def _read_text(path: Path) -> str:
+    try:
+        return path.read_text(encoding="utf-8", errors="replace")
+    except OSError as e:
+        raise IntrinsicsError(f"{path}: cannot read ({e.strerror or e})") from None
+
+
+def _file_storage_node(fs: "cv2.FileStorage", names: tuple[str, ...]) -> np.ndarray | None:
+    root = fs.root()
+    keys = set(root.keys()) if root.isMap() else set()
+    for name in names:
+        if name not in keys:
+            continue
+        node = root.getNode(name)
+        # .mat() asserts on a plain sequence, so read those element by element
+        if node.isSeq():
+            return np.array([node.at(i).real() for i in range(node.size())], np.float64)
+        if node.isMap():
+            m = node.mat()
+            if m is not None:
+                return np.asarray(m, np.float64)
+        if node.isReal() or node.isInt():
+            return np.array([node.real()], np.float64)
+    return None
+
+
+def read_file_storage(path: Path) -> Intrinsics:
+    """An OpenCV FileStorage YAML / XML calibration file."""
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except (cv2.error, SystemError) as e:
+        raise IntrinsicsError(f"{path}: not a readable OpenCV YAML/XML file ({_cv_reason(e)})") from None
+    try:
+        if not fs.isOpened():
+            raise IntrinsicsError(f"{path}: not a readable OpenCV YAML/XML file")
+        try:
+            K = _file_storage_node(fs, YAML_MATRIX_NODES)
+            dist = _file_storage_node(fs, YAML_DISTORTION_NODES)
+        except (cv2.error, SystemError) as e:
+            raise IntrinsicsError(f"{path}: unreadable node ({_cv_reason(e)})") from None
+    finally:
+        fs.release()
+    if K is None:
+        raise IntrinsicsError(f"{path}: no {' / '.join(YAML_MATRIX_NODES)} node")
+    if K.size != 9:
+        raise IntrinsicsError(f"{path}: camera matrix has {K.size} numbers, need 9 (3x3)")
+    K = validate_K(K.reshape(3, 3), str(path))
+    if dist is not None:
+        dist = dist.ravel()
+        if dist.size not in (4, 5, 8, 12, 14):
+            raise IntrinsicsError(f"{path}: distortion has {dist.size} coefficients (OpenCV takes 4, 5, 8, 12 or 14)")
+        if not np.any(dist != 0):
+            dist = None
+    return Intrinsics(K, "file", str(path), dist, "OPENCV" if dist is not None else "PINHOLE")
+
+
+def _cv_reason(e: Exception) -> str:
+    cause = e.__cause__ or e
+    lines = [line for line in str(cause).strip().splitlines() if line.strip()]
+    return lines[-1].split("error:", 1)[-1].strip()[:160] if lines else type(e).__name__
+
+
+def read_intrinsics_file(path: str | Path, camera_id: int | None = None) -> Intrinsics:
+    """Any of the accepted intrinsics files (format detected from the extension and content)."""
+    path = Path(path)
+    if not path.exists():
+        raise IntrinsicsError(f"{path}: intrinsics file not found")
+    if path.is_dir():
+        raise IntrinsicsError(f"{path}: is a directory, not an intrinsics file")
+    head = path.read_bytes()[:64].lstrip()
+    if path.suffix.lower() in (".yml", ".yaml", ".xml") or head.startswith((b"%YAML", b"<?xml", b"<opencv_storage")):
+        if camera_id is not None:
+            raise IntrinsicsError(f"{path}: --camera-id applies to COLMAP cameras.txt files only")
+        return read_file_storage(path)
+    text = _read_text(path)
+    if _looks_like_colmap(text):
+        cams = read_colmap_cameras(path)
+        if camera_id is None:
+            cam = cams[0]
+        else:
+            by_id = {c.camera_id: c for c in cams}
+            if camera_id not in by_id:
+                raise IntrinsicsError(f"{path}: no camera with id {camera_id} (ids: {', '.join(str(c) for c in sorted(by_id))})")
+            cam = by_id[camera_id]
+        intr = intrinsics_from_colmap(cam, str(path))
+        if camera_id is None and len(cams) > 1:
+            intr = replace(intr, notes=(f"{path}: {len(cams)} cameras, using the first (id {cam.camera_id}); "
+                                        "choose one with --camera-id",))
+        return intr
+    if camera_id is not None:
+        raise IntrinsicsError(f"{path}: --camera-id applies to COLMAP cameras.txt files only")
+    body = "\n".join(line.split("#", 1)[0] for line in text.splitlines())
+    values = _numbers(body)
+    if values is None:
+        raise IntrinsicsError(f"{path}: not an intrinsics file (expected a 3x3 matrix, 9 numbers, "
+                              "OpenCV YAML/XML or a COLMAP cameras.txt)")
+    return Intrinsics(K_from_numbers(values, str(path)), "file", str(path))
+
+
+def load_intrinsics(spec: "str | Path | np.ndarray | Intrinsics", camera_id: int | None = None,
+                    what: str = "--K") -> Intrinsics:
+    """Intrinsics from a file path, inline numbers, a 3 x 3 array or an :class:`Intrinsics`.
+
+    ``what`` names the option in messages about inline values."""
+    if isinstance(spec, Intrinsics):
+        return spec
+    if isinstance(spec, np.ndarray) or isinstance(spec, (list, tuple)):
+        arr = np.asarray(spec, np.float64)
+        if arr.size in (3, 4) and arr.ndim == 1:
+            return Intrinsics(K_from_numbers(arr.tolist(), what), "inline", what)
+        return Intrinsics(validate_K(arr, what), "inline", what)
+    text = str(spec).strip()
+    if not text:
+        raise IntrinsicsError(f"{what}: empty intrinsics")
+    path = Path(text)
+    if path.exists():
+        return read_intrinsics_file(path, camera_id)
+    values = _numbers(text)
+    if values is not None:
+        if camera_id is not None:
+            raise IntrinsicsError(f"{what}: --camera-id applies to COLMAP cameras.txt files only")
+        return Intrinsics(K_from_numbers(values, f"{what} {text!r}"), "inline", what)
+    raise IntrinsicsError(f"{text}: intrinsics file not found (and not inline numbers fx,fy,cx,cy)")
+
+
+# --------------------------------------------------------- EXIF and prior ---
+
+
+@dataclass(frozen=True)
+class ExifFocal:
+    """The EXIF facts that give a focal length in pixels (None where absent)."""
+
+    focal_35mm: float | None = None
+    focal_mm: float | None = None
+    focal_plane_x_resolution: float | None = None  # pixels per resolution unit
+    focal_plane_unit_mm: float | None = None
+    pixel_size: tuple[int, int] | None = None  # PixelX/YDimension
+
+    def focal_pixels(self, width: int, height: int) -> float | None:
+        """The focal length in pixels of the (orientation-applied) ``width`` x ``height`` image."""
+        if self.focal_35mm and self.focal_35mm > 0:
+            # CIPA DC-008 defines the 35 mm equivalent by the diagonal
+            return self.focal_35mm * float(np.hypot(width, height)) / FULL_FRAME_DIAGONAL_MM
+        if self.focal_mm and self.focal_plane_x_resolution and self.focal_plane_unit_mm:
+            f = self.focal_mm * self.focal_plane_x_resolution / self.focal_plane_unit_mm
+            if self.pixel_size and max(self.pixel_size) > 0:
+                f *= max(width, height) / max(self.pixel_size)
+            return f
+        return None
+
+
+_EXIF_TYPE_SIZE = {1: 1, 2: 1, 3: 2, 4: 4, 5: 8, 7: 1, 9: 4, 10: 8}
+_RESOLUTION_UNIT_MM = {2: 25.4, 3: 10.0, 4: 1.0, 5: 1e-3}
+
+
+def _parse_ifd(tiff: bytes, offset: int, endian: str) -> dict[int, object]:
+    """Tag -> value (first value for SHORT / LONG / RATIONAL) of one TIFF IFD."""
+    out: dict[int, object] = {}
+    if offset + 2 > len(tiff):
+        return out
+    (count,) = struct.unpack_from(endian + "H", tiff, offset)
+    for i in range(min(count, 512)):
+        pos = offset + 2 + 12 * i
+        if pos + 12 > len(tiff):
+            break
+        tag, typ, n = struct.unpack_from(endian + "HHI", tiff, pos)
+        size = _EXIF_TYPE_SIZE.get(typ, 0) * n
+        if size == 0:
+            continue
+        vpos = pos + 8 if size <= 4 else struct.unpack_from(endian + "I", tiff, pos + 8)[0]
+        if vpos + _EXIF_TYPE_SIZE[typ] > len(tiff):
+            continue
+        if typ == 3:
+            out[tag] = struct.unpack_from(endian + "H", tiff, vpos)[0]
+        elif typ in (4, 9):
+            out[tag] = struct.unpack_from(endian + ("I" if typ == 4 else "i"), tiff, vpos)[0]
+        elif typ in (5, 10):
+            num, den = struct.unpack_from(endian + ("II" if typ == 5 else "ii"), tiff, vpos)
+            out[tag] = num / den if den else None
+    return out
+
+
+def _tiff_exif(tiff: bytes) -> ExifFocal | None:
+    if len(tiff) < 8 or tiff[:2] not in (b"II", b"MM"):
+        return None
+    endian = "<" if tiff[:2] == b"II" else ">"
+    (ifd0,) = struct.unpack_from(endian + "I", tiff, 4)
+    tags = _parse_ifd(tiff, ifd0, endian)
+    sub = tags.get(0x8769)
+    if isinstance(sub, int):
+        tags = {**tags, **_parse_ifd(tiff, sub, endian)}
+
+    def num(tag):
+        v = tags.get(tag)
+        return float(v) if isinstance(v, (int, float)) and v > 0 else None
+
+    px, py = tags.get(0xA002), tags.get(0xA003)
+    unit = tags.get(0xA210, 2)  # the standard's default unit is the inch
+    return ExifFocal(
+        focal_35mm=num(0xA405),
+        focal_mm=num(0x920A),
+        focal_plane_x_resolution=num(0xA20E),
+        focal_plane_unit_mm=_RESOLUTION_UNIT_MM.get(unit) if isinstance(unit, int) else None,
+        pixel_size=(int(px), int(py)) if isinstance(px, int) and isinstance(py, int) else None,
+    )
+
+
+def read_exif_focal(path: str | Path) -> ExifFocal | None:
+    """EXIF focal-length facts of a JPEG (APP1 segment) or TIFF file; None if there are none.
+    A small own parser: no imaging library needed, never raises on odd files."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read(1 << 18)
+    except OSError:
+        return None
+    try:
+        if data[:2] == b"\xff\xd8":
+            pos = 2
+            while pos + 4 <= len(data) and data[pos] == 0xFF:
+                marker = data[pos + 1]
+                (length,) = struct.unpack_from(">H", data, pos + 2)
+                if marker == 0xE1 and data[pos + 4 : pos + 10] == b"Exif\x00\x00":
+                    return _tiff_exif(data[pos + 10 : pos + 2 + length])
+                if marker in (0xDA, 0xD9):  # start of scan: no more metadata
+                    break
+                pos += 2 + length
+            return None
+        if data[:4] in (b"II*\x00", b"MM\x00*"):
+            return _tiff_exif(data)
+    except struct.error:
+        return None
+    return None
+
+
+def prior_intrinsics(width: int, height: int, origin: str = "image size") -> Intrinsics:
+    """``f = 1.2 max(w, h)``, principal point at the image centre."""
+    f = PRIOR_FOCAL_FACTOR * max(width, height)
+    K = np.array([[f, 0, (width - 1) / 2.0], [0, f, (height - 1) / 2.0], [0, 0, 1.0]])
+    return Intrinsics(K, "prior", origin, size=(width, height))
+
+
+def default_intrinsics(path: str | Path | None, width: int, height: int) -> Intrinsics:
+    """EXIF focal length when the file has a plausible one, else the prior."""
+    name = str(path) if path is not None else "<array>"
+    if path is not None:
+        exif = read_exif_focal(path)
+        f = exif.focal_pixels(width, height) if exif else None
+        if f is not None and 0.1 * max(width, height) <= f <= 20 * max(width, height):
+            K = np.array([[f, 0, (width - 1) / 2.0], [0, f, (height - 1) / 2.0], [0, 0, 1.0]])
+            return Intrinsics(K, "exif", f"EXIF of {name}", size=(width, height),
+                              notes=(f"{name}: no intrinsics given, focal length {f:.1f} px from EXIF, "
+                                     "principal point at the centre",))
+    intr = prior_intrinsics(width, height, f"prior for {name}")
+    return replace(intr, notes=(f"{name}: no intrinsics given (and no EXIF focal length): assuming f = "
+                                f"{PRIOR_FOCAL_FACTOR} x max(w, h) = {intr.K[0, 0]:.0f} px, principal point at "
+                                "the centre; pass --K for an accurate pose",))

@@ -1,0 +1,122 @@
+"""The ``weights/`` format: safetensors with the model config in the metadata.
+
+Metadata keys (all strings, as safetensors requires): ``llha_format`` (version),
+``config`` (JSON of :class:`LLHAConfig`), ``recipe`` (training recipe id) and any
+extra training facts (``iterations``, ``data``...). No pickle anywhere.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+from safetensors import safe_open
+
+from .model import LLHAConfig, LLHANet
+
+FORMAT_VERSION = "1"
+WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
+DEFAULT_WEIGHTS_NAME = "llha_cpu.safetensors"
+
+
+class CheckpointError(ValueError):
+    """A weights file that is missing, unreadable or does not fit the model."""
+
+
+def default_weights_path() -> Path:
+    """The bundled checkpoint: ``$LLHA_WEIGHTS`` when set, else the package's ``weights/``."""
+    env = os.environ.get("LLHA_WEIGHTS")
+    if env:
+        return Path(env)
+    for base in (Path(__file__).resolve().parent / "weights", WEIGHTS_DIR):
+        if (base / DEFAULT_WEIGHTS_NAME).is_file():
+            return base / DEFAULT_WEIGHTS_NAME
+    return WEIGHTS_DIR / DEFAULT_WEIGHTS_NAME
+
+
+def file_sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def save_model(model: LLHANet, path: str | Path, recipe: str = "unspecified", **extra) -> Path:
+    """Write ``model`` to ``path`` atomically (temp file, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = {"llha_format": FORMAT_VERSION, "config": json.dumps(model.config.to_dict()), "recipe": recipe}
+    meta.update({k: v if isinstance(v, str) else json.dumps(v) for k, v in extra.items()})
+    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    os.close(fd)
+    try:
+        save_file(tensors, tmp, metadata=meta)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+def read_metadata(path: str | Path) -> dict:
+    """The checkpoint's metadata, with ``config`` parsed. Raises :class:`CheckpointError`."""
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"{path}: weights file not found")
+    if not path.is_file():
+        raise CheckpointError(f"{path}: not a file")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = dict(f.metadata() or {})
+    except (SafetensorError, OSError, ValueError, RuntimeError) as e:
+        raise CheckpointError(f"{path}: not a readable safetensors file ({_short(e)})") from None
+    if "llha_format" not in meta or "config" not in meta:
+        raise CheckpointError(f"{path}: safetensors file without llha metadata (not an llha checkpoint)")
+    if meta["llha_format"] != FORMAT_VERSION:
+        raise CheckpointError(f"{path}: checkpoint format {meta['llha_format']!r}, this llha reads {FORMAT_VERSION!r}")
+    try:
+        meta["config"] = json.loads(meta["config"])
+    except json.JSONDecodeError:
+        raise CheckpointError(f"{path}: config metadata is not valid JSON") from None
+    return meta
+
+
+def load_model(path: str | Path | None = None, device: str | torch.device = "cpu") -> LLHANet:
+    """Rebuild the model from the checkpoint's metadata alone and load its weights (eval mode)."""
+    path = Path(path) if path is not None else default_weights_path()
+    meta = read_metadata(path)
+    try:
+        config = LLHAConfig.from_dict(meta["config"])
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"{path}: config in metadata does not describe an LLHA-Net ({_short(e)})") from None
+    model = LLHANet(config)
+    try:
+        state = load_file(str(path))
+    except (SafetensorError, OSError, ValueError, RuntimeError) as e:
+        raise CheckpointError(f"{path}: tensors unreadable ({_short(e)})") from None
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(state))
+    unexpected = sorted(set(state) - set(expected))
+    if missing or unexpected:
+        what = f"{len(missing)} missing" + (f" (e.g. {missing[0]})" if missing else "")
+        what += f", {len(unexpected)} unexpected" + (f" (e.g. {unexpected[0]})" if unexpected else "")
+        raise CheckpointError(f"{path}: tensors do not match its config: {what}")
+    for k, v in state.items():
+        if v.shape != expected[k].shape:
+            raise CheckpointError(f"{path}: tensor {k} has shape {tuple(v.shape)}, config needs {tuple(expected[k].shape)}")
+    model.load_state_dict(state)
+    model.weights_path = str(path)
+    model.metadata = meta
+    return model.to(device).eval()
+
+
+def _short(e: Exception) -> str:
+    return str(e).strip().splitlines()[0][:160] if str(e).strip() else type(e).__name__

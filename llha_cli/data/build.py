@@ -1,0 +1,61 @@
+"""Build a cached dataset of records: seeded, sharded, resumable."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from .records import PairRecord, dataset_statistics, load_cache, save_shard
+
+SOURCES = ("synthetic", "realpairs")
+
+
+def shard_rng(seed: int, source: str, shard: int) -> np.random.Generator:
+    """Each shard has its own stream, so a resumed build gives the same data."""
+    tag = sum(ord(c) * 31**i for i, c in enumerate(source)) % (2**31)
+    return np.random.default_rng([seed, tag, shard])
+
+
+def build_synthetic(
+    folder: str | Path,
+    pairs: int,
+    seed: int = 0,
+    shard_size: int = 250,
+    progress: Callable[[int], None] | None = None,
+) -> dict:
+    """Write ``pairs`` geometric synthetic records into ``folder`` (skips finished shards)."""
+    from .synthetic import SyntheticConfig, generate_pair
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    n_shards = -(-pairs // shard_size)
+    cfg = SyntheticConfig()
+    info = {"source": "synthetic", "pairs": pairs, "seed": seed, "shard_size": shard_size, "config": cfg.__dict__}
+    info_path = folder / "info.json"
+    if info_path.exists():
+        old = json.loads(info_path.read_text())
+        if {k: old.get(k) for k in ("source", "seed", "shard_size")} != {k: info[k] for k in ("source", "seed", "shard_size")}:
+            raise ValueError(f"{folder}: holds a dataset built with other settings ({old}); use another folder")
+    info_path.write_text(json.dumps(info, indent=1, default=list))
+    for s in range(n_shards):
+        path = folder / f"shard_{s:05d}.npz"
+        count = min(shard_size, pairs - s * shard_size)
+        if path.exists():
+            if progress:
+                progress(count)
+            continue
+        rng = shard_rng(seed, "synthetic", s)
+        recs: list[PairRecord] = []
+        for _ in range(count):
+            recs.append(generate_pair(rng, cfg))
+            if progress:
+                progress(1)
+        save_shard(recs, path)
+    return info
+
+
+def statistics_of(folder: str | Path, max_pairs: int | None = 2000, rule: str = "spec") -> dict:
+    return dataset_statistics(load_cache(folder, max_pairs), rule)

@@ -1,0 +1,106 @@
+"""Pairs with ground-truth pose in the ``pairs.jsonl`` format, turned into records.
+
+One JSON object per line: ``image1``, ``image2`` (paths relative to the file), ``K1``,
+``K2`` (3 x 3), ``R`` (3 x 3), ``t`` (3) with ``x2 ~ K2 (R X1 + t)``. SIFT features
+are cached per image (``.npz`` in a cache folder) so reruns are fast.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..features import Features, detect_sift, match_nearest_neighbour
+from ..geometry import normalize_keypoints
+from .records import PairRecord, make_record
+
+
+@dataclass
+class GTPair:
+    image1: Path
+    image2: Path
+    K1: np.ndarray
+    K2: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    extra: dict
+
+
+def read_pairs_jsonl(path: str | Path) -> list[GTPair]:
+    """Parse a pairs file; raises ``ValueError`` naming the file and line on bad input."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: pairs file not found")
+    out = []
+    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        try:
+            d = json.loads(line)
+            K1 = np.asarray(d["K1"], float).reshape(3, 3)
+            K2 = np.asarray(d.get("K2", d["K1"]), float).reshape(3, 3)
+            R = np.asarray(d["R"], float).reshape(3, 3)
+            t = np.asarray(d["t"], float).reshape(3)
+            im1, im2 = path.parent / d["image1"], path.parent / d["image2"]
+        except (json.JSONDecodeError, KeyError, ValueError, TypeError) as e:
+            raise ValueError(f"{path}:{lineno}: bad pair line ({type(e).__name__}: {e})") from None
+        extra = {k: v for k, v in d.items() if k not in ("image1", "image2", "K1", "K2", "R", "t")}
+        out.append(GTPair(im1, im2, K1, K2, R, t, extra))
+    if not out:
+        raise ValueError(f"{path}: no pairs in file")
+    return out
+
+
+class FeatureCache:
+    """SIFT features per image path, memoised in memory and optionally on disk."""
+
+    def __init__(self, folder: str | Path | None = None, max_keypoints: int = 2000):
+        self.folder = Path(folder) if folder else None
+        self.max_keypoints = max_keypoints
+        self._mem: dict[str, Features] = {}
+        if self.folder:
+            self.folder.mkdir(parents=True, exist_ok=True)
+
+    def _key(self, path: Path) -> str:
+        st = path.stat()
+        h = hashlib.sha1(f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{self.max_keypoints}".encode()).hexdigest()
+        return h[:20]
+
+    def get(self, path: str | Path, load_gray=None) -> Features:
+        from ..images import load_image
+
+        path = Path(path)
+        key = self._key(path)
+        if key in self._mem:
+            return self._mem[key]
+        f = self.folder / f"{key}.npz" if self.folder else None
+        if f is not None and f.exists():
+            with np.load(f) as z:
+                feats = Features(z["kp"], z["desc"], z["scores"], tuple(int(v) for v in z["size"]))
+        else:
+            gray = (load_gray or (lambda p: load_image(p).gray))(path)
+            feats = detect_sift(gray, self.max_keypoints)
+            if f is not None:
+                fd, tmp = tempfile.mkstemp(dir=self.folder, suffix=".tmp.npz")
+                os.close(fd)
+                np.savez(tmp, kp=feats.keypoints, desc=feats.descriptors, scores=feats.scores, size=np.array(feats.image_size))
+                os.replace(tmp, f)
+        self._mem[key] = feats
+        return feats
+
+
+def record_from_gt_pair(pair: GTPair, cache: FeatureCache, source: str = "") -> PairRecord:
+    """SIFT + NN on a GT pair, labelled with its true pose."""
+    f1, f2 = cache.get(pair.image1), cache.get(pair.image2)
+    m = match_nearest_neighbour(f1.descriptors, f2.descriptors)
+    corr = np.concatenate(
+        [normalize_keypoints(f1.keypoints[m.idx1], pair.K1), normalize_keypoints(f2.keypoints[m.idx2], pair.K2)], 1
+    ).reshape(-1, 4)
+    meta = {"image1": str(pair.image1), "image2": str(pair.image2)}
+    return make_record(corr, m.side_info(), pair.R, pair.t, pair.K1, pair.K2, source=source, meta=meta)

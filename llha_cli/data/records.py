@@ -1,0 +1,177 @@
+"""One record format for every data source, and the on-disk cache of records.
+
+A :class:`PairRecord` is one image pair after SIFT + nearest-neighbour matching:
+normalised correspondences, side information, ground-truth pose and the distances
+that labels are made from. A cache is a folder of ``shard_XXXXX.npz`` files (each a
+few hundred records, written atomically) plus ``info.json``; a build is resumable
+because finished shards are skipped.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..geometry import essential_from_pose, sampson_distance_px, symmetric_epipolar_distance
+
+SPEC_LABEL_THRESHOLD = 1e-4  # symmetric epipolar distance, normalised coordinates
+
+
+@dataclass
+class PairRecord:
+    """``corr``: N x 4 normalised (x1, y1, x2, y2); ``side``: N x 2 (ratio, mutual);
+    ``epi``: N spec symmetric epipolar distance under the true E; ``sampson_px``: N
+    Sampson distance in pixels; ``true_match``: N bool where the source knows which
+    matches are the same scene point (synthetic), else all False; R, t, K1, K2."""
+
+    corr: np.ndarray
+    side: np.ndarray
+    epi: np.ndarray
+    sampson_px: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    K1: np.ndarray
+    K2: np.ndarray
+    true_match: np.ndarray | None = None
+    source: str = ""
+    meta: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.corr)
+
+    @property
+    def E(self) -> np.ndarray:
+        return essential_from_pose(self.R, self.t)
+
+    def labels(self, rule: str = "spec", pixel_threshold: float = 2.0) -> np.ndarray:
+        """Inlier labels: ``spec`` is the paper's 1e-4 rule; ``pixel`` a Sampson distance
+        below ``pixel_threshold`` px (tighter for long focal lengths); ``both`` requires both."""
+        if rule == "spec":
+            return self.epi < SPEC_LABEL_THRESHOLD
+        if rule == "pixel":
+            return self.sampson_px < pixel_threshold
+        if rule == "both":
+            return (self.epi < SPEC_LABEL_THRESHOLD) & (self.sampson_px < pixel_threshold)
+        raise ValueError(f"unknown label rule {rule!r} (spec, pixel, both)")
+
+
+def make_record(corr, side, R, t, K1, K2, true_match=None, source="", meta=None) -> PairRecord:
+    """Build a record and compute its label distances from the true pose."""
+    corr = np.asarray(corr, np.float32).reshape(-1, 4)
+    E = essential_from_pose(R, t)
+    epi = symmetric_epipolar_distance(corr, E).astype(np.float32)
+    spx = sampson_distance_px(corr.astype(np.float64), E, K1, K2).astype(np.float32)
+    return PairRecord(
+        corr=corr,
+        side=np.asarray(side, np.float32).reshape(len(corr), -1),
+        epi=np.nan_to_num(epi, nan=1e9, posinf=1e9),
+        sampson_px=np.nan_to_num(spx, nan=1e9, posinf=1e9),
+        R=np.asarray(R, np.float64),
+        t=np.asarray(t, np.float64).reshape(3),
+        K1=np.asarray(K1, np.float64),
+        K2=np.asarray(K2, np.float64),
+        true_match=None if true_match is None else np.asarray(true_match, bool),
+        source=source,
+        meta=dict(meta or {}),
+    )
+
+
+_PER_MATCH = ("corr", "side", "epi", "sampson_px", "true_match")
+_PER_PAIR = ("R", "t", "K1", "K2")
+
+
+def save_shard(records: list[PairRecord], path: str | Path) -> None:
+    """Write records as one compact npz (temp file, then rename)."""
+    path = Path(path)
+    counts = np.array([len(r) for r in records], np.int64)
+    arrays = {"counts": counts}
+    for k in _PER_MATCH:
+        parts = []
+        for r in records:
+            v = getattr(r, k)
+            if v is None:
+                v = np.zeros(len(r), bool)
+            parts.append(v)
+        arrays[k] = np.concatenate(parts, 0) if parts else np.zeros(0)
+    arrays["corr"] = arrays["corr"].astype(np.float32)
+    arrays["side"] = arrays["side"].astype(np.float16)
+    for k in _PER_PAIR:
+        arrays[k] = np.stack([getattr(r, k) for r in records])
+    arrays["source"] = np.array([r.source for r in records])
+    arrays["meta"] = np.array([json.dumps(r.meta) for r in records])
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp.npz")
+    os.close(fd)
+    try:
+        np.savez(tmp, **arrays)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def load_shard(path: str | Path) -> list[PairRecord]:
+    with np.load(path) as z:
+        counts = z["counts"]
+        offs = np.concatenate([[0], np.cumsum(counts)])
+        data = {k: z[k] for k in z.files}
+    out = []
+    for i in range(len(counts)):
+        s = slice(offs[i], offs[i + 1])
+        out.append(
+            PairRecord(
+                corr=data["corr"][s].astype(np.float32),
+                side=data["side"][s].astype(np.float32),
+                epi=data["epi"][s],
+                sampson_px=data["sampson_px"][s],
+                true_match=data["true_match"][s],
+                R=data["R"][i],
+                t=data["t"][i],
+                K1=data["K1"][i],
+                K2=data["K2"][i],
+                source=str(data["source"][i]),
+                meta=json.loads(str(data["meta"][i])),
+            )
+        )
+    return out
+
+
+def load_cache(folder: str | Path, max_pairs: int | None = None) -> list[PairRecord]:
+    """Every record of a cache folder, shards in name order."""
+    folder = Path(folder)
+    shards = sorted(folder.glob("shard_*.npz"))
+    if not shards:
+        raise FileNotFoundError(f"{folder}: no dataset shards (build one with `llha data build`)")
+    out: list[PairRecord] = []
+    for s in shards:
+        out.extend(load_shard(s))
+        if max_pairs is not None and len(out) >= max_pairs:
+            return out[:max_pairs]
+    return out
+
+
+def dataset_statistics(records: list[PairRecord], rule: str = "spec") -> dict:
+    """Pairs, matches per pair, inlier-ratio and motion-angle distributions."""
+    from ..geometry import rotation_error_deg
+
+    if not records:
+        return {"pairs": 0}
+    n = np.array([len(r) for r in records])
+    ratio = np.array([r.labels(rule).mean() if len(r) else 0.0 for r in records])
+    rot = np.array([rotation_error_deg(r.R, np.eye(3)) for r in records])
+    q = [5, 25, 50, 75, 95]
+
+    def pct(a):
+        return {f"p{k}": round(float(v), 4) for k, v in zip(q, np.percentile(a, q))}
+
+    return {
+        "pairs": len(records),
+        "matches_per_pair": pct(n),
+        "inlier_ratio": pct(ratio) | {"mean": round(float(ratio.mean()), 4)},
+        "rotation_deg": pct(rot),
+        "fraction_inlier_ratio_below_10pct": round(float(np.mean(ratio < 0.1)), 4),
+    }

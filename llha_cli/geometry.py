@@ -1,0 +1,222 @@
+"""Two-view geometry: pure functions over numpy arrays, plus the torch pieces training needs.
+
+Conventions: ``x2 ~ K2 (R X1 + t)`` (R, t take camera 1 to camera 2, as OpenCV's
+``recoverPose``); normalised coordinates are ``K^-1 [x, y, 1]``; a correspondence is
+``(x1, y1, x2, y2)``; ``E = [t]_x R`` so that ``p2^T E p1 = 0``.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import torch
+
+# ---------------------------------------------------------------- numpy (users) ---
+
+
+def normalize_keypoints(kpts: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Pixels to normalised camera coordinates. ``kpts``: N x 2, ``K``: 3 x 3 -> N x 2."""
+    kpts = np.asarray(kpts, dtype=np.float64).reshape(-1, 2)
+    K = np.asarray(K, dtype=np.float64)
+    fx, fy, cx, cy, skew = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
+    y = (kpts[:, 1] - cy) / fy
+    x = (kpts[:, 0] - cx - skew * y) / fx
+    return np.stack([x, y], 1)
+
+
+def denormalize_keypoints(pts: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Normalised camera coordinates to pixels. ``pts``: N x 2 -> N x 2."""
+    pts = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+    h = np.concatenate([pts, np.ones((len(pts), 1))], 1) @ np.asarray(K, dtype=np.float64).T
+    return h[:, :2] / h[:, 2:]
+
+
+def skew(t: np.ndarray) -> np.ndarray:
+    """The 3 x 3 cross-product matrix ``[t]_x``."""
+    t = np.asarray(t, dtype=np.float64).reshape(3)
+    return np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+
+
+def essential_from_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``E = [t]_x R`` with ``t`` scaled to unit length."""
+    t = np.asarray(t, dtype=np.float64).reshape(3)
+    n = np.linalg.norm(t)
+    return skew(t / n if n > 0 else t) @ np.asarray(R, dtype=np.float64)
+
+
+def fundamental_from_essential(E: np.ndarray, K1: np.ndarray, K2: np.ndarray) -> np.ndarray:
+    """``F = K2^-T E K1^-1`` (pixels), scaled to unit Frobenius norm."""
+    F = np.linalg.inv(np.asarray(K2, float)).T @ np.asarray(E, float) @ np.linalg.inv(np.asarray(K1, float))
+    n = np.linalg.norm(F)
+    return F / n if n > 0 else F
+
+
+def symmetric_epipolar_distance(corr: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """Spec section 5 distance of each correspondence under ``E``. ``corr``: N x 4 -> N."""
+    corr = np.asarray(corr, dtype=np.float64)
+    p1 = np.concatenate([corr[:, :2], np.ones((len(corr), 1))], 1)
+    p2 = np.concatenate([corr[:, 2:4], np.ones((len(corr), 1))], 1)
+    Ep1 = p1 @ E.T
+    Etp2 = p2 @ E
+    num = np.sum(p2 * Ep1, 1) ** 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d = num * (1.0 / (Ep1[:, 0] ** 2 + Ep1[:, 1] ** 2 + 1e-15) + 1.0 / (Etp2[:, 0] ** 2 + Etp2[:, 1] ** 2 + 1e-15))
+    return d
+
+
+def sampson_distance_px(corr: np.ndarray, E: np.ndarray, K1: np.ndarray, K2: np.ndarray) -> np.ndarray:
+    """Sampson distance in pixels of normalised ``corr`` (N x 4) under ``E``."""
+    kp1 = denormalize_keypoints(corr[:, :2], K1)
+    kp2 = denormalize_keypoints(corr[:, 2:4], K2)
+    F = fundamental_from_essential(E, K1, K2)
+    p1 = np.concatenate([kp1, np.ones((len(kp1), 1))], 1)
+    p2 = np.concatenate([kp2, np.ones((len(kp2), 1))], 1)
+    Fp1, Ftp2 = p1 @ F.T, p2 @ F
+    num = np.sum(p2 * Fp1, 1) ** 2
+    den = Fp1[:, 0] ** 2 + Fp1[:, 1] ** 2 + Ftp2[:, 0] ** 2 + Ftp2[:, 1] ** 2
+    return np.sqrt(num / np.maximum(den, 1e-30))
+
+
+def rotation_error_deg(R: np.ndarray, R_gt: np.ndarray) -> float:
+    """Geodesic angle between two rotations, degrees in [0, 180]."""
+    c = (np.trace(np.asarray(R, float).T @ np.asarray(R_gt, float)) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def translation_error_deg(t: np.ndarray, t_gt: np.ndarray) -> float:
+    """``arccos |<t, t_gt>|`` of unit vectors (sign-free), degrees in [0, 90]."""
+    t, t_gt = np.asarray(t, float).reshape(3), np.asarray(t_gt, float).reshape(3)
+    n = np.linalg.norm(t) * np.linalg.norm(t_gt)
+    if not np.isfinite(n) or n == 0:
+        return 90.0
+    return float(np.degrees(np.arccos(np.clip(abs(t @ t_gt) / n, 0.0, 1.0))))
+
+
+def split_essential_solutions(E: np.ndarray | None) -> list[np.ndarray]:
+    """OpenCV may stack several 3 x 3 solutions as a (3k) x 3 array: split them."""
+    if E is None:
+        return []
+    E = np.asarray(E, dtype=np.float64)
+    if E.size == 0 or E.ndim != 2 or E.shape[1] != 3 or E.shape[0] % 3:
+        return []
+    sols = [E[i : i + 3] for i in range(0, E.shape[0], 3)]
+    return [s for s in sols if np.all(np.isfinite(s)) and np.linalg.norm(s) > 0]
+
+
+def pose_from_essential(
+    E: np.ndarray, pts1: np.ndarray, pts2: np.ndarray, mask: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int] | None:
+    """Cheirality test: the (E, R, t) with most points in front of both cameras.
+
+    ``E``: 3 x 3 or stacked (3k) x 3 solutions; ``pts1``, ``pts2``: N x 2 normalised.
+    Returns ``(E, R, t, n_in_front)`` or None when no solution is usable.
+    """
+    pts1 = np.ascontiguousarray(pts1, dtype=np.float64).reshape(-1, 1, 2)
+    pts2 = np.ascontiguousarray(pts2, dtype=np.float64).reshape(-1, 1, 2)
+    if len(pts1) < 5:
+        return None
+    best = None
+    for Ei in split_essential_solutions(E):
+        m = None if mask is None else np.ascontiguousarray(mask, dtype=np.uint8).reshape(-1, 1).copy()
+        try:
+            n, R, t, _ = cv2.recoverPose(Ei, pts1, pts2, np.eye(3), mask=m)
+        except cv2.error:
+            continue
+        if best is None or n > best[3]:
+            best = (Ei, R, t.reshape(3), int(n))
+    return best
+
+
+def virtual_correspondences(E_gt: np.ndarray, grid: int = 20) -> np.ndarray:
+    """The spec's essential-loss points: a grid on [-1, 1) in both images, moved onto
+    the true epipolar geometry with ``cv2.correctMatches``. Returns grid^2 x 4."""
+    g = np.arange(grid) / grid * 2.0 - 1.0
+    xx, yy = np.meshgrid(g, g)
+    pts = np.stack([xx.ravel(), yy.ravel()], 1).reshape(1, -1, 2)
+    E = np.asarray(E_gt, dtype=np.float64)
+    p1, p2 = cv2.correctMatches(E, pts, pts)
+    out = np.concatenate([p1.reshape(-1, 2), p2.reshape(-1, 2)], 1)
+    if not np.all(np.isfinite(out)):
+        out = np.nan_to_num(out, nan=0.0, posinf=0.0, neginf=0.0)
+    return out.astype(np.float32)
+
+
+def random_rotation(rng: np.random.Generator, max_angle_deg: float = 180.0) -> np.ndarray:
+    """A rotation about a uniformly random axis by an angle uniform in [0, max]."""
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    angle = np.radians(rng.uniform(0, max_angle_deg))
+    return cv2.Rodrigues(axis * angle)[0]
+
+
+# ---------------------------------------------------------------- torch (training) ---
+
+
+def symmetric_epipolar_distance_torch(corr: torch.Tensor, E: torch.Tensor) -> torch.Tensor:
+    """Batched spec distance. ``corr``: B x N x 4, ``E``: B x 3 x 3 -> B x N."""
+    E = E.to(corr.dtype)
+    ones = torch.ones_like(corr[..., :1])
+    p1 = torch.cat([corr[..., :2], ones], -1)  # B x N x 3
+    p2 = torch.cat([corr[..., 2:4], ones], -1)
+    Ep1 = torch.matmul(p1, E.transpose(1, 2))  # rows: (E p1)^T
+    Etp2 = torch.matmul(p2, E)  # rows: (E^T p2)^T
+    num = (p2 * Ep1).sum(-1) ** 2
+    return num * (
+        1.0 / (Ep1[..., 0] ** 2 + Ep1[..., 1] ** 2 + 1e-15) + 1.0 / (Etp2[..., 0] ** 2 + Etp2[..., 1] ** 2 + 1e-15)
+    )
+
+
+def eight_point_rows(corr: torch.Tensor) -> torch.Tensor:
+    """``[x2x1, x2y1, x2, y2x1, y2y1, y2, x1, y1, 1]`` per match: B x N x 4 -> B x N x 9."""
+    x1, y1, x2, y2 = corr.unbind(-1)
+    one = torch.ones_like(x1)
+    return torch.stack([x2 * x1, x2 * y1, x2, y2 * x1, y2 * y1, y2, x1, y1, one], -1)
+
+
+def weighted_eight_point(corr: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """The spec's differentiable weighted eight-point: smallest eigenvector of
+    ``X^T diag(w) X``. ``corr``: B x N x 4, ``weights``: B x N (>= 0) -> E: B x 3 x 3,
+    unit Frobenius norm. All-zero weights give a finite (meaningless) E."""
+    X = eight_point_rows(corr)
+    M = torch.matmul(X.transpose(1, 2), X * weights.unsqueeze(-1))
+    try:
+        _, vecs = torch.linalg.eigh(M)
+    except torch.linalg.LinAlgError:
+        # non-finite input or no convergence: a finite (meaningless) answer instead of
+        # an exception; training skips such steps by their non-finite loss.
+        eye = torch.eye(9, dtype=M.dtype, device=M.device)
+        _, vecs = torch.linalg.eigh(torch.nan_to_num(M, nan=0.0, posinf=0.0, neginf=0.0) + 1e-12 * eye)
+    e = vecs[..., 0]
+    e = e / e.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    return e.reshape(-1, 3, 3)
+
+
+def weighted_eight_point_normalized(corr: np.ndarray, weights: np.ndarray) -> np.ndarray | None:
+    """Inference-time eight-point in float64 with weighted Hartley conditioning and the
+    rank-2 / equal-singular-value projection onto the essential manifold.
+
+    ``corr``: N x 4 normalised, ``weights``: N -> E 3 x 3, or None when fewer than 8
+    matches carry weight."""
+    corr = np.asarray(corr, np.float64)
+    w = np.clip(np.asarray(weights, np.float64), 0, None)
+    if np.count_nonzero(w > 0) < 8:
+        return None
+    ws = w / w.sum()
+    T = []
+    pts = []
+    for p in (corr[:, :2], corr[:, 2:4]):
+        c = (ws[:, None] * p).sum(0)
+        d = np.sqrt((ws * ((p - c) ** 2).sum(1)).sum())
+        s = np.sqrt(2) / max(d, 1e-12)
+        T.append(np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1]]))
+        pts.append((p - c) * s)
+    x1, y1 = pts[0][:, 0], pts[0][:, 1]
+    x2, y2 = pts[1][:, 0], pts[1][:, 1]
+    X = np.stack([x2 * x1, x2 * y1, x2, y2 * x1, y2 * y1, y2, x1, y1, np.ones_like(x1)], 1)
+    M = X.T @ (X * ws[:, None])
+    _, vecs = np.linalg.eigh(M)
+    En = vecs[:, 0].reshape(3, 3)
+    E = T[1].T @ En @ T[0]
+    U, _, Vt = np.linalg.svd(E)
+    E = U @ np.diag([1.0, 1.0, 0.0]) @ Vt
+    return E / np.linalg.norm(E)

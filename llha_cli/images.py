@@ -1,0 +1,110 @@
+"""Image loading: any format OpenCV reads, EXIF orientation honoured, 8-bit grey out."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+MIN_IMAGE_SIDE = 16
+
+
+class ImageError(ValueError):
+    """An input image that cannot be used; the message names the file and the problem."""
+
+
+@dataclass
+class LoadedImage:
+    """``gray``: H x W uint8 (after any downscale); ``color``: H x W x 3 uint8 BGR for drawing;
+    ``scale``: processed / original pixel size; ``original_size``: (width, height)."""
+
+    gray: np.ndarray
+    color: np.ndarray
+    scale: float
+    original_size: tuple[int, int]
+    source: str
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self.gray.shape[1], self.gray.shape[0]
+
+
+def _to_uint8(img: np.ndarray) -> np.ndarray:
+    if img.dtype == np.uint8:
+        return img
+    if img.dtype == np.uint16:
+        return (img / 257.0).round().astype(np.uint8)
+    img = img.astype(np.float64)
+    lo, hi = np.nanmin(img), np.nanmax(img)
+    if not np.isfinite(lo) or not np.isfinite(hi) or hi <= lo:
+        return np.zeros(img.shape, np.uint8)
+    if lo >= 0 and hi <= 1.0:
+        return (img * 255).round().astype(np.uint8)
+    return ((img - lo) / (hi - lo) * 255).round().astype(np.uint8)
+
+
+def image_from_array(arr: np.ndarray, name: str = "<array>", max_size: int | None = None) -> LoadedImage:
+    """Wrap an array (H x W grey, H x W x 3 BGR or H x W x 4 BGRA; uint8/uint16/float)."""
+    arr = np.asarray(arr)
+    if arr.ndim == 3 and arr.shape[2] == 1:
+        arr = arr[..., 0]
+    if arr.ndim not in (2, 3) or (arr.ndim == 3 and arr.shape[2] not in (3, 4)) or arr.size == 0:
+        raise ImageError(f"{name}: not an image array (shape {arr.shape})")
+    arr = _to_uint8(arr)
+    if arr.ndim == 2:
+        gray, color = arr, cv2.cvtColor(arr, cv2.COLOR_GRAY2BGR)
+    else:
+        if arr.shape[2] == 4:
+            arr = cv2.cvtColor(arr, cv2.COLOR_BGRA2BGR)
+        color, gray = arr, cv2.cvtColor(arr, cv2.COLOR_BGR2GRAY)
+    h, w = gray.shape
+    if min(h, w) < MIN_IMAGE_SIDE:
+        raise ImageError(f"{name}: image too small ({w}x{h}, need at least {MIN_IMAGE_SIDE} px a side)")
+    scale = 1.0
+    if max_size and max(h, w) > max_size:
+        scale = max_size / max(h, w)
+        size = (max(1, round(w * scale)), max(1, round(h * scale)))
+        gray = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
+        color = cv2.resize(color, size, interpolation=cv2.INTER_AREA)
+        scale = size[0] / w
+    return LoadedImage(np.ascontiguousarray(gray), np.ascontiguousarray(color), scale, (w, h), name)
+
+
+def _check_complete(data: bytes, path: Path) -> None:
+    """Reject truncated JPEG / PNG files before decoding: some OpenCV builds decode a
+    truncated JPEG as grey-filled, and libpng prints its complaint to stderr."""
+    if data[:3] == b"\xff\xd8\xff" and data.rfind(b"\xff\xd9") < data.rfind(b"\xff\xda"):
+        raise ImageError(f"{path}: truncated JPEG file (no end-of-image marker after the last scan)")
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and data.rfind(b"IEND") == -1:
+        raise ImageError(f"{path}: truncated PNG file (no IEND chunk)")
+
+
+def load_image(path: str | Path, max_size: int | None = None) -> LoadedImage:
+    """Read an image file (JPEG, PNG, TIFF, WebP, BMP...; 8/16-bit, grey/colour/alpha),
+    applying its EXIF orientation. Raises :class:`ImageError` with a one-line reason."""
+    path = Path(path)
+    if not path.exists():
+        raise ImageError(f"{path}: file not found")
+    if path.is_dir():
+        raise ImageError(f"{path}: is a directory, not an image")
+    if path.stat().st_size == 0:
+        raise ImageError(f"{path}: empty file")
+    data = np.fromfile(str(path), dtype=np.uint8)
+    _check_complete(data.tobytes(), path)
+    # IMREAD_ANYDEPTH | IMREAD_ANYCOLOR keeps 16-bit and alpha; EXIF orientation is applied
+    # unless IMREAD_IGNORE_ORIENTATION is given.
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ImageError(f"{path}: not a readable image (unknown format or truncated file)")
+    if img.ndim == 3 and img.shape[2] in (3, 4):
+        # IMREAD_UNCHANGED skips the EXIF rotation: decode again the oriented way for size
+        oriented = cv2.imdecode(data, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_COLOR)
+        if oriented is not None and oriented.shape[:2] != img.shape[:2]:
+            img = oriented
+    elif img.ndim == 2:
+        oriented = cv2.imdecode(data, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_GRAYSCALE)
+        if oriented is not None and oriented.shape[:2] != img.shape[:2]:
+            img = oriented
+    return image_from_array(img, str(path), max_size)

@@ -1,0 +1,50 @@
+"""Training losses (spec section 5): class-balanced classification + essential loss."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from .geometry import symmetric_epipolar_distance_torch
+
+
+def classification_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    """Class-balanced BCE. ``logits``, ``labels`` (0/1): B x N -> scalar (batch mean)."""
+    labels = labels.to(logits.dtype)
+    pos = labels
+    neg = 1.0 - labels
+    loss_pos = (F.softplus(-logits) * pos).sum(1) / pos.sum(1).clamp_min(1.0)
+    loss_neg = (F.softplus(logits) * neg).sum(1) / neg.sum(1).clamp_min(1.0)
+    return (0.5 * loss_pos + 0.5 * loss_neg).mean()
+
+
+def essential_loss(E: torch.Tensor, virtual: torch.Tensor, clamp: float = 0.1) -> torch.Tensor:
+    """Mean clamped symmetric epipolar distance of the virtual correspondences
+    (``virtual``: B x 400 x 4, on the true geometry) under the predicted ``E``: B x 3 x 3."""
+    d = symmetric_epipolar_distance_torch(virtual.to(E.dtype), E)
+    return d.clamp(max=clamp).mean()
+
+
+def essential_weight(iteration: int, start: int = 20_000, weight: float = 0.1) -> float:
+    """The alpha schedule: 0 before ``start`` iterations, then ``weight``."""
+    return 0.0 if iteration < start else weight
+
+
+def total_loss(
+    outputs: list[tuple[torch.Tensor, torch.Tensor]],
+    labels: torch.Tensor,
+    virtual: torch.Tensor,
+    alpha: float,
+) -> tuple[torch.Tensor, dict]:
+    """Sum of ``L_cls + alpha * L_ess`` over every (logits, E) output, equal weights."""
+    total = torch.zeros((), dtype=outputs[-1][0].dtype, device=labels.device)
+    parts = {"cls": 0.0, "ess": 0.0}
+    for logits, E in outputs:
+        lc = classification_loss(logits, labels)
+        total = total + lc
+        parts["cls"] += float(lc.detach())
+        if alpha > 0:
+            le = essential_loss(E, virtual)
+            total = total + alpha * le.to(total.dtype)
+            parts["ess"] += float(le.detach())
+    return total, parts

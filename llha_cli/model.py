@@ -1,0 +1,349 @@
+"""LLHA-Net: the learned correspondence filter (spec sections 2-4).
+
+Feature maps are ``B x C x N x 1``: N correspondences on the height axis, every
+conv is 1x1, so the network is permutation-equivariant in N.
+
+>>> model = build_model("cpu")
+>>> out = model(torch.rand(1, 500, 4) * 2 - 1)
+>>> out["logits"].shape, out["E"].shape
+(torch.Size([1, 500]), torch.Size([1, 3, 3]))
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Literal
+
+import torch
+from torch import nn
+
+from .geometry import symmetric_epipolar_distance_torch, weighted_eight_point
+
+SIDE_INFO_CHANNELS = {"none": 0, "ratio": 1, "ratio+mutual": 2}
+
+
+@dataclass(frozen=True)
+class LLHAConfig:
+    """Everything needed to rebuild an LLHA-Net; saved in checkpoint metadata.
+
+    The ``ha_conv``, ``att_sigmoid``, ``global_pool`` and ``side_info`` fields are the
+    spec's Decisions, kept as named options.
+    """
+
+    channels: int = 128  # width of every stage
+    bottleneck: int = 64  # width inside PIHA / HA
+    clusters: int = 500  # K of DiffPool / OAFilter / DiffUnpool
+    piha_before_pool: int = 3
+    piha_after_pool: int = 3  # after the 256->128 PIHA, so 3 + 1 + 3 = 7 per stage
+    oa_filters: int = 3
+    stages: int = 3
+    integration_piha: int = 3  # after the 384->128 PIHA
+    ha_conv: Literal["squeezed", "literal"] = "squeezed"
+    ha_squeeze: int = 16
+    att_sigmoid: bool = True
+    global_pool: Literal["mean", "max"] = "mean"
+    side_info: Literal["none", "ratio", "ratio+mutual"] = "none"
+    eight_point_dtype: Literal["float32", "float64"] = "float64"
+    # The fed-back residual is clamped here (normalised units, 1e-4 is the inlier
+    # threshold): beyond it every match is an outlier, and unbounded values make the
+    # next stage hypersensitive to float rounding near the epipoles. 0 = raw (spec).
+    residual_clamp: float = 1.0
+
+    @property
+    def side_channels(self) -> int:
+        return SIDE_INFO_CHANNELS[self.side_info]
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "LLHAConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"unknown config fields: {sorted(unknown)}")
+        return cls(**d)
+
+
+PROFILES: dict[str, LLHAConfig] = {
+    # The paper's network: 3.94 M parameters.
+    "paper": LLHAConfig(),
+    # Same code, sized for training and inference on 2 CPU cores (see README for the
+    # measurement that chose it).
+    "cpu": LLHAConfig(
+        channels=64,
+        bottleneck=32,
+        clusters=64,
+        piha_before_pool=1,
+        piha_after_pool=1,
+        oa_filters=2,
+        stages=2,
+        integration_piha=1,
+        ha_squeeze=8,
+        side_info="ratio+mutual",
+    ),
+    # A very small variant for tests and quick experiments.
+    "tiny": LLHAConfig(
+        channels=32,
+        bottleneck=16,
+        clusters=16,
+        piha_before_pool=1,
+        piha_after_pool=1,
+        oa_filters=1,
+        stages=2,
+        integration_piha=1,
+        ha_squeeze=4,
+    ),
+}
+
+
+def _inorm(c: int, eps: float = 1e-5) -> nn.InstanceNorm2d:
+    # No affine, no running stats: context normalisation over the N matches of a pair.
+    return nn.InstanceNorm2d(c, eps=eps)
+
+
+class PointCN(nn.Module):
+    """Pre-activation residual block: (IN, BN, ReLU, conv) x 2 plus shortcut."""
+
+    def __init__(self, cin: int, cout: int | None = None):
+        super().__init__()
+        cout = cout or cin
+        self.body = nn.Sequential(
+            _inorm(cin, 1e-3), nn.BatchNorm2d(cin), nn.ReLU(), nn.Conv2d(cin, cout, 1),
+            _inorm(cout, 1e-3), nn.BatchNorm2d(cout), nn.ReLU(), nn.Conv2d(cout, cout, 1),
+        )
+        self.shortcut = nn.Identity() if cin == cout else nn.Conv2d(cin, cout, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.body(x) + self.shortcut(x)
+
+
+class PCN(nn.Sequential):
+    """The single layer used inside LLF: conv -> IN -> BN -> ReLU."""
+
+    def __init__(self, cin: int, cout: int):
+        super().__init__(nn.Conv2d(cin, cout, 1), _inorm(cout), nn.BatchNorm2d(cout), nn.ReLU())
+
+
+class LLF(nn.Module):
+    """Layer-by-layer channel fusion with h = 4: ``C -> C/4 -> C/4 -> C/2 -> C``."""
+
+    def __init__(self, c: int):
+        super().__init__()
+        if c % 4:
+            raise ValueError(f"LLF needs channels divisible by 4, got {c}")
+        q = c // 4
+        self.pcn1 = PCN(c, q)
+        self.pcn2 = PCN(q, q)
+        self.pcn3 = PCN(2 * q, 2 * q)
+        self.pcn4 = PCN(4 * q, c)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        a1 = self.pcn1(x)
+        a2 = self.pcn2(a1)
+        a3 = self.pcn3(torch.cat([a1, a2], 1))
+        return self.pcn4(torch.cat([a1, a2, a3], 1))
+
+
+def _attention_conv(c: int, form: str, squeeze: int) -> nn.Module:
+    if form == "squeezed":
+        mid = max(c // squeeze, 1)
+        return nn.Sequential(nn.Conv2d(c, mid, 1), nn.BatchNorm2d(mid), nn.ReLU(), nn.Conv2d(mid, c, 1))
+    if form == "literal":
+        return nn.Conv2d(c, c, 1)
+    raise ValueError(f"unknown ha_conv {form!r} (expected 'squeezed' or 'literal')")
+
+
+class HA(nn.Module):
+    """Hierarchical attention: global perception + structural semantics on LLF features."""
+
+    def __init__(self, c: int, cfg: LLHAConfig):
+        super().__init__()
+        self.llf_in = LLF(c)
+        self.conv_g = nn.Sequential(_attention_conv(c, cfg.ha_conv, cfg.ha_squeeze), nn.BatchNorm2d(c))
+        self.conv_s = nn.Sequential(_attention_conv(c, cfg.ha_conv, cfg.ha_squeeze), nn.BatchNorm2d(c))
+        self.a1 = nn.Parameter(torch.ones(()))
+        self.a2 = nn.Parameter(torch.ones(()))
+        self.llf_out = LLF(c)
+        self.att_sigmoid = cfg.att_sigmoid
+        if cfg.global_pool not in ("mean", "max"):
+            raise ValueError(f"unknown global_pool {cfg.global_pool!r}")
+        self.global_pool = cfg.global_pool
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        f = self.llf_in(x)
+        pooled = f.mean(2, keepdim=True) if self.global_pool == "mean" else f.amax(2, keepdim=True)
+        g = self.conv_g(pooled)  # B x C x 1 x 1, broadcast over N
+        s = self.conv_s(f)
+        att = self.a1 * s + self.a2 * g
+        if self.att_sigmoid:
+            att = torch.sigmoid(att)
+        return self.llf_out(f * att)
+
+
+class PIHA(nn.Module):
+    """Permutation-invariant hierarchical attention: a bottleneck around HA."""
+
+    def __init__(self, cin: int, cfg: LLHAConfig):
+        super().__init__()
+        b, c = cfg.bottleneck, cfg.channels
+        self.down = nn.Sequential(nn.Conv2d(cin, b, 1), _inorm(b), nn.BatchNorm2d(b), nn.ReLU())
+        self.ha = HA(b, cfg)
+        self.up = nn.Sequential(nn.Conv2d(b, c, 1), _inorm(c), nn.BatchNorm2d(c))
+        self.shortcut = nn.Identity() if cin == c else nn.Conv2d(cin, c, 1)
+        self.relu = nn.ReLU()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.relu(self.up(self.ha(self.down(x))) + self.shortcut(x))
+
+
+def _cluster_head(c: int, k: int) -> nn.Sequential:
+    return nn.Sequential(_inorm(c, 1e-3), nn.BatchNorm2d(c), nn.ReLU(), nn.Conv2d(c, k, 1))
+
+
+class DiffPool(nn.Module):
+    """Soft assignment of N matches to K clusters: ``B x C x N x 1 -> B x C x K x 1``."""
+
+    def __init__(self, c: int, k: int):
+        super().__init__()
+        self.head = _cluster_head(c, k)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        scores = torch.softmax(self.head(x), dim=2).squeeze(3)  # B x K x N
+        return torch.matmul(x.squeeze(3), scores.transpose(1, 2)).unsqueeze(3)
+
+
+class DiffUnpool(nn.Module):
+    """Back from K clusters to N matches, assigned by the pre-pool features."""
+
+    def __init__(self, c: int, k: int):
+        super().__init__()
+        self.head = _cluster_head(c, k)
+
+    def forward(self, x_full: torch.Tensor, x_pooled: torch.Tensor) -> torch.Tensor:
+        assign = torch.softmax(self.head(x_full), dim=1).squeeze(3)  # B x K x N
+        return torch.matmul(x_pooled.squeeze(3), assign).unsqueeze(3)
+
+
+class OAFilter(nn.Module):
+    """Order-aware filtering over clusters (conv across the cluster axis)."""
+
+    def __init__(self, c: int, k: int):
+        super().__init__()
+        self.conv1 = nn.Sequential(_inorm(c, 1e-3), nn.BatchNorm2d(c), nn.ReLU(), nn.Conv2d(c, c, 1))
+        self.conv2 = nn.Sequential(nn.BatchNorm2d(k), nn.ReLU(), nn.Conv2d(k, k, 1))
+        self.conv3 = nn.Sequential(_inorm(c, 1e-3), nn.BatchNorm2d(c), nn.ReLU(), nn.Conv2d(c, c, 1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        out = self.conv1(x).transpose(1, 2)  # B x K x C x 1: clusters are channels
+        out = out + self.conv2(out)
+        out = self.conv3(out.transpose(1, 2))
+        return out + x
+
+
+class Stage(nn.Module):
+    """One feature-extraction module: PIHAs, DP&OA&UDP, PIHAs, logits."""
+
+    def __init__(self, cin: int, cfg: LLHAConfig):
+        super().__init__()
+        c = cfg.channels
+        self.conv_in = nn.Conv2d(cin, c, 1)
+        self.pre = nn.Sequential(*[PIHA(c, cfg) for _ in range(cfg.piha_before_pool)])
+        self.pool = DiffPool(c, cfg.clusters)
+        self.filters = nn.Sequential(*[OAFilter(c, cfg.clusters) for _ in range(cfg.oa_filters)])
+        self.unpool = DiffUnpool(c, cfg.clusters)
+        self.fuse = PIHA(2 * c, cfg)
+        self.post = nn.Sequential(*[PIHA(c, cfg) for _ in range(cfg.piha_after_pool)])
+        self.head = nn.Conv2d(c, 1, 1)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``x``: B x Cin x N x 1 -> (features B x C x N x 1, logits B x N)."""
+        pre = self.pre(self.conv_in(x))
+        unpooled = self.unpool(pre, self.filters(self.pool(pre)))
+        feat = self.post(self.fuse(torch.cat([pre, unpooled], 1)))
+        return feat, self.head(feat).squeeze(3).squeeze(1)
+
+
+class LLHANet(nn.Module):
+    """LLHA-Net: iterative stages with residual feedback, then feature integration.
+
+    ``forward(corr, side=None)`` takes ``corr``: B x N x 4 normalised correspondences
+    ``(x1, y1, x2, y2)`` and optional ``side``: B x N x S side information (S =
+    ``config.side_channels``). It returns a dict with ``logits`` (B x N) and ``E``
+    (B x 3 x 3) of the final output and ``outputs``: the list of all (logits, E) pairs,
+    stages first, integration last.
+    """
+
+    def __init__(self, config: LLHAConfig):
+        super().__init__()
+        self.config = config
+        cin0 = 4 + config.side_channels
+        self.stages = nn.ModuleList(
+            [Stage(cin0 if i == 0 else cin0 + 2, config) for i in range(config.stages)]
+        )
+        self.integrate_in = PIHA(config.channels * config.stages, config)
+        self.integrate = nn.Sequential(*[PIHA(config.channels, config) for _ in range(config.integration_piha)])
+        self.head = nn.Conv2d(config.channels, 1, 1)
+
+    def _estimate(self, corr: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
+        weights = torch.relu(torch.tanh(logits))
+        dtype = torch.float64 if self.config.eight_point_dtype == "float64" else torch.float32
+        if corr.device.type == "mps":
+            dtype = torch.float32
+        return weighted_eight_point(corr.to(dtype), weights.to(dtype)).to(corr.dtype)
+
+    def forward(self, corr: torch.Tensor, side: torch.Tensor | None = None) -> dict:
+        if corr.dim() != 3 or corr.shape[2] != 4:
+            raise ValueError(f"expected correspondences of shape B x N x 4, got {tuple(corr.shape)}")
+        s = self.config.side_channels
+        if s:
+            if side is None or side.shape[:2] != corr.shape[:2] or side.shape[2] != s:
+                raise ValueError(f"this model needs side information of shape B x N x {s}")
+            x0 = torch.cat([corr, side.to(corr.dtype)], 2)
+        else:
+            x0 = corr
+        x0 = x0.transpose(1, 2).unsqueeze(3)  # B x C x N x 1
+        x = x0
+        outputs, features = [], []
+        for i, stage in enumerate(self.stages):
+            feat, logits = stage(x)
+            E = self._estimate(corr, logits)
+            outputs.append((logits, E))
+            features.append(feat)
+            if i + 1 < len(self.stages):
+                residual = symmetric_epipolar_distance_torch(corr, E).detach()
+                if self.config.residual_clamp > 0:
+                    residual = residual.clamp(max=self.config.residual_clamp)
+                weights = torch.relu(torch.tanh(logits)).detach()
+                extra = torch.stack([residual, weights], 1).unsqueeze(3)
+                x = torch.cat([x0, extra], 1)
+        feat = self.integrate(self.integrate_in(torch.cat(features, 1)))
+        logits = self.head(feat).squeeze(3).squeeze(1)
+        E = self._estimate(corr, logits)
+        outputs.append((logits, E))
+        return {"logits": logits, "E": E, "outputs": outputs}
+
+
+def resolve_config(profile_or_config: str | LLHAConfig | dict, **overrides) -> LLHAConfig:
+    """A config from a profile name, a config or a dict, with field overrides."""
+    if isinstance(profile_or_config, LLHAConfig):
+        cfg = profile_or_config
+    elif isinstance(profile_or_config, dict):
+        cfg = LLHAConfig.from_dict(profile_or_config)
+    elif isinstance(profile_or_config, str):
+        if profile_or_config not in PROFILES:
+            raise ValueError(f"unknown profile {profile_or_config!r} (choose from {', '.join(PROFILES)})")
+        cfg = PROFILES[profile_or_config]
+    else:
+        raise TypeError(f"expected a profile name, LLHAConfig or dict, got {type(profile_or_config).__name__}")
+    return dataclasses.replace(cfg, **overrides) if overrides else cfg
+
+
+def build_model(profile_or_config: str | LLHAConfig | dict = "cpu", **overrides) -> LLHANet:
+    """Build an LLHA-Net from a profile name (``paper``, ``cpu``, ``tiny``) or a config."""
+    return LLHANet(resolve_config(profile_or_config, **overrides))
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())

@@ -1,0 +1,367 @@
+"""Two photos in, scored matches and relative pose out: the library behind ``llha match``.
+
+>>> from llha_cli import match_pair
+>>> result = match_pair("a.jpg", "b.jpg", K1="K.txt")      # doctest: +SKIP
+>>> result.R, result.t, result.inliers.sum()                # doctest: +SKIP
+
+Stages (each timed): load (decode, EXIF orientation, optional downscale), sift, matching
+(brute-force nearest neighbour), network (LLHA-Net logits), pose (the network's E, or a
+robust estimator on the matches the network keeps).
+
+Keypoints are always reported in original pixel coordinates (OpenCV convention: the
+centre of the top-left pixel is (0, 0)), even with ``max_size`` downscaling; lens
+distortion, when the intrinsics have some, is removed before normalisation, so E and F
+relate undistorted points.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Union
+
+import cv2
+import numpy as np
+import torch
+
+from .camera import Intrinsics, default_intrinsics, load_intrinsics
+from .checkpoint import default_weights_path, file_sha256, load_model
+from .features import detect_sift, match_nearest_neighbour
+from .geometry import fundamental_from_essential, normalize_keypoints
+from .images import LoadedImage, image_from_array, load_image
+from .robust import ROBUST_METHODS, pose_from_network, poselib_available, robust_pose
+
+DEFAULT_ROBUST = "magsac"
+DEFAULT_RANSAC_THRESHOLD_PX = 1.0
+MIN_MATCHES = 8
+TIMING_STAGES = ("load", "sift", "matching", "network", "pose")
+
+ImageInput = Union[str, Path, np.ndarray]
+IntrinsicsInput = Union[str, Path, np.ndarray, Intrinsics, None]
+
+
+class PipelineError(ValueError):
+    """A pair the pipeline cannot handle (no keypoints, too few matches, no pose); the
+    message names the image(s)."""
+
+
+@dataclass
+class ImageFeatures:
+    """SIFT features of one image.
+
+    ``keypoints``: N x 2 float32 in original pixels; ``descriptors``: N x 128 float32;
+    ``original_size`` / ``processed_size``: (width, height) before / after ``max_size``;
+    ``default_intrinsics``: EXIF or prior intrinsics of this image; ``image``: the
+    decoded image (for drawing) unless extraction was asked not to keep it.
+    """
+
+    name: str
+    path: str | None
+    keypoints: np.ndarray
+    descriptors: np.ndarray
+    original_size: tuple[int, int]
+    processed_size: tuple[int, int]
+    default_intrinsics: Intrinsics
+    load_s: float
+    sift_s: float
+    image: LoadedImage | None = None
+
+    def __len__(self) -> int:
+        return len(self.keypoints)
+
+
+@dataclass
+class MatchResult:
+    """Everything ``llha match`` reports about a pair.
+
+    ``keypoints1``: N1 x 2, ``keypoints2``: N2 x 2 (float32, original pixels);
+    ``matches``: M x 2 int64 (index into keypoints1, keypoints2): the raw nearest-neighbour
+    matches; ``scores``: M float32 network logits; ``network_inliers``: M bool (logit >
+    threshold); ``inliers``: M bool, the final inliers (the robust estimator's within the
+    network-kept set, or the network's own with ``robust="none"``); ``E``, ``F``, ``R``:
+    3 x 3 float64; ``t``: 3 (unit); ``x2 ~ K2 (R X1 + t)``, ``p2^T E p1 = 0``.
+    """
+
+    name1: str
+    name2: str
+    image_size1: tuple[int, int]
+    image_size2: tuple[int, int]
+    processed_size1: tuple[int, int]
+    processed_size2: tuple[int, int]
+    keypoints1: np.ndarray
+    keypoints2: np.ndarray
+    matches: np.ndarray
+    scores: np.ndarray
+    network_inliers: np.ndarray
+    inliers: np.ndarray
+    E: np.ndarray
+    F: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    pose_method: str
+    pose_fallback: str | None
+    intrinsics1: Intrinsics
+    intrinsics2: Intrinsics
+    timings: dict[str, float]
+    weights: str
+    weights_sha256: str
+    llha_version: str
+    settings: dict
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def num_matches(self) -> int:
+        return len(self.matches)
+
+    @property
+    def num_network_inliers(self) -> int:
+        return int(self.network_inliers.sum())
+
+    @property
+    def num_inliers(self) -> int:
+        return int(self.inliers.sum())
+
+    @property
+    def inlier_ratio(self) -> float:
+        return self.num_inliers / max(self.num_matches, 1)
+
+    @property
+    def rotation_angle_deg(self) -> float:
+        return float(np.degrees(np.linalg.norm(cv2.Rodrigues(self.R)[0])))
+
+    @property
+    def rotation_axis(self) -> np.ndarray:
+        """Unit axis of R (x, y, z); (0, 0, 0) for the identity."""
+        r = cv2.Rodrigues(self.R)[0].ravel()
+        n = np.linalg.norm(r)
+        return r / n if n > 1e-12 else np.zeros(3)
+
+    def counts(self) -> dict:
+        return {
+            "keypoints1": len(self.keypoints1),
+            "keypoints2": len(self.keypoints2),
+            "matches": self.num_matches,
+            "network_inliers": self.num_network_inliers,
+            "inliers": self.num_inliers,
+            "inlier_ratio": self.inlier_ratio,
+        }
+
+    def to_dict(self, arrays: bool = True) -> dict:
+        """A JSON-ready document (lists and plain numbers). ``arrays=False`` leaves out
+        the per-keypoint and per-match arrays."""
+        doc = {
+            "llha_version": self.llha_version,
+            "image1": {"name": self.name1, "size": list(self.image_size1), "processed_size": list(self.processed_size1)},
+            "image2": {"name": self.name2, "size": list(self.image_size2), "processed_size": list(self.processed_size2)},
+            "weights": {"path": self.weights, "sha256": self.weights_sha256},
+            "settings": self.settings,
+            "intrinsics": {"K1": self.intrinsics1.to_dict(), "K2": self.intrinsics2.to_dict()},
+            "counts": self.counts(),
+            "pose": {
+                "method": self.pose_method,
+                "fallback": self.pose_fallback,
+                "R": self.R.tolist(),
+                "t": self.t.tolist(),
+                "rotation_angle_deg": self.rotation_angle_deg,
+                "rotation_axis": self.rotation_axis.tolist(),
+                "E": self.E.tolist(),
+                "F": self.F.tolist(),
+            },
+            "warnings": list(self.warnings),
+            "timings": dict(self.timings),
+        }
+        if arrays:
+            doc.update({
+                "keypoints1": self.keypoints1.tolist(),
+                "keypoints2": self.keypoints2.tolist(),
+                "matches": self.matches.tolist(),
+                "scores": self.scores.tolist(),
+                "network_inliers": self.network_inliers.tolist(),
+                "inliers": self.inliers.tolist(),
+            })
+        return doc
+
+
+def _to_original_pixels(kpts: np.ndarray, processed: tuple[int, int], original: tuple[int, int]) -> np.ndarray:
+    """Keypoints of a resized image back to the original: ``x + 0.5`` scales (pixel centres)."""
+    if processed == original:
+        return kpts
+    sx, sy = original[0] / processed[0], original[1] / processed[1]
+    out = np.empty_like(kpts)
+    out[:, 0] = (kpts[:, 0] + 0.5) * sx - 0.5
+    out[:, 1] = (kpts[:, 1] + 0.5) * sy - 0.5
+    return out
+
+
+class Matcher:
+    """Keeps the network and the SIFT / pose settings; matches many pairs.
+
+    ``weights``: a checkpoint (default: :func:`checkpoint.default_weights_path`, which
+    honours ``$LLHA_WEIGHTS``); ``robust``: ``none`` (the network's E, no RANSAC),
+    ``ransac``, ``magsac`` or ``poselib`` (optional extra); ``threshold``: a match is kept
+    by the network when its logit is above it; ``max_size``: downscale images whose long
+    side is larger (results stay in original pixels); ``ransac_threshold_px``: the robust
+    estimators' inlier threshold in pixels; ``seed``: their RNG seed.
+    """
+
+    def __init__(self, weights: str | Path | None = None, device: str = "cpu", max_keypoints: int = 2000,
+                 robust: str = DEFAULT_ROBUST, threshold: float = 0.0, max_size: int | None = None,
+                 ransac_threshold_px: float = DEFAULT_RANSAC_THRESHOLD_PX, seed: int = 0):
+        if robust not in ROBUST_METHODS:
+            raise PipelineError(f"unknown robust method {robust!r} (choose from {', '.join(ROBUST_METHODS)})")
+        if robust == "poselib" and not poselib_available():
+            raise PipelineError("robust method 'poselib' needs the optional extra: pip install 'llha[poselib]'")
+        if max_keypoints < MIN_MATCHES:
+            raise PipelineError(f"max_keypoints must be at least {MIN_MATCHES}, got {max_keypoints}")
+        if max_size is not None and max_size < 16:
+            raise PipelineError(f"max_size must be at least 16 pixels, got {max_size}")
+        if not ransac_threshold_px > 0:
+            raise PipelineError(f"the robust threshold must be positive, got {ransac_threshold_px}")
+        try:
+            self.device = torch.device(device)
+        except (RuntimeError, ValueError):
+            raise PipelineError(f"unknown device {device!r}") from None
+        from . import __version__
+
+        self.weights = Path(weights) if weights is not None else default_weights_path()
+        self.model = load_model(self.weights, self.device)
+        self.weights_sha256 = file_sha256(self.weights)
+        self.version = __version__
+        self.max_keypoints = int(max_keypoints)
+        self.robust = robust
+        self.threshold = float(threshold)
+        self.max_size = max_size
+        self.ransac_threshold_px = float(ransac_threshold_px)
+        self.seed = int(seed)
+
+    @property
+    def settings(self) -> dict:
+        return {
+            "max_keypoints": self.max_keypoints,
+            "max_size": self.max_size,
+            "robust": self.robust,
+            "threshold": self.threshold,
+            "ransac_threshold_px": self.ransac_threshold_px,
+            "seed": self.seed,
+            "device": str(self.device),
+            "min_matches": MIN_MATCHES,
+            "model": self.model.config.to_dict(),
+        }
+
+    def extract(self, img: ImageInput | LoadedImage, name: str | None = None, keep_image: bool = True) -> ImageFeatures:
+        """Load one image (a path, an array or a :class:`LoadedImage`) and detect SIFT.
+        Raises ImageError (unusable image) or PipelineError (no keypoints)."""
+        t0 = time.perf_counter()
+        path = None
+        if isinstance(img, LoadedImage):
+            loaded = img
+        elif isinstance(img, (str, Path)):
+            path = str(img)
+            loaded = load_image(img, self.max_size)
+        else:
+            loaded = image_from_array(img, name or "<array>", self.max_size)
+        name = name or loaded.source
+        t1 = time.perf_counter()
+        feats = detect_sift(loaded.gray, self.max_keypoints)
+        sift_s = time.perf_counter() - t1
+        if len(feats) == 0:
+            raise PipelineError(f"{name}: no keypoints found (blank or textureless image)")
+        kpts = _to_original_pixels(feats.keypoints, loaded.size, loaded.original_size)
+        intr = default_intrinsics(path, *loaded.original_size)
+        return ImageFeatures(name, path, kpts.astype(np.float32), feats.descriptors, loaded.original_size, loaded.size,
+                             intr, t1 - t0, sift_s, loaded if keep_image else None)
+
+    def _intrinsics(self, f1: ImageFeatures, f2: ImageFeatures, K1: IntrinsicsInput,
+                    K2: IntrinsicsInput) -> tuple[Intrinsics, Intrinsics]:
+        intr1 = load_intrinsics(K1, what="--K") if K1 is not None else f1.default_intrinsics
+        if K2 is not None:
+            intr2 = load_intrinsics(K2, what="--K2")
+        else:  # one K given: the same camera took both photos
+            intr2 = intr1 if K1 is not None else f2.default_intrinsics
+        return intr1.for_image_size(*f1.original_size), intr2.for_image_size(*f2.original_size)
+
+    @torch.inference_mode()
+    def _network(self, corr: np.ndarray, side: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        s = self.model.config.side_channels
+        corr_t = torch.from_numpy(corr.astype(np.float32))[None].to(self.device)
+        side_t = torch.from_numpy(side[:, :s].astype(np.float32))[None].to(self.device) if s else None
+        out = self.model(corr_t, side_t)
+        return out["logits"][0].double().cpu().numpy(), out["E"][0].double().cpu().numpy()
+
+    def match_features(self, f1: ImageFeatures, f2: ImageFeatures, K1: IntrinsicsInput = None,
+                       K2: IntrinsicsInput = None) -> MatchResult:
+        """Match two extracted images. ``K1`` applies to both images unless ``K2`` is
+        given; without any, each image's EXIF / prior intrinsics are used."""
+        pair = f"{f1.name} / {f2.name}"
+        intr1, intr2 = self._intrinsics(f1, f2, K1, K2)
+        t0 = time.perf_counter()
+        nn = match_nearest_neighbour(f1.descriptors, f2.descriptors)
+        t_match = time.perf_counter() - t0
+        if len(nn) < MIN_MATCHES:
+            raise PipelineError(f"{pair}: only {len(nn)} matches (need at least {MIN_MATCHES})")
+        pts1 = intr1.undistort(f1.keypoints[nn.idx1])
+        pts2 = intr2.undistort(f2.keypoints[nn.idx2])
+        corr = np.concatenate([normalize_keypoints(pts1, intr1.K), normalize_keypoints(pts2, intr2.K)], 1)
+        if not np.all(np.isfinite(corr)):
+            raise PipelineError(f"{pair}: undistortion gave non-finite points (check the distortion coefficients)")
+
+        t0 = time.perf_counter()
+        logits, E_net = self._network(corr, nn.side_info())
+        t_net = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        network_inliers = logits > self.threshold
+        method, fallback, est, inliers = "network", None, None, network_inliers
+        if self.robust != "none":
+            kept = np.flatnonzero(network_inliers)
+            if len(kept) >= 5:
+                est = robust_pose(self.robust, corr[kept, :2], corr[kept, 2:4], intr1.K, intr2.K,
+                                  self.ransac_threshold_px, self.seed)
+            if est is not None:
+                method = self.robust
+                inliers = np.zeros(len(nn), bool)
+                inliers[kept[est.inliers]] = True
+            else:
+                fallback = (f"{self.robust} found no pose on the {len(kept)} matches the network kept; "
+                            "used the network's E")
+        if est is None:
+            est = pose_from_network(corr, logits, E_net)
+        t_pose = time.perf_counter() - t0
+        if est is None:
+            raise PipelineError(f"{pair}: degenerate geometry, no pose could be estimated from {len(nn)} matches")
+
+        E = np.asarray(est.E, np.float64)
+        R = np.asarray(est.R, np.float64)
+        t = np.asarray(est.t, np.float64).reshape(3)
+        F = fundamental_from_essential(E, intr1.K, intr2.K)
+        warnings = list(intr1.notes) + [n for n in intr2.notes if n not in intr1.notes]
+        if fallback:
+            warnings.append(f"{pair}: {fallback}")
+        timings = {"load": f1.load_s + f2.load_s, "sift": f1.sift_s + f2.sift_s, "matching": t_match,
+                   "network": t_net, "pose": t_pose}
+        timings["total"] = sum(timings.values())
+        return MatchResult(
+            name1=f1.name, name2=f2.name,
+            image_size1=f1.original_size, image_size2=f2.original_size,
+            processed_size1=f1.processed_size, processed_size2=f2.processed_size,
+            keypoints1=f1.keypoints, keypoints2=f2.keypoints,
+            matches=np.stack([nn.idx1, nn.idx2], 1).astype(np.int64),
+            scores=logits.astype(np.float32),
+            network_inliers=network_inliers, inliers=np.asarray(inliers, bool),
+            E=E, F=F, R=R, t=t, pose_method=method, pose_fallback=fallback,
+            intrinsics1=intr1, intrinsics2=intr2, timings=timings,
+            weights=str(self.weights), weights_sha256=self.weights_sha256, llha_version=self.version,
+            settings=self.settings, warnings=warnings,
+        )
+
+    def match(self, img1: ImageInput, img2: ImageInput, K1: IntrinsicsInput = None,
+              K2: IntrinsicsInput = None) -> MatchResult:
+        """Extract both images and match them (see :meth:`match_features`)."""
+        return self.match_features(self.extract(img1), self.extract(img2), K1, K2)
+
+
+def match_pair(img1: ImageInput, img2: ImageInput, K1: IntrinsicsInput = None, K2: IntrinsicsInput = None,
+               **matcher_kwargs) -> MatchResult:
+    """One-shot :meth:`Matcher.match` (builds a :class:`Matcher` from ``matcher_kwargs``)."""
+    return Matcher(**matcher_kwargs).match(img1, img2, K1, K2)

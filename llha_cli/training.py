@@ -1,0 +1,258 @@
+"""The training loop: Adam on class-balanced + essential loss, seeded and resumable.
+
+State lives in an output folder: ``last.safetensors`` (model), ``last_optim.safetensors``
+(Adam moments + a JSON of the loop state, written after the model so a kill leaves a
+consistent pair), ``best.safetensors`` (best by the selection metric), ``log.jsonl``.
+Batches are drawn from a seeded stream keyed by iteration, so a resumed run sees the
+same batches it would have seen without the kill.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from .checkpoint import load_model, save_model
+from .data.records import PairRecord
+from .geometry import essential_from_pose, virtual_correspondences
+from .losses import essential_weight, total_loss
+from .model import LLHANet, build_model, resolve_config
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A training recipe. ``recipe`` names it in the checkpoint metadata."""
+
+    recipe: str = "cpu-synthetic-v1"
+    profile: str = "cpu"
+    model_overrides: tuple = ()  # (field, value) pairs applied to the profile
+    iterations: int = 6000
+    batch_size: int = 16
+    max_matches: int = 1000  # cap on the common N a batch is subsampled to
+    lr: float = 5e-4
+    lr_decay_at: float = 0.75  # fraction of iterations after which lr is divided by 10
+    essential_start: int = 1500  # alpha = 0 before, essential_weight after
+    essential_weight: float = 0.1
+    label_rule: str = "both"  # spec | pixel | both (see PairRecord.labels)
+    pixel_threshold: float = 3.0
+    rotate_in_plane: bool = True  # augment: roll both cameras by random angles
+    validate_every: int = 500
+    seed: int = 0
+    threads: int = 2
+
+    @classmethod
+    def paper(cls) -> "TrainConfig":
+        """The paper's hyper-parameters (GPU): batch 32, lr 1e-4, alpha after 20k, 500k its."""
+        return cls(recipe="paper", profile="paper", iterations=500_000, batch_size=32, max_matches=2000,
+                   lr=1e-4, lr_decay_at=1.0, essential_start=20_000, label_rule="spec", rotate_in_plane=False,
+                   validate_every=10_000)
+
+
+def _roll2d(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s], [s, c]])
+
+
+def augment_roll(rec: PairRecord, corr: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rotate each camera about its optical axis by a random angle. In normalised
+    coordinates this is exact: ``p' = Rz p``, ``R' = Rz2 R Rz1^T``, ``t' = Rz2 t``; the
+    label distances are unchanged. Returns (corr, R, t)."""
+    a1, a2 = rng.uniform(-math.pi, math.pi), rng.uniform(-math.pi, math.pi)
+    r1, r2 = _roll2d(a1), _roll2d(a2)
+    out = corr.copy()
+    out[:, :2] = corr[:, :2] @ r1.T
+    out[:, 2:4] = corr[:, 2:4] @ r2.T
+    Rz1, Rz2 = np.eye(3), np.eye(3)
+    Rz1[:2, :2], Rz2[:2, :2] = r1, r2
+    return out.astype(np.float32), Rz2 @ rec.R @ Rz1.T, Rz2 @ rec.t
+
+
+def make_batch(records: list[PairRecord], idx: np.ndarray, cfg: TrainConfig, rng: np.random.Generator) -> dict:
+    """Subsample every pair to a common N (the smallest in the batch, capped), augment,
+    label, and attach the virtual correspondences of the essential loss."""
+    n = min(cfg.max_matches, min(len(records[i]) for i in idx))
+    corr, side, labels, virtual = [], [], [], []
+    for i in idx:
+        rec = records[i]
+        sel = np.sort(rng.choice(len(rec), n, replace=False))
+        c = rec.corr[sel]
+        R, t = rec.R, rec.t
+        if cfg.rotate_in_plane:
+            c, R, t = augment_roll(rec, c, rng)
+        corr.append(c)
+        side.append(rec.side[sel])
+        labels.append(rec.labels(cfg.label_rule, cfg.pixel_threshold)[sel])
+        virtual.append(virtual_correspondences(essential_from_pose(R, t)))
+    return {
+        "corr": torch.from_numpy(np.stack(corr)).float(),
+        "side": torch.from_numpy(np.stack(side)).float(),
+        "labels": torch.from_numpy(np.stack(labels)).float(),
+        "virtual": torch.from_numpy(np.stack(virtual)).float(),
+    }
+
+
+def side_input(model: LLHANet, side: torch.Tensor) -> torch.Tensor | None:
+    """The side channels this model takes: none, ratio, or ratio + mutual."""
+    s = model.config.side_channels
+    return side[..., :s] if s else None
+
+
+def train_step(model: LLHANet, optimizer: torch.optim.Optimizer, batch: dict, alpha: float) -> dict:
+    """One Adam step; skipped (and reported) when the loss or a gradient is not finite,
+    which happens when eigh's eigenvalues nearly coincide."""
+    model.train()
+    out = model(batch["corr"], side_input(model, batch["side"]))
+    loss, parts = total_loss(out["outputs"], batch["labels"], batch["virtual"], alpha)
+    optimizer.zero_grad(set_to_none=True)
+    if not torch.isfinite(loss):
+        return {"loss": float("nan"), "skipped": True, **parts}
+    loss.backward()
+    finite = all(p.grad is None or torch.isfinite(p.grad).all() for p in model.parameters())
+    if not finite:
+        optimizer.zero_grad(set_to_none=True)
+        return {"loss": float(loss), "skipped": True, **parts}
+    optimizer.step()
+    return {"loss": float(loss), "skipped": False, **parts}
+
+
+def _atomic_save_file(tensors: dict, path: Path, metadata: dict) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    os.close(fd)
+    try:
+        save_file(tensors, tmp, metadata=metadata)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def save_optimizer(optimizer: torch.optim.Adam, path: Path, loop_state: dict) -> None:
+    sd = optimizer.state_dict()
+    tensors = {}
+    for pid, st in sd["state"].items():
+        for k, v in st.items():
+            tensors[f"{pid}.{k}"] = v.detach().cpu().reshape(-1) if v.dim() == 0 else v.detach().cpu().contiguous()
+    meta = {"loop": json.dumps(loop_state), "param_groups": json.dumps(sd["param_groups"])}
+    _atomic_save_file(tensors, path, meta)
+
+
+def load_optimizer(optimizer: torch.optim.Adam, path: Path) -> dict:
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as f:
+        meta = f.metadata()
+    tensors = load_file(str(path))
+    state: dict = {}
+    for key, v in tensors.items():
+        pid, name = key.split(".", 1)
+        state.setdefault(int(pid), {})[name] = v.reshape(()) if name == "step" else v
+    groups = json.loads(meta["param_groups"])
+    optimizer.load_state_dict({"state": state, "param_groups": groups})
+    return json.loads(meta["loop"])
+
+
+def train(
+    cfg: TrainConfig,
+    train_records: list[PairRecord],
+    out_dir: str | Path,
+    validate: Callable[[LLHANet], dict] | None = None,
+    select_key: str = "select",
+    resume: bool = True,
+    progress: Callable[[int, dict], None] | None = None,
+    data_note: str = "",
+) -> Path:
+    """Train and return the path of the best checkpoint.
+
+    ``validate(model) -> dict`` is called every ``cfg.validate_every`` iterations and at
+    the end; the checkpoint with the highest ``metrics[select_key]`` becomes
+    ``best.safetensors``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    overrides = dict(cfg.model_overrides)
+    model = build_model(resolve_config(cfg.profile, **overrides))
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    loop = {"iteration": 0, "best": -math.inf, "best_iteration": -1, "skipped": 0, "wall_s": 0.0}
+    last, last_opt = out / "last.safetensors", out / "last_optim.safetensors"
+    if resume and last.exists() and last_opt.exists():
+        model.load_state_dict(load_model(last).state_dict())
+        loop = load_optimizer(optimizer, last_opt)
+    (out / "train_config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1))
+    log = open(out / "log.jsonl", "a")
+    meta = {"data": data_note, "train_config": dataclasses.asdict(cfg)}
+
+    def checkpoint(path: Path, metrics: dict | None = None):
+        save_model(model, path, recipe=cfg.recipe, iterations=loop["iteration"], wall_s=round(loop["wall_s"], 1),
+                   metrics=metrics or {}, **meta)
+
+    t0 = time.time()
+    wall0 = loop["wall_s"]
+    n_rec = len(train_records)
+    while loop["iteration"] < cfg.iterations:
+        it = loop["iteration"]
+        rng = np.random.default_rng([cfg.seed, it])
+        idx = rng.choice(n_rec, cfg.batch_size, replace=n_rec < cfg.batch_size)
+        batch = make_batch(train_records, idx, cfg, rng)
+        lr = cfg.lr * (0.1 if it >= cfg.lr_decay_at * cfg.iterations else 1.0)
+        for g in optimizer.param_groups:
+            g["lr"] = lr
+        alpha = essential_weight(it, cfg.essential_start, cfg.essential_weight)
+        stats = train_step(model, optimizer, batch, alpha)
+        loop["iteration"] = it + 1
+        loop["skipped"] += int(stats["skipped"])
+        loop["wall_s"] = wall0 + time.time() - t0
+        if progress:
+            progress(it + 1, stats)
+        if (it + 1) % 50 == 0:
+            log.write(json.dumps({"it": it + 1, "lr": lr, "alpha": alpha, **stats, "wall_s": round(loop["wall_s"], 1)}) + "\n")
+            log.flush()
+        done = loop["iteration"] >= cfg.iterations
+        if (it + 1) % cfg.validate_every == 0 or done:
+            metrics = validate(model) if validate else {}
+            model.train()
+            score = metrics.get(select_key, -float(stats["loss"]) if math.isfinite(stats["loss"]) else -math.inf)
+            log.write(json.dumps({"it": it + 1, "validation": metrics}) + "\n")
+            log.flush()
+            if score > loop["best"]:
+                loop["best"], loop["best_iteration"] = float(score), it + 1
+                checkpoint(out / "best.safetensors", metrics)
+            checkpoint(last)
+            save_optimizer(optimizer, last_opt, loop)
+    log.close()
+    return out / "best.safetensors"
+
+
+def validation_metrics(model: LLHANet, synthetic: list[PairRecord], real: dict[str, list[PairRecord]]) -> dict:
+    """Validation on held-out generated pairs and real GT pairs. ``select`` (the
+    model-selection metric) is the mean over real sets of the mean of AUC@10 without
+    RANSAC and with MAGSAC post-processing; without real sets, the synthetic one."""
+    from .evaluation import evaluate_records
+
+    out: dict = {}
+    methods = ("llha", "llha+magsac")
+    if synthetic:
+        r = evaluate_records(model, synthetic[:150], methods)
+        out["synthetic"] = {"F": r["_prf"]["F"], **{m: round(r[m]["AUC@10"], 2) for m in methods}}
+        out["select"] = float(np.mean([r[m]["AUC@10"] for m in methods]))
+    real_scores = []
+    for name, recs in real.items():
+        r = evaluate_records(model, recs, methods)
+        out[name] = {"P": round(r["_prf"]["P"], 2), "R": round(r["_prf"]["R"], 2),
+                     **{m: round(r[m]["AUC@10"], 2) for m in methods}}
+        real_scores.append(np.mean([r[m]["AUC@10"] for m in methods]))
+    if real_scores:
+        out["select"] = float(np.mean(real_scores))
+    model.train()
+    return out

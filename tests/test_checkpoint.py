@@ -1,0 +1,107 @@
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+from safetensors.torch import save_file
+
+from llha_cli.checkpoint import CheckpointError, file_sha256, load_model, read_metadata, save_model
+from llha_cli.model import build_model
+
+
+@pytest.fixture()
+def tiny_checkpoint(tmp_path):
+    torch.manual_seed(0)
+    model = build_model("tiny", side_info="ratio").eval()
+    path = save_model(model, tmp_path / "tiny.safetensors", recipe="unit-test", iterations=3)
+    return model, path
+
+
+def test_round_trip_gives_identical_logits(tiny_checkpoint):
+    model, path = tiny_checkpoint
+    loaded = load_model(path)
+    assert loaded.config == model.config
+    corr, side = torch.rand(1, 200, 4), torch.rand(1, 200, 1)
+    with torch.no_grad():
+        assert torch.equal(model(corr, side)["logits"], loaded(corr, side)["logits"])
+    meta = read_metadata(path)
+    assert meta["recipe"] == "unit-test" and meta["llha_format"] == "1" and json.loads(meta["iterations"]) == 3
+
+
+def test_file_is_pure_safetensors(tiny_checkpoint):
+    _, path = tiny_checkpoint
+    head = path.read_bytes()[:16]
+    assert not head.startswith(b"\x80")  # not a pickle
+    n = int.from_bytes(head[:8], "little")
+    header = json.loads(path.read_bytes()[8 : 8 + n])
+    assert "__metadata__" in header
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(CheckpointError, match="not found") as e:
+        load_model(tmp_path / "nope.safetensors")
+    assert "nope.safetensors" in str(e.value)
+
+
+def test_truncated_file(tiny_checkpoint, tmp_path):
+    _, path = tiny_checkpoint
+    bad = tmp_path / "truncated.safetensors"
+    bad.write_bytes(path.read_bytes()[:-1000])
+    with pytest.raises(CheckpointError, match="truncated.safetensors"):
+        load_model(bad)
+
+
+def test_not_safetensors(tmp_path):
+    bad = tmp_path / "model.pt"
+    bad.write_bytes(b"\x80\x04garbage that is not a safetensors header")
+    with pytest.raises(CheckpointError, match="not a readable safetensors"):
+        load_model(bad)
+
+
+def test_safetensors_without_llha_metadata(tmp_path):
+    p = tmp_path / "foreign.safetensors"
+    save_file({"w": torch.zeros(2)}, str(p))
+    with pytest.raises(CheckpointError, match="without llha metadata"):
+        load_model(p)
+
+
+def test_tensors_that_do_not_match_the_config(tiny_checkpoint, tmp_path):
+    model, _ = tiny_checkpoint
+    state = {k: v.contiguous() for k, v in model.state_dict().items()}
+    cfg = json.dumps({**model.config.to_dict(), "channels": 64, "bottleneck": 32})
+    p = tmp_path / "mismatch.safetensors"
+    save_file(state, str(p), metadata={"llha_format": "1", "config": cfg, "recipe": "x"})
+    with pytest.raises(CheckpointError, match="mismatch.safetensors: tensor .* shape"):
+        load_model(p)
+    state.pop(next(iter(state)))
+    save_file(state, str(p), metadata={"llha_format": "1", "config": model.config.to_dict().__repr__(), "recipe": "x"})
+    with pytest.raises(CheckpointError, match="not valid JSON"):
+        load_model(p)
+
+
+def test_info_cli_reports_sha_and_parameters(tiny_checkpoint):
+    _, path = tiny_checkpoint
+    out = subprocess.run([sys.executable, "-m", "llha_cli.cli", "info", "--weights", str(path), "--json"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    d = json.loads(out.stdout)
+    assert d["sha256"] == file_sha256(path)
+    assert d["parameters"] == sum(p.numel() for p in build_model("tiny", side_info="ratio").parameters())
+    assert d["config"]["side_info"] == "ratio"
+
+
+def test_info_cli_bad_weights_is_one_line_error(tmp_path):
+    bad = tmp_path / "bad.safetensors"
+    bad.write_text("hello")
+    out = subprocess.run([sys.executable, "-m", "llha_cli.cli", "info", "--weights", str(bad)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    assert "bad.safetensors" in out.stderr and "Traceback" not in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
+
+
+def test_info_cli_paper_profile():
+    out = subprocess.run([sys.executable, "-m", "llha_cli.cli", "info", "--profile", "paper", "--json"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and json.loads(out.stdout)["parameters"] == 3_944_786

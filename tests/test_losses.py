@@ -1,0 +1,79 @@
+import math
+
+import numpy as np
+import torch
+
+from llha_cli.geometry import essential_from_pose, random_rotation, virtual_correspondences
+from llha_cli.losses import classification_loss, essential_loss, essential_weight, total_loss
+from llha_cli.model import build_model
+from llha_cli.training import TrainConfig, make_batch, train_step
+from llha_cli.data.synthetic import generate_pair
+
+
+def test_classification_loss_is_class_balanced():
+    logits = torch.tensor([[2.0, 2.0, 2.0, -1.0]])
+    labels = torch.tensor([[1.0, 1.0, 1.0, 0.0]])
+    expected = 0.5 * math.log1p(math.exp(-2.0)) + 0.5 * math.log1p(math.exp(-1.0))
+    assert classification_loss(logits, labels).item() == __import__("pytest").approx(expected, rel=1e-6)
+    # no positives: only the negative half counts (count clamped to 1, no NaN)
+    l0 = classification_loss(torch.zeros(1, 5), torch.zeros(1, 5))
+    assert torch.isfinite(l0) and l0.item() == __import__("pytest").approx(0.5 * math.log(2), rel=1e-6)
+
+
+def test_essential_loss_zero_at_truth_and_clamped():
+    rng = np.random.default_rng(0)
+    R, t = random_rotation(rng, 30), rng.normal(size=3)
+    E = essential_from_pose(R, t)
+    v = torch.from_numpy(virtual_correspondences(E))[None]
+    at_truth = essential_loss(torch.from_numpy(E)[None].float(), v)
+    assert at_truth.item() < 1e-6
+    E_wrong = essential_from_pose(random_rotation(np.random.default_rng(5), 90), [0.0, 1.0, 0.3])
+    wrong = essential_loss(torch.from_numpy(E_wrong)[None].float(), v)
+    assert wrong.item() > 1e-3
+    d_max = essential_loss(torch.from_numpy(E_wrong)[None].float(), v, clamp=1e9)
+    assert wrong.item() <= 0.1 + 1e-6 < d_max.item()  # each distance clamped at 0.1
+
+
+def test_alpha_schedule():
+    assert essential_weight(0) == 0.0 and essential_weight(19_999) == 0.0
+    assert essential_weight(20_000) == 0.1
+
+
+def test_total_loss_sums_every_output():
+    logits = torch.randn(2, 10)
+    labels = (torch.rand(2, 10) > 0.5).float()
+    E = torch.eye(3).expand(2, 3, 3)
+    v = torch.rand(2, 400, 4)
+    one, _ = total_loss([(logits, E)], labels, v, 0.0)
+    four, _ = total_loss([(logits, E)] * 4, labels, v, 0.0)
+    assert torch.allclose(four, 4 * one)
+    with_ess, parts = total_loss([(logits, E)], labels, v, 0.1)
+    assert with_ess > one and parts["ess"] > 0
+
+
+def test_adam_steps_lower_the_loss_on_a_fixed_batch():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    recs = [generate_pair(rng) for _ in range(4)]
+    cfg = TrainConfig(batch_size=4, max_matches=256)
+    batch = make_batch(recs, np.arange(4), cfg, np.random.default_rng(1))
+    model = build_model("tiny", side_info="ratio+mutual")
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    losses = [train_step(model, opt, batch, alpha=0.1)["loss"] for _ in range(40)]
+    assert all(math.isfinite(x) for x in losses)
+    assert np.mean(losses[-5:]) < 0.8 * np.mean(losses[:5])
+
+
+def test_non_finite_gradients_skip_the_step():
+    model = build_model("tiny")
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    before = [p.detach().clone() for p in model.parameters()]
+    batch = {
+        "corr": torch.full((2, 32, 4), float("nan")),
+        "side": torch.zeros(2, 32, 2),
+        "labels": torch.ones(2, 32),
+        "virtual": torch.rand(2, 400, 4),
+    }
+    stats = train_step(model, opt, batch, alpha=0.1)
+    assert stats["skipped"]
+    assert all(torch.equal(a, b) for a, b in zip(before, model.parameters()))
