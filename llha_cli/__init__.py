@@ -2,7 +2,27 @@
 
 __version__ = "0.1.0"
 
-from .checkpoint import CheckpointError, load_model, save_model  # noqa: E402
-from .model import LLHAConfig, LLHANet, PROFILES, build_model  # noqa: E402
+# Public names, imported on first use (PEP 562): ``import llha_cli.cli`` stays torch-free,
+# so the command line starts fast and reports bad inputs quickly.
+_EXPORTS = {
+    "CheckpointError": "checkpoint", "load_model": "checkpoint", "save_model": "checkpoint",
+    "LLHAConfig": "model", "LLHANet": "model", "PROFILES": "model", "build_model": "model",
+    "Matcher": "pipeline", "MatchResult": "pipeline", "match_pair": "pipeline",
+}
 
-__all__ = ["__version__", "CheckpointError", "LLHAConfig", "LLHANet", "PROFILES", "build_model", "load_model", "save_model"]
+__all__ = ["__version__", "CheckpointError", "LLHAConfig", "LLHANet", "PROFILES", "build_model", "load_model", "save_model",
+           "Matcher", "MatchResult", "match_pair"]
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        import importlib
+
+        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))

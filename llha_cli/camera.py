@@ -77,7 +77,14 @@ class Intrinsics:
         kpts = np.asarray(kpts, np.float64).reshape(-1, 2)
         if not self.has_distortion or len(kpts) == 0:
             return kpts
-        out = cv2.undistortPoints(kpts.reshape(-1, 1, 2), self.K, self.distortion, P=self.K)
+        # cv2.undistortPoints with more iterations than its default 5, which leaves ~1e-3 px
+        # near the corners under strong distortion (OpenCV 4 names this variant ...Iter)
+        src = np.ascontiguousarray(kpts.reshape(-1, 1, 2))
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+        if hasattr(cv2, "undistortPointsIter"):
+            out = cv2.undistortPointsIter(src, self.K, self.distortion, None, self.K, criteria)
+        else:
+            out = cv2.undistortPoints(src, self.K, self.distortion, None, None, self.K, criteria)
         return out.reshape(-1, 2)
 
     def for_image_size(self, width: int, height: int) -> "Intrinsics":

@@ -144,6 +144,8 @@ def train(
     label_rule: Optional[str] = typer.Option(None, help="Override: spec, pixel, both."),
     validate_every: Optional[int] = typer.Option(None),
     seed: int = typer.Option(0),
+    threads: int = typer.Option(2, help="Torch CPU threads (1 when the machine is shared)."),
+    init: Optional[Path] = typer.Option(None, help="Start from this checkpoint's weights (fine-tuning)."),
     feature_cache: Optional[Path] = typer.Option(None, help="Folder to cache SIFT features of validation images."),
 ):
     """Train LLHA-Net (resumes from OUT/last.* when present)."""
@@ -162,7 +164,7 @@ def train(
         overrides["side_info"] = side_info
     if att_sigmoid is not None:
         overrides["att_sigmoid"] = att_sigmoid
-    changes = {"model_overrides": tuple(sorted(overrides.items())), "seed": seed}
+    changes = {"model_overrides": tuple(sorted(overrides.items())), "seed": seed, "threads": threads}
     if iterations is not None:
         changes["iterations"] = iterations
     if label_rule is not None:
@@ -203,7 +205,7 @@ def train(
         def on_step(it, stats):
             prog.update(task, completed=it, loss=stats["loss"])
 
-        best = run_train(cfg, records, out, validate=validate, progress=on_step,
+        best = run_train(cfg, records, out, validate=validate, progress=on_step, init=init,
                          data_note=", ".join(str(Path(d).name) for d in data))
     err.print(f"best checkpoint: {best}")
 
@@ -212,5 +214,6 @@ def main():  # console-script entry point
     app()
 
 
-if __name__ == "__main__":
-    main()
+from . import cli_match  # noqa: E402,F401  (registers match, batch)
+from . import cli_eval  # noqa: E402,F401  (registers eval)
+

@@ -23,14 +23,14 @@ from typing import Union
 
 import cv2
 import numpy as np
-import torch
 
 from .camera import Intrinsics, default_intrinsics, load_intrinsics
-from .checkpoint import default_weights_path, file_sha256, load_model
 from .features import detect_sift, match_nearest_neighbour
-from .geometry import fundamental_from_essential, normalize_keypoints
 from .images import LoadedImage, image_from_array, load_image
-from .robust import ROBUST_METHODS, pose_from_network, poselib_available, robust_pose
+
+# torch and the modules built on it (checkpoint, geometry, robust, model) are imported
+# where first needed: loading images and SIFT stay torch-free, so the CLI reports bad
+# inputs without paying for the torch import.
 
 DEFAULT_ROBUST = "magsac"
 DEFAULT_RANSAC_THRESHOLD_PX = 1.0
@@ -194,6 +194,32 @@ def _to_original_pixels(kpts: np.ndarray, processed: tuple[int, int], original: 
     return out
 
 
+def extract_features(img: "ImageInput | LoadedImage", max_keypoints: int = 2000, max_size: int | None = None,
+                     name: str | None = None, keep_image: bool = True) -> ImageFeatures:
+    """Load one image (a path, an array or a :class:`LoadedImage`) and detect SIFT, keypoints
+    mapped back to original pixels. Raises ImageError (unusable image) or PipelineError
+    (no keypoints)."""
+    t0 = time.perf_counter()
+    path = None
+    if isinstance(img, LoadedImage):
+        loaded = img
+    elif isinstance(img, (str, Path)):
+        path = str(img)
+        loaded = load_image(img, max_size)
+    else:
+        loaded = image_from_array(img, name or "<array>", max_size)
+    name = name or loaded.source
+    t1 = time.perf_counter()
+    feats = detect_sift(loaded.gray, max_keypoints)
+    sift_s = time.perf_counter() - t1
+    if len(feats) == 0:
+        raise PipelineError(f"{name}: no keypoints found (blank or textureless image)")
+    kpts = _to_original_pixels(feats.keypoints, loaded.size, loaded.original_size)
+    intr = default_intrinsics(path, *loaded.original_size)
+    return ImageFeatures(name, path, kpts.astype(np.float32), feats.descriptors, loaded.original_size, loaded.size,
+                         intr, t1 - t0, sift_s, loaded if keep_image else None)
+
+
 class Matcher:
     """Keeps the network and the SIFT / pose settings; matches many pairs.
 
@@ -208,6 +234,11 @@ class Matcher:
     def __init__(self, weights: str | Path | None = None, device: str = "cpu", max_keypoints: int = 2000,
                  robust: str = DEFAULT_ROBUST, threshold: float = 0.0, max_size: int | None = None,
                  ransac_threshold_px: float = DEFAULT_RANSAC_THRESHOLD_PX, seed: int = 0):
+        import torch
+
+        from .checkpoint import default_weights_path, file_sha256, load_model
+        from .robust import ROBUST_METHODS, poselib_available
+
         if robust not in ROBUST_METHODS:
             raise PipelineError(f"unknown robust method {robust!r} (choose from {', '.join(ROBUST_METHODS)})")
         if robust == "poselib" and not poselib_available():
@@ -250,27 +281,8 @@ class Matcher:
         }
 
     def extract(self, img: ImageInput | LoadedImage, name: str | None = None, keep_image: bool = True) -> ImageFeatures:
-        """Load one image (a path, an array or a :class:`LoadedImage`) and detect SIFT.
-        Raises ImageError (unusable image) or PipelineError (no keypoints)."""
-        t0 = time.perf_counter()
-        path = None
-        if isinstance(img, LoadedImage):
-            loaded = img
-        elif isinstance(img, (str, Path)):
-            path = str(img)
-            loaded = load_image(img, self.max_size)
-        else:
-            loaded = image_from_array(img, name or "<array>", self.max_size)
-        name = name or loaded.source
-        t1 = time.perf_counter()
-        feats = detect_sift(loaded.gray, self.max_keypoints)
-        sift_s = time.perf_counter() - t1
-        if len(feats) == 0:
-            raise PipelineError(f"{name}: no keypoints found (blank or textureless image)")
-        kpts = _to_original_pixels(feats.keypoints, loaded.size, loaded.original_size)
-        intr = default_intrinsics(path, *loaded.original_size)
-        return ImageFeatures(name, path, kpts.astype(np.float32), feats.descriptors, loaded.original_size, loaded.size,
-                             intr, t1 - t0, sift_s, loaded if keep_image else None)
+        """:func:`extract_features` with this matcher's SIFT and downscale settings."""
+        return extract_features(img, self.max_keypoints, self.max_size, name, keep_image)
 
     def _intrinsics(self, f1: ImageFeatures, f2: ImageFeatures, K1: IntrinsicsInput,
                     K2: IntrinsicsInput) -> tuple[Intrinsics, Intrinsics]:
@@ -281,18 +293,24 @@ class Matcher:
             intr2 = intr1 if K1 is not None else f2.default_intrinsics
         return intr1.for_image_size(*f1.original_size), intr2.for_image_size(*f2.original_size)
 
-    @torch.inference_mode()
     def _network(self, corr: np.ndarray, side: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Logits (M) and the network's E (3 x 3) for normalised ``corr`` (M x 4)."""
+        import torch
+
         s = self.model.config.side_channels
-        corr_t = torch.from_numpy(corr.astype(np.float32))[None].to(self.device)
-        side_t = torch.from_numpy(side[:, :s].astype(np.float32))[None].to(self.device) if s else None
-        out = self.model(corr_t, side_t)
-        return out["logits"][0].double().cpu().numpy(), out["E"][0].double().cpu().numpy()
+        with torch.inference_mode():
+            corr_t = torch.from_numpy(corr.astype(np.float32))[None].to(self.device)
+            side_t = torch.from_numpy(side[:, :s].astype(np.float32))[None].to(self.device) if s else None
+            out = self.model(corr_t, side_t)
+            return out["logits"][0].double().cpu().numpy(), out["E"][0].double().cpu().numpy()
 
     def match_features(self, f1: ImageFeatures, f2: ImageFeatures, K1: IntrinsicsInput = None,
                        K2: IntrinsicsInput = None) -> MatchResult:
         """Match two extracted images. ``K1`` applies to both images unless ``K2`` is
         given; without any, each image's EXIF / prior intrinsics are used."""
+        from .geometry import fundamental_from_essential, normalize_keypoints
+        from .robust import pose_from_network, robust_pose
+
         pair = f"{f1.name} / {f2.name}"
         intr1, intr2 = self._intrinsics(f1, f2, K1, K2)
         t0 = time.perf_counter()
@@ -332,6 +350,7 @@ class Matcher:
             raise PipelineError(f"{pair}: degenerate geometry, no pose could be estimated from {len(nn)} matches")
 
         E = np.asarray(est.E, np.float64)
+        E = E / np.linalg.norm(E)  # OpenCV scales E[2, 2] = 1; report unit Frobenius norm like F
         R = np.asarray(est.R, np.float64)
         t = np.asarray(est.t, np.float64).reshape(3)
         F = fundamental_from_essential(E, intr1.K, intr2.K)

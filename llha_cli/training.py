@@ -42,12 +42,12 @@ class TrainConfig:
     max_matches: int = 1000  # cap on the common N a batch is subsampled to
     lr: float = 5e-4
     lr_decay_at: float = 0.75  # fraction of iterations after which lr is divided by 10
-    essential_start: int = 1500  # alpha = 0 before, essential_weight after
+    essential_start: int = 3000  # alpha = 0 before, essential_weight after
     essential_weight: float = 0.1
     label_rule: str = "both"  # spec | pixel | both (see PairRecord.labels)
     pixel_threshold: float = 3.0
     rotate_in_plane: bool = True  # augment: roll both cameras by random angles
-    validate_every: int = 500
+    validate_every: int = 1000
     seed: int = 0
     threads: int = 2
 
@@ -64,18 +64,30 @@ def _roll2d(a: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
-def augment_roll(rec: PairRecord, corr: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def augment_roll(corr: np.ndarray, virtual: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Rotate each camera about its optical axis by a random angle. In normalised
-    coordinates this is exact: ``p' = Rz p``, ``R' = Rz2 R Rz1^T``, ``t' = Rz2 t``; the
-    label distances are unchanged. Returns (corr, R, t)."""
-    a1, a2 = rng.uniform(-math.pi, math.pi), rng.uniform(-math.pi, math.pi)
-    r1, r2 = _roll2d(a1), _roll2d(a2)
-    out = corr.copy()
-    out[:, :2] = corr[:, :2] @ r1.T
-    out[:, 2:4] = corr[:, 2:4] @ r2.T
-    Rz1, Rz2 = np.eye(3), np.eye(3)
-    Rz1[:2, :2], Rz2[:2, :2] = r1, r2
-    return out.astype(np.float32), Rz2 @ rec.R @ Rz1.T, Rz2 @ rec.t
+    coordinates this is exact (``p' = Rz p``; the pose becomes ``Rz2 R Rz1^T``,
+    ``Rz2 t``), so label distances are unchanged and the virtual correspondences
+    (N x 4, on the true geometry) stay on the new geometry when rotated alike."""
+    r1 = _roll2d(rng.uniform(-math.pi, math.pi))
+    r2 = _roll2d(rng.uniform(-math.pi, math.pi))
+    out = []
+    for a in (corr, virtual):
+        b = np.empty_like(a)
+        b[:, :2] = a[:, :2] @ r1.T
+        b[:, 2:4] = a[:, 2:4] @ r2.T
+        out.append(b.astype(np.float32))
+    return out[0], out[1]
+
+
+def _virtual_of(rec: PairRecord) -> np.ndarray:
+    """The record's 400 virtual correspondences, computed once (``cv2.correctMatches``
+    is the slow part of batch assembly)."""
+    v = getattr(rec, "_virtual", None)
+    if v is None:
+        v = virtual_correspondences(essential_from_pose(rec.R, rec.t))
+        rec._virtual = v
+    return v
 
 
 def make_batch(records: list[PairRecord], idx: np.ndarray, cfg: TrainConfig, rng: np.random.Generator) -> dict:
@@ -87,13 +99,13 @@ def make_batch(records: list[PairRecord], idx: np.ndarray, cfg: TrainConfig, rng
         rec = records[i]
         sel = np.sort(rng.choice(len(rec), n, replace=False))
         c = rec.corr[sel]
-        R, t = rec.R, rec.t
+        v = _virtual_of(rec)
         if cfg.rotate_in_plane:
-            c, R, t = augment_roll(rec, c, rng)
+            c, v = augment_roll(c, v, rng)
         corr.append(c)
         side.append(rec.side[sel])
         labels.append(rec.labels(cfg.label_rule, cfg.pixel_threshold)[sel])
-        virtual.append(virtual_correspondences(essential_from_pose(R, t)))
+        virtual.append(v)
     return {
         "corr": torch.from_numpy(np.stack(corr)).float(),
         "side": torch.from_numpy(np.stack(side)).float(),
@@ -121,9 +133,9 @@ def train_step(model: LLHANet, optimizer: torch.optim.Optimizer, batch: dict, al
     finite = all(p.grad is None or torch.isfinite(p.grad).all() for p in model.parameters())
     if not finite:
         optimizer.zero_grad(set_to_none=True)
-        return {"loss": float(loss), "skipped": True, **parts}
+        return {"loss": float(loss.detach()), "skipped": True, **parts}
     optimizer.step()
-    return {"loss": float(loss), "skipped": False, **parts}
+    return {"loss": float(loss.detach()), "skipped": False, **parts}
 
 
 def _atomic_save_file(tensors: dict, path: Path, metadata: dict) -> None:
@@ -171,6 +183,7 @@ def train(
     resume: bool = True,
     progress: Callable[[int, dict], None] | None = None,
     data_note: str = "",
+    init: str | Path | None = None,
 ) -> Path:
     """Train and return the path of the best checkpoint.
 
@@ -183,6 +196,14 @@ def train(
     torch.manual_seed(cfg.seed)
     overrides = dict(cfg.model_overrides)
     model = build_model(resolve_config(cfg.profile, **overrides))
+    if init is not None:
+        start = load_model(init)
+        if start.config != model.config:
+            raise ValueError(f"{init}: its config differs from the recipe's model; cannot fine-tune from it")
+        model.load_state_dict(start.state_dict())
+        meta_init = str(init)
+    else:
+        meta_init = ""
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     loop = {"iteration": 0, "best": -math.inf, "best_iteration": -1, "skipped": 0, "wall_s": 0.0}
     last, last_opt = out / "last.safetensors", out / "last_optim.safetensors"
@@ -191,7 +212,7 @@ def train(
         loop = load_optimizer(optimizer, last_opt)
     (out / "train_config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1))
     log = open(out / "log.jsonl", "a")
-    meta = {"data": data_note, "train_config": dataclasses.asdict(cfg)}
+    meta = {"data": data_note, "train_config": dataclasses.asdict(cfg), "init": meta_init}
 
     def checkpoint(path: Path, metrics: dict | None = None):
         save_model(model, path, recipe=cfg.recipe, iterations=loop["iteration"], wall_s=round(loop["wall_s"], 1),

@@ -82,7 +82,7 @@ def test_tensors_that_do_not_match_the_config(tiny_checkpoint, tmp_path):
 
 def test_info_cli_reports_sha_and_parameters(tiny_checkpoint):
     _, path = tiny_checkpoint
-    out = subprocess.run([sys.executable, "-m", "llha_cli.cli", "info", "--weights", str(path), "--json"],
+    out = subprocess.run([sys.executable, "-m", "llha_cli", "info", "--weights", str(path), "--json"],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     d = json.loads(out.stdout)
@@ -94,7 +94,7 @@ def test_info_cli_reports_sha_and_parameters(tiny_checkpoint):
 def test_info_cli_bad_weights_is_one_line_error(tmp_path):
     bad = tmp_path / "bad.safetensors"
     bad.write_text("hello")
-    out = subprocess.run([sys.executable, "-m", "llha_cli.cli", "info", "--weights", str(bad)],
+    out = subprocess.run([sys.executable, "-m", "llha_cli", "info", "--weights", str(bad)],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert "bad.safetensors" in out.stderr and "Traceback" not in out.stderr
@@ -102,6 +102,6 @@ def test_info_cli_bad_weights_is_one_line_error(tmp_path):
 
 
 def test_info_cli_paper_profile():
-    out = subprocess.run([sys.executable, "-m", "llha_cli.cli", "info", "--profile", "paper", "--json"],
+    out = subprocess.run([sys.executable, "-m", "llha_cli", "info", "--profile", "paper", "--json"],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and json.loads(out.stdout)["parameters"] == 3_944_786

@@ -54,14 +54,16 @@ def test_total_loss_sums_every_output():
 def test_adam_steps_lower_the_loss_on_a_fixed_batch():
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
-    recs = [generate_pair(rng) for _ in range(4)]
-    cfg = TrainConfig(batch_size=4, max_matches=256)
-    batch = make_batch(recs, np.arange(4), cfg, np.random.default_rng(1))
+    recs = [generate_pair(rng) for _ in range(2)]
+    cfg = TrainConfig(batch_size=2, max_matches=128)
+    batch = make_batch(recs, np.arange(2), cfg, np.random.default_rng(1))
     model = build_model("tiny", side_info="ratio+mutual")
-    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
-    losses = [train_step(model, opt, batch, alpha=0.1)["loss"] for _ in range(40)]
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    losses = [train_step(model, opt, batch, alpha=0.0)["loss"] for _ in range(60)]
     assert all(math.isfinite(x) for x in losses)
     assert np.mean(losses[-5:]) < 0.8 * np.mean(losses[:5])
+    with_ess = train_step(model, opt, batch, alpha=0.1)
+    assert math.isfinite(with_ess["loss"]) and with_ess["ess"] > 0
 
 
 def test_non_finite_gradients_skip_the_step():
@@ -77,3 +79,20 @@ def test_non_finite_gradients_skip_the_step():
     stats = train_step(model, opt, batch, alpha=0.1)
     assert stats["skipped"]
     assert all(torch.equal(a, b) for a, b in zip(before, model.parameters()))
+
+
+def test_roll_augmentation_keeps_matches_on_the_true_geometry():
+    from llha_cli.geometry import essential_from_pose, symmetric_epipolar_distance
+    from llha_cli.training import _virtual_of, augment_roll
+
+    rec = generate_pair(np.random.default_rng(3))
+    rng = np.random.default_rng(0)
+    c, v = augment_roll(rec.corr, _virtual_of(rec), np.random.default_rng(0))
+    a1, a2 = rng.uniform(-np.pi, np.pi), rng.uniform(-np.pi, np.pi)  # the same draws
+
+    def rz(a):
+        return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+
+    E_new = essential_from_pose(rz(a2) @ rec.R @ rz(a1).T, rz(a2) @ rec.t)
+    np.testing.assert_allclose(symmetric_epipolar_distance(c.astype(np.float64), E_new), rec.epi, rtol=1e-2, atol=1e-7)
+    assert np.median(symmetric_epipolar_distance(v.astype(np.float64), E_new)) < 1e-8

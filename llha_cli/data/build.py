@@ -10,7 +10,7 @@ import numpy as np
 
 from .records import PairRecord, dataset_statistics, load_cache, save_shard
 
-SOURCES = ("synthetic", "realpairs")
+SOURCES = ("synthetic", "realpairs", "rendered")
 
 
 def shard_rng(seed: int, source: str, shard: int) -> np.random.Generator:
@@ -51,6 +51,58 @@ def build_synthetic(
         recs: list[PairRecord] = []
         for _ in range(count):
             recs.append(generate_pair(rng, cfg))
+            if progress:
+                progress(1)
+        save_shard(recs, path)
+    return info
+
+
+def build_rendered(
+    folder: str | Path,
+    pairs: int,
+    textures_dir: str | Path,
+    seed: int = 0,
+    shard_size: int = 100,
+    progress: Callable[[int], None] | None = None,
+    cfg=None,
+) -> dict:
+    """Write ``pairs`` rendered-scene records (real SIFT + NN on scenes textured with the
+    photos under ``textures_dir``) into ``folder``; skips finished shards, so an
+    interrupted build resumes where it stopped and gives the same data."""
+    from .rendered import RenderConfig, TextureBank, generate_rendered_pair
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    n_shards = -(-pairs // shard_size)
+    cfg = cfg or RenderConfig()
+    bank = TextureBank(textures_dir)
+    info = {
+        "source": "rendered",
+        "pairs": pairs,
+        "seed": seed,
+        "shard_size": shard_size,
+        "texture_files": len(bank),
+        "textures_dir": str(textures_dir),
+        "config": cfg.__dict__,
+    }
+    keys = ("source", "seed", "shard_size", "texture_files")
+    info_path = folder / "info.json"
+    if info_path.exists():
+        old = json.loads(info_path.read_text())
+        if {k: old.get(k) for k in keys} != {k: info[k] for k in keys}:
+            raise ValueError(f"{folder}: holds a dataset built with other settings ({old}); use another folder")
+    info_path.write_text(json.dumps(info, indent=1, default=list))
+    for s in range(n_shards):
+        path = folder / f"shard_{s:05d}.npz"
+        count = min(shard_size, pairs - s * shard_size)
+        if path.exists():
+            if progress:
+                progress(count)
+            continue
+        rng = shard_rng(seed, "rendered", s)
+        recs: list[PairRecord] = []
+        for _ in range(count):
+            recs.append(generate_rendered_pair(rng, bank, cfg))
             if progress:
                 progress(1)
         save_shard(recs, path)

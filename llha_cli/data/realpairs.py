@@ -11,6 +11,7 @@ import hashlib
 import json
 import os
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -64,6 +65,7 @@ class FeatureCache:
         self.folder = Path(folder) if folder else None
         self.max_keypoints = max_keypoints
         self._mem: dict[str, Features] = {}
+        self.sift_seconds: dict[str, float] = {}  # per image path, when computed in this process
         if self.folder:
             self.folder.mkdir(parents=True, exist_ok=True)
 
@@ -85,7 +87,9 @@ class FeatureCache:
                 feats = Features(z["kp"], z["desc"], z["scores"], tuple(int(v) for v in z["size"]))
         else:
             gray = (load_gray or (lambda p: load_image(p).gray))(path)
+            t0 = time.perf_counter()
             feats = detect_sift(gray, self.max_keypoints)
+            self.sift_seconds[str(path)] = time.perf_counter() - t0
             if f is not None:
                 fd, tmp = tempfile.mkstemp(dir=self.folder, suffix=".tmp.npz")
                 os.close(fd)
@@ -98,9 +102,12 @@ class FeatureCache:
 def record_from_gt_pair(pair: GTPair, cache: FeatureCache, source: str = "") -> PairRecord:
     """SIFT + NN on a GT pair, labelled with its true pose."""
     f1, f2 = cache.get(pair.image1), cache.get(pair.image2)
+    t0 = time.perf_counter()
     m = match_nearest_neighbour(f1.descriptors, f2.descriptors)
+    match_s = time.perf_counter() - t0
     corr = np.concatenate(
         [normalize_keypoints(f1.keypoints[m.idx1], pair.K1), normalize_keypoints(f2.keypoints[m.idx2], pair.K2)], 1
     ).reshape(-1, 4)
-    meta = {"image1": str(pair.image1), "image2": str(pair.image2)}
+    meta = {"image1": str(pair.image1), "image2": str(pair.image2), "match_s": match_s,
+            "sift_s": sum(cache.sift_seconds.get(str(p), float("nan")) for p in (pair.image1, pair.image2))}
     return make_record(corr, m.side_info(), pair.R, pair.t, pair.K1, pair.K2, source=source, meta=meta)

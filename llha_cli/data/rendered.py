@@ -47,21 +47,21 @@ class RenderConfig:
     full_roll_prob: float = 0.35  # pairs with an in-plane rotation anywhere in [-180, 180)
     baseline_range: tuple[float, float] = (0.03, 1.0)  # x median scene depth, log-uniform
     look_jitter: float = 0.15  # camera 2 aims at a point seen by camera 1, plus this x depth
-    min_overlap: float = 0.2  # of camera-1 pixels whose surface point camera 2 sees
+    min_overlap: float = 0.25  # of camera-1 pixels whose surface point camera 2 sees
     scenes: tuple[str, ...] = ("room", "facade", "boxes")
     scene_weights: tuple[float, ...] = (0.35, 0.35, 0.3)
     tile_prob: float = 0.5  # a quad repeats its texture crop (tiles, windows, wallpaper)
     palette_size: tuple[int, int] = (1, 6)  # photos per scene; quads draw crops of them
     true_match_px: float = 3.0
     occlusion_rel: float = 0.02
-    exposure_range: tuple[float, float] = (0.5, 1.7)  # gain, log-uniform
-    gamma_range: tuple[float, float] = (0.65, 1.5)  # log-uniform
+    exposure_range: tuple[float, float] = (0.6, 1.5)  # gain, log-uniform
+    gamma_range: tuple[float, float] = (0.75, 1.35)  # log-uniform
     base_blur_sigma: tuple[float, float] = (0.3, 0.9)  # always (optics, anti-aliasing)
-    strong_blur_prob: float = 0.25
-    strong_blur_sigma: tuple[float, float] = (1.0, 2.5)
-    noise_sigma: tuple[float, float] = (0.0, 7.0)  # grey levels
-    jpeg_prob: float = 0.85
-    jpeg_quality: tuple[int, int] = (25, 95)
+    strong_blur_prob: float = 0.15
+    strong_blur_sigma: tuple[float, float] = (1.0, 2.0)
+    noise_sigma: tuple[float, float] = (0.0, 4.0)  # grey levels
+    jpeg_prob: float = 0.7
+    jpeg_quality: tuple[int, int] = (40, 95)
     max_attempts: int = 200
 
 
@@ -259,8 +259,8 @@ def _scene_facade(rng, bank, cfg):
         width, height = rng.uniform(4, 25), rng.uniform(3, 20)
         z, xc, yaw = rng.uniform(6, 30), rng.uniform(-15, 15), rng.normal(0, 0.35)
         A = np.array([np.cos(yaw), 0.0, -np.sin(yaw)]) * width
-        B = np.array([0.0, -height, 0.0])
-        O = np.array([xc, 0.0, z]) - A / 2
+        B = np.array([0.0, height, 0.0])  # downwards, so texture rows run top to bottom
+        O = np.array([xc, -height, z]) - A / 2
         crops, reps, border, shade = tx(width, height, np.cross(A, B), 40.0)
         quads.append(_Quad(O, A, B, False, crops, reps, border, shade))
         zmin = min(zmin, O[2], O[2] + A[2])
@@ -322,7 +322,7 @@ class _View:
         self.K, self.w, self.h = K, w, h
         self.Rw, self.tw = Rw, tw
         C = -Rw.T @ tw
-        self.items = []  # (index, Hinv, bbox or None)
+        self.items = []  # (quad index, Hinv, pixel bbox x0, y0, x1, y1)
         for i, q in enumerate(quads):
             if q.cull and np.cross(q.A, q.B) @ (C - q.O) <= 0:
                 continue

@@ -1,0 +1,430 @@
+"""Writing results: JSON / npz documents, a match drawing, a COLMAP database.
+
+Every file is written atomically (a temporary file in the same folder, then
+``os.replace``), so an interrupted run never leaves a half-written result.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import sqlite3
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO
+
+import cv2
+import numpy as np
+
+from .camera import COLMAP_MODELS, Intrinsics
+
+RESULT_SUFFIXES = (".json", ".npz")
+MAX_DRAWING_WIDTH = 2000
+INLIER_COLOUR = (0, 200, 0)  # BGR
+REJECTED_COLOUR = (0, 0, 230)
+
+
+# ------------------------------------------------------------------ files ---
+
+
+def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
+    """Call ``write(file)`` on a temporary file next to ``path``, then rename it into place."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; results get the usual mode
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+@functools.lru_cache(maxsize=1)
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def write_json(path: str | Path, doc: dict) -> Path:
+    data = (json.dumps(doc) + "\n").encode()
+    return atomic_write(path, lambda f: f.write(data))
+
+
+def write_npz(path: str | Path, result) -> Path:
+    """Arrays as npz members; everything else as the JSON string member ``meta``
+    (loadable with ``np.load(path, allow_pickle=False)``)."""
+    arrays = {
+        "keypoints1": result.keypoints1, "keypoints2": result.keypoints2, "matches": result.matches,
+        "scores": result.scores, "network_inliers": result.network_inliers, "inliers": result.inliers,
+        "E": result.E, "F": result.F, "R": result.R, "t": result.t,
+        "K1": result.intrinsics1.K, "K2": result.intrinsics2.K,
+        "image_size1": np.array(result.image_size1), "image_size2": np.array(result.image_size2),
+        "meta": np.array(json.dumps(result.to_dict(arrays=False))),
+    }
+    return atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
+
+
+def write_result(path: str | Path, result) -> Path:
+    """``.json`` (the full document) or ``.npz`` by the file's suffix."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".json":
+        return write_json(path, result.to_dict())
+    if suffix == ".npz":
+        return write_npz(path, result)
+    raise ValueError(f"{path}: unsupported output type {path.suffix or '(none)'} (use .json or .npz)")
+
+
+def check_writable(path: str | Path, what: str = "output") -> Path:
+    """Create the parent folder if needed and check it takes files; raises OSError with a
+    one-line message naming the path."""
+    path = Path(path)
+    if path.is_dir():
+        raise OSError(f"{path}: is a directory (need a file name for the {what})")
+    parent = path.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OSError(f"{path}: cannot create output directory {parent} ({e.strerror or e})") from None
+    check_directory_writable(parent, str(path))
+    return path
+
+
+def check_directory_writable(folder: str | Path, name: str | None = None) -> Path:
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".llha-write-test.")
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as e:
+        raise OSError(f"{name or folder}: output directory {folder} is not writable ({e.strerror or e})") from None
+    return folder
+
+
+# ---------------------------------------------------------------- drawing ---
+
+
+def draw_matches(color1: np.ndarray, color2: np.ndarray, kpts1: np.ndarray, kpts2: np.ndarray,
+                 matches: np.ndarray, inliers: np.ndarray, draw_rejected: bool = False,
+                 max_width: int = MAX_DRAWING_WIDTH) -> np.ndarray:
+    """Side-by-side drawing: inlier matches as green lines, rejected ones (optional) thin
+    red, a legend with counts.
+
+    ``color1``, ``color2``: H x W x 3 uint8 BGR (the images the keypoints refer to, at any
+    scale: keypoints are in the original pixels given by the images' sizes below),
+    ``kpts1``, ``kpts2``: N x 2 original pixels; ``matches``: M x 2; ``inliers``: M bool.
+    Returns the canvas, H' x W' x 3 uint8, at most ``max_width`` wide.
+    """
+    h1, w1 = color1.shape[:2]
+    h2, w2 = color2.shape[:2]
+    return _draw(color1, color2, kpts1, kpts2, (w1, h1), (w2, h2), matches, inliers, draw_rejected, max_width)
+
+
+def draw_result(result, image1, image2, draw_rejected: bool = False, max_width: int = MAX_DRAWING_WIDTH) -> np.ndarray:
+    """:func:`draw_matches` for a :class:`~llha_cli.pipeline.MatchResult` and the two
+    :class:`~llha_cli.images.LoadedImage` it came from (possibly downscaled)."""
+    return _draw(image1.color, image2.color, result.keypoints1, result.keypoints2, result.image_size1,
+                 result.image_size2, result.matches, result.inliers, draw_rejected, max_width)
+
+
+def _draw(color1, color2, kpts1, kpts2, size1, size2, matches, inliers, draw_rejected, max_width) -> np.ndarray:
+    # one common height for both images, then the whole canvas shrunk to max_width
+    target_h = max(color1.shape[0], color2.shape[0])
+    imgs, scales = [], []
+    for img, (ow, oh) in ((color1, size1), (color2, size2)):
+        s = target_h / img.shape[0]
+        if s != 1:
+            img = cv2.resize(img, (max(1, round(img.shape[1] * s)), target_h), interpolation=cv2.INTER_AREA)
+        imgs.append(img)
+        scales.append((img.shape[1] / ow, img.shape[0] / oh))
+    canvas = np.concatenate(imgs, 1)
+    shrink = min(1.0, max_width / canvas.shape[1])
+    if shrink < 1:
+        canvas = cv2.resize(canvas, (round(canvas.shape[1] * shrink), max(1, round(canvas.shape[0] * shrink))),
+                            interpolation=cv2.INTER_AREA)
+    canvas = np.ascontiguousarray(canvas)
+    offset = imgs[0].shape[1] * shrink
+
+    def to_canvas(k, s):
+        return ((k + 0.5) * np.asarray(s) * shrink - 0.5)
+
+    p1 = to_canvas(np.asarray(kpts1, np.float64)[matches[:, 0]], scales[0])
+    p2 = to_canvas(np.asarray(kpts2, np.float64)[matches[:, 1]], scales[1])
+    p2[:, 0] += offset
+    inliers = np.asarray(inliers, bool)
+    shift = 4  # sub-pixel line end points
+    q1 = np.round(p1 * (1 << shift)).astype(np.int32)
+    q2 = np.round(p2 * (1 << shift)).astype(np.int32)
+    if draw_rejected and (~inliers).any():
+        # half-transparent: the many rejected lines would otherwise hide the images
+        overlay = canvas.copy()
+        for a, b in zip(q1[~inliers], q2[~inliers]):
+            cv2.line(overlay, tuple(map(int, a)), tuple(map(int, b)), REJECTED_COLOUR, 1, cv2.LINE_AA, shift)
+        canvas = cv2.addWeighted(overlay, 0.5, canvas, 0.5, 0)
+    thick = 2 if canvas.shape[1] >= 1200 else 1
+    for a, b in zip(q1[inliers], q2[inliers]):
+        cv2.line(canvas, tuple(map(int, a)), tuple(map(int, b)), INLIER_COLOUR, thick, cv2.LINE_AA, shift)
+        cv2.circle(canvas, tuple(map(int, a)), 2 << shift, INLIER_COLOUR, 1, cv2.LINE_AA, shift)
+        cv2.circle(canvas, tuple(map(int, b)), 2 << shift, INLIER_COLOUR, 1, cv2.LINE_AA, shift)
+    lines = [(f"inliers: {int(inliers.sum())} / {len(matches)} matches", INLIER_COLOUR)]
+    if draw_rejected:
+        lines.append((f"rejected: {int((~inliers).sum())}", REJECTED_COLOUR))
+    _legend(canvas, lines)
+    return canvas
+
+
+def _legend(canvas: np.ndarray, lines: list[tuple[str, tuple[int, int, int]]]) -> None:
+    scale = max(0.4, min(1.0, canvas.shape[1] / 1600))
+    font, thickness = cv2.FONT_HERSHEY_SIMPLEX, 1
+    sizes = [cv2.getTextSize(text, font, scale, thickness)[0] for text, _ in lines]
+    line_h = max(h for _, h in sizes) + int(10 * scale)
+    box_w = max(w for w, _ in sizes) + 16
+    box_h = line_h * len(lines) + 12
+    box_w, box_h = min(box_w, canvas.shape[1]), min(box_h, canvas.shape[0])
+    roi = canvas[:box_h, :box_w]
+    roi[:] = (roi * 0.35).astype(np.uint8)  # darkened backdrop keeps the text readable
+    for i, (text, colour) in enumerate(lines):
+        y = 4 + line_h * (i + 1) - int(6 * scale)
+        cv2.putText(canvas, text, (8, y), font, scale, colour, thickness, cv2.LINE_AA)
+
+
+def write_png(path: str | Path, image: np.ndarray) -> Path:
+    ok, buf = cv2.imencode(".png", image)
+    if not ok:
+        raise OSError(f"{path}: PNG encoding failed")
+    data = buf.tobytes()
+    return atomic_write(path, lambda f: f.write(data))
+
+
+# ----------------------------------------------------------------- COLMAP ---
+
+COLMAP_PAIR_ID_FACTOR = 2147483647
+COLMAP_CONFIG_CALIBRATED = 2
+COLMAP_SCHEMA = (
+    """CREATE TABLE IF NOT EXISTS cameras (camera_id INTEGER PRIMARY KEY AUTOINCREMENT NOT NULL,
+        model INTEGER NOT NULL, width INTEGER NOT NULL, height INTEGER NOT NULL, params BLOB,
+        prior_focal_length INTEGER NOT NULL)""",
+    """CREATE TABLE IF NOT EXISTS images (image_id INTEGER PRIMARY KEY AUTOINCREMENT NOT NULL,
+        name TEXT NOT NULL UNIQUE, camera_id INTEGER NOT NULL,
+        CONSTRAINT image_id_check CHECK(image_id >= 0 and image_id < 2147483647),
+        FOREIGN KEY(camera_id) REFERENCES cameras(camera_id))""",
+    "CREATE UNIQUE INDEX IF NOT EXISTS index_name ON images(name)",
+    """CREATE TABLE IF NOT EXISTS keypoints (image_id INTEGER PRIMARY KEY NOT NULL, rows INTEGER NOT NULL,
+        cols INTEGER NOT NULL, data BLOB, FOREIGN KEY(image_id) REFERENCES images(image_id) ON DELETE CASCADE)""",
+    """CREATE TABLE IF NOT EXISTS descriptors (image_id INTEGER PRIMARY KEY NOT NULL, rows INTEGER NOT NULL,
+        cols INTEGER NOT NULL, data BLOB, FOREIGN KEY(image_id) REFERENCES images(image_id) ON DELETE CASCADE)""",
+    """CREATE TABLE IF NOT EXISTS matches (pair_id INTEGER PRIMARY KEY NOT NULL, rows INTEGER NOT NULL,
+        cols INTEGER NOT NULL, data BLOB)""",
+    """CREATE TABLE IF NOT EXISTS two_view_geometries (pair_id INTEGER PRIMARY KEY NOT NULL,
+        rows INTEGER NOT NULL, cols INTEGER NOT NULL, data BLOB, config INTEGER NOT NULL,
+        F BLOB, E BLOB, H BLOB, qvec BLOB, tvec BLOB)""",
+    # COLMAP >= 3.12 registers images through rigs and frames; older versions ignore these
+    """CREATE TABLE IF NOT EXISTS rigs (rig_id INTEGER PRIMARY KEY AUTOINCREMENT NOT NULL,
+        ref_sensor_id INTEGER NOT NULL, ref_sensor_type INTEGER NOT NULL)""",
+    "CREATE UNIQUE INDEX IF NOT EXISTS rig_ref_sensor_assignment ON rigs(ref_sensor_id, ref_sensor_type)",
+    """CREATE TABLE IF NOT EXISTS rig_sensors (rig_id INTEGER NOT NULL, sensor_id INTEGER NOT NULL,
+        sensor_type INTEGER NOT NULL, sensor_from_rig BLOB,
+        FOREIGN KEY(rig_id) REFERENCES rigs(rig_id) ON DELETE CASCADE)""",
+    "CREATE UNIQUE INDEX IF NOT EXISTS rig_sensor_assignment ON rig_sensors(sensor_id, sensor_type)",
+    """CREATE TABLE IF NOT EXISTS frames (frame_id INTEGER PRIMARY KEY AUTOINCREMENT NOT NULL,
+        rig_id INTEGER NOT NULL, FOREIGN KEY(rig_id) REFERENCES rigs(rig_id) ON DELETE CASCADE)""",
+    """CREATE TABLE IF NOT EXISTS frame_data (frame_id INTEGER NOT NULL, data_id INTEGER NOT NULL,
+        sensor_id INTEGER NOT NULL, sensor_type INTEGER NOT NULL,
+        FOREIGN KEY(frame_id) REFERENCES frames(frame_id) ON DELETE CASCADE)""",
+    "CREATE UNIQUE INDEX IF NOT EXISTS frame_sensor_assignment ON frame_data(data_id, sensor_type)",
+)
+COLMAP_SENSOR_CAMERA = 0
+
+
+def colmap_pair_id(image_id1: int, image_id2: int) -> int:
+    """COLMAP's pair id: ``min * 2147483647 + max``."""
+    a, b = sorted((int(image_id1), int(image_id2)))
+    return a * COLMAP_PAIR_ID_FACTOR + b
+
+
+def colmap_camera_params(intr: Intrinsics) -> tuple[int, np.ndarray]:
+    """(COLMAP model id, float64 params) of intrinsics, principal point in COLMAP's
+    convention (+0.5). Intrinsics not from a COLMAP model are written as PINHOLE."""
+    K = intr.K
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5
+    d = np.zeros(4) if intr.distortion is None else np.r_[np.ravel(intr.distortion), np.zeros(4)][:4]
+    model = intr.model if intr.model in COLMAP_MODELS else "PINHOLE"
+    if model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL") and abs(fx - fy) > 1e-9 * fx:
+        model = "OPENCV"
+    if intr.distortion is not None and np.ravel(intr.distortion)[4:].any():
+        model = "OPENCV"  # coefficients beyond (k1, k2, p1, p2) have no COLMAP counterpart here
+    params = {
+        "SIMPLE_PINHOLE": [fx, cx, cy],
+        "PINHOLE": [fx, fy, cx, cy],
+        "SIMPLE_RADIAL": [fx, cx, cy, d[0]],
+        "RADIAL": [fx, cx, cy, d[0], d[1]],
+        "OPENCV": [fx, fy, cx, cy, d[0], d[1], d[2], d[3]],
+    }[model]
+    return COLMAP_MODELS[model][0], np.asarray(params, np.float64)
+
+
+def _quaternion_wxyz(R: np.ndarray) -> np.ndarray:
+    R = np.asarray(R, np.float64)
+    w = np.sqrt(max(0.0, 1 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
+    x = np.sqrt(max(0.0, 1 + R[0, 0] - R[1, 1] - R[2, 2])) / 2
+    y = np.sqrt(max(0.0, 1 - R[0, 0] + R[1, 1] - R[2, 2])) / 2
+    z = np.sqrt(max(0.0, 1 - R[0, 0] - R[1, 1] + R[2, 2])) / 2
+    x = np.copysign(x, R[2, 1] - R[1, 2])
+    y = np.copysign(y, R[0, 2] - R[2, 0])
+    z = np.copysign(z, R[1, 0] - R[0, 1])
+    q = np.array([w, x, y, z])
+    return q / np.linalg.norm(q)
+
+
+class ColmapDatabase:
+    """A COLMAP database opened for adding llha results (created with COLMAP's schema
+    when the file is new; existing tables and images are reused).
+
+    Keypoints are stored in COLMAP's pixel convention (+0.5) as float32 N x 2, descriptors
+    as uint8 N x 128, matches as uint32 M x 2, E / F / H / qvec / tvec as float64 (COLMAP
+    reads them as doubles).
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        try:
+            self.db = sqlite3.connect(str(self.path))
+            for stmt in COLMAP_SCHEMA:
+                self.db.execute(stmt)
+            self.db.commit()
+            self._columns = {t: [r[1] for r in self.db.execute(f"PRAGMA table_info({t})")]
+                             for t in ("cameras", "images", "descriptors", "two_view_geometries")}
+        except sqlite3.DatabaseError as e:
+            raise OSError(f"{self.path}: not a usable COLMAP database ({e})") from None
+        self.notes: list[str] = []
+
+    def __enter__(self) -> "ColmapDatabase":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.db.commit()
+        self.db.close()
+
+    def camera_id(self, intr: Intrinsics, width: int, height: int) -> int:
+        """An existing camera with the same model, size and parameters, or a new one."""
+        model, params = colmap_camera_params(intr)
+        for cid, m, w, h, blob in self.db.execute("SELECT camera_id, model, width, height, params FROM cameras"):
+            if m == model and (w, h) == (width, height) and blob is not None:
+                old = np.frombuffer(blob, np.float64)
+                if old.shape == params.shape and np.allclose(old, params, rtol=1e-9, atol=1e-9):
+                    return int(cid)
+        prior = 1 if intr.source in ("file", "inline", "exif") else 0
+        cur = self.db.execute("INSERT INTO cameras (model, width, height, params, prior_focal_length) "
+                              "VALUES (?, ?, ?, ?, ?)", (model, width, height, params.tobytes(), prior))
+        return int(cur.lastrowid)
+
+    def image_id(self, name: str, intr: Intrinsics, width: int, height: int) -> int:
+        """The image called ``name`` (reused, camera kept), or a new one with a camera for ``intr``."""
+        row = self.db.execute("SELECT image_id FROM images WHERE name = ?", (name,)).fetchone()
+        if row is not None:
+            return int(row[0])
+        cid = self.camera_id(intr, width, height)
+        image_id = int(self.db.execute("INSERT INTO images (name, camera_id) VALUES (?, ?)", (name, cid)).lastrowid)
+        # a trivial rig per camera and a frame per image, as COLMAP's own feature extractor writes
+        row = self.db.execute("SELECT rig_id FROM rigs WHERE ref_sensor_id = ? AND ref_sensor_type = ?",
+                              (cid, COLMAP_SENSOR_CAMERA)).fetchone()
+        rig_id = row[0] if row else self.db.execute("INSERT INTO rigs (ref_sensor_id, ref_sensor_type) VALUES (?, ?)",
+                                                    (cid, COLMAP_SENSOR_CAMERA)).lastrowid
+        frame_id = self.db.execute("INSERT INTO frames (rig_id) VALUES (?)", (rig_id,)).lastrowid
+        self.db.execute("INSERT INTO frame_data (frame_id, data_id, sensor_id, sensor_type) VALUES (?, ?, ?, ?)",
+                        (frame_id, image_id, cid, COLMAP_SENSOR_CAMERA))
+        return image_id
+
+    def set_features(self, image_id: int, keypoints: np.ndarray, descriptors: np.ndarray | None = None) -> None:
+        """Store llha's keypoints (N x 2, OpenCV pixels) and descriptors (N x 128). When the
+        image already had different keypoints, its matches and geometries, which index
+        those, are deleted."""
+        kp = (np.asarray(keypoints, np.float32) + np.float32(0.5)).astype(np.float32)
+        row = self.db.execute("SELECT rows, cols, data FROM keypoints WHERE image_id = ?", (image_id,)).fetchone()
+        if row is not None:
+            old = np.frombuffer(row[2], np.float32).reshape(row[0], row[1]) if row[2] else np.zeros((0, 2))
+            if old.shape[0] == len(kp) and old.shape[1] >= 2 and np.array_equal(old[:, :2], kp):
+                return
+            lo = image_id * COLMAP_PAIR_ID_FACTOR
+            cond = ("pair_id BETWEEN ? AND ? OR pair_id % ? = ?", (lo, lo + COLMAP_PAIR_ID_FACTOR - 1,
+                                                                      COLMAP_PAIR_ID_FACTOR, image_id))
+            n = self.db.execute(f"SELECT COUNT(*) FROM matches WHERE {cond[0]}", cond[1]).fetchone()[0]
+            self.db.execute(f"DELETE FROM matches WHERE {cond[0]}", cond[1])
+            self.db.execute(f"DELETE FROM two_view_geometries WHERE {cond[0]}", cond[1])
+            self.notes.append(f"{self.path}: image {image_id} had other keypoints; replaced them and "
+                              f"dropped its {n} earlier match lists")
+        self.db.execute("INSERT OR REPLACE INTO keypoints (image_id, rows, cols, data) VALUES (?, ?, ?, ?)",
+                        (image_id, len(kp), 2, np.ascontiguousarray(kp).tobytes()))
+        if descriptors is not None:
+            desc = np.clip(np.round(np.asarray(descriptors)), 0, 255).astype(np.uint8)
+            cols = ["image_id", "rows", "cols", "data"]
+            values = [image_id, len(desc), desc.shape[1], np.ascontiguousarray(desc).tobytes()]
+            if "type" in self._columns["descriptors"]:  # COLMAP >= 3.13 records the feature type (SIFT = 0)
+                cols.append("type")
+                values.append(0)
+            self.db.execute(f"INSERT OR REPLACE INTO descriptors ({', '.join(cols)}) "
+                            f"VALUES ({', '.join('?' * len(cols))})", values)
+
+    def add_pair(self, image_id1: int, image_id2: int, matches: np.ndarray, inliers: np.ndarray,
+                 E: np.ndarray, F_colmap: np.ndarray, R: np.ndarray, t: np.ndarray) -> None:
+        """Raw matches and the calibrated two-view geometry of a pair (image 1 -> image 2
+        as given; swapped into COLMAP's id order when ``image_id1 > image_id2``)."""
+        matches = np.asarray(matches, np.int64)
+        inl = matches[np.asarray(inliers, bool)]
+        E, F, R, t = (np.asarray(a, np.float64) for a in (E, F_colmap, R, t))
+        if image_id1 > image_id2:
+            matches, inl = matches[:, ::-1], inl[:, ::-1]
+            E, F = E.T, F.T
+            R, t = R.T, -R.T @ t
+        pid = colmap_pair_id(image_id1, image_id2)
+        m = np.ascontiguousarray(matches, np.uint32)
+        self.db.execute("INSERT OR REPLACE INTO matches (pair_id, rows, cols, data) VALUES (?, ?, ?, ?)",
+                        (pid, len(m), 2, m.tobytes()))
+        i = np.ascontiguousarray(inl, np.uint32)
+        cols = ["pair_id", "rows", "cols", "data", "config", "F", "E", "H", "qvec", "tvec"]
+        values = [pid, len(i), 2, i.tobytes(), COLMAP_CONFIG_CALIBRATED, np.ascontiguousarray(F).tobytes(),
+                  np.ascontiguousarray(E).tobytes(), np.eye(3).tobytes(), _quaternion_wxyz(R).tobytes(),
+                  np.ascontiguousarray(t.reshape(3)).tobytes()]
+        have = set(self._columns["two_view_geometries"])
+        keep = [k for k, c in enumerate(cols) if c in have]
+        self.db.execute(f"INSERT OR REPLACE INTO two_view_geometries ({', '.join(cols[k] for k in keep)}) "
+                        f"VALUES ({', '.join('?' * len(keep))})", [values[k] for k in keep])
+
+    def add_result(self, result, name1: str, name2: str, descriptors1: np.ndarray | None = None,
+                   descriptors2: np.ndarray | None = None) -> tuple[int, int]:
+        """Images (by name), keypoints, raw matches and the two-view geometry of one
+        :class:`~llha_cli.pipeline.MatchResult`; committed. Returns the two image ids."""
+        try:
+            id1 = self.image_id(name1, result.intrinsics1, *result.image_size1)
+            id2 = self.image_id(name2, result.intrinsics2, *result.image_size2)
+            if id1 == id2:
+                raise ValueError(f"{self.path}: both images are named {name1!r}")
+            self.set_features(id1, result.keypoints1, descriptors1)
+            self.set_features(id2, result.keypoints2, descriptors2)
+            F = colmap_fundamental(result.E, result.intrinsics1.K, result.intrinsics2.K)
+            self.add_pair(id1, id2, result.matches, result.inliers, result.E, F, result.R, result.t)
+            self.db.commit()
+        except sqlite3.DatabaseError as e:
+            self.db.rollback()
+            raise OSError(f"{self.path}: cannot write to the COLMAP database ({e})") from None
+        return id1, id2
+
+
+def colmap_fundamental(E: np.ndarray, K1: np.ndarray, K2: np.ndarray) -> np.ndarray:
+    """F for COLMAP's keypoint convention (principal point +0.5), unit Frobenius norm."""
+    from .geometry import fundamental_from_essential
+
+    shift = np.array([[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]])
+    return fundamental_from_essential(E, np.asarray(K1) + shift, np.asarray(K2) + shift)

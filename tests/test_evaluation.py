@@ -1,0 +1,90 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from llha_cli.checkpoint import save_model
+from llha_cli.data.records import make_record, save_shard
+from llha_cli.evaluation import evaluate_records
+from llha_cli.geometry import random_rotation
+from llha_cli.model import build_model
+
+
+def exact_pairs(n_pairs=6, seed=0, outlier_fraction=0.0):
+    """Pairs whose matches are exact projections (plus optional uniform junk)."""
+    rng = np.random.default_rng(seed)
+    recs = []
+    for _ in range(n_pairs):
+        R = random_rotation(rng, 20)
+        t = rng.normal(size=3)
+        t /= np.linalg.norm(t)
+        K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
+        X = np.c_[rng.uniform(-2, 2, 300), rng.uniform(-2, 2, 300), rng.uniform(4, 8, 300)]
+        X2 = X @ R.T + t
+        corr = np.c_[X[:, :2] / X[:, 2:], X2[:, :2] / X2[:, 2:]]
+        n_out = int(outlier_fraction * len(corr))
+        if n_out:
+            corr[:n_out] = rng.uniform(-0.5, 0.5, (n_out, 4))
+        side = np.c_[np.where(np.arange(len(corr)) < n_out, 0.95, 0.5), np.ones(len(corr))]
+        recs.append(make_record(corr, side, R, t, K, K, source="test"))
+    return recs
+
+
+def test_perfect_matches_score_100():
+    res = evaluate_records(None, exact_pairs(), ["opencv-ransac", "opencv-magsac"])
+    for m in ("opencv-ransac", "opencv-magsac"):
+        assert res[m]["mAP@5"] == 100.0 and res[m]["mAP@20"] == 100.0
+        assert res[m]["AUC@5"] > 99.9 and res[m]["failure_rate"] == 0.0
+
+
+def test_failures_count_as_180_and_90_degrees():
+    recs = exact_pairs(2)
+    for r in recs:  # keep only 3 matches: every estimator must fail
+        for k in ("corr", "side", "epi", "sampson_px"):
+            setattr(r, k, getattr(r, k)[:3])
+    res = evaluate_records(None, recs, ["opencv-ransac"])
+    assert res["opencv-ransac"]["failure_rate"] == 100.0
+    assert res["opencv-ransac"]["median_rot_deg"] == 180.0 and res["opencv-ransac"]["median_trans_deg"] == 90.0
+
+
+@pytest.fixture()
+def eval_set(tmp_path):
+    folder = tmp_path / "set"
+    folder.mkdir()
+    save_shard(exact_pairs(5, outlier_fraction=0.5), folder / "shard_00000.npz")
+    torch.manual_seed(0)
+    weights = save_model(build_model("tiny", side_info="ratio+mutual"), tmp_path / "w.safetensors", recipe="test")
+    return folder, weights
+
+
+def test_eval_cli_end_to_end(eval_set, tmp_path):
+    folder, weights = eval_set
+    md, pp = tmp_path / "t.md", tmp_path / "pp.jsonl"
+    cmd = [sys.executable, "-m", "llha_cli", "eval", str(folder), "--weights", str(weights),
+           "--methods", "llha,llha+ransac,opencv-ransac,opencv-magsac", "--json", "--markdown", str(md),
+           "--per-pair", str(pp)]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    d = json.loads(out.stdout)
+    r = d["sets"]["set"]
+    assert set(r) >= {"llha", "llha+ransac", "opencv-ransac", "opencv-magsac", "_prf"}
+    assert r["opencv-magsac"]["mAP@5"] == 100.0  # 50% uniform junk is easy for MAGSAC
+    assert d["mean"]["opencv-magsac"]["AUC@10"] == r["opencv-magsac"]["AUC@10"]
+    assert "| opencv-magsac |" in md.read_text()
+    lines = [json.loads(x) for x in pp.read_text().splitlines()]
+    assert len(lines) == 5 * 4
+
+
+def test_eval_cli_errors(eval_set, tmp_path):
+    folder, weights = eval_set
+    base = [sys.executable, "-m", "llha_cli", "eval"]
+    for args, needle in [
+        ([str(tmp_path / "missing.jsonl")], "missing.jsonl"),
+        ([str(folder), "--methods", "nope"], "unknown method"),
+        ([str(folder), "--weights", str(tmp_path / "none.safetensors")], "none.safetensors"),
+    ]:
+        out = subprocess.run(base + args, capture_output=True, text=True, timeout=120)
+        assert out.returncode == 2 and needle in out.stderr and "Traceback" not in out.stderr, out.stderr

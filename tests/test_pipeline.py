@@ -1,0 +1,223 @@
+"""The library API on generated pairs (in-process; the CLI tests run the real command)."""
+
+import json
+import sqlite3
+
+import cv2
+import numpy as np
+import pytest
+
+from llha_cli import Matcher, MatchResult, match_pair
+from llha_cli.camera import load_intrinsics
+from llha_cli.geometry import rotation_error_deg, translation_error_deg
+from llha_cli.images import ImageError
+from llha_cli.outputs import (
+    COLMAP_PAIR_ID_FACTOR,
+    ColmapDatabase,
+    colmap_pair_id,
+    draw_matches,
+    write_npz,
+    write_result,
+)
+from llha_cli.pipeline import DEFAULT_ROBUST, PipelineError
+from llha_cli.robust import poselib_available
+
+pytestmark = pytest.mark.usefixtures("single_thread_torch")
+
+
+@pytest.fixture(scope="module")
+def matcher(test_weights):
+    # an untrained network: keep every match so the checks are about the geometry path
+    return Matcher(test_weights, threshold=-1e9, max_keypoints=1000)
+
+
+@pytest.fixture(scope="module")
+def corner_result(matcher, corner_pair) -> MatchResult:
+    return matcher.match(corner_pair["a"], corner_pair["b"], corner_pair["K"])
+
+
+def test_result_shapes_and_invariants(corner_result, corner_pair):
+    r = corner_result
+    n1, n2, m = len(r.keypoints1), len(r.keypoints2), len(r.matches)
+    assert r.keypoints1.shape == (n1, 2) and r.keypoints2.shape == (n2, 2) and r.keypoints1.dtype == np.float32
+    assert r.matches.shape == (m, 2) and m == n1 and r.matches[:, 1].max() < n2
+    assert r.scores.shape == (m,) and r.network_inliers.shape == (m,) and r.inliers.shape == (m,)
+    assert not np.any(r.inliers & ~r.network_inliers)  # final inliers lie within the kept set
+    assert r.E.shape == r.F.shape == r.R.shape == (3, 3) and r.t.shape == (3,)
+    assert np.linalg.norm(r.t) == pytest.approx(1) and np.linalg.norm(r.E) == pytest.approx(1)
+    np.testing.assert_allclose(r.R @ r.R.T, np.eye(3), atol=1e-9)
+    assert r.pose_method == DEFAULT_ROBUST and r.pose_fallback is None
+    assert set(r.timings) == {"load", "sift", "matching", "network", "pose", "total"}
+    assert r.intrinsics1.source == "inline" and r.intrinsics2 is r.intrinsics1
+    assert r.image_size1 == (480, 360) and len(r.weights_sha256) == 64
+
+
+def test_known_motion_recovered(corner_result, corner_pair):
+    assert rotation_error_deg(corner_result.R, corner_pair["R"]) < 2.0
+    assert translation_error_deg(corner_result.t, corner_pair["t"]) < 5.0
+    assert corner_result.inlier_ratio > 0.3
+
+
+def test_fundamental_matches_inliers(corner_result):
+    r = corner_result
+    inl = r.matches[r.inliers]
+    p1 = np.c_[r.keypoints1[inl[:, 0]], np.ones(len(inl))]
+    p2 = np.c_[r.keypoints2[inl[:, 1]], np.ones(len(inl))]
+    Fp1 = p1 @ r.F.T
+    dist = np.abs((p2 * Fp1).sum(1)) / np.hypot(Fp1[:, 0], Fp1[:, 1])  # point-to-epipolar-line, px
+    assert np.median(dist) < 1.0
+
+
+def test_to_dict_is_json(corner_result):
+    doc = json.loads(json.dumps(corner_result.to_dict()))
+    assert doc["counts"]["matches"] == len(doc["matches"]) == len(doc["scores"]) == len(doc["inliers"])
+    assert doc["intrinsics"]["K1"]["source"] == "inline"
+    assert "keypoints1" not in corner_result.to_dict(arrays=False)
+
+
+def test_deterministic(matcher, corner_pair, corner_result):
+    again = matcher.match(corner_pair["a"], corner_pair["b"], corner_pair["K"]).to_dict()
+    first = corner_result.to_dict()
+    first.pop("timings"), again.pop("timings")
+    assert first == again
+
+
+def test_downscale_reports_original_pixels(test_weights, corner_pair, corner_result):
+    small = Matcher(test_weights, threshold=-1e9, max_keypoints=1000, max_size=240)
+    r = small.match(corner_pair["a"], corner_pair["b"], corner_pair["K"])
+    assert r.processed_size1 == (240, 180) and r.image_size1 == (480, 360)
+    assert r.keypoints1[:, 0].max() > 300  # original coordinates, not the 240-px image's
+    np.testing.assert_array_equal(r.intrinsics1.K, corner_pair["K"])
+    assert rotation_error_deg(r.R, corner_pair["R"]) < 3.0
+
+
+def test_robust_none_uses_network_inliers(test_weights, corner_pair):
+    r = Matcher(test_weights, robust="none", max_keypoints=500).match(corner_pair["a"], corner_pair["b"],
+                                                                      corner_pair["K"])
+    assert r.pose_method == "network"
+    np.testing.assert_array_equal(r.inliers, r.network_inliers)
+    np.testing.assert_array_equal(r.network_inliers, r.scores > 0)
+
+
+def test_fallback_when_network_keeps_nothing(test_weights, corner_pair):
+    r = Matcher(test_weights, threshold=1e9, max_keypoints=500).match(corner_pair["a"], corner_pair["b"],
+                                                                      corner_pair["K"])
+    assert r.pose_method == "network" and "magsac" in r.pose_fallback and r.num_network_inliers == 0
+    assert any("magsac" in w for w in r.warnings)
+
+
+@pytest.mark.skipif(not poselib_available(), reason="poselib extra not installed")
+def test_poselib(test_weights, corner_pair):
+    r = Matcher(test_weights, robust="poselib", threshold=-1e9, max_keypoints=1000).match(
+        corner_pair["a"], corner_pair["b"], corner_pair["K"])
+    assert r.pose_method == "poselib" and rotation_error_deg(r.R, corner_pair["R"]) < 2.0
+
+
+def test_arrays_and_match_pair(test_weights, corner_pair):
+    a = cv2.imread(str(corner_pair["a"]))
+    b = cv2.imread(str(corner_pair["b"]), cv2.IMREAD_GRAYSCALE)
+    r = match_pair(a, b, weights=test_weights, max_keypoints=300, threshold=-1e9)
+    assert r.intrinsics1.source == "prior" and r.intrinsics1.K[0, 0] == pytest.approx(1.2 * 480)
+    assert any("no intrinsics given" in w for w in r.warnings)
+
+
+def test_separate_K2(matcher, corner_pair):
+    K2 = corner_pair["K"].copy()
+    K2[0, 0] = K2[1, 1] = 410
+    r = matcher.match(corner_pair["a"], corner_pair["b"], corner_pair["K"], K2)
+    assert r.intrinsics2.K[0, 0] == 410 and r.intrinsics1.K[0, 0] == 400
+
+
+def test_pipeline_errors(matcher, tmp_path, bad_inputs, corner_pair):
+    with pytest.raises(PipelineError, match="no keypoints"):
+        matcher.extract(bad_inputs["black"])
+    with pytest.raises(PipelineError, match="only 6 matches"):
+        matcher.match(bad_inputs["oneblob"], corner_pair["a"])
+    with pytest.raises(ImageError, match="truncated"):
+        matcher.extract(bad_inputs["truncated"])
+    with pytest.raises(PipelineError, match="unknown robust"):
+        Matcher(robust="foo")
+
+
+def test_npz_without_pickle(corner_result, tmp_path):
+    write_npz(tmp_path / "r.npz", corner_result)
+    with np.load(tmp_path / "r.npz", allow_pickle=False) as z:
+        np.testing.assert_array_equal(z["matches"], corner_result.matches)
+        np.testing.assert_array_equal(z["inliers"], corner_result.inliers)
+        assert json.loads(str(z["meta"]))["counts"]["inliers"] == corner_result.num_inliers
+    write_result(tmp_path / "r.json", corner_result)
+    assert json.loads((tmp_path / "r.json").read_text())["counts"] == corner_result.counts()
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_drawing_is_bounded():
+    rng = np.random.default_rng(0)
+    big = np.zeros((1500, 2000, 3), np.uint8)
+    small = np.zeros((300, 400, 3), np.uint8)
+    k1 = rng.uniform(0, 1500, (50, 2)).astype(np.float32)
+    k2 = rng.uniform(0, 300, (50, 2)).astype(np.float32)
+    m = np.c_[np.arange(50), np.arange(50)]
+    canvas = draw_matches(big, small, k1, k2, m, np.arange(50) % 2 == 0, draw_rejected=True)
+    assert canvas.shape[1] <= 2000 and canvas.shape[2] == 3 and canvas.dtype == np.uint8
+    assert (canvas[..., 1] > 150).any()  # green inlier lines
+
+
+def test_colmap_database(corner_result, tmp_path):
+    path = tmp_path / "db.db"
+    with ColmapDatabase(path) as db:
+        # image 2 first: the pair is stored swapped (image_id of "b" < image_id of "a")
+        db.image_id("b.png", corner_result.intrinsics2, *corner_result.image_size2)
+        id1, id2 = db.add_result(corner_result, "a.png", "b.png")
+    assert (id1, id2) == (2, 1)
+    con = sqlite3.connect(path)
+    rows, cols, blob = con.execute("SELECT rows, cols, data FROM matches").fetchone()
+    stored = np.frombuffer(blob, np.uint32).reshape(rows, cols)
+    assert con.execute("SELECT pair_id FROM matches").fetchone()[0] == 1 * COLMAP_PAIR_ID_FACTOR + 2
+    assert colmap_pair_id(2, 1) == colmap_pair_id(1, 2)
+    np.testing.assert_array_equal(stored, corner_result.matches[:, ::-1])
+    rows, cols, blob, config, F, E = con.execute(
+        "SELECT rows, cols, data, config, F, E FROM two_view_geometries").fetchone()
+    assert config == 2 and rows == corner_result.num_inliers
+    inl = np.frombuffer(blob, np.uint32).reshape(rows, 2)
+    kp = {i: np.frombuffer(b, np.float32).reshape(n, c) for i, n, c, b in
+          con.execute("SELECT image_id, rows, cols, data FROM keypoints")}
+    np.testing.assert_allclose(kp[2], corner_result.keypoints1 + 0.5)  # COLMAP pixel centres
+    # F in the stored order maps image-1 ("b") points to epipolar lines in image 2 ("a")
+    F = np.frombuffer(F, np.float64).reshape(3, 3)
+    x1 = np.c_[kp[1][inl[:, 0]], np.ones(rows)]
+    x2 = np.c_[kp[2][inl[:, 1]], np.ones(rows)]
+    Fx1 = x1 @ F.T
+    assert np.median(np.abs((x2 * Fx1).sum(1)) / np.hypot(Fx1[:, 0], Fx1[:, 1])) < 1.0
+    cams = con.execute("SELECT model, width, height, params FROM cameras").fetchall()
+    assert len(cams) == 1 and cams[0][:3] == (1, 480, 360)
+    np.testing.assert_allclose(np.frombuffer(cams[0][3]), [400, 400, 240, 180])
+    assert con.execute("SELECT COUNT(*) FROM frame_data").fetchone()[0] == 2
+    con.close()
+    # a second write with the same keypoints keeps everything; images are reused by name
+    with ColmapDatabase(path) as db:
+        assert db.add_result(corner_result, "a.png", "b.png") == (2, 1) and not db.notes
+
+
+def test_colmap_database_reads_in_pycolmap(corner_result, tmp_path):
+    pycolmap = pytest.importorskip("pycolmap")
+    path = tmp_path / "db.db"
+    with ColmapDatabase(path) as db:
+        db.add_result(corner_result, "a.png", "b.png", np.zeros((len(corner_result.keypoints1), 128)),
+                      np.zeros((len(corner_result.keypoints2), 128)))
+    db = pycolmap.Database.open(str(path)) if hasattr(pycolmap.Database, "open") else pycolmap.Database(str(path))
+    try:
+        assert db.num_images() == 2 and db.num_keypoints() == len(corner_result.keypoints1) + len(corner_result.keypoints2)
+        assert db.read_matches(1, 2).shape == (corner_result.num_matches, 2)
+        tvg = db.read_two_view_geometry(1, 2)
+        assert tvg.inlier_matches.shape[0] == corner_result.num_inliers
+        np.testing.assert_allclose(tvg.E, corner_result.E, atol=1e-12)
+        pose = getattr(tvg, "cam2_from_cam1", None)
+        if pose is not None:
+            np.testing.assert_allclose(pose.rotation.matrix(), corner_result.R, atol=1e-9)
+    finally:
+        db.close()
+
+
+def test_pairs_of_intrinsics_parse_once():
+    K = load_intrinsics("400,400,239.5,179.5")
+    assert load_intrinsics(K) is K
