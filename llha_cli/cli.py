@@ -138,6 +138,7 @@ def train(
     val_pairs: list[Path] = typer.Option([], "--val-pairs", help="pairs.jsonl with GT for real-data validation."),
     val_max_pairs: int = typer.Option(60, help="At most this many pairs per validation file."),
     recipe: str = typer.Option("cpu", help="cpu (2-core recipe) or paper (the paper's hyper-parameters)."),
+    recipe_id: Optional[str] = typer.Option(None, help="Name stored as the checkpoint's recipe id."),
     iterations: Optional[int] = typer.Option(None),
     side_info: Optional[str] = typer.Option(None, help="Override: none, ratio, ratio+mutual."),
     att_sigmoid: Optional[bool] = typer.Option(None, help="Override the HA sigmoid decision."),
@@ -146,6 +147,7 @@ def train(
     seed: int = typer.Option(0),
     threads: int = typer.Option(2, help="Torch CPU threads (1 when the machine is shared)."),
     init: Optional[Path] = typer.Option(None, help="Start from this checkpoint's weights (fine-tuning)."),
+    mix: str = typer.Option("proportional", help="proportional: every pair equally likely; equal: every --data folder equally likely."),
     feature_cache: Optional[Path] = typer.Option(None, help="Folder to cache SIFT features of validation images."),
 ):
     """Train LLHA-Net (resumes from OUT/last.* when present)."""
@@ -165,6 +167,8 @@ def train(
     if att_sigmoid is not None:
         overrides["att_sigmoid"] = att_sigmoid
     changes = {"model_overrides": tuple(sorted(overrides.items())), "seed": seed, "threads": threads}
+    if recipe_id:
+        changes["recipe"] = recipe_id
     if iterations is not None:
         changes["iterations"] = iterations
     if label_rule is not None:
@@ -173,11 +177,20 @@ def train(
         changes["validate_every"] = validate_every
     cfg = dataclasses.replace(cfg, **changes)
     try:
-        records = [r for d in data for r in load_cache(d)]
+        per_folder = [load_cache(d) for d in data]
+        records = [r for recs in per_folder for r in recs]
         val_syn = load_cache(val_data, 300) if val_data else []
     except (FileNotFoundError, ValueError, OSError) as e:
         fail(str(e))
-    err.print(f"training on {len(records)} pairs from {', '.join(map(str, data))}; recipe {cfg.recipe}")
+    if mix not in ("proportional", "equal"):
+        fail(f"unknown --mix {mix!r} (proportional, equal)")
+    weights = None
+    if mix == "equal" and len(per_folder) > 1:
+        import numpy as np
+
+        weights = np.concatenate([np.full(len(r), 1.0 / (len(r) * len(per_folder))) for r in per_folder])
+        weights /= weights.sum()
+    err.print(f"training on {len(records)} pairs from {', '.join(map(str, data))}; recipe {cfg.recipe}; mix {mix}")
     val_real = {}
     if val_pairs:
         from .data.realpairs import FeatureCache, read_pairs_jsonl, record_from_gt_pair
@@ -205,8 +218,8 @@ def train(
         def on_step(it, stats):
             prog.update(task, completed=it, loss=stats["loss"])
 
-        best = run_train(cfg, records, out, validate=validate, progress=on_step, init=init,
-                         data_note=", ".join(str(Path(d).name) for d in data))
+        best = run_train(cfg, records, out, validate=validate, progress=on_step, init=init, sample_weights=weights,
+                         data_note=", ".join(str(Path(d).name) for d in data) + f" (mix {mix})")
     err.print(f"best checkpoint: {best}")
 
 

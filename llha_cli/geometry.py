@@ -122,9 +122,9 @@ def pose_from_essential(
             n, R, t, _ = cv2.recoverPose(Ei, pts1, pts2, np.eye(3), mask=m)
         except cv2.error:
             continue
-        if best is None or n > best[3]:
+        if n > 0 and (best is None or n > best[3]):
             best = (Ei, R, t.reshape(3), int(n))
-    return best
+    return best  # None also when no solution puts a single point in front of both cameras
 
 
 def virtual_correspondences(E_gt: np.ndarray, grid: int = 20) -> np.ndarray:

@@ -36,6 +36,15 @@ def poselib_available() -> bool:
     return True
 
 
+def enough_distinct_points(pts1: np.ndarray, pts2: np.ndarray, minimum: int = 5) -> bool:
+    """At least ``minimum`` distinct correspondences: fewer cannot fix a relative pose,
+    and OpenCV returns a meaningless E for coincident points instead of failing."""
+    if len(pts1) < minimum:
+        return False
+    pairs = np.round(np.concatenate([np.asarray(pts1).reshape(-1, 2), np.asarray(pts2).reshape(-1, 2)], 1), 9)
+    return len(np.unique(pairs, axis=0)) >= minimum
+
+
 def pose_from_network(corr: np.ndarray, logits: np.ndarray, E: np.ndarray | None = None, top_fraction: float = 0.1,
                       refit: bool = False) -> PoseEstimate | None:
     """The spec's "without RANSAC" pose: the network's E, decomposed by the cheirality
@@ -62,10 +71,10 @@ def pose_from_network(corr: np.ndarray, logits: np.ndarray, E: np.ndarray | None
 
 
 def opencv_essential(pts1: np.ndarray, pts2: np.ndarray, method: str = "ransac", threshold: float = 1e-3,
-                     prob: float = 0.999, max_iters: int = 10000, seed: int = 0) -> PoseEstimate | None:
+                     prob: float = 0.999, max_iters: int = 1000, seed: int = 0) -> PoseEstimate | None:
     """OpenCV ``findEssentialMat`` (RANSAC or USAC_MAGSAC) on normalised points
     (threshold in normalised units), then the cheirality test on each stacked solution."""
-    if len(pts1) < 5:
+    if not enough_distinct_points(pts1, pts2):
         return None
     flag = {"ransac": cv2.RANSAC, "magsac": cv2.USAC_MAGSAC}[method]
     p1 = np.ascontiguousarray(pts1, np.float64).reshape(-1, 2)
@@ -86,13 +95,14 @@ def opencv_essential(pts1: np.ndarray, pts2: np.ndarray, method: str = "ransac",
 
 
 def poselib_essential(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.ndarray,
-                      threshold_px: float = 1.0, seed: int = 0) -> PoseEstimate | None:
-    """PoseLib LO-RANSAC on the relative pose (pixel threshold, calibrated cameras)."""
+                      threshold_px: float = 1.0, seed: int = 0, progressive: bool = False) -> PoseEstimate | None:
+    """PoseLib LO-RANSAC on the relative pose (pixel threshold, calibrated cameras).
+    ``progressive=True``: PROSAC sampling, the points must come best first."""
     import poselib
 
     from .geometry import denormalize_keypoints, essential_from_pose
 
-    if len(pts1) < 5:
+    if not enough_distinct_points(pts1, pts2):
         return None
     kp1 = denormalize_keypoints(pts1, K1)
     kp2 = denormalize_keypoints(pts2, K2)
@@ -101,7 +111,7 @@ def poselib_essential(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np
         return {"model": "PINHOLE", "width": int(2 * K[0, 2]), "height": int(2 * K[1, 2]),
                 "params": [float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])]}
 
-    opts = {"max_epipolar_error": float(threshold_px), "seed": int(seed), "progressive_sampling": False}
+    opts = {"max_epipolar_error": float(threshold_px), "seed": int(seed), "progressive_sampling": bool(progressive)}
     try:
         pose, info = poselib.estimate_relative_pose(kp1, kp2, cam(K1), cam(K2), opts)
     except Exception:  # poselib raises plain RuntimeError / ValueError on degenerate input
@@ -119,13 +129,22 @@ def poselib_essential(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np
 
 
 def robust_pose(method: str, pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.ndarray,
-                threshold_px: float = 1.0, seed: int = 0) -> PoseEstimate | None:
+                threshold_px: float = 1.0, seed: int = 0, scores: np.ndarray | None = None) -> PoseEstimate | None:
     """Dispatch a robust estimator by name. Thresholds are pixels, converted to
-    normalised units with the mean focal length for the OpenCV methods."""
+    normalised units with the mean focal length for the OpenCV methods. With
+    ``scores`` (higher = more likely an inlier), PoseLib samples best-first (PROSAC)."""
     if method == "poselib":
         if not poselib_available():
             raise RuntimeError("robust method 'poselib' needs the optional extra: pip install 'llha[poselib]'")
-        return poselib_essential(pts1, pts2, K1, K2, threshold_px, seed)
+        if scores is None:
+            return poselib_essential(pts1, pts2, K1, K2, threshold_px, seed)
+        order = np.argsort(-np.asarray(scores), kind="stable")
+        est = poselib_essential(pts1[order], pts2[order], K1, K2, threshold_px, seed, progressive=True)
+        if est is not None:
+            inl = np.zeros(len(order), bool)
+            inl[order] = est.inliers
+            est.inliers = inl
+        return est
     if method in ("ransac", "magsac"):
         f = np.mean([K1[0, 0], K1[1, 1], K2[0, 0], K2[1, 1]])
         return opencv_essential(pts1, pts2, method, threshold_px / f, seed=seed)

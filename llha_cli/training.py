@@ -184,10 +184,12 @@ def train(
     progress: Callable[[int, dict], None] | None = None,
     data_note: str = "",
     init: str | Path | None = None,
+    sample_weights: np.ndarray | None = None,
 ) -> Path:
     """Train and return the path of the best checkpoint.
 
-    ``validate(model) -> dict`` is called every ``cfg.validate_every`` iterations and at
+    ``sample_weights`` (one per record, summing to 1) sets how often each record is
+    drawn; uniform when None. ``validate(model) -> dict`` is called every ``cfg.validate_every`` iterations and at
     the end; the checkpoint with the highest ``metrics[select_key]`` becomes
     ``best.safetensors``."""
     out = Path(out_dir)
@@ -224,7 +226,7 @@ def train(
     while loop["iteration"] < cfg.iterations:
         it = loop["iteration"]
         rng = np.random.default_rng([cfg.seed, it])
-        idx = rng.choice(n_rec, cfg.batch_size, replace=n_rec < cfg.batch_size)
+        idx = rng.choice(n_rec, cfg.batch_size, replace=n_rec < cfg.batch_size, p=sample_weights)
         batch = make_batch(train_records, idx, cfg, rng)
         lr = cfg.lr * (0.1 if it >= cfg.lr_decay_at * cfg.iterations else 1.0)
         for g in optimizer.param_groups:
