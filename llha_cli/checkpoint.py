@@ -59,6 +59,7 @@ def save_model(model: LLHANet, path: str | Path, recipe: str = "unspecified", **
     os.close(fd)
     try:
         save_file(tensors, tmp, metadata=meta)
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; a checkpoint is an ordinary file
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

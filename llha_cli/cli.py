@@ -144,6 +144,7 @@ def train(
     att_sigmoid: Optional[bool] = typer.Option(None, help="Override the HA sigmoid decision."),
     label_rule: Optional[str] = typer.Option(None, help="Override: spec, pixel, both."),
     validate_every: Optional[int] = typer.Option(None),
+    essential_start: Optional[int] = typer.Option(None, help="Iteration at which the essential loss starts."),
     seed: int = typer.Option(0),
     threads: int = typer.Option(2, help="Torch CPU threads (1 when the machine is shared)."),
     init: Optional[Path] = typer.Option(None, help="Start from this checkpoint's weights (fine-tuning)."),
@@ -175,6 +176,8 @@ def train(
         changes["label_rule"] = label_rule
     if validate_every is not None:
         changes["validate_every"] = validate_every
+    if essential_start is not None:
+        changes["essential_start"] = essential_start
     cfg = dataclasses.replace(cfg, **changes)
     try:
         per_folder = [load_cache(d) for d in data]

@@ -7,8 +7,8 @@ SIFT + NN matches of a pair. Methods:
 - ``llha+refit``: no RANSAC either: the same weights re-fitted by a conditioned float64
   eight-point projected onto the essential manifold (what ``--robust none`` uses)
 - ``llha+ransac``: the spec's "with RANSAC": logit >= 0 -> OpenCV RANSAC, 1e-3 normalised
-- ``llha+magsac`` / ``llha+poselib``: logit > 0 -> USAC_MAGSAC / PoseLib LO-RANSAC
-  (sampling best-logit first, PROSAC), 1 px
+- ``llha+magsac`` / ``llha+poselib``: logit > 0 -> USAC_MAGSAC / PoseLib LO-RANSAC, 1 px
+  (what ``llha match --robust magsac|poselib`` does)
 - ``opencv-ransac``: raw NN matches -> OpenCV RANSAC 1e-3 (the paper's baseline)
 - ``opencv-magsac``: ratio-test (0.8) matches -> USAC_MAGSAC 1 px
 - ``poselib``: ratio-test (0.8) matches -> PoseLib LO-RANSAC 1 px (optional extra)
@@ -70,8 +70,7 @@ def run_method(method: str, rec: PairRecord, logits: np.ndarray | None, E: np.nd
     if method in ("llha+magsac", "llha+poselib"):
         keep = logits > 0
         name = method.split("+")[1]
-        return robust_pose(name, p1[keep], p2[keep], rec.K1, rec.K2, PIXEL_THRESHOLD, seed,
-                           scores=logits[keep] if name == "poselib" else None), int(keep.sum())
+        return robust_pose(name, p1[keep], p2[keep], rec.K1, rec.K2, PIXEL_THRESHOLD, seed), int(keep.sum())
     if method == "opencv-ransac":
         return opencv_essential(p1, p2, "ransac", 1e-3, seed=seed), len(rec)
     keep = rec.side[:, 0] < RATIO_THRESHOLD

@@ -69,24 +69,20 @@ def match_nearest_neighbour(desc1: np.ndarray, desc2: np.ndarray) -> Matches:
         return Matches(e, e.copy(), np.zeros(0, np.float32), np.zeros(0, bool))
     d1 = np.asarray(desc1, np.float32)
     d2 = np.asarray(desc2, np.float32)
-    # Squared distances via the expansion, in float64 for stable ranking.
-    sq = (d1.astype(np.float64) ** 2).sum(1)[:, None] + (d2.astype(np.float64) ** 2).sum(1)[None] - 2.0 * (
-        d1 @ d2.T
-    ).astype(np.float64)
+    # Squared distances by the expansion |a|^2 + |b|^2 - 2ab (one BLAS product).
+    sq = (d1 * d1).sum(1)[:, None] + (d2 * d2).sum(1)[None] - 2.0 * (d1 @ d2.T)
     np.maximum(sq, 0, out=sq)
-    if n2 >= 2:
-        part = np.argpartition(sq, 1, axis=1)[:, :2]
-        a = np.take_along_axis(sq, part, 1)
-        swap = a[:, 1] < a[:, 0]
-        part[swap] = part[swap][:, ::-1]
-        a[swap] = a[swap][:, ::-1]
-        nn, best, second = part[:, 0], np.sqrt(a[:, 0]), np.sqrt(a[:, 1])
-        ratio = best / np.maximum(second, 1e-12)
-    else:
-        nn = np.zeros(n1, np.int64)
-        ratio = np.ones(n1)
+    rows = np.arange(n1)
     back = np.argmin(sq, axis=0)  # nearest image-1 descriptor of each image-2 one
-    mutual = back[nn] == np.arange(n1)
+    nn = np.argmin(sq, axis=1)
+    best = sq[rows, nn].copy()
+    if n2 >= 2:
+        sq[rows, nn] = np.inf
+        second = sq.min(axis=1)
+        ratio = np.sqrt(best) / np.maximum(np.sqrt(second), 1e-12)
+    else:
+        ratio = np.ones(n1, np.float32)
+    mutual = back[nn] == rows
     return Matches(np.arange(n1, dtype=np.int64), nn.astype(np.int64), ratio.astype(np.float32), mutual)
 
 

@@ -32,7 +32,7 @@ from .images import LoadedImage, image_from_array, load_image
 # where first needed: loading images and SIFT stay torch-free, so the CLI reports bad
 # inputs without paying for the torch import.
 
-DEFAULT_ROBUST = "magsac"
+DEFAULT_ROBUST = "auto"  # PoseLib when installed, else MAGSAC (robust.resolve_robust)
 DEFAULT_RANSAC_THRESHOLD_PX = 1.0
 MIN_MATCHES = 8
 TIMING_STAGES = ("load", "sift", "matching", "network", "pose")
@@ -237,10 +237,11 @@ class Matcher:
         import torch
 
         from .checkpoint import default_weights_path, file_sha256, load_model
-        from .robust import ROBUST_METHODS, poselib_available
+        from .robust import ROBUST_METHODS, poselib_available, resolve_robust
 
         if robust not in ROBUST_METHODS:
             raise PipelineError(f"unknown robust method {robust!r} (choose from {', '.join(ROBUST_METHODS)})")
+        robust = resolve_robust(robust)
         if robust == "poselib" and not poselib_available():
             raise PipelineError("robust method 'poselib' needs the optional extra: pip install 'llha[poselib]'")
         if max_keypoints < MIN_MATCHES:

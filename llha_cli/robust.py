@@ -15,7 +15,7 @@ import numpy as np
 
 from .geometry import pose_from_essential, weighted_eight_point_normalized
 
-ROBUST_METHODS = ("none", "ransac", "magsac", "poselib")
+ROBUST_METHODS = ("auto", "none", "ransac", "magsac", "poselib")
 
 
 @dataclass
@@ -34,6 +34,14 @@ def poselib_available() -> bool:
     except ImportError:
         return False
     return True
+
+
+def resolve_robust(method: str) -> str:
+    """``auto`` is PoseLib when the optional extra is installed (the most accurate mode
+    measured on real pairs, see README), else OpenCV USAC_MAGSAC."""
+    if method == "auto":
+        return "poselib" if poselib_available() else "magsac"
+    return method
 
 
 def enough_distinct_points(pts1: np.ndarray, pts2: np.ndarray, minimum: int = 5) -> bool:

@@ -44,7 +44,9 @@ def test_match_example_outputs_and_determinism(run_cli, example_dir, test_weight
     assert doc["intrinsics"]["K1"]["source"] == "file" and doc["intrinsics"]["K1"]["origin"].endswith("K.txt")
     assert set(doc["timings"]) == {"load", "sift", "matching", "network", "pose", "total"}
     assert doc["image1"]["size"] == [751, 563] and len(doc["weights"]["sha256"]) == 64
-    assert doc["settings"]["robust"] == "magsac"
+    from llha_cli.robust import resolve_robust
+
+    assert doc["settings"]["robust"] == resolve_robust("auto")  # the default
     # the human summary goes to stderr
     assert "inliers" in proc.stderr and "rotation" in proc.stderr and "timings" in proc.stderr
     saved = json.loads((tmp_path / "r.json").read_text())

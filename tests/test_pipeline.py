@@ -20,6 +20,7 @@ from llha_cli.outputs import (
     write_result,
 )
 from llha_cli.pipeline import DEFAULT_ROBUST, PipelineError
+from llha_cli.robust import resolve_robust
 from llha_cli.robust import poselib_available
 
 pytestmark = pytest.mark.usefixtures("single_thread_torch")
@@ -46,7 +47,7 @@ def test_result_shapes_and_invariants(corner_result, corner_pair):
     assert r.E.shape == r.F.shape == r.R.shape == (3, 3) and r.t.shape == (3,)
     assert np.linalg.norm(r.t) == pytest.approx(1) and np.linalg.norm(r.E) == pytest.approx(1)
     np.testing.assert_allclose(r.R @ r.R.T, np.eye(3), atol=1e-9)
-    assert r.pose_method == DEFAULT_ROBUST and r.pose_fallback is None
+    assert r.pose_method == resolve_robust(DEFAULT_ROBUST) and r.pose_fallback is None
     assert set(r.timings) == {"load", "sift", "matching", "network", "pose", "total"}
     assert r.intrinsics1.source == "inline" and r.intrinsics2 is r.intrinsics1
     assert r.image_size1 == (480, 360) and len(r.weights_sha256) == 64
@@ -102,8 +103,9 @@ def test_robust_none_uses_network_inliers(test_weights, corner_pair):
 def test_fallback_when_network_keeps_nothing(test_weights, corner_pair):
     r = Matcher(test_weights, threshold=1e9, max_keypoints=500).match(corner_pair["a"], corner_pair["b"],
                                                                       corner_pair["K"])
-    assert r.pose_method == "network" and "magsac" in r.pose_fallback and r.num_network_inliers == 0
-    assert any("magsac" in w for w in r.warnings)
+    used = resolve_robust(DEFAULT_ROBUST)
+    assert r.pose_method == "network" and used in r.pose_fallback and r.num_network_inliers == 0
+    assert any(used in w for w in r.warnings)
 
 
 @pytest.mark.skipif(not poselib_available(), reason="poselib extra not installed")

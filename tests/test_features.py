@@ -1,0 +1,37 @@
+import cv2
+import numpy as np
+
+from llha_cli.features import detect_sift, match_nearest_neighbour, ratio_test
+
+
+def test_nearest_neighbour_matches_brute_force():
+    rng = np.random.default_rng(0)
+    d1 = rng.random((300, 128)).astype(np.float32) * 100
+    d2 = rng.random((250, 128)).astype(np.float32) * 100
+    m = match_nearest_neighbour(d1, d2)
+    dist = np.linalg.norm(d1[:, None].astype(np.float64) - d2[None], axis=2)
+    order = np.argsort(dist, axis=1)
+    np.testing.assert_array_equal(m.idx1, np.arange(300))
+    np.testing.assert_array_equal(m.idx2, order[:, 0])
+    ref_ratio = dist[np.arange(300), order[:, 0]] / dist[np.arange(300), order[:, 1]]
+    np.testing.assert_allclose(m.ratio, ref_ratio, rtol=1e-4)
+    back = np.argmin(dist, axis=0)
+    np.testing.assert_array_equal(m.mutual, back[order[:, 0]] == np.arange(300))
+    assert m.side_info().shape == (300, 2)
+    np.testing.assert_array_equal(ratio_test(m, 0.8), m.ratio < 0.8)
+
+
+def test_empty_and_single_descriptor_sets():
+    assert len(match_nearest_neighbour(np.zeros((0, 128)), np.ones((5, 128)))) == 0
+    m = match_nearest_neighbour(np.ones((3, 128)), np.ones((1, 128)))
+    assert len(m) == 3 and np.all(m.idx2 == 0) and np.all(m.ratio == 1)
+
+
+def test_sift_is_deterministic_and_capped():
+    rng = np.random.default_rng(1)
+    img = cv2.GaussianBlur((rng.random((240, 320)) * 255).astype(np.uint8), (0, 0), 1.5)
+    a = detect_sift(img, 300)
+    b = detect_sift(img, 300)
+    assert 0 < len(a) <= 300 and a.descriptors.shape == (len(a), 128)
+    np.testing.assert_array_equal(a.keypoints, b.keypoints)
+    assert detect_sift(np.zeros((100, 100), np.uint8)).keypoints.shape == (0, 2)
