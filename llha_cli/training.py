@@ -154,7 +154,7 @@ def save_optimizer(optimizer: torch.optim.Adam, path: Path, loop_state: dict) ->
     tensors = {}
     for pid, st in sd["state"].items():
         for k, v in st.items():
-            tensors[f"{pid}.{k}"] = v.detach().cpu().reshape(-1) if v.dim() == 0 else v.detach().cpu().contiguous()
+            tensors[f"{pid}.{k}"] = v.detach().cpu().contiguous()
     meta = {"loop": json.dumps(loop_state), "param_groups": json.dumps(sd["param_groups"])}
     _atomic_save_file(tensors, path, meta)
 
@@ -166,9 +166,11 @@ def load_optimizer(optimizer: torch.optim.Adam, path: Path) -> dict:
         meta = f.metadata()
     tensors = load_file(str(path))
     state: dict = {}
+    params = [p for g in optimizer.param_groups for p in g["params"]]
     for key, v in tensors.items():
         pid, name = key.split(".", 1)
-        state.setdefault(int(pid), {})[name] = v.reshape(()) if name == "step" else v
+        # moments take their parameter's shape (older state files stored 0-d tensors as 1-d)
+        state.setdefault(int(pid), {})[name] = v.reshape(()) if name == "step" else v.reshape(params[int(pid)].shape)
     groups = json.loads(meta["param_groups"])
     optimizer.load_state_dict({"state": state, "param_groups": groups})
     return json.loads(meta["loop"])
