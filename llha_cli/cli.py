@@ -86,22 +86,34 @@ def info(
 def data_build(
     out: Path = typer.Argument(..., help="Dataset folder (outside the repository)."),
     pairs: int = typer.Option(24000, help="Number of pairs."),
-    source: str = typer.Option("synthetic", help="Data source: synthetic."),
+    source: str = typer.Option("synthetic", help="synthetic (geometric, simulated NN matching) or rendered "
+                               "(textured planar scenes, real SIFT + NN)."),
+    textures: Optional[Path] = typer.Option(None, help="rendered: a folder of photos used as textures (recursive)."),
     seed: int = typer.Option(0),
 ):
-    """Generate and cache a dataset (resumable: finished shards are kept)."""
-    from rich.progress import Progress
+    """Generate and cache a dataset (resumable: finished shards are kept; seeded)."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    from .data.build import build_synthetic, statistics_of
+    from .data.build import SOURCES, build_rendered, build_synthetic, statistics_of
 
-    if source != "synthetic":
-        fail(f"unknown data source {source!r} (available: synthetic)")
+    if source not in SOURCES:
+        fail(f"unknown data source {source!r} (choose from {', '.join(SOURCES)})")
     if pairs <= 0:
         fail("--pairs must be positive")
+    if source == "rendered" and (textures is None or not textures.is_dir()):
+        fail(f"--textures {textures}: the rendered source needs a folder of photos")
     try:
-        with Progress(console=err, transient=False) as prog:
-            task = prog.add_task(f"building {source}", total=pairs)
-            build_synthetic(out, pairs, seed, progress=lambda k: prog.advance(task, k))
+        with Progress(TextColumn(f"[bold]{source}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                      TimeElapsedColumn(), TimeRemainingColumn(), console=err) as prog:
+            task = prog.add_task(source, total=pairs)
+
+            def step(k):
+                prog.advance(task, k)
+
+            if source == "synthetic":
+                build_synthetic(out, pairs, seed, progress=step)
+            else:
+                build_rendered(out, pairs, textures, seed, progress=step)
     except (ValueError, OSError) as e:
         fail(str(e))
     print(json.dumps(statistics_of(out), indent=1))

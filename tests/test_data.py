@@ -1,0 +1,61 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from llha_cli.data.build import build_synthetic
+from llha_cli.data.records import dataset_statistics, load_cache, make_record
+from llha_cli.data.synthetic import generate_pair
+from llha_cli.geometry import essential_from_pose, symmetric_epipolar_distance
+
+
+def test_synthetic_pairs_look_like_nn_matching():
+    rng = np.random.default_rng(0)
+    recs = [generate_pair(rng) for _ in range(12)]
+    for r in recs:
+        assert r.corr.shape == (len(r), 4) and r.side.shape == (len(r), 2) and len(r) <= 2000
+        assert np.all(np.isfinite(r.corr)) and np.all(np.isfinite(r.epi))
+    # same-point matches satisfy the true geometry (up to keypoints noise of a few px)
+    same = np.concatenate([r.labels("spec")[r.true_match] for r in recs])
+    assert same.mean() > 0.7
+    ratio = np.concatenate([r.labels().mean(keepdims=True) for r in recs])
+    assert 0.01 < np.median(ratio) < 0.6  # mostly outliers, as with real NN matching
+    inl = np.concatenate([r.side[r.labels(), 0] for r in recs])
+    out = np.concatenate([r.side[~r.labels(), 0] for r in recs])
+    assert np.median(inl) < np.median(out)  # the ratio score carries signal
+    mut_in = np.concatenate([r.side[r.labels(), 1] for r in recs]).mean()
+    mut_out = np.concatenate([r.side[~r.labels(), 1] for r in recs]).mean()
+    assert mut_in > mut_out
+
+
+def test_generation_is_seeded():
+    a = generate_pair(np.random.default_rng(5))
+    b = generate_pair(np.random.default_rng(5))
+    np.testing.assert_array_equal(a.corr, b.corr)
+
+
+def test_label_rules():
+    R, t = np.eye(3), np.array([1.0, 0, 0])
+    K = np.array([[1000.0, 0, 500], [0, 1000, 500], [0, 0, 1]])
+    # pure x translation: epipolar lines are horizontal; offsets of 0, 10 and 3 px in y
+    corr = np.array([[0.1, 0.2, 0.0, 0.2], [0.1, 0.2, 0.0, 0.2 + 1e-2], [0.1, 0.2, 0.0, 0.2 + 3e-3]])
+    rec = make_record(corr, np.zeros((3, 2)), R, t, K, K)
+    np.testing.assert_allclose(rec.epi, symmetric_epipolar_distance(corr, essential_from_pose(R, t)), rtol=1e-5)
+    assert rec.labels("spec").tolist() == [True, False, True]  # 3 px off: the 1e-4 rule says inlier
+    assert rec.labels("pixel", 1.5).tolist() == [True, False, False]  # 1.5 px test does not
+    assert rec.labels("both", 1.5).tolist() == [True, False, False]
+
+
+def test_build_is_resumable_and_cli_prints_statistics(tmp_path):
+    info = build_synthetic(tmp_path / "d", 6, seed=3, shard_size=4)
+    first = [p.stat().st_mtime_ns for p in sorted((tmp_path / "d").glob("shard_*.npz"))]
+    assert len(first) == 2 and info["pairs"] == 6
+    build_synthetic(tmp_path / "d", 6, seed=3, shard_size=4)
+    assert [p.stat().st_mtime_ns for p in sorted((tmp_path / "d").glob("shard_*.npz"))] == first
+    recs = load_cache(tmp_path / "d")
+    assert len(recs) == 6 and dataset_statistics(recs)["pairs"] == 6
+    out = subprocess.run([sys.executable, "-m", "llha_cli", "data", "build", str(tmp_path / "e"), "--pairs", "3"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["pairs"] == 3
