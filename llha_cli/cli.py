@@ -124,6 +124,7 @@ def data_stats(
     folder: Path = typer.Argument(..., help="A dataset folder, or a pairs.jsonl with ground truth."),
     max_pairs: int = typer.Option(2000),
     rule: str = typer.Option("spec", help="Label rule: spec, pixel, both."),
+    feature_cache: Optional[Path] = typer.Option(None, help="pairs.jsonl: folder caching SIFT features per image."),
 ):
     """Statistics of a dataset: pairs, matches per pair, inlier ratio, motion."""
     from .data.build import statistics_of
@@ -133,7 +134,7 @@ def data_stats(
         if folder.suffix == ".jsonl":
             from .data.realpairs import FeatureCache, read_pairs_jsonl, record_from_gt_pair
 
-            cache = FeatureCache()
+            cache = FeatureCache(feature_cache)
             recs = [record_from_gt_pair(p, cache) for p in read_pairs_jsonl(folder)[:max_pairs]]
             print(json.dumps(dataset_statistics(recs, rule), indent=1))
         else:
@@ -157,6 +158,7 @@ def train(
     label_rule: Optional[str] = typer.Option(None, help="Override: spec, pixel, both."),
     validate_every: Optional[int] = typer.Option(None),
     essential_start: Optional[int] = typer.Option(None, help="Iteration at which the essential loss starts."),
+    lr_decay_at: Optional[float] = typer.Option(None, help="Fraction of the iterations after which lr drops 10x (1 = never)."),
     seed: int = typer.Option(0),
     threads: int = typer.Option(2, help="Torch CPU threads (1 when the machine is shared)."),
     init: Optional[Path] = typer.Option(None, help="Start from this checkpoint's weights (fine-tuning)."),
@@ -190,6 +192,8 @@ def train(
         changes["validate_every"] = validate_every
     if essential_start is not None:
         changes["essential_start"] = essential_start
+    if lr_decay_at is not None:
+        changes["lr_decay_at"] = lr_decay_at
     cfg = dataclasses.replace(cfg, **changes)
     try:
         per_folder = [load_cache(d) for d in data]

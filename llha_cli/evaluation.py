@@ -4,8 +4,8 @@ A method maps (record, network logits and E) to a pose; every method sees the sa
 SIFT + NN matches of a pair. Methods:
 
 - ``llha``: no RANSAC, the network's weighted-eight-point E, cheirality on its top 10%
-- ``llha+refit``: no RANSAC either: the same weights re-fitted by a conditioned float64
-  eight-point projected onto the essential manifold (what ``--robust none`` uses)
+- ``llha+irls``: no RANSAC: the network's weights refined by deterministic IRLS (Cauchy
+  weights on the Sampson error, 2 px), see :func:`robust.irls_essential`
 - ``llha+ransac``: the spec's "with RANSAC": logit >= 0 -> OpenCV RANSAC, 1e-3 normalised
 - ``llha+magsac`` / ``llha+poselib``: logit > 0 -> USAC_MAGSAC / PoseLib LO-RANSAC, 1 px
   (what ``llha match --robust magsac|poselib`` does)
@@ -25,9 +25,10 @@ import torch
 
 from .data.records import PairRecord
 from .metrics import FAILURE_ROTATION_DEG, FAILURE_TRANSLATION_DEG, precision_recall, precision_recall_f, pose_summary
-from .robust import PoseEstimate, opencv_essential, poselib_available, poselib_essential, pose_from_network, robust_pose
+from .robust import (PoseEstimate, opencv_essential, pose_from_network, pose_from_network_irls, poselib_available,
+                     robust_pose)
 
-LLHA_METHODS = ("llha", "llha+refit", "llha+ransac", "llha+magsac", "llha+poselib")
+LLHA_METHODS = ("llha", "llha+irls", "llha+ransac", "llha+magsac", "llha+poselib")
 BASELINE_METHODS = ("opencv-ransac", "opencv-magsac", "poselib")
 ALL_METHODS = LLHA_METHODS + BASELINE_METHODS
 RATIO_THRESHOLD = 0.8
@@ -62,8 +63,9 @@ def run_method(method: str, rec: PairRecord, logits: np.ndarray | None, E: np.nd
     p1, p2 = rec.corr[:, :2].astype(np.float64), rec.corr[:, 2:4].astype(np.float64)
     if method == "llha":
         return pose_from_network(rec.corr.astype(np.float64), logits, E), int(np.ceil(0.1 * len(rec)))
-    if method == "llha+refit":
-        return pose_from_network(rec.corr.astype(np.float64), logits, E, refit=True), int(np.ceil(0.1 * len(rec)))
+    if method == "llha+irls":
+        est = pose_from_network_irls(rec.corr.astype(np.float64), logits, rec.K1, rec.K2)
+        return est, 0 if est is None else int(est.inliers.sum())
     if method == "llha+ransac":
         keep = logits >= 0
         return opencv_essential(p1[keep], p2[keep], "ransac", 1e-3, seed=seed), int(keep.sum())

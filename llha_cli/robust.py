@@ -78,6 +78,56 @@ def pose_from_network(corr: np.ndarray, logits: np.ndarray, E: np.ndarray | None
     return PoseEstimate(E, R, t, inliers)
 
 
+def irls_essential(corr: np.ndarray, weights: np.ndarray, focal_px: float, sigma_px: float = 2.0,
+                   iterations: int = 40, start_factor: float = 16.0) -> np.ndarray | None:
+    """Deterministic robust refit of E from the network's weights, no random sampling:
+    iteratively reweighted least squares with Cauchy weights on the Sampson error,
+    ``w_i = w_net_i / (1 + (r_i / sigma)^2)``, sigma shrinking geometrically from
+    ``start_factor * sigma_px`` to ``sigma_px`` (pixels, via ``focal_px``).
+
+    ``corr``: N x 4 normalised, ``weights``: N (>= 0) -> E 3 x 3 or None."""
+    w0 = np.clip(np.asarray(weights, np.float64), 0, None)
+    E = weighted_eight_point_normalized(corr, w0)
+    if E is None:
+        return None
+    p1 = np.c_[corr[:, :2], np.ones(len(corr))]
+    p2 = np.c_[corr[:, 2:4], np.ones(len(corr))]
+    for sigma in np.geomspace(start_factor * sigma_px, sigma_px, iterations) / focal_px:
+        Ep1, Etp2 = p1 @ E.T, p2 @ E
+        num = np.sum(p2 * Ep1, 1) ** 2
+        den = Ep1[:, 0] ** 2 + Ep1[:, 1] ** 2 + Etp2[:, 0] ** 2 + Etp2[:, 1] ** 2
+        r2 = num / np.maximum(den, 1e-30)
+        E_new = weighted_eight_point_normalized(corr, w0 / (1.0 + r2 / sigma**2))
+        if E_new is None:
+            break
+        E = E_new
+    return E
+
+
+def pose_from_network_irls(corr: np.ndarray, logits: np.ndarray, K1: np.ndarray, K2: np.ndarray,
+                           sigma_px: float = 2.0) -> PoseEstimate | None:
+    """No-RANSAC pose: :func:`irls_essential` on ``relu(tanh(logits))``, then the
+    cheirality test on the matches within ``sigma_px`` (or the top 10% by logit)."""
+    focal = float(np.mean([K1[0, 0], K1[1, 1], K2[0, 0], K2[1, 1]]))
+    w = np.maximum(np.tanh(logits), 0)
+    E = irls_essential(corr, w, focal, sigma_px)
+    if E is None:
+        return None
+    p1 = np.c_[corr[:, :2], np.ones(len(corr))]
+    p2 = np.c_[corr[:, 2:4], np.ones(len(corr))]
+    Ep1, Etp2 = p1 @ E.T, p2 @ E
+    r = np.sqrt(np.sum(p2 * Ep1, 1) ** 2 / np.maximum(Ep1[:, 0] ** 2 + Ep1[:, 1] ** 2 + Etp2[:, 0] ** 2 + Etp2[:, 1] ** 2, 1e-30))
+    inl = (r * focal < sigma_px) & (w > 0)
+    if inl.sum() < 8:
+        inl = np.zeros(len(corr), bool)
+        inl[np.argsort(-logits, kind="stable")[: max(8, int(np.ceil(0.1 * len(corr))))]] = True
+    res = pose_from_essential(E, corr[inl, :2], corr[inl, 2:4])
+    if res is None:
+        return None
+    E, R, t, _ = res
+    return PoseEstimate(E, R, t, inl)
+
+
 def opencv_essential(pts1: np.ndarray, pts2: np.ndarray, method: str = "ransac", threshold: float = 1e-3,
                      prob: float = 0.999, max_iters: int = 1000, seed: int = 0) -> PoseEstimate | None:
     """OpenCV ``findEssentialMat`` (RANSAC or USAC_MAGSAC) on normalised points

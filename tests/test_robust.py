@@ -75,3 +75,13 @@ def test_pose_from_network_uses_top_scored_matches():
     assert rotation_error_deg(est.R, R) < 1e-3 and translation_error_deg(est.t, t) < 1e-3
     assert est.inliers.sum() == int(np.ceil(0.1 * len(corr)))
     assert pose_from_network(corr[:4], logits[:4]) is None
+
+
+def test_irls_refines_the_network_weights_without_sampling():
+    from llha_cli.robust import pose_from_network_irls
+
+    corr, R, t, K, true = scene(4, outlier_fraction=0.3)
+    logits = np.where(true, 2.0, 0.3)  # outliers keep some weight, as with a real network
+    est = pose_from_network_irls(corr, logits, K, K)
+    assert rotation_error_deg(est.R, R) < 0.1 and translation_error_deg(est.t, t) < 0.5
+    assert (est.inliers == true).mean() > 0.95

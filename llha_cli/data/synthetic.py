@@ -129,7 +129,11 @@ def _try_generate(rng, cfg):
     direction /= np.linalg.norm(direction)
     C2 = baseline * direction
     R2 = _look_at(C2, target, np.array([0, -1.0, 0]))
-    # Mostly upright; some pairs get any in-plane rotation.
+    # Known quirk of data version 1, kept so that cached datasets rebuild identically:
+    # with this up vector the look-at camera is rolled ~180 deg relative to camera 1
+    # (x_cam = K[R|t] with image y pointing down), so most pairs are "upside down" and
+    # the full_roll_prob pairs are uniform. Training randomises both cameras' roll
+    # anyway (TrainConfig.rotate_in_plane), which makes the base roll irrelevant there.
     roll = rng.uniform(-np.pi, np.pi) if rng.random() < cfg.full_roll_prob else rng.normal(0, 0.15)
     R2 = _roll(roll) @ R2
     t2 = -R2 @ C2
