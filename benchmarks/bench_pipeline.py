@@ -3,7 +3,7 @@
     python benchmarks/bench_pipeline.py [--threads 2] [--repeats 5] [--json benchmarks/pipeline_speed.json]
 
 1. One ~1 MP pair (the Leuven example upscaled to 1155 x 866), warm, in one process:
-   `Matcher.match` (SIFT 2000 + NN + LLHA-Net + MAGSAC on kept matches) against OpenCV
+   `Matcher.match` (SIFT 2000 + NN + LLHA-Net + the default robust mode, and MAGSAC) against OpenCV
    SIFT 2000 + ratio-test matching + USAC_MAGSAC + recoverPose on the same images.
 2. Batch throughput on 50 consecutive pairs (51 frames of ../shared/data KITTI when
    present, else 51 warps of the example): features extracted once per image and
@@ -71,15 +71,18 @@ def main() -> None:
             for n in ("leuvenA.jpg", "leuvenB.jpg")]
     K[:2] *= s
     grays = [cv2.cvtColor(i, cv2.COLOR_BGR2GRAY) for i in imgs]
-    matcher = Matcher(weights=args.weights)
-    t_llha = timed(lambda: matcher.match(imgs[0], imgs[1], K), args.repeats)
+    matcher = Matcher(weights=args.weights)  # the default robust mode
+    magsac = Matcher(weights=args.weights, robust="magsac")
+    results: list = []
+    t_llha = timed(lambda: results.append(matcher.match(imgs[0], imgs[1], K)), args.repeats)
+    t_llha_magsac = timed(lambda: magsac.match(imgs[0], imgs[1], K), args.repeats)
     t_cv = timed(lambda: opencv_pipeline(grays[0], grays[1], K), args.repeats)
-    r = matcher.match(imgs[0], imgs[1], K)
-    stages = {k: round(1000 * v, 1) for k, v in r.timings.items()}
+    stages = {k: round(1000 * statistics.median(r.timings[k] for r in results[1:]), 1) for k in results[0].timings}
     print(f"~1 MP pair ({imgs[0].shape[1]}x{imgs[0].shape[0]}), median of {args.repeats}, {args.threads} threads")
-    print(f"  llha match (SIFT+NN+LLHA-Net+MAGSAC): {1000 * t_llha:7.1f} ms   stages (ms): {stages}")
-    print(f"  OpenCV SIFT+ratio+USAC_MAGSAC:        {1000 * t_cv:7.1f} ms")
-    print(f"  ratio llha / OpenCV: {t_llha / t_cv:.2f}")
+    print(f"  llha match, robust {matcher.robust:8} {1000 * t_llha:7.1f} ms   median stages (ms): {stages}")
+    print(f"  llha match, robust magsac   {1000 * t_llha_magsac:7.1f} ms")
+    print(f"  OpenCV SIFT+ratio+USAC_MAGSAC {1000 * t_cv:7.1f} ms")
+    print(f"  ratio llha ({matcher.robust}) / OpenCV: {t_llha / t_cv:.2f};  llha (magsac) / OpenCV: {t_llha_magsac / t_cv:.2f}")
 
     # batch throughput
     if KITTI.is_dir():
@@ -113,7 +116,8 @@ def main() -> None:
     if args.json:
         args.json.write_text(json.dumps({
             "threads": args.threads, "pair_size": [imgs[0].shape[1], imgs[0].shape[0]],
-            "llha_ms": 1000 * t_llha, "opencv_ms": 1000 * t_cv, "ratio": t_llha / t_cv, "llha_stages_ms": stages,
+            "llha_robust": matcher.robust, "llha_ms": 1000 * t_llha, "llha_magsac_ms": 1000 * t_llha_magsac,
+            "opencv_ms": 1000 * t_cv, "ratio": t_llha / t_cv, "ratio_magsac": t_llha_magsac / t_cv, "llha_stages_ms": stages,
             "batch_source": source, "batch_pairs_per_s_reuse": 50 / t_reuse,
             "batch_pairs_per_s_no_reuse": 50 / t_noreuse}, indent=1))
 
