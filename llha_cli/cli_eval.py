@@ -105,7 +105,8 @@ def evaluate(
 ):
     """Evaluate llha (with and without robust post-processing) and classical baselines.
 
-    Methods: llha (weighted eight-point, no RANSAC), llha+ransac (spec: logit>=0, OpenCV
+    Methods: llha (weighted eight-point, no RANSAC), llha+irls (no RANSAC, IRLS on the
+    network weights), llha+ransac (spec: logit>=0, OpenCV
     RANSAC 1e-3), llha+magsac, llha+poselib (logit>0, 1 px), opencv-ransac (raw NN,
     1e-3, the paper's baseline), opencv-magsac and poselib (ratio test 0.8, 1 px)."""
     from rich.console import Console

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -33,16 +32,6 @@ BASELINE_METHODS = ("opencv-ransac", "opencv-magsac", "poselib")
 ALL_METHODS = LLHA_METHODS + BASELINE_METHODS
 RATIO_THRESHOLD = 0.8
 PIXEL_THRESHOLD = 1.0
-
-
-@dataclass
-class PairOutcome:
-    method: str
-    rot_err: float
-    trans_err: float
-    failed: bool
-    kept: int
-    time_s: float
 
 
 @torch.inference_mode()

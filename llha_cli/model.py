@@ -12,7 +12,7 @@ conv is 1x1, so the network is permutation-equivariant in N.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 import torch

@@ -22,7 +22,7 @@ def cfg(iterations):
 
 
 def test_resumed_run_equals_uninterrupted_run(records, tmp_path):
-    straight = train(cfg(4), records, tmp_path / "a", validate=None)
+    train(cfg(4), records, tmp_path / "a", validate=None)
     train(cfg(2), records, tmp_path / "b", validate=None)  # "killed" after 2 iterations
     resumed = train(cfg(4), records, tmp_path / "b", validate=None)
     a = load_model(tmp_path / "a" / "last.safetensors").state_dict()
