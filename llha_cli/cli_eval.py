@@ -171,9 +171,11 @@ def evaluate(
                "methods": chosen, "weights": str(wpath) if model else None,
                "weights_sha256": file_sha256(wpath) if model else None, "max_keypoints": max_keypoints}
     con = Console(stderr=as_json)
+    if not con.is_terminal:
+        con.width = 160  # logs and pipes: no terminal width to fit, keep every column readable
     for name, r in list(results.items()) + [("mean over sets", summary["mean"])]:
         t = Table(title=name, title_justify="left")
-        t.add_column("method")
+        t.add_column("method", no_wrap=True)
         for c in METRIC_COLUMNS:
             t.add_column(c.replace("_deg", "°").replace("median_", "med "), justify="right")
         for m in chosen:
