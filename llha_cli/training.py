@@ -1,8 +1,9 @@
 """The training loop: Adam on class-balanced + essential loss, seeded and resumable.
 
-State lives in an output folder: ``last.safetensors`` (model), ``last_optim.safetensors``
-(Adam moments + a JSON of the loop state, written after the model so a kill leaves a
-consistent pair), ``best.safetensors`` (best by the selection metric), ``log.jsonl``.
+State lives in an output folder: ``state.safetensors`` (model, Adam moments and the loop
+state in one atomically written file: what a resume reads), ``last.safetensors`` and
+``best.safetensors`` (checkpoints in the ``weights/`` format; best by the selection
+metric), ``log.jsonl``.
 Batches are drawn from a seeded stream keyed by iteration, so a resumed run sees the
 same batches it would have seen without the kill.
 """
@@ -149,30 +150,34 @@ def _atomic_save_file(tensors: dict, path: Path, metadata: dict) -> None:
             os.unlink(tmp)
 
 
-def save_optimizer(optimizer: torch.optim.Adam, path: Path, loop_state: dict) -> None:
+def save_training_state(model: LLHANet, optimizer: torch.optim.Adam, path: Path, loop_state: dict) -> None:
+    """Model weights, Adam moments and the loop state in one file, written atomically, so
+    a kill at any moment leaves either the previous consistent state or the new one."""
     sd = optimizer.state_dict()
-    tensors = {}
+    tensors = {f"model/{k}": v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     for pid, st in sd["state"].items():
         for k, v in st.items():
-            tensors[f"{pid}.{k}"] = v.detach().cpu().contiguous()
+            tensors[f"optim/{pid}.{k}"] = v.detach().cpu().contiguous()
     meta = {"loop": json.dumps(loop_state), "param_groups": json.dumps(sd["param_groups"])}
     _atomic_save_file(tensors, path, meta)
 
 
-def load_optimizer(optimizer: torch.optim.Adam, path: Path) -> dict:
+def load_training_state(model: LLHANet, optimizer: torch.optim.Adam, path: Path) -> dict:
+    """Restore what :func:`save_training_state` wrote; returns the loop state."""
     from safetensors import safe_open
 
     with safe_open(str(path), framework="pt") as f:
         meta = f.metadata()
     tensors = load_file(str(path))
-    state: dict = {}
+    model.load_state_dict({k[len("model/"):]: v for k, v in tensors.items() if k.startswith("model/")})
     params = [p for g in optimizer.param_groups for p in g["params"]]
+    state: dict = {}
     for key, v in tensors.items():
-        pid, name = key.split(".", 1)
-        # moments take their parameter's shape (older state files stored 0-d tensors as 1-d)
+        if not key.startswith("optim/"):
+            continue
+        pid, name = key[len("optim/"):].split(".", 1)
         state.setdefault(int(pid), {})[name] = v.reshape(()) if name == "step" else v.reshape(params[int(pid)].shape)
-    groups = json.loads(meta["param_groups"])
-    optimizer.load_state_dict({"state": state, "param_groups": groups})
+    optimizer.load_state_dict({"state": state, "param_groups": json.loads(meta["param_groups"])})
     return json.loads(meta["loop"])
 
 
@@ -210,10 +215,9 @@ def train(
         meta_init = ""
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     loop = {"iteration": 0, "best": -math.inf, "best_iteration": -1, "skipped": 0, "wall_s": 0.0}
-    last, last_opt = out / "last.safetensors", out / "last_optim.safetensors"
-    if resume and last.exists() and last_opt.exists():
-        model.load_state_dict(load_model(last).state_dict())
-        loop = load_optimizer(optimizer, last_opt)
+    last, state_path = out / "last.safetensors", out / "state.safetensors"
+    if resume and state_path.exists():
+        loop = load_training_state(model, optimizer, state_path)
     (out / "train_config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1))
     log = open(out / "log.jsonl", "a")
     meta = {"data": data_note, "train_config": dataclasses.asdict(cfg), "init": meta_init}
@@ -254,7 +258,7 @@ def train(
                 loop["best"], loop["best_iteration"] = float(score), it + 1
                 checkpoint(out / "best.safetensors", metrics)
             checkpoint(last)
-            save_optimizer(optimizer, last_opt, loop)
+            save_training_state(model, optimizer, state_path, loop)
     log.close()
     return out / "best.safetensors"
 

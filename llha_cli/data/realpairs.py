@@ -74,7 +74,7 @@ class FeatureCache:
         h = hashlib.sha1(f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{self.max_keypoints}".encode()).hexdigest()
         return h[:20]
 
-    def get(self, path: str | Path, load_gray=None) -> Features:
+    def get(self, path: str | Path) -> Features:
         from ..images import load_image
 
         path = Path(path)
@@ -86,7 +86,7 @@ class FeatureCache:
             with np.load(f) as z:
                 feats = Features(z["kp"], z["desc"], z["scores"], tuple(int(v) for v in z["size"]))
         else:
-            gray = (load_gray or (lambda p: load_image(p).gray))(path)
+            gray = load_image(path).gray
             t0 = time.perf_counter()
             feats = detect_sift(gray, self.max_keypoints)
             self.sift_seconds[str(path)] = time.perf_counter() - t0
