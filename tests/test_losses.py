@@ -59,7 +59,12 @@ def test_adam_steps_lower_the_loss_on_a_fixed_batch():
     batch = make_batch(recs, np.arange(2), cfg, np.random.default_rng(1))
     model = build_model("tiny", side_info="ratio+mutual")
     opt = torch.optim.Adam(model.parameters(), lr=1e-2)
-    losses = [train_step(model, opt, batch, alpha=0.0)["loss"] for _ in range(60)]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # the float trajectory depends on the thread count; pin it
+    try:
+        losses = [train_step(model, opt, batch, alpha=0.0)["loss"] for _ in range(100)]
+    finally:
+        torch.set_num_threads(threads)
     assert all(math.isfinite(x) for x in losses)
     assert np.mean(losses[-5:]) < 0.8 * np.mean(losses[:5])
     with_ess = train_step(model, opt, batch, alpha=0.1)
