@@ -84,16 +84,22 @@ def info(
 @data_app.command("build")
 def data_build(
     out: Path = typer.Argument(..., help="Dataset folder (outside the repository)."),
-    pairs: int = typer.Option(24000, help="Number of pairs."),
-    source: str = typer.Option("synthetic", help="synthetic (geometric, simulated NN matching) or rendered "
-                               "(textured planar scenes, real SIFT + NN)."),
+    pairs: int = typer.Option(24000, help="Number of pairs (synthetic, rendered; sfm takes the co-visible pairs)."),
+    source: str = typer.Option("synthetic", help="synthetic (geometric, simulated NN matching), rendered "
+                               "(textured planar scenes, real SIFT + NN) or sfm (photo collections posed by "
+                               "pycolmap, real SIFT + NN)."),
     textures: Optional[Path] = typer.Option(None, help="rendered: a folder of photos used as textures (recursive)."),
+    scenes: Optional[Path] = typer.Option(None, help="sfm: a folder of scenes, each with images/ (and optionally "
+                                          "meta/intrinsics_prior.json, meta/gt_cameras.json)."),
+    max_images: int = typer.Option(40, help="sfm: images per scene, evenly spaced (matching is exhaustive)."),
+    pairs_per_scene: int = typer.Option(300, help="sfm: at most this many co-visible pairs per scene."),
+    threads: int = typer.Option(2, help="sfm: pycolmap threads."),
     seed: int = typer.Option(0),
 ):
     """Generate and cache a dataset (resumable: finished shards are kept; seeded)."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    from .data.build import SOURCES, build_rendered, build_synthetic, statistics_of
+    from .data.build import SOURCES, build_rendered, build_sfm, build_synthetic, statistics_of
 
     if source not in SOURCES:
         fail(f"unknown data source {source!r} (choose from {', '.join(SOURCES)})")
@@ -101,6 +107,8 @@ def data_build(
         fail("--pairs must be positive")
     if source == "rendered" and (textures is None or not textures.is_dir()):
         fail(f"--textures {textures}: the rendered source needs a folder of photos")
+    if source == "sfm" and (scenes is None or not scenes.is_dir()):
+        fail(f"--scenes {scenes}: the sfm source needs a folder of scenes")
     try:
         with Progress(TextColumn(f"[bold]{source}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                       TimeElapsedColumn(), TimeRemainingColumn(), console=err) as prog:
@@ -111,8 +119,15 @@ def data_build(
 
             if source == "synthetic":
                 build_synthetic(out, pairs, seed, progress=step)
-            else:
+            elif source == "rendered":
                 build_rendered(out, pairs, textures, seed, progress=step)
+            else:
+                from .data.sfm import SfmConfig
+
+                prog.update(task, total=None)
+                cfg = SfmConfig(max_images=max_images, pairs_per_scene=pairs_per_scene, threads=threads, seed=seed)
+                build_sfm(out, scenes, cfg, progress=step, set_total=lambda n: prog.update(task, total=n),
+                          log=lambda line: prog.console.print(line, highlight=False, soft_wrap=True))
     except (ValueError, OSError) as e:
         fail(str(e))
     print(json.dumps(statistics_of(out), indent=1))

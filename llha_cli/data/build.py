@@ -10,7 +10,7 @@ import numpy as np
 
 from .records import PairRecord, dataset_statistics, load_cache, save_shard
 
-SOURCES = ("synthetic", "rendered")
+SOURCES = ("synthetic", "rendered", "sfm")
 
 
 def shard_rng(seed: int, source: str, shard: int) -> np.random.Generator:
@@ -23,11 +23,12 @@ def build_sharded(
     folder: str | Path,
     info: dict,
     match_keys: tuple[str, ...],
-    make_pair: Callable[[np.random.Generator], PairRecord],
+    make_pair: Callable[[np.random.Generator, int], PairRecord],
     progress: Callable[[int], None] | None = None,
 ) -> dict:
     """The build loop every source shares: ``info["pairs"]`` records in shards of
-    ``info["shard_size"]``, shard ``s`` drawn from ``shard_rng(seed, source, s)``.
+    ``info["shard_size"]``, shard ``s`` drawn from ``shard_rng(seed, source, s)``;
+    ``make_pair(rng, i)`` makes record ``i``.
     Finished shards are skipped, so an interrupted build resumes and gives the same
     data; a folder built with other ``match_keys`` values is refused."""
     folder = Path(folder)
@@ -48,8 +49,8 @@ def build_sharded(
             continue
         rng = shard_rng(info["seed"], info["source"], s)
         recs: list[PairRecord] = []
-        for _ in range(count):
-            recs.append(make_pair(rng))
+        for k in range(count):
+            recs.append(make_pair(rng, s * shard_size + k))
             if progress:
                 progress(1)
         save_shard(recs, path)
@@ -68,7 +69,7 @@ def build_synthetic(
 
     cfg = SyntheticConfig()
     info = {"source": "synthetic", "pairs": pairs, "seed": seed, "shard_size": shard_size, "config": cfg.__dict__}
-    return build_sharded(folder, info, ("source", "seed", "shard_size"), lambda rng: generate_pair(rng, cfg), progress)
+    return build_sharded(folder, info, ("source", "seed", "shard_size"), lambda rng, _: generate_pair(rng, cfg), progress)
 
 
 def build_rendered(
@@ -90,7 +91,59 @@ def build_rendered(
     info = {"source": "rendered", "pairs": pairs, "seed": seed, "shard_size": shard_size,
             "texture_files": len(bank), "textures_dir": str(textures_dir), "config": cfg.__dict__}
     return build_sharded(folder, info, ("source", "seed", "shard_size", "texture_files"),
-                         lambda rng: generate_rendered_pair(rng, bank, cfg), progress)
+                         lambda rng, _: generate_rendered_pair(rng, bank, cfg), progress)
+
+
+def build_sfm(
+    folder: str | Path,
+    scenes_root: str | Path,
+    cfg=None,
+    work_dir: str | Path | None = None,
+    shard_size: int = 100,
+    progress: Callable[[int], None] | None = None,
+    set_total: Callable[[int], None] | None = None,
+    log: Callable[[str], None] = print,
+) -> dict:
+    """Reconstruct every scene under ``scenes_root`` with pycolmap (cached per scene in
+    ``work_dir``, default ``folder/sfm``), keep the trusted ones, select co-visible pairs
+    and write their SIFT + NN records labelled with the SfM poses. Resumable at two
+    levels: finished scenes and finished shards are reused. ``info.json`` keeps the
+    per-scene report (registered images, reprojection error, check against GT)."""
+    from .realpairs import FeatureCache
+    from .sfm import (SfmConfig, describe_scene, list_scenes, reconstruct_scene, record_from_sfm_pair,
+                      scene_cameras_by_name, scene_usable, select_pairs)
+
+    cfg = cfg or SfmConfig()
+    folder = Path(folder)
+    work_dir = Path(work_dir) if work_dir else folder / "sfm"
+    scenes = list_scenes(scenes_root)
+    jobs, report = [], []
+    for i, scene_dir in enumerate(scenes):
+        log(f"[{i + 1}/{len(scenes)}] {scene_dir.name}: reconstructing (cached after the first run)")
+        scene = reconstruct_scene(scene_dir, work_dir / scene_dir.name, cfg, log=lambda _: None)
+        ok, why = scene_usable(scene.summary, cfg)
+        pairs = select_pairs(scene, cfg, shard_rng(cfg.seed, "sfm", i)) if ok else []
+        entry = {**{k: v for k, v in scene.summary.items() if k != "config"}, "used": ok, "why_not": why,
+                 "pairs": len(pairs)}
+        report.append(entry)
+        log(f"  {describe_scene(scene.summary)}; " + (f"{len(pairs)} pairs" if ok else f"skipped: {why}"))
+        jobs += [(scene, a, b, {"covisible": n, "triangulation_deg": ang}) for a, b, n, ang in pairs]
+    if not jobs:
+        raise ValueError(f"{scenes_root}: no scene gave usable pairs")
+    if set_total:
+        set_total(len(jobs))
+    cache = FeatureCache(work_dir / "features", cfg.max_keypoints)
+    cameras = {}
+
+    def make_pair(_rng, index):
+        scene, a, b, meta = jobs[index]
+        if scene.scene not in cameras:
+            cameras[scene.scene] = scene_cameras_by_name(scene)
+        return record_from_sfm_pair(scene, cameras[scene.scene], a, b, cache, meta)
+
+    info = {"source": "sfm", "pairs": len(jobs), "seed": cfg.seed, "shard_size": shard_size,
+            "scenes_root": str(scenes_root), "config": cfg.__dict__, "scenes": report}
+    return build_sharded(folder, info, ("source", "seed", "shard_size", "pairs"), make_pair, progress)
 
 
 def statistics_of(folder: str | Path, max_pairs: int | None = 2000, rule: str = "spec") -> dict:

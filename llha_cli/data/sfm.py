@@ -1,0 +1,320 @@
+"""Data source 3: real photo collections with structure-from-motion pseudo ground truth.
+
+For each scene folder (``images/`` plus optional ``meta/intrinsics_prior.json`` and
+``meta/gt_cameras.json``, the layout of ``../shared/data/scenes``):
+
+1. :func:`reconstruct_scene` recovers the cameras with pycolmap (its SIFT, exhaustive
+   matching, incremental mapping), one SIMPLE_RADIAL camera per scene seeded with the
+   focal prior when there is one. The result is cached in a work folder.
+2. :func:`check_against_gt` compares the recovered relative poses with the scene's
+   ground truth where it exists (this is how we know the pseudo ground truth is good).
+3. :func:`select_pairs` keeps co-visible pairs: enough shared 3-D points and a median
+   triangulation angle large enough for the pose to be defined.
+4. :func:`record_from_sfm_pair` runs *our* protocol on each pair (OpenCV SIFT 2000 +
+   nearest neighbour, no ratio filter) and labels it with the SfM pose. Keypoints are
+   normalised through the SfM camera (so lens distortion is removed), ``K`` in the record
+   is its pinhole part (for pixel-scaled labels).
+
+pycolmap is a training-only extra (``pip install "llha[train]"``); this module imports
+it lazily so the rest of the package works without it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..features import match_nearest_neighbour
+from .records import PairRecord, make_record
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".JPG", ".JPEG", ".PNG")
+
+
+@dataclass(frozen=True)
+class SfmConfig:
+    """How scenes are reconstructed and which pairs are kept."""
+
+    max_images: int = 40  # per scene, evenly spaced in name order (exhaustive matching is quadratic)
+    max_features: int = 4096  # pycolmap SIFT features per image, for the reconstruction only
+    refine_focal: bool = True  # let bundle adjustment refine the prior focal length
+    min_registered_fraction: float = 0.5  # scenes registering fewer images are skipped
+    max_reprojection_px: float = 1.5  # scenes with a worse mean reprojection error are skipped
+    min_covisible: int = 50  # shared 3-D points for a pair to count as co-visible
+    min_triangulation_deg: float = 2.0  # median angle between the two rays of shared points
+    pairs_per_scene: int = 300  # at most this many pairs per scene (random, seeded)
+    max_keypoints: int = 2000  # our protocol's SIFT budget per image
+    threads: int = 2
+    seed: int = 0
+
+
+@dataclass
+class SceneCameras:
+    """A reconstructed scene: per registered image its pinhole ``K`` (3 x 3), ``R`` (3 x 3),
+    ``t`` (3) with ``x_cam = R X + t``, and the scene summary."""
+
+    scene: str
+    images_dir: Path
+    model_dir: Path
+    K: dict[str, np.ndarray] = field(default_factory=dict)
+    R: dict[str, np.ndarray] = field(default_factory=dict)
+    t: dict[str, np.ndarray] = field(default_factory=dict)
+    summary: dict = field(default_factory=dict)
+
+
+def _pycolmap():
+    try:
+        import pycolmap
+    except ImportError:
+        raise ValueError('the sfm source needs pycolmap: pip install "llha[train]"') from None
+    return pycolmap
+
+
+def list_scenes(root: str | Path) -> list[Path]:
+    """Scene folders under ``root`` (each with an ``images/`` folder), sorted by name;
+    ``root`` may itself be one scene."""
+    root = Path(root)
+    if (root / "images").is_dir():
+        return [root]
+    scenes = sorted(p for p in root.iterdir() if (p / "images").is_dir()) if root.is_dir() else []
+    if not scenes:
+        raise ValueError(f"{root}: no scene folders with an images/ subfolder")
+    return scenes
+
+
+def scene_images(scene_dir: Path, max_images: int) -> list[str]:
+    """Image names of a scene, evenly subsampled to at most ``max_images`` (deterministic)."""
+    names = sorted(p.name for p in (scene_dir / "images").iterdir() if p.suffix in IMAGE_SUFFIXES)
+    if len(names) > max_images:
+        idx = np.round(np.linspace(0, len(names) - 1, max_images)).astype(int)
+        names = [names[i] for i in idx]
+    return names
+
+
+def focal_prior(scene_dir: Path) -> dict | None:
+    """``meta/intrinsics_prior.json`` when it gives a focal length (pixels), else None."""
+    p = scene_dir / "meta" / "intrinsics_prior.json"
+    if not p.exists():
+        return None
+    d = json.loads(p.read_text())
+    return d if d.get("f") else None
+
+
+def _write_json_atomic(path: Path, obj) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(obj, f, indent=1)
+    os.replace(tmp, path)
+
+
+def reconstruct_scene(scene_dir: str | Path, work_dir: str | Path, cfg: SfmConfig = SfmConfig(),
+                      log: Callable[[str], None] = print) -> SceneCameras:
+    """Reconstruct one scene with pycolmap, or load the cached result from ``work_dir``.
+
+    The largest model is kept. ``summary.json`` in ``work_dir`` records images in and
+    registered, points, mean reprojection error, the prior and final focal, seconds per
+    stage, and (with ground truth) :func:`check_against_gt`."""
+    pycolmap = _pycolmap()
+    pycolmap.logging.minloglevel = 1  # warnings and errors only: INFO is thousands of lines per scene
+    scene_dir, work_dir = Path(scene_dir), Path(work_dir)
+    summary_path, model_dir = work_dir / "summary.json", work_dir / "model"
+    if summary_path.exists() and (model_dir.exists() or not json.loads(summary_path.read_text()).get("n_registered")):
+        return load_scene(scene_dir, work_dir)
+    if work_dir.exists():  # an interrupted reconstruction: start this scene again
+        shutil.rmtree(work_dir)
+    work_dir.mkdir(parents=True)
+    names = scene_images(scene_dir, cfg.max_images)
+    prior = focal_prior(scene_dir)
+    db = work_dir / "database.db"
+    times = {}
+
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = "SIMPLE_RADIAL"
+    if prior:
+        reader.camera_params = f"{prior['f']},{prior['cx']},{prior['cy']},0"
+    extract = pycolmap.FeatureExtractionOptions()
+    extract.num_threads = cfg.threads
+    extract.use_gpu = False
+    extract.sift.max_num_features = cfg.max_features
+    t0 = time.perf_counter()
+    pycolmap.extract_features(db, scene_dir / "images", image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
+                              reader_options=reader, extraction_options=extract, device=pycolmap.Device.cpu)
+    times["extract_s"] = time.perf_counter() - t0
+    match = pycolmap.FeatureMatchingOptions()
+    match.num_threads = cfg.threads
+    match.use_gpu = False
+    t0 = time.perf_counter()
+    pycolmap.match_exhaustive(db, matching_options=match, device=pycolmap.Device.cpu)
+    times["match_s"] = time.perf_counter() - t0
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.num_threads = cfg.threads
+    opts.random_seed = cfg.seed
+    opts.ba_refine_focal_length = cfg.refine_focal or prior is None
+    t0 = time.perf_counter()
+    models = pycolmap.incremental_mapping(db, scene_dir / "images", work_dir / "sparse", opts)
+    times["map_s"] = time.perf_counter() - t0
+
+    summary = {"scene": scene_dir.name, "n_input": len(names), "n_registered": 0, "prior_focal": prior and prior["f"],
+               "prior_source": prior and prior.get("source"), "times": times, "config": asdict(cfg)}
+    if models:
+        rec = max(models.values(), key=lambda r: r.num_reg_images())
+        model_dir.mkdir()
+        rec.write(model_dir)
+        cams = list(rec.cameras.values())
+        summary.update(n_models=len(models), n_registered=rec.num_reg_images(), n_points3D=rec.num_points3D(),
+                       mean_reprojection_px=rec.compute_mean_reprojection_error(),
+                       focal=[c.mean_focal_length() for c in cams], camera_params=[list(c.params) for c in cams])
+    _write_json_atomic(summary_path, summary)
+    shutil.rmtree(work_dir / "sparse", ignore_errors=True)
+    scene = load_scene(scene_dir, work_dir)
+    gt = scene_dir / "meta" / "gt_cameras.json"
+    if gt.exists() and scene.R:
+        scene.summary["gt_check"] = check_against_gt(scene, gt)
+        _write_json_atomic(summary_path, scene.summary)
+    log(describe_scene(scene.summary))
+    return scene
+
+
+def load_scene(scene_dir: str | Path, work_dir: str | Path) -> SceneCameras:
+    """Read a reconstruction cached by :func:`reconstruct_scene`."""
+    scene_dir, work_dir = Path(scene_dir), Path(work_dir)
+    summary = json.loads((work_dir / "summary.json").read_text())
+    out = SceneCameras(scene_dir.name, scene_dir / "images", work_dir / "model", summary=summary)
+    if not summary.get("n_registered"):
+        return out
+    pycolmap = _pycolmap()
+    rec = pycolmap.Reconstruction(work_dir / "model")
+    for image in rec.images.values():
+        if not image.has_pose:
+            continue
+        cam = image.camera
+        pose = image.cam_from_world()
+        out.K[image.name] = np.array([[cam.focal_length_x, 0, cam.principal_point_x],
+                                      [0, cam.focal_length_y, cam.principal_point_y], [0, 0, 1]], float)
+        out.R[image.name] = np.asarray(pose.rotation.matrix(), float)
+        out.t[image.name] = np.asarray(pose.translation, float)
+    return out
+
+
+def relative_pose(R1, t1, R2, t2) -> tuple[np.ndarray, np.ndarray]:
+    """Pose of camera 2 relative to camera 1 (``x2 = R x1 + t``), ``t`` of unit length."""
+    R = R2 @ R1.T
+    t = t2 - R @ t1
+    return R, t / max(np.linalg.norm(t), 1e-12)
+
+
+def _angle_deg(R: np.ndarray) -> float:
+    return math.degrees(math.acos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)))
+
+
+def _gt_pose(entry: dict) -> tuple[np.ndarray, np.ndarray]:
+    return np.asarray(entry["R"], float), np.asarray(entry["t"], float)
+
+
+def check_against_gt(scene: SceneCameras, gt_path: str | Path) -> dict:
+    """Relative-pose errors of the reconstruction against ``gt_cameras.json`` over all
+    pairs of images registered in both: rotation (deg) and translation direction (deg),
+    median and 90th percentile, plus the GT focal for comparison."""
+    gt = json.loads(Path(gt_path).read_text())["images"]
+    names = sorted(n for n in scene.R if n in gt)
+    rot, tra = [], []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            Rs, ts = relative_pose(scene.R[a], scene.t[a], scene.R[b], scene.t[b])
+            Rg, tg = relative_pose(*_gt_pose(gt[a]), *_gt_pose(gt[b]))
+            rot.append(_angle_deg(Rs.T @ Rg))
+            tra.append(math.degrees(math.acos(np.clip(float(ts @ tg), -1.0, 1.0))))
+    if not rot:
+        return {"pairs": 0}
+    gt_f = float(np.median([np.asarray(gt[n]["K"])[0, 0] for n in names]))
+    return {"pairs": len(rot), "rot_err_median_deg": float(np.median(rot)), "rot_err_p90_deg": float(np.percentile(rot, 90)),
+            "t_err_median_deg": float(np.median(tra)), "t_err_p90_deg": float(np.percentile(tra, 90)), "gt_focal": gt_f}
+
+
+def describe_scene(s: dict) -> str:
+    """One line per scene for logs and the build report."""
+    line = f"{s['scene']}: {s.get('n_registered', 0)}/{s['n_input']} registered"
+    if s.get("n_registered"):
+        line += f", {s['n_points3D']} points, reproj {s['mean_reprojection_px']:.2f} px, f {s['focal'][0]:.0f}"
+        line += f" (prior {s['prior_focal']:.0f})" if s.get("prior_focal") else " (no prior)"
+    g = s.get("gt_check")
+    if g and g.get("pairs"):
+        line += f"; vs GT over {g['pairs']} pairs: rot {g['rot_err_median_deg']:.2f} deg median, t {g['t_err_median_deg']:.1f} deg"
+    return line
+
+
+def scene_usable(s: dict, cfg: SfmConfig) -> tuple[bool, str]:
+    """Whether a reconstruction is trusted as pseudo ground truth, and why not."""
+    if not s.get("n_registered"):
+        return False, "nothing registered"
+    if s["n_registered"] < cfg.min_registered_fraction * s["n_input"]:
+        return False, f"only {s['n_registered']}/{s['n_input']} registered"
+    if s["mean_reprojection_px"] > cfg.max_reprojection_px:
+        return False, f"mean reprojection error {s['mean_reprojection_px']:.2f} px"
+    return True, ""
+
+
+def select_pairs(scene: SceneCameras, cfg: SfmConfig, rng: np.random.Generator) -> list[tuple[str, str, int, float]]:
+    """Co-visible pairs ``(name1, name2, shared points, median triangulation angle deg)``:
+    at least ``min_covisible`` shared 3-D points and a median ray angle of at least
+    ``min_triangulation_deg``; at most ``pairs_per_scene``, drawn with ``rng``."""
+    pycolmap = _pycolmap()
+    rec = pycolmap.Reconstruction(scene.model_dir)
+    xyz = {pid: np.asarray(p.xyz) for pid, p in rec.points3D.items()}
+    tracks, centers = {}, {}
+    for image in rec.images.values():
+        if image.has_pose:
+            tracks[image.name] = {p.point3D_id for p in image.points2D if p.has_point3D()}
+            centers[image.name] = np.asarray(image.projection_center())
+    names = sorted(tracks)
+    out = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            shared = tracks[a] & tracks[b]
+            if len(shared) < cfg.min_covisible:
+                continue
+            X = np.stack([xyz[p] for p in shared])
+            r1, r2 = X - centers[a], X - centers[b]
+            cos = np.sum(r1 * r2, 1) / (np.linalg.norm(r1, axis=1) * np.linalg.norm(r2, axis=1) + 1e-12)
+            angle = float(np.degrees(np.median(np.arccos(np.clip(cos, -1, 1)))))
+            if angle >= cfg.min_triangulation_deg:
+                out.append((a, b, len(shared), angle))
+    if len(out) > cfg.pairs_per_scene:
+        keep = np.sort(rng.choice(len(out), cfg.pairs_per_scene, replace=False))
+        out = [out[k] for k in keep]
+    return out
+
+
+def normalize_with_camera(camera, keypoints: np.ndarray) -> np.ndarray:
+    """Pixel keypoints (N x 2) to undistorted normalised coordinates through a pycolmap camera."""
+    if len(keypoints) == 0:
+        return np.zeros((0, 2))
+    return np.asarray(camera.cam_from_img(np.asarray(keypoints, np.float64)), np.float64).reshape(-1, 2)
+
+
+def record_from_sfm_pair(scene: SceneCameras, cameras: dict, name1: str, name2: str, cache, meta: dict | None = None) -> PairRecord:
+    """Our SIFT + NN protocol on one pair, labelled with the SfM relative pose.
+    ``cameras`` maps image name to its pycolmap camera; ``cache`` is a
+    :class:`~llha_cli.data.realpairs.FeatureCache`."""
+    f1, f2 = cache.get(scene.images_dir / name1), cache.get(scene.images_dir / name2)
+    m = match_nearest_neighbour(f1.descriptors, f2.descriptors)
+    corr = np.concatenate([normalize_with_camera(cameras[name1], f1.keypoints[m.idx1]),
+                           normalize_with_camera(cameras[name2], f2.keypoints[m.idx2])], 1).reshape(-1, 4)
+    R, t = relative_pose(scene.R[name1], scene.t[name1], scene.R[name2], scene.t[name2])
+    meta = {"scene": scene.scene, "image1": name1, "image2": name2, **(meta or {})}
+    return make_record(corr, m.side_info(), R, t, scene.K[name1], scene.K[name2], source="sfm", meta=meta)
+
+
+def scene_cameras_by_name(scene: SceneCameras) -> dict:
+    """Image name to pycolmap camera, for :func:`record_from_sfm_pair`."""
+    pycolmap = _pycolmap()
+    rec = pycolmap.Reconstruction(scene.model_dir)
+    return {im.name: rec.cameras[im.camera_id] for im in rec.images.values() if im.has_pose}
