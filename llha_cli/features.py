@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import torch
 
 
 @dataclass
@@ -67,22 +68,26 @@ def match_nearest_neighbour(desc1: np.ndarray, desc2: np.ndarray) -> Matches:
     if n1 == 0 or n2 == 0:
         e = np.zeros(0, np.int64)
         return Matches(e, e.copy(), np.zeros(0, np.float32), np.zeros(0, bool))
-    d1 = np.asarray(desc1, np.float32)
-    d2 = np.asarray(desc2, np.float32)
-    # Squared distances by the expansion |a|^2 + |b|^2 - 2ab (one BLAS product).
-    sq = (d1 * d1).sum(1)[:, None] + (d2 * d2).sum(1)[None] - 2.0 * (d1 @ d2.T)
-    np.maximum(sq, 0, out=sq)
-    rows = np.arange(n1)
-    back = np.argmin(sq, axis=0)  # nearest image-1 descriptor of each image-2 one
-    nn = np.argmin(sq, axis=1)
-    best = sq[rows, nn].copy()
-    if n2 >= 2:
-        sq[rows, nn] = np.inf
-        second = sq.min(axis=1)
-        ratio = np.sqrt(best) / np.maximum(np.sqrt(second), 1e-12)
-    else:
-        ratio = np.ones(n1, np.float32)
-    mutual = back[nn] == rows
+    # Squared distances by the expansion |a|^2 + |b|^2 - 2ab, one matrix product. It runs
+    # in torch, not numpy: numpy's OpenBLAS threads busy-wait after a product and slowed
+    # the network forward that follows from about 30 to 100 ms on 2 cores.
+    with torch.inference_mode():
+        d1 = torch.from_numpy(np.ascontiguousarray(desc1, np.float32))
+        d2 = torch.from_numpy(np.ascontiguousarray(desc2, np.float32))
+        sq = (d1 * d1).sum(1)[:, None] + (d2 * d2).sum(1)[None] - 2.0 * (d1 @ d2.T)
+        sq.clamp_(min=0)
+        rows = torch.arange(n1)
+        back = sq.argmin(0)  # nearest image-1 descriptor of each image-2 one
+        nn = sq.argmin(1)
+        best = sq[rows, nn].clone()
+        if n2 >= 2:
+            sq[rows, nn] = float("inf")
+            second = sq.min(1).values
+            ratio = best.sqrt() / second.sqrt().clamp(min=1e-12)
+        else:
+            ratio = torch.ones(n1)
+        mutual = back[nn] == rows
+    nn, ratio, mutual = nn.numpy(), ratio.numpy(), mutual.numpy()
     return Matches(np.arange(n1, dtype=np.int64), nn.astype(np.int64), ratio.astype(np.float32), mutual)
 
 

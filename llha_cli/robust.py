@@ -128,6 +128,52 @@ def pose_from_network_irls(corr: np.ndarray, logits: np.ndarray, K1: np.ndarray,
     return PoseEstimate(E, R, t, inl)
 
 
+def pose_from_network_refined(corr: np.ndarray, logits: np.ndarray, K1: np.ndarray, K2: np.ndarray,
+                              sigma_px: float = 2.0) -> PoseEstimate | None:
+    """No-RANSAC pose, deterministic: :func:`pose_from_network_irls`, then PoseLib's
+    non-linear relative-pose refinement (Cauchy loss of scale ``sigma_px`` on the Sampson
+    error) over the matches the network keeps (logit > 0). Needs the poselib extra."""
+    import poselib
+
+    from .geometry import denormalize_keypoints, essential_from_pose
+
+    est = pose_from_network_irls(corr, logits, K1, K2, sigma_px)
+    keep = logits > 0
+    if est is None or keep.sum() < 8:
+        return est
+    kp1 = denormalize_keypoints(corr[keep, :2], K1)
+    kp2 = denormalize_keypoints(corr[keep, 2:4], K2)
+    init = poselib.CameraPose()
+    init.R, init.t = est.R, est.t
+    opts = {"loss_type": "CAUCHY", "loss_scale": float(sigma_px), "max_iterations": 100}
+    try:
+        pose, _ = poselib.refine_relative_pose(kp1, kp2, init, _poselib_camera(K1), _poselib_camera(K2), opts)
+    except Exception:  # degenerate input: keep the IRLS pose
+        return est
+    R, t = np.asarray(pose.R), np.asarray(pose.t).reshape(3)
+    n = np.linalg.norm(t)
+    if not (np.all(np.isfinite(R)) and np.isfinite(n) and n > 0):
+        return est
+    t = t / n
+    E = essential_from_pose(R, t)
+    focal = float(np.mean([K1[0, 0], K1[1, 1], K2[0, 0], K2[1, 1]]))
+    inl = keep & (_sampson_px(corr, E, focal) < sigma_px)
+    return PoseEstimate(E, R, t, inl)
+
+
+def _sampson_px(corr: np.ndarray, E: np.ndarray, focal: float) -> np.ndarray:
+    p1 = np.c_[corr[:, :2], np.ones(len(corr))]
+    p2 = np.c_[corr[:, 2:4], np.ones(len(corr))]
+    Ep1, Etp2 = p1 @ E.T, p2 @ E
+    den = Ep1[:, 0] ** 2 + Ep1[:, 1] ** 2 + Etp2[:, 0] ** 2 + Etp2[:, 1] ** 2
+    return focal * np.sqrt(np.sum(p2 * Ep1, 1) ** 2 / np.maximum(den, 1e-30))
+
+
+def _poselib_camera(K: np.ndarray) -> dict:
+    return {"model": "PINHOLE", "width": int(2 * K[0, 2]), "height": int(2 * K[1, 2]),
+            "params": [float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])]}
+
+
 def opencv_essential(pts1: np.ndarray, pts2: np.ndarray, method: str = "ransac", threshold: float = 1e-3,
                      prob: float = 0.999, max_iters: int = 1000, seed: int = 0) -> PoseEstimate | None:
     """OpenCV ``findEssentialMat`` (RANSAC or USAC_MAGSAC) on normalised points
@@ -165,13 +211,9 @@ def poselib_essential(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np
     kp1 = denormalize_keypoints(pts1, K1)
     kp2 = denormalize_keypoints(pts2, K2)
 
-    def cam(K):
-        return {"model": "PINHOLE", "width": int(2 * K[0, 2]), "height": int(2 * K[1, 2]),
-                "params": [float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])]}
-
     opts = {"max_epipolar_error": float(threshold_px), "seed": int(seed), "progressive_sampling": bool(progressive)}
     try:
-        pose, info = poselib.estimate_relative_pose(kp1, kp2, cam(K1), cam(K2), opts)
+        pose, info = poselib.estimate_relative_pose(kp1, kp2, _poselib_camera(K1), _poselib_camera(K2), opts)
     except Exception:  # poselib raises plain RuntimeError / ValueError on degenerate input
         return None
     inl = np.asarray(info.get("inliers", []), bool)

@@ -46,6 +46,7 @@ class SfmConfig:
     max_images: int = 40  # per scene, evenly spaced in name order (exhaustive matching is quadratic)
     max_features: int = 4096  # pycolmap SIFT features per image, for the reconstruction only
     refine_focal: bool = True  # let bundle adjustment refine the prior focal length
+    init_min_tri_angle: float = 16.0  # COLMAP's default for the initial pair, degrees
     min_registered_fraction: float = 0.5  # scenes registering fewer images are skipped
     max_reprojection_px: float = 1.5  # scenes with a worse mean reprojection error are skipped
     min_covisible: int = 50  # shared 3-D points for a pair to count as co-visible
@@ -154,26 +155,38 @@ def reconstruct_scene(scene_dir: str | Path, work_dir: str | Path, cfg: SfmConfi
     t0 = time.perf_counter()
     pycolmap.match_exhaustive(db, matching_options=match, device=pycolmap.Device.cpu)
     times["match_s"] = time.perf_counter() - t0
-    opts = pycolmap.IncrementalPipelineOptions()
-    opts.num_threads = cfg.threads
-    opts.random_seed = cfg.seed
-    opts.ba_refine_focal_length = cfg.refine_focal or prior is None
-    t0 = time.perf_counter()
-    models = pycolmap.incremental_mapping(db, scene_dir / "images", work_dir / "sparse", opts)
-    times["map_s"] = time.perf_counter() - t0
-
     summary = {"scene": scene_dir.name, "n_input": len(names), "n_registered": 0, "prior_focal": prior and prior["f"],
-               "prior_source": prior and prior.get("source"), "times": times, "config": asdict(cfg)}
-    if models:
-        rec = max(models.values(), key=lambda r: r.num_reg_images())
+               "prior_source": prior and prior.get("source"), "times": times, "config": asdict(cfg), "attempts": []}
+    # COLMAP's defaults first; when too few images register, relax the initial-pair test
+    # (forward motion, small baselines), then also drop the focal prior (EXIF can be wrong).
+    best = None
+    for attempt, (relaxed, use_prior) in enumerate(((False, True), (True, True), (True, False))):
+        if attempt and (not prior and not use_prior):
+            continue
+        if not use_prior:
+            _drop_focal_prior(pycolmap, db)
+        t0 = time.perf_counter()
+        models = _incremental_mapping(pycolmap, db, scene_dir / "images", work_dir / f"sparse{attempt}", cfg,
+                                      len(names), relaxed, refine_focal=cfg.refine_focal or not (prior and use_prior))
+        times[f"map{attempt}_s"] = time.perf_counter() - t0
+        rec = max(models.values(), key=lambda r: r.num_reg_images()) if models else None
+        n_reg = rec.num_reg_images() if rec is not None else 0
+        summary["attempts"].append({"relaxed_init": relaxed, "focal_prior": bool(prior and use_prior), "n_registered": n_reg})
+        if rec is not None and (best is None or n_reg > best.num_reg_images()):
+            best = rec
+        if best is not None and best.num_reg_images() >= cfg.min_registered_fraction * len(names):
+            break
+    if best is not None:
+        rec = best
         model_dir.mkdir()
         rec.write(model_dir)
         cams = list(rec.cameras.values())
-        summary.update(n_models=len(models), n_registered=rec.num_reg_images(), n_points3D=rec.num_points3D(),
+        summary.update(n_registered=rec.num_reg_images(), n_points3D=rec.num_points3D(),
                        mean_reprojection_px=rec.compute_mean_reprojection_error(),
                        focal=[c.mean_focal_length() for c in cams], camera_params=[list(c.params) for c in cams])
     _write_json_atomic(summary_path, summary)
-    shutil.rmtree(work_dir / "sparse", ignore_errors=True)
+    for d in work_dir.glob("sparse*"):
+        shutil.rmtree(d, ignore_errors=True)
     scene = load_scene(scene_dir, work_dir)
     gt = scene_dir / "meta" / "gt_cameras.json"
     if gt.exists() and scene.R:
@@ -181,6 +194,31 @@ def reconstruct_scene(scene_dir: str | Path, work_dir: str | Path, cfg: SfmConfi
         _write_json_atomic(summary_path, scene.summary)
     log(describe_scene(scene.summary))
     return scene
+
+
+def _incremental_mapping(pycolmap, db: Path, images: Path, out: Path, cfg: SfmConfig, n_images: int,
+                         relaxed: bool, refine_focal: bool) -> dict:
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.num_threads = cfg.threads
+    opts.random_seed = cfg.seed
+    opts.ba_refine_focal_length = refine_focal
+    opts.mapper.init_min_tri_angle = cfg.init_min_tri_angle / (4 if relaxed else 1)
+    if relaxed:
+        opts.mapper.init_max_forward_motion = 0.99
+    opts.min_model_size = min(opts.min_model_size, n_images)  # small collections are still useful
+    out.mkdir(parents=True, exist_ok=True)
+    return pycolmap.incremental_mapping(db, images, out, opts)
+
+
+def _drop_focal_prior(pycolmap, db: Path) -> None:
+    """Mark the database cameras' focal lengths as guesses, so mapping estimates them."""
+    database = pycolmap.Database.open(db) if hasattr(pycolmap.Database, "open") else pycolmap.Database(db)
+    try:
+        for cam in database.read_all_cameras():
+            cam.has_prior_focal_length = False
+            database.update_camera(cam)
+    finally:
+        database.close()
 
 
 def load_scene(scene_dir: str | Path, work_dir: str | Path) -> SceneCameras:
@@ -242,6 +280,8 @@ def check_against_gt(scene: SceneCameras, gt_path: str | Path) -> dict:
 def describe_scene(s: dict) -> str:
     """One line per scene for logs and the build report."""
     line = f"{s['scene']}: {s.get('n_registered', 0)}/{s['n_input']} registered"
+    if len(s.get("attempts", ())) > 1:
+        line += f" (mapping attempt {len(s['attempts'])})"
     if s.get("n_registered"):
         line += f", {s['n_points3D']} points, reproj {s['mean_reprojection_px']:.2f} px, f {s['focal'][0]:.0f}"
         line += f" (prior {s['prior_focal']:.0f})" if s.get("prior_focal") else " (no prior)"

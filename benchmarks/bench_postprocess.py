@@ -1,0 +1,95 @@
+"""Which robust post-processing of the network's output gives the best pose?
+
+Scores every realpairs pair once with the network, then runs PoseLib (and MAGSAC) on
+different subsets / orderings of the NN matches, over several RANSAC seeds (Middlebury
+is seed-noisy), next to PoseLib on ratio-test matches, the strongest classical baseline.
+Prints AUC@10 per set and the mean over sets.
+
+    python benchmarks/bench_postprocess.py [--weights W] [--seeds 3] [--feature-cache DIR]
+
+Needs ``../shared/data/realpairs`` and the poselib extra.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from llha_cli.checkpoint import default_weights_path, load_model
+from llha_cli.data.realpairs import FeatureCache, read_pairs_jsonl, record_from_gt_pair
+from llha_cli.evaluation import PIXEL_THRESHOLD, RATIO_THRESHOLD, pose_error, score_record
+from llha_cli.metrics import pose_summary
+from llha_cli.robust import (pose_from_network, pose_from_network_irls, pose_from_network_refined,
+                             robust_pose)
+
+SETS = ("kitti", "middlebury_mview", "scannet_samples")
+
+
+def variants(rec, logits):
+    """name -> (mask of matches given to the estimator, estimator, scores for PROSAC or None)."""
+    ratio_ok = rec.side[:, 0] < RATIO_THRESHOLD
+    return {
+        "poselib, ratio test (baseline)": (ratio_ok, "poselib", None),
+        "llha keep>0 + poselib (default)": (logits > 0, "poselib", None),
+        "llha keep>0 + poselib PROSAC": (logits > 0, "poselib", logits),
+        "llha keep>-1 + poselib PROSAC": (logits > -1, "poselib", logits),
+        "llha keep>-2 + poselib PROSAC": (logits > -2, "poselib", logits),
+        "llha (keep>0 or ratio) + poselib PROSAC": ((logits > 0) | ratio_ok, "poselib", logits),
+        "llha keep>0 + magsac": (logits > 0, "magsac", None),
+    }
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--weights", type=Path, default=None)
+    ap.add_argument("--realpairs", type=Path, default=Path(__file__).resolve().parents[2] / "shared/data/realpairs")
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--feature-cache", type=Path, default=None)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+    model = load_model(args.weights or default_weights_path()).eval()
+    cache = FeatureCache(args.feature_cache)
+    table: dict[str, dict[str, float]] = {}
+    for name in SETS:
+        path = args.realpairs / name / "pairs.jsonl"
+        if not path.exists():
+            print(f"skip {name}: {path} not found")
+            continue
+        recs = [record_from_gt_pair(p, cache) for p in read_pairs_jsonl(path)]
+        errs: dict[str, list] = {}
+        for i, rec in enumerate(recs):
+            logits, E_net, _ = score_record(model, rec)
+            p1, p2 = rec.corr[:, :2].astype(np.float64), rec.corr[:, 2:4].astype(np.float64)
+            for v, (mask, method, scores) in variants(rec, logits).items():
+                for seed in range(args.seeds):
+                    est = robust_pose(method, p1[mask], p2[mask], rec.K1, rec.K2, PIXEL_THRESHOLD,
+                                      seed=1000 * seed + i, scores=None if scores is None else scores[mask])
+                    errs.setdefault(v, [[] for _ in range(args.seeds)])[seed].append(pose_error(est, rec))
+            # deterministic, no RANSAC: the same for every seed
+            for v, est in (("no RANSAC: network E (spec)", pose_from_network(rec.corr.astype(np.float64), logits, E_net)),
+                           ("no RANSAC: IRLS", pose_from_network_irls(rec.corr.astype(np.float64), logits, rec.K1, rec.K2)),
+                           ("no RANSAC: IRLS + PoseLib refine", pose_from_network_refined(
+                               rec.corr.astype(np.float64), logits, rec.K1, rec.K2))):
+                errs.setdefault(v, [[] for _ in range(args.seeds)])
+                for s in range(args.seeds):
+                    errs[v][s].append(pose_error(est, rec))
+        for v, per_seed in errs.items():
+            aucs = [pose_summary([e[0] for e in s], [e[1] for e in s])["AUC@10"] for s in per_seed]
+            table.setdefault(v, {})[name] = float(np.mean(aucs))
+        print(f"{name}: {len(recs)} pairs", flush=True)
+    sets = [s for s in SETS if any(s in row for row in table.values())]
+    print(f"\nAUC@10 %, mean over {args.seeds} RANSAC seeds, weights {args.weights or default_weights_path()}\n")
+    print("| variant | " + " | ".join(sets) + " | mean |")
+    print("|---|" + "---|" * (len(sets) + 1))
+    for v, row in table.items():
+        vals = [row[s] for s in sets]
+        print(f"| {v} | " + " | ".join(f"{x:.1f}" for x in vals) + f" | {np.mean(vals):.1f} |")
+    if args.json:
+        args.json.write_text(json.dumps(table, indent=1))
+
+
+if __name__ == "__main__":
+    main()
