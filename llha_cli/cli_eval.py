@@ -106,9 +106,10 @@ def evaluate(
     """Evaluate llha (with and without robust post-processing) and classical baselines.
 
     Methods: llha (weighted eight-point, no RANSAC), llha+irls (no RANSAC, IRLS on the
-    network weights), llha+ransac (spec: logit>=0, OpenCV
-    RANSAC 1e-3), llha+magsac, llha+poselib (logit>0, 1 px), opencv-ransac (raw NN,
-    1e-3, the paper's baseline), opencv-magsac and poselib (ratio test 0.8, 1 px)."""
+    network weights), llha+refine (no RANSAC: IRLS, then PoseLib's robust non-linear
+    refinement on logit>0), llha+ransac (spec: logit>=0, OpenCV RANSAC 1e-3),
+    llha+magsac, llha+poselib (logit>0, PROSAC ordered by logit, 1 px), opencv-ransac
+    (raw NN, 1e-3, the paper's baseline), opencv-magsac and poselib (ratio test 0.8, 1 px)."""
     from rich.console import Console
     from rich.progress import Progress
     from rich.table import Table

@@ -24,10 +24,10 @@ import torch
 
 from .data.records import PairRecord
 from .metrics import FAILURE_ROTATION_DEG, FAILURE_TRANSLATION_DEG, precision_recall, precision_recall_f, pose_summary
-from .robust import (PoseEstimate, opencv_essential, pose_from_network, pose_from_network_irls, poselib_available,
-                     robust_pose)
+from .robust import (PoseEstimate, opencv_essential, pose_from_network, pose_from_network_irls,
+                     pose_from_network_refined, poselib_available, robust_pose)
 
-LLHA_METHODS = ("llha", "llha+irls", "llha+ransac", "llha+magsac", "llha+poselib")
+LLHA_METHODS = ("llha", "llha+irls", "llha+refine", "llha+ransac", "llha+magsac", "llha+poselib")
 BASELINE_METHODS = ("opencv-ransac", "opencv-magsac", "poselib")
 ALL_METHODS = LLHA_METHODS + BASELINE_METHODS
 RATIO_THRESHOLD = 0.8
@@ -55,13 +55,17 @@ def run_method(method: str, rec: PairRecord, logits: np.ndarray | None, E: np.nd
     if method == "llha+irls":
         est = pose_from_network_irls(rec.corr.astype(np.float64), logits, rec.K1, rec.K2)
         return est, 0 if est is None else int(est.inliers.sum())
+    if method == "llha+refine":
+        est = pose_from_network_refined(rec.corr.astype(np.float64), logits, rec.K1, rec.K2)
+        return est, 0 if est is None else int(est.inliers.sum())
     if method == "llha+ransac":
         keep = logits >= 0
         return opencv_essential(p1[keep], p2[keep], "ransac", 1e-3, seed=seed), int(keep.sum())
     if method in ("llha+magsac", "llha+poselib"):
-        keep = logits > 0
+        keep = logits > 0  # PoseLib samples them best-first by logit (PROSAC), as `llha match` does
         name = method.split("+")[1]
-        return robust_pose(name, p1[keep], p2[keep], rec.K1, rec.K2, PIXEL_THRESHOLD, seed), int(keep.sum())
+        return robust_pose(name, p1[keep], p2[keep], rec.K1, rec.K2, PIXEL_THRESHOLD, seed,
+                           scores=logits[keep]), int(keep.sum())
     if method == "opencv-ransac":
         return opencv_essential(p1, p2, "ransac", 1e-3, seed=seed), len(rec)
     keep = rec.side[:, 0] < RATIO_THRESHOLD
@@ -81,9 +85,9 @@ def pose_error(est: PoseEstimate | None, rec: PairRecord) -> tuple[float, float,
 
 
 def available_methods(methods: Sequence[str]) -> list[str]:
-    """Drop PoseLib methods when the optional extra is missing."""
+    """Drop the methods that need PoseLib when the optional extra is missing."""
     ok = poselib_available()
-    return [m for m in methods if ok or "poselib" not in m]
+    return [m for m in methods if ok or ("poselib" not in m and m != "llha+refine")]
 
 
 def evaluate_records(

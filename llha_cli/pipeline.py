@@ -335,8 +335,11 @@ class Matcher:
         if self.robust != "none":
             kept = np.flatnonzero(network_inliers)
             if len(kept) >= 5:
+                # PoseLib samples the kept matches best-first by logit (PROSAC); measured on
+                # realpairs: AUC@10 mean 55.8 against 54.1 with uniform sampling
+                # (benchmarks/bench_postprocess.py)
                 est = robust_pose(self.robust, corr[kept, :2], corr[kept, 2:4], intr1.K, intr2.K,
-                                  self.ransac_threshold_px, self.seed)
+                                  self.ransac_threshold_px, self.seed, scores=logits[kept])
             if est is not None:
                 method = self.robust
                 inliers = np.zeros(len(nn), bool)

@@ -85,3 +85,20 @@ def test_irls_refines_the_network_weights_without_sampling():
     est = pose_from_network_irls(corr, logits, K, K)
     assert rotation_error_deg(est.R, R) < 0.1 and translation_error_deg(est.t, t) < 0.5
     assert (est.inliers == true).mean() > 0.95
+
+
+@pytest.mark.skipif(not poselib_available(), reason="needs the poselib extra")
+def test_refined_network_pose_is_deterministic_and_accurate_with_noise():
+    from llha_cli.robust import pose_from_network_irls, pose_from_network_refined
+
+    corr, R, t, K, true = scene(4, outlier_fraction=0.3)
+    rng = np.random.default_rng(5)
+    corr[true] += rng.normal(0, 1.0 / 600, (int(true.sum()), 4))  # 1 px noise on the inliers
+    logits = np.where(true, 2.0, 0.3)
+    a = pose_from_network_refined(corr, logits, K, K)
+    b = pose_from_network_refined(corr, logits, K, K)
+    assert np.array_equal(a.R, b.R) and np.array_equal(a.t, b.t)  # no random sampling
+    assert rotation_error_deg(a.R, R) < 0.5 and translation_error_deg(a.t, t) < 3.0
+    irls = pose_from_network_irls(corr, logits, K, K)
+    assert rotation_error_deg(a.R, R) <= rotation_error_deg(irls.R, R) + 0.05
+    assert (a.inliers == true).mean() > 0.9
