@@ -97,7 +97,7 @@ def data_build(
     seed: int = typer.Option(0),
 ):
     """Generate and cache a dataset (resumable: finished shards are kept; seeded)."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from .data.build import SOURCES, build_rendered, build_sfm, build_synthetic, statistics_of
 
@@ -108,11 +108,12 @@ def data_build(
     if source == "rendered" and (textures is None or not textures.is_dir()):
         fail(f"--textures {textures}: the rendered source needs a folder of photos")
     if source == "sfm" and (scenes is None or not scenes.is_dir()):
-        fail(f"--scenes {scenes}: the sfm source needs a folder of scenes")
+        fail(f"--scenes {scenes}: the sfm source needs a folder of scenes" if scenes else
+             "the sfm source needs --scenes, a folder of scenes (each with images/)")
     try:
-        with Progress(TextColumn(f"[bold]{source}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+        with Progress(TextColumn(f"[bold]{source}"), BarColumn(), MofNCompleteColumn(),
                       TimeElapsedColumn(), TimeRemainingColumn(), console=err) as prog:
-            task = prog.add_task(source, total=pairs)
+            task = prog.add_task(source, total=None if source == "sfm" else pairs)
 
             def step(k):
                 prog.advance(task, k)
@@ -124,7 +125,6 @@ def data_build(
             else:
                 from .data.sfm import SfmConfig
 
-                prog.update(task, total=None)
                 cfg = SfmConfig(max_images=max_images, pairs_per_scene=pairs_per_scene, threads=threads, seed=seed)
                 build_sfm(out, scenes, cfg, progress=step, set_total=lambda n: prog.update(task, total=n),
                           log=lambda line: prog.console.print(line, highlight=False, soft_wrap=True))
@@ -182,7 +182,7 @@ def train(
     """Train LLHA-Net (resumes from OUT/last.* when present)."""
     import dataclasses
 
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from .data.records import load_cache
     from .training import TrainConfig, train as run_train
@@ -243,7 +243,7 @@ def train(
     def validate(model):
         return validation_metrics(model, val_syn, val_real)
 
-    with Progress(TextColumn("[bold]train"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+    with Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
                   TextColumn("loss {task.fields[loss]:.3f}"), TimeElapsedColumn(), TimeRemainingColumn(),
                   console=err) as prog:
         task = prog.add_task("train", total=cfg.iterations, loss=float("nan"))

@@ -125,3 +125,14 @@ def test_build_on_a_rendered_multiview_scene(tmp_path):
     # a second build reuses the cached reconstruction and the finished shards
     again = build_sfm(tmp_path / "out", tmp_path / "scenes", cfg, log=lines.append)
     assert again["pairs"] == info["pairs"]
+
+
+def test_cli_reports_bad_scene_folders_in_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    (tmp_path / "empty").mkdir()
+    for extra, needle in (([], "needs --scenes"), (["--scenes", str(tmp_path / "empty")], "no scene folders")):
+        out = subprocess.run([sys.executable, "-m", "llha_cli", "data", "build", str(tmp_path / "d"), "--source", "sfm",
+                              *extra], capture_output=True, text=True, timeout=120)
+        assert out.returncode == 2 and needle in out.stderr and "Traceback" not in out.stderr
