@@ -33,8 +33,8 @@ def variants(rec, logits):
     ratio_ok = rec.side[:, 0] < RATIO_THRESHOLD
     return {
         "poselib, ratio test (baseline)": (ratio_ok, "poselib", None),
-        "llha keep>0 + poselib (default)": (logits > 0, "poselib", None),
-        "llha keep>0 + poselib PROSAC": (logits > 0, "poselib", logits),
+        "llha keep>0 + poselib, uniform sampling": (logits > 0, "poselib", None),
+        "llha keep>0 + poselib PROSAC (default)": (logits > 0, "poselib", logits),
         "llha keep>-1 + poselib PROSAC": (logits > -1, "poselib", logits),
         "llha keep>-2 + poselib PROSAC": (logits > -2, "poselib", logits),
         "llha (keep>0 or ratio) + poselib PROSAC": ((logits > 0) | ratio_ok, "poselib", logits),

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
-from .checkpoint import load_model, save_model
+from .checkpoint import file_sha256, load_model, save_model
 from .data.records import PairRecord
 from .geometry import essential_from_pose, virtual_correspondences
 from .losses import essential_weight, total_loss
@@ -210,7 +210,7 @@ def train(
         if start.config != model.config:
             raise ValueError(f"{init}: its config differs from the recipe's model; cannot fine-tune from it")
         model.load_state_dict(start.state_dict())
-        meta_init = str(init)
+        meta_init = f"{init} (sha256 {file_sha256(init)})"
     else:
         meta_init = ""
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
