@@ -50,7 +50,8 @@ def fail(message: str, code: int = 2):
 _K_HELP = ("Intrinsics of both images: a file (3x3 text matrix, 9 numbers, OpenCV YAML/XML with camera_matrix, "
            "COLMAP cameras.txt) or inline fx,fy,cx,cy. Default: EXIF focal length, else f = 1.2 max(w, h).")
 _ROBUST_HELP = ("Pose from the network-kept matches: auto (poselib when installed, else magsac), none (the "
-                "network's own E), ransac, magsac or poselib (optional extra).")
+                "network's own E), ransac, magsac or poselib (optional extra; samples the matches best-first "
+                "by network score).")
 
 
 def _check_robust(robust: str) -> None:
