@@ -107,6 +107,8 @@ def data_build(
         fail("--pairs must be positive")
     if source == "rendered" and (textures is None or not textures.is_dir()):
         fail(f"--textures {textures}: the rendered source needs a folder of photos")
+    if source == "sfm" and (max_images < 2 or pairs_per_scene < 1 or threads < 1):
+        fail("--max-images must be at least 2, --pairs-per-scene and --threads at least 1")
     if source == "sfm" and (scenes is None or not scenes.is_dir()):
         fail(f"--scenes {scenes}: the sfm source needs a folder of scenes" if scenes else
              "the sfm source needs --scenes, a folder of scenes (each with images/)")
@@ -128,7 +130,7 @@ def data_build(
                 cfg = SfmConfig(max_images=max_images, pairs_per_scene=pairs_per_scene, threads=threads, seed=seed)
                 build_sfm(out, scenes, cfg, progress=step, set_total=lambda n: prog.update(task, total=n),
                           log=lambda line: prog.console.print(line, highlight=False, soft_wrap=True))
-    except (ValueError, OSError) as e:
+    except (ValueError, OSError, RuntimeError) as e:  # RuntimeError: pycolmap
         fail(str(e))
     print(json.dumps(statistics_of(out), indent=1))
 

@@ -3,7 +3,6 @@ real pycolmap reconstruction of the bundled example pair."""
 
 import json
 import math
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -123,8 +122,16 @@ def test_build_on_a_rendered_multiview_scene(tmp_path):
         assert err < 1.0  # labels come from a pose that is right
         assert rec.labels("both", 3.0).mean() > 0.05  # and NN matching finds real inliers under it
     # a second build reuses the cached reconstruction and the finished shards
+    def stamps():
+        files = [tmp_path / "out" / "sfm" / "orbit" / "summary.json", *sorted((tmp_path / "out").glob("shard_*.npz"))]
+        return [f.stat().st_mtime_ns for f in files]
+
+    before = stamps()
     again = build_sfm(tmp_path / "out", tmp_path / "scenes", cfg, log=lines.append)
-    assert again["pairs"] == info["pairs"]
+    assert again["pairs"] == info["pairs"] and stamps() == before
+    # other reconstruction settings are never mixed with the cached ones
+    with pytest.raises(ValueError, match="other settings"):
+        build_sfm(tmp_path / "out", tmp_path / "scenes", SfmConfig(threads=1, max_features=1024), log=lines.append)
 
 
 def test_cli_reports_bad_scene_folders_in_one_line(tmp_path):

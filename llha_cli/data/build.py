@@ -116,6 +116,12 @@ def build_sfm(
     cfg = cfg or SfmConfig()
     folder = Path(folder)
     work_dir = Path(work_dir) if work_dir else folder / "sfm"
+    settings = {k: v for k, v in cfg.__dict__.items() if k != "threads"}
+    info_path = folder / "info.json"
+    if info_path.exists():  # refuse before reconstructing anything
+        old = json.loads(info_path.read_text())
+        if old.get("source") != "sfm" or old.get("settings") != settings or old.get("scenes_root") != str(scenes_root):
+            raise ValueError(f"{folder}: holds a dataset built with other settings; use another folder")
     scenes = list_scenes(scenes_root)
     jobs, report = [], []
     for i, scene_dir in enumerate(scenes):
@@ -132,7 +138,7 @@ def build_sfm(
         raise ValueError(f"{scenes_root}: no scene gave usable pairs")
     if set_total:
         set_total(len(jobs))
-    cache = FeatureCache(work_dir / "features", cfg.max_keypoints)
+    cache = FeatureCache(work_dir / ".features", cfg.max_keypoints)  # no scene can be named so
     cameras = {}
 
     def make_pair(_rng, index):
@@ -142,8 +148,10 @@ def build_sfm(
         return record_from_sfm_pair(scene, cameras[scene.scene], a, b, cache, meta)
 
     info = {"source": "sfm", "pairs": len(jobs), "seed": cfg.seed, "shard_size": shard_size,
-            "scenes_root": str(scenes_root), "config": cfg.__dict__, "scenes": report}
-    return build_sharded(folder, info, ("source", "seed", "shard_size", "pairs"), make_pair, progress)
+            "scenes_root": str(scenes_root), "config": cfg.__dict__, "scenes": report,
+            "settings": settings}
+    return build_sharded(folder, info, ("source", "seed", "shard_size", "pairs", "scenes_root", "settings"), make_pair,
+                         progress)
 
 
 def statistics_of(folder: str | Path, max_pairs: int | None = 2000, rule: str = "spec") -> dict:

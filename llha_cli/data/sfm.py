@@ -13,7 +13,10 @@ For each scene folder (``images/`` plus optional ``meta/intrinsics_prior.json`` 
 4. :func:`record_from_sfm_pair` runs *our* protocol on each pair (OpenCV SIFT 2000 +
    nearest neighbour, no ratio filter) and labels it with the SfM pose. Keypoints are
    normalised through the SfM camera (so lens distortion is removed), ``K`` in the record
-   is its pinhole part (for pixel-scaled labels).
+   is its pinhole part (for pixel-scaled labels). Known quirk of data version 1: OpenCV
+   keypoints (pixel centres at integers) go to COLMAP's camera model (centres at +0.5)
+   without the half-pixel shift, a sub-pixel bias in the labels (well inside the 3 px
+   training label); kept so the cache that trained the bundled checkpoint rebuilds.
 
 pycolmap is a training-only extra (``pip install "llha[train]"``); this module imports
 it lazily so the rest of the package works without it.
@@ -36,7 +39,7 @@ import numpy as np
 from ..features import match_nearest_neighbour
 from .records import PairRecord, make_record
 
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".JPG", ".JPEG", ".PNG")
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff")  # compared lower-cased
 
 
 @dataclass(frozen=True)
@@ -93,7 +96,7 @@ def list_scenes(root: str | Path) -> list[Path]:
 
 def scene_images(scene_dir: Path, max_images: int) -> list[str]:
     """Image names of a scene, evenly subsampled to at most ``max_images`` (deterministic)."""
-    names = sorted(p.name for p in (scene_dir / "images").iterdir() if p.suffix in IMAGE_SUFFIXES)
+    names = sorted(p.name for p in (scene_dir / "images").iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
     if len(names) > max_images:
         idx = np.round(np.linspace(0, len(names) - 1, max_images)).astype(int)
         names = [names[i] for i in idx]
@@ -127,20 +130,28 @@ def reconstruct_scene(scene_dir: str | Path, work_dir: str | Path, cfg: SfmConfi
     pycolmap.logging.minloglevel = 1  # warnings and errors only: INFO is thousands of lines per scene
     scene_dir, work_dir = Path(scene_dir), Path(work_dir)
     summary_path, model_dir = work_dir / "summary.json", work_dir / "model"
-    if summary_path.exists() and (model_dir.exists() or not json.loads(summary_path.read_text()).get("n_registered")):
-        return load_scene(scene_dir, work_dir)
-    if work_dir.exists():  # an interrupted reconstruction: start this scene again
+    if summary_path.exists():
+        old = json.loads(summary_path.read_text())
+        finished = model_dir.exists() or not old.get("n_registered")
+        if finished and _reconstruction_settings(old.get("config", {})) == _reconstruction_settings(asdict(cfg)):
+            return load_scene(scene_dir, work_dir)
+    if work_dir.exists():  # interrupted, or made with other settings: start this scene again
         shutil.rmtree(work_dir)
     work_dir.mkdir(parents=True)
     names = scene_images(scene_dir, cfg.max_images)
     prior = focal_prior(scene_dir)
+    if len(names) < 2:  # nothing to reconstruct (and pycolmap reads every image when given none)
+        summary = {"scene": scene_dir.name, "n_input": len(names), "n_registered": 0, "config": asdict(cfg)}
+        _write_json_atomic(summary_path, summary)
+        return load_scene(scene_dir, work_dir, summary)
     db = work_dir / "database.db"
     times = {}
 
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = "SIMPLE_RADIAL"
     if prior:
-        reader.camera_params = f"{prior['f']},{prior['cx']},{prior['cy']},0"
+        cx, cy = _principal_point(prior, scene_dir / "images" / names[0])
+        reader.camera_params = f"{prior['f']},{cx},{cy},0"
     extract = pycolmap.FeatureExtractionOptions()
     extract.num_threads = cfg.threads
     extract.use_gpu = False
@@ -184,16 +195,35 @@ def reconstruct_scene(scene_dir: str | Path, work_dir: str | Path, cfg: SfmConfi
         summary.update(n_registered=rec.num_reg_images(), n_points3D=rec.num_points3D(),
                        mean_reprojection_px=rec.compute_mean_reprojection_error(),
                        focal=[c.mean_focal_length() for c in cams], camera_params=[list(c.params) for c in cams])
-    _write_json_atomic(summary_path, summary)
     for d in work_dir.glob("sparse*"):
         shutil.rmtree(d, ignore_errors=True)
-    scene = load_scene(scene_dir, work_dir)
+    scene = load_scene(scene_dir, work_dir, summary)
     gt = scene_dir / "meta" / "gt_cameras.json"
     if gt.exists() and scene.R:
-        scene.summary["gt_check"] = check_against_gt(scene, gt)
-        _write_json_atomic(summary_path, scene.summary)
-    log(describe_scene(scene.summary))
+        summary["gt_check"] = check_against_gt(scene, gt)
+    _write_json_atomic(summary_path, summary)  # last: its presence marks the scene finished
+    log(describe_scene(summary))
     return scene
+
+
+def _reconstruction_settings(cfg: dict) -> dict:
+    """The config fields a cached reconstruction depends on (missing = the default,
+    which older caches used)."""
+    keys = ("max_images", "max_features", "refine_focal", "init_min_tri_angle", "min_registered_fraction", "seed")
+    default = asdict(SfmConfig())
+    return {k: cfg.get(k, default[k]) for k in keys}
+
+
+def _principal_point(prior: dict, first_image: Path) -> tuple[float, float]:
+    """The prior's principal point, else the centre of the scene's first image."""
+    if prior.get("cx") is not None and prior.get("cy") is not None:
+        return float(prior["cx"]), float(prior["cy"])
+    import cv2
+
+    img = cv2.imread(str(first_image), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise ValueError(f"{first_image}: not a readable image")
+    return img.shape[1] / 2.0, img.shape[0] / 2.0
 
 
 def _incremental_mapping(pycolmap, db: Path, images: Path, out: Path, cfg: SfmConfig, n_images: int,
@@ -221,10 +251,11 @@ def _drop_focal_prior(pycolmap, db: Path) -> None:
         database.close()
 
 
-def load_scene(scene_dir: str | Path, work_dir: str | Path) -> SceneCameras:
+def load_scene(scene_dir: str | Path, work_dir: str | Path, summary: dict | None = None) -> SceneCameras:
     """Read a reconstruction cached by :func:`reconstruct_scene`."""
     scene_dir, work_dir = Path(scene_dir), Path(work_dir)
-    summary = json.loads((work_dir / "summary.json").read_text())
+    if summary is None:
+        summary = json.loads((work_dir / "summary.json").read_text())
     out = SceneCameras(scene_dir.name, scene_dir / "images", work_dir / "model", summary=summary)
     if not summary.get("n_registered"):
         return out
@@ -293,6 +324,8 @@ def describe_scene(s: dict) -> str:
 
 def scene_usable(s: dict, cfg: SfmConfig) -> tuple[bool, str]:
     """Whether a reconstruction is trusted as pseudo ground truth, and why not."""
+    if s["n_input"] < 2:
+        return False, "fewer than 2 images"
     if not s.get("n_registered"):
         return False, "nothing registered"
     if s["n_registered"] < cfg.min_registered_fraction * s["n_input"]:
@@ -345,6 +378,11 @@ def record_from_sfm_pair(scene: SceneCameras, cameras: dict, name1: str, name2: 
     ``cameras`` maps image name to its pycolmap camera; ``cache`` is a
     :class:`~llha_cli.data.realpairs.FeatureCache`."""
     f1, f2 = cache.get(scene.images_dir / name1), cache.get(scene.images_dir / name2)
+    for f, name in ((f1, name1), (f2, name2)):
+        cam = cameras[name]
+        if tuple(f.image_size) != (cam.width, cam.height):
+            raise ValueError(f"{scene.images_dir / name}: read as {f.image_size[0]}x{f.image_size[1]} but pycolmap "
+                             f"saw {cam.width}x{cam.height} (EXIF rotation?); store the pixels upright")
     m = match_nearest_neighbour(f1.descriptors, f2.descriptors)
     corr = np.concatenate([normalize_with_camera(cameras[name1], f1.keypoints[m.idx1]),
                            normalize_with_camera(cameras[name2], f2.keypoints[m.idx2])], 1).reshape(-1, 4)
