@@ -113,11 +113,7 @@ def pose_from_network_irls(corr: np.ndarray, logits: np.ndarray, K1: np.ndarray,
     E = irls_essential(corr, w, focal, sigma_px)
     if E is None:
         return None
-    p1 = np.c_[corr[:, :2], np.ones(len(corr))]
-    p2 = np.c_[corr[:, 2:4], np.ones(len(corr))]
-    Ep1, Etp2 = p1 @ E.T, p2 @ E
-    r = np.sqrt(np.sum(p2 * Ep1, 1) ** 2 / np.maximum(Ep1[:, 0] ** 2 + Ep1[:, 1] ** 2 + Etp2[:, 0] ** 2 + Etp2[:, 1] ** 2, 1e-30))
-    inl = (r * focal < sigma_px) & (w > 0)
+    inl = (_sampson_px(corr, E, focal) < sigma_px) & (w > 0)
     if inl.sum() < 8:
         inl = np.zeros(len(corr), bool)
         inl[np.argsort(-logits, kind="stable")[: max(8, int(np.ceil(0.1 * len(corr))))]] = True

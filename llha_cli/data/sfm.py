@@ -1,7 +1,7 @@
 """Data source 3: real photo collections with structure-from-motion pseudo ground truth.
 
 For each scene folder (``images/`` plus optional ``meta/intrinsics_prior.json`` and
-``meta/gt_cameras.json``, the layout of ``../shared/data/scenes``):
+``meta/gt_cameras.json``, the layout of the project's development scene collections):
 
 1. :func:`reconstruct_scene` recovers the cameras with pycolmap (its SIFT, exhaustive
    matching, incremental mapping), one SIMPLE_RADIAL camera per scene seeded with the
