@@ -19,6 +19,16 @@ def shard_rng(seed: int, source: str, shard: int) -> np.random.Generator:
     return np.random.default_rng([seed, tag, shard])
 
 
+def refuse_other_settings(folder: Path, expected: dict) -> None:
+    """Raise ``ValueError`` when ``folder`` holds a dataset whose ``info.json`` differs
+    from ``expected`` in any of its keys."""
+    info_path = folder / "info.json"
+    if info_path.exists():
+        old = json.loads(info_path.read_text())
+        if {k: old.get(k) for k in expected} != expected:
+            raise ValueError(f"{folder}: holds a dataset built with other settings ({old}); use another folder")
+
+
 def build_sharded(
     folder: str | Path,
     info: dict,
@@ -33,12 +43,8 @@ def build_sharded(
     data; a folder built with other ``match_keys`` values is refused."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    info_path = folder / "info.json"
-    if info_path.exists():
-        old = json.loads(info_path.read_text())
-        if {k: old.get(k) for k in match_keys} != {k: info[k] for k in match_keys}:
-            raise ValueError(f"{folder}: holds a dataset built with other settings ({old}); use another folder")
-    info_path.write_text(json.dumps(info, indent=1, default=list))
+    refuse_other_settings(folder, {k: info[k] for k in match_keys})
+    (folder / "info.json").write_text(json.dumps(info, indent=1, default=list))
     pairs, shard_size = info["pairs"], info["shard_size"]
     for s in range(-(-pairs // shard_size)):
         path = folder / f"shard_{s:05d}.npz"
@@ -117,11 +123,9 @@ def build_sfm(
     folder = Path(folder)
     work_dir = Path(work_dir) if work_dir else folder / "sfm"
     settings = {k: v for k, v in cfg.__dict__.items() if k != "threads"}
-    info_path = folder / "info.json"
-    if info_path.exists():  # refuse before reconstructing anything
-        old = json.loads(info_path.read_text())
-        if old.get("source") != "sfm" or old.get("settings") != settings or old.get("scenes_root") != str(scenes_root):
-            raise ValueError(f"{folder}: holds a dataset built with other settings; use another folder")
+    fixed = {"source": "sfm", "seed": cfg.seed, "shard_size": shard_size, "scenes_root": str(scenes_root),
+             "settings": settings}
+    refuse_other_settings(folder, fixed)  # before reconstructing anything
     scenes = list_scenes(scenes_root)
     jobs, report = [], []
     for i, scene_dir in enumerate(scenes):
@@ -147,11 +151,8 @@ def build_sfm(
             cameras[scene.scene] = scene_cameras_by_name(scene)
         return record_from_sfm_pair(scene, cameras[scene.scene], a, b, cache, meta)
 
-    info = {"source": "sfm", "pairs": len(jobs), "seed": cfg.seed, "shard_size": shard_size,
-            "scenes_root": str(scenes_root), "config": cfg.__dict__, "scenes": report,
-            "settings": settings}
-    return build_sharded(folder, info, ("source", "seed", "shard_size", "pairs", "scenes_root", "settings"), make_pair,
-                         progress)
+    info = {**fixed, "pairs": len(jobs), "config": cfg.__dict__, "scenes": report}
+    return build_sharded(folder, info, ("pairs", *fixed), make_pair, progress)
 
 
 def statistics_of(folder: str | Path, max_pairs: int | None = 2000, rule: str = "spec") -> dict:

@@ -172,7 +172,7 @@ def reconstruct_scene(scene_dir: str | Path, work_dir: str | Path, cfg: SfmConfi
     # (forward motion, small baselines), then also drop the focal prior (EXIF can be wrong).
     best = None
     for attempt, (relaxed, use_prior) in enumerate(((False, True), (True, True), (True, False))):
-        if attempt and (not prior and not use_prior):
+        if not use_prior and not prior:  # nothing to drop
             continue
         if not use_prior:
             _drop_focal_prior(pycolmap, db)
@@ -188,12 +188,11 @@ def reconstruct_scene(scene_dir: str | Path, work_dir: str | Path, cfg: SfmConfi
         if best is not None and best.num_reg_images() >= cfg.min_registered_fraction * len(names):
             break
     if best is not None:
-        rec = best
         model_dir.mkdir()
-        rec.write(model_dir)
-        cams = list(rec.cameras.values())
-        summary.update(n_registered=rec.num_reg_images(), n_points3D=rec.num_points3D(),
-                       mean_reprojection_px=rec.compute_mean_reprojection_error(),
+        best.write(model_dir)
+        cams = list(best.cameras.values())
+        summary.update(n_registered=best.num_reg_images(), n_points3D=best.num_points3D(),
+                       mean_reprojection_px=best.compute_mean_reprojection_error(),
                        focal=[c.mean_focal_length() for c in cams], camera_params=[list(c.params) for c in cams])
     for d in work_dir.glob("sparse*"):
         shutil.rmtree(d, ignore_errors=True)
