@@ -91,8 +91,8 @@ def data_build(
     textures: Optional[Path] = typer.Option(None, help="rendered: a folder of photos used as textures (recursive)."),
     scenes: Optional[Path] = typer.Option(None, help="sfm: a folder of scenes, each with images/ (and optionally "
                                           "meta/intrinsics_prior.json, meta/gt_cameras.json)."),
-    max_images: int = typer.Option(40, help="sfm: images per scene, evenly spaced (matching is exhaustive)."),
-    pairs_per_scene: int = typer.Option(300, help="sfm: at most this many co-visible pairs per scene."),
+    max_images: int = typer.Option(0, help="sfm: images per scene, evenly spaced; 0 = all (matching is exhaustive)."),
+    pairs_per_scene: int = typer.Option(1000, help="sfm: at most this many co-visible pairs per scene."),
     threads: int = typer.Option(2, help="sfm: pycolmap threads."),
     seed: int = typer.Option(0),
 ):
@@ -107,8 +107,8 @@ def data_build(
         fail("--pairs must be positive")
     if source == "rendered" and (textures is None or not textures.is_dir()):
         fail(f"--textures {textures}: the rendered source needs a folder of photos")
-    if source == "sfm" and (max_images < 2 or pairs_per_scene < 1 or threads < 1):
-        fail("--max-images must be at least 2, --pairs-per-scene and --threads at least 1")
+    if source == "sfm" and (max_images == 1 or max_images < 0 or pairs_per_scene < 1 or threads < 1):
+        fail("--max-images must be 0 (all) or at least 2, --pairs-per-scene and --threads at least 1")
     if source == "sfm" and (scenes is None or not scenes.is_dir()):
         fail(f"--scenes {scenes}: the sfm source needs a folder of scenes" if scenes else
              "the sfm source needs --scenes, a folder of scenes (each with images/)")

@@ -46,15 +46,16 @@ IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff")  # compared lower-ca
 class SfmConfig:
     """How scenes are reconstructed and which pairs are kept."""
 
-    max_images: int = 40  # per scene, evenly spaced in name order (exhaustive matching is quadratic)
+    max_images: int = 0  # per scene, evenly spaced in name order; 0 = every image (matching is quadratic)
     max_features: int = 4096  # pycolmap SIFT features per image, for the reconstruction only
     refine_focal: bool = True  # let bundle adjustment refine the prior focal length
     init_min_tri_angle: float = 16.0  # COLMAP's default for the initial pair, degrees
     min_registered_fraction: float = 0.5  # scenes registering fewer images are skipped
     max_reprojection_px: float = 1.5  # scenes with a worse mean reprojection error are skipped
+    max_gt_rotation_deg: float = 3.0  # scenes with GT cameras: median relative-rotation error allowed
     min_covisible: int = 50  # shared 3-D points for a pair to count as co-visible
     min_triangulation_deg: float = 2.0  # median angle between the two rays of shared points
-    pairs_per_scene: int = 300  # at most this many pairs per scene (random, seeded)
+    pairs_per_scene: int = 1000  # at most this many pairs per scene (random, seeded)
     max_keypoints: int = 2000  # our protocol's SIFT budget per image
     threads: int = 2
     seed: int = 0
@@ -97,19 +98,28 @@ def list_scenes(root: str | Path) -> list[Path]:
 def scene_images(scene_dir: Path, max_images: int) -> list[str]:
     """Image names of a scene, evenly subsampled to at most ``max_images`` (deterministic)."""
     names = sorted(p.name for p in (scene_dir / "images").iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-    if len(names) > max_images:
+    if 0 < max_images < len(names):
         idx = np.round(np.linspace(0, len(names) - 1, max_images)).astype(int)
         names = [names[i] for i in idx]
     return names
 
 
+def _intrinsics_prior(scene_dir: Path) -> dict:
+    p = scene_dir / "meta" / "intrinsics_prior.json"
+    return json.loads(p.read_text()) if p.exists() else {}
+
+
 def focal_prior(scene_dir: Path) -> dict | None:
     """``meta/intrinsics_prior.json`` when it gives a focal length (pixels), else None."""
-    p = scene_dir / "meta" / "intrinsics_prior.json"
-    if not p.exists():
-        return None
-    d = json.loads(p.read_text())
+    d = _intrinsics_prior(scene_dir)
     return d if d.get("f") else None
+
+
+def cameras_per_image(scene_dir: Path) -> bool:
+    """Whether the scene's photos come from many cameras (``"per_image": true`` in
+    ``meta/intrinsics_prior.json``, e.g. internet photos): then every image gets its own
+    camera and focal length."""
+    return bool(_intrinsics_prior(scene_dir).get("per_image"))
 
 
 def _write_json_atomic(path: Path, obj) -> None:
@@ -147,9 +157,10 @@ def reconstruct_scene(scene_dir: str | Path, work_dir: str | Path, cfg: SfmConfi
     db = work_dir / "database.db"
     times = {}
 
+    per_image = cameras_per_image(scene_dir)
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = "SIMPLE_RADIAL"
-    if prior:
+    if prior and not per_image:
         cx, cy = _principal_point(prior, scene_dir / "images" / names[0])
         reader.camera_params = f"{prior['f']},{cx},{cy},0"
     extract = pycolmap.FeatureExtractionOptions()
@@ -157,7 +168,7 @@ def reconstruct_scene(scene_dir: str | Path, work_dir: str | Path, cfg: SfmConfi
     extract.use_gpu = False
     extract.sift.max_num_features = cfg.max_features
     t0 = time.perf_counter()
-    pycolmap.extract_features(db, scene_dir / "images", image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
+    pycolmap.extract_features(db, scene_dir / "images", image_names=names, camera_mode=pycolmap.CameraMode.PER_IMAGE if per_image else pycolmap.CameraMode.SINGLE,
                               reader_options=reader, extraction_options=extract, device=pycolmap.Device.cpu)
     times["extract_s"] = time.perf_counter() - t0
     match = pycolmap.FeatureMatchingOptions()
@@ -166,7 +177,8 @@ def reconstruct_scene(scene_dir: str | Path, work_dir: str | Path, cfg: SfmConfi
     t0 = time.perf_counter()
     pycolmap.match_exhaustive(db, matching_options=match, device=pycolmap.Device.cpu)
     times["match_s"] = time.perf_counter() - t0
-    summary = {"scene": scene_dir.name, "n_input": len(names), "n_registered": 0, "prior_focal": prior and prior["f"],
+    summary = {"scene": scene_dir.name, "n_input": len(names), "n_registered": 0, "per_image_cameras": per_image,
+               "prior_focal": prior and prior["f"],
                "prior_source": prior and prior.get("source"), "times": times, "config": asdict(cfg), "attempts": []}
     # COLMAP's defaults first; when too few images register, relax the initial-pair test
     # (forward motion, small baselines), then also drop the focal prior (EXIF can be wrong).
@@ -313,7 +325,8 @@ def describe_scene(s: dict) -> str:
     if len(s.get("attempts", ())) > 1:
         line += f" (mapping attempt {len(s['attempts'])})"
     if s.get("n_registered"):
-        line += f", {s['n_points3D']} points, reproj {s['mean_reprojection_px']:.2f} px, f {s['focal'][0]:.0f}"
+        line += f", {s['n_points3D']} points, reproj {s['mean_reprojection_px']:.2f} px, f {np.median(s['focal']):.0f}"
+        line += f" (median of {len(s['focal'])} cameras)" if len(s["focal"]) > 1 else ""
         line += f" (prior {s['prior_focal']:.0f})" if s.get("prior_focal") else " (no prior)"
     g = s.get("gt_check")
     if g and g.get("pairs"):
@@ -331,6 +344,9 @@ def scene_usable(s: dict, cfg: SfmConfig) -> tuple[bool, str]:
         return False, f"only {s['n_registered']}/{s['n_input']} registered"
     if s["mean_reprojection_px"] > cfg.max_reprojection_px:
         return False, f"mean reprojection error {s['mean_reprojection_px']:.2f} px"
+    g = s.get("gt_check") or {}
+    if g.get("pairs") and g["rot_err_median_deg"] > cfg.max_gt_rotation_deg:
+        return False, f"median rotation error {g['rot_err_median_deg']:.1f} deg against the scene's GT cameras"
     return True, ""
 
 
