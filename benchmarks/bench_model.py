@@ -57,7 +57,8 @@ def main() -> None:
                                  capture_output=True, text=True, check=True)
             row = json.loads(out.stdout.strip().splitlines()[-1])
             rows.append(row)
-            print(f"{p:8} {row['parameters']:>10,} {n:>6} {row['forward_ms']:>11.1f} {row['peak_mem_mb']:>8.0f}", flush=True)
+            print(f"{p:8} {row['parameters']:>10,} {n:>6} {row['forward_ms']:>11.1f} {row['peak_mem_mb']:>8.0f}",
+                  flush=True)
     if args.json:
         args.json.write_text(json.dumps({"threads": args.threads, "rows": rows}, indent=1))
 

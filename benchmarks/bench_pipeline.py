@@ -82,7 +82,8 @@ def main() -> None:
     print(f"  llha match, robust {matcher.robust:8} {1000 * t_llha:7.1f} ms   median stages (ms): {stages}")
     print(f"  llha match, robust magsac   {1000 * t_llha_magsac:7.1f} ms")
     print(f"  OpenCV SIFT+ratio+USAC_MAGSAC {1000 * t_cv:7.1f} ms")
-    print(f"  ratio llha ({matcher.robust}) / OpenCV: {t_llha / t_cv:.2f};  llha (magsac) / OpenCV: {t_llha_magsac / t_cv:.2f}")
+    print(f"  ratio llha ({matcher.robust}) / OpenCV: {t_llha / t_cv:.2f};  "
+          f"llha (magsac) / OpenCV: {t_llha_magsac / t_cv:.2f}")
 
     # batch throughput
     if KITTI.is_dir():
@@ -93,7 +94,7 @@ def main() -> None:
         rng = np.random.default_rng(0)
         base = imgs[0]
         frames = []
-        for i in range(51):
+        for _ in range(51):
             H = np.eye(3) + np.r_[rng.normal(0, 0.02, 6), 0, 0, 0].reshape(3, 3) * [[1, 1, 30], [1, 1, 30], [0, 0, 0]]
             frames.append(cv2.warpPerspective(base, H, (base.shape[1], base.shape[0])))
         Kb = K
@@ -117,7 +118,8 @@ def main() -> None:
         args.json.write_text(json.dumps({
             "threads": args.threads, "pair_size": [imgs[0].shape[1], imgs[0].shape[0]],
             "llha_robust": matcher.robust, "llha_ms": 1000 * t_llha, "llha_magsac_ms": 1000 * t_llha_magsac,
-            "opencv_ms": 1000 * t_cv, "ratio": t_llha / t_cv, "ratio_magsac": t_llha_magsac / t_cv, "llha_stages_ms": stages,
+            "opencv_ms": 1000 * t_cv, "ratio": t_llha / t_cv, "ratio_magsac": t_llha_magsac / t_cv,
+            "llha_stages_ms": stages,
             "batch_source": source, "batch_pairs_per_s_reuse": 50 / t_reuse,
             "batch_pairs_per_s_no_reuse": 50 / t_noreuse}, indent=1))
 

@@ -20,17 +20,17 @@ import numpy as np
 
 from llha_cli.checkpoint import default_weights_path, load_model
 from llha_cli.data.realpairs import FeatureCache, read_pairs_jsonl, record_from_gt_pair
-from llha_cli.evaluation import PIXEL_THRESHOLD, RATIO_THRESHOLD, pose_error, score_record
-from llha_cli.metrics import pose_summary
-from llha_cli.robust import (pose_from_network, pose_from_network_irls, pose_from_network_refined,
-                             robust_pose)
+from llha_cli.evaluation.methods import PIXEL_THRESHOLD, pose_error
+from llha_cli.evaluation.metrics import pose_summary
+from llha_cli.features import ratio_test
+from llha_cli.robust import estimate_pose
 
 SETS = ("kitti", "middlebury_mview", "scannet_samples")
 
 
 def variants(rec, logits):
     """name -> (mask of matches given to the estimator, estimator, scores for PROSAC or None)."""
-    ratio_ok = rec.side[:, 0] < RATIO_THRESHOLD
+    ratio_ok = ratio_test(rec.side[:, 0])
     return {
         "poselib, ratio test (baseline)": (ratio_ok, "poselib", None),
         "llha keep>0 + poselib, uniform sampling": (logits > 0, "poselib", None),
@@ -61,18 +61,17 @@ def main():
         recs = [record_from_gt_pair(p, cache) for p in read_pairs_jsonl(path)]
         errs: dict[str, list] = {}
         for i, rec in enumerate(recs):
-            logits, E_net, _ = score_record(model, rec)
-            p1, p2 = rec.corr[:, :2].astype(np.float64), rec.corr[:, 2:4].astype(np.float64)
+            logits, E_net = model.score(rec.corr, rec.side)
+            corr = rec.corr.astype(np.float64)
             for v, (mask, method, scores) in variants(rec, logits).items():
                 for seed in range(args.seeds):
-                    est = robust_pose(method, p1[mask], p2[mask], rec.K1, rec.K2, PIXEL_THRESHOLD,
-                                      seed=1000 * seed + i, scores=None if scores is None else scores[mask])
+                    est = estimate_pose(method, corr[mask], rec.K1, rec.K2, PIXEL_THRESHOLD, seed=1000 * seed + i,
+                                        scores=None if scores is None else scores[mask])
                     errs.setdefault(v, [[] for _ in range(args.seeds)])[seed].append(pose_error(est, rec))
             # deterministic, no RANSAC: the same for every seed
-            for v, est in (("no RANSAC: network E (spec)", pose_from_network(rec.corr.astype(np.float64), logits, E_net)),
-                           ("no RANSAC: IRLS", pose_from_network_irls(rec.corr.astype(np.float64), logits, rec.K1, rec.K2)),
-                           ("no RANSAC: IRLS + PoseLib refine", pose_from_network_refined(
-                               rec.corr.astype(np.float64), logits, rec.K1, rec.K2))):
+            for v, name, px in (("no RANSAC: network E (spec)", "network", 1.0), ("no RANSAC: IRLS", "irls", 2.0),
+                                ("no RANSAC: IRLS + PoseLib refine", "refine", 2.0)):
+                est = estimate_pose(name, corr, rec.K1, rec.K2, px, scores=logits, E_net=E_net)
                 errs.setdefault(v, [[] for _ in range(args.seeds)])
                 for s in range(args.seeds):
                     errs[v][s].append(pose_error(est, rec))

@@ -10,7 +10,8 @@ _EXPORTS = {
     "Matcher": "pipeline", "MatchResult": "pipeline", "match_pair": "pipeline",
 }
 
-__all__ = ["__version__", "CheckpointError", "LLHAConfig", "LLHANet", "PROFILES", "build_model", "load_model", "save_model",
+__all__ = ["__version__", "CheckpointError", "LLHAConfig", "LLHANet", "PROFILES", "build_model", "load_model",
+           "save_model",
            "Matcher", "MatchResult", "match_pair"]
 
 

@@ -143,7 +143,8 @@ def K_from_numbers(values: list[float], origin: str) -> np.ndarray:
         f, cx, cy = values
         K = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]])
     else:
-        raise IntrinsicsError(f"{origin}: expected 9 numbers (3x3 matrix), 4 (fx,fy,cx,cy) or 3 (f,cx,cy), got {len(values)}")
+        raise IntrinsicsError(f"{origin}: expected 9 numbers (3x3 matrix), 4 (fx,fy,cx,cy) or 3 (f,cx,cy), "
+                              f"got {len(values)}")
     return validate_K(K, origin)
 
 
@@ -181,7 +182,8 @@ def read_colmap_cameras(path: str | Path) -> list[ColmapCamera]:
         try:
             cams.append(ColmapCamera(int(tok[0]), tok[1], int(tok[2]), int(tok[3]), tuple(float(v) for v in tok[4:])))
         except (ValueError, IndexError):
-            raise IntrinsicsError(f"{path}: line {lineno} is not a COLMAP camera (CAMERA_ID MODEL WIDTH HEIGHT PARAMS[])") from None
+            raise IntrinsicsError(f"{path}: line {lineno} is not a COLMAP camera "
+                                  "(CAMERA_ID MODEL WIDTH HEIGHT PARAMS[])") from None
     if not cams:
         raise IntrinsicsError(f"{path}: no camera in COLMAP cameras file")
     return cams
@@ -298,7 +300,8 @@ def read_intrinsics_file(path: str | Path, camera_id: int | None = None) -> Intr
         else:
             by_id = {c.camera_id: c for c in cams}
             if camera_id not in by_id:
-                raise IntrinsicsError(f"{path}: no camera with id {camera_id} (ids: {', '.join(str(c) for c in sorted(by_id))})")
+                ids = ", ".join(str(c) for c in sorted(by_id))
+                raise IntrinsicsError(f"{path}: no camera with id {camera_id} (ids: {ids})")
             cam = by_id[camera_id]
         intr = intrinsics_from_colmap(cam, str(path))
         if camera_id is None and len(cams) > 1:

@@ -10,34 +10,35 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
+from importlib import resources
 from pathlib import Path
 
 import torch
-from safetensors import SafetensorError
+from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
-from safetensors import safe_open
 
+from .atomic import atomic_path
 from .model import LLHAConfig, LLHANet
 
 FORMAT_VERSION = "1"
-WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 DEFAULT_WEIGHTS_NAME = "llha_cpu.safetensors"
+WEIGHTS_PACKAGE = "llha_cli.weights"  # the repository's weights/ folder, installed as package data
 
 
 class CheckpointError(ValueError):
     """A weights file that is missing, unreadable or does not fit the model."""
 
 
+def bundled_weights_path() -> Path:
+    """The checkpoint shipped with the package (``weights/`` of the repository, package
+    data ``llha_cli/weights/`` of an installed wheel), found through importlib.resources."""
+    return Path(str(resources.files(WEIGHTS_PACKAGE).joinpath(DEFAULT_WEIGHTS_NAME)))
+
+
 def default_weights_path() -> Path:
-    """The bundled checkpoint: ``$LLHA_WEIGHTS`` when set, else the package's ``weights/``."""
+    """``$LLHA_WEIGHTS`` when set, else the bundled checkpoint."""
     env = os.environ.get("LLHA_WEIGHTS")
-    if env:
-        return Path(env)
-    for base in (Path(__file__).resolve().parent / "weights", WEIGHTS_DIR):
-        if (base / DEFAULT_WEIGHTS_NAME).is_file():
-            return base / DEFAULT_WEIGHTS_NAME
-    return WEIGHTS_DIR / DEFAULT_WEIGHTS_NAME
+    return Path(env) if env else bundled_weights_path()
 
 
 def file_sha256(path: str | Path) -> str:
@@ -55,15 +56,8 @@ def save_model(model: LLHANet, path: str | Path, recipe: str = "unspecified", **
     meta = {"llha_format": FORMAT_VERSION, "config": json.dumps(model.config.to_dict()), "recipe": recipe}
     meta.update({k: v if isinstance(v, str) else json.dumps(v) for k, v in extra.items()})
     tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         save_file(tensors, tmp, metadata=meta)
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; a checkpoint is an ordinary file
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return path
 
 
@@ -112,11 +106,28 @@ def load_model(path: str | Path | None = None, device: str | torch.device = "cpu
         raise CheckpointError(f"{path}: tensors do not match its config: {what}")
     for k, v in state.items():
         if v.shape != expected[k].shape:
-            raise CheckpointError(f"{path}: tensor {k} has shape {tuple(v.shape)}, config needs {tuple(expected[k].shape)}")
+            raise CheckpointError(f"{path}: tensor {k} has shape {tuple(v.shape)}, "
+                                  f"config needs {tuple(expected[k].shape)}")
     model.load_state_dict(state)
-    model.weights_path = str(path)
     model.metadata = meta
     return model.to(device).eval()
+
+
+def describe_checkpoint(path: str | Path | None = None) -> dict:
+    """What ``llha info`` shows of a checkpoint: path, sha256, parameter count, config and
+    metadata (JSON values parsed). Raises :class:`CheckpointError`."""
+    from .model import count_parameters
+
+    path = Path(path) if path is not None else default_weights_path()
+    model = load_model(path)
+    meta = {k: v for k, v in model.metadata.items() if k != "config"}
+    for k, v in list(meta.items()):
+        try:
+            meta[k] = json.loads(v)
+        except (TypeError, json.JSONDecodeError):
+            pass
+    return {"weights": str(path), "sha256": file_sha256(path), "parameters": count_parameters(model),
+            "config": model.config.to_dict(), "metadata": meta}
 
 
 def _short(e: Exception) -> str:

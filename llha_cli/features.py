@@ -6,7 +6,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-import torch
 
 
 @dataclass
@@ -71,6 +70,8 @@ def match_nearest_neighbour(desc1: np.ndarray, desc2: np.ndarray) -> Matches:
     # Squared distances by the expansion |a|^2 + |b|^2 - 2ab, one matrix product. It runs
     # in torch, not numpy: numpy's OpenBLAS threads busy-wait after a product and slowed
     # the network forward that follows from about 30 to 100 ms on 2 cores.
+    import torch
+
     with torch.inference_mode():
         d1 = torch.from_numpy(np.ascontiguousarray(desc1, np.float32))
         d2 = torch.from_numpy(np.ascontiguousarray(desc2, np.float32))
@@ -91,6 +92,11 @@ def match_nearest_neighbour(desc1: np.ndarray, desc2: np.ndarray) -> Matches:
     return Matches(np.arange(n1, dtype=np.int64), nn.astype(np.int64), ratio.astype(np.float32), mutual)
 
 
-def ratio_test(matches: Matches, threshold: float = 0.8) -> np.ndarray:
-    """Boolean mask of the matches passing Lowe's ratio test."""
-    return matches.ratio < threshold
+RATIO_TEST_THRESHOLD = 0.8
+
+
+def ratio_test(ratio: np.ndarray, threshold: float = RATIO_TEST_THRESHOLD) -> np.ndarray:
+    """Boolean mask of the matches passing Lowe's ratio test. ``ratio``: M nearest /
+    second-nearest distance ratios (:attr:`Matches.ratio`, or column 0 of the side
+    information)."""
+    return np.asarray(ratio) < threshold

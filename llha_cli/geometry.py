@@ -1,4 +1,5 @@
-"""Two-view geometry: pure functions over numpy arrays, plus the torch pieces training needs.
+"""Two-view geometry: pure functions over numpy arrays (the torch pieces training needs
+are in :mod:`llha_cli.geometry_torch`).
 
 Conventions: ``x2 ~ K2 (R X1 + t)`` (R, t take camera 1 to camera 2, as OpenCV's
 ``recoverPose``); normalised coordinates are ``K^-1 [x, y, 1]``; a correspondence is
@@ -9,9 +10,6 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-import torch
-
-# ---------------------------------------------------------------- numpy (users) ---
 
 
 def normalize_keypoints(kpts: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -54,8 +52,7 @@ def fundamental_from_essential(E: np.ndarray, K1: np.ndarray, K2: np.ndarray) ->
 def symmetric_epipolar_distance(corr: np.ndarray, E: np.ndarray) -> np.ndarray:
     """Spec section 5 distance of each correspondence under ``E``. ``corr``: N x 4 -> N."""
     corr = np.asarray(corr, dtype=np.float64)
-    p1 = np.concatenate([corr[:, :2], np.ones((len(corr), 1))], 1)
-    p2 = np.concatenate([corr[:, 2:4], np.ones((len(corr), 1))], 1)
+    p1, p2 = homogeneous(corr[:, :2]), homogeneous(corr[:, 2:4])
     Ep1 = p1 @ E.T
     Etp2 = p2 @ E
     num = np.sum(p2 * Ep1, 1) ** 2
@@ -64,17 +61,32 @@ def symmetric_epipolar_distance(corr: np.ndarray, E: np.ndarray) -> np.ndarray:
     return d
 
 
+def homogeneous(pts: np.ndarray) -> np.ndarray:
+    """N x 2 points -> N x 3 with a trailing 1."""
+    pts = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+    return np.concatenate([pts, np.ones((len(pts), 1))], 1)
+
+
+def sampson_distance(pts1: np.ndarray, pts2: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """First-order geometric (Sampson) distance of ``pts2^T M pts1 = 0``, in the units of the
+    points: pixels with F, normalised coordinates with E. ``pts1``, ``pts2``: N x 2 -> N."""
+    p1, p2 = homogeneous(pts1), homogeneous(pts2)
+    Mp1, Mtp2 = p1 @ M.T, p2 @ M
+    num = np.sum(p2 * Mp1, 1) ** 2
+    den = Mp1[:, 0] ** 2 + Mp1[:, 1] ** 2 + Mtp2[:, 0] ** 2 + Mtp2[:, 1] ** 2
+    return np.sqrt(num / np.maximum(den, 1e-30))
+
+
 def sampson_distance_px(corr: np.ndarray, E: np.ndarray, K1: np.ndarray, K2: np.ndarray) -> np.ndarray:
     """Sampson distance in pixels of normalised ``corr`` (N x 4) under ``E``."""
-    kp1 = denormalize_keypoints(corr[:, :2], K1)
-    kp2 = denormalize_keypoints(corr[:, 2:4], K2)
     F = fundamental_from_essential(E, K1, K2)
-    p1 = np.concatenate([kp1, np.ones((len(kp1), 1))], 1)
-    p2 = np.concatenate([kp2, np.ones((len(kp2), 1))], 1)
-    Fp1, Ftp2 = p1 @ F.T, p2 @ F
-    num = np.sum(p2 * Fp1, 1) ** 2
-    den = Fp1[:, 0] ** 2 + Fp1[:, 1] ** 2 + Ftp2[:, 0] ** 2 + Ftp2[:, 1] ** 2
-    return np.sqrt(num / np.maximum(den, 1e-30))
+    return sampson_distance(denormalize_keypoints(corr[:, :2], K1), denormalize_keypoints(corr[:, 2:4], K2), F)
+
+
+def mean_focal(K1: np.ndarray, K2: np.ndarray) -> float:
+    """Mean of the four focal lengths (pixels): converts thresholds between pixels and
+    normalised units."""
+    return float(np.mean([K1[0, 0], K1[1, 1], K2[0, 0], K2[1, 1]]))
 
 
 def rotation_error_deg(R: np.ndarray, R_gt: np.ndarray) -> float:
@@ -139,56 +151,6 @@ def virtual_correspondences(E_gt: np.ndarray, grid: int = 20) -> np.ndarray:
     if not np.all(np.isfinite(out)):
         out = np.nan_to_num(out, nan=0.0, posinf=0.0, neginf=0.0)
     return out.astype(np.float32)
-
-
-def random_rotation(rng: np.random.Generator, max_angle_deg: float = 180.0) -> np.ndarray:
-    """A rotation about a uniformly random axis by an angle uniform in [0, max]."""
-    axis = rng.normal(size=3)
-    axis /= np.linalg.norm(axis)
-    angle = np.radians(rng.uniform(0, max_angle_deg))
-    return cv2.Rodrigues(axis * angle)[0]
-
-
-# ---------------------------------------------------------------- torch (training) ---
-
-
-def symmetric_epipolar_distance_torch(corr: torch.Tensor, E: torch.Tensor) -> torch.Tensor:
-    """Batched spec distance. ``corr``: B x N x 4, ``E``: B x 3 x 3 -> B x N."""
-    E = E.to(corr.dtype)
-    ones = torch.ones_like(corr[..., :1])
-    p1 = torch.cat([corr[..., :2], ones], -1)  # B x N x 3
-    p2 = torch.cat([corr[..., 2:4], ones], -1)
-    Ep1 = torch.matmul(p1, E.transpose(1, 2))  # rows: (E p1)^T
-    Etp2 = torch.matmul(p2, E)  # rows: (E^T p2)^T
-    num = (p2 * Ep1).sum(-1) ** 2
-    return num * (
-        1.0 / (Ep1[..., 0] ** 2 + Ep1[..., 1] ** 2 + 1e-15) + 1.0 / (Etp2[..., 0] ** 2 + Etp2[..., 1] ** 2 + 1e-15)
-    )
-
-
-def eight_point_rows(corr: torch.Tensor) -> torch.Tensor:
-    """``[x2x1, x2y1, x2, y2x1, y2y1, y2, x1, y1, 1]`` per match: B x N x 4 -> B x N x 9."""
-    x1, y1, x2, y2 = corr.unbind(-1)
-    one = torch.ones_like(x1)
-    return torch.stack([x2 * x1, x2 * y1, x2, y2 * x1, y2 * y1, y2, x1, y1, one], -1)
-
-
-def weighted_eight_point(corr: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-    """The spec's differentiable weighted eight-point: smallest eigenvector of
-    ``X^T diag(w) X``. ``corr``: B x N x 4, ``weights``: B x N (>= 0) -> E: B x 3 x 3,
-    unit Frobenius norm. All-zero weights give a finite (meaningless) E."""
-    X = eight_point_rows(corr)
-    M = torch.matmul(X.transpose(1, 2), X * weights.unsqueeze(-1))
-    try:
-        _, vecs = torch.linalg.eigh(M)
-    except torch.linalg.LinAlgError:
-        # non-finite input or no convergence: a finite (meaningless) answer instead of
-        # an exception; training skips such steps by their non-finite loss.
-        eye = torch.eye(9, dtype=M.dtype, device=M.device)
-        _, vecs = torch.linalg.eigh(torch.nan_to_num(M, nan=0.0, posinf=0.0, neginf=0.0) + 1e-12 * eye)
-    e = vecs[..., 0]
-    e = e / e.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    return e.reshape(-1, 3, 3)
 
 
 def weighted_eight_point_normalized(corr: np.ndarray, weights: np.ndarray) -> np.ndarray | None:

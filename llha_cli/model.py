@@ -15,10 +15,12 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Literal
 
+import numpy as np
 import torch
 from torch import nn
 
-from .geometry import symmetric_epipolar_distance_torch, weighted_eight_point
+from .geometry_torch import symmetric_epipolar_distance_torch, weighted_eight_point
+from .validation import check_literal_fields
 
 SIDE_INFO_CHANNELS = {"none": 0, "ratio": 1, "ratio+mutual": 2}
 
@@ -49,6 +51,16 @@ class LLHAConfig:
     # threshold): beyond it every match is an outlier, and unbounded values make the
     # next stage hypersensitive to float rounding near the epipoles. 0 = raw (spec).
     residual_clamp: float = 1.0
+
+    def __post_init__(self):
+        check_literal_fields(self)
+        for name in ("channels", "bottleneck", "clusters", "stages", "ha_squeeze"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}={getattr(self, name)!r}: must be at least 1")
+        if self.bottleneck % 4:
+            raise ValueError(f"bottleneck={self.bottleneck}: LLF needs a multiple of 4")
+        if self.residual_clamp < 0:
+            raise ValueError(f"residual_clamp={self.residual_clamp!r}: must be >= 0 (0 = no clamp)")
 
     @property
     def side_channels(self) -> int:
@@ -103,22 +115,6 @@ def _inorm(c: int, eps: float = 1e-5) -> nn.InstanceNorm2d:
     return nn.InstanceNorm2d(c, eps=eps)
 
 
-class PointCN(nn.Module):
-    """Pre-activation residual block: (IN, BN, ReLU, conv) x 2 plus shortcut."""
-
-    def __init__(self, cin: int, cout: int | None = None):
-        super().__init__()
-        cout = cout or cin
-        self.body = nn.Sequential(
-            _inorm(cin, 1e-3), nn.BatchNorm2d(cin), nn.ReLU(), nn.Conv2d(cin, cout, 1),
-            _inorm(cout, 1e-3), nn.BatchNorm2d(cout), nn.ReLU(), nn.Conv2d(cout, cout, 1),
-        )
-        self.shortcut = nn.Identity() if cin == cout else nn.Conv2d(cin, cout, 1)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.body(x) + self.shortcut(x)
-
-
 class PCN(nn.Sequential):
     """The single layer used inside LLF: conv -> IN -> BN -> ReLU."""
 
@@ -131,8 +127,6 @@ class LLF(nn.Module):
 
     def __init__(self, c: int):
         super().__init__()
-        if c % 4:
-            raise ValueError(f"LLF needs channels divisible by 4, got {c}")
         q = c // 4
         self.pcn1 = PCN(c, q)
         self.pcn2 = PCN(q, q)
@@ -167,8 +161,6 @@ class HA(nn.Module):
         self.a2 = nn.Parameter(torch.ones(()))
         self.llf_out = LLF(c)
         self.att_sigmoid = cfg.att_sigmoid
-        if cfg.global_pool not in ("mean", "max"):
-            raise ValueError(f"unknown global_pool {cfg.global_pool!r}")
         self.global_pool = cfg.global_pool
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -324,6 +316,22 @@ class LLHANet(nn.Module):
         outputs.append((logits, E))
         return {"logits": logits, "E": E, "outputs": outputs}
 
+    @torch.inference_mode()
+    def score(self, corr: np.ndarray, side: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """One pair, numpy in and out: ``corr`` M x 4 normalised, ``side`` M x S' (S' >=
+        ``config.side_channels``; extra columns are ignored) -> logits (M, float64) and the
+        final E (3 x 3, float64). The model should be in eval mode."""
+        device = next(self.parameters()).device
+        s = self.config.side_channels
+        corr_t = torch.from_numpy(np.ascontiguousarray(corr, np.float32))[None].to(device)
+        side_t = None
+        if s:
+            if side is None:
+                raise ValueError(f"this model needs side information of shape M x {s}")
+            side_t = torch.from_numpy(np.ascontiguousarray(np.asarray(side)[:, :s], np.float32))[None].to(device)
+        out = self(corr_t, side_t)
+        return out["logits"][0].double().cpu().numpy(), out["E"][0].double().cpu().numpy()
+
 
 def resolve_config(profile_or_config: str | LLHAConfig | dict, **overrides) -> LLHAConfig:
     """A config from a profile name, a config or a dict, with field overrides."""
@@ -345,5 +353,30 @@ def build_model(profile_or_config: str | LLHAConfig | dict = "cpu", **overrides)
     return LLHANet(resolve_config(profile_or_config, **overrides))
 
 
+def resolve_device(spec: str | torch.device) -> torch.device:
+    """A torch device that exists on this machine; ``ValueError`` with a one-line reason
+    otherwise (unknown name, CUDA / MPS not available, GPU index out of range)."""
+    try:
+        device = torch.device(spec)
+    except (RuntimeError, ValueError):
+        raise ValueError(f"unknown device {str(spec)!r} (e.g. cpu, cuda, cuda:0, mps)") from None
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"device {str(spec)!r}: CUDA is not available on this machine (use cpu)")
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            raise ValueError(f"device {str(spec)!r}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+    elif device.type == "mps" and not (hasattr(torch.backends, "mps") and torch.backends.mps.is_available()):
+        raise ValueError(f"device {str(spec)!r}: MPS is not available on this machine (use cpu)")
+    elif device.type not in ("cpu", "cuda", "mps"):
+        raise ValueError(f"device {str(spec)!r}: not supported (use cpu, cuda or mps)")
+    return device
+
+
 def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
+
+
+def describe_profile(profile: str) -> dict:
+    """A profile's parameter count and config (``llha info --profile``)."""
+    model = build_model(profile)
+    return {"profile": profile, "parameters": count_parameters(model), "config": model.config.to_dict()}

@@ -25,17 +25,14 @@ import cv2
 import numpy as np
 
 from .camera import Intrinsics, default_intrinsics, load_intrinsics
+from .defaults import DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_ROBUST, MIN_MATCHES
 from .features import detect_sift, match_nearest_neighbour
+from .geometry import fundamental_from_essential, normalize_keypoints
 from .images import LoadedImage, image_from_array, load_image
 
-# torch and the modules built on it (checkpoint, geometry, robust, model) are imported
-# where first needed: loading images and SIFT stay torch-free, so the CLI reports bad
-# inputs without paying for the torch import.
-
-DEFAULT_ROBUST = "auto"  # PoseLib when installed, else MAGSAC (robust.resolve_robust)
-DEFAULT_RANSAC_THRESHOLD_PX = 1.0
-MIN_MATCHES = 8
-TIMING_STAGES = ("load", "sift", "matching", "network", "pose")
+# torch and the modules built on it (checkpoint, model) are imported where first needed:
+# loading images and SIFT stay torch-free, so the CLI reports bad inputs without paying
+# for the torch import.
 
 ImageInput = Union[str, Path, np.ndarray]
 IntrinsicsInput = Union[str, Path, np.ndarray, Intrinsics, None]
@@ -152,8 +149,10 @@ class MatchResult:
         the per-keypoint and per-match arrays."""
         doc = {
             "llha_version": self.llha_version,
-            "image1": {"name": self.name1, "size": list(self.image_size1), "processed_size": list(self.processed_size1)},
-            "image2": {"name": self.name2, "size": list(self.image_size2), "processed_size": list(self.processed_size2)},
+            "image1": {"name": self.name1, "size": list(self.image_size1),
+                       "processed_size": list(self.processed_size1)},
+            "image2": {"name": self.name2, "size": list(self.image_size2),
+                       "processed_size": list(self.processed_size2)},
             "weights": {"path": self.weights, "sha256": self.weights_sha256},
             "settings": self.settings,
             "intrinsics": {"K1": self.intrinsics1.to_dict(), "K2": self.intrinsics2.to_dict()},
@@ -234,15 +233,14 @@ class Matcher:
     def __init__(self, weights: str | Path | None = None, device: str = "cpu", max_keypoints: int = 2000,
                  robust: str = DEFAULT_ROBUST, threshold: float = 0.0, max_size: int | None = None,
                  ransac_threshold_px: float = DEFAULT_RANSAC_THRESHOLD_PX, seed: int = 0):
-        import torch
+        from . import __version__
+        from .robust import needs_poselib, poselib_available, resolve_robust
 
-        from .checkpoint import default_weights_path, file_sha256, load_model
-        from .robust import ROBUST_METHODS, poselib_available, resolve_robust
-
-        if robust not in ROBUST_METHODS:
-            raise PipelineError(f"unknown robust method {robust!r} (choose from {', '.join(ROBUST_METHODS)})")
-        robust = resolve_robust(robust)
-        if robust == "poselib" and not poselib_available():
+        try:
+            estimator = resolve_robust(robust)
+        except ValueError as e:
+            raise PipelineError(str(e)) from None
+        if needs_poselib(estimator) and not poselib_available():
             raise PipelineError("robust method 'poselib' needs the optional extra: pip install 'llha[poselib]'")
         if max_keypoints < MIN_MATCHES:
             raise PipelineError(f"max_keypoints must be at least {MIN_MATCHES}, got {max_keypoints}")
@@ -250,18 +248,20 @@ class Matcher:
             raise PipelineError(f"max_size must be at least 16 pixels, got {max_size}")
         if not ransac_threshold_px > 0:
             raise PipelineError(f"the robust threshold must be positive, got {ransac_threshold_px}")
-        try:
-            self.device = torch.device(device)
-        except (RuntimeError, ValueError):
-            raise PipelineError(f"unknown device {device!r}") from None
-        from . import __version__
+        from .checkpoint import default_weights_path, file_sha256, load_model
+        from .model import resolve_device
 
+        try:
+            self.device = resolve_device(device)
+        except ValueError as e:
+            raise PipelineError(str(e)) from None
         self.weights = Path(weights) if weights is not None else default_weights_path()
         self.model = load_model(self.weights, self.device)
         self.weights_sha256 = file_sha256(self.weights)
         self.version = __version__
         self.max_keypoints = int(max_keypoints)
-        self.robust = robust
+        self.robust = "none" if estimator == "network" else estimator  # as reported in settings
+        self.estimator = estimator
         self.threshold = float(threshold)
         self.max_size = max_size
         self.ransac_threshold_px = float(ransac_threshold_px)
@@ -294,23 +294,11 @@ class Matcher:
             intr2 = intr1 if K1 is not None else f2.default_intrinsics
         return intr1.for_image_size(*f1.original_size), intr2.for_image_size(*f2.original_size)
 
-    def _network(self, corr: np.ndarray, side: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Logits (M) and the network's E (3 x 3) for normalised ``corr`` (M x 4)."""
-        import torch
-
-        s = self.model.config.side_channels
-        with torch.inference_mode():
-            corr_t = torch.from_numpy(corr.astype(np.float32))[None].to(self.device)
-            side_t = torch.from_numpy(side[:, :s].astype(np.float32))[None].to(self.device) if s else None
-            out = self.model(corr_t, side_t)
-            return out["logits"][0].double().cpu().numpy(), out["E"][0].double().cpu().numpy()
-
     def match_features(self, f1: ImageFeatures, f2: ImageFeatures, K1: IntrinsicsInput = None,
                        K2: IntrinsicsInput = None) -> MatchResult:
         """Match two extracted images. ``K1`` applies to both images unless ``K2`` is
         given; without any, each image's EXIF / prior intrinsics are used."""
-        from .geometry import fundamental_from_essential, normalize_keypoints
-        from .robust import pose_from_network, robust_pose
+        from .robust import estimate_pose
 
         pair = f"{f1.name} / {f2.name}"
         intr1, intr2 = self._intrinsics(f1, f2, K1, K2)
@@ -326,7 +314,7 @@ class Matcher:
             raise PipelineError(f"{pair}: undistortion gave non-finite points (check the distortion coefficients)")
 
         t0 = time.perf_counter()
-        logits, E_net = self._network(corr, nn.side_info())
+        logits, E_net = self.model.score(corr, nn.side_info())
         t_net = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -338,8 +326,8 @@ class Matcher:
                 # PoseLib samples the kept matches best-first by logit (PROSAC); measured on
                 # realpairs: AUC@10 mean 55.8 against 54.1 with uniform sampling
                 # (benchmarks/bench_postprocess.py)
-                est = robust_pose(self.robust, corr[kept, :2], corr[kept, 2:4], intr1.K, intr2.K,
-                                  self.ransac_threshold_px, self.seed, scores=logits[kept])
+                est = estimate_pose(self.estimator, corr[kept], intr1.K, intr2.K, self.ransac_threshold_px,
+                                    self.seed, scores=logits[kept])
             if est is not None:
                 method = self.robust
                 inliers = np.zeros(len(nn), bool)
@@ -348,7 +336,8 @@ class Matcher:
                 fallback = (f"{self.robust} found no pose on the {len(kept)} matches the network kept; "
                             "used the network's E")
         if est is None:
-            est = pose_from_network(corr, logits, E_net)
+            est = estimate_pose("network", corr, intr1.K, intr2.K, self.ransac_threshold_px, scores=logits,
+                                E_net=E_net)
         t_pose = time.perf_counter() - t0
         if est is None:
             raise PipelineError(f"{pair}: degenerate geometry, no pose could be estimated from {len(nn)} matches")

@@ -1,31 +1,59 @@
-"""Pose estimation from scored matches: the network's own E, and robust estimators.
+"""Pose estimation from scored matches: one estimator interface, one registry.
 
-Every estimator takes normalised points (N x 2 each) and returns a :class:`PoseEstimate`
-or None on failure (too few points, degenerate sample, no solution). OpenCV's
-``findEssentialMat`` may raise ``cv2.error`` on degenerate input and may return several
-stacked 3 x 3 solutions; both are handled here.
+Every estimator is a function
+
+    estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None) -> PoseEstimate | None
+
+over normalised correspondences ``corr`` (N x 4), the two 3 x 3 intrinsics, an inlier
+threshold in **pixels**, a seed, and optionally the network's per-match ``scores``
+(logits, higher = more likely an inlier) and its own essential matrix ``E_net``. It returns
+None on failure (too few points, degenerate sample, no solution). Estimators are found by
+name in :data:`ESTIMATORS` (:func:`estimate_pose` looks them up).
+
+OpenCV's ``findEssentialMat`` may raise ``cv2.error`` on degenerate input and may return
+several stacked 3 x 3 solutions; both are handled here.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from .geometry import pose_from_essential, weighted_eight_point_normalized
+from .geometry import (
+    denormalize_keypoints,
+    essential_from_pose,
+    mean_focal,
+    pose_from_essential,
+    sampson_distance,
+    weighted_eight_point_normalized,
+)
 
-ROBUST_METHODS = ("auto", "none", "ransac", "magsac", "poselib")
+ROBUST_METHODS = ("auto", "none", "ransac", "magsac", "poselib")  # ``llha match --robust`` choices
 
 
 @dataclass
 class PoseEstimate:
-    """``E``, ``R`` (3 x 3), ``t`` (3, unit) and ``inliers`` (N bool over the input points)."""
+    """``E``, ``R`` (3 x 3), ``t`` (3, unit) and ``inliers`` (N bool over the input matches)."""
 
     E: np.ndarray
     R: np.ndarray
     t: np.ndarray
     inliers: np.ndarray
+
+
+Estimator = Callable[..., "PoseEstimate | None"]
+ESTIMATORS: dict[str, Estimator] = {}
+
+
+def register_estimator(name: str) -> Callable[[Estimator], Estimator]:
+    def add(fn: Estimator) -> Estimator:
+        ESTIMATORS[name] = fn
+        return fn
+
+    return add
 
 
 def poselib_available() -> bool:
@@ -36,21 +64,55 @@ def poselib_available() -> bool:
     return True
 
 
+def needs_poselib(name: str) -> bool:
+    return name in ("poselib", "refine")
+
+
 def resolve_robust(method: str) -> str:
-    """``auto`` is PoseLib when the optional extra is installed (the most accurate mode
-    measured on real pairs, see README), else OpenCV USAC_MAGSAC."""
+    """A ``--robust`` choice to an estimator name: ``auto`` is PoseLib when the optional
+    extra is installed (the most accurate mode measured on real pairs, see README), else
+    OpenCV USAC_MAGSAC; ``none`` is the network's own E."""
+    if method not in ROBUST_METHODS:
+        raise ValueError(f"unknown robust method {method!r} (choose from {', '.join(ROBUST_METHODS)})")
     if method == "auto":
         return "poselib" if poselib_available() else "magsac"
-    return method
+    return "network" if method == "none" else method
 
 
-def enough_distinct_points(pts1: np.ndarray, pts2: np.ndarray, minimum: int = 5) -> bool:
-    """At least ``minimum`` distinct correspondences: fewer cannot fix a relative pose,
-    and OpenCV returns a meaningless E for coincident points instead of failing."""
-    if len(pts1) < minimum:
+def estimate_pose(name: str, corr: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshold_px: float = 1.0,
+                  seed: int = 0, scores: np.ndarray | None = None,
+                  E_net: np.ndarray | None = None) -> PoseEstimate | None:
+    """Run the estimator registered as ``name`` (see the module docstring)."""
+    if name not in ESTIMATORS:
+        raise ValueError(f"unknown estimator {name!r} (choose from {', '.join(ESTIMATORS)})")
+    if needs_poselib(name) and not poselib_available():
+        raise RuntimeError(f"estimator {name!r} needs the optional extra: pip install 'llha[poselib]'")
+    corr = np.asarray(corr, np.float64).reshape(-1, 4)
+    return ESTIMATORS[name](corr, np.asarray(K1, float), np.asarray(K2, float), float(threshold_px), seed=int(seed),
+                            scores=scores, E_net=E_net)
+
+
+def enough_distinct_points(corr: np.ndarray, minimum: int = 5) -> bool:
+    """At least ``minimum`` distinct correspondences (N x 4): fewer cannot fix a relative
+    pose, and OpenCV returns a meaningless E for coincident points instead of failing."""
+    if len(corr) < minimum:
         return False
-    pairs = np.round(np.concatenate([np.asarray(pts1).reshape(-1, 2), np.asarray(pts2).reshape(-1, 2)], 1), 9)
-    return len(np.unique(pairs, axis=0)) >= minimum
+    return len(np.unique(np.round(np.asarray(corr).reshape(-1, 4), 9), axis=0)) >= minimum
+
+
+def _top_by_score(scores: np.ndarray, fraction: float, minimum: int = 8) -> np.ndarray:
+    """Indices of the best ``fraction`` of matches by score (at least ``minimum``)."""
+    n = len(scores)
+    k = max(int(np.ceil(fraction * n)), min(minimum, n))
+    return np.argsort(-np.asarray(scores), kind="stable")[:k]
+
+
+def _network_weights(logits: np.ndarray) -> np.ndarray:
+    """The spec's per-match weights ``relu(tanh(logit))``."""
+    return np.maximum(np.tanh(np.asarray(logits, np.float64)), 0)
+
+
+# ------------------------------------------------------- no RANSAC (network) ---
 
 
 def pose_from_network(corr: np.ndarray, logits: np.ndarray, E: np.ndarray | None = None, top_fraction: float = 0.1,
@@ -58,15 +120,14 @@ def pose_from_network(corr: np.ndarray, logits: np.ndarray, E: np.ndarray | None
     """The spec's "without RANSAC" pose: the network's E, decomposed by the cheirality
     test on the top ``top_fraction`` of matches by logit (at least 8).
 
-    ``refit=True`` re-estimates E first with a conditioned float64 weighted eight-point
-    on ``relu(tanh(logits))`` (with the essential-manifold projection)."""
+    ``refit=True`` (or no ``E``) re-estimates E first with a conditioned float64 weighted
+    eight-point on ``relu(tanh(logits))`` (with the essential-manifold projection)."""
     n = len(corr)
     if n < 5:
         return None
-    k = max(int(np.ceil(top_fraction * n)), min(8, n))
-    top = np.argsort(-logits, kind="stable")[:k]
+    top = _top_by_score(logits, top_fraction)
     if refit or E is None:
-        E = weighted_eight_point_normalized(corr, np.maximum(np.tanh(logits), 0))
+        E = weighted_eight_point_normalized(corr, _network_weights(logits))
         if E is None:
             return None
     res = pose_from_essential(E, corr[top, :2], corr[top, 2:4])
@@ -90,33 +151,33 @@ def irls_essential(corr: np.ndarray, weights: np.ndarray, focal_px: float, sigma
     E = weighted_eight_point_normalized(corr, w0)
     if E is None:
         return None
-    p1 = np.c_[corr[:, :2], np.ones(len(corr))]
-    p2 = np.c_[corr[:, 2:4], np.ones(len(corr))]
     for sigma in np.geomspace(start_factor * sigma_px, sigma_px, iterations) / focal_px:
-        Ep1, Etp2 = p1 @ E.T, p2 @ E
-        num = np.sum(p2 * Ep1, 1) ** 2
-        den = Ep1[:, 0] ** 2 + Ep1[:, 1] ** 2 + Etp2[:, 0] ** 2 + Etp2[:, 1] ** 2
-        r2 = num / np.maximum(den, 1e-30)
-        E_new = weighted_eight_point_normalized(corr, w0 / (1.0 + r2 / sigma**2))
+        r = sampson_distance(corr[:, :2], corr[:, 2:4], E)
+        E_new = weighted_eight_point_normalized(corr, w0 / (1.0 + (r / sigma) ** 2))
         if E_new is None:
             break
         E = E_new
     return E
 
 
+def _sampson_px(corr: np.ndarray, E: np.ndarray, focal: float) -> np.ndarray:
+    """Sampson distance of normalised matches under E, scaled to pixels by one focal."""
+    return focal * sampson_distance(corr[:, :2], corr[:, 2:4], E)
+
+
 def pose_from_network_irls(corr: np.ndarray, logits: np.ndarray, K1: np.ndarray, K2: np.ndarray,
                            sigma_px: float = 2.0) -> PoseEstimate | None:
     """No-RANSAC pose: :func:`irls_essential` on ``relu(tanh(logits))``, then the
     cheirality test on the matches within ``sigma_px`` (or the top 10% by logit)."""
-    focal = float(np.mean([K1[0, 0], K1[1, 1], K2[0, 0], K2[1, 1]]))
-    w = np.maximum(np.tanh(logits), 0)
+    focal = mean_focal(K1, K2)
+    w = _network_weights(logits)
     E = irls_essential(corr, w, focal, sigma_px)
     if E is None:
         return None
     inl = (_sampson_px(corr, E, focal) < sigma_px) & (w > 0)
     if inl.sum() < 8:
         inl = np.zeros(len(corr), bool)
-        inl[np.argsort(-logits, kind="stable")[: max(8, int(np.ceil(0.1 * len(corr))))]] = True
+        inl[_top_by_score(logits, 0.1)] = True
     res = pose_from_essential(E, corr[inl, :2], corr[inl, 2:4])
     if res is None:
         return None
@@ -130,8 +191,6 @@ def pose_from_network_refined(corr: np.ndarray, logits: np.ndarray, K1: np.ndarr
     non-linear relative-pose refinement (Cauchy loss of scale ``sigma_px`` on the Sampson
     error) over the matches the network keeps (logit > 0). Needs the poselib extra."""
     import poselib
-
-    from .geometry import denormalize_keypoints, essential_from_pose
 
     est = pose_from_network_irls(corr, logits, K1, K2, sigma_px)
     keep = logits > 0
@@ -152,17 +211,35 @@ def pose_from_network_refined(corr: np.ndarray, logits: np.ndarray, K1: np.ndarr
         return est
     t = t / n
     E = essential_from_pose(R, t)
-    focal = float(np.mean([K1[0, 0], K1[1, 1], K2[0, 0], K2[1, 1]]))
-    inl = keep & (_sampson_px(corr, E, focal) < sigma_px)
+    inl = keep & (_sampson_px(corr, E, mean_focal(K1, K2)) < sigma_px)
     return PoseEstimate(E, R, t, inl)
 
 
-def _sampson_px(corr: np.ndarray, E: np.ndarray, focal: float) -> np.ndarray:
-    p1 = np.c_[corr[:, :2], np.ones(len(corr))]
-    p2 = np.c_[corr[:, 2:4], np.ones(len(corr))]
-    Ep1, Etp2 = p1 @ E.T, p2 @ E
-    den = Ep1[:, 0] ** 2 + Ep1[:, 1] ** 2 + Etp2[:, 0] ** 2 + Etp2[:, 1] ** 2
-    return focal * np.sqrt(np.sum(p2 * Ep1, 1) ** 2 / np.maximum(den, 1e-30))
+@register_estimator("network")
+def _network_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None):
+    """The network's own weighted-eight-point E (spec, no RANSAC); ``threshold_px`` unused."""
+    if scores is None:
+        raise ValueError("the network estimator needs the network's scores")
+    return pose_from_network(corr, scores, E_net)
+
+
+@register_estimator("irls")
+def _irls_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None):
+    """IRLS on the network's weights, Cauchy scale ``threshold_px`` (no RANSAC)."""
+    if scores is None:
+        raise ValueError("the irls estimator needs the network's scores")
+    return pose_from_network_irls(corr, scores, K1, K2, threshold_px)
+
+
+@register_estimator("refine")
+def _refine_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None):
+    """IRLS, then PoseLib's Cauchy refinement on logit > 0 (no RANSAC)."""
+    if scores is None:
+        raise ValueError("the refine estimator needs the network's scores")
+    return pose_from_network_refined(corr, scores, K1, K2, threshold_px)
+
+
+# ------------------------------------------------------------------ RANSAC ---
 
 
 def _poselib_camera(K: np.ndarray) -> dict:
@@ -170,18 +247,21 @@ def _poselib_camera(K: np.ndarray) -> dict:
             "params": [float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])]}
 
 
-def opencv_essential(pts1: np.ndarray, pts2: np.ndarray, method: str = "ransac", threshold: float = 1e-3,
-                     prob: float = 0.999, max_iters: int = 1000, seed: int = 0) -> PoseEstimate | None:
-    """OpenCV ``findEssentialMat`` (RANSAC or USAC_MAGSAC) on normalised points
-    (threshold in normalised units), then the cheirality test on each stacked solution."""
-    if not enough_distinct_points(pts1, pts2):
+def opencv_essential(corr: np.ndarray, K1: np.ndarray, K2: np.ndarray, method: str = "ransac",
+                     threshold_px: float = 1.0, seed: int = 0, prob: float = 0.999,
+                     max_iters: int = 1000) -> PoseEstimate | None:
+    """OpenCV ``findEssentialMat`` (``ransac`` or ``magsac``: USAC_MAGSAC) on normalised
+    matches, the pixel threshold converted with the mean focal length, then the
+    cheirality test on each stacked solution."""
+    if not enough_distinct_points(corr):
         return None
     flag = {"ransac": cv2.RANSAC, "magsac": cv2.USAC_MAGSAC}[method]
-    p1 = np.ascontiguousarray(pts1, np.float64).reshape(-1, 2)
-    p2 = np.ascontiguousarray(pts2, np.float64).reshape(-1, 2)
+    p1 = np.ascontiguousarray(corr[:, :2], np.float64)
+    p2 = np.ascontiguousarray(corr[:, 2:4], np.float64)
     cv2.setRNGSeed(seed)
     try:
-        E, mask = cv2.findEssentialMat(p1, p2, np.eye(3), method=flag, prob=prob, threshold=threshold, maxIters=max_iters)
+        E, mask = cv2.findEssentialMat(p1, p2, np.eye(3), method=flag, prob=prob,
+                                       threshold=threshold_px / mean_focal(K1, K2), maxIters=max_iters)
     except cv2.error:
         return None
     if E is None or mask is None:
@@ -194,26 +274,35 @@ def opencv_essential(pts1: np.ndarray, pts2: np.ndarray, method: str = "ransac",
     return PoseEstimate(E, R, t, mask)
 
 
-def poselib_essential(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.ndarray,
-                      threshold_px: float = 1.0, seed: int = 0, progressive: bool = False) -> PoseEstimate | None:
-    """PoseLib LO-RANSAC on the relative pose (pixel threshold, calibrated cameras).
-    ``progressive=True``: PROSAC sampling, the points must come best first."""
+@register_estimator("ransac")
+def _ransac_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None):
+    """OpenCV RANSAC (uniform sampling; ``scores`` unused)."""
+    return opencv_essential(corr, K1, K2, "ransac", threshold_px, seed)
+
+
+@register_estimator("magsac")
+def _magsac_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None):
+    """OpenCV USAC_MAGSAC (``scores`` unused)."""
+    return opencv_essential(corr, K1, K2, "magsac", threshold_px, seed)
+
+
+def poselib_essential(corr: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshold_px: float = 1.0, seed: int = 0,
+                      progressive: bool = False) -> PoseEstimate | None:
+    """PoseLib LO-RANSAC on the relative pose (calibrated cameras, pixel threshold).
+    ``progressive=True``: PROSAC sampling, the matches must come best first."""
     import poselib
 
-    from .geometry import denormalize_keypoints, essential_from_pose
-
-    if not enough_distinct_points(pts1, pts2):
+    if not enough_distinct_points(corr):
         return None
-    kp1 = denormalize_keypoints(pts1, K1)
-    kp2 = denormalize_keypoints(pts2, K2)
-
+    kp1 = denormalize_keypoints(corr[:, :2], K1)
+    kp2 = denormalize_keypoints(corr[:, 2:4], K2)
     opts = {"max_epipolar_error": float(threshold_px), "seed": int(seed), "progressive_sampling": bool(progressive)}
     try:
         pose, info = poselib.estimate_relative_pose(kp1, kp2, _poselib_camera(K1), _poselib_camera(K2), opts)
     except Exception:  # poselib raises plain RuntimeError / ValueError on degenerate input
         return None
     inl = np.asarray(info.get("inliers", []), bool)
-    if inl.size != len(pts1) or inl.sum() < 5:
+    if inl.size != len(corr) or inl.sum() < 5:
         return None
     R = np.asarray(pose.R)
     t = np.asarray(pose.t).reshape(3)
@@ -224,24 +313,16 @@ def poselib_essential(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np
     return PoseEstimate(essential_from_pose(R, t), R, t, inl)
 
 
-def robust_pose(method: str, pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.ndarray,
-                threshold_px: float = 1.0, seed: int = 0, scores: np.ndarray | None = None) -> PoseEstimate | None:
-    """Dispatch a robust estimator by name. Thresholds are pixels, converted to
-    normalised units with the mean focal length for the OpenCV methods. With
-    ``scores`` (higher = more likely an inlier), PoseLib samples best-first (PROSAC)."""
-    if method == "poselib":
-        if not poselib_available():
-            raise RuntimeError("robust method 'poselib' needs the optional extra: pip install 'llha[poselib]'")
-        if scores is None:
-            return poselib_essential(pts1, pts2, K1, K2, threshold_px, seed)
-        order = np.argsort(-np.asarray(scores), kind="stable")
-        est = poselib_essential(pts1[order], pts2[order], K1, K2, threshold_px, seed, progressive=True)
-        if est is not None:
-            inl = np.zeros(len(order), bool)
-            inl[order] = est.inliers
-            est.inliers = inl
-        return est
-    if method in ("ransac", "magsac"):
-        f = np.mean([K1[0, 0], K1[1, 1], K2[0, 0], K2[1, 1]])
-        return opencv_essential(pts1, pts2, method, threshold_px / f, seed=seed)
-    raise ValueError(f"unknown robust method {method!r} (choose from {', '.join(ROBUST_METHODS)})")
+@register_estimator("poselib")
+def _poselib_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None):
+    """PoseLib LO-RANSAC; with ``scores``, PROSAC: the matches are sampled best first
+    (inliers are reported in the caller's order)."""
+    if scores is None:
+        return poselib_essential(corr, K1, K2, threshold_px, seed)
+    order = np.argsort(-np.asarray(scores), kind="stable")
+    est = poselib_essential(corr[order], K1, K2, threshold_px, seed, progressive=True)
+    if est is not None:
+        inl = np.zeros(len(order), bool)
+        inl[order] = est.inliers
+        est.inliers = inl
+    return est

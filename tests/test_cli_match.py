@@ -175,7 +175,8 @@ ERROR_CASES = {
     "out suffix": (lambda g, b, w, t: ["match", g, g, "--out", t / "r.txt"], "r.txt"),
     "batch folder": (lambda g, b, w, t: ["batch", t / "nofolder", "--out-dir", t / "o"], "nofolder"),
     "batch out-dir": (lambda g, b, w, t: ["batch", b["folder"].parent, "--out-dir", b["afile"] / "o"], "afile"),
-    "pairs file": (lambda g, b, w, t: ["batch", "--pairs", b["K_garbage"], "--out-dir", t / "o"], "K_garbage.txt line 1"),
+    "pairs file": (lambda g, b, w, t: ["batch", "--pairs", b["K_garbage"], "--out-dir", t / "o"],
+                   "K_garbage.txt line 1"),
 }
 
 
@@ -190,7 +191,7 @@ def test_error_is_one_clean_line(case, run_cli, good, bad_inputs, test_weights, 
 
 
 def test_example_pairs_file(example_dir):
-    from llha_cli.cli_match import read_pairs_file
+    from llha_cli.batch import read_pairs_file
 
     pairs = read_pairs_file(example_dir.parent / "pairs.txt")
     assert len(pairs) == 2 and all(p.path1.is_file() and p.path2.is_file() for p in pairs)
@@ -198,7 +199,7 @@ def test_example_pairs_file(example_dir):
 
 
 def test_folder_pair_modes(tmp_path):
-    from llha_cli.cli_match import folder_pairs
+    from llha_cli.batch import folder_pairs
 
     for name in ("c.png", "a.jpg", "b.PNG", "d.tif", ".hidden.png", "readme.md"):
         (tmp_path / name).write_bytes(b"")

@@ -5,11 +5,11 @@ import sys
 import numpy as np
 import pytest
 import torch
+from helpers import random_rotation
 
 from llha_cli.checkpoint import save_model
 from llha_cli.data.records import make_record, save_shard
 from llha_cli.evaluation import evaluate_records
-from llha_cli.geometry import random_rotation
 from llha_cli.model import build_model
 
 

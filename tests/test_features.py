@@ -18,7 +18,8 @@ def test_nearest_neighbour_matches_brute_force():
     back = np.argmin(dist, axis=0)
     np.testing.assert_array_equal(m.mutual, back[order[:, 0]] == np.arange(300))
     assert m.side_info().shape == (300, 2)
-    np.testing.assert_array_equal(ratio_test(m, 0.8), m.ratio < 0.8)
+    np.testing.assert_array_equal(ratio_test(m.ratio, 0.8), m.ratio < 0.8)
+    assert ratio_test(np.array([0.5, 0.79, 0.8, 0.95])).tolist() == [True, True, False, False]
 
 
 def test_empty_and_single_descriptor_sets():

@@ -2,12 +2,13 @@ import math
 
 import numpy as np
 import torch
+from helpers import random_rotation
 
-from llha_cli.geometry import essential_from_pose, random_rotation, virtual_correspondences
-from llha_cli.losses import classification_loss, essential_loss, essential_weight, total_loss
+from llha_cli.data.synthetic import generate_pair
+from llha_cli.geometry import essential_from_pose, virtual_correspondences
 from llha_cli.model import build_model
 from llha_cli.training import TrainConfig, make_batch, train_step
-from llha_cli.data.synthetic import generate_pair
+from llha_cli.training.losses import classification_loss, essential_loss, essential_weight, total_loss
 
 
 def test_classification_loss_is_class_balanced():
@@ -88,7 +89,7 @@ def test_non_finite_gradients_skip_the_step():
 
 def test_roll_augmentation_keeps_matches_on_the_true_geometry():
     from llha_cli.geometry import essential_from_pose, symmetric_epipolar_distance
-    from llha_cli.training import _virtual_of, augment_roll
+    from llha_cli.training.loop import _virtual_of, augment_roll
 
     rec = generate_pair(np.random.default_rng(3))
     rng = np.random.default_rng(0)

@@ -1,7 +1,15 @@
 import numpy as np
 import pytest
 
-from llha_cli.metrics import accuracy, map_at, pose_auc, pose_errors, pose_summary, precision_recall, precision_recall_f
+from llha_cli.evaluation.metrics import (
+    accuracy,
+    map_at,
+    pose_auc,
+    pose_errors,
+    pose_summary,
+    precision_recall,
+    precision_recall_f,
+)
 
 
 def test_precision_recall_per_pair_and_f_of_averages():

@@ -3,11 +3,11 @@ import dataclasses
 import pytest
 import torch
 
-from llha_cli.model import HA, LLF, LLHAConfig, PROFILES, PointCN, build_model, count_parameters
+from llha_cli.defaults import PROFILE_NAMES
+from llha_cli.model import HA, LLF, PROFILES, LLHAConfig, build_model, count_parameters
 
 
 def test_block_parameter_counts_match_spec():
-    assert count_parameters(PointCN(128)) == 33_536
     assert count_parameters(LLF(64)) == 6_784
 
 
@@ -55,22 +55,38 @@ def test_permutation_equivariance_in_eval_mode():
     assert torch.allclose(Ea, sign * Eb, atol=1e-8)
 
 
-@pytest.mark.parametrize(
-    "overrides",
-    [
-        {"ha_conv": "literal"},
-        {"att_sigmoid": False},
-        {"global_pool": "max"},
-        {"side_info": "ratio"},
-        {"side_info": "none"},
-    ],
-)
-def test_decisions_are_options(overrides):
-    model = build_model("tiny", **overrides).eval()
-    s = model.config.side_channels
+@pytest.mark.parametrize("field, other", [("att_sigmoid", False), ("global_pool", "max")])
+def test_forward_decisions_change_the_output_with_the_same_weights(field, other):
+    torch.manual_seed(0)
+    a = build_model("tiny").eval()
+    b = build_model("tiny", **{field: other}).eval()
+    b.load_state_dict(a.state_dict())  # same parameters: only the decision differs
+    corr = torch.rand(1, 64, 4) * 2 - 1
     with torch.no_grad():
-        out = model(torch.rand(1, 64, 4), torch.rand(1, 64, s) if s else None)
+        la, lb = a(corr)["logits"], b(corr)["logits"]
+    assert torch.isfinite(lb).all()
+    assert (la - lb).abs().max() > 1e-4
+
+
+@pytest.mark.parametrize("side_info, channels", [("none", 0), ("ratio", 1), ("ratio+mutual", 2)])
+def test_side_information_decision_sets_the_input_channels(side_info, channels):
+    model = build_model("tiny", side_info=side_info).eval()
+    assert model.config.side_channels == channels
+    assert model.stages[0].conv_in.in_channels == 4 + channels
+    with torch.no_grad():
+        out = model(torch.rand(1, 64, 4), torch.rand(1, 64, channels) if channels else None)
     assert torch.isfinite(out["logits"]).all()
+
+
+def test_config_values_are_checked_at_construction():
+    for bad in ({"ha_conv": "wide"}, {"global_pool": "median"}, {"side_info": "x"}, {"eight_point_dtype": "f16"},
+                {"channels": 0}, {"bottleneck": 30}, {"residual_clamp": -1.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            LLHAConfig(**bad)
+
+
+def test_profile_names_match_the_profiles():
+    assert tuple(PROFILES) == PROFILE_NAMES
 
 
 def test_literal_ha_conv_changes_parameter_count():

@@ -9,19 +9,14 @@ import pytest
 
 from llha_cli import Matcher, MatchResult, match_pair
 from llha_cli.camera import load_intrinsics
+from llha_cli.defaults import DEFAULT_ROBUST
 from llha_cli.geometry import rotation_error_deg, translation_error_deg
 from llha_cli.images import ImageError
-from llha_cli.outputs import (
-    COLMAP_PAIR_ID_FACTOR,
-    ColmapDatabase,
-    colmap_pair_id,
-    draw_matches,
-    write_npz,
-    write_result,
-)
-from llha_cli.pipeline import DEFAULT_ROBUST, PipelineError
-from llha_cli.robust import resolve_robust
-from llha_cli.robust import poselib_available
+from llha_cli.io.colmap import COLMAP_PAIR_ID_FACTOR, ColmapDatabase, colmap_pair_id
+from llha_cli.io.drawing import draw_matches
+from llha_cli.io.results import write_npz, write_result
+from llha_cli.pipeline import PipelineError
+from llha_cli.robust import poselib_available, resolve_robust
 
 pytestmark = pytest.mark.usefixtures("single_thread_torch")
 
@@ -208,7 +203,8 @@ def test_colmap_database_reads_in_pycolmap(corner_result, tmp_path):
                       np.zeros((len(corner_result.keypoints2), 128)))
     db = pycolmap.Database.open(str(path)) if hasattr(pycolmap.Database, "open") else pycolmap.Database(str(path))
     try:
-        assert db.num_images() == 2 and db.num_keypoints() == len(corner_result.keypoints1) + len(corner_result.keypoints2)
+        n_keypoints = len(corner_result.keypoints1) + len(corner_result.keypoints2)
+        assert db.num_images() == 2 and db.num_keypoints() == n_keypoints
         assert db.read_matches(1, 2).shape == (corner_result.num_matches, 2)
         tvg = db.read_two_view_geometry(1, 2)
         assert tvg.inlier_matches.shape[0] == corner_result.num_inliers

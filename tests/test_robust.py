@@ -1,9 +1,10 @@
 import cv2
 import numpy as np
 import pytest
+from helpers import random_rotation
 
-from llha_cli.geometry import random_rotation, rotation_error_deg, translation_error_deg
-from llha_cli.robust import opencv_essential, pose_from_network, poselib_available, robust_pose
+from llha_cli.geometry import rotation_error_deg, translation_error_deg
+from llha_cli.robust import ESTIMATORS, estimate_pose, opencv_essential, pose_from_network, poselib_available
 
 
 def scene(seed=0, n=300, outlier_fraction=0.5):
@@ -23,7 +24,7 @@ def scene(seed=0, n=300, outlier_fraction=0.5):
 @pytest.mark.parametrize("method", ["ransac", "magsac"] + (["poselib"] if poselib_available() else []))
 def test_robust_methods_recover_pose_and_inliers(method):
     corr, R, t, K, true = scene()
-    est = robust_pose(method, corr[:, :2], corr[:, 2:], K, K, 1.0, seed=0)
+    est = estimate_pose(method, corr, K, K, 1.0, seed=0)
     assert est is not None
     assert rotation_error_deg(est.R, R) < 0.5 and translation_error_deg(est.t, t) < 1.0
     assert est.inliers.shape == (len(corr),)
@@ -34,17 +35,37 @@ def test_robust_methods_recover_pose_and_inliers(method):
 def test_poselib_best_first_sampling_maps_inliers_back():
     corr, R, t, K, true = scene(1)
     scores = np.where(true, 1.0, -1.0) + np.random.default_rng(0).normal(0, 0.1, len(true))
-    est = robust_pose("poselib", corr[:, :2], corr[:, 2:], K, K, 1.0, scores=scores)
+    est = estimate_pose("poselib", corr, K, K, 1.0, scores=scores)
     assert rotation_error_deg(est.R, R) < 0.5
     assert (est.inliers == true).mean() > 0.95  # indices in the caller's order
 
 
 def test_degenerate_input_fails_cleanly():
-    pts = np.zeros((20, 2))
-    assert opencv_essential(pts, pts, "ransac") is None
-    assert opencv_essential(pts[:3], pts[:3], "magsac") is None
-    with pytest.raises(ValueError, match="unknown robust method"):
-        robust_pose("nope", pts, pts, np.eye(3), np.eye(3))
+    corr = np.zeros((20, 4))
+    K = np.eye(3)
+    assert opencv_essential(corr, K, K, "ransac") is None
+    assert opencv_essential(corr[:3], K, K, "magsac") is None
+    for name in ("ransac", "magsac") + (("poselib",) if poselib_available() else ()):
+        assert estimate_pose(name, corr, K, K) is None
+    with pytest.raises(ValueError, match="unknown estimator"):
+        estimate_pose("nope", corr, K, K)
+
+
+def test_registry_has_one_entry_per_estimator():
+    assert {"network", "irls", "refine", "ransac", "magsac", "poselib"} <= set(ESTIMATORS)
+
+
+@pytest.mark.parametrize("method", ["ransac", "magsac"] + (["poselib"] if poselib_available() else []))
+def test_thresholds_are_pixels_at_any_focal_length(method):
+    counts = []
+    for focal in (300.0, 3000.0):
+        corr, R, t, _, true = scene(6, outlier_fraction=0.0)
+        K = np.array([[focal, 0, 320], [0, focal, 240], [0, 0, 1]])
+        corr[:, 3] += np.random.default_rng(2).uniform(0, 4, len(corr)) / focal  # 0-4 px off in y
+        counts.append([int(estimate_pose(method, corr, K, K, px, seed=0).inliers.sum()) for px in (1.0, 8.0)])
+    (a1, a8), (b1, b8) = counts
+    assert a1 < 0.85 * a8 and min(a8, b8) >= 290  # 1 px rejects part of the 0-4 px noise, 8 px (almost) none
+    assert abs(a1 - b1) <= 0.05 * 300  # the same pixels mean the same at a 10x longer focal length
 
 
 def test_opencv_error_is_caught(monkeypatch):
@@ -52,8 +73,8 @@ def test_opencv_error_is_caught(monkeypatch):
         raise cv2.error("degenerate sample")
 
     monkeypatch.setattr(cv2, "findEssentialMat", boom)
-    corr, *_ = scene()
-    assert opencv_essential(corr[:, :2], corr[:, 2:]) is None
+    corr, R, t, K, _ = scene()
+    assert opencv_essential(corr, K, K) is None
 
 
 def test_stacked_opencv_solutions_are_all_tried(monkeypatch):
@@ -64,7 +85,7 @@ def test_stacked_opencv_solutions_are_all_tried(monkeypatch):
     E_wrong = essential_from_pose(random_rotation(np.random.default_rng(9), 60), [0.0, 1.0, 0.0])
     monkeypatch.setattr(cv2, "findEssentialMat",
                         lambda *a, **k: (np.vstack([E_wrong, E_true]), np.ones((len(corr), 1), np.uint8)))
-    est = opencv_essential(corr[:, :2], corr[:, 2:])
+    est = opencv_essential(corr, K, K)
     assert rotation_error_deg(est.R, R) < 1e-3
 
 

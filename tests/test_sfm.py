@@ -8,8 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from llha_cli.data.sfm import (SceneCameras, SfmConfig, check_against_gt, relative_pose, scene_images,
-                               scene_usable)
+from llha_cli.data.sfm import SceneCameras, SfmConfig, check_against_gt, relative_pose, scene_images, scene_usable
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "leuven"
 
@@ -80,8 +79,9 @@ def _orbit_scene(root: Path, n_views=6) -> tuple[Path, list]:
     """A rendered multi-view scene (textured with the bundled example photos) with its
     true cameras in the ``../shared/data/scenes`` layout."""
     import cv2
+    from helpers import render_orbit
 
-    from llha_cli.data.rendered import TextureBank, render_orbit
+    from llha_cli.data.rendered import TextureBank
 
     K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
     images, poses = render_orbit(np.random.default_rng(0), TextureBank(EXAMPLE), n_views, K, (640, 480))

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import atomic_write_text
 from .records import PairRecord, dataset_statistics, load_cache, save_shard
 
 SOURCES = ("synthetic", "rendered", "sfm")
@@ -44,7 +45,7 @@ def build_sharded(
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     refuse_other_settings(folder, {k: info[k] for k in match_keys})
-    (folder / "info.json").write_text(json.dumps(info, indent=1, default=list))
+    atomic_write_text(folder / "info.json", json.dumps(info, indent=1, default=list))
     pairs, shard_size = info["pairs"], info["shard_size"]
     for s in range(-(-pairs // shard_size)):
         path = folder / f"shard_{s:05d}.npz"
@@ -157,3 +158,13 @@ def build_sfm(
 
 def statistics_of(folder: str | Path, max_pairs: int | None = 2000, rule: str = "spec") -> dict:
     return dataset_statistics(load_cache(folder, max_pairs), rule)
+
+
+def statistics_of_pairs_file(path: str | Path, max_pairs: int | None = 2000, rule: str = "spec",
+                             feature_cache: str | Path | None = None) -> dict:
+    """:func:`~llha_cli.data.records.dataset_statistics` of a GT ``pairs.jsonl`` (SIFT + NN
+    run on its first ``max_pairs`` pairs)."""
+    from .realpairs import FeatureCache, read_pairs_jsonl, record_from_gt_pair
+
+    cache = FeatureCache(feature_cache)
+    return dataset_statistics([record_from_gt_pair(p, cache) for p in read_pairs_jsonl(path)[:max_pairs]], rule)

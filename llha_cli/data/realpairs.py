@@ -9,14 +9,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ..atomic import atomic_path
 from ..features import Features, detect_sift, match_nearest_neighbour
 from ..geometry import normalize_keypoints
 from .records import PairRecord, make_record
@@ -91,10 +90,9 @@ class FeatureCache:
             feats = detect_sift(gray, self.max_keypoints)
             self.sift_seconds[str(path)] = time.perf_counter() - t0
             if f is not None:
-                fd, tmp = tempfile.mkstemp(dir=self.folder, suffix=".tmp.npz")
-                os.close(fd)
-                np.savez(tmp, kp=feats.keypoints, desc=feats.descriptors, scores=feats.scores, size=np.array(feats.image_size))
-                os.replace(tmp, f)
+                with atomic_path(f, suffix=".tmp.npz") as tmp:
+                    np.savez(tmp, kp=feats.keypoints, desc=feats.descriptors, scores=feats.scores,
+                             size=np.array(feats.image_size))
         self._mem[key] = feats
         return feats
 

@@ -10,16 +10,16 @@ because finished shards are skipped.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from ..atomic import atomic_path
 from ..geometry import essential_from_pose, sampson_distance_px, symmetric_epipolar_distance
 
 SPEC_LABEL_THRESHOLD = 1e-4  # symmetric epipolar distance, normalised coordinates
+PIXEL_LABEL_THRESHOLD_PX = 3.0  # Sampson distance of the ``pixel`` label rule (and of training)
 
 
 @dataclass
@@ -44,11 +44,7 @@ class PairRecord:
     def __len__(self) -> int:
         return len(self.corr)
 
-    @property
-    def E(self) -> np.ndarray:
-        return essential_from_pose(self.R, self.t)
-
-    def labels(self, rule: str = "spec", pixel_threshold: float = 2.0) -> np.ndarray:
+    def labels(self, rule: str = "spec", pixel_threshold: float = PIXEL_LABEL_THRESHOLD_PX) -> np.ndarray:
         """Inlier labels: ``spec`` is the paper's 1e-4 rule; ``pixel`` a Sampson distance
         below ``pixel_threshold`` px (tighter for long focal lengths); ``both`` requires both."""
         if rule == "spec":
@@ -104,14 +100,8 @@ def save_shard(records: list[PairRecord], path: str | Path) -> None:
         arrays[k] = np.stack([getattr(r, k) for r in records])
     arrays["source"] = np.array([r.source for r in records])
     arrays["meta"] = np.array([json.dumps(r.meta) for r in records])
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp.npz")
-    os.close(fd)
-    try:
+    with atomic_path(path, suffix=".tmp.npz") as tmp:  # np.savez appends .npz to other names
         np.savez(tmp, **arrays)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def load_shard(path: str | Path) -> list[PairRecord]:

@@ -576,21 +576,3 @@ def _try_generate(rng, bank: TextureBank, cfg: RenderConfig):
         "keypoints": [len(f1), len(f2)],
     }
     return make_record(corr, m.side_info(), R, t, K1, K2, true_match=true_match, source="rendered", meta=meta)
-
-
-def render_orbit(rng: np.random.Generator, textures: TextureBank, n_views: int, K: np.ndarray, size: tuple[int, int],
-                 radius: float = 7.0, arc_deg: float = 60.0, cfg: RenderConfig = RenderConfig()
-                 ) -> tuple[list[np.ndarray], list[tuple[np.ndarray, np.ndarray]]]:
-    """One "boxes" scene seen from ``n_views`` cameras on an arc of ``arc_deg`` around its
-    centre, all looking at it: uint8 grey images (H x W) and their poses ``(R, t)``
-    (``x_cam = R X + t``). A multi-view scene with known cameras, for testing SfM."""
-    w, h = size
-    quads, _, _ = _scene_boxes(rng, textures, cfg)
-    images, poses = [], []
-    for a in np.radians(np.linspace(0, arc_deg, n_views)):
-        C = np.array([radius * np.sin(a), -1.5, -radius * np.cos(a)])
-        R, t = _pose(C, np.array([0.0, -0.5, 0.0]), 0.0)
-        img = _View(quads, R, t, K, w, h).render(quads, rng)
-        images.append(np.clip(img, 0, 255).astype(np.uint8))
-        poses.append((R, t))
-    return images, poses

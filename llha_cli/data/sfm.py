@@ -26,9 +26,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -36,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import atomic_write_text
 from ..features import match_nearest_neighbour
 from .records import PairRecord, make_record
 
@@ -122,13 +121,6 @@ def cameras_per_image(scene_dir: Path) -> bool:
     return bool(_intrinsics_prior(scene_dir).get("per_image"))
 
 
-def _write_json_atomic(path: Path, obj) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=1)
-    os.replace(tmp, path)
-
-
 def reconstruct_scene(scene_dir: str | Path, work_dir: str | Path, cfg: SfmConfig = SfmConfig(),
                       log: Callable[[str], None] = print) -> SceneCameras:
     """Reconstruct one scene with pycolmap, or load the cached result from ``work_dir``.
@@ -152,7 +144,7 @@ def reconstruct_scene(scene_dir: str | Path, work_dir: str | Path, cfg: SfmConfi
     prior = focal_prior(scene_dir)
     if len(names) < 2:  # nothing to reconstruct (and pycolmap reads every image when given none)
         summary = {"scene": scene_dir.name, "n_input": len(names), "n_registered": 0, "config": asdict(cfg)}
-        _write_json_atomic(summary_path, summary)
+        atomic_write_text(summary_path, json.dumps(summary, indent=1))
         return load_scene(scene_dir, work_dir, summary)
     db = work_dir / "database.db"
     times = {}
@@ -212,7 +204,7 @@ def reconstruct_scene(scene_dir: str | Path, work_dir: str | Path, cfg: SfmConfi
     gt = scene_dir / "meta" / "gt_cameras.json"
     if gt.exists() and scene.R:
         summary["gt_check"] = check_against_gt(scene, gt)
-    _write_json_atomic(summary_path, summary)  # last: its presence marks the scene finished
+    atomic_write_text(summary_path, json.dumps(summary, indent=1))  # last: its presence marks the scene finished
     log(describe_scene(summary))
     return scene
 

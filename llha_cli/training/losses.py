@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from .geometry import symmetric_epipolar_distance_torch
+from ..geometry_torch import symmetric_epipolar_distance_torch
 
 
 def classification_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:

@@ -1,9 +1,8 @@
 """The training loop: Adam on class-balanced + essential loss, seeded and resumable.
 
-State lives in an output folder: ``state.safetensors`` (model, Adam moments and the loop
-state in one atomically written file: what a resume reads), ``last.safetensors`` and
-``best.safetensors`` (checkpoints in the ``weights/`` format; best by the selection
-metric), ``log.jsonl``.
+A run folder holds ``state.safetensors`` (:mod:`.state`: what a resume reads),
+``last.safetensors`` and ``best.safetensors`` (checkpoints in the ``weights/`` format;
+best by the selection metric), ``train_config.json`` and ``log.jsonl``.
 Batches are drawn from a seeded stream keyed by iteration, so a resumed run sees the
 same batches it would have seen without the kill.
 """
@@ -13,22 +12,23 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
 
-from .checkpoint import file_sha256, load_model, save_model
-from .data.records import PairRecord
-from .geometry import essential_from_pose, virtual_correspondences
+from ..atomic import atomic_write_text
+from ..checkpoint import file_sha256, load_model, save_model
+from ..data.records import PIXEL_LABEL_THRESHOLD_PX, PairRecord
+from ..geometry import essential_from_pose, virtual_correspondences
+from ..model import PROFILES, LLHANet, build_model, resolve_config
+from ..validation import check_literal_fields, check_positive
 from .losses import essential_weight, total_loss
-from .model import LLHANet, build_model, resolve_config
+from .state import load_training_state, save_training_state
 
 
 @dataclass(frozen=True)
@@ -45,12 +45,24 @@ class TrainConfig:
     lr_decay_at: float = 0.75  # fraction of iterations after which lr is divided by 10
     essential_start: int = 3000  # alpha = 0 before, essential_weight after
     essential_weight: float = 0.1
-    label_rule: str = "both"  # spec | pixel | both (see PairRecord.labels)
-    pixel_threshold: float = 3.0
+    label_rule: Literal["spec", "pixel", "both"] = "both"  # see PairRecord.labels
+    pixel_threshold: float = PIXEL_LABEL_THRESHOLD_PX
     rotate_in_plane: bool = True  # augment: roll both cameras by random angles
     validate_every: int = 1000
     seed: int = 0
     threads: int = 2
+
+    def __post_init__(self):
+        check_literal_fields(self)
+        if self.profile not in PROFILES:
+            raise ValueError(f"profile={self.profile!r}: choose from {', '.join(PROFILES)}")
+        check_positive(iterations=self.iterations, batch_size=self.batch_size, max_matches=self.max_matches, lr=self.lr,
+                       validate_every=self.validate_every, threads=self.threads, pixel_threshold=self.pixel_threshold)
+        if not 0 < self.lr_decay_at <= 1:
+            raise ValueError(f"lr_decay_at={self.lr_decay_at!r}: a fraction in (0, 1] (1 = never)")
+        if self.essential_start < 0 or self.essential_weight < 0:
+            raise ValueError("essential_start and essential_weight must be >= 0")
+        resolve_config(self.profile, **dict(self.model_overrides))  # bad overrides fail here, not at step 0
 
     @classmethod
     def paper(cls) -> "TrainConfig":
@@ -58,6 +70,40 @@ class TrainConfig:
         return cls(recipe="paper", profile="paper", iterations=500_000, batch_size=32, max_matches=2000,
                    lr=1e-4, lr_decay_at=1.0, essential_start=20_000, label_rule="spec", rotate_in_plane=False,
                    validate_every=10_000)
+
+
+MODEL_FIELDS = ("side_info", "att_sigmoid")  # recipe options that change the network, not the loop
+RECIPES = ("cpu", "paper")
+MIXES = ("proportional", "equal")
+
+
+def recipe_config(recipe: str = "cpu", **changes) -> TrainConfig:
+    """The named recipe (``cpu``: the 2-core recipe, ``paper``: the paper's
+    hyper-parameters) with ``changes`` applied; changes that are None are left out, and
+    :data:`MODEL_FIELDS` go into ``model_overrides``. Raises ``ValueError`` on a bad
+    recipe, field or value."""
+    if recipe not in RECIPES:
+        raise ValueError(f"unknown recipe {recipe!r} (choose from {', '.join(RECIPES)})")
+    cfg = TrainConfig.paper() if recipe == "paper" else TrainConfig()
+    changes = {k: v for k, v in changes.items() if v is not None}
+    overrides = dict(cfg.model_overrides)
+    overrides.update({k: changes.pop(k) for k in MODEL_FIELDS if k in changes})
+    unknown = set(changes) - {f.name for f in dataclasses.fields(TrainConfig)}
+    if unknown:
+        raise ValueError(f"unknown training options: {', '.join(sorted(unknown))}")
+    return dataclasses.replace(cfg, model_overrides=tuple(sorted(overrides.items())), **changes)
+
+
+def mix_weights(sizes: list[int], mix: str = "proportional") -> np.ndarray | None:
+    """Sampling probability of every record of several datasets (concatenated in order):
+    ``proportional`` (None: every record equally likely) or ``equal`` (every dataset
+    drawn equally often)."""
+    if mix not in MIXES:
+        raise ValueError(f"unknown mix {mix!r} (choose from {', '.join(MIXES)})")
+    if mix == "proportional" or len(sizes) < 2:
+        return None
+    w = np.concatenate([np.full(n, 1.0 / (n * len(sizes))) for n in sizes])
+    return w / w.sum()
 
 
 def _roll2d(a: float) -> np.ndarray:
@@ -139,48 +185,6 @@ def train_step(model: LLHANet, optimizer: torch.optim.Optimizer, batch: dict, al
     return {"loss": float(loss.detach()), "skipped": False, **parts}
 
 
-def _atomic_save_file(tensors: dict, path: Path, metadata: dict) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    os.close(fd)
-    try:
-        save_file(tensors, tmp, metadata=metadata)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
-def save_training_state(model: LLHANet, optimizer: torch.optim.Adam, path: Path, loop_state: dict) -> None:
-    """Model weights, Adam moments and the loop state in one file, written atomically, so
-    a kill at any moment leaves either the previous consistent state or the new one."""
-    sd = optimizer.state_dict()
-    tensors = {f"model/{k}": v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    for pid, st in sd["state"].items():
-        for k, v in st.items():
-            tensors[f"optim/{pid}.{k}"] = v.detach().cpu().contiguous()
-    meta = {"loop": json.dumps(loop_state), "param_groups": json.dumps(sd["param_groups"])}
-    _atomic_save_file(tensors, path, meta)
-
-
-def load_training_state(model: LLHANet, optimizer: torch.optim.Adam, path: Path) -> dict:
-    """Restore what :func:`save_training_state` wrote; returns the loop state."""
-    from safetensors import safe_open
-
-    with safe_open(str(path), framework="pt") as f:
-        meta = f.metadata()
-    tensors = load_file(str(path))
-    model.load_state_dict({k[len("model/"):]: v for k, v in tensors.items() if k.startswith("model/")})
-    params = [p for g in optimizer.param_groups for p in g["params"]]
-    state: dict = {}
-    for key, v in tensors.items():
-        if not key.startswith("optim/"):
-            continue
-        pid, name = key[len("optim/"):].split(".", 1)
-        state.setdefault(int(pid), {})[name] = v.reshape(()) if name == "step" else v.reshape(params[int(pid)].shape)
-    optimizer.load_state_dict({"state": state, "param_groups": json.loads(meta["param_groups"])})
-    return json.loads(meta["loop"])
-
-
 def train(
     cfg: TrainConfig,
     train_records: list[PairRecord],
@@ -218,7 +222,7 @@ def train(
     last, state_path = out / "last.safetensors", out / "state.safetensors"
     if resume and state_path.exists():
         loop = load_training_state(model, optimizer, state_path)
-    (out / "train_config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1))
+    atomic_write_text(out / "train_config.json", json.dumps(dataclasses.asdict(cfg), indent=1))
     log = open(out / "log.jsonl", "a")
     meta = {"data": data_note, "train_config": dataclasses.asdict(cfg), "init": meta_init}
 
@@ -245,7 +249,8 @@ def train(
         if progress:
             progress(it + 1, stats)
         if (it + 1) % 50 == 0:
-            log.write(json.dumps({"it": it + 1, "lr": lr, "alpha": alpha, **stats, "wall_s": round(loop["wall_s"], 1)}) + "\n")
+            row = {"it": it + 1, "lr": lr, "alpha": alpha, **stats, "wall_s": round(loop["wall_s"], 1)}
+            log.write(json.dumps(row) + "\n")
             log.flush()
         done = loop["iteration"] >= cfg.iterations
         if (it + 1) % cfg.validate_every == 0 or done:
@@ -261,27 +266,3 @@ def train(
             save_training_state(model, optimizer, state_path, loop)
     log.close()
     return out / "best.safetensors"
-
-
-def validation_metrics(model: LLHANet, synthetic: list[PairRecord], real: dict[str, list[PairRecord]]) -> dict:
-    """Validation on held-out generated pairs and real GT pairs. ``select`` (the
-    model-selection metric) is the mean over real sets of the mean of AUC@10 without
-    RANSAC and with MAGSAC post-processing; without real sets, the synthetic one."""
-    from .evaluation import evaluate_records
-
-    out: dict = {}
-    methods = ("llha", "llha+magsac")
-    if synthetic:
-        r = evaluate_records(model, synthetic[:150], methods)
-        out["synthetic"] = {"F": r["_prf"]["F"], **{m: round(r[m]["AUC@10"], 2) for m in methods}}
-        out["select"] = float(np.mean([r[m]["AUC@10"] for m in methods]))
-    real_scores = []
-    for name, recs in real.items():
-        r = evaluate_records(model, recs, methods)
-        out[name] = {"P": round(r["_prf"]["P"], 2), "R": round(r["_prf"]["R"], 2),
-                     **{m: round(r[m]["AUC@10"], 2) for m in methods}}
-        real_scores.append(np.mean([r[m]["AUC@10"] for m in methods]))
-    if real_scores:
-        out["select"] = float(np.mean(real_scores))
-    model.train()
-    return out

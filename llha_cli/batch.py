@@ -1,0 +1,260 @@
+"""Many pairs in one run: pair lists, SIFT computed once per image, one result file per
+pair, a ``summary.jsonl`` line per pair, failures recorded while the rest goes on.
+
+The library behind ``llha batch``:
+
+>>> from llha_cli import Matcher                                  # doctest: +SKIP
+>>> from llha_cli.batch import folder_pairs, run_batch            # doctest: +SKIP
+>>> report = run_batch(Matcher(), folder_pairs(Path("photos")), Path("results"))  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import time
+from collections import Counter
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .camera import Intrinsics, IntrinsicsError, load_intrinsics
+from .images import ImageError
+from .io.results import write_json
+from .pipeline import Matcher, PipelineError
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp", ".pgm", ".ppm", ".pnm", ".jp2")
+# What a pair can fail with and the batch still go on (all one-line messages).
+PAIR_ERRORS = (ImageError, IntrinsicsError, PipelineError, OSError, cv2.error, RuntimeError)
+
+
+def first_line(e: BaseException) -> str:
+    """A one-line reason for an exception (OpenCV puts its reason on the last line)."""
+    text = str(e).strip()
+    return text.splitlines()[-1 if isinstance(e, cv2.error) else 0][:300] if text else type(e).__name__
+
+
+@dataclass
+class PairSpec:
+    """One pair of a batch: names (relative to the image root, posix), paths, optional K."""
+
+    name1: str
+    name2: str
+    path1: Path
+    path2: Path
+    K1: Intrinsics | None = None
+    K2: Intrinsics | None = None
+    line: int | None = None
+
+
+def folder_pairs(folder: Path, exhaustive: bool = False, window: int | None = None) -> list[PairSpec]:
+    """Pairs of the images in ``folder`` sorted by name: consecutive, within ``window``, or all."""
+    images = sorted(p for p in folder.iterdir()
+                    if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".") and not p.is_dir())
+    if len(images) < 2:
+        raise ValueError(f"{folder}: fewer than 2 images ({', '.join(IMAGE_SUFFIXES)})")
+    n = len(images)
+    reach = n if exhaustive else (window or 1)
+    return [PairSpec(images[i].name, images[j].name, images[i], images[j])
+            for i in range(n) for j in range(i + 1, min(n, i + reach + 1))]
+
+
+def read_pairs_file(path: Path, image_dir: Path | None = None) -> list[PairSpec]:
+    """``img1 img2 [K1 (9 numbers) K2 (9 numbers)]`` per line; ``#`` comments. Paths are
+    relative to ``image_dir`` (default: the pairs file's folder)."""
+    root = image_dir if image_dir is not None else path.parent
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ValueError(f"{path}: pairs file not found") from None
+    except IsADirectoryError:
+        raise ValueError(f"{path}: is a directory, not a pairs file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path}: cannot read pairs file ({e})") from None
+    pairs = []
+    for lineno, line in enumerate(text.splitlines(), 1):
+        tok = line.split("#", 1)[0].split()
+        if not tok:
+            continue
+        where = f"{path} line {lineno}"
+        if len(tok) not in (2, 20):
+            raise ValueError(f"{where}: expected 'img1 img2' or 'img1 img2' + 9 + 9 numbers (K1, K2), "
+                             f"got {len(tok)} fields")
+        K1 = K2 = None
+        if len(tok) == 20:
+            try:
+                nums = [float(v) for v in tok[2:]]
+            except ValueError:
+                raise ValueError(f"{where}: K1 / K2 must be 9 numbers each") from None
+            K1 = load_intrinsics(np.reshape(nums[:9], (3, 3)), what=f"{where} K1")
+            K2 = load_intrinsics(np.reshape(nums[9:], (3, 3)), what=f"{where} K2")
+        p1, p2 = Path(tok[0]), Path(tok[1])
+        pairs.append(PairSpec(tok[0], tok[1], p1 if p1.is_absolute() else root / p1,
+                              p2 if p2.is_absolute() else root / p2, K1, K2, lineno))
+    if not pairs:
+        raise ValueError(f"{path}: no pairs")
+    return pairs
+
+
+def result_file_name(name1: str, name2: str) -> str:
+    """A readable, file-system-safe result name for a pair."""
+    def safe(s: str) -> str:
+        return re.sub(r"[^A-Za-z0-9._-]+", "_", s).strip("._") or "image"
+
+    return f"{safe(name1)}__{safe(name2)}.json"
+
+
+def unique_result_names(pairs: list[PairSpec]) -> list[str]:
+    """:func:`result_file_name` of every pair, disambiguated where two collide."""
+    names = [result_file_name(p.name1, p.name2) for p in pairs]
+    counts = Counter(names)
+    out = []
+    for p, n in zip(pairs, names):
+        if counts[n] > 1:  # names that differ only in unsafe characters: disambiguate
+            h = hashlib.sha1(f"{p.name1}\0{p.name2}".encode()).hexdigest()[:8]
+            n = n[:-5] + f"__{h}.json"
+        out.append(n)
+    return out
+
+
+class FeatureStore:
+    """SIFT of each image computed once, on ``workers`` threads, a few pairs ahead of use,
+    and dropped after the image's last pair (memory stays bounded for long sequences)."""
+
+    def __init__(self, matcher: Matcher, pairs: list[PairSpec], workers: int, lookahead: int):
+        self.matcher = matcher
+        self.pairs = pairs
+        self.remaining = Counter(str(p) for q in pairs for p in (q.path1, q.path2))
+        self.names = {str(p): n for q in pairs for p, n in ((q.path1, q.name1), (q.path2, q.name2))}
+        self.pool = ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="llha-sift")
+        self.futures: dict[str, Future] = {}
+        self.submitted: set[str] = set()
+        self.lookahead = max(1, lookahead)
+
+    def _submit(self, key: str) -> None:
+        if key not in self.submitted:
+            self.submitted.add(key)
+            self.futures[key] = self.pool.submit(self.matcher.extract, Path(key), self.names[key], False)
+
+    def prefetch(self, index: int) -> None:
+        for q in self.pairs[index : index + self.lookahead]:
+            for p in (q.path1, q.path2):
+                self._submit(str(p))
+
+    def get(self, path: Path):
+        key = str(path)
+        self._submit(key)
+        return self.futures[key].result()
+
+    def release(self, path: Path) -> None:
+        key = str(path)
+        self.remaining[key] -= 1
+        if self.remaining[key] <= 0:
+            self.futures.pop(key, None)
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+def summary_line(pair: PairSpec, result_name: str, doc: dict | None = None, reason: str | None = None,
+                  resumed: bool = False) -> dict:
+    line = {"image1": pair.name1, "image2": pair.name2, "status": "ok" if doc is not None else "failed",
+            "reason": reason, "result": result_name if doc is not None else None, "resumed": resumed}
+    if doc is not None:
+        line.update({
+            "counts": doc["counts"],
+            "pose_method": doc["pose"]["method"],
+            "R": doc["pose"]["R"],
+            "t": doc["pose"]["t"],
+            "rotation_angle_deg": doc["pose"]["rotation_angle_deg"],
+            "timing": doc["timings"],
+        })
+    return line
+
+
+def load_existing_result(path: Path) -> dict | None:
+    try:
+        doc = json.loads(path.read_text())
+        doc["counts"], doc["pose"], doc["timings"]  # noqa: B018 - a complete llha result
+        return doc
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+@dataclass
+class BatchReport:
+    """What a :func:`run_batch` did: counts, the failures (``"name1 / name2: reason"``),
+    wall seconds and where the summary is."""
+
+    pairs: int
+    ok: int = 0
+    failed: int = 0
+    resumed: int = 0
+    failures: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+    summary_path: Path | None = None
+
+
+def run_batch(matcher: Matcher, pairs: list[PairSpec], out_dir: Path, K1: Intrinsics | None = None,
+              K2: Intrinsics | None = None, resume: bool = False, workers: int = 2, colmap_db=None,
+              on_pair: Callable[[BatchReport], None] | None = None) -> BatchReport:
+    """Match every pair, writing ``out_dir/<result name>.json`` and ``out_dir/summary.jsonl``
+    (one line per pair, in pair order; written as it goes). Pair-file intrinsics take
+    precedence over ``K1`` / ``K2``. With ``resume``, pairs whose complete result file
+    exists are not recomputed (their summary line is rebuilt from it). A failing pair is
+    recorded (:data:`PAIR_ERRORS`) and the batch goes on. ``colmap_db``: a
+    :class:`~llha_cli.io.colmap.ColmapDatabase` that receives every ok pair.
+    ``on_pair(report)`` is called after each pair. Raises ``OSError`` when the summary
+    cannot be written."""
+    names = unique_result_names(pairs)
+    done = {i: doc for i, n in enumerate(names) if resume and (doc := load_existing_result(out_dir / n)) is not None}
+    todo = [i for i in range(len(pairs)) if i not in done]
+    store = FeatureStore(matcher, [pairs[i] for i in todo], workers, lookahead=2 * workers + 2)
+    report = BatchReport(len(pairs), summary_path=out_dir / "summary.jsonl")
+    t_start = time.perf_counter()
+    try:
+        with open(report.summary_path, "w", encoding="utf-8") as summary:
+            k = 0  # index into the store's pair list
+            for i, (pair, name) in enumerate(zip(pairs, names)):
+                if i in done:
+                    line = summary_line(pair, name, done[i], resumed=True)
+                    report.resumed += 1
+                    report.ok += 1
+                else:
+                    store.prefetch(k)
+                    k += 1
+                    line = _match_one(matcher, store, pair, name, out_dir, K1, K2, colmap_db, report)
+                summary.write(json.dumps(line) + "\n")
+                summary.flush()
+                report.seconds = time.perf_counter() - t_start
+                if on_pair:
+                    on_pair(report)
+    finally:
+        store.close()
+    return report
+
+
+def _match_one(matcher, store, pair, name, out_dir, K1, K2, colmap_db, report) -> dict:
+    try:
+        f1 = store.get(pair.path1)
+        f2 = store.get(pair.path2)
+        result = matcher.match_features(f1, f2, pair.K1 or K1, pair.K2 or K2)
+        doc = result.to_dict()
+        write_json(out_dir / name, doc)
+        if colmap_db is not None:
+            colmap_db.add_result(result, pair.name1, pair.name2, f1.descriptors, f2.descriptors)
+        report.ok += 1
+        return summary_line(pair, name, doc)
+    except PAIR_ERRORS as e:
+        reason = first_line(e)
+        report.failures.append(f"{pair.name1} / {pair.name2}: {reason}")
+        report.failed += 1
+        return summary_line(pair, name, reason=reason)
+    finally:
+        store.release(pair.path1)
+        store.release(pair.path2)

@@ -1,0 +1,144 @@
+"""What every command shares: the error console, one-line failures, option checks, and
+the glue that turns library errors into them. torch-free: a command that fails on its
+options or inputs never loads the network."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import NoReturn, Optional
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+
+from ..defaults import MIN_MATCHES
+
+err = Console(stderr=True)
+
+K_HELP = ("Intrinsics of both images: a file (3x3 text matrix, 9 numbers, OpenCV YAML/XML with camera_matrix, "
+          "COLMAP cameras.txt) or inline fx,fy,cx,cy. Default: EXIF focal length, else f = 1.2 max(w, h).")
+ROBUST_HELP = ("Pose from the network-kept matches: auto (poselib when installed, else magsac), none (the "
+               "network's own E), ransac, magsac or poselib (optional extra; samples the matches best-first "
+               "by network score).")
+WEIGHTS_HELP = "Checkpoint (default: $LLHA_WEIGHTS or the bundled one)."
+
+
+def fail(message: str, code: int = 2) -> NoReturn:
+    """Print ``error: message`` (taken literally: file names may contain rich markup such
+    as ``[x]``) on stderr and exit with ``code``."""
+    err.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code)
+
+
+def warn(message: str) -> None:
+    err.print(f"[yellow]warning:[/] {escape(message)}", highlight=False, soft_wrap=True)
+
+
+def check_at_least(option: str, value: Optional[float], minimum: float) -> None:
+    """Fail unless ``value`` (when given) is at least ``minimum``."""
+    if value is not None and value < minimum:
+        fail(f"{option} {value}: must be at least {minimum}")
+
+
+def check_positive(option: str, value: Optional[float]) -> None:
+    if value is not None and not value > 0:
+        fail(f"{option} {value}: must be positive")
+
+
+def check_match_options(max_keypoints: int, max_size: Optional[int], ransac_threshold: float, robust: str,
+                        device: str) -> None:
+    """The options ``match`` and ``batch`` share; ``device`` is checked by name only here
+    (availability needs torch and is checked when the network loads)."""
+    from ..robust import ROBUST_METHODS, poselib_available
+
+    check_at_least("--max-keypoints", max_keypoints, MIN_MATCHES)
+    check_at_least("--max-size", max_size, 16)
+    check_positive("--ransac-threshold", ransac_threshold)
+    if robust not in ROBUST_METHODS:
+        fail(f"--robust {robust!r}: unknown method (choose from {', '.join(ROBUST_METHODS)})")
+    if robust == "poselib" and not poselib_available():
+        fail("--robust poselib needs the optional extra: pip install 'llha[poselib]'")
+    if device.split(":")[0] not in ("cpu", "cuda", "mps") or (":" in device and not device.split(":", 1)[1].isdigit()):
+        fail(f"--device {device!r}: unknown device (e.g. cpu, cuda, cuda:0, mps)")
+
+
+def intrinsics_options(K: Optional[str], K2: Optional[str], camera_id: Optional[int], camera_id2: Optional[int]):
+    """--K / --K2 / --camera-id / --camera-id2 -> (K1, K2) :class:`~llha_cli.camera.Intrinsics`,
+    None where not given."""
+    from ..camera import IntrinsicsError, load_intrinsics
+
+    if K is None and camera_id is not None:
+        fail("--camera-id needs --K (a COLMAP cameras.txt)")
+    if K is None and K2 is None and camera_id2 is not None:
+        fail("--camera-id2 needs --K or --K2 (a COLMAP cameras.txt)")
+    try:
+        intr1 = load_intrinsics(K, camera_id, "--K") if K is not None else None
+        if K2 is not None:
+            intr2 = load_intrinsics(K2, camera_id2, "--K2")
+        elif camera_id2 is not None:
+            intr2 = load_intrinsics(K, camera_id2, "--K")
+        else:
+            intr2 = None
+    except IntrinsicsError as e:
+        fail(str(e))
+    return intr1, intr2
+
+
+def make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ransac_threshold, seed):
+    """A :class:`~llha_cli.pipeline.Matcher`, or a one-line failure (bad checkpoint, device)."""
+    from ..batch import first_line
+    from ..checkpoint import CheckpointError
+    from ..pipeline import Matcher, PipelineError
+
+    try:
+        return Matcher(weights=weights, device=device, max_keypoints=max_keypoints, robust=robust,
+                       threshold=threshold, max_size=max_size, ransac_threshold_px=ransac_threshold, seed=seed)
+    except (CheckpointError, PipelineError) as e:
+        fail(str(e))
+    except (RuntimeError, OSError) as e:
+        fail(f"cannot load the model on device {device!r}: {first_line(e)}")
+
+
+def check_weights_file(weights: Optional[Path]) -> None:
+    """A ``--weights`` file that is not there fails before torch is imported."""
+    if weights is not None and not weights.is_file():
+        fail(f"{weights}: weights file not found" if not weights.exists() else f"{weights}: not a file")
+
+
+def check_input_image(path: Path) -> None:
+    if not path.exists():
+        fail(f"{path}: file not found")
+    if path.is_dir():
+        fail(f"{path}: is a directory, not an image")
+
+
+def check_output_dirs(*paths: Optional[Path]) -> None:
+    for p in paths:
+        if p is not None and not p.parent.exists():
+            fail(f"{p}: output directory {p.parent} does not exist")
+
+
+def open_colmap(path: Optional[Path]):
+    if path is None:
+        return None
+    from ..io.colmap import ColmapDatabase
+
+    try:
+        return ColmapDatabase(path)
+    except OSError as e:
+        fail(str(e))
+
+
+def progress_bar(label: str, *columns, disable: bool = False, transient: bool = False):
+    """A rich progress bar on stderr: ``label``, bar, done / total, elapsed, ``columns``, eta."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    return Progress(TextColumn(f"[bold]{escape(label)}"), BarColumn(), MofNCompleteColumn(), *columns,
+                    TimeElapsedColumn(), TimeRemainingColumn(), console=err, disable=disable, transient=transient)

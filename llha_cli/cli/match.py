@@ -1,0 +1,152 @@
+"""``llha match``: one pair, a thin layer over :class:`llha_cli.pipeline.Matcher`."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.markup import escape
+
+from ..defaults import DEFAULT_MAX_KEYPOINTS, DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_ROBUST
+from .common import (
+    K_HELP,
+    ROBUST_HELP,
+    WEIGHTS_HELP,
+    check_input_image,
+    check_match_options,
+    check_weights_file,
+    err,
+    fail,
+    intrinsics_options,
+    make_matcher,
+    open_colmap,
+    warn,
+)
+
+
+def print_summary(result, image1: Path, image2: Path) -> None:
+    """The human summary of a :class:`~llha_cli.pipeline.MatchResult` on stderr."""
+    from rich.table import Table
+
+    for w in result.warnings:
+        warn(w)
+    c = result.counts()
+    table = Table(show_header=False, box=None, pad_edge=False)
+    table.add_column(style="bold")
+    table.add_column()
+    table.add_row("images", escape(f"{image1.name} ({result.image_size1[0]}x{result.image_size1[1]}) -> "
+                                   f"{image2.name} ({result.image_size2[0]}x{result.image_size2[1]})"))
+    i1, i2 = result.intrinsics1, result.intrinsics2
+    table.add_row("intrinsics", escape(f"{i1.source} ({i1.origin})"
+                                       + ("" if i2 is i1 else f" / {i2.source} ({i2.origin})")))
+    table.add_row("keypoints", f"{c['keypoints1']} / {c['keypoints2']}")
+    table.add_row("matches", f"{c['matches']} nearest-neighbour, {c['network_inliers']} kept by the network, "
+                             f"{c['inliers']} inliers ({100 * c['inlier_ratio']:.1f}%)")
+    fallback = f" (fallback: {result.pose_fallback})" if result.pose_fallback else ""
+    table.add_row("pose", escape(result.pose_method + fallback))
+    ax = result.rotation_axis
+    table.add_row("rotation", f"{result.rotation_angle_deg:.2f} deg about ({ax[0]:+.3f}, {ax[1]:+.3f}, {ax[2]:+.3f})")
+    t = result.t
+    table.add_row("translation", f"({t[0]:+.3f}, {t[1]:+.3f}, {t[2]:+.3f}) (unit length)")
+    tm = result.timings
+    stages = ("load", "sift", "matching", "network", "pose", "total")
+    table.add_row("timings", ", ".join(f"{k} {1000 * tm[k]:.0f} ms" for k in stages))
+    err.print(table)
+
+
+def colmap_names(image1: Path, image2: Path) -> tuple[str, str]:
+    """Image names for the COLMAP database: file names, or whole paths when they clash."""
+    if image1.name != image2.name:
+        return image1.name, image2.name
+    return image1.as_posix(), image2.as_posix()
+
+
+def match(
+    image1: Path = typer.Argument(..., help="First image."),
+    image2: Path = typer.Argument(..., help="Second image."),
+    K: Optional[str] = typer.Option(None, "--K", help=K_HELP),
+    K2: Optional[str] = typer.Option(None, "--K2", help="Intrinsics of the second image when they differ "
+                                     "(same forms)."),
+    camera_id: Optional[int] = typer.Option(None, "--camera-id", help="COLMAP camera id in --K (default: the first)."),
+    camera_id2: Optional[int] = typer.Option(None, "--camera-id2", help="COLMAP camera id of the second image."),
+    weights: Optional[Path] = typer.Option(None, "--weights", help=WEIGHTS_HELP),
+    device: str = typer.Option("cpu", help="Torch device for the network."),
+    max_keypoints: int = typer.Option(DEFAULT_MAX_KEYPOINTS, help="SIFT keypoints per image."),
+    max_size: Optional[int] = typer.Option(None, help="Downscale images whose long side is larger "
+                                           "(results stay in original pixels)."),
+    robust: str = typer.Option(DEFAULT_ROBUST, help=ROBUST_HELP),
+    threshold: float = typer.Option(0.0, help="The network keeps a match when its logit is above this."),
+    ransac_threshold: float = typer.Option(DEFAULT_RANSAC_THRESHOLD_PX,
+                                           help="Robust estimator inlier threshold, pixels."),
+    seed: int = typer.Option(0, help="Robust estimator seed."),
+    as_json: bool = typer.Option(False, "--json", help="Print the result as one JSON document on stdout."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Write the result to FILE.json or FILE.npz."),
+    draw: Optional[Path] = typer.Option(None, "--draw", help="Write a side-by-side PNG of the inlier matches."),
+    draw_rejected: bool = typer.Option(False, "--draw-rejected", help="Also draw rejected matches (thin red)."),
+    colmap_db: Optional[Path] = typer.Option(None, "--colmap-db",
+                                             help="Add keypoints, matches and geometry to a COLMAP database."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No human summary on stderr."),
+):
+    """Match two photos: SIFT, LLHA-Net scores, relative pose (E, F, R, t)."""
+    import cv2
+
+    from ..batch import first_line
+    from ..camera import IntrinsicsError
+    from ..images import ImageError
+    from ..io.drawing import draw_result, write_png
+    from ..io.results import RESULT_SUFFIXES, check_writable, write_result
+    from ..pipeline import PipelineError, extract_features
+
+    check_match_options(max_keypoints, max_size, ransac_threshold, robust, device)
+    check_weights_file(weights)
+    if out is not None and out.suffix.lower() not in RESULT_SUFFIXES:
+        fail(f"{out}: unsupported output type {out.suffix or '(none)'} (use .json or .npz)")
+    if draw is not None and draw.suffix.lower() != ".png":
+        fail(f"{draw}: --draw writes PNG, name it .png")
+    if draw_rejected and draw is None:
+        fail("--draw-rejected needs --draw FILE.png")
+    try:
+        for path, what in ((out, "result"), (draw, "drawing"), (colmap_db, "COLMAP database")):
+            if path is not None:
+                check_writable(path, what)
+    except OSError as e:
+        fail(str(e))
+    intr1, intr2 = intrinsics_options(K, K2, camera_id, camera_id2)
+    for path in (image1, image2):
+        check_input_image(path)
+    try:  # images and SIFT before the network: bad inputs fail without loading torch
+        f1 = extract_features(image1, max_keypoints, max_size, str(image1))
+        f2 = extract_features(image2, max_keypoints, max_size, str(image2))
+    except (ImageError, PipelineError) as e:
+        fail(str(e))
+    except cv2.error as e:
+        fail(f"{image1} / {image2}: {first_line(e)}")
+    matcher = make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ransac_threshold, seed)
+    try:
+        result = matcher.match_features(f1, f2, intr1, intr2)
+    except (ImageError, IntrinsicsError, PipelineError) as e:
+        fail(str(e))
+    except (cv2.error, RuntimeError) as e:
+        fail(f"{image1} / {image2}: {first_line(e)}")
+    db = None
+    try:
+        if out is not None:
+            write_result(out, result)
+        if draw is not None:
+            write_png(draw, draw_result(result, f1.image, f2.image, draw_rejected))
+        db = open_colmap(colmap_db)
+        if db is not None:
+            db.add_result(result, *colmap_names(image1, image2), f1.descriptors, f2.descriptors)
+            db.close()
+    except (OSError, ValueError) as e:
+        fail(str(e))
+    if not quiet:
+        print_summary(result, image1, image2)
+        for note in db.notes if db is not None else ():
+            warn(note)
+    if as_json:
+        sys.stdout.write(json.dumps(result.to_dict()) + "\n")
+        sys.stdout.flush()

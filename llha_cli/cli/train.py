@@ -1,0 +1,82 @@
+"""``llha train``: a thin layer over :func:`llha_cli.training.train`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.progress import TextColumn
+
+from .common import check_at_least, err, fail, progress_bar
+
+
+def train(
+    data: list[Path] = typer.Option(..., "--data", help="Dataset folder(s) built by `llha data build`."),
+    out: Path = typer.Option(..., "--out", help="Run folder: checkpoints, log, resumable state."),
+    val_data: Optional[Path] = typer.Option(None, help="Held-out generated dataset for validation."),
+    val_pairs: list[Path] = typer.Option([], "--val-pairs", help="pairs.jsonl with GT for real-data validation."),
+    val_max_pairs: int = typer.Option(60, help="At most this many pairs per validation file."),
+    recipe: str = typer.Option("cpu", help="cpu (2-core recipe) or paper (the paper's hyper-parameters)."),
+    recipe_id: Optional[str] = typer.Option(None, help="Name stored as the checkpoint's recipe id."),
+    iterations: Optional[int] = typer.Option(None),
+    side_info: Optional[str] = typer.Option(None, help="Override: none, ratio, ratio+mutual."),
+    att_sigmoid: Optional[bool] = typer.Option(None, help="Override the HA sigmoid decision."),
+    label_rule: Optional[str] = typer.Option(None, help="Override: spec, pixel, both."),
+    validate_every: Optional[int] = typer.Option(None),
+    essential_start: Optional[int] = typer.Option(None, help="Iteration at which the essential loss starts."),
+    essential_weight: Optional[float] = typer.Option(None, help="Weight of the essential loss (alpha)."),
+    lr: Optional[float] = typer.Option(None, help="Adam learning rate."),
+    lr_decay_at: Optional[float] = typer.Option(None, help="Fraction of the iterations after which lr drops 10x "
+                                                "(1 = never)."),
+    seed: int = typer.Option(0),
+    threads: int = typer.Option(2, help="Torch CPU threads (1 when the machine is shared)."),
+    init: Optional[Path] = typer.Option(None, help="Start from this checkpoint's weights (fine-tuning)."),
+    mix: str = typer.Option("proportional", help="proportional: every pair equally likely; equal: every --data "
+                            "folder equally likely."),
+    feature_cache: Optional[Path] = typer.Option(None, help="Folder to cache SIFT features of validation images."),
+):
+    """Train LLHA-Net (resumes from OUT/state.safetensors when present)."""
+    check_at_least("--val-max-pairs", val_max_pairs, 1)
+    if mix not in ("proportional", "equal"):
+        fail(f"unknown --mix {mix!r} (proportional, equal)")
+    for p in [*data, *([val_data] if val_data else []), *val_pairs]:
+        if not p.exists():
+            fail(f"{p}: not found")
+    if init is not None and not init.is_file():
+        fail(f"--init {init}: weights file not found")
+
+    from ..training import load_validation_pairs, mix_weights, recipe_config, validation_metrics
+    from ..training import train as run_train
+
+    try:
+        cfg = recipe_config(recipe, recipe=recipe_id, iterations=iterations, side_info=side_info,
+                            att_sigmoid=att_sigmoid, label_rule=label_rule, validate_every=validate_every,
+                            essential_start=essential_start, essential_weight=essential_weight, lr=lr,
+                            lr_decay_at=lr_decay_at, seed=seed, threads=threads)
+    except ValueError as e:
+        fail(str(e))
+    from ..data.realpairs import FeatureCache
+    from ..data.records import load_cache
+
+    try:
+        per_folder = [load_cache(d) for d in data]
+        val_syn = load_cache(val_data, 300) if val_data else []
+        val_real = load_validation_pairs(val_pairs, val_max_pairs, FeatureCache(feature_cache),
+                                         log=lambda line: err.print(line, highlight=False))
+    except (FileNotFoundError, ValueError, OSError) as e:
+        fail(str(e))
+    records = [r for recs in per_folder for r in recs]
+    weights = mix_weights([len(r) for r in per_folder], mix)
+    err.print(f"training on {len(records)} pairs from {', '.join(map(str, data))}; recipe {cfg.recipe}; mix {mix}",
+              highlight=False)
+    with progress_bar("train", TextColumn("loss {task.fields[loss]:.3f}")) as prog:
+        task = prog.add_task("train", total=cfg.iterations, loss=float("nan"))
+        try:
+            best = run_train(cfg, records, out, validate=lambda model: validation_metrics(model, val_syn, val_real),
+                             progress=lambda it, stats: prog.update(task, completed=it, loss=stats["loss"]),
+                             init=init, sample_weights=weights,
+                             data_note=", ".join(str(Path(d).name) for d in data) + f" (mix {mix})")
+        except ValueError as e:  # e.g. --init with another model config
+            fail(str(e))
+    err.print(f"best checkpoint: {best}", highlight=False)

@@ -1,0 +1,8 @@
+"""Defaults shared by the library and the command line (torch- and OpenCV-free, so the
+CLI can show them in ``--help`` without importing either)."""
+
+DEFAULT_ROBUST = "auto"  # PoseLib when installed, else MAGSAC (robust.resolve_robust)
+DEFAULT_RANSAC_THRESHOLD_PX = 1.0
+DEFAULT_MAX_KEYPOINTS = 2000
+MIN_MATCHES = 8
+PROFILE_NAMES = ("paper", "cpu", "tiny")  # llha_cli.model.PROFILES, by name

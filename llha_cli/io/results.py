@@ -1,0 +1,75 @@
+"""Result documents: JSON / npz files of a :class:`~llha_cli.pipeline.MatchResult`, and
+the checks that an output location takes files before any work starts.
+
+Every file is written atomically (:mod:`llha_cli.atomic`), so an interrupted run never
+leaves a half-written result.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import atomic_write, atomic_write_bytes
+
+RESULT_SUFFIXES = (".json", ".npz")
+
+
+def write_json(path: str | Path, doc: dict) -> Path:
+    return atomic_write_bytes(path, (json.dumps(doc) + "\n").encode())
+
+
+def write_npz(path: str | Path, result) -> Path:
+    """Arrays as npz members; everything else as the JSON string member ``meta``
+    (loadable with ``np.load(path, allow_pickle=False)``)."""
+    arrays = {
+        "keypoints1": result.keypoints1, "keypoints2": result.keypoints2, "matches": result.matches,
+        "scores": result.scores, "network_inliers": result.network_inliers, "inliers": result.inliers,
+        "E": result.E, "F": result.F, "R": result.R, "t": result.t,
+        "K1": result.intrinsics1.K, "K2": result.intrinsics2.K,
+        "image_size1": np.array(result.image_size1), "image_size2": np.array(result.image_size2),
+        "meta": np.array(json.dumps(result.to_dict(arrays=False))),
+    }
+    return atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
+
+
+def write_result(path: str | Path, result) -> Path:
+    """``.json`` (the full document) or ``.npz`` by the file's suffix."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".json":
+        return write_json(path, result.to_dict())
+    if suffix == ".npz":
+        return write_npz(path, result)
+    raise ValueError(f"{path}: unsupported output type {path.suffix or '(none)'} (use .json or .npz)")
+
+
+def check_writable(path: str | Path, what: str = "output") -> Path:
+    """Create the parent folder if needed and check it takes files; raises OSError with a
+    one-line message naming the path."""
+    path = Path(path)
+    if path.is_dir():
+        raise OSError(f"{path}: is a directory (need a file name for the {what})")
+    parent = path.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OSError(f"{path}: cannot create output directory {parent} ({e.strerror or e})") from None
+    check_directory_writable(parent, str(path))
+    return path
+
+
+def check_directory_writable(folder: str | Path, name: str | None = None) -> Path:
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".llha-write-test.")
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as e:
+        raise OSError(f"{name or folder}: output directory {folder} is not writable ({e.strerror or e})") from None
+    return folder

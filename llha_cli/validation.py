@@ -1,0 +1,27 @@
+"""Checks shared by the config dataclasses: a bad value fails at construction, with a
+one-line message, not deep inside a training run."""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+
+
+def check_literal_fields(config) -> None:
+    """Raise ``ValueError`` when a dataclass field annotated ``Literal[...]`` holds a value
+    outside its choices."""
+    hints = typing.get_type_hints(type(config))
+    for f in dataclasses.fields(config):
+        hint = hints.get(f.name)
+        if typing.get_origin(hint) is typing.Literal:
+            choices = typing.get_args(hint)
+            value = getattr(config, f.name)
+            if value not in choices:
+                raise ValueError(f"{f.name}={value!r}: choose from {', '.join(map(str, choices))}")
+
+
+def check_positive(**values: float) -> None:
+    """Raise ``ValueError`` naming the first of ``values`` that is not > 0."""
+    for name, v in values.items():
+        if not v > 0:
+            raise ValueError(f"{name}={v!r}: must be positive")
