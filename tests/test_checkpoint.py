@@ -1,6 +1,4 @@
 import json
-import subprocess
-import sys
 
 import pytest
 import torch
@@ -80,10 +78,31 @@ def test_tensors_that_do_not_match_the_config(tiny_checkpoint, tmp_path):
         load_model(p)
 
 
-def test_info_cli_reports_sha_and_parameters(tiny_checkpoint):
+def test_missing_and_unexpected_tensors_are_named(tiny_checkpoint, tmp_path):
+    model, _ = tiny_checkpoint
+    meta = {"llha_format": "1", "config": json.dumps(model.config.to_dict()), "recipe": "x"}
+    state = {k: v.contiguous() for k, v in model.state_dict().items()}
+    first = next(iter(state))
+    p = tmp_path / "partial.safetensors"
+    save_file({k: v for k, v in state.items() if k != first}, str(p), metadata=meta)
+    with pytest.raises(CheckpointError, match=rf"partial.safetensors: .*1 missing \(e.g. {first}\), 0 unexpected"):
+        load_model(p)
+    save_file({**state, "extra.weight": torch.zeros(3)}, str(p), metadata=meta)
+    with pytest.raises(CheckpointError, match=r"0 missing, 1 unexpected \(e.g. extra.weight\)"):
+        load_model(p)
+
+
+def test_bundled_checkpoint_is_package_data():
+    from llha_cli.checkpoint import DEFAULT_WEIGHTS_NAME, bundled_weights_path
+
+    path = bundled_weights_path()
+    assert path.name == DEFAULT_WEIGHTS_NAME and path.is_file()
+    assert read_metadata(path)["llha_format"] == "1"
+
+
+def test_info_cli_reports_sha_and_parameters(tiny_checkpoint, run_cli):
     _, path = tiny_checkpoint
-    out = subprocess.run([sys.executable, "-m", "llha_cli", "info", "--weights", str(path), "--json"],
-                         capture_output=True, text=True, timeout=120)
+    out = run_cli("info", "--weights", path, "--json")
     assert out.returncode == 0, out.stderr
     d = json.loads(out.stdout)
     assert d["sha256"] == file_sha256(path)
@@ -91,17 +110,15 @@ def test_info_cli_reports_sha_and_parameters(tiny_checkpoint):
     assert d["config"]["side_info"] == "ratio"
 
 
-def test_info_cli_bad_weights_is_one_line_error(tmp_path):
+def test_info_cli_bad_weights_is_one_line_error(tmp_path, run_cli):
     bad = tmp_path / "bad.safetensors"
     bad.write_text("hello")
-    out = subprocess.run([sys.executable, "-m", "llha_cli", "info", "--weights", str(bad)],
-                         capture_output=True, text=True, timeout=120)
+    out = run_cli("info", "--weights", bad)
     assert out.returncode == 2
     assert "bad.safetensors" in out.stderr and "Traceback" not in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
 
 
-def test_info_cli_paper_profile():
-    out = subprocess.run([sys.executable, "-m", "llha_cli", "info", "--profile", "paper", "--json"],
-                         capture_output=True, text=True, timeout=120)
+def test_info_cli_paper_profile(run_cli):
+    out = run_cli("info", "--profile", "paper", "--json")
     assert out.returncode == 0 and json.loads(out.stdout)["parameters"] == 3_944_786

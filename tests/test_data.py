@@ -1,6 +1,4 @@
 import json
-import subprocess
-import sys
 
 import numpy as np
 
@@ -47,7 +45,7 @@ def test_label_rules():
     assert rec.labels("both", 1.5).tolist() == [True, False, False]
 
 
-def test_build_is_resumable_and_cli_prints_statistics(tmp_path):
+def test_build_is_resumable_and_cli_prints_statistics(tmp_path, run_cli):
     info = build_synthetic(tmp_path / "d", 6, seed=3, shard_size=4)
     first = [p.stat().st_mtime_ns for p in sorted((tmp_path / "d").glob("shard_*.npz"))]
     assert len(first) == 2 and info["pairs"] == 6
@@ -55,7 +53,6 @@ def test_build_is_resumable_and_cli_prints_statistics(tmp_path):
     assert [p.stat().st_mtime_ns for p in sorted((tmp_path / "d").glob("shard_*.npz"))] == first
     recs = load_cache(tmp_path / "d")
     assert len(recs) == 6 and dataset_statistics(recs)["pairs"] == 6
-    out = subprocess.run([sys.executable, "-m", "llha_cli", "data", "build", str(tmp_path / "e"), "--pairs", "3"],
-                         capture_output=True, text=True, timeout=120)
+    out = run_cli("data", "build", tmp_path / "e", "--pairs", 3)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["pairs"] == 3

@@ -1,6 +1,4 @@
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -60,13 +58,11 @@ def eval_set(tmp_path):
     return folder, weights
 
 
-def test_eval_cli_end_to_end(eval_set, tmp_path):
+def test_eval_cli_end_to_end(eval_set, tmp_path, run_cli):
     folder, weights = eval_set
     md, pp = tmp_path / "t.md", tmp_path / "pp.jsonl"
-    cmd = [sys.executable, "-m", "llha_cli", "eval", str(folder), "--weights", str(weights),
-           "--methods", "llha,llha+ransac,opencv-ransac,opencv-magsac", "--json", "--markdown", str(md),
-           "--per-pair", str(pp)]
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    out = run_cli("eval", folder, "--weights", weights, "--methods", "llha,llha+ransac,opencv-ransac,opencv-magsac",
+                  "--json", "--markdown", md, "--per-pair", pp, timeout=300)
     assert out.returncode == 0, out.stderr
     d = json.loads(out.stdout)
     r = d["sets"]["set"]
@@ -78,13 +74,15 @@ def test_eval_cli_end_to_end(eval_set, tmp_path):
     assert len(lines) == 5 * 4
 
 
-def test_eval_cli_errors(eval_set, tmp_path):
+def test_eval_cli_errors(eval_set, tmp_path, run_cli):
     folder, weights = eval_set
-    base = [sys.executable, "-m", "llha_cli", "eval"]
     for args, needle in [
-        ([str(tmp_path / "missing.jsonl")], "missing.jsonl"),
-        ([str(folder), "--methods", "nope"], "unknown method"),
-        ([str(folder), "--weights", str(tmp_path / "none.safetensors")], "none.safetensors"),
+        ([tmp_path / "missing.jsonl"], "missing.jsonl"),
+        ([folder, "--methods", "nope"], "unknown method"),
+        ([folder, "--weights", tmp_path / "none.safetensors"], "none.safetensors"),
+        ([folder, "--max-pairs", -1], "--max-pairs -1: must be at least 1"),
+        ([folder, "--max-pairs", 0], "--max-pairs 0"),
     ]:
-        out = subprocess.run(base + args, capture_output=True, text=True, timeout=120)
+        out = run_cli("eval", *args)
         assert out.returncode == 2 and needle in out.stderr and "Traceback" not in out.stderr, out.stderr
+        assert len(out.stderr.strip().splitlines()) == 1

@@ -134,12 +134,8 @@ def test_build_on_a_rendered_multiview_scene(tmp_path):
         build_sfm(tmp_path / "out", tmp_path / "scenes", SfmConfig(threads=1, max_features=1024), log=lines.append)
 
 
-def test_cli_reports_bad_scene_folders_in_one_line(tmp_path):
-    import subprocess
-    import sys
-
+def test_cli_reports_bad_scene_folders_in_one_line(tmp_path, run_cli):
     (tmp_path / "empty").mkdir()
-    for extra, needle in (([], "needs --scenes"), (["--scenes", str(tmp_path / "empty")], "no scene folders")):
-        out = subprocess.run([sys.executable, "-m", "llha_cli", "data", "build", str(tmp_path / "d"), "--source", "sfm",
-                              *extra], capture_output=True, text=True, timeout=120)
+    for extra, needle in (([], "needs --scenes"), (["--scenes", tmp_path / "empty"], "no scene folders")):
+        out = run_cli("data", "build", tmp_path / "d", "--source", "sfm", *extra)
         assert out.returncode == 2 and needle in out.stderr and "Traceback" not in out.stderr

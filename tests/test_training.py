@@ -22,14 +22,18 @@ def cfg(iterations):
 
 
 def test_resumed_run_equals_uninterrupted_run(records, tmp_path):
-    train(cfg(4), records, tmp_path / "a", validate=None)
-    train(cfg(2), records, tmp_path / "b", validate=None)  # "killed" after 2 iterations
-    resumed = train(cfg(4), records, tmp_path / "b", validate=None)
+    def flat(model):
+        return {"select": 0.0}  # never improves: best stays at the first validation
+
+    train(cfg(4), records, tmp_path / "a", validate=flat)
+    train(cfg(2), records, tmp_path / "b", validate=flat)  # "killed" after 2 iterations
+    resumed = train(cfg(4), records, tmp_path / "b", validate=flat)
     a = load_model(tmp_path / "a" / "last.safetensors").state_dict()
     b = load_model(tmp_path / "b" / "last.safetensors").state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
     meta = read_metadata(resumed)
-    assert meta["recipe"] == "test" and json.loads(meta["iterations"]) in (2, 4)
+    assert meta["recipe"] == "test" and json.loads(meta["iterations"]) == 2
+    assert json.loads(read_metadata(tmp_path / "b" / "last.safetensors")["iterations"]) == 4
     log = [json.loads(x) for x in (tmp_path / "b" / "log.jsonl").read_text().splitlines()]
     assert [x["it"] for x in log if "validation" in x] == [2, 4]
 
@@ -38,3 +42,28 @@ def test_best_checkpoint_follows_the_selection_metric(records, tmp_path):
     scores = iter([1.0, 3.0, 2.0])
     best = train(cfg(6), records, tmp_path / "c", validate=lambda m: {"select": next(scores)})
     assert json.loads(read_metadata(best)["iterations"]) == 4
+
+
+@pytest.mark.parametrize("changes, needle", [
+    ({"label_rule": "x"}, "label_rule='x'"), ({"side_info": "x"}, "side_info='x'"), ({"recipe": "gpu"}, None),
+    ({"iterations": 0}, "iterations=0"), ({"lr_decay_at": 1.5}, "lr_decay_at=1.5"), ({"bogus": 1}, "bogus"),
+])
+def test_recipe_options_are_checked_before_training(changes, needle):
+    from llha_cli.training import recipe_config
+
+    with pytest.raises(ValueError, match=needle or "unknown recipe"):
+        if "recipe" in changes:
+            recipe_config(changes["recipe"])
+        else:
+            recipe_config("cpu", **changes)
+
+
+def test_cli_rejects_bad_training_options_in_one_line(run_cli, tmp_path):
+    from llha_cli.data.records import save_shard
+
+    save_shard([generate_pair(np.random.default_rng(1))], tmp_path / "shard_00000.npz")
+    for extra, needle in ((["--side-info", "x"], "side_info='x'"), (["--label-rule", "x"], "label_rule='x'"),
+                          (["--mix", "x"], "--mix"), (["--iterations", "0"], "iterations=0")):
+        out = run_cli("train", "--data", tmp_path, "--out", tmp_path / "run", *extra)
+        assert out.returncode == 2 and needle in out.stderr and "Traceback" not in out.stderr, out.stderr
+        assert len(out.stderr.strip().splitlines()) == 1

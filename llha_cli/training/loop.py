@@ -77,14 +77,14 @@ RECIPES = ("cpu", "paper")
 MIXES = ("proportional", "equal")
 
 
-def recipe_config(recipe: str = "cpu", **changes) -> TrainConfig:
+def recipe_config(name: str = "cpu", **changes) -> TrainConfig:
     """The named recipe (``cpu``: the 2-core recipe, ``paper``: the paper's
-    hyper-parameters) with ``changes`` applied; changes that are None are left out, and
-    :data:`MODEL_FIELDS` go into ``model_overrides``. Raises ``ValueError`` on a bad
-    recipe, field or value."""
-    if recipe not in RECIPES:
-        raise ValueError(f"unknown recipe {recipe!r} (choose from {', '.join(RECIPES)})")
-    cfg = TrainConfig.paper() if recipe == "paper" else TrainConfig()
+    hyper-parameters) with ``changes`` applied (``recipe=`` sets the id stored in the
+    checkpoint); changes that are None are left out, and :data:`MODEL_FIELDS` go into
+    ``model_overrides``. Raises ``ValueError`` on a bad recipe, field or value."""
+    if name not in RECIPES:
+        raise ValueError(f"unknown recipe {name!r} (choose from {', '.join(RECIPES)})")
+    cfg = TrainConfig.paper() if name == "paper" else TrainConfig()
     changes = {k: v for k, v in changes.items() if v is not None}
     overrides = dict(cfg.model_overrides)
     overrides.update({k: changes.pop(k) for k in MODEL_FIELDS if k in changes})

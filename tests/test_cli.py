@@ -1,0 +1,83 @@
+"""The command line as a whole: version, help, and that answering without work never
+imports torch."""
+
+import json
+import sys
+import textwrap
+
+import pytest
+
+from llha_cli import __version__
+
+# Runs the real CLI in-process inside a fresh interpreter, then reports the exit code and
+# whether torch (or OpenCV) got imported on the way.
+_PROBE = textwrap.dedent("""
+    import json, sys
+    sys.argv = ["llha", *json.loads(sys.argv[1])]
+    from llha_cli.cli import main
+    code = 0
+    try:
+        main()
+    except SystemExit as e:
+        code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    print(json.dumps({"code": code, "torch": "torch" in sys.modules}), file=sys.__stderr__)
+""")
+
+
+@pytest.fixture(scope="module")
+def probe():
+    import subprocess
+
+    from conftest import REPO, _cli_env
+
+    def run(*args):
+        out = subprocess.run([sys.executable, "-c", _PROBE, json.dumps([str(a) for a in args])], capture_output=True,
+                             text=True, timeout=120, env=_cli_env(), cwd=REPO)
+        report = json.loads(out.stderr.strip().splitlines()[-1])
+        return report, out
+
+    return run
+
+
+def test_version(run_cli):
+    out = run_cli("--version")
+    assert out.returncode == 0 and out.stdout.strip() == f"llha {__version__}"
+
+
+@pytest.mark.parametrize("args", [["--help"], ["--version"], ["match", "--help"], ["batch", "--help"],
+                                  ["eval", "--help"], ["train", "--help"], ["data", "build", "--help"]])
+def test_help_and_version_do_not_import_torch(probe, args):
+    report, out = probe(*args)
+    assert report == {"code": 0, "torch": False}, out.stderr
+
+
+def test_bad_inputs_fail_without_importing_torch(probe, bad_inputs, example_dir, tmp_path):
+    a, b, K = example_dir / "leuvenA.jpg", example_dir / "leuvenB.jpg", example_dir / "K.txt"
+    cases = [
+        ["match", tmp_path / "missing.jpg", b, "--K", K],
+        ["match", bad_inputs["notimage"], b],
+        ["match", bad_inputs["truncated"], b],
+        ["match", a, b, "--K", bad_inputs["K_garbage"]],
+        ["match", a, b, "--weights", tmp_path / "none.safetensors"],
+        ["match", a, b, "--robust", "nope"],
+        ["match", a, b, "--device", "gpu7"],
+        ["match", a, b, "--max-keypoints", "3"],
+        ["batch", tmp_path / "nofolder", "--out-dir", tmp_path / "o"],
+        ["eval", tmp_path / "missing.jsonl"],
+        ["eval", a, "--max-pairs", "-1"],
+        ["info", "--weights", tmp_path / "none.safetensors"],
+        ["info", "--profile", "huge"],
+        ["data", "build", tmp_path / "d", "--source", "nope"],
+        ["train", "--data", tmp_path / "nothing", "--out", tmp_path / "run"],
+    ]
+    for args in cases:
+        report, out = probe(*args)
+        assert report == {"code": 2, "torch": False}, (args, out.stderr)
+        assert "Traceback" not in out.stderr
+
+
+def test_unavailable_device_is_a_one_line_error(run_cli, example_dir, test_weights):
+    a, b, K = example_dir / "leuvenA.jpg", example_dir / "leuvenB.jpg", example_dir / "K.txt"
+    out = run_cli("match", a, b, "--K", K, "--weights", test_weights, "--device", "cuda:99")
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    assert "cuda:99" in out.stderr and len(out.stderr.strip().splitlines()) == 1
