@@ -190,11 +190,74 @@ def pose_from_network_refined(corr: np.ndarray, logits: np.ndarray, K1: np.ndarr
     """No-RANSAC pose, deterministic: :func:`pose_from_network_irls`, then PoseLib's
     non-linear relative-pose refinement (Cauchy loss of scale ``sigma_px`` on the Sampson
     error) over the matches the network keeps (logit > 0). Needs the poselib extra."""
+    est = pose_from_network_irls(corr, logits, K1, K2, sigma_px)
+    if est is None:
+        return None
+    return _poselib_refine(corr, logits > 0, K1, K2, est, sigma_px)
+
+
+RANKED_TOP_K = (8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256)
+
+
+def pose_from_network_ranked(corr: np.ndarray, logits: np.ndarray, K1: np.ndarray, K2: np.ndarray,
+                             sigma_px: float = 2.0, top_k: tuple[int, ...] = RANKED_TOP_K,
+                             refine: bool = True) -> PoseEstimate | None:
+    """No-RANSAC pose, deterministic: several starts, no random sampling. For each ``k``
+    of ``top_k``, the weighted eight-point on the ``k`` best matches by logit, then a few
+    refits on its inliers (network-weighted matches within a threshold shrinking to
+    ``sigma_px``); the start with the lowest truncated (MSAC) cost over the
+    network-weighted matches wins, then the cheirality test and (``refine``, with the
+    poselib extra) PoseLib's Cauchy refinement. A network whose best-ranked matches are
+    right but whose weights still admit many outliers gets a usable pose this way where
+    one global weighted fit (:func:`pose_from_network_irls`) does not."""
+    focal = mean_focal(K1, K2)
+    w = _network_weights(logits)
+    order = np.argsort(-np.asarray(logits), kind="stable")
+    n_weighted = int(np.count_nonzero(w > 0))
+    best_E, best_cost = None, np.inf
+    for k in sorted({min(k, n_weighted) for k in top_k}):
+        if k < 8:
+            continue
+        start = np.zeros(len(corr))
+        start[order[:k]] = np.maximum(w[order[:k]], 1e-6)
+        E = weighted_eight_point_normalized(corr, start)
+        for thr in np.geomspace(4 * sigma_px, sigma_px, 4):
+            if E is None:
+                break
+            inl = (_sampson_px(corr, E, focal) < thr) & (w > 0)
+            E_new = weighted_eight_point_normalized(corr, w * inl) if inl.sum() >= 8 else None
+            if E_new is None:
+                break
+            E = E_new
+        if E is None:
+            continue
+        r_px = _sampson_px(corr, E, focal)
+        cost = float(np.sum(w * np.minimum(r_px, sigma_px) ** 2))
+        if cost < best_cost:
+            best_E, best_cost = E, cost
+    if best_E is None:
+        return pose_from_network_irls(corr, logits, K1, K2, sigma_px)
+    inl = (_sampson_px(corr, best_E, focal) < sigma_px) & (w > 0)
+    if inl.sum() < 8:
+        inl = np.zeros(len(corr), bool)
+        inl[order[:8]] = True
+    res = pose_from_essential(best_E, corr[inl, :2], corr[inl, 2:4])
+    if res is None:
+        return None
+    E, R, t, _ = res
+    est = PoseEstimate(E, R, t, inl)
+    if refine and poselib_available():
+        est = _poselib_refine(corr, inl, K1, K2, est, sigma_px)
+    return est
+
+
+def _poselib_refine(corr: np.ndarray, keep: np.ndarray, K1: np.ndarray, K2: np.ndarray, est: PoseEstimate,
+                    sigma_px: float) -> PoseEstimate:
+    """PoseLib's Cauchy (scale ``sigma_px``) relative-pose refinement of ``est`` on the
+    ``keep`` matches; ``est`` itself when that fails."""
     import poselib
 
-    est = pose_from_network_irls(corr, logits, K1, K2, sigma_px)
-    keep = logits > 0
-    if est is None or keep.sum() < 8:
+    if keep.sum() < 8:
         return est
     kp1 = denormalize_keypoints(corr[keep, :2], K1)
     kp2 = denormalize_keypoints(corr[keep, 2:4], K2)
@@ -203,7 +266,7 @@ def pose_from_network_refined(corr: np.ndarray, logits: np.ndarray, K1: np.ndarr
     opts = {"loss_type": "CAUCHY", "loss_scale": float(sigma_px), "max_iterations": 100}
     try:
         pose, _ = poselib.refine_relative_pose(kp1, kp2, init, _poselib_camera(K1), _poselib_camera(K2), opts)
-    except Exception:  # degenerate input: keep the IRLS pose
+    except Exception:  # degenerate input: keep the unrefined pose
         return est
     R, t = np.asarray(pose.R), np.asarray(pose.t).reshape(3)
     n = np.linalg.norm(t)
@@ -211,8 +274,15 @@ def pose_from_network_refined(corr: np.ndarray, logits: np.ndarray, K1: np.ndarr
         return est
     t = t / n
     E = essential_from_pose(R, t)
-    inl = keep & (_sampson_px(corr, E, mean_focal(K1, K2)) < sigma_px)
-    return PoseEstimate(E, R, t, inl)
+    return PoseEstimate(E, R, t, keep & (_sampson_px(corr, E, mean_focal(K1, K2)) < sigma_px))
+
+
+@register_estimator("ranked")
+def _ranked_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None):
+    """Multi-start IRLS from nested top-k sets by logit, then PoseLib refinement (no RANSAC)."""
+    if scores is None:
+        raise ValueError("the ranked estimator needs the network's scores")
+    return pose_from_network_ranked(corr, scores, K1, K2, threshold_px)
 
 
 @register_estimator("network")

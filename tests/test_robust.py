@@ -123,3 +123,19 @@ def test_refined_network_pose_is_deterministic_and_accurate_with_noise():
     irls = pose_from_network_irls(corr, logits, K, K)
     assert rotation_error_deg(a.R, R) <= rotation_error_deg(irls.R, R) + 0.05
     assert (a.inliers == true).mean() > 0.9
+
+
+def test_ranked_no_ransac_pose_survives_heavily_weighted_outliers():
+    from llha_cli.robust import pose_from_network_irls, pose_from_network_ranked
+
+    corr, R, t, K, true = scene(7, n=600, outlier_fraction=0.8)
+    rng = np.random.default_rng(3)
+    corr[true] += rng.normal(0, 0.5 / 600, (int(true.sum()), 4))
+    # the network ranks inliers first but still gives most outliers a large weight
+    logits = np.where(true, 2.0, 0.8) + rng.normal(0, 0.3, len(true))
+    a = pose_from_network_ranked(corr, logits, K, K, refine=False)
+    b = pose_from_network_ranked(corr, logits, K, K, refine=False)
+    assert np.array_equal(a.R, b.R)  # deterministic
+    assert rotation_error_deg(a.R, R) < 1.0 and translation_error_deg(a.t, t) < 5.0
+    irls = pose_from_network_irls(corr, logits, K, K)
+    assert irls is None or rotation_error_deg(a.R, R) < rotation_error_deg(irls.R, R)

@@ -9,6 +9,8 @@ whether the estimator sees the network's scores (PROSAC order, no-RANSAC weights
 - ``llha+irls``: no RANSAC: the network's weights refined by deterministic IRLS (Cauchy
   weights on the Sampson error, 2 px), see :func:`llha_cli.robust.irls_essential`
 - ``llha+refine``: no RANSAC: IRLS, then PoseLib's Cauchy refinement on logit > 0
+- ``llha+ranked``: no RANSAC, deterministic: IRLS from nested top-k sets by logit, the
+  best by robust cost, then PoseLib's refinement (see :func:`llha_cli.robust.pose_from_network_ranked`)
 - ``llha+ransac``: the spec's "with RANSAC": logit >= 0 -> OpenCV RANSAC, 1e-3 normalised
 - ``llha+magsac`` / ``llha+poselib``: logit > 0 -> USAC_MAGSAC / PoseLib LO-RANSAC
   (PROSAC by logit), 1 px (what ``llha match --robust magsac|poselib`` does)
@@ -72,6 +74,7 @@ METHODS: dict[str, EvalMethod] = {
     "llha": EvalMethod("network", "all", with_scores=True, no_ransac=True),
     "llha+irls": EvalMethod("irls", "all", threshold_px=2.0, with_scores=True, no_ransac=True),
     "llha+refine": EvalMethod("refine", "all", threshold_px=2.0, with_scores=True, no_ransac=True),
+    "llha+ranked": EvalMethod("ranked", "all", threshold_px=2.0, with_scores=True, no_ransac=True),
     "llha+ransac": EvalMethod("ransac", "logit>=0", threshold_px=None, threshold_normalised=SPEC_RANSAC_THRESHOLD),
     "llha+magsac": EvalMethod("magsac", "logit>0", with_scores=True),
     "llha+poselib": EvalMethod("poselib", "logit>0", with_scores=True),

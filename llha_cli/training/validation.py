@@ -8,7 +8,10 @@ from ..data.records import PairRecord
 from ..evaluation.methods import evaluate_records
 from ..model import LLHANet
 
-VALIDATION_METHODS = ("llha", "llha+magsac")
+# The selection metric's methods: the deterministic no-RANSAC pose and the default
+# post-processing (PoseLib, PROSAC by logit); MAGSAC stands in without the poselib extra.
+VALIDATION_METHODS = ("llha+ranked", "llha+poselib")
+FALLBACK_VALIDATION_METHODS = ("llha", "llha+magsac")
 
 
 def load_validation_pairs(paths, max_pairs: int, cache, log=lambda line: None) -> dict[str, list[PairRecord]]:
@@ -25,21 +28,27 @@ def load_validation_pairs(paths, max_pairs: int, cache, log=lambda line: None) -
     return out
 
 
-def validation_metrics(model: LLHANet, synthetic: list[PairRecord], real: dict[str, list[PairRecord]]) -> dict:
+def validation_metrics(model: LLHANet, synthetic: list[PairRecord], real: dict[str, list[PairRecord]],
+                       methods: tuple[str, ...] | None = None) -> dict:
     """Validation on held-out generated pairs and real GT pairs. ``select`` (the
-    model-selection metric) is the mean over real sets of the mean of AUC@10 without
-    RANSAC and with MAGSAC post-processing; without real sets, the synthetic one."""
+    model-selection metric) is the mean over real sets of the mean AUC@10 of ``methods``
+    (default :data:`VALIDATION_METHODS`: without RANSAC and with the default
+    post-processing); without real sets, the same on the synthetic ones."""
+    from ..robust import poselib_available
+
     out: dict = {}
-    methods = VALIDATION_METHODS
+    if methods is None:
+        methods = VALIDATION_METHODS if poselib_available() else FALLBACK_VALIDATION_METHODS
+    tracked = tuple(dict.fromkeys(("llha", *methods)))  # the spec's network E is always tracked
     if synthetic:
-        r = evaluate_records(model, synthetic[:150], methods)
-        out["synthetic"] = {"F": r["_prf"]["F"], **{m: round(r[m]["AUC@10"], 2) for m in methods}}
+        r = evaluate_records(model, synthetic[:150], tracked)
+        out["synthetic"] = {"F": round(r["_prf"]["F"], 2), **{m: round(r[m]["AUC@10"], 2) for m in tracked}}
         out["select"] = float(np.mean([r[m]["AUC@10"] for m in methods]))
     real_scores = []
     for name, recs in real.items():
-        r = evaluate_records(model, recs, methods)
+        r = evaluate_records(model, recs, tracked)
         out[name] = {"P": round(r["_prf"]["P"], 2), "R": round(r["_prf"]["R"], 2),
-                     **{m: round(r[m]["AUC@10"], 2) for m in methods}}
+                     **{m: round(r[m]["AUC@10"], 2) for m in tracked}}
         real_scores.append(np.mean([r[m]["AUC@10"] for m in methods]))
     if real_scores:
         out["select"] = float(np.mean(real_scores))
