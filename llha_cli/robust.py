@@ -277,36 +277,24 @@ def _poselib_refine(corr: np.ndarray, keep: np.ndarray, K1: np.ndarray, K2: np.n
     return PoseEstimate(E, R, t, keep & (_sampson_px(corr, E, mean_focal(K1, K2)) < sigma_px))
 
 
-@register_estimator("ranked")
-def _ranked_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None):
-    """Multi-start IRLS from nested top-k sets by logit, then PoseLib refinement (no RANSAC)."""
-    if scores is None:
-        raise ValueError("the ranked estimator needs the network's scores")
-    return pose_from_network_ranked(corr, scores, K1, K2, threshold_px)
+def _register_network_estimator(name: str, pose: Callable[..., PoseEstimate | None]) -> None:
+    """Register ``pose(corr, logits, K1, K2, threshold_px, E_net)`` under the common
+    estimator signature; these estimators need the network's scores."""
+
+    def estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None):
+        if scores is None:
+            raise ValueError(f"the {name} estimator needs the network's scores")
+        return pose(corr, scores, K1, K2, threshold_px, E_net)
+
+    ESTIMATORS[name] = estimator
 
 
-@register_estimator("network")
-def _network_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None):
-    """The network's own weighted-eight-point E (spec, no RANSAC); ``threshold_px`` unused."""
-    if scores is None:
-        raise ValueError("the network estimator needs the network's scores")
-    return pose_from_network(corr, scores, E_net)
-
-
-@register_estimator("irls")
-def _irls_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None):
-    """IRLS on the network's weights, Cauchy scale ``threshold_px`` (no RANSAC)."""
-    if scores is None:
-        raise ValueError("the irls estimator needs the network's scores")
-    return pose_from_network_irls(corr, scores, K1, K2, threshold_px)
-
-
-@register_estimator("refine")
-def _refine_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None):
-    """IRLS, then PoseLib's Cauchy refinement on logit > 0 (no RANSAC)."""
-    if scores is None:
-        raise ValueError("the refine estimator needs the network's scores")
-    return pose_from_network_refined(corr, scores, K1, K2, threshold_px)
+# No RANSAC, deterministic. network: the spec's weighted-eight-point E (threshold unused);
+# irls / refine / ranked: Cauchy or truncation scale = the threshold in pixels.
+_register_network_estimator("network", lambda c, s, K1, K2, px, E: pose_from_network(c, s, E))
+_register_network_estimator("irls", lambda c, s, K1, K2, px, E: pose_from_network_irls(c, s, K1, K2, px))
+_register_network_estimator("refine", lambda c, s, K1, K2, px, E: pose_from_network_refined(c, s, K1, K2, px))
+_register_network_estimator("ranked", lambda c, s, K1, K2, px, E: pose_from_network_ranked(c, s, K1, K2, px))
 
 
 # ------------------------------------------------------------------ RANSAC ---

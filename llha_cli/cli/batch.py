@@ -9,20 +9,7 @@ import typer
 from rich.markup import escape
 
 from ..defaults import DEFAULT_MAX_KEYPOINTS, DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_ROBUST
-from .common import (
-    K_HELP,
-    ROBUST_HELP,
-    WEIGHTS_HELP,
-    check_at_least,
-    check_match_options,
-    check_weights_file,
-    err,
-    fail,
-    intrinsics_options,
-    make_matcher,
-    open_colmap,
-    progress_bar,
-)
+from . import common
 
 
 def _pairs(folder: Optional[Path], pairs_file: Optional[Path], image_dir: Optional[Path], exhaustive: bool,
@@ -30,25 +17,25 @@ def _pairs(folder: Optional[Path], pairs_file: Optional[Path], image_dir: Option
     from ..batch import folder_pairs, read_pairs_file
 
     if (folder is None) == (pairs_file is None):
-        fail("give either a folder of images or --pairs FILE")
+        common.fail("give either a folder of images or --pairs FILE")
     if image_dir is not None and pairs_file is None:
-        fail("--image-dir applies to --pairs only")
+        common.fail("--image-dir applies to --pairs only")
     if exhaustive and window is not None:
-        fail("--exhaustive and --window exclude each other")
+        common.fail("--exhaustive and --window exclude each other")
     try:
         if folder is not None:
             if not folder.exists():
-                fail(f"{folder}: folder not found")
+                common.fail(f"{folder}: folder not found")
             if not folder.is_dir():
-                fail(f"{folder}: not a folder (for a pairs file use --pairs)")
+                common.fail(f"{folder}: not a folder (for a pairs file use --pairs)")
             return folder_pairs(folder, exhaustive, window)
         if exhaustive or window is not None:
-            fail("--exhaustive / --window apply to a folder, not to --pairs")
+            common.fail("--exhaustive / --window apply to a folder, not to --pairs")
         if image_dir is not None and not image_dir.is_dir():
-            fail(f"{image_dir}: image folder not found")
+            common.fail(f"{image_dir}: image folder not found")
         return read_pairs_file(pairs_file, image_dir)
     except ValueError as e:  # includes IntrinsicsError of pairs-file K's
-        fail(str(e))
+        common.fail(str(e))
 
 
 def batch(
@@ -63,15 +50,15 @@ def batch(
     out_dir: Path = typer.Option(..., "--out-dir", help="Folder for one result JSON per pair and summary.jsonl."),
     resume: bool = typer.Option(False, "--resume", help="Skip pairs whose result file exists."),
     workers: int = typer.Option(2, "--workers", help="Threads for SIFT extraction."),
-    K: Optional[str] = typer.Option(None, "--K", help=K_HELP + " Pairs-file K's take precedence."),
+    K: Optional[str] = typer.Option(None, "--K", help=common.K_HELP + " Pairs-file K's take precedence."),
     K2: Optional[str] = typer.Option(None, "--K2", help="Intrinsics of every pair's second image."),
     camera_id: Optional[int] = typer.Option(None, "--camera-id", help="COLMAP camera id in --K (default: the first)."),
     camera_id2: Optional[int] = typer.Option(None, "--camera-id2", help="COLMAP camera id of the second images."),
-    weights: Optional[Path] = typer.Option(None, "--weights", help=WEIGHTS_HELP),
+    weights: Optional[Path] = typer.Option(None, "--weights", help=common.WEIGHTS_HELP),
     device: str = typer.Option("cpu", help="Torch device for the network."),
     max_keypoints: int = typer.Option(DEFAULT_MAX_KEYPOINTS, help="SIFT keypoints per image."),
     max_size: Optional[int] = typer.Option(None, help="Downscale images whose long side is larger."),
-    robust: str = typer.Option(DEFAULT_ROBUST, help=ROBUST_HELP),
+    robust: str = typer.Option(DEFAULT_ROBUST, help=common.ROBUST_HELP),
     threshold: float = typer.Option(0.0, help="The network keeps a match when its logit is above this."),
     ransac_threshold: float = typer.Option(DEFAULT_RANSAC_THRESHOLD_PX,
                                            help="Robust estimator inlier threshold, pixels."),
@@ -85,21 +72,21 @@ def batch(
     from ..batch import run_batch
     from ..io.results import check_directory_writable, check_writable
 
-    check_match_options(max_keypoints, max_size, ransac_threshold, robust, device)
-    check_weights_file(weights)
-    check_at_least("--window", window, 1)
-    check_at_least("--workers", workers, 1)
-    intr1, intr2 = intrinsics_options(K, K2, camera_id, camera_id2)
+    common.check_match_options(max_keypoints, max_size, ransac_threshold, robust, device)
+    common.check_weights_file(weights)
+    common.check_at_least("--window", window, 1)
+    common.check_at_least("--workers", workers, 1)
+    intr1, intr2 = common.intrinsics_options(K, K2, camera_id, camera_id2)
     pairs = _pairs(folder, pairs_file, image_dir, exhaustive, window)
     try:
         check_directory_writable(out_dir)
         if colmap_db is not None:
             check_writable(colmap_db, "COLMAP database")
     except OSError as e:
-        fail(str(e))
-    matcher = make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ransac_threshold, seed)
-    db = open_colmap(colmap_db)
-    progress = progress_bar("batch", TextColumn("{task.fields[status]}"), disable=quiet)
+        common.fail(str(e))
+    matcher = common.make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ransac_threshold, seed)
+    db = common.open_colmap(colmap_db)
+    progress = common.progress_bar("batch", TextColumn("{task.fields[status]}"), disable=quiet)
     try:
         with progress:
             task = progress.add_task("batch", total=len(pairs), status="")
@@ -107,18 +94,18 @@ def batch(
                                on_pair=lambda r: progress.update(task, completed=r.ok + r.failed,
                                                                  status=f"ok {r.ok} failed {r.failed}"))
     except OSError as e:
-        fail(f"{out_dir / 'summary.jsonl'}: {e.strerror or e}")
+        common.fail(f"{out_dir / 'summary.jsonl'}: {e.strerror or e}")
     finally:
         if db is not None:
             db.close()
     if not quiet:
         for f in report.failures[:20]:
-            err.print(f"[red]failed:[/] {escape(f)}", highlight=False, soft_wrap=True)
+            common.err.print(f"[red]failed:[/] {escape(f)}", highlight=False, soft_wrap=True)
         if len(report.failures) > 20:
-            err.print(escape(f"... and {len(report.failures) - 20} more failures (see {report.summary_path})"),
+            common.err.print(escape(f"... and {len(report.failures) - 20} more failures (see {report.summary_path})"),
                       highlight=False)
-        err.print(escape(f"{report.pairs} pairs: {report.ok} ok ({report.resumed} resumed), {report.failed} failed "
-                         f"in {report.seconds:.1f} s; results in {out_dir}, summary {report.summary_path}"),
-                  highlight=False, soft_wrap=True)
+        common.err.print(escape(f"{report.pairs} pairs: {report.ok} ok ({report.resumed} resumed), "
+                                f"{report.failed} failed in {report.seconds:.1f} s; results in {out_dir}, "
+                                f"summary {report.summary_path}"), highlight=False, soft_wrap=True)
     if report.failed:
         raise typer.Exit(1)
