@@ -73,6 +73,23 @@ def test_scene_usable_rules():
     assert not scene_usable({"n_input": 10, "n_registered": 3, "mean_reprojection_px": 0.8}, cfg)[0]
     assert not scene_usable({"n_input": 10, "n_registered": 10, "mean_reprojection_px": 3.0}, cfg)[0]
     assert not scene_usable({"n_input": 10, "n_registered": 0}, cfg)[0]
+    ok = {"n_input": 10, "n_registered": 10, "mean_reprojection_px": 0.5}
+    assert scene_usable({**ok, "gt_check": {"pairs": 45, "rot_err_median_deg": 1.0}}, cfg)[0]
+    usable, why = scene_usable({**ok, "gt_check": {"pairs": 45, "rot_err_median_deg": 100.0}}, cfg)
+    assert not usable and "GT" in why
+
+
+def test_every_image_by_default_and_cameras_per_image(tmp_path):
+    from llha_cli.data.sfm import cameras_per_image
+
+    (tmp_path / "images").mkdir()
+    for i in range(50):
+        (tmp_path / "images" / f"{i:02d}.jpg").write_bytes(b"")
+    assert len(scene_images(tmp_path, SfmConfig().max_images)) == 50
+    assert not cameras_per_image(tmp_path)
+    (tmp_path / "meta").mkdir()
+    (tmp_path / "meta" / "intrinsics_prior.json").write_text(json.dumps({"per_image": True, "f": None}))
+    assert cameras_per_image(tmp_path)
 
 
 def _orbit_scene(root: Path, n_views=6) -> tuple[Path, list]:
