@@ -25,7 +25,7 @@ from llha_cli.evaluation.metrics import pose_summary
 from llha_cli.features import ratio_test
 from llha_cli.robust import estimate_pose
 
-SETS = ("kitti", "middlebury_mview", "scannet_samples")
+SETS = ("kitti", "middlebury_mview", "scannet_samples", "sevenscenes_kitchen", "lund_door")
 
 
 def variants(rec, logits):
@@ -49,11 +49,12 @@ def main():
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--feature-cache", type=Path, default=None)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--sets", nargs="+", default=list(SETS), help="realpairs folders to use")
     args = ap.parse_args()
     model = load_model(args.weights or default_weights_path()).eval()
     cache = FeatureCache(args.feature_cache)
     table: dict[str, dict[str, float]] = {}
-    for name in SETS:
+    for name in args.sets:
         path = args.realpairs / name / "pairs.jsonl"
         if not path.exists():
             print(f"skip {name}: {path} not found")
@@ -70,7 +71,8 @@ def main():
                     errs.setdefault(v, [[] for _ in range(args.seeds)])[seed].append(pose_error(est, rec))
             # deterministic, no RANSAC: the same for every seed
             for v, name, px in (("no RANSAC: network E (spec)", "network", 1.0), ("no RANSAC: IRLS", "irls", 2.0),
-                                ("no RANSAC: IRLS + PoseLib refine", "refine", 2.0)):
+                                ("no RANSAC: IRLS + PoseLib refine", "refine", 2.0),
+                                ("no RANSAC: ranked multi-start (--robust none)", "ranked", 2.0)):
                 est = estimate_pose(name, corr, rec.K1, rec.K2, px, scores=logits, E_net=E_net)
                 errs.setdefault(v, [[] for _ in range(args.seeds)])
                 for s in range(args.seeds):
@@ -79,7 +81,7 @@ def main():
             aucs = [pose_summary([e[0] for e in s], [e[1] for e in s])["AUC@10"] for s in per_seed]
             table.setdefault(v, {})[name] = float(np.mean(aucs))
         print(f"{name}: {len(recs)} pairs", flush=True)
-    sets = [s for s in SETS if any(s in row for row in table.values())]
+    sets = [s for s in args.sets if any(s in row for row in table.values())]
     print(f"\nAUC@10 %, mean over {args.seeds} RANSAC seeds, weights {args.weights or default_weights_path()}\n")
     print("| variant | " + " | ".join(sets) + " | mean |")
     print("|---|" + "---|" * (len(sets) + 1))

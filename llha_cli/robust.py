@@ -201,7 +201,7 @@ RANKED_TOP_K = (8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256)
 
 def pose_from_network_ranked(corr: np.ndarray, logits: np.ndarray, K1: np.ndarray, K2: np.ndarray,
                              sigma_px: float = 2.0, top_k: tuple[int, ...] = RANKED_TOP_K,
-                             refine: bool = True) -> PoseEstimate | None:
+                             refine: bool = True, refine_starts: bool = True) -> PoseEstimate | None:
     """No-RANSAC pose, deterministic: several starts, no random sampling. For each ``k``
     of ``top_k``, the weighted eight-point on the ``k`` best matches by logit, then a few
     refits on its inliers (network-weighted matches within a threshold shrinking to
@@ -231,6 +231,10 @@ def pose_from_network_ranked(corr: np.ndarray, logits: np.ndarray, K1: np.ndarra
             E = E_new
         if E is None:
             continue
+        if refine_starts and poselib_available():
+            res = pose_from_essential(E, corr[inl, :2], corr[inl, 2:4]) if inl.sum() >= 8 else None
+            if res is not None:
+                E = _poselib_refine(corr, inl, K1, K2, PoseEstimate(*res[:3], inl), sigma_px).E
         r_px = _sampson_px(corr, E, focal)
         cost = float(np.sum(w * np.minimum(r_px, sigma_px) ** 2))
         if cost < best_cost:
