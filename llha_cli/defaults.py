@@ -3,6 +3,7 @@ CLI can show them in ``--help`` without importing either)."""
 
 DEFAULT_ROBUST = "auto"  # PoseLib when installed, else MAGSAC (robust.resolve_robust)
 DEFAULT_RANSAC_THRESHOLD_PX = 1.0
+NO_RANSAC_SCALE_PX = 2.0  # the Cauchy / truncation scale of the no-RANSAC poses (--robust none)
 DEFAULT_MAX_KEYPOINTS = 2000
 MIN_MATCHES = 8
 PROFILE_NAMES = ("paper", "cpu", "tiny")  # llha_cli.model.PROFILES, by name

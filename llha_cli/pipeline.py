@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from .camera import Intrinsics, default_intrinsics, load_intrinsics
-from .defaults import DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_ROBUST, MIN_MATCHES
+from .defaults import DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_ROBUST, MIN_MATCHES, NO_RANSAC_SCALE_PX
 from .features import detect_sift, match_nearest_neighbour
 from .geometry import fundamental_from_essential, normalize_keypoints
 from .images import LoadedImage, image_from_array, load_image
@@ -75,8 +75,9 @@ class MatchResult:
     ``keypoints1``: N1 x 2, ``keypoints2``: N2 x 2 (float32, original pixels);
     ``matches``: M x 2 int64 (index into keypoints1, keypoints2): the raw nearest-neighbour
     matches; ``scores``: M float32 network logits; ``network_inliers``: M bool (logit >
-    threshold); ``inliers``: M bool, the final inliers (the robust estimator's within the
-    network-kept set, or the network's own with ``robust="none"``); ``E``, ``F``, ``R``:
+    threshold); ``inliers``: M bool, the final inliers, always within the network-kept set
+    (the robust estimator's; with ``robust="none"`` those of the no-RANSAC pose; with
+    ``robust="network"`` the network-kept set itself); ``E``, ``F``, ``R``:
     3 x 3 float64; ``t``: 3 (unit); ``x2 ~ K2 (R X1 + t)``, ``p2^T E p1 = 0``.
     """
 
@@ -223,8 +224,10 @@ class Matcher:
     """Keeps the network and the SIFT / pose settings; matches many pairs.
 
     ``weights``: a checkpoint (default: :func:`checkpoint.default_weights_path`, which
-    honours ``$LLHA_WEIGHTS``); ``robust``: ``none`` (the network's E, no RANSAC),
-    ``ransac``, ``magsac`` or ``poselib`` (optional extra); ``threshold``: a match is kept
+    honours ``$LLHA_WEIGHTS``); ``robust``: ``auto`` (PoseLib when installed, else
+    MAGSAC), ``none`` (no RANSAC: the deterministic ranked multi-start pose from the
+    network's scores, :func:`robust.pose_from_network_ranked`), ``network`` (the spec's:
+    the network's own E), ``ransac``, ``magsac`` or ``poselib`` (optional extra); ``threshold``: a match is kept
     by the network when its logit is above it; ``max_size``: downscale images whose long
     side is larger (results stay in original pixels); ``ransac_threshold_px``: the robust
     estimators' inlier threshold in pixels; ``seed``: their RNG seed.
@@ -260,7 +263,7 @@ class Matcher:
         self.weights_sha256 = file_sha256(self.weights)
         self.version = __version__
         self.max_keypoints = int(max_keypoints)
-        self.robust = "none" if estimator == "network" else estimator  # as reported in settings
+        self.robust = robust if estimator in ("ranked", "network") else estimator  # as reported in settings
         self.estimator = estimator
         self.threshold = float(threshold)
         self.max_size = max_size
@@ -298,7 +301,7 @@ class Matcher:
                        K2: IntrinsicsInput = None) -> MatchResult:
         """Match two extracted images. ``K1`` applies to both images unless ``K2`` is
         given; without any, each image's EXIF / prior intrinsics are used."""
-        from .robust import estimate_pose
+        from .robust import NO_RANSAC_ESTIMATORS, estimate_pose
 
         pair = f"{f1.name} / {f2.name}"
         intr1, intr2 = self._intrinsics(f1, f2, K1, K2)
@@ -319,8 +322,8 @@ class Matcher:
 
         t0 = time.perf_counter()
         network_inliers = logits > self.threshold
-        method, fallback, est, inliers = "network", None, None, network_inliers
-        if self.robust != "none":
+        method, fallback, est = self.robust, None, None
+        if self.estimator not in NO_RANSAC_ESTIMATORS:
             kept = np.flatnonzero(network_inliers)
             if len(kept) >= 5:
                 # PoseLib samples the kept matches best-first by logit (PROSAC); measured on
@@ -329,15 +332,19 @@ class Matcher:
                 est = estimate_pose(self.estimator, corr[kept], intr1.K, intr2.K, self.ransac_threshold_px,
                                     self.seed, scores=logits[kept])
             if est is not None:
-                method = self.robust
                 inliers = np.zeros(len(nn), bool)
                 inliers[kept[est.inliers]] = True
             else:
+                method = "none"
                 fallback = (f"{self.robust} found no pose on the {len(kept)} matches the network kept; "
-                            "used the network's E")
-        if est is None:
-            est = estimate_pose("network", corr, intr1.K, intr2.K, self.ransac_threshold_px, scores=logits,
-                                E_net=E_net)
+                            "used the no-RANSAC pose")
+        if est is None:  # no RANSAC: a deterministic pose from the network's scores on every match
+            no_ransac = self.estimator if self.estimator in NO_RANSAC_ESTIMATORS else "ranked"
+            est = estimate_pose(no_ransac, corr, intr1.K, intr2.K, NO_RANSAC_SCALE_PX, scores=logits, E_net=E_net)
+            if est is not None:
+                # the spec's pose keeps the network's own inlier set; the ranked pose its
+                # inliers within it
+                inliers = network_inliers if no_ransac == "network" else est.inliers & network_inliers
         t_pose = time.perf_counter() - t0
         if est is None:
             raise PipelineError(f"{pair}: degenerate geometry, no pose could be estimated from {len(nn)} matches")

@@ -31,7 +31,8 @@ from .geometry import (
     weighted_eight_point_normalized,
 )
 
-ROBUST_METHODS = ("auto", "none", "ransac", "magsac", "poselib")  # ``llha match --robust`` choices
+ROBUST_METHODS = ("auto", "none", "network", "ransac", "magsac", "poselib")  # ``llha match --robust`` choices
+NO_RANSAC_ESTIMATORS = ("ranked", "network")  # deterministic, from the network's scores on every match
 
 
 @dataclass
@@ -71,12 +72,13 @@ def needs_poselib(name: str) -> bool:
 def resolve_robust(method: str) -> str:
     """A ``--robust`` choice to an estimator name: ``auto`` is PoseLib when the optional
     extra is installed (the most accurate mode measured on real pairs, see README), else
-    OpenCV USAC_MAGSAC; ``none`` is the network's own E."""
+    OpenCV USAC_MAGSAC; ``none`` is the deterministic no-RANSAC pose (``ranked``, the most
+    accurate one measured); ``network`` is the spec's: the network's own weighted-eight-point E."""
     if method not in ROBUST_METHODS:
         raise ValueError(f"unknown robust method {method!r} (choose from {', '.join(ROBUST_METHODS)})")
     if method == "auto":
         return "poselib" if poselib_available() else "magsac"
-    return "network" if method == "none" else method
+    return "ranked" if method == "none" else method
 
 
 def estimate_pose(name: str, corr: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshold_px: float = 1.0,

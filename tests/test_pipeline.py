@@ -87,19 +87,28 @@ def test_downscale_reports_original_pixels(test_weights, corner_pair, corner_res
     assert rotation_error_deg(r.R, corner_pair["R"]) < 3.0
 
 
-def test_robust_none_uses_network_inliers(test_weights, corner_pair):
-    r = Matcher(test_weights, robust="none", max_keypoints=500).match(corner_pair["a"], corner_pair["b"],
-                                                                      corner_pair["K"])
-    assert r.pose_method == "network"
+def test_robust_network_uses_network_inliers(test_weights, corner_pair):
+    r = Matcher(test_weights, robust="network", max_keypoints=500).match(corner_pair["a"], corner_pair["b"],
+                                                                         corner_pair["K"])
+    assert r.pose_method == "network" and r.settings["robust"] == "network"
     np.testing.assert_array_equal(r.inliers, r.network_inliers)
     np.testing.assert_array_equal(r.network_inliers, r.scores > 0)
+
+
+def test_robust_none_is_deterministic_and_within_the_kept_set(test_weights, corner_pair):
+    m = Matcher(test_weights, robust="none", max_keypoints=500)
+    a = m.match(corner_pair["a"], corner_pair["b"], corner_pair["K"])
+    b = m.match(corner_pair["a"], corner_pair["b"], corner_pair["K"])
+    assert a.pose_method == "none" and a.settings["robust"] == "none"
+    assert np.array_equal(a.R, b.R) and np.array_equal(a.inliers, b.inliers)
+    assert not np.any(a.inliers & ~a.network_inliers)
 
 
 def test_fallback_when_network_keeps_nothing(test_weights, corner_pair):
     r = Matcher(test_weights, threshold=1e9, max_keypoints=500).match(corner_pair["a"], corner_pair["b"],
                                                                       corner_pair["K"])
     used = resolve_robust(DEFAULT_ROBUST)
-    assert r.pose_method == "network" and used in r.pose_fallback and r.num_network_inliers == 0
+    assert r.pose_method == "none" and used in r.pose_fallback and r.num_network_inliers == 0
     assert any(used in w for w in r.warnings)
 
 

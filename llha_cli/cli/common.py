@@ -17,9 +17,9 @@ err = Console(stderr=True)
 
 K_HELP = ("Intrinsics of both images: a file (3x3 text matrix, 9 numbers, OpenCV YAML/XML with camera_matrix, "
           "COLMAP cameras.txt) or inline fx,fy,cx,cy. Default: EXIF focal length, else f = 1.2 max(w, h).")
-ROBUST_HELP = ("Pose from the network-kept matches: auto (poselib when installed, else magsac), none (the "
-               "network's own E), ransac, magsac or poselib (optional extra; samples the matches best-first "
-               "by network score).")
+ROBUST_HELP = ("Pose from the network-kept matches: auto (poselib when installed, else magsac), none (no "
+               "RANSAC: a deterministic pose from the network's scores), network (the paper's: the network's own "
+               "E), ransac, magsac or poselib (optional extra; samples the matches best-first by network score).")
 WEIGHTS_HELP = "Checkpoint (default: $LLHA_WEIGHTS or the bundled one)."
 
 
