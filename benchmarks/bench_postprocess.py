@@ -50,6 +50,7 @@ def main():
     ap.add_argument("--feature-cache", type=Path, default=None)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--sets", nargs="+", default=list(SETS), help="realpairs folders to use")
+    ap.add_argument("--only", nargs="+", default=None, help="run only the variants whose name contains one of these")
     args = ap.parse_args()
     model = load_model(args.weights or default_weights_path()).eval()
     cache = FeatureCache(args.feature_cache)
@@ -65,15 +66,19 @@ def main():
             logits, E_net = model.score(rec.corr, rec.side)
             corr = rec.corr.astype(np.float64)
             for v, (mask, method, scores) in variants(rec, logits).items():
+                if args.only and not any(o in v for o in args.only):
+                    continue
                 for seed in range(args.seeds):
                     est = estimate_pose(method, corr[mask], rec.K1, rec.K2, PIXEL_THRESHOLD, seed=1000 * seed + i,
                                         scores=None if scores is None else scores[mask])
                     errs.setdefault(v, [[] for _ in range(args.seeds)])[seed].append(pose_error(est, rec))
             # deterministic, no RANSAC: the same for every seed
-            for v, name, px in (("no RANSAC: network E (spec)", "network", 1.0), ("no RANSAC: IRLS", "irls", 2.0),
-                                ("no RANSAC: IRLS + PoseLib refine", "refine", 2.0),
-                                ("no RANSAC: ranked multi-start (--robust none)", "ranked", 2.0)):
-                est = estimate_pose(name, corr, rec.K1, rec.K2, px, scores=logits, E_net=E_net)
+            for v, estimator, px in (("no RANSAC: network E (spec)", "network", 1.0), ("no RANSAC: IRLS", "irls", 2.0),
+                                     ("no RANSAC: IRLS + PoseLib refine", "refine", 2.0),
+                                     ("no RANSAC: ranked multi-start (--robust none)", "ranked", 2.0)):
+                if args.only and not any(o in v for o in args.only):
+                    continue
+                est = estimate_pose(estimator, corr, rec.K1, rec.K2, px, scores=logits, E_net=E_net)
                 errs.setdefault(v, [[] for _ in range(args.seeds)])
                 for s in range(args.seeds):
                     errs[v][s].append(pose_error(est, rec))
