@@ -18,11 +18,10 @@ class ImageError(ValueError):
 @dataclass
 class LoadedImage:
     """``gray``: H x W uint8 (after any downscale); ``color``: H x W x 3 uint8 BGR for drawing;
-    ``scale``: processed / original pixel size; ``original_size``: (width, height)."""
+    ``original_size``: (width, height) before the downscale."""
 
     gray: np.ndarray
     color: np.ndarray
-    scale: float
     original_size: tuple[int, int]
     source: str
 
@@ -62,14 +61,12 @@ def image_from_array(arr: np.ndarray, name: str = "<array>", max_size: int | Non
     h, w = gray.shape
     if min(h, w) < MIN_IMAGE_SIDE:
         raise ImageError(f"{name}: image too small ({w}x{h}, need at least {MIN_IMAGE_SIDE} px a side)")
-    scale = 1.0
     if max_size and max(h, w) > max_size:
         scale = max_size / max(h, w)
         size = (max(1, round(w * scale)), max(1, round(h * scale)))
         gray = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
         color = cv2.resize(color, size, interpolation=cv2.INTER_AREA)
-        scale = size[0] / w
-    return LoadedImage(np.ascontiguousarray(gray), np.ascontiguousarray(color), scale, (w, h), name)
+    return LoadedImage(np.ascontiguousarray(gray), np.ascontiguousarray(color), (w, h), name)
 
 
 def _check_complete(data: bytes, path: Path) -> None:
