@@ -237,7 +237,7 @@ class Matcher:
                  robust: str = DEFAULT_ROBUST, threshold: float = 0.0, max_size: int | None = None,
                  ransac_threshold_px: float = DEFAULT_RANSAC_THRESHOLD_PX, seed: int = 0):
         from . import __version__
-        from .robust import needs_poselib, poselib_available, resolve_robust
+        from .robust import NO_RANSAC_ESTIMATORS, needs_poselib, poselib_available, resolve_robust
 
         try:
             estimator = resolve_robust(robust)
@@ -263,7 +263,7 @@ class Matcher:
         self.weights_sha256 = file_sha256(self.weights)
         self.version = __version__
         self.max_keypoints = int(max_keypoints)
-        self.robust = robust if estimator in ("ranked", "network") else estimator  # as reported in settings
+        self.robust = robust if estimator in NO_RANSAC_ESTIMATORS else estimator  # as reported in settings
         self.estimator = estimator
         self.threshold = float(threshold)
         self.max_size = max_size

@@ -203,13 +203,14 @@ RANKED_TOP_K = (8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256)
 
 def pose_from_network_ranked(corr: np.ndarray, logits: np.ndarray, K1: np.ndarray, K2: np.ndarray,
                              sigma_px: float = 2.0, top_k: tuple[int, ...] = RANKED_TOP_K,
-                             refine: bool = True, refine_starts: bool = True) -> PoseEstimate | None:
+                             refine: bool = True) -> PoseEstimate | None:
     """No-RANSAC pose, deterministic: several starts, no random sampling. For each ``k``
     of ``top_k``, the weighted eight-point on the ``k`` best matches by logit, then a few
     refits on its inliers (network-weighted matches within a threshold shrinking to
-    ``sigma_px``); the start with the lowest truncated (MSAC) cost over the
-    network-weighted matches wins, then the cheirality test and (``refine``, with the
-    poselib extra) PoseLib's Cauchy refinement. A network whose best-ranked matches are
+    ``sigma_px``) and, with the poselib extra, PoseLib's refinement of it; the start with
+    the lowest truncated (MSAC) cost over the network-weighted matches wins, then the
+    cheirality test and (``refine``, with the poselib extra) PoseLib's Cauchy
+    refinement. A network whose best-ranked matches are
     right but whose weights still admit many outliers gets a usable pose this way where
     one global weighted fit (:func:`pose_from_network_irls`) does not."""
     focal = mean_focal(K1, K2)
@@ -233,7 +234,7 @@ def pose_from_network_ranked(corr: np.ndarray, logits: np.ndarray, K1: np.ndarra
             E = E_new
         if E is None:
             continue
-        if refine_starts and poselib_available():
+        if poselib_available():
             res = pose_from_essential(E, corr[inl, :2], corr[inl, 2:4]) if inl.sum() >= 8 else None
             if res is not None:
                 E = _poselib_refine(corr, inl, K1, K2, PoseEstimate(*res[:3], inl), sigma_px).E
@@ -292,7 +293,7 @@ def _register_network_estimator(name: str, pose: Callable[..., PoseEstimate | No
             raise ValueError(f"the {name} estimator needs the network's scores")
         return pose(corr, scores, K1, K2, threshold_px, E_net)
 
-    ESTIMATORS[name] = estimator
+    register_estimator(name)(estimator)
 
 
 # No RANSAC, deterministic. network: the spec's weighted-eight-point E (threshold unused);

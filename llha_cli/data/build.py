@@ -76,7 +76,8 @@ def build_synthetic(
 
     cfg = SyntheticConfig()
     info = {"source": "synthetic", "pairs": pairs, "seed": seed, "shard_size": shard_size, "config": cfg.__dict__}
-    return build_sharded(folder, info, ("source", "seed", "shard_size"), lambda rng, _: generate_pair(rng, cfg), progress)
+    return build_sharded(folder, info, ("source", "seed", "shard_size"), lambda rng, _: generate_pair(rng, cfg),
+                         progress)
 
 
 def build_rendered(
@@ -117,8 +118,16 @@ def build_sfm(
     levels: finished scenes and finished shards are reused. ``info.json`` keeps the
     per-scene report (registered images, reprojection error, check against GT)."""
     from .realpairs import FeatureCache
-    from .sfm import (SfmConfig, describe_scene, list_scenes, reconstruct_scene, record_from_sfm_pair,
-                      scene_cameras_by_name, scene_usable, select_pairs)
+    from .sfm import (
+        SfmConfig,
+        describe_scene,
+        list_scenes,
+        reconstruct_scene,
+        record_from_sfm_pair,
+        scene_cameras_by_name,
+        scene_usable,
+        select_pairs,
+    )
 
     cfg = cfg or SfmConfig()
     folder = Path(folder)

@@ -140,7 +140,8 @@ class _Texturer:
 
     def __init__(self, rng, bank: TextureBank, cfg: RenderConfig):
         self.rng, self.bank, self.cfg = rng, bank, cfg
-        self.palette = [bank.sample(rng) for _ in range(int(rng.integers(cfg.palette_size[0], cfg.palette_size[1] + 1)))]
+        n_textures = int(rng.integers(cfg.palette_size[0], cfg.palette_size[1] + 1))
+        self.palette = [bank.sample(rng) for _ in range(n_textures)]
         light = rng.normal(size=3)
         light[1] = -abs(light[1]) - 0.5  # mostly from above
         self.light = light / np.linalg.norm(light)
@@ -469,7 +470,8 @@ def _photometric(img: np.ndarray, rng, cfg: RenderConfig) -> np.ndarray:
 # ----------------------------------------------------------------------- pairs ---
 
 
-def generate_rendered_pair(rng: np.random.Generator, textures: TextureBank, cfg: RenderConfig = RenderConfig()) -> PairRecord:
+def generate_rendered_pair(rng: np.random.Generator, textures: TextureBank,
+                           cfg: RenderConfig = RenderConfig()) -> PairRecord:
     """One rendered pair through SIFT + NN matching as a :class:`PairRecord`
     (``source="rendered"``). Bad samples (little overlap, too few keypoints) are redrawn."""
     for _ in range(cfg.max_attempts):

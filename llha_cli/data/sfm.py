@@ -160,7 +160,8 @@ def reconstruct_scene(scene_dir: str | Path, work_dir: str | Path, cfg: SfmConfi
     extract.use_gpu = False
     extract.sift.max_num_features = cfg.max_features
     t0 = time.perf_counter()
-    pycolmap.extract_features(db, scene_dir / "images", image_names=names, camera_mode=pycolmap.CameraMode.PER_IMAGE if per_image else pycolmap.CameraMode.SINGLE,
+    mode = pycolmap.CameraMode.PER_IMAGE if per_image else pycolmap.CameraMode.SINGLE
+    pycolmap.extract_features(db, scene_dir / "images", image_names=names, camera_mode=mode,
                               reader_options=reader, extraction_options=extract, device=pycolmap.Device.cpu)
     times["extract_s"] = time.perf_counter() - t0
     match = pycolmap.FeatureMatchingOptions()
@@ -186,7 +187,8 @@ def reconstruct_scene(scene_dir: str | Path, work_dir: str | Path, cfg: SfmConfi
         times[f"map{attempt}_s"] = time.perf_counter() - t0
         rec = max(models.values(), key=lambda r: r.num_reg_images()) if models else None
         n_reg = rec.num_reg_images() if rec is not None else 0
-        summary["attempts"].append({"relaxed_init": relaxed, "focal_prior": bool(prior and use_prior), "n_registered": n_reg})
+        summary["attempts"].append({"relaxed_init": relaxed, "focal_prior": bool(prior and use_prior),
+                                    "n_registered": n_reg})
         if rec is not None and (best is None or n_reg > best.num_reg_images()):
             best = rec
         if best is not None and best.num_reg_images() >= cfg.min_registered_fraction * len(names):
@@ -307,8 +309,9 @@ def check_against_gt(scene: SceneCameras, gt_path: str | Path) -> dict:
     if not rot:
         return {"pairs": 0}
     gt_f = float(np.median([np.asarray(gt[n]["K"])[0, 0] for n in names]))
-    return {"pairs": len(rot), "rot_err_median_deg": float(np.median(rot)), "rot_err_p90_deg": float(np.percentile(rot, 90)),
-            "t_err_median_deg": float(np.median(tra)), "t_err_p90_deg": float(np.percentile(tra, 90)), "gt_focal": gt_f}
+    return {"pairs": len(rot), "rot_err_median_deg": float(np.median(rot)),
+            "rot_err_p90_deg": float(np.percentile(rot, 90)), "t_err_median_deg": float(np.median(tra)),
+            "t_err_p90_deg": float(np.percentile(tra, 90)), "gt_focal": gt_f}
 
 
 def describe_scene(s: dict) -> str:
@@ -322,7 +325,8 @@ def describe_scene(s: dict) -> str:
         line += f" (prior {s['prior_focal']:.0f})" if s.get("prior_focal") else " (no prior)"
     g = s.get("gt_check")
     if g and g.get("pairs"):
-        line += f"; vs GT over {g['pairs']} pairs: rot {g['rot_err_median_deg']:.2f} deg median, t {g['t_err_median_deg']:.1f} deg"
+        line += (f"; vs GT over {g['pairs']} pairs: rot {g['rot_err_median_deg']:.2f} deg median, "
+                 f"t {g['t_err_median_deg']:.1f} deg")
     return line
 
 
@@ -380,7 +384,8 @@ def normalize_with_camera(camera, keypoints: np.ndarray) -> np.ndarray:
     return np.asarray(camera.cam_from_img(np.asarray(keypoints, np.float64)), np.float64).reshape(-1, 2)
 
 
-def record_from_sfm_pair(scene: SceneCameras, cameras: dict, name1: str, name2: str, cache, meta: dict | None = None) -> PairRecord:
+def record_from_sfm_pair(scene: SceneCameras, cameras: dict, name1: str, name2: str, cache,
+                         meta: dict | None = None) -> PairRecord:
     """Our SIFT + NN protocol on one pair, labelled with the SfM relative pose.
     ``cameras`` maps image name to its pycolmap camera; ``cache`` is a
     :class:`~llha_cli.data.realpairs.FeatureCache`."""

@@ -83,8 +83,6 @@ METHODS: dict[str, EvalMethod] = {
     "poselib": EvalMethod("poselib", "ratio"),
 }
 ALL_METHODS = tuple(METHODS)
-LLHA_METHODS = tuple(m for m, spec in METHODS.items() if spec.needs_network)
-BASELINE_METHODS = tuple(m for m in METHODS if m not in LLHA_METHODS)
 
 
 def run_method(method: str, rec: PairRecord, logits: np.ndarray | None, E: np.ndarray | None,
