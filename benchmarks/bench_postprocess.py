@@ -14,24 +14,28 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
 
 import numpy as np
 
-from llha_cli.checkpoint import default_weights_path, load_model
+from llha_cli.checkpoint import default_weights_path, load_network
 from llha_cli.data.realpairs import FeatureCache, read_pairs_jsonl, record_from_gt_pair
 from llha_cli.evaluation.methods import PIXEL_THRESHOLD, pose_error
 from llha_cli.evaluation.metrics import pose_summary
 from llha_cli.features import ratio_test
-from llha_cli.robust import estimate_pose
+from llha_cli.robust import estimate_pose, poselib_prosac
 
 SETS = ("kitti", "middlebury_mview", "scannet_samples", "sevenscenes_kitchen", "lund_door")
 
 
 def variants(rec, logits):
-    """name -> (mask of matches given to the estimator, estimator, scores for PROSAC or None)."""
+    """name -> (mask of matches given to the estimator, estimator, scores for PROSAC or None).
+    An estimator may be a dict: PoseLib PROSAC with those RANSAC options."""
     ratio_ok = ratio_test(rec.side[:, 0])
     return {
+        **{f"llha keep>0 + poselib PROSAC, min_iterations {n}": (logits > 0, {"min_iterations": n}, logits)
+           for n in (1000, 200, 100, 50)},
         "poselib, ratio test (baseline)": (ratio_ok, "poselib", None),
         "llha keep>0 + poselib, uniform sampling": (logits > 0, "poselib", None),
         "llha keep>0 + poselib PROSAC (default)": (logits > 0, "poselib", logits),
@@ -50,11 +54,13 @@ def main():
     ap.add_argument("--feature-cache", type=Path, default=None)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--sets", nargs="+", default=list(SETS), help="realpairs folders to use")
+    ap.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per set")
     ap.add_argument("--only", nargs="+", default=None, help="run only the variants whose name contains one of these")
     args = ap.parse_args()
-    model = load_model(args.weights or default_weights_path()).eval()
+    model = load_network(args.weights or default_weights_path())
     cache = FeatureCache(args.feature_cache)
     table: dict[str, dict[str, float]] = {}
+    times: dict[str, list[float]] = {}  # seconds per estimator call, every set and seed
     for name in args.sets:
         path = args.realpairs / name / "pairs.jsonl"
         if not path.exists():
@@ -63,14 +69,22 @@ def main():
         recs = [record_from_gt_pair(p, cache) for p in read_pairs_jsonl(path)]
         errs: dict[str, list] = {}
         for i, rec in enumerate(recs):
+            if args.max_pairs and i >= args.max_pairs:
+                break
             logits, E_net = model.score(rec.corr, rec.side)
             corr = rec.corr.astype(np.float64)
             for v, (mask, method, scores) in variants(rec, logits).items():
                 if args.only and not any(o in v for o in args.only):
                     continue
                 for seed in range(args.seeds):
-                    est = estimate_pose(method, corr[mask], rec.K1, rec.K2, PIXEL_THRESHOLD, seed=1000 * seed + i,
-                                        scores=None if scores is None else scores[mask])
+                    t0 = time.perf_counter()
+                    if isinstance(method, dict):
+                        est = poselib_prosac(corr[mask], rec.K1, rec.K2, PIXEL_THRESHOLD, 1000 * seed + i,
+                                             scores[mask], method) if mask.sum() >= 5 else None
+                    else:
+                        est = estimate_pose(method, corr[mask], rec.K1, rec.K2, PIXEL_THRESHOLD, seed=1000 * seed + i,
+                                            scores=None if scores is None else scores[mask])
+                    times.setdefault(v, []).append(time.perf_counter() - t0)
                     errs.setdefault(v, [[] for _ in range(args.seeds)])[seed].append(pose_error(est, rec))
             # deterministic, no RANSAC: the same for every seed
             for v, estimator, px in (("no RANSAC: network E (spec)", "network", 1.0), ("no RANSAC: IRLS", "irls", 2.0),
@@ -88,13 +102,15 @@ def main():
         print(f"{name}: {len(recs)} pairs", flush=True)
     sets = [s for s in args.sets if any(s in row for row in table.values())]
     print(f"\nAUC@10 %, mean over {args.seeds} RANSAC seeds, weights {args.weights or default_weights_path()}\n")
-    print("| variant | " + " | ".join(sets) + " | mean |")
-    print("|---|" + "---|" * (len(sets) + 1))
+    print("| variant | " + " | ".join(sets) + " | mean | pose ms, median / mean |")
+    print("|---|" + "---|" * (len(sets) + 2))
     for v, row in table.items():
         vals = [row[s] for s in sets]
-        print(f"| {v} | " + " | ".join(f"{x:.1f}" for x in vals) + f" | {np.mean(vals):.1f} |")
+        t = times.get(v)
+        timing = f"{1000 * np.median(t):.1f} / {1000 * np.mean(t):.1f}" if t else "-"
+        print(f"| {v} | " + " | ".join(f"{x:.1f}" for x in vals) + f" | {np.mean(vals):.1f} | {timing} |")
     if args.json:
-        args.json.write_text(json.dumps(table, indent=1))
+        args.json.write_text(json.dumps({"auc10": table, "pose_s": times}, indent=1))
 
 
 if __name__ == "__main__":

@@ -12,13 +12,18 @@ import json
 import os
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import torch
+import numpy as np
 from safetensors import SafetensorError, safe_open
-from safetensors.torch import load_file, save_file
 
 from .atomic import atomic_path
-from .model import LLHAConfig, LLHANet
+from .config import LLHAConfig
+
+if TYPE_CHECKING:  # torch is imported only by the functions that build a torch model
+    import torch
+
+    from .model import LLHANet
 
 FORMAT_VERSION = "1"
 DEFAULT_WEIGHTS_NAME = "llha_cpu.safetensors"
@@ -49,12 +54,14 @@ def file_sha256(path: str | Path) -> str:
     return h.hexdigest()
 
 
-def save_model(model: LLHANet, path: str | Path, recipe: str = "unspecified", **extra) -> Path:
+def save_model(model: "LLHANet", path: str | Path, recipe: str = "unspecified", **extra) -> Path:
     """Write ``model`` to ``path`` atomically (temp file, then rename)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     meta = {"llha_format": FORMAT_VERSION, "config": json.dumps(model.config.to_dict()), "recipe": recipe}
     meta.update({k: v if isinstance(v, str) else json.dumps(v) for k, v in extra.items()})
+    from safetensors.torch import save_file
+
     tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     with atomic_path(path) as tmp:
         save_file(tensors, tmp, metadata=meta)
@@ -69,7 +76,7 @@ def read_metadata(path: str | Path) -> dict:
     if not path.is_file():
         raise CheckpointError(f"{path}: not a file")
     try:
-        with safe_open(str(path), framework="pt") as f:
+        with safe_open(str(path), framework="numpy") as f:
             meta = dict(f.metadata() or {})
     except (SafetensorError, OSError, ValueError, RuntimeError) as e:
         raise CheckpointError(f"{path}: not a readable safetensors file ({_short(e)})") from None
@@ -84,19 +91,34 @@ def read_metadata(path: str | Path) -> dict:
     return meta
 
 
-def load_model(path: str | Path | None = None, device: str | torch.device = "cpu") -> LLHANet:
-    """Rebuild the model from the checkpoint's metadata alone and load its weights (eval mode)."""
+def load_state(path: str | Path | None = None) -> tuple[Path, LLHAConfig, dict[str, np.ndarray], dict]:
+    """Read a checkpoint without torch: ``(path, config, tensors as numpy arrays, metadata)``.
+    Raises :class:`CheckpointError` (the shapes are checked by whoever builds the model)."""
+    from safetensors.numpy import load_file
+
     path = Path(path) if path is not None else default_weights_path()
     meta = read_metadata(path)
     try:
         config = LLHAConfig.from_dict(meta["config"])
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"{path}: config in metadata does not describe an LLHA-Net ({_short(e)})") from None
-    model = LLHANet(config)
     try:
-        state = load_file(str(path))
+        tensors = load_file(str(path))
     except (SafetensorError, OSError, ValueError, RuntimeError) as e:
         raise CheckpointError(f"{path}: tensors unreadable ({_short(e)})") from None
+    return path, config, tensors, meta
+
+
+def load_model(path: str | Path | None = None, device: "str | torch.device" = "cpu") -> "LLHANet":
+    """Rebuild the torch model from the checkpoint's metadata alone and load its weights
+    (eval mode)."""
+    import torch
+
+    from .model import LLHANet
+
+    path, config, arrays, meta = load_state(path)
+    model = LLHANet(config)
+    state = {k: torch.from_numpy(np.array(v)) for k, v in arrays.items()}
     expected = model.state_dict()
     missing = sorted(set(expected) - set(state))
     unexpected = sorted(set(state) - set(expected))
@@ -113,21 +135,53 @@ def load_model(path: str | Path | None = None, device: str | torch.device = "cpu
     return model.to(device).eval()
 
 
-def describe_checkpoint(path: str | Path | None = None) -> dict:
-    """What ``llha info`` shows of a checkpoint: path, sha256, parameter count, config and
-    metadata (JSON values parsed). Raises :class:`CheckpointError`."""
-    from .model import count_parameters
+BACKENDS = ("auto", "numpy", "torch")
 
+
+def resolve_backend(backend: str, device: str = "cpu") -> str:
+    """``auto`` is numpy on the CPU (no torch import) and torch on a GPU."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend {backend!r}: choose from {', '.join(BACKENDS)}")
+    if backend == "auto":
+        return "numpy" if str(device) == "cpu" else "torch"
+    if backend == "numpy" and str(device) != "cpu":
+        raise ValueError(f"the numpy backend runs on the CPU only (device {str(device)!r}); use --backend torch")
+    return backend
+
+
+def load_network(path: str | Path | None = None, device: str = "cpu", backend: str = "auto"):
+    """The network for inference: :class:`~llha_cli.numpy_model.NumpyLLHANet` or a torch
+    :class:`~llha_cli.model.LLHANet` on ``device`` (see :func:`resolve_backend`). Both have
+    ``config``, ``metadata`` and ``score(corr, side) -> (logits, E)``."""
+    if resolve_backend(backend, device) == "numpy":
+        from .numpy_model import load_numpy_model
+
+        return load_numpy_model(path)
+    from .model import resolve_device
+
+    return load_model(path, resolve_device(device))
+
+
+BUFFER_SUFFIXES = (".running_mean", ".running_var", ".num_batches_tracked")  # batch-norm state, not parameters
+
+
+def describe_checkpoint(path: str | Path | None = None) -> dict:
+    """What ``llha info`` shows of a checkpoint (torch-free): path, sha256, parameter count,
+    config and metadata (JSON values parsed). Raises :class:`CheckpointError`."""
+    from .numpy_model import load_numpy_model
+
+    net = load_numpy_model(path)  # also checks the tensors against the config
     path = Path(path) if path is not None else default_weights_path()
-    model = load_model(path)
-    meta = {k: v for k, v in model.metadata.items() if k != "config"}
+    meta = {k: v for k, v in net.metadata.items() if k != "config"}
     for k, v in list(meta.items()):
         try:
             meta[k] = json.loads(v)
         except (TypeError, json.JSONDecodeError):
             pass
-    return {"weights": str(path), "sha256": file_sha256(path), "parameters": count_parameters(model),
-            "config": model.config.to_dict(), "metadata": meta}
+    _, _, tensors, _ = load_state(path)
+    parameters = sum(int(v.size) for k, v in tensors.items() if not k.endswith(BUFFER_SUFFIXES))
+    return {"weights": str(path), "sha256": file_sha256(path), "parameters": parameters,
+            "config": net.config.to_dict(), "metadata": meta}
 
 
 def _short(e: Exception) -> str:

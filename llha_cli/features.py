@@ -60,36 +60,45 @@ def detect_sift(gray: np.ndarray, max_keypoints: int = 2000, contrast_threshold:
     return Features(pts[order], desc[order].astype(np.float32), resp[order], (w, h))
 
 
+MATCH_BLOCK_ROWS = 2048  # rows of the distance matrix held at once (2048 x N2 float32)
+
+
 def match_nearest_neighbour(desc1: np.ndarray, desc2: np.ndarray) -> Matches:
-    """Brute-force L2 nearest neighbour of every descriptor of image 1 in image 2,
-    no filtering; keeps the ratio score and the mutual flag as side information."""
+    """Exact brute-force L2 nearest neighbour of every descriptor of image 1 in image 2,
+    no filtering; keeps the ratio score and the mutual flag as side information.
+
+    ``desc1``: N1 x D, ``desc2``: N2 x D. Squared distances come from one matrix product
+    per block of :data:`MATCH_BLOCK_ROWS` rows (``|a|^2 + |b|^2 - 2ab``), so memory stays
+    bounded at large N; ties go to the lowest index, as ``argmin``."""
     n1, n2 = len(desc1), len(desc2)
     if n1 == 0 or n2 == 0:
         e = np.zeros(0, np.int64)
         return Matches(e, e.copy(), np.zeros(0, np.float32), np.zeros(0, bool))
-    # Squared distances by the expansion |a|^2 + |b|^2 - 2ab, one matrix product. It runs
-    # in torch, not numpy: numpy's OpenBLAS threads busy-wait after a product and slowed
-    # the network forward that follows from about 30 to 100 ms on 2 cores.
-    import torch
-
-    with torch.inference_mode():
-        d1 = torch.from_numpy(np.ascontiguousarray(desc1, np.float32))
-        d2 = torch.from_numpy(np.ascontiguousarray(desc2, np.float32))
-        sq = (d1 * d1).sum(1)[:, None] + (d2 * d2).sum(1)[None] - 2.0 * (d1 @ d2.T)
-        sq.clamp_(min=0)
-        rows = torch.arange(n1)
-        back = sq.argmin(0)  # nearest image-1 descriptor of each image-2 one
-        nn = sq.argmin(1)
-        best = sq[rows, nn].clone()
+    d1 = np.ascontiguousarray(desc1, np.float32)
+    d2 = np.ascontiguousarray(desc2, np.float32)
+    sq2 = (d2 * d2).sum(1)
+    nn = np.empty(n1, np.int64)
+    best = np.empty(n1, np.float32)
+    second = np.full(n1, np.inf, np.float32)
+    col_best = np.full(n2, np.inf, np.float32)  # nearest image-1 descriptor of each image-2 one
+    col_arg = np.zeros(n2, np.int64)
+    for i0 in range(0, n1, MATCH_BLOCK_ROWS):
+        a = d1[i0:i0 + MATCH_BLOCK_ROWS]
+        sq = (a * a).sum(1)[:, None] + sq2[None] - 2.0 * (a @ d2.T)
+        np.maximum(sq, 0, out=sq)
+        rows = np.arange(len(a))
+        nn_b = sq.argmin(1)
+        nn[i0:i0 + len(a)] = nn_b
+        best[i0:i0 + len(a)] = sq[rows, nn_b]
+        cb, ca = sq.min(0), sq.argmin(0)
+        better = cb < col_best
+        col_best[better], col_arg[better] = cb[better], ca[better] + i0
         if n2 >= 2:
-            sq[rows, nn] = float("inf")
-            second = sq.min(1).values
-            ratio = best.sqrt() / second.sqrt().clamp(min=1e-12)
-        else:
-            ratio = torch.ones(n1)
-        mutual = back[nn] == rows
-    nn, ratio, mutual = nn.numpy(), ratio.numpy(), mutual.numpy()
-    return Matches(np.arange(n1, dtype=np.int64), nn.astype(np.int64), ratio.astype(np.float32), mutual)
+            sq[rows, nn_b] = np.inf
+            second[i0:i0 + len(a)] = sq.min(1)
+    ratio = np.sqrt(best) / np.maximum(np.sqrt(second), 1e-12) if n2 >= 2 else np.ones(n1, np.float32)
+    mutual = col_arg[nn] == np.arange(n1)
+    return Matches(np.arange(n1, dtype=np.int64), nn, ratio.astype(np.float32), mutual)
 
 
 RATIO_TEST_THRESHOLD = 0.8

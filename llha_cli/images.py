@@ -90,18 +90,10 @@ def load_image(path: str | Path, max_size: int | None = None) -> LoadedImage:
         raise ImageError(f"{path}: empty file")
     data = np.fromfile(str(path), dtype=np.uint8)
     _check_complete(data.tobytes(), path)
-    # IMREAD_ANYDEPTH | IMREAD_ANYCOLOR keeps 16-bit and alpha; EXIF orientation is applied
-    # unless IMREAD_IGNORE_ORIENTATION is given.
-    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    # One decode: IMREAD_ANYDEPTH keeps 16-bit, IMREAD_ANYCOLOR keeps grey images grey, and
+    # OpenCV applies the EXIF orientation (IMREAD_UNCHANGED would skip it; alpha is dropped
+    # later anyway).
+    img = cv2.imdecode(data, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
     if img is None:
         raise ImageError(f"{path}: not a readable image (unknown format or truncated file)")
-    if img.ndim == 3 and img.shape[2] in (3, 4):
-        # IMREAD_UNCHANGED skips the EXIF rotation: decode again the oriented way for size
-        oriented = cv2.imdecode(data, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_COLOR)
-        if oriented is not None and oriented.shape[:2] != img.shape[:2]:
-            img = oriented
-    elif img.ndim == 2:
-        oriented = cv2.imdecode(data, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_GRAYSCALE)
-        if oriented is not None and oriented.shape[:2] != img.shape[:2]:
-            img = oriented
     return image_from_array(img, str(path), max_size)

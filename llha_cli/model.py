@@ -11,104 +11,14 @@ conv is 1x1, so the network is permutation-equivariant in N.
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass
-from typing import Literal
-
 import numpy as np
 import torch
 from torch import nn
 
+from .config import PROFILES, SIDE_INFO_CHANNELS, LLHAConfig, resolve_config
 from .geometry_torch import symmetric_epipolar_distance_torch, weighted_eight_point
-from .validation import check_literal_fields
 
-SIDE_INFO_CHANNELS = {"none": 0, "ratio": 1, "ratio+mutual": 2}
-
-
-@dataclass(frozen=True)
-class LLHAConfig:
-    """Everything needed to rebuild an LLHA-Net; saved in checkpoint metadata.
-
-    The ``ha_conv``, ``att_sigmoid``, ``global_pool`` and ``side_info`` fields are the
-    spec's Decisions, kept as named options.
-    """
-
-    channels: int = 128  # width of every stage
-    bottleneck: int = 64  # width inside PIHA / HA
-    clusters: int = 500  # K of DiffPool / OAFilter / DiffUnpool
-    piha_before_pool: int = 3
-    piha_after_pool: int = 3  # after the 256->128 PIHA, so 3 + 1 + 3 = 7 per stage
-    oa_filters: int = 3
-    stages: int = 3
-    integration_piha: int = 3  # after the 384->128 PIHA
-    ha_conv: Literal["squeezed", "literal"] = "squeezed"
-    ha_squeeze: int = 16
-    att_sigmoid: bool = True
-    global_pool: Literal["mean", "max"] = "mean"
-    side_info: Literal["none", "ratio", "ratio+mutual"] = "none"
-    eight_point_dtype: Literal["float32", "float64"] = "float64"
-    # The fed-back residual is clamped here (normalised units, 1e-4 is the inlier
-    # threshold): beyond it every match is an outlier, and unbounded values make the
-    # next stage hypersensitive to float rounding near the epipoles. 0 = raw (spec).
-    residual_clamp: float = 1.0
-
-    def __post_init__(self):
-        check_literal_fields(self)
-        for name in ("channels", "bottleneck", "clusters", "stages", "ha_squeeze"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name}={getattr(self, name)!r}: must be at least 1")
-        if self.bottleneck % 4:
-            raise ValueError(f"bottleneck={self.bottleneck}: LLF needs a multiple of 4")
-        if self.residual_clamp < 0:
-            raise ValueError(f"residual_clamp={self.residual_clamp!r}: must be >= 0 (0 = no clamp)")
-
-    @property
-    def side_channels(self) -> int:
-        return SIDE_INFO_CHANNELS[self.side_info]
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "LLHAConfig":
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ValueError(f"unknown config fields: {sorted(unknown)}")
-        return cls(**d)
-
-
-PROFILES: dict[str, LLHAConfig] = {
-    # The paper's network: 3.94 M parameters.
-    "paper": LLHAConfig(),
-    # Same code, sized for training and inference on 2 CPU cores (see README for the
-    # measurement that chose it).
-    "cpu": LLHAConfig(
-        channels=64,
-        bottleneck=32,
-        clusters=64,
-        piha_before_pool=1,
-        piha_after_pool=1,
-        oa_filters=2,
-        stages=2,
-        integration_piha=1,
-        ha_squeeze=8,
-        side_info="ratio+mutual",
-    ),
-    # A very small variant for tests and quick experiments.
-    "tiny": LLHAConfig(
-        channels=32,
-        bottleneck=16,
-        clusters=16,
-        piha_before_pool=1,
-        piha_after_pool=1,
-        oa_filters=1,
-        stages=2,
-        integration_piha=1,
-        ha_squeeze=4,
-    ),
-}
-
+__all__ = ["PROFILES", "SIDE_INFO_CHANNELS", "LLHAConfig", "LLHANet", "build_model", "resolve_config"]
 
 def _inorm(c: int, eps: float = 1e-5) -> nn.InstanceNorm2d:
     # No affine, no running stats: context normalisation over the N matches of a pair.
@@ -331,21 +241,6 @@ class LLHANet(nn.Module):
             side_t = torch.from_numpy(np.ascontiguousarray(np.asarray(side)[:, :s], np.float32))[None].to(device)
         out = self(corr_t, side_t)
         return out["logits"][0].double().cpu().numpy(), out["E"][0].double().cpu().numpy()
-
-
-def resolve_config(profile_or_config: str | LLHAConfig | dict, **overrides) -> LLHAConfig:
-    """A config from a profile name, a config or a dict, with field overrides."""
-    if isinstance(profile_or_config, LLHAConfig):
-        cfg = profile_or_config
-    elif isinstance(profile_or_config, dict):
-        cfg = LLHAConfig.from_dict(profile_or_config)
-    elif isinstance(profile_or_config, str):
-        if profile_or_config not in PROFILES:
-            raise ValueError(f"unknown profile {profile_or_config!r} (choose from {', '.join(PROFILES)})")
-        cfg = PROFILES[profile_or_config]
-    else:
-        raise TypeError(f"expected a profile name, LLHAConfig or dict, got {type(profile_or_config).__name__}")
-    return dataclasses.replace(cfg, **overrides) if overrides else cfg
 
 
 def build_model(profile_or_config: str | LLHAConfig | dict = "cpu", **overrides) -> LLHANet:

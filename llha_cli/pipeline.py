@@ -17,6 +17,7 @@ relate undistorted points.
 from __future__ import annotations
 
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Union
@@ -30,9 +31,9 @@ from .features import detect_sift, match_nearest_neighbour
 from .geometry import fundamental_from_essential, normalize_keypoints
 from .images import LoadedImage, image_from_array, load_image
 
-# torch and the modules built on it (checkpoint, model) are imported where first needed:
-# loading images and SIFT stay torch-free, so the CLI reports bad inputs without paying
-# for the torch import.
+# torch is imported only for the torch backend (a GPU, or asked for): on the CPU the
+# network runs in numpy (llha_cli.numpy_model), so a single pair does not pay the second
+# or so of ``import torch``.
 
 ImageInput = Union[str, Path, np.ndarray]
 IntrinsicsInput = Union[str, Path, np.ndarray, Intrinsics, None]
@@ -220,6 +221,39 @@ def extract_features(img: "ImageInput | LoadedImage", max_keypoints: int = 2000,
                          intr, t1 - t0, sift_s, loaded if keep_image else None)
 
 
+@dataclass
+class PendingPair:
+    """Two images being extracted on background threads (:func:`extract_pair_async`)."""
+
+    futures: tuple[Future, Future]
+
+    def result(self) -> tuple[ImageFeatures, ImageFeatures]:
+        """Wait for both; image 1's error is raised first."""
+        return self.futures[0].result(), self.futures[1].result()
+
+
+def extract_pair_async(img1: "ImageInput | LoadedImage", img2: "ImageInput | LoadedImage",
+                       max_keypoints: int = 2000, max_size: int | None = None,
+                       names: tuple[str | None, str | None] = (None, None), keep_image: bool = True) -> PendingPair:
+    """Start :func:`extract_features` of both images, one thread each, and return at once.
+
+    OpenCV's SIFT releases the GIL and does not keep 2 cores busy on its own: two 1536 px
+    images took 767 ms this way against 895 ms one after the other (2 cores), with the
+    same keypoints. The caller can do other work (load the network) meanwhile."""
+    pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="llha-extract")
+    futures = tuple(pool.submit(extract_features, img, max_keypoints, max_size, name, keep_image)
+                    for img, name in ((img1, names[0]), (img2, names[1])))
+    pool.shutdown(wait=False)
+    return PendingPair(futures)
+
+
+def extract_pair(img1: "ImageInput | LoadedImage", img2: "ImageInput | LoadedImage", max_keypoints: int = 2000,
+                 max_size: int | None = None, names: tuple[str | None, str | None] = (None, None),
+                 keep_image: bool = True) -> tuple[ImageFeatures, ImageFeatures]:
+    """:func:`extract_features` of two images on two threads (see :func:`extract_pair_async`)."""
+    return extract_pair_async(img1, img2, max_keypoints, max_size, names, keep_image).result()
+
+
 class Matcher:
     """Keeps the network and the SIFT / pose settings; matches many pairs.
 
@@ -230,12 +264,14 @@ class Matcher:
     the network's own E), ``ransac``, ``magsac`` or ``poselib`` (optional extra); ``threshold``: a match is kept
     by the network when its logit is above it; ``max_size``: downscale images whose long
     side is larger (results stay in original pixels); ``ransac_threshold_px``: the robust
-    estimators' inlier threshold in pixels; ``seed``: their RNG seed.
+    estimators' inlier threshold in pixels; ``seed``: their RNG seed; ``backend``: the
+    network's forward, ``auto`` (numpy on the CPU, torch on a GPU), ``numpy`` or ``torch``.
     """
 
     def __init__(self, weights: str | Path | None = None, device: str = "cpu", max_keypoints: int = 2000,
                  robust: str = DEFAULT_ROBUST, threshold: float = 0.0, max_size: int | None = None,
-                 ransac_threshold_px: float = DEFAULT_RANSAC_THRESHOLD_PX, seed: int = 0):
+                 ransac_threshold_px: float = DEFAULT_RANSAC_THRESHOLD_PX, seed: int = 0,
+                 backend: str = "auto"):
         from . import __version__
         from .robust import NO_RANSAC_ESTIMATORS, needs_poselib, poselib_available, resolve_robust
 
@@ -251,15 +287,17 @@ class Matcher:
             raise PipelineError(f"max_size must be at least 16 pixels, got {max_size}")
         if not ransac_threshold_px > 0:
             raise PipelineError(f"the robust threshold must be positive, got {ransac_threshold_px}")
-        from .checkpoint import default_weights_path, file_sha256, load_model
-        from .model import resolve_device
+        from .checkpoint import CheckpointError, default_weights_path, file_sha256, load_network, resolve_backend
 
-        try:
-            self.device = resolve_device(device)
-        except ValueError as e:
-            raise PipelineError(str(e)) from None
         self.weights = Path(weights) if weights is not None else default_weights_path()
-        self.model = load_model(self.weights, self.device)
+        try:
+            self.backend = resolve_backend(backend, device)
+            self.model = load_network(self.weights, device, self.backend)
+        except CheckpointError:
+            raise
+        except ValueError as e:  # an unknown backend or an unavailable device
+            raise PipelineError(str(e)) from None
+        self.device = str(device)
         self.weights_sha256 = file_sha256(self.weights)
         self.version = __version__
         self.max_keypoints = int(max_keypoints)
@@ -280,6 +318,7 @@ class Matcher:
             "ransac_threshold_px": self.ransac_threshold_px,
             "seed": self.seed,
             "device": str(self.device),
+            "backend": self.backend,
             "min_matches": MIN_MATCHES,
             "model": self.model.config.to_dict(),
         }
@@ -376,8 +415,9 @@ class Matcher:
 
     def match(self, img1: ImageInput, img2: ImageInput, K1: IntrinsicsInput = None,
               K2: IntrinsicsInput = None) -> MatchResult:
-        """Extract both images and match them (see :meth:`match_features`)."""
-        return self.match_features(self.extract(img1), self.extract(img2), K1, K2)
+        """Extract both images (concurrently) and match them (see :meth:`match_features`)."""
+        f1, f2 = extract_pair(img1, img2, self.max_keypoints, self.max_size)
+        return self.match_features(f1, f2, K1, K2)
 
 
 def match_pair(img1: ImageInput, img2: ImageInput, K1: IntrinsicsInput = None, K2: IntrinsicsInput = None,

@@ -352,9 +352,10 @@ def _magsac_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=Non
 
 
 def poselib_essential(corr: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshold_px: float = 1.0, seed: int = 0,
-                      progressive: bool = False) -> PoseEstimate | None:
+                      progressive: bool = False, options: dict | None = None) -> PoseEstimate | None:
     """PoseLib LO-RANSAC on the relative pose (calibrated cameras, pixel threshold).
-    ``progressive=True``: PROSAC sampling, the matches must come best first."""
+    ``progressive=True``: PROSAC sampling, the matches must come best first; ``options``:
+    more PoseLib RANSAC options (``min_iterations``, ``success_prob``...)."""
     import poselib
 
     if not enough_distinct_points(corr):
@@ -362,6 +363,7 @@ def poselib_essential(corr: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshol
     kp1 = denormalize_keypoints(corr[:, :2], K1)
     kp2 = denormalize_keypoints(corr[:, 2:4], K2)
     opts = {"max_epipolar_error": float(threshold_px), "seed": int(seed), "progressive_sampling": bool(progressive)}
+    opts.update(options or {})
     try:
         pose, info = poselib.estimate_relative_pose(kp1, kp2, _poselib_camera(K1), _poselib_camera(K2), opts)
     except Exception:  # poselib raises plain RuntimeError / ValueError on degenerate input
@@ -378,14 +380,24 @@ def poselib_essential(corr: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshol
     return PoseEstimate(essential_from_pose(R, t), R, t, inl)
 
 
+# PoseLib's RANSAC options when it samples the network-kept matches best first.
+PROSAC_OPTIONS: dict = {}
+
+
 @register_estimator("poselib")
 def _poselib_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None):
     """PoseLib LO-RANSAC; with ``scores``, PROSAC: the matches are sampled best first
     (inliers are reported in the caller's order)."""
     if scores is None:
         return poselib_essential(corr, K1, K2, threshold_px, seed)
+    return poselib_prosac(corr, K1, K2, threshold_px, seed, scores, PROSAC_OPTIONS)
+
+
+def poselib_prosac(corr: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshold_px: float, seed: int,
+                   scores: np.ndarray, options: dict | None = None) -> PoseEstimate | None:
+    """PoseLib with PROSAC sampling, best ``scores`` first; inliers in the caller's order."""
     order = np.argsort(-np.asarray(scores), kind="stable")
-    est = poselib_essential(corr[order], K1, K2, threshold_px, seed, progressive=True)
+    est = poselib_essential(corr[order], K1, K2, threshold_px, seed, progressive=True, options=options)
     if est is not None:
         inl = np.zeros(len(order), bool)
         inl[order] = est.inliers

@@ -6,9 +6,16 @@ Importing this package is torch-free (and OpenCV-free): ``llha --help``, ``llha
 
 from __future__ import annotations
 
-from typing import Optional
+import os
 
-import typer
+# Before numpy loads: its OpenBLAS threads busy-wait after every product and took CPU from
+# OpenCV's SIFT threads (two 1536 px images: SIFT 1019 -> 907 ms on 2 cores), while the
+# network's products are too small to gain from them. A value the user set wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from typing import Optional  # noqa: E402
+
+import typer  # noqa: E402
 
 from .batch import batch
 from .data import data_app

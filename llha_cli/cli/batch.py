@@ -55,7 +55,8 @@ def batch(
     camera_id: Optional[int] = typer.Option(None, "--camera-id", help="COLMAP camera id in --K (default: the first)."),
     camera_id2: Optional[int] = typer.Option(None, "--camera-id2", help="COLMAP camera id of the second images."),
     weights: Optional[Path] = typer.Option(None, "--weights", help=common.WEIGHTS_HELP),
-    device: str = typer.Option("cpu", help="Torch device for the network."),
+    device: str = typer.Option("cpu", help="Device for the network (cpu, cuda, cuda:0, mps)."),
+    backend: str = typer.Option("auto", help=common.BACKEND_HELP),
     max_keypoints: int = typer.Option(DEFAULT_MAX_KEYPOINTS, help="SIFT keypoints per image."),
     max_size: Optional[int] = typer.Option(None, help="Downscale images whose long side is larger."),
     robust: str = typer.Option(DEFAULT_ROBUST, help=common.ROBUST_HELP),
@@ -84,7 +85,8 @@ def batch(
             check_writable(colmap_db, "COLMAP database")
     except OSError as e:
         common.fail(str(e))
-    matcher = common.make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ransac_threshold, seed)
+    matcher = common.make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ransac_threshold, seed,
+                                  backend)
     db = common.open_colmap(colmap_db)
     progress = common.progress_bar("batch", TextColumn("{task.fields[status]}"), disable=quiet)
     try:

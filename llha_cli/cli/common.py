@@ -20,6 +20,8 @@ K_HELP = ("Intrinsics of both images: a file (3x3 text matrix, 9 numbers, OpenCV
 ROBUST_HELP = ("Pose from the network-kept matches: auto (poselib when installed, else magsac), none (no "
                "RANSAC: a deterministic pose from the network's scores), network (the paper's: the network's own "
                "E), ransac, magsac or poselib (optional extra; samples the matches best-first by network score).")
+BACKEND_HELP = ("The network's forward: auto (numpy on the CPU, no torch import; torch on a GPU), numpy or "
+                "torch.")
 WEIGHTS_HELP = "Checkpoint (default: $LLHA_WEIGHTS or the bundled one)."
 
 
@@ -84,7 +86,8 @@ def intrinsics_options(K: Optional[str], K2: Optional[str], camera_id: Optional[
     return intr1, intr2
 
 
-def make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ransac_threshold, seed):
+def make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ransac_threshold, seed,
+                 backend="auto"):
     """A :class:`~llha_cli.pipeline.Matcher`, or a one-line failure (bad checkpoint, device)."""
     from ..batch import first_line
     from ..checkpoint import CheckpointError
@@ -92,7 +95,8 @@ def make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ra
 
     try:
         return Matcher(weights=weights, device=device, max_keypoints=max_keypoints, robust=robust,
-                       threshold=threshold, max_size=max_size, ransac_threshold_px=ransac_threshold, seed=seed)
+                       threshold=threshold, max_size=max_size, ransac_threshold_px=ransac_threshold, seed=seed,
+                       backend=backend)
     except (CheckpointError, PipelineError) as e:
         fail(str(e))
     except (RuntimeError, OSError) as e:

@@ -12,6 +12,7 @@ from rich.markup import escape
 
 from ..defaults import DEFAULT_MAX_KEYPOINTS, DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_ROBUST
 from .common import (
+    BACKEND_HELP,
     K_HELP,
     ROBUST_HELP,
     WEIGHTS_HELP,
@@ -73,7 +74,8 @@ def match(
     camera_id: Optional[int] = typer.Option(None, "--camera-id", help="COLMAP camera id in --K (default: the first)."),
     camera_id2: Optional[int] = typer.Option(None, "--camera-id2", help="COLMAP camera id of the second image."),
     weights: Optional[Path] = typer.Option(None, "--weights", help=WEIGHTS_HELP),
-    device: str = typer.Option("cpu", help="Torch device for the network."),
+    device: str = typer.Option("cpu", help="Device for the network (cpu, cuda, cuda:0, mps)."),
+    backend: str = typer.Option("auto", help=BACKEND_HELP),
     max_keypoints: int = typer.Option(DEFAULT_MAX_KEYPOINTS, help="SIFT keypoints per image."),
     max_size: Optional[int] = typer.Option(None, help="Downscale images whose long side is larger "
                                            "(results stay in original pixels)."),
@@ -95,10 +97,11 @@ def match(
 
     from ..batch import first_line
     from ..camera import IntrinsicsError
+    from ..checkpoint import resolve_backend
     from ..images import ImageError
     from ..io.drawing import draw_result, write_png
     from ..io.results import RESULT_SUFFIXES, check_writable, write_result
-    from ..pipeline import PipelineError, extract_features
+    from ..pipeline import PipelineError, extract_pair_async
 
     check_match_options(max_keypoints, max_size, ransac_threshold, robust, device)
     check_weights_file(weights)
@@ -117,14 +120,26 @@ def match(
     intr1, intr2 = intrinsics_options(K, K2, camera_id, camera_id2)
     for path in (image1, image2):
         check_input_image(path)
-    try:  # images and SIFT before the network: bad inputs fail without loading torch
-        f1 = extract_features(image1, max_keypoints, max_size, str(image1))
-        f2 = extract_features(image2, max_keypoints, max_size, str(image2))
+    try:
+        numpy_backend = resolve_backend(backend, device) == "numpy"
+    except ValueError as e:
+        fail(str(e))
+    # Both images are decoded and SIFTed on background threads; the numpy network loads
+    # meanwhile. The torch backend waits for them: bad inputs fail without importing torch.
+    pending = extract_pair_async(image1, image2, max_keypoints, max_size, (str(image1), str(image2)))
+    matcher = None
+    if numpy_backend:
+        matcher = make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ransac_threshold, seed,
+                               backend)
+    try:
+        f1, f2 = pending.result()
     except (ImageError, PipelineError) as e:
         fail(str(e))
     except cv2.error as e:
         fail(f"{image1} / {image2}: {first_line(e)}")
-    matcher = make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ransac_threshold, seed)
+    if matcher is None:
+        matcher = make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ransac_threshold, seed,
+                               backend)
     try:
         result = matcher.match_features(f1, f2, intr1, intr2)
     except (ImageError, IntrinsicsError, PipelineError) as e:

@@ -1,0 +1,99 @@
+"""Whole-process speed: the `llha match` command against a plain OpenCV script, as a user
+feels it (interpreter start, imports, model load, work, JSON written).
+
+    python benchmarks/bench_process.py [--runs 7] [--size 1536] [--extra-args "--robust magsac"]
+
+Both commands run on the same pair (the Leuven example resized to --size on its long side,
+written to a temp folder), alternating, --runs times each after one warm-up each (so both
+find files and libraries in the page cache). Prints each median and the ratio of medians;
+also times `llha --help` and `llha --version`. `benchmarks/opencv_match.py` is the
+script: SIFT 2000 (the same detector settings as llha) + ratio test + USAC_MAGSAC +
+recoverPose.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+
+ROOT = Path(__file__).resolve().parent.parent
+EXAMPLE = ROOT / "examples" / "leuven"
+
+
+def wall(cmd: list[str]) -> float:
+    t = time.perf_counter()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t
+
+
+def make_pair(folder: Path, size: int) -> tuple[Path, Path, Path]:
+    paths = []
+    s = None
+    for name in ("leuvenA.jpg", "leuvenB.jpg"):
+        img = cv2.imread(str(EXAMPLE / name))
+        s = size / max(img.shape[:2])
+        out = folder / name
+        cv2.imwrite(str(out), cv2.resize(img, None, fx=s, fy=s, interpolation=cv2.INTER_CUBIC),
+                    [cv2.IMWRITE_JPEG_QUALITY, 95])
+        paths.append(out)
+    K = [[float(v) for v in line.split()] for line in (EXAMPLE / "K.txt").read_text().split("\n") if line.strip()]
+    K = [[K[0][0] * s, 0, K[0][2] * s], [0, K[1][1] * s, K[1][2] * s], [0, 0, 1]]
+    kf = folder / "K.txt"
+    kf.write_text("\n".join(" ".join(f"{v:.6f}" for v in row) for row in K) + "\n")
+    return paths[0], paths[1], kf
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--runs", type=int, default=7)
+    ap.add_argument("--size", type=int, default=1536, help="long side of the test pair, pixels")
+    ap.add_argument("--extra-args", default="", help="more llha match options, e.g. '--robust magsac'")
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        a, b, kf = make_pair(tmp, args.size)
+        llha = [sys.executable, "-m", "llha_cli"]
+        cmds = {
+            "llha match": llha + ["match", str(a), str(b), "--K", str(kf), "-q", "--out", str(tmp / "llha.json")]
+            + shlex.split(args.extra_args),
+            "opencv script": [sys.executable, str(ROOT / "benchmarks" / "opencv_match.py"), str(a), str(b), str(kf),
+                              str(tmp / "cv.json")],
+            "llha --help": llha + ["--help"],
+            "llha --version": llha + ["--version"],
+            "python -c pass": [sys.executable, "-c", "pass"],
+        }
+        times: dict[str, list[float]] = {k: [] for k in cmds}
+        for cmd in cmds.values():
+            wall(cmd)  # warm-up
+        for _ in range(args.runs):
+            for name, cmd in cmds.items():
+                times[name].append(wall(cmd))
+        doc = json.loads((tmp / "llha.json").read_text())
+        cv_doc = json.loads((tmp / "cv.json").read_text())
+    med = {k: statistics.median(v) for k, v in times.items()}
+    h, w = cv2.imread(str(EXAMPLE / "leuvenA.jpg")).shape[:2]
+    s = args.size / max(h, w)
+    print(f"pair: Leuven resized to {round(w * s)} x {round(h * s)}; {args.runs} alternating runs, medians")
+    for k, v in med.items():
+        print(f"  {k:16s} {1000 * v:7.0f} ms   (min {1000 * min(times[k]):.0f}, max {1000 * max(times[k]):.0f})")
+    ratio = med["llha match"] / med["opencv script"]
+    print(f"llha match / opencv script: {ratio:.2f}x  (llha: {doc['counts']['inliers']} inliers, "
+          f"backend {doc['settings']['backend']}, pose {doc['pose']['method']}; opencv: {cv_doc['inliers']} inliers)")
+    if args.json:
+        args.json.write_text(json.dumps({"medians_s": med, "ratio": ratio, "runs": args.runs, "size": args.size,
+                                         "extra_args": args.extra_args}, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()

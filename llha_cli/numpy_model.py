@@ -1,0 +1,260 @@
+"""LLHA-Net inference in numpy: the same network as :mod:`llha_cli.model`, read from the
+same safetensors checkpoint, without importing torch.
+
+A single pair needs about 40 ms of network on a laptop CPU but ``import torch`` costs
+over a second, so ``llha match`` on the CPU runs this forward (``backend="numpy"``);
+torch stays the training framework and the path for GPUs. Both forwards are tested to
+agree (logits within 1e-4, same E) in ``tests/test_numpy_model.py``.
+
+Feature maps are ``C x N`` (one pair, N correspondences); every conv is 1x1, i.e. a
+matrix product; batch norm is in eval mode (running statistics).
+
+>>> net = load_numpy_model()                                     # doctest: +SKIP
+>>> logits, E = net.score(corr, side)                            # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .config import LLHAConfig
+
+BN_EPS = 1e-5  # torch's BatchNorm2d default
+IN_EPS = 1e-5  # the PCN / PIHA instance norms
+CLUSTER_IN_EPS = 1e-3  # the instance norms of DiffPool / DiffUnpool / OAFilter (OANet's)
+
+
+def _relu(x: np.ndarray) -> np.ndarray:
+    return np.maximum(x, 0, out=x)
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 0.5 * (1.0 + np.tanh(0.5 * x))  # no overflow for large |x|
+
+
+def _softmax(x: np.ndarray, axis: int) -> np.ndarray:
+    e = np.exp(x - x.max(axis, keepdims=True))
+    return e / e.sum(axis, keepdims=True)
+
+
+def _eight_point(corr: np.ndarray, logits: np.ndarray) -> np.ndarray:
+    """The network's differentiable weighted eight-point, float64, as
+    :func:`llha_cli.geometry_torch.weighted_eight_point`: ``corr`` N x 4, ``logits`` N
+    -> E 3 x 3 (unit Frobenius norm)."""
+    w = np.maximum(np.tanh(logits.astype(np.float64)), 0.0)
+    x1, y1, x2, y2 = corr.astype(np.float64).T
+    X = np.stack([x2 * x1, x2 * y1, x2, y2 * x1, y2 * y1, y2, x1, y1, np.ones_like(x1)], 1)
+    M = X.T @ (X * w[:, None])
+    if not np.all(np.isfinite(M)):
+        M = np.nan_to_num(M, nan=0.0, posinf=0.0, neginf=0.0) + 1e-12 * np.eye(9)
+    e = np.linalg.eigh(M)[1][:, 0]
+    return (e / max(np.linalg.norm(e), 1e-12)).reshape(3, 3)
+
+
+def _epipolar_residual(corr: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """The fed-back symmetric epipolar distance, in float32 as the torch forward computes
+    it (``corr`` float32 N x 4) -> N."""
+    E = E.astype(np.float32)
+    ones = np.ones((len(corr), 1), np.float32)
+    p1 = np.concatenate([corr[:, :2], ones], 1)
+    p2 = np.concatenate([corr[:, 2:4], ones], 1)
+    Ep1 = p1 @ E.T
+    Etp2 = p2 @ E
+    num = np.sum(p2 * Ep1, 1) ** 2
+    return num * (1.0 / (Ep1[:, 0] ** 2 + Ep1[:, 1] ** 2 + 1e-15) + 1.0 / (Etp2[:, 0] ** 2 + Etp2[:, 1] ** 2 + 1e-15))
+
+
+class _RecordingDict(dict):
+    """A dict that remembers which keys were read (to find a checkpoint's unused tensors)."""
+
+    def __init__(self, *args):
+        super().__init__(*args)
+        self.read: set[str] = set()
+
+    def __getitem__(self, key):
+        self.read.add(key)
+        return super().__getitem__(key)
+
+
+class NumpyLLHANet:
+    """An LLHA-Net forward over numpy arrays.
+
+    ``config``: the :class:`~llha_cli.config.LLHAConfig`; ``tensors``: the checkpoint's
+    state dict as float32 arrays (names as in :class:`llha_cli.model.LLHANet`).
+    """
+
+    backend = "numpy"
+
+    def __init__(self, config: LLHAConfig, tensors: dict[str, np.ndarray], metadata: dict | None = None):
+        self.config = config
+        self.metadata = metadata or {}
+        self._t = _RecordingDict({k: np.asarray(v, np.float32) for k, v in tensors.items()})
+        self._conv_cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._bn_cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    # -- parameters ---------------------------------------------------------------------
+    def _conv(self, p: str, x: np.ndarray) -> np.ndarray:
+        """1x1 conv ``p``: Cin x N -> Cout x N."""
+        wb = self._conv_cache.get(p)
+        if wb is None:
+            w = self._t[p + ".weight"]
+            wb = self._conv_cache[p] = (np.ascontiguousarray(w.reshape(w.shape[0], w.shape[1])),
+                                        self._t[p + ".bias"][:, None])
+        return wb[0] @ x + wb[1]
+
+    def _bn_affine(self, p: str) -> tuple[np.ndarray, np.ndarray]:
+        sh = self._bn_cache.get(p)
+        if sh is None:
+            scale = self._t[p + ".weight"] / np.sqrt(self._t[p + ".running_var"] + BN_EPS)
+            shift = self._t[p + ".bias"] - self._t[p + ".running_mean"] * scale
+            sh = self._bn_cache[p] = (scale[:, None].astype(np.float32), shift[:, None].astype(np.float32))
+        return sh
+
+    def _bn(self, p: str, x: np.ndarray) -> np.ndarray:
+        scale, shift = self._bn_affine(p)
+        return x * scale + shift
+
+    def _in_bn(self, p: str, x: np.ndarray, eps: float) -> np.ndarray:
+        """Instance norm over N (no affine), then batch norm ``p``, as one affine map."""
+        scale, shift = self._bn_affine(p)
+        mean = x.mean(1, keepdims=True)
+        var = x.var(1, keepdims=True)
+        a = scale / np.sqrt(var + eps)
+        return x * a + (shift - mean * a)
+
+    # -- blocks ---------------------------------------------------------------------------
+    def _pcn(self, p: str, x: np.ndarray) -> np.ndarray:
+        return _relu(self._in_bn(p + ".2", self._conv(p + ".0", x), IN_EPS))
+
+    def _llf(self, p: str, x: np.ndarray) -> np.ndarray:
+        a1 = self._pcn(p + ".pcn1", x)
+        a2 = self._pcn(p + ".pcn2", a1)
+        a3 = self._pcn(p + ".pcn3", np.concatenate([a1, a2], 0))
+        return self._pcn(p + ".pcn4", np.concatenate([a1, a2, a3], 0))
+
+    def _attention(self, p: str, x: np.ndarray) -> np.ndarray:
+        """``conv_g`` / ``conv_s``: the attention conv (squeezed or literal), then BN."""
+        if self.config.ha_conv == "squeezed":
+            y = self._conv(p + ".0.3", _relu(self._bn(p + ".0.1", self._conv(p + ".0.0", x))))
+        else:
+            y = self._conv(p + ".0", x)
+        return self._bn(p + ".1", y)
+
+    def _ha(self, p: str, x: np.ndarray) -> np.ndarray:
+        f = self._llf(p + ".llf_in", x)
+        pooled = f.mean(1, keepdims=True) if self.config.global_pool == "mean" else f.max(1, keepdims=True)
+        g = self._attention(p + ".conv_g", pooled)  # C x 1, broadcast over N
+        s = self._attention(p + ".conv_s", f)
+        att = self._t[p + ".a1"] * s + self._t[p + ".a2"] * g
+        if self.config.att_sigmoid:
+            att = _sigmoid(att)
+        return self._llf(p + ".llf_out", f * att)
+
+    def _piha(self, p: str, x: np.ndarray) -> np.ndarray:
+        d = _relu(self._in_bn(p + ".down.2", self._conv(p + ".down.0", x), IN_EPS))
+        u = self._in_bn(p + ".up.2", self._conv(p + ".up.0", self._ha(p + ".ha", d)), IN_EPS)
+        shortcut = self._conv(p + ".shortcut", x) if p + ".shortcut.weight" in self._t else x
+        return _relu(u + shortcut)
+
+    def _cluster_head(self, p: str, x: np.ndarray) -> np.ndarray:
+        return self._conv(p + ".3", _relu(self._in_bn(p + ".1", x, CLUSTER_IN_EPS)))
+
+    def _oa_filter(self, p: str, x: np.ndarray) -> np.ndarray:
+        """``x``: C x K clusters; the middle conv mixes clusters (K as channels)."""
+        out = self._cluster_head(p + ".conv1", x).T  # K x C
+        out = out + self._conv(p + ".conv2.2", _relu(self._bn(p + ".conv2.0", out)))
+        return self._cluster_head(p + ".conv3", np.ascontiguousarray(out.T)) + x
+
+    def _stage(self, p: str, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        cfg = self.config
+        pre = self._conv(p + ".conv_in", x)
+        for i in range(cfg.piha_before_pool):
+            pre = self._piha(f"{p}.pre.{i}", pre)
+        assign = _softmax(self._cluster_head(p + ".pool.head", pre), 1)  # K x N, over N
+        pooled = pre @ assign.T  # C x K
+        for i in range(cfg.oa_filters):
+            pooled = self._oa_filter(f"{p}.filters.{i}", pooled)
+        unassign = _softmax(self._cluster_head(p + ".unpool.head", pre), 0)  # K x N, over K
+        feat = self._piha(p + ".fuse", np.concatenate([pre, pooled @ unassign], 0))
+        for i in range(cfg.piha_after_pool):
+            feat = self._piha(f"{p}.post.{i}", feat)
+        return feat, self._conv(p + ".head", feat)[0]
+
+    # -- the network ----------------------------------------------------------------------
+    def forward(self, corr: np.ndarray, side: np.ndarray | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+        """``corr``: N x 4 normalised, ``side``: N x S -> every (logits N float32, E 3 x 3
+        float64), stages first, integration last."""
+        cfg = self.config
+        corr = np.ascontiguousarray(corr, np.float32)
+        x0 = corr.T if side is None else np.concatenate([corr.T, np.asarray(side, np.float32).T], 0)
+        x = x0
+        outputs, features = [], []
+        for i in range(cfg.stages):
+            feat, logits = self._stage(f"stages.{i}", x)
+            E = _eight_point(corr, logits)
+            outputs.append((logits, E))
+            features.append(feat)
+            if i + 1 < cfg.stages:
+                residual = _epipolar_residual(corr, E)
+                if cfg.residual_clamp > 0:
+                    residual = np.minimum(residual, np.float32(cfg.residual_clamp))
+                weights = np.maximum(np.tanh(logits), 0)
+                x = np.concatenate([x0, residual[None].astype(np.float32), weights[None]], 0)
+        feat = self._piha("integrate_in", np.concatenate(features, 0))
+        for i in range(cfg.integration_piha):
+            feat = self._piha(f"integrate.{i}", feat)
+        logits = self._conv("head", feat)[0]
+        outputs.append((logits, _eight_point(corr, logits)))
+        return outputs
+
+    def score(self, corr: np.ndarray, side: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """One pair, as :meth:`llha_cli.model.LLHANet.score`: ``corr`` M x 4 normalised,
+        ``side`` M x S' (S' >= ``config.side_channels``; extra columns ignored) -> logits
+        (M, float64) and the final E (3 x 3, float64)."""
+        corr = np.asarray(corr)
+        if corr.ndim != 2 or corr.shape[1] != 4:
+            raise ValueError(f"expected correspondences of shape M x 4, got {corr.shape}")
+        s = self.config.side_channels
+        side_s = None
+        if s:
+            if side is None or len(side) != len(corr) or np.asarray(side).shape[1] < s:
+                raise ValueError(f"this model needs side information of shape M x {s}")
+            side_s = np.asarray(side)[:, :s]
+        logits, E = self.forward(corr, side_s)[-1]
+        return logits.astype(np.float64), E
+
+
+    def check_tensors(self) -> None:
+        """Run a small probe forward; ``ValueError`` naming the first tensor the config needs
+        and the file lacks, has in another shape, or has but this config never reads."""
+        rng = np.random.default_rng(0)
+        n = max(32, self.config.clusters)
+        corr = rng.uniform(-1, 1, (n, 4)).astype(np.float32)
+        side = rng.uniform(0, 1, (n, self.config.side_channels)).astype(np.float32)
+        try:
+            with np.errstate(all="ignore"):
+                self.forward(corr, side if self.config.side_channels else None)
+        except KeyError as e:
+            raise ValueError(f"tensors do not match its config: missing {e.args[0]}") from None
+        except ValueError as e:
+            raise ValueError(f"tensors do not match its config: a shape differs ({e})") from None
+        unused = sorted(k for k in set(self._t) - self._t.read if not k.endswith("num_batches_tracked"))
+        if unused:
+            raise ValueError(f"tensors do not match its config: {len(unused)} unexpected (e.g. {unused[0]})")
+
+
+def load_numpy_model(path: str | Path | None = None) -> NumpyLLHANet:
+    """:class:`NumpyLLHANet` from a checkpoint (default: ``$LLHA_WEIGHTS`` or the bundled
+    one), with the checks of :func:`llha_cli.checkpoint.load_model`. Raises
+    :class:`~llha_cli.checkpoint.CheckpointError`."""
+    from .checkpoint import CheckpointError, load_state
+
+    path, config, tensors, meta = load_state(path)
+    net = NumpyLLHANet(config, tensors, meta)
+    try:
+        net.check_tensors()
+    except ValueError as e:
+        raise CheckpointError(f"{path}: {e}") from None
+    return net
