@@ -36,6 +36,10 @@ def variants(rec, logits):
     return {
         **{f"llha keep>0 + poselib PROSAC, min_iterations {n}": (logits > 0, {"min_iterations": n}, logits)
            for n in (1000, 200, 100, 50)},
+        **{f"llha keep>0 + poselib PROSAC, min_iterations 100, max_iterations {m}":
+           (logits > 0, {"min_iterations": 100, "max_iterations": m}, logits) for m in (1000, 2000, 5000)},
+        "llha keep>0 + poselib PROSAC, min_iterations 100, success_prob 0.999":
+            (logits > 0, {"min_iterations": 100, "success_prob": 0.999}, logits),
         "poselib, ratio test (baseline)": (ratio_ok, "poselib", None),
         "llha keep>0 + poselib, uniform sampling": (logits > 0, "poselib", None),
         "llha keep>0 + poselib PROSAC (default)": (logits > 0, "poselib", logits),

@@ -15,7 +15,7 @@ import json
 import re
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +26,7 @@ import numpy as np
 from .camera import Intrinsics, IntrinsicsError, load_intrinsics
 from .images import ImageError
 from .io.results import write_json
-from .pipeline import Matcher, PipelineError
+from .pipeline import Matcher, MatchResult, PipelineError
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp", ".pgm", ".ppm", ".pnm", ".jp2")
 # What a pair can fail with and the batch still go on (all one-line messages).
@@ -198,63 +198,118 @@ class BatchReport:
     failures: list[str] = field(default_factory=list)
     seconds: float = 0.0
     summary_path: Path | None = None
+    engine: str = "local"
+
+    @property
+    def pairs_per_s(self) -> float:
+        return (self.ok + self.failed - self.resumed) / self.seconds if self.seconds > 0 else 0.0
+
+
+@dataclass
+class PairOutcome:
+    """What an engine returns for one pair: the result, or the one-line reason it failed;
+    the two images' descriptors when a COLMAP database wants them."""
+
+    index: int
+    result: MatchResult | None = None
+    reason: str | None = None
+    descriptors: tuple[np.ndarray, np.ndarray] | None = None
+
+
+def local_engine(matcher: Matcher, pairs: list[PairSpec], indices: list[int], K1: Intrinsics | None,
+                 K2: Intrinsics | None, workers: int, want_descriptors: bool) -> Iterator[PairOutcome]:
+    """The pairs ``indices`` (in order) on this machine: SIFT on ``workers`` threads a few
+    pairs ahead (:class:`FeatureStore`), matching on the calling thread, outcomes in order."""
+    todo = [pairs[i] for i in indices]
+    store = FeatureStore(matcher, todo, workers, lookahead=2 * workers + 2)
+    try:
+        for k, (i, pair) in enumerate(zip(indices, todo)):
+            store.prefetch(k)
+            try:
+                f1 = store.get(pair.path1)
+                f2 = store.get(pair.path2)
+                result = matcher.match_features(f1, f2, pair.K1 or K1, pair.K2 or K2)
+                yield PairOutcome(i, result, descriptors=(f1.descriptors, f2.descriptors) if want_descriptors else None)
+            except PAIR_ERRORS as e:
+                yield PairOutcome(i, reason=first_line(e))
+            finally:
+                store.release(pair.path1)
+                store.release(pair.path2)
+    finally:
+        store.close()
 
 
 def run_batch(matcher: Matcher, pairs: list[PairSpec], out_dir: Path, K1: Intrinsics | None = None,
-              K2: Intrinsics | None = None, resume: bool = False, workers: int = 2, colmap_db=None,
-              on_pair: Callable[[BatchReport], None] | None = None) -> BatchReport:
+              K2: Intrinsics | None = None, resume: bool = False, workers: int | None = 2, colmap_db=None,
+              on_pair: Callable[[BatchReport], None] | None = None, engine: str = "local",
+              address: str | None = None) -> BatchReport:
     """Match every pair, writing ``out_dir/<result name>.json`` and ``out_dir/summary.jsonl``
     (one line per pair, in pair order; written as it goes). Pair-file intrinsics take
     precedence over ``K1`` / ``K2``. With ``resume``, pairs whose complete result file
     exists are not recomputed (their summary line is rebuilt from it). A failing pair is
-    recorded (:data:`PAIR_ERRORS`) and the batch goes on. ``colmap_db``: a
+    recorded and the batch goes on. ``colmap_db``: a
     :class:`~llha_cli.io.colmap.ColmapDatabase` that receives every ok pair.
-    ``on_pair(report)`` is called after each pair. Raises ``OSError`` when the summary
-    cannot be written."""
+    ``on_pair(report)`` is called after each pair.
+
+    ``engine``: ``local`` (this process: ``workers`` SIFT threads) or ``ray``
+    (:mod:`llha_cli.ray_engine`: SIFT tasks and ``workers`` matcher actors on the Ray
+    cluster at ``address``, a local one when None). Either way this process writes every
+    file, so the outputs are the same. Raises ``OSError`` when the summary cannot be
+    written, :class:`EngineError` when the engine cannot start."""
+    if engine not in ENGINES:
+        raise EngineError(f"unknown engine {engine!r} (choose from {', '.join(ENGINES)})")
     names = unique_result_names(pairs)
     done = {i: doc for i, n in enumerate(names) if resume and (doc := load_existing_result(out_dir / n)) is not None}
     todo = [i for i in range(len(pairs)) if i not in done]
-    store = FeatureStore(matcher, [pairs[i] for i in todo], workers, lookahead=2 * workers + 2)
-    report = BatchReport(len(pairs), summary_path=out_dir / "summary.jsonl")
+    report = BatchReport(len(pairs), summary_path=out_dir / "summary.jsonl", engine=engine)
     t_start = time.perf_counter()
+    if engine == "ray":
+        from .ray_engine import ray_engine
+
+        outcomes = ray_engine(matcher, pairs, todo, K1, K2, workers, colmap_db is not None, address)
+    else:
+        outcomes = local_engine(matcher, pairs, todo, K1, K2, workers or 2, colmap_db is not None)
     try:
         with open(report.summary_path, "w", encoding="utf-8") as summary:
-            k = 0  # index into the store's pair list
             for i, (pair, name) in enumerate(zip(pairs, names)):
                 if i in done:
                     line = summary_line(pair, name, done[i], resumed=True)
                     report.resumed += 1
                     report.ok += 1
                 else:
-                    store.prefetch(k)
-                    k += 1
-                    line = _match_one(matcher, store, pair, name, out_dir, K1, K2, colmap_db, report)
+                    outcome = next(outcomes)
+                    assert outcome.index == i, "engines return outcomes in pair order"
+                    line = _record(outcome, pair, name, out_dir, colmap_db, report)
                 summary.write(json.dumps(line) + "\n")
                 summary.flush()
                 report.seconds = time.perf_counter() - t_start
                 if on_pair:
                     on_pair(report)
     finally:
-        store.close()
+        outcomes.close()
     return report
 
 
-def _match_one(matcher, store, pair, name, out_dir, K1, K2, colmap_db, report) -> dict:
-    try:
-        f1 = store.get(pair.path1)
-        f2 = store.get(pair.path2)
-        result = matcher.match_features(f1, f2, pair.K1 or K1, pair.K2 or K2)
-        doc = result.to_dict()
-        write_json(out_dir / name, doc)
-        if colmap_db is not None:
-            colmap_db.add_result(result, pair.name1, pair.name2, f1.descriptors, f2.descriptors)
-        report.ok += 1
-        return summary_line(pair, name, doc)
-    except PAIR_ERRORS as e:
-        reason = first_line(e)
-        report.failures.append(f"{pair.name1} / {pair.name2}: {reason}")
-        report.failed += 1
-        return summary_line(pair, name, reason=reason)
-    finally:
-        store.release(pair.path1)
-        store.release(pair.path2)
+class EngineError(RuntimeError):
+    """A batch engine that cannot run (Ray missing, cluster unreachable); one line."""
+
+
+ENGINES = ("local", "ray")
+
+
+def _record(outcome: PairOutcome, pair: PairSpec, name: str, out_dir: Path, colmap_db, report: BatchReport) -> dict:
+    """Write one pair's result file (and COLMAP rows) and return its summary line."""
+    reason = outcome.reason
+    if outcome.result is not None:
+        try:
+            doc = outcome.result.to_dict()
+            write_json(out_dir / name, doc)
+            if colmap_db is not None:
+                colmap_db.add_result(outcome.result, pair.name1, pair.name2, *outcome.descriptors)
+            report.ok += 1
+            return summary_line(pair, name, doc)
+        except PAIR_ERRORS as e:
+            reason = first_line(e)
+    report.failures.append(f"{pair.name1} / {pair.name2}: {reason}")
+    report.failed += 1
+    return summary_line(pair, name, reason=reason)

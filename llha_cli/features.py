@@ -60,16 +60,41 @@ def detect_sift(gray: np.ndarray, max_keypoints: int = 2000, contrast_threshold:
     return Features(pts[order], desc[order].astype(np.float32), resp[order], (w, h))
 
 
-MATCH_BLOCK_ROWS = 2048  # rows of the distance matrix held at once (2048 x N2 float32)
+MATCH_BLOCK_ROWS = 512  # rows of the distance matrix per block (512 x N2 float32: cache-sized; 8000 x 8000
+# took 457 ms at 512 rows against 597 ms at 2048, one thread)
+MATCH_THREADS = 2
 
 
-def match_nearest_neighbour(desc1: np.ndarray, desc2: np.ndarray) -> Matches:
+def _match_block(a: np.ndarray, d2: np.ndarray, sq2: np.ndarray):
+    """One block of rows: nearest / second-nearest squared distance and index of each row,
+    and the nearest row (and its distance) of each column."""
+    sq = a @ d2.T  # in place from here on: every pass over the block is a full read and write
+    sq *= -2.0
+    sq += sq2[None]
+    sq += (a * a).sum(1)[:, None]
+    np.maximum(sq, 0, out=sq)
+    rows = np.arange(len(a))
+    nn = sq.argmin(1)
+    best = sq[rows, nn]
+    col_arg = sq.argmin(0)
+    col_best = sq[col_arg, np.arange(len(d2))]
+    if len(d2) >= 2:
+        sq[rows, nn] = np.inf
+        second = sq.min(1)
+    else:
+        second = np.full(len(a), np.inf, np.float32)
+    return nn, best, second, col_arg, col_best
+
+
+def match_nearest_neighbour(desc1: np.ndarray, desc2: np.ndarray, threads: int = MATCH_THREADS) -> Matches:
     """Exact brute-force L2 nearest neighbour of every descriptor of image 1 in image 2,
     no filtering; keeps the ratio score and the mutual flag as side information.
 
     ``desc1``: N1 x D, ``desc2``: N2 x D. Squared distances come from one matrix product
-    per block of :data:`MATCH_BLOCK_ROWS` rows (``|a|^2 + |b|^2 - 2ab``), so memory stays
-    bounded at large N; ties go to the lowest index, as ``argmin``."""
+    per block of rows (``|a|^2 + |b|^2 - 2ab``), at most :data:`MATCH_BLOCK_ROWS` rows a
+    block, so memory stays bounded at large N; the blocks run on ``threads`` threads
+    (numpy releases the GIL) and are combined in order, so the result does not depend
+    on scheduling. Ties go to the lowest index, as ``argmin``."""
     n1, n2 = len(desc1), len(desc2)
     if n1 == 0 or n2 == 0:
         e = np.zeros(0, np.int64)
@@ -77,28 +102,27 @@ def match_nearest_neighbour(desc1: np.ndarray, desc2: np.ndarray) -> Matches:
     d1 = np.ascontiguousarray(desc1, np.float32)
     d2 = np.ascontiguousarray(desc2, np.float32)
     sq2 = (d2 * d2).sum(1)
-    nn = np.empty(n1, np.int64)
-    best = np.empty(n1, np.float32)
-    second = np.full(n1, np.inf, np.float32)
-    col_best = np.full(n2, np.inf, np.float32)  # nearest image-1 descriptor of each image-2 one
+    threads = max(1, int(threads))
+    rows = min(MATCH_BLOCK_ROWS, max(256, -(-n1 // threads)))
+    starts = range(0, n1, rows)
+    if threads > 1 and len(starts) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(min(threads, len(starts)), thread_name_prefix="llha-nn") as pool:
+            blocks = list(pool.map(lambda i0: _match_block(d1[i0:i0 + rows], d2, sq2), starts))
+    else:
+        blocks = [_match_block(d1[i0:i0 + rows], d2, sq2) for i0 in starts]
+    nn = np.concatenate([b[0] for b in blocks])
+    best = np.concatenate([b[1] for b in blocks])
+    second = np.concatenate([b[2] for b in blocks])
+    col_best = np.full(n2, np.inf, np.float32)
     col_arg = np.zeros(n2, np.int64)
-    for i0 in range(0, n1, MATCH_BLOCK_ROWS):
-        a = d1[i0:i0 + MATCH_BLOCK_ROWS]
-        sq = (a * a).sum(1)[:, None] + sq2[None] - 2.0 * (a @ d2.T)
-        np.maximum(sq, 0, out=sq)
-        rows = np.arange(len(a))
-        nn_b = sq.argmin(1)
-        nn[i0:i0 + len(a)] = nn_b
-        best[i0:i0 + len(a)] = sq[rows, nn_b]
-        cb, ca = sq.min(0), sq.argmin(0)
+    for i0, (_, _, _, ca, cb) in zip(starts, blocks):  # in order: the earliest row wins ties
         better = cb < col_best
         col_best[better], col_arg[better] = cb[better], ca[better] + i0
-        if n2 >= 2:
-            sq[rows, nn_b] = np.inf
-            second[i0:i0 + len(a)] = sq.min(1)
     ratio = np.sqrt(best) / np.maximum(np.sqrt(second), 1e-12) if n2 >= 2 else np.ones(n1, np.float32)
     mutual = col_arg[nn] == np.arange(n1)
-    return Matches(np.arange(n1, dtype=np.int64), nn, ratio.astype(np.float32), mutual)
+    return Matches(np.arange(n1, dtype=np.int64), nn.astype(np.int64), ratio.astype(np.float32), mutual)
 
 
 RATIO_TEST_THRESHOLD = 0.8

@@ -39,6 +39,13 @@ def _softmax(x: np.ndarray, axis: int) -> np.ndarray:
     return e / e.sum(axis, keepdims=True)
 
 
+def _sum_over_matches(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b.T`` for ``a``: C x N, ``b``: K x N, summed by numpy's own loop: OpenBLAS
+    splits a long inner dimension across its threads, so its sums over the N matches
+    change in the last bits with the thread count, and results must not depend on it."""
+    return np.einsum("cn,kn->ck", a, b)
+
+
 def _eight_point(corr: np.ndarray, logits: np.ndarray) -> np.ndarray:
     """The network's differentiable weighted eight-point, float64, as
     :func:`llha_cli.geometry_torch.weighted_eight_point`: ``corr`` N x 4, ``logits`` N
@@ -46,7 +53,7 @@ def _eight_point(corr: np.ndarray, logits: np.ndarray) -> np.ndarray:
     w = np.maximum(np.tanh(logits.astype(np.float64)), 0.0)
     x1, y1, x2, y2 = corr.astype(np.float64).T
     X = np.stack([x2 * x1, x2 * y1, x2, y2 * x1, y2 * y1, y2, x1, y1, np.ones_like(x1)], 1)
-    M = X.T @ (X * w[:, None])
+    M = np.einsum("ni,nj->ij", X, X * w[:, None])  # a sum over N: see _sum_over_matches
     if not np.all(np.isfinite(M)):
         M = np.nan_to_num(M, nan=0.0, posinf=0.0, neginf=0.0) + 1e-12 * np.eye(9)
     e = np.linalg.eigh(M)[1][:, 0]
@@ -54,10 +61,10 @@ def _eight_point(corr: np.ndarray, logits: np.ndarray) -> np.ndarray:
 
 
 def _epipolar_residual(corr: np.ndarray, E: np.ndarray) -> np.ndarray:
-    """The fed-back symmetric epipolar distance, in float32 as the torch forward computes
-    it (``corr`` float32 N x 4) -> N."""
-    E = E.astype(np.float32)
-    ones = np.ones((len(corr), 1), np.float32)
+    """The fed-back symmetric epipolar distance in the dtype of ``corr`` (N x 4), as the
+    torch forward computes it -> N."""
+    E = E.astype(corr.dtype)
+    ones = np.ones((len(corr), 1), corr.dtype)
     p1 = np.concatenate([corr[:, :2], ones], 1)
     p2 = np.concatenate([corr[:, 2:4], ones], 1)
     Ep1 = p1 @ E.T
@@ -82,15 +89,18 @@ class NumpyLLHANet:
     """An LLHA-Net forward over numpy arrays.
 
     ``config``: the :class:`~llha_cli.config.LLHAConfig`; ``tensors``: the checkpoint's
-    state dict as float32 arrays (names as in :class:`llha_cli.model.LLHANet`).
+    state dict (names as in :class:`llha_cli.model.LLHANet`); ``dtype``: float32 (what
+    the torch model computes in) or float64 (to check the structure exactly).
     """
 
     backend = "numpy"
 
-    def __init__(self, config: LLHAConfig, tensors: dict[str, np.ndarray], metadata: dict | None = None):
+    def __init__(self, config: LLHAConfig, tensors: dict[str, np.ndarray], metadata: dict | None = None,
+                 dtype: type = np.float32):
         self.config = config
         self.metadata = metadata or {}
-        self._t = _RecordingDict({k: np.asarray(v, np.float32) for k, v in tensors.items()})
+        self.dtype = np.dtype(dtype)
+        self._t = _RecordingDict({k: np.asarray(v, self.dtype) for k, v in tensors.items()})
         self._conv_cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._bn_cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -109,7 +119,7 @@ class NumpyLLHANet:
         if sh is None:
             scale = self._t[p + ".weight"] / np.sqrt(self._t[p + ".running_var"] + BN_EPS)
             shift = self._t[p + ".bias"] - self._t[p + ".running_mean"] * scale
-            sh = self._bn_cache[p] = (scale[:, None].astype(np.float32), shift[:, None].astype(np.float32))
+            sh = self._bn_cache[p] = (scale[:, None], shift[:, None])
         return sh
 
     def _bn(self, p: str, x: np.ndarray) -> np.ndarray:
@@ -173,7 +183,7 @@ class NumpyLLHANet:
         for i in range(cfg.piha_before_pool):
             pre = self._piha(f"{p}.pre.{i}", pre)
         assign = _softmax(self._cluster_head(p + ".pool.head", pre), 1)  # K x N, over N
-        pooled = pre @ assign.T  # C x K
+        pooled = _sum_over_matches(pre, assign)  # C x K
         for i in range(cfg.oa_filters):
             pooled = self._oa_filter(f"{p}.filters.{i}", pooled)
         unassign = _softmax(self._cluster_head(p + ".unpool.head", pre), 0)  # K x N, over K
@@ -184,11 +194,11 @@ class NumpyLLHANet:
 
     # -- the network ----------------------------------------------------------------------
     def forward(self, corr: np.ndarray, side: np.ndarray | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
-        """``corr``: N x 4 normalised, ``side``: N x S -> every (logits N float32, E 3 x 3
-        float64), stages first, integration last."""
+        """``corr``: N x 4 normalised, ``side``: N x S -> every (logits N in ``dtype``, E
+        3 x 3 float64), stages first, integration last."""
         cfg = self.config
-        corr = np.ascontiguousarray(corr, np.float32)
-        x0 = corr.T if side is None else np.concatenate([corr.T, np.asarray(side, np.float32).T], 0)
+        corr = np.ascontiguousarray(corr, self.dtype)
+        x0 = corr.T if side is None else np.concatenate([corr.T, np.asarray(side, self.dtype).T], 0)
         x = x0
         outputs, features = [], []
         for i in range(cfg.stages):
@@ -199,9 +209,9 @@ class NumpyLLHANet:
             if i + 1 < cfg.stages:
                 residual = _epipolar_residual(corr, E)
                 if cfg.residual_clamp > 0:
-                    residual = np.minimum(residual, np.float32(cfg.residual_clamp))
+                    residual = np.minimum(residual, self.dtype.type(cfg.residual_clamp))
                 weights = np.maximum(np.tanh(logits), 0)
-                x = np.concatenate([x0, residual[None].astype(np.float32), weights[None]], 0)
+                x = np.concatenate([x0, residual[None], weights[None]], 0)
         feat = self._piha("integrate_in", np.concatenate(features, 0))
         for i in range(cfg.integration_piha):
             feat = self._piha(f"integrate.{i}", feat)
@@ -231,8 +241,8 @@ class NumpyLLHANet:
         and the file lacks, has in another shape, or has but this config never reads."""
         rng = np.random.default_rng(0)
         n = max(32, self.config.clusters)
-        corr = rng.uniform(-1, 1, (n, 4)).astype(np.float32)
-        side = rng.uniform(0, 1, (n, self.config.side_channels)).astype(np.float32)
+        corr = rng.uniform(-1, 1, (n, 4))
+        side = rng.uniform(0, 1, (n, self.config.side_channels))
         try:
             with np.errstate(all="ignore"):
                 self.forward(corr, side if self.config.side_channels else None)
@@ -245,14 +255,14 @@ class NumpyLLHANet:
             raise ValueError(f"tensors do not match its config: {len(unused)} unexpected (e.g. {unused[0]})")
 
 
-def load_numpy_model(path: str | Path | None = None) -> NumpyLLHANet:
+def load_numpy_model(path: str | Path | None = None, dtype: type = np.float32) -> NumpyLLHANet:
     """:class:`NumpyLLHANet` from a checkpoint (default: ``$LLHA_WEIGHTS`` or the bundled
     one), with the checks of :func:`llha_cli.checkpoint.load_model`. Raises
     :class:`~llha_cli.checkpoint.CheckpointError`."""
     from .checkpoint import CheckpointError, load_state
 
     path, config, tensors, meta = load_state(path)
-    net = NumpyLLHANet(config, tensors, meta)
+    net = NumpyLLHANet(config, tensors, meta, dtype)
     try:
         net.check_tensors()
     except ValueError as e:

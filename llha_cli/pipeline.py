@@ -275,6 +275,12 @@ class Matcher:
         from . import __version__
         from .robust import NO_RANSAC_ESTIMATORS, needs_poselib, poselib_available, resolve_robust
 
+        # what rebuilds this matcher elsewhere (a Ray actor): the constructor's arguments
+        self.options = {"weights": None if weights is None else str(weights), "device": device,
+                        "max_keypoints": max_keypoints, "robust": robust, "threshold": threshold,
+                        "max_size": max_size, "ransac_threshold_px": ransac_threshold_px, "seed": seed,
+                        "backend": backend}
+
         try:
             estimator = resolve_robust(robust)
         except ValueError as e:

@@ -81,3 +81,14 @@ def test_unavailable_device_is_a_one_line_error(run_cli, example_dir, test_weigh
     out = run_cli("match", a, b, "--K", K, "--weights", test_weights, "--device", "cuda:99")
     assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
     assert "cuda:99" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
+def test_match_and_info_on_the_cpu_never_import_torch(probe, example_dir, tmp_path):
+    a, b, K = example_dir / "leuvenA.jpg", example_dir / "leuvenB.jpg", example_dir / "K.txt"
+    report, out = probe("match", a, b, "--K", K, "-q", "--out", tmp_path / "r.json")
+    assert report == {"code": 0, "torch": False}, out.stderr
+    assert json.loads((tmp_path / "r.json").read_text())["settings"]["backend"] == "numpy"
+    report, out = probe("info")
+    assert report == {"code": 0, "torch": False}, out.stderr
+    report, out = probe("match", a, b, "--K", K, "--backend", "numpy", "--device", "cuda")
+    assert report == {"code": 2, "torch": False} and "CPU only" in out.stderr, out.stderr

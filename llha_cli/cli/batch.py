@@ -49,7 +49,13 @@ def batch(
     window: Optional[int] = typer.Option(None, "--window", help="Pair each image with the next W images by name."),
     out_dir: Path = typer.Option(..., "--out-dir", help="Folder for one result JSON per pair and summary.jsonl."),
     resume: bool = typer.Option(False, "--resume", help="Skip pairs whose result file exists."),
-    workers: int = typer.Option(2, "--workers", help="Threads for SIFT extraction."),
+    workers: Optional[int] = typer.Option(None, "--workers", help="local: threads for SIFT (default 2); ray: "
+                                          "matcher actors (default: half the cluster's CPUs)."),
+    engine: str = typer.Option("local", "--engine", help="local (this process) or ray (a Ray cluster; the "
+                               "optional extra llha[ray])."),
+    address: Optional[str] = typer.Option(None, "--address", help="--engine ray: the cluster (auto = the one "
+                                          "'ray start' runs on this machine, or HOST:PORT); default: a local "
+                                          "Ray cluster on this machine's cores."),
     K: Optional[str] = typer.Option(None, "--K", help=common.K_HELP + " Pairs-file K's take precedence."),
     K2: Optional[str] = typer.Option(None, "--K2", help="Intrinsics of every pair's second image."),
     camera_id: Optional[int] = typer.Option(None, "--camera-id", help="COLMAP camera id in --K (default: the first)."),
@@ -70,13 +76,22 @@ def batch(
     """Match many pairs (a folder or a pairs file), SIFT once per image; exit 1 if any pair failed."""
     from rich.progress import TextColumn
 
-    from ..batch import run_batch
+    from ..batch import EngineError, run_batch
     from ..io.results import check_directory_writable, check_writable
 
     common.check_match_options(max_keypoints, max_size, ransac_threshold, robust, device)
     common.check_weights_file(weights)
     common.check_at_least("--window", window, 1)
     common.check_at_least("--workers", workers, 1)
+    if engine not in ("local", "ray"):
+        common.fail(f"--engine {engine!r}: choose from local, ray")
+    if address is not None and engine != "ray":
+        common.fail("--address applies to --engine ray")
+    if engine == "ray":
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            common.fail("--engine ray needs the optional extra: pip install 'llha[ray]'")
     intr1, intr2 = common.intrinsics_options(K, K2, camera_id, camera_id2)
     pairs = _pairs(folder, pairs_file, image_dir, exhaustive, window)
     try:
@@ -87,14 +102,29 @@ def batch(
         common.fail(str(e))
     matcher = common.make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ransac_threshold, seed,
                                   backend)
+    if engine == "ray":  # join (or start) the cluster before any output: an unreachable one is one line
+        from ..ray_engine import connect
+
+        try:
+            cpus = int(connect(address).get("CPU", 0))
+        except EngineError as e:
+            common.fail(str(e))
+        if not quiet:
+            common.err.print(escape(f"ray: {'local cluster' if address is None else address}, {cpus} CPUs"),
+                             highlight=False)
     db = common.open_colmap(colmap_db)
     progress = common.progress_bar("batch", TextColumn("{task.fields[status]}"), disable=quiet)
     try:
         with progress:
             task = progress.add_task("batch", total=len(pairs), status="")
-            report = run_batch(matcher, pairs, out_dir, intr1, intr2, resume, workers, db,
+            report = run_batch(matcher, pairs, out_dir, intr1, intr2, resume,
+                               workers or (2 if engine == "local" else None), db,
                                on_pair=lambda r: progress.update(task, completed=r.ok + r.failed,
-                                                                 status=f"ok {r.ok} failed {r.failed}"))
+                                                                 status=f"ok {r.ok} failed {r.failed}, "
+                                                                        f"{r.pairs_per_s:.2f} pairs/s"),
+                               engine=engine, address=address)
+    except EngineError as e:
+        common.fail(str(e))
     except OSError as e:
         common.fail(f"{out_dir / 'summary.jsonl'}: {e.strerror or e}")
     finally:
@@ -107,7 +137,8 @@ def batch(
             common.err.print(escape(f"... and {len(report.failures) - 20} more failures (see {report.summary_path})"),
                       highlight=False)
         common.err.print(escape(f"{report.pairs} pairs: {report.ok} ok ({report.resumed} resumed), "
-                                f"{report.failed} failed in {report.seconds:.1f} s; results in {out_dir}, "
+                                f"{report.failed} failed in {report.seconds:.1f} s ({report.pairs_per_s:.2f} "
+                                f"pairs/s, engine {engine}); results in {out_dir}, "
                                 f"summary {report.summary_path}"), highlight=False, soft_wrap=True)
     if report.failed:
         raise typer.Exit(1)

@@ -24,10 +24,14 @@ def info(
     if profile is not None and profile not in PROFILE_NAMES:
         fail(f"unknown profile {profile!r} (choose from {', '.join(PROFILE_NAMES)})")
     from ..checkpoint import CheckpointError, describe_checkpoint
-    from ..model import describe_profile
 
     try:
-        d = describe_profile(profile) if profile is not None else describe_checkpoint(weights)
+        if profile is not None:
+            from ..model import describe_profile  # builds the torch model to count its parameters
+
+            d = describe_profile(profile)
+        else:
+            d = describe_checkpoint(weights)
     except CheckpointError as e:
         fail(str(e))
     d["llha_version"] = __version__

@@ -1,0 +1,185 @@
+"""``llha batch --engine ray``: the same batch spread over a Ray cluster.
+
+Work split: SIFT of each image is one Ray task (once per image, features kept in the
+object store until the image's last pair is matched); pairs go to ``workers`` actors that
+each hold a loaded :class:`~llha_cli.pipeline.Matcher` (the network is loaded once per
+actor). Actors return :class:`~llha_cli.batch.PairOutcome` objects and the driver
+(:func:`llha_cli.batch.run_batch`) writes every file, so result files, ``summary.jsonl``,
+resume and the COLMAP database are those of the local engine, whatever the cluster's
+file systems. A killed worker is restarted by Ray and its pairs retried; a pair that
+still fails is recorded as failed.
+
+Images must be readable at the same paths on every node (a shared file system); the
+checkpoint travels through the object store when a node does not have it.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from .batch import PAIR_ERRORS, EngineError, PairOutcome, PairSpec, first_line
+from .camera import Intrinsics
+from .pipeline import Matcher, extract_features
+
+try:
+    import ray
+except ImportError:  # the optional extra; ray_engine() says so in one line
+    ray = None
+
+
+def worker_env() -> dict:
+    """One BLAS thread per task / actor, unless the driver uses another count: OpenBLAS's
+    products (so the logits, in the last bits) depend on it, and the engines must agree.
+    ``llha batch`` sets 1 (see :mod:`llha_cli.cli`)."""
+    return {"OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "1"), "OMP_NUM_THREADS": "1"}
+
+IN_FLIGHT_PER_ACTOR = 4  # pairs queued on each actor: keeps them busy, bounds object-store use
+
+
+@dataclass
+class _Failed:
+    """An image whose features could not be extracted, with the one-line reason."""
+
+    reason: str
+
+
+def _extract(path: str, name: str, max_keypoints: int, max_size: int | None):
+    import cv2
+
+    cv2.setNumThreads(1)
+    try:
+        return extract_features(Path(path), max_keypoints, max_size, name, keep_image=False)
+    except PAIR_ERRORS as e:
+        return _Failed(first_line(e))
+
+
+class _PairWorker:
+    """A Ray actor holding one loaded Matcher."""
+
+    def __init__(self, options: dict, weights_path: str, weights_sha256: str, weights_bytes):
+        import cv2
+
+        from .checkpoint import file_sha256
+
+        cv2.setNumThreads(1)
+        path = Path(weights_path)
+        if not (path.is_file() and file_sha256(path) == weights_sha256):  # this node lacks the file
+            blob = ray.get(weights_bytes[0])  # wrapped in a list so Ray does not fetch it unasked
+            fd, tmp = tempfile.mkstemp(suffix=".safetensors")
+            with os.fdopen(fd, "wb") as f:
+                f.write(blob)
+            path = Path(tmp)
+        self.matcher = Matcher(**{**options, "weights": str(path)})
+        self.matcher.weights = Path(weights_path)  # reported as on the driver
+
+    def pid(self) -> int:
+        return os.getpid()
+
+    def match(self, index: int, f1, f2, K1: Intrinsics | None, K2: Intrinsics | None,
+              want_descriptors: bool) -> PairOutcome:
+        for f in (f1, f2):
+            if isinstance(f, _Failed):
+                return PairOutcome(index, reason=f.reason)
+        try:
+            result = self.matcher.match_features(f1, f2, K1, K2)
+        except PAIR_ERRORS as e:
+            return PairOutcome(index, reason=first_line(e))
+        return PairOutcome(index, result, descriptors=(f1.descriptors, f2.descriptors) if want_descriptors else None)
+
+
+def connect(address: str | None, num_cpus: int | None = None) -> dict:
+    """Join the Ray cluster at ``address`` (``auto``: the one started on this machine with
+    ``ray start``), or start a local one on this machine's cores when None; returns the
+    cluster's resources. Raises :class:`EngineError` with a one-line reason."""
+    if ray is None:
+        raise EngineError("--engine ray needs the optional extra: pip install 'llha[ray]'")
+    if not ray.is_initialized():
+        if address not in (None, "auto"):
+            _check_reachable(address)
+        kwargs = {"log_to_driver": False, "logging_level": "ERROR", "runtime_env": {"env_vars": worker_env()}}
+        if address is None:
+            kwargs.update(include_dashboard=False, num_cpus=num_cpus)
+        try:
+            ray.init(address=address, **kwargs)
+        except Exception as e:  # ConnectionError, AuthenticationError, RuntimeError...: all one line
+            where = f"the Ray cluster at {address}" if address else "a local Ray cluster"
+            raise EngineError(f"cannot connect to {where}: {first_line(e)}") from None
+    return ray.cluster_resources()
+
+
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """Fail fast on a HOST:PORT nobody answers at (Ray itself retries for minutes)."""
+    import socket
+
+    hostport = address.split("://", 1)[-1]
+    host, _, port = hostport.rpartition(":")
+    if not host or not port.isdigit():
+        raise EngineError(f"--address {address!r}: expected auto or HOST:PORT (e.g. 10.0.0.5:6379)")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        raise EngineError(f"cannot reach the Ray cluster at {address}: {e.strerror or e}") from None
+
+
+def ray_engine(matcher: Matcher, pairs: list[PairSpec], indices: list[int], K1: Intrinsics | None,
+               K2: Intrinsics | None, workers: int | None, want_descriptors: bool,
+               address: str | None = None) -> Iterator[PairOutcome]:
+    """The pairs ``indices`` on Ray, outcomes yielded in pair order (see the module doc).
+    ``workers``: matcher actors (default: half the cluster's CPUs, the other half runs
+    SIFT tasks)."""
+    resources = connect(address)
+    cpus = int(resources.get("CPU", 1))
+    n_actors = max(1, workers if workers else cpus // 2)
+    # an actor holds a CPU for its lifetime: leave at least one for the SIFT tasks
+    n_actors = min(n_actors, max(1, cpus - 1))
+    from .checkpoint import file_sha256
+
+    extract = ray.remote(num_cpus=1, max_retries=3)(_extract)
+    worker_cls = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=-1)(_PairWorker)
+    weights_ref = ray.put(Path(matcher.weights).read_bytes())
+    actors = [worker_cls.remote(matcher.options, str(matcher.weights), file_sha256(matcher.weights), [weights_ref])
+              for _ in range(n_actors)]
+    todo = [pairs[i] for i in indices]
+    remaining = Counter(str(p) for q in todo for p in (q.path1, q.path2))
+    names = {str(p): n for q in todo for p, n in ((q.path1, q.name1), (q.path2, q.name2))}
+    features: dict[str, object] = {}
+    in_flight: dict[int, object] = {}
+    window = IN_FLIGHT_PER_ACTOR * n_actors
+
+    def features_of(path: Path):
+        key = str(path)
+        if key not in features:
+            features[key] = extract.remote(key, names[key], matcher.max_keypoints, matcher.max_size)
+        return features[key]
+
+    def submit(k: int) -> None:
+        pair = todo[k]
+        f1, f2 = features_of(pair.path1), features_of(pair.path2)
+        actor = actors[k % n_actors]
+        in_flight[k] = actor.match.remote(indices[k], f1, f2, pair.K1 or K1, pair.K2 or K2, want_descriptors)
+
+    submitted = 0
+    try:
+        for k, pair in enumerate(todo):
+            while submitted < len(todo) and submitted < k + window:
+                submit(submitted)
+                submitted += 1
+            try:
+                outcome = ray.get(in_flight.pop(k))
+            except ray.exceptions.RayError as e:
+                outcome = PairOutcome(indices[k], reason=f"ray: {first_line(e)}")
+            for p in (pair.path1, pair.path2):
+                remaining[str(p)] -= 1
+                if remaining[str(p)] <= 0:
+                    features.pop(str(p), None)  # the object store frees it once no task holds it
+            yield outcome
+    finally:
+        for ref in in_flight.values():
+            ray.cancel(ref, force=False)
+        for actor in actors:
+            ray.kill(actor)
