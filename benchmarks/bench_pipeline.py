@@ -15,12 +15,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 from pathlib import Path
 
-import cv2
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the llha command sets it (llha_cli.cli)
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "examples" / "leuven"
@@ -58,12 +61,9 @@ def main() -> None:
     ap.add_argument("--weights", type=Path, default=None)
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
-    import torch
-
     from llha_cli import Matcher
     from llha_cli.camera import load_intrinsics
 
-    torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)
     K = load_intrinsics(str(EXAMPLE / "K.txt")).K.copy()
     s = 1155 / 751

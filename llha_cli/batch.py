@@ -172,6 +172,7 @@ def summary_line(pair: PairSpec, result_name: str, doc: dict | None = None, reas
             "R": doc["pose"]["R"],
             "t": doc["pose"]["t"],
             "rotation_angle_deg": doc["pose"]["rotation_angle_deg"],
+            "geometry": (doc.get("geometry") or {}).get("config"),
             "timing": doc["timings"],
         })
     return line

@@ -30,6 +30,7 @@ from .defaults import DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_ROBUST, MIN_MATCHES, 
 from .features import detect_sift, match_nearest_neighbour
 from .geometry import fundamental_from_essential, normalize_keypoints
 from .images import LoadedImage, image_from_array, load_image
+from .two_view import PairGeometry, classify_pair
 
 # torch is imported only for the torch backend (a GPU, or asked for): on the CPU the
 # network runs in numpy (llha_cli.numpy_model), so a single pair does not pay the second
@@ -108,6 +109,7 @@ class MatchResult:
     llha_version: str
     settings: dict
     warnings: list[str] = field(default_factory=list)
+    geometry: PairGeometry | None = None
 
     @property
     def num_matches(self) -> int:
@@ -169,6 +171,7 @@ class MatchResult:
                 "E": self.E.tolist(),
                 "F": self.F.tolist(),
             },
+            "geometry": self.geometry.to_dict() if self.geometry is not None else None,
             "warnings": list(self.warnings),
             "timings": dict(self.timings),
         }
@@ -390,7 +393,6 @@ class Matcher:
                 # the spec's pose keeps the network's own inlier set; the ranked pose its
                 # inliers within it
                 inliers = network_inliers if no_ransac == "network" else est.inliers & network_inliers
-        t_pose = time.perf_counter() - t0
         if est is None:
             raise PipelineError(f"{pair}: degenerate geometry, no pose could be estimated from {len(nn)} matches")
 
@@ -399,9 +401,15 @@ class Matcher:
         R = np.asarray(est.R, np.float64)
         t = np.asarray(est.t, np.float64).reshape(3)
         F = fundamental_from_essential(E, intr1.K, intr2.K)
+        inliers = np.asarray(inliers, bool)
+        geometry = classify_pair(pts1, pts2, inliers, intr1.K, intr2.K, R, t, candidates=network_inliers,
+                                 seed=self.seed)
+        t_pose = time.perf_counter() - t0
         warnings = list(intr1.notes) + [n for n in intr2.notes if n not in intr1.notes]
         if fallback:
             warnings.append(f"{pair}: {fallback}")
+        if geometry.warning:
+            warnings.append(f"{pair}: {geometry.warning}")
         timings = {"load": f1.load_s + f2.load_s, "sift": f1.sift_s + f2.sift_s, "matching": t_match,
                    "network": t_net, "pose": t_pose}
         timings["total"] = sum(timings.values())
@@ -412,7 +420,7 @@ class Matcher:
             keypoints1=f1.keypoints, keypoints2=f2.keypoints,
             matches=np.stack([nn.idx1, nn.idx2], 1).astype(np.int64),
             scores=logits.astype(np.float32),
-            network_inliers=network_inliers, inliers=np.asarray(inliers, bool),
+            network_inliers=network_inliers, inliers=inliers, geometry=geometry,
             E=E, F=F, R=R, t=t, pose_method=method, pose_fallback=fallback,
             intrinsics1=intr1, intrinsics2=intr2, timings=timings,
             weights=str(self.weights), weights_sha256=self.weights_sha256, llha_version=self.version,

@@ -11,7 +11,7 @@ from llha_cli.checkpoint import default_weights_path
 from llha_cli.geometry import rotation_error_deg
 
 TOP_KEYS = {"llha_version", "image1", "image2", "weights", "settings", "intrinsics", "counts", "pose", "warnings",
-            "timings", "keypoints1", "keypoints2", "matches", "scores", "network_inliers", "inliers"}
+            "timings", "geometry", "keypoints1", "keypoints2", "matches", "scores", "network_inliers", "inliers"}
 
 
 def _without_timings(doc: dict) -> dict:

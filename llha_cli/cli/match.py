@@ -51,7 +51,12 @@ def print_summary(result, image1: Path, image2: Path) -> None:
     ax = result.rotation_axis
     table.add_row("rotation", f"{result.rotation_angle_deg:.2f} deg about ({ax[0]:+.3f}, {ax[1]:+.3f}, {ax[2]:+.3f})")
     t = result.t
-    table.add_row("translation", f"({t[0]:+.3f}, {t[1]:+.3f}, {t[2]:+.3f}) (unit length)")
+    g = result.geometry
+    undetermined = "" if g is None or g.translation_determined else " [yellow](undetermined)[/]"
+    table.add_row("translation", f"({t[0]:+.3f}, {t[1]:+.3f}, {t[2]:+.3f}) (unit length){undetermined}")
+    if g is not None:
+        table.add_row("geometry", f"{g.config}: median triangulation angle {g.median_triangulation_angle_deg:.2f} deg, "
+                                  f"homography explains {g.num_H_inliers} / {g.num_E_inliers} inliers")
     tm = result.timings
     stages = ("load", "sift", "matching", "network", "pose", "total")
     table.add_row("timings", ", ".join(f"{k} {1000 * tm[k]:.0f} ms" for k in stages))

@@ -181,9 +181,11 @@ class ColmapDatabase:
                             f"VALUES ({', '.join('?' * len(cols))})", values)
 
     def add_pair(self, image_id1: int, image_id2: int, matches: np.ndarray, inliers: np.ndarray,
-                 E: np.ndarray, F_colmap: np.ndarray, R: np.ndarray, t: np.ndarray) -> None:
-        """Raw matches and the calibrated two-view geometry of a pair (image 1 -> image 2
-        as given; swapped into COLMAP's id order when ``image_id1 > image_id2``)."""
+                 E: np.ndarray, F_colmap: np.ndarray, R: np.ndarray, t: np.ndarray,
+                 config: int = COLMAP_CONFIG_CALIBRATED) -> None:
+        """Raw matches and the two-view geometry of a pair (image 1 -> image 2 as given;
+        swapped into COLMAP's id order when ``image_id1 > image_id2``); ``config``: COLMAP's
+        configuration type (:data:`llha_cli.two_view.COLMAP_CONFIGS`)."""
         matches = np.asarray(matches, np.int64)
         inl = matches[np.asarray(inliers, bool)]
         E, F, R, t = (np.asarray(a, np.float64) for a in (E, F_colmap, R, t))
@@ -197,7 +199,7 @@ class ColmapDatabase:
                         (pid, len(m), 2, m.tobytes()))
         i = np.ascontiguousarray(inl, np.uint32)
         cols = ["pair_id", "rows", "cols", "data", "config", "F", "E", "H", "qvec", "tvec"]
-        values = [pid, len(i), 2, i.tobytes(), COLMAP_CONFIG_CALIBRATED, np.ascontiguousarray(F).tobytes(),
+        values = [pid, len(i), 2, i.tobytes(), int(config), np.ascontiguousarray(F).tobytes(),
                   np.ascontiguousarray(E).tobytes(), np.eye(3).tobytes(), _quaternion_wxyz(R).tobytes(),
                   np.ascontiguousarray(t.reshape(3)).tobytes()]
         have = set(self._columns["two_view_geometries"])
@@ -217,7 +219,8 @@ class ColmapDatabase:
             self.set_features(id1, result.keypoints1, descriptors1)
             self.set_features(id2, result.keypoints2, descriptors2)
             F = colmap_fundamental(result.E, result.intrinsics1.K, result.intrinsics2.K)
-            self.add_pair(id1, id2, result.matches, result.inliers, result.E, F, result.R, result.t)
+            config = result.geometry.colmap_config if result.geometry is not None else COLMAP_CONFIG_CALIBRATED
+            self.add_pair(id1, id2, result.matches, result.inliers, result.E, F, result.R, result.t, config)
             self.db.commit()
         except sqlite3.DatabaseError as e:
             self.db.rollback()
