@@ -37,7 +37,8 @@ def variants(rec, logits):
         **{f"llha keep>0 + poselib PROSAC, min_iterations {n}": (logits > 0, {"min_iterations": n}, logits)
            for n in (1000, 200, 100, 50)},
         **{f"llha keep>0 + poselib PROSAC, min_iterations 100, max_iterations {m}":
-           (logits > 0, {"min_iterations": 100, "max_iterations": m}, logits) for m in (1000, 2000, 5000, 10000, 20000)},
+           (logits > 0, {"min_iterations": 100, "max_iterations": m}, logits)
+           for m in (1000, 2000, 5000, 10000, 20000)},
         "llha keep>0 + poselib PROSAC, min_iterations 100, success_prob 0.999":
             (logits > 0, {"min_iterations": 100, "success_prob": 0.999}, logits),
         "poselib, ratio test (baseline)": (ratio_ok, "poselib", None),

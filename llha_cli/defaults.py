@@ -7,3 +7,4 @@ NO_RANSAC_SCALE_PX = 2.0  # the Cauchy / truncation scale of the no-RANSAC poses
 DEFAULT_MAX_KEYPOINTS = 2000
 MIN_MATCHES = 8
 PROFILE_NAMES = ("paper", "cpu", "tiny")  # llha_cli.model.PROFILES, by name
+DEFAULT_MAX_LINES = 500  # match lines in a drawing (llha match --draw-max-lines)

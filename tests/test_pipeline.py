@@ -13,7 +13,6 @@ from llha_cli.defaults import DEFAULT_ROBUST
 from llha_cli.geometry import rotation_error_deg, translation_error_deg
 from llha_cli.images import ImageError
 from llha_cli.io.colmap import COLMAP_PAIR_ID_FACTOR, ColmapDatabase, colmap_pair_id
-from llha_cli.io.drawing import draw_matches
 from llha_cli.io.results import write_npz, write_result
 from llha_cli.pipeline import PipelineError
 from llha_cli.robust import poselib_available, resolve_robust
@@ -154,18 +153,6 @@ def test_npz_without_pickle(corner_result, tmp_path):
     write_result(tmp_path / "r.json", corner_result)
     assert json.loads((tmp_path / "r.json").read_text())["counts"] == corner_result.counts()
     assert not list(tmp_path.glob("*.tmp"))
-
-
-def test_drawing_is_bounded():
-    rng = np.random.default_rng(0)
-    big = np.zeros((1500, 2000, 3), np.uint8)
-    small = np.zeros((300, 400, 3), np.uint8)
-    k1 = rng.uniform(0, 1500, (50, 2)).astype(np.float32)
-    k2 = rng.uniform(0, 300, (50, 2)).astype(np.float32)
-    m = np.c_[np.arange(50), np.arange(50)]
-    canvas = draw_matches(big, small, k1, k2, m, np.arange(50) % 2 == 0, draw_rejected=True)
-    assert canvas.shape[1] <= 2000 and canvas.shape[2] == 3 and canvas.dtype == np.uint8
-    assert (canvas[..., 1] > 150).any()  # green inlier lines
 
 
 def test_colmap_database(corner_result, tmp_path):

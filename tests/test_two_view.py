@@ -1,8 +1,8 @@
 """Pair classification: calibrated, planar, panoramic, degenerate, and the parallax check."""
 
 import numpy as np
-
 from helpers import random_rotation
+
 from llha_cli.geometry import denormalize_keypoints
 from llha_cli.two_view import classify_pair, triangulation_angles_deg
 

@@ -10,12 +10,13 @@ from typing import Optional
 import typer
 from rich.markup import escape
 
-from ..defaults import DEFAULT_MAX_KEYPOINTS, DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_ROBUST
+from ..defaults import DEFAULT_MAX_KEYPOINTS, DEFAULT_MAX_LINES, DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_ROBUST
 from .common import (
     BACKEND_HELP,
     K_HELP,
     ROBUST_HELP,
     WEIGHTS_HELP,
+    check_at_least,
     check_input_image,
     check_match_options,
     check_weights_file,
@@ -92,7 +93,10 @@ def match(
     as_json: bool = typer.Option(False, "--json", help="Print the result as one JSON document on stdout."),
     out: Optional[Path] = typer.Option(None, "--out", help="Write the result to FILE.json or FILE.npz."),
     draw: Optional[Path] = typer.Option(None, "--draw", help="Write a side-by-side PNG of the inlier matches."),
-    draw_rejected: bool = typer.Option(False, "--draw-rejected", help="Also draw rejected matches (thin red)."),
+    draw_rejected: bool = typer.Option(False, "--draw-rejected", help="Also draw rejected matches (faint red)."),
+    draw_max_lines: int = typer.Option(DEFAULT_MAX_LINES, "--draw-max-lines", help="At most this many match lines "
+                                       "in the drawing (a fixed random subset beyond)."),
+    draw_epipolar: int = typer.Option(0, "--draw-epipolar", help="Draw the epipolar lines of this many inliers."),
     colmap_db: Optional[Path] = typer.Option(None, "--colmap-db",
                                              help="Add keypoints, matches and geometry to a COLMAP database."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No human summary on stderr."),
@@ -114,8 +118,10 @@ def match(
         fail(f"{out}: unsupported output type {out.suffix or '(none)'} (use .json or .npz)")
     if draw is not None and draw.suffix.lower() != ".png":
         fail(f"{draw}: --draw writes PNG, name it .png")
-    if draw_rejected and draw is None:
-        fail("--draw-rejected needs --draw FILE.png")
+    if (draw_rejected or draw_epipolar) and draw is None:
+        fail("--draw-rejected / --draw-epipolar need --draw FILE.png")
+    check_at_least("--draw-max-lines", draw_max_lines, 1)
+    check_at_least("--draw-epipolar", draw_epipolar, 0)
     try:
         for path, what in ((out, "result"), (draw, "drawing"), (colmap_db, "COLMAP database")):
             if path is not None:
@@ -156,7 +162,7 @@ def match(
         if out is not None:
             write_result(out, result)
         if draw is not None:
-            write_png(draw, draw_result(result, f1.image, f2.image, draw_rejected))
+            write_png(draw, draw_result(result, f1.image, f2.image, draw_rejected, draw_max_lines, draw_epipolar))
         db = open_colmap(colmap_db)
         if db is not None:
             db.add_result(result, *colmap_names(image1, image2), f1.descriptors, f2.descriptors)
