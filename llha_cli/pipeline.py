@@ -20,17 +20,20 @@ import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Union
+from typing import TYPE_CHECKING, Union
 
 import cv2
 import numpy as np
 
 from .camera import Intrinsics, default_intrinsics, load_intrinsics
 from .defaults import DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_ROBUST, MIN_MATCHES, NO_RANSAC_SCALE_PX
-from .features import detect_sift, match_nearest_neighbour
+from .features import Matches, detect_sift, match_nearest_neighbour
 from .geometry import fundamental_from_essential, normalize_keypoints
 from .images import LoadedImage, image_from_array, load_image
 from .two_view import PairGeometry, classify_pair
+
+if TYPE_CHECKING:
+    from .registration import RegistrationResult
 
 # torch is imported only for the torch backend (a GPU, or asked for): on the CPU the
 # network runs in numpy (llha_cli.numpy_model), so a single pair does not pay the second
@@ -225,6 +228,21 @@ def extract_features(img: "ImageInput | LoadedImage", max_keypoints: int = 2000,
 
 
 @dataclass
+class ScoredMatches:
+    """Nearest-neighbour matches with the network's scores. ``points1``, ``points2``: M x 2
+    undistorted pixels; ``corr``: M x 4 normalised; ``logits``: M; ``E_network``: 3 x 3."""
+
+    matches: Matches
+    points1: np.ndarray
+    points2: np.ndarray
+    corr: np.ndarray
+    logits: np.ndarray
+    E_network: np.ndarray
+    matching_s: float
+    network_s: float
+
+
+@dataclass
 class PendingPair:
     """Two images being extracted on background threads (:func:`extract_pair_async`)."""
 
@@ -345,14 +363,11 @@ class Matcher:
             intr2 = intr1 if K1 is not None else f2.default_intrinsics
         return intr1.for_image_size(*f1.original_size), intr2.for_image_size(*f2.original_size)
 
-    def match_features(self, f1: ImageFeatures, f2: ImageFeatures, K1: IntrinsicsInput = None,
-                       K2: IntrinsicsInput = None) -> MatchResult:
-        """Match two extracted images. ``K1`` applies to both images unless ``K2`` is
-        given; without any, each image's EXIF / prior intrinsics are used."""
-        from .robust import NO_RANSAC_ESTIMATORS, estimate_pose
-
+    def score_matches(self, f1: ImageFeatures, f2: ImageFeatures, intr1: Intrinsics,
+                      intr2: Intrinsics) -> ScoredMatches:
+        """Nearest-neighbour matches of two extracted images, scored by the network (the
+        shared first half of :meth:`match_features` and :meth:`register_features`)."""
         pair = f"{f1.name} / {f2.name}"
-        intr1, intr2 = self._intrinsics(f1, f2, K1, K2)
         t0 = time.perf_counter()
         nn = match_nearest_neighbour(f1.descriptors, f2.descriptors)
         t_match = time.perf_counter() - t0
@@ -363,10 +378,39 @@ class Matcher:
         corr = np.concatenate([normalize_keypoints(pts1, intr1.K), normalize_keypoints(pts2, intr2.K)], 1)
         if not np.all(np.isfinite(corr)):
             raise PipelineError(f"{pair}: undistortion gave non-finite points (check the distortion coefficients)")
-
         t0 = time.perf_counter()
         logits, E_net = self.model.score(corr, nn.side_info())
-        t_net = time.perf_counter() - t0
+        return ScoredMatches(nn, pts1, pts2, corr, logits, E_net, t_match, time.perf_counter() - t0)
+
+    def register_features(self, f1: ImageFeatures, f2: ImageFeatures, model: str = "homography",
+                          threshold_px: float = 3.0) -> RegistrationResult:
+        """Register image 1 onto image 2 with a 2D transform (``affine`` or ``homography``,
+        :data:`llha_cli.registration.TRANSFORMS`) fitted to the network-kept matches."""
+        from .registration import register_scored
+
+        intr1, intr2 = f1.default_intrinsics.for_image_size(*f1.original_size), \
+            f2.default_intrinsics.for_image_size(*f2.original_size)
+        scored = self.score_matches(f1, f2, intr1, intr2)
+        return register_scored(f1, f2, scored, model, threshold_px, self.threshold, self.seed, self.settings)
+
+    def register(self, img1: ImageInput, img2: ImageInput, model: str = "homography",
+                 threshold_px: float = 3.0) -> RegistrationResult:
+        """Extract both images and register image 1 onto image 2 (see :meth:`register_features`)."""
+        f1, f2 = extract_pair(img1, img2, self.max_keypoints, self.max_size)
+        return self.register_features(f1, f2, model, threshold_px)
+
+    def match_features(self, f1: ImageFeatures, f2: ImageFeatures, K1: IntrinsicsInput = None,
+                       K2: IntrinsicsInput = None) -> MatchResult:
+        """Match two extracted images. ``K1`` applies to both images unless ``K2`` is
+        given; without any, each image's EXIF / prior intrinsics are used."""
+        from .robust import NO_RANSAC_ESTIMATORS, estimate_pose
+
+        pair = f"{f1.name} / {f2.name}"
+        intr1, intr2 = self._intrinsics(f1, f2, K1, K2)
+        scored = self.score_matches(f1, f2, intr1, intr2)
+        nn, pts1, pts2, corr, logits, E_net = (scored.matches, scored.points1, scored.points2, scored.corr,
+                                               scored.logits, scored.E_network)
+        t_match, t_net = scored.matching_s, scored.network_s
 
         t0 = time.perf_counter()
         network_inliers = logits > self.threshold

@@ -45,6 +45,7 @@ def test_version(run_cli):
 
 
 @pytest.mark.parametrize("args", [["--help"], ["--version"], ["match", "--help"], ["batch", "--help"],
+                                  ["register", "--help"],
                                   ["eval", "--help"], ["train", "--help"], ["data", "build", "--help"]])
 def test_help_and_version_do_not_import_torch(probe, args):
     report, out = probe(*args)
@@ -63,6 +64,10 @@ def test_bad_inputs_fail_without_importing_torch(probe, bad_inputs, example_dir,
         ["match", a, b, "--device", "gpu7"],
         ["match", a, b, "--max-keypoints", "3"],
         ["batch", tmp_path / "nofolder", "--out-dir", tmp_path / "o"],
+        ["batch", tmp_path, "--out-dir", tmp_path / "o", "--address", "auto"],
+        ["register", a, b, "--model", "similarity"],
+        ["register", tmp_path / "missing.jpg", b],
+        ["match", a, b, "--backend", "jax"],
         ["eval", tmp_path / "missing.jsonl"],
         ["eval", a, "--max-pairs", "-1"],
         ["info", "--weights", tmp_path / "none.safetensors"],

@@ -22,6 +22,7 @@ from .data import data_app
 from .eval import evaluate
 from .info import info
 from .match import match
+from .register import register
 from .train import train
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -44,6 +45,7 @@ def _main(version: Optional[bool] = typer.Option(None, "--version", callback=_ve
 
 app.command()(match)
 app.command()(batch)
+app.command()(register)
 app.command("eval")(evaluate)
 app.command()(train)
 app.command()(info)

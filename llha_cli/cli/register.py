@@ -1,0 +1,115 @@
+"""``llha register``: align one photo onto another with an affine or homography transform,
+a thin layer over :meth:`llha_cli.pipeline.Matcher.register`."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.markup import escape
+
+from ..defaults import DEFAULT_MAX_KEYPOINTS
+from .common import (
+    BACKEND_HELP,
+    WEIGHTS_HELP,
+    check_at_least,
+    check_input_image,
+    check_positive,
+    check_weights_file,
+    err,
+    fail,
+    make_matcher,
+    warn,
+)
+
+MODELS = ("homography", "affine")  # llha_cli.registration.TRANSFORMS, by name
+
+
+def register(
+    source: Path = typer.Argument(..., help="The image to align."),
+    target: Path = typer.Argument(..., help="The image it is aligned onto."),
+    model: str = typer.Option("homography", "--model", help="Transform: homography or affine."),
+    threshold_px: float = typer.Option(3.0, "--threshold-px", help="Inlier threshold of the fit, pixels."),
+    weights: Optional[Path] = typer.Option(None, "--weights", help=WEIGHTS_HELP),
+    device: str = typer.Option("cpu", help="Device for the network (cpu, cuda, cuda:0, mps)."),
+    backend: str = typer.Option("auto", help=BACKEND_HELP),
+    max_keypoints: int = typer.Option(DEFAULT_MAX_KEYPOINTS, help="SIFT keypoints per image."),
+    max_size: Optional[int] = typer.Option(None, help="Downscale images whose long side is larger."),
+    threshold: float = typer.Option(0.0, help="The network keeps a match when its logit is above this."),
+    seed: int = typer.Option(0, help="Robust estimator seed."),
+    as_json: bool = typer.Option(False, "--json", help="Print the result as one JSON document on stdout."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Write the result to FILE.json."),
+    warp: Optional[Path] = typer.Option(None, "--warp", help="Write the source warped onto the target (PNG)."),
+    checkerboard: Optional[Path] = typer.Option(None, "--checkerboard", help="Write a checkerboard of the warped "
+                                                "source and the target (PNG)."),
+    tile: int = typer.Option(64, "--tile", help="Checkerboard square size, pixels of the target."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No human summary on stderr."),
+):
+    """Register two photos (aerial, satellite, documents, planar scenes): SIFT, LLHA-Net
+    scores, a robust affine or homography fit."""
+    import cv2
+
+    from ..batch import first_line
+    from ..images import ImageError, load_image
+    from ..io.drawing import write_png
+    from ..io.results import check_writable, write_json
+    from ..pipeline import PipelineError, extract_pair_async
+    from ..registration import checkerboard as make_checkerboard
+    from ..registration import warp_onto
+
+    if model not in MODELS:
+        fail(f"--model {model!r}: choose from {', '.join(MODELS)}")
+    check_positive("--threshold-px", threshold_px)
+    check_at_least("--max-keypoints", max_keypoints, 8)
+    check_at_least("--tile", tile, 2)
+    check_weights_file(weights)
+    for path, suffix in ((out, ".json"), (warp, ".png"), (checkerboard, ".png")):
+        if path is not None and path.suffix.lower() != suffix:
+            fail(f"{path}: name it {suffix}")
+    try:
+        for path in (out, warp, checkerboard):
+            if path is not None:
+                check_writable(path)
+    except OSError as e:
+        fail(str(e))
+    for path in (source, target):
+        check_input_image(path)
+    pending = extract_pair_async(source, target, max_keypoints, max_size, (str(source), str(target)))
+    try:
+        f1, f2 = pending.result()
+    except (ImageError, PipelineError) as e:
+        fail(str(e))
+    except cv2.error as e:
+        fail(f"{source} / {target}: {first_line(e)}")
+    matcher = make_matcher(weights, device, max_keypoints, "auto", threshold, max_size, 1.0, seed, backend)
+    try:
+        result = matcher.register_features(f1, f2, model, threshold_px)
+    except (PipelineError, cv2.error, RuntimeError) as e:
+        fail(first_line(e))
+    try:
+        if out is not None:
+            write_json(out, result.to_dict())
+        if warp is not None or checkerboard is not None:
+            src_full = load_image(source).color  # full resolution: H maps original pixels
+            dst_full = load_image(target).color
+            warped = warp_onto(src_full, result.H, result.image_size2)
+            if warp is not None:
+                write_png(warp, warped)
+            if checkerboard is not None:
+                write_png(checkerboard, make_checkerboard(warped, dst_full, tile))
+    except (OSError, ValueError) as e:
+        fail(str(e))
+    if not quiet:
+        for w in result.warnings:
+            warn(w)
+        c = result.counts()
+        err.print(escape(f"{source.name} -> {target.name}: {result.model}, {c['matches']} matches, "
+                         f"{c['network_inliers']} kept by the network, {c['inliers']} inliers"), highlight=False)
+        H = result.H
+        err.print("\n".join("  [" + "  ".join(f"{v:+.6g}" for v in row) + "]" for row in H), highlight=False)
+    if as_json:
+        sys.stdout.write(json.dumps(result.to_dict()) + "\n")
+        sys.stdout.flush()

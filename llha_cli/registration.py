@@ -1,0 +1,170 @@
+"""Image registration with a 2D transform (``llha register``): the paper's remote-sensing
+application. SIFT + nearest-neighbour matches scored by the network, then a robust affine
+or homography fit on the matches the network keeps (OpenCV's USAC estimators), the
+warped source and a checkerboard overlay.
+
+>>> from llha_cli import Matcher
+>>> reg = Matcher().register("src.jpg", "dst.jpg", model="affine")   # doctest: +SKIP
+>>> reg.H, reg.inliers.sum()                                          # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+MIN_TRANSFORM_MATCHES = {"affine": 3, "homography": 4}
+
+
+def fit_homography(src: np.ndarray, dst: np.ndarray, threshold_px: float, seed: int = 0) -> tuple | None:
+    """USAC_MAGSAC homography: ``src``, ``dst`` N x 2 pixels -> (3 x 3, inlier mask) or None."""
+    cv2.setRNGSeed(int(seed))
+    try:
+        H, mask = cv2.findHomography(np.float64(src), np.float64(dst), cv2.USAC_MAGSAC, float(threshold_px),
+                                     maxIters=10000, confidence=0.9999)
+    except cv2.error:
+        return None
+    if H is None or mask is None or not np.all(np.isfinite(H)):
+        return None
+    return H / H[2, 2], mask.ravel().astype(bool)
+
+
+def fit_affine(src: np.ndarray, dst: np.ndarray, threshold_px: float, seed: int = 0) -> tuple | None:
+    """Robust 6-dof affine transform (OpenCV ``estimateAffine2D``, USAC_MAGSAC) as a 3 x 3
+    matrix, with its inlier mask, or None."""
+    cv2.setRNGSeed(int(seed))
+    try:
+        A, mask = cv2.estimateAffine2D(np.float64(src), np.float64(dst), method=cv2.USAC_MAGSAC,
+                                       ransacReprojThreshold=float(threshold_px), maxIters=10000, confidence=0.9999)
+    except cv2.error:
+        return None
+    if A is None or mask is None or not np.all(np.isfinite(A)):
+        return None
+    return np.vstack([A, [0, 0, 1]]), mask.ravel().astype(bool)
+
+
+TRANSFORMS: dict[str, Callable[..., tuple | None]] = {"homography": fit_homography, "affine": fit_affine}
+
+
+def transfer_error(H: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Distance in image 2 (pixels) between ``H src`` and ``dst``: N x 2, N x 2 -> N."""
+    p = np.c_[np.asarray(src, np.float64), np.ones(len(src))] @ np.asarray(H, np.float64).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q = p[:, :2] / p[:, 2:]
+    return np.linalg.norm(q - dst, axis=1)
+
+
+def corner_error(H_est: np.ndarray, H_true: np.ndarray, width: int, height: int) -> float:
+    """Mean distance (pixels) between the four image corners mapped by the estimate and by
+    the truth (the HPatches homography metric)."""
+    corners = np.array([[0, 0], [width - 1, 0], [width - 1, height - 1], [0, height - 1]], np.float64)
+    p = np.c_[corners, np.ones(4)] @ np.asarray(H_true, np.float64).T
+    truth = p[:, :2] / p[:, 2:]
+    e = transfer_error(H_est, corners, truth)
+    return float(np.mean(e)) if np.all(np.isfinite(e)) else float("inf")
+
+
+@dataclass
+class RegistrationResult:
+    """``H``: 3 x 3 mapping image-1 pixels to image-2 pixels (``model`` affine has a last
+    row 0 0 1); ``matches``: M x 2; ``scores``: M logits; ``network_inliers``, ``inliers``:
+    M bool; keypoints in original pixels."""
+
+    name1: str
+    name2: str
+    image_size1: tuple[int, int]
+    image_size2: tuple[int, int]
+    model: str
+    H: np.ndarray
+    keypoints1: np.ndarray
+    keypoints2: np.ndarray
+    matches: np.ndarray
+    scores: np.ndarray
+    network_inliers: np.ndarray
+    inliers: np.ndarray
+    timings: dict[str, float]
+    settings: dict
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def num_inliers(self) -> int:
+        return int(self.inliers.sum())
+
+    def counts(self) -> dict:
+        return {"keypoints1": len(self.keypoints1), "keypoints2": len(self.keypoints2), "matches": len(self.matches),
+                "network_inliers": int(self.network_inliers.sum()), "inliers": self.num_inliers,
+                "inlier_ratio": self.num_inliers / max(len(self.matches), 1)}
+
+    def to_dict(self, arrays: bool = True) -> dict:
+        doc = {"image1": {"name": self.name1, "size": list(self.image_size1)},
+               "image2": {"name": self.name2, "size": list(self.image_size2)},
+               "settings": self.settings, "counts": self.counts(),
+               "transform": {"model": self.model, "H": self.H.tolist()},
+               "warnings": list(self.warnings), "timings": dict(self.timings)}
+        if arrays:
+            doc.update({"keypoints1": self.keypoints1.tolist(), "keypoints2": self.keypoints2.tolist(),
+                        "matches": self.matches.tolist(), "scores": self.scores.tolist(),
+                        "network_inliers": self.network_inliers.tolist(), "inliers": self.inliers.tolist()})
+        return doc
+
+
+def register_scored(f1, f2, scored, model: str, threshold_px: float, keep_threshold: float, seed: int,
+                    settings: dict) -> RegistrationResult:
+    """The robust fit of :meth:`llha_cli.pipeline.Matcher.register_features` on scored
+    matches: the network-kept ones (logit > ``keep_threshold``); when they are too few or
+    give no transform, every match. Raises PipelineError when no transform is found."""
+    from .pipeline import PipelineError
+
+    if model not in TRANSFORMS:
+        raise PipelineError(f"unknown transform model {model!r} (choose from {', '.join(TRANSFORMS)})")
+    t0 = time.perf_counter()
+    kept = scored.logits > keep_threshold
+    warnings = []
+    fit = None
+    if kept.sum() >= max(MIN_TRANSFORM_MATCHES[model], 8):
+        idx = np.flatnonzero(kept)
+        fit = TRANSFORMS[model](scored.points1[idx], scored.points2[idx], threshold_px, seed)
+    if fit is None:
+        idx = np.arange(len(kept))
+        fit = TRANSFORMS[model](scored.points1, scored.points2, threshold_px, seed)
+        warnings.append(f"{f1.name} / {f2.name}: the network kept {int(kept.sum())} matches, too few for a "
+                        f"{model}; fitted to all {len(kept)}")
+    if fit is None:
+        raise PipelineError(f"{f1.name} / {f2.name}: no {model} found from {len(kept)} matches")
+    H, mask = fit
+    inliers = np.zeros(len(kept), bool)
+    inliers[idx[mask]] = True
+    timings = {"load": f1.load_s + f2.load_s, "sift": f1.sift_s + f2.sift_s, "matching": scored.matching_s,
+               "network": scored.network_s, "transform": time.perf_counter() - t0}
+    timings["total"] = sum(timings.values())
+    nn = scored.matches
+    return RegistrationResult(f1.name, f2.name, f1.original_size, f2.original_size, model, H, f1.keypoints,
+                              f2.keypoints, np.stack([nn.idx1, nn.idx2], 1).astype(np.int64),
+                              scored.logits.astype(np.float32), kept, inliers, timings,
+                              {**settings, "transform_threshold_px": threshold_px}, warnings)
+
+
+def warp_onto(src: np.ndarray, H: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """``src`` (an image in image-1 pixels) warped into image 2's frame of ``size`` (w, h)."""
+    return cv2.warpPerspective(src, np.asarray(H, np.float64), tuple(size), flags=cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_CONSTANT)
+
+
+def checkerboard(warped: np.ndarray, target: np.ndarray, tile: int = 64) -> np.ndarray:
+    """Alternate ``tile`` x ``tile`` squares of the warped source and the target (same
+    shape), with a faint grid on the square borders: edges that continue across squares
+    show a good registration."""
+    if warped.shape != target.shape:
+        raise ValueError(f"warped {warped.shape} and target {target.shape} differ")
+    h, w = target.shape[:2]
+    yy, xx = np.mgrid[:h, :w]
+    pick = ((yy // tile + xx // tile) % 2).astype(bool)
+    out = target.copy()
+    out[pick] = warped[pick]
+    border = (yy % tile == 0) | (xx % tile == 0)
+    out[border] = (out[border] * 0.6).astype(out.dtype)
+    return out
