@@ -239,10 +239,10 @@ class NumpyLLHANet:
     def check_tensors(self) -> None:
         """Run a small probe forward; ``ValueError`` naming the first tensor the config needs
         and the file lacks, has in another shape, or has but this config never reads."""
-        rng = np.random.default_rng(0)
         n = max(32, self.config.clusters)
-        corr = rng.uniform(-1, 1, (n, 4))
-        side = rng.uniform(0, 1, (n, self.config.side_channels))
+        grid = np.sin(np.arange(n * 6, dtype=np.float64) * 12.9898).reshape(n, 6)  # fixed, varied, in [-1, 1]
+        corr = grid[:, :4]
+        side = 0.5 + 0.5 * grid[:, 4:4 + self.config.side_channels]
         try:
             with np.errstate(all="ignore"):
                 self.forward(corr, side if self.config.side_channels else None)

@@ -446,8 +446,7 @@ class Matcher:
         t = np.asarray(est.t, np.float64).reshape(3)
         F = fundamental_from_essential(E, intr1.K, intr2.K)
         inliers = np.asarray(inliers, bool)
-        geometry = classify_pair(pts1, pts2, inliers, intr1.K, intr2.K, R, t, candidates=network_inliers,
-                                 seed=self.seed)
+        geometry = classify_pair(pts1, pts2, inliers, intr1.K, intr2.K, R, t, seed=self.seed)
         t_pose = time.perf_counter() - t0
         warnings = list(intr1.notes) + [n for n in intr2.notes if n not in intr1.notes]
         if fallback:

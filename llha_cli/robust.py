@@ -26,6 +26,7 @@ from .geometry import (
     denormalize_keypoints,
     essential_from_pose,
     mean_focal,
+    normalize_keypoints,
     pose_from_essential,
     sampson_distance,
     weighted_eight_point_normalized,
@@ -43,6 +44,7 @@ class PoseEstimate:
     R: np.ndarray
     t: np.ndarray
     inliers: np.ndarray
+    focal_px: float | None = None  # set by the estimators that find the focal length
 
 
 Estimator = Callable[..., "PoseEstimate | None"]
@@ -380,8 +382,13 @@ def poselib_essential(corr: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshol
     return PoseEstimate(essential_from_pose(R, t), R, t, inl)
 
 
-# PoseLib's RANSAC options when it samples the network-kept matches best first.
-PROSAC_OPTIONS: dict = {}
+# PoseLib's RANSAC options when it samples the network-kept matches best first, chosen by
+# benchmarks/bench_postprocess.py (3 seeds, 684 development pairs; poselib_iterations.txt):
+# PoseLib's defaults (at least 1,000, at most 100,000 iterations) gave AUC@10 60.23 and
+# a pose stage of 54 / 119 ms (median / mean); 100 to 20,000 give 59.93 and 11.6 / 30.6 ms,
+# against 32.5 / 62.4 ms for PoseLib on ratio-test matches (59.11). The clean, best-first
+# kept set needs few iterations; the cap bounds the hard pairs' tail.
+PROSAC_OPTIONS: dict = {"min_iterations": 100, "max_iterations": 20000}
 
 
 @register_estimator("poselib")
@@ -403,3 +410,81 @@ def poselib_prosac(corr: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshold_p
         inl[order] = est.inliers
         est.inliers = inl
     return est
+
+
+# -- pairs without intrinsics ------------------------------------------------------------
+# Signature: (pts1_px N x 2, pts2_px N x 2, K1_prior, K2_prior, threshold_px, seed, scores)
+# -> PoseEstimate | None, E relative to the prior K's (or to the estimated focal length).
+
+
+def _prosac_order(scores: np.ndarray | None, n: int) -> np.ndarray:
+    return np.arange(n) if scores is None else np.argsort(-np.asarray(scores), kind="stable")
+
+
+def _in_caller_order(order: np.ndarray, inl_sorted: np.ndarray) -> np.ndarray:
+    inl = np.zeros(len(order), bool)
+    inl[order] = inl_sorted
+    return inl
+
+
+def _ransac_options(threshold_px: float, seed: int, progressive: bool) -> dict:
+    return {"max_epipolar_error": float(threshold_px), "seed": int(seed), "progressive_sampling": progressive,
+            **PROSAC_OPTIONS}
+
+
+def shared_focal_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshold_px: float,
+                      seed: int = 0, scores: np.ndarray | None = None) -> PoseEstimate | None:
+    """PoseLib's relative pose with one unknown focal length shared by both images
+    (principal points from the prior K's); sets ``focal_px``. PROSAC order by ``scores``."""
+    import poselib
+
+    if len(pts1) < 7:
+        return None
+    order = _prosac_order(scores, len(pts1))
+    x1 = np.asarray(pts1, np.float64)[order] - K1[:2, 2]
+    x2 = np.asarray(pts2, np.float64)[order] - K2[:2, 2]
+    try:
+        pair, info = poselib.estimate_shared_focal_relative_pose(
+            x1, x2, np.zeros(2), _ransac_options(threshold_px, seed, scores is not None), {})
+    except Exception:  # poselib raises plain RuntimeError / ValueError on degenerate input
+        return None
+    f = float(pair.camera1.focal())
+    inl = np.asarray(info.get("inliers", []), bool)
+    R, t = np.asarray(pair.pose.R), np.asarray(pair.pose.t).reshape(3)
+    if inl.size != len(order) or inl.sum() < 7 or not (np.isfinite(f) and f > 0) or not np.linalg.norm(t) > 0:
+        return None
+    t = t / np.linalg.norm(t)
+    return PoseEstimate(essential_from_pose(R, t), R, t, _in_caller_order(order, inl), f)
+
+
+def fundamental_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshold_px: float,
+                     seed: int = 0, scores: np.ndarray | None = None) -> PoseEstimate | None:
+    """PoseLib's fundamental matrix (no intrinsics used), then ``E = K2^T F K1`` with the
+    prior K's and the cheirality test for R, t. PROSAC order by ``scores``."""
+    import poselib
+
+    if len(pts1) < 8:
+        return None
+    order = _prosac_order(scores, len(pts1))
+    x1, x2 = np.asarray(pts1, np.float64)[order], np.asarray(pts2, np.float64)[order]
+    try:
+        F, info = poselib.estimate_fundamental(x1, x2, _ransac_options(threshold_px, seed, scores is not None), {})
+    except Exception:
+        return None
+    inl = np.asarray(info.get("inliers", []), bool)
+    if inl.size != len(order) or inl.sum() < 8:
+        return None
+    E = np.asarray(K2, np.float64).T @ np.asarray(F) @ np.asarray(K1, np.float64)
+    n1 = normalize_keypoints(x1[inl], K1)
+    n2 = normalize_keypoints(x2[inl], K2)
+    best = pose_from_essential(E, n1, n2)
+    if best is None:
+        return None
+    E, R, t, _ = best
+    return PoseEstimate(E / np.linalg.norm(E), R, t / np.linalg.norm(t), _in_caller_order(order, inl))
+
+
+UNCALIBRATED_ESTIMATORS: dict[str, Callable[..., PoseEstimate | None]] = {
+    "shared focal": shared_focal_pose,
+    "F -> E with prior K": fundamental_pose,
+}

@@ -3,9 +3,12 @@ geometry names it (calibrated, planar, panoramic, degenerate), and whether the
 translation direction is determined at all.
 
 The rules follow COLMAP's ``EstimateCalibratedTwoViewGeometry``: a homography is fitted
-to the same matches as E; when it explains nearly as many (``H / E inliers`` above
+to the E inliers; when it explains nearly all of them (``H / E inliers`` above
 :data:`MAX_H_E_INLIER_RATIO`) the pair is planar or a pure rotation, told apart by the
-parallax of the E inliers (their median triangulation angle). A pair whose inliers have
+parallax of the E inliers (their median triangulation angle). Fitting it to the E
+inliers rather than to every match (as COLMAP does) answers the same question (does a
+homography explain the geometry?) in a few RANSAC iterations: above the 0.8 that
+matters, 100 samples miss the model with probability (1 - 0.8^4)^100 < 1e-17. A pair whose inliers have
 almost no parallax has no usable translation, whatever E says.
 
 >>> geo = classify_pair(pts1, pts2, inliers, K1, K2, R, t)     # doctest: +SKIP
@@ -78,7 +81,8 @@ def triangulation_angles_deg(p1: np.ndarray, p2: np.ndarray, R: np.ndarray, t: n
     return np.degrees(np.arccos(np.clip(np.abs(cos), -1.0, 1.0)))
 
 
-def homography_inliers(pts1_px: np.ndarray, pts2_px: np.ndarray, threshold_px: float, seed: int = 0) -> np.ndarray:
+def homography_inliers(pts1_px: np.ndarray, pts2_px: np.ndarray, threshold_px: float, seed: int = 0,
+                       max_iters: int = 100) -> np.ndarray:
     """Inlier mask of an OpenCV RANSAC homography (reprojection error in image 2, pixels);
     all False when none is found. ``pts1_px``, ``pts2_px``: N x 2."""
     if len(pts1_px) < 4:
@@ -86,7 +90,7 @@ def homography_inliers(pts1_px: np.ndarray, pts2_px: np.ndarray, threshold_px: f
     cv2.setRNGSeed(int(seed))
     try:
         H, mask = cv2.findHomography(np.float64(pts1_px), np.float64(pts2_px), cv2.RANSAC, float(threshold_px),
-                                     maxIters=2000, confidence=0.999)
+                                     maxIters=max_iters, confidence=0.999)
     except cv2.error:
         return np.zeros(len(pts1_px), bool)
     if H is None or mask is None:
@@ -95,19 +99,15 @@ def homography_inliers(pts1_px: np.ndarray, pts2_px: np.ndarray, threshold_px: f
 
 
 def classify_pair(pts1_px: np.ndarray, pts2_px: np.ndarray, inliers: np.ndarray, K1: np.ndarray, K2: np.ndarray,
-                  R: np.ndarray, t: np.ndarray, candidates: np.ndarray | None = None, threshold_px: float = 4.0,
-                  seed: int = 0) -> PairGeometry:
+                  R: np.ndarray, t: np.ndarray, threshold_px: float = 4.0, seed: int = 0) -> PairGeometry:
     """The configuration of a pose estimate.
 
     ``pts1_px``, ``pts2_px``: M x 2 matched keypoints (undistorted pixels); ``inliers``:
-    M bool, the E inliers; ``candidates``: M bool, the matches the homography is fitted to
-    (default: all; pass the set E was fitted to); ``threshold_px``: the homography's
-    inlier threshold (COLMAP's default 4 px); ``R``, ``t``: the pose."""
+    M bool, the E inliers; ``threshold_px``: the homography's inlier threshold (COLMAP's
+    default 4 px); ``R``, ``t``: the pose."""
     inliers = np.asarray(inliers, bool)
-    cand = np.ones(len(inliers), bool) if candidates is None else np.asarray(candidates, bool)
     n_e = int(inliers.sum())
-    idx = np.flatnonzero(cand)
-    h_inl = homography_inliers(pts1_px[idx], pts2_px[idx], threshold_px, seed)
+    h_inl = homography_inliers(pts1_px[inliers], pts2_px[inliers], threshold_px, seed)
     n_h = int(h_inl.sum())
     ratio = n_h / n_e if n_e else float("inf") if n_h else 0.0
     if n_e:
