@@ -220,9 +220,17 @@ class PairOutcome:
 def local_engine(matcher: Matcher, pairs: list[PairSpec], indices: list[int], K1: Intrinsics | None,
                  K2: Intrinsics | None, workers: int, want_descriptors: bool) -> Iterator[PairOutcome]:
     """The pairs ``indices`` (in order) on this machine: SIFT on ``workers`` threads a few
-    pairs ahead (:class:`FeatureStore`), matching on the calling thread, outcomes in order."""
+    pairs ahead (:class:`FeatureStore`), matching on the calling thread, outcomes in order.
+
+    Every stage runs single-threaded meanwhile (OpenCV, the NN search): the pairs
+    themselves keep the cores busy, and nested thread pools only fought over them
+    (50 KITTI pairs on 2 cores: 6.8 against 6.4 pairs/s)."""
     todo = [pairs[i] for i in indices]
     store = FeatureStore(matcher, todo, workers, lookahead=2 * workers + 2)
+    cv_threads, match_threads = cv2.getNumThreads(), matcher.match_threads
+    if workers > 1:
+        cv2.setNumThreads(1)
+        matcher.match_threads = 1
     try:
         for k, (i, pair) in enumerate(zip(indices, todo)):
             store.prefetch(k)
@@ -238,6 +246,8 @@ def local_engine(matcher: Matcher, pairs: list[PairSpec], indices: list[int], K1
                 store.release(pair.path2)
     finally:
         store.close()
+        cv2.setNumThreads(cv_threads)
+        matcher.match_threads = match_threads
 
 
 def run_batch(matcher: Matcher, pairs: list[PairSpec], out_dir: Path, K1: Intrinsics | None = None,

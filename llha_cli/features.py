@@ -65,25 +65,26 @@ MATCH_BLOCK_ROWS = 512  # rows of the distance matrix per block (512 x N2 float3
 MATCH_THREADS = 2
 
 
-def _match_block(a: np.ndarray, d2: np.ndarray, sq2: np.ndarray):
+def _match_block(a2: np.ndarray, sq1: np.ndarray, d2: np.ndarray, sq2: np.ndarray):
     """One block of rows: nearest / second-nearest squared distance and index of each row,
-    and the nearest row (and its distance) of each column."""
-    sq = a @ d2.T  # in place from here on: every pass over the block is a full read and write
-    sq *= -2.0
-    sq += sq2[None]
-    sq += (a * a).sum(1)[:, None]
-    np.maximum(sq, 0, out=sq)
-    rows = np.arange(len(a))
+    and the nearest row (and its squared distance) of each column. ``a2``: the block's
+    descriptors times -2; ``sq1``, ``sq2``: squared norms. In place after the product:
+    each pass over the block reads and writes all of it."""
+    sq = a2 @ d2.T  # -2 a.b
+    sq += sq1[:, None]  # |a|^2 - 2 a.b: the column minimum needs no |b|^2
+    col_arg = sq.argmin(0)
+    cols = np.arange(len(d2))
+    col_best = sq[col_arg, cols] + sq2
+    sq += sq2[None]  # the squared distance
+    rows = np.arange(len(a2))
     nn = sq.argmin(1)
     best = sq[rows, nn]
-    col_arg = sq.argmin(0)
-    col_best = sq[col_arg, np.arange(len(d2))]
     if len(d2) >= 2:
         sq[rows, nn] = np.inf
         second = sq.min(1)
     else:
-        second = np.full(len(a), np.inf, np.float32)
-    return nn, best, second, col_arg, col_best
+        second = np.full(len(a2), np.inf, np.float32)
+    return nn, np.maximum(best, 0), np.maximum(second, 0), col_arg, col_best
 
 
 def match_nearest_neighbour(desc1: np.ndarray, desc2: np.ndarray, threads: int = MATCH_THREADS) -> Matches:
@@ -101,17 +102,19 @@ def match_nearest_neighbour(desc1: np.ndarray, desc2: np.ndarray, threads: int =
         return Matches(e, e.copy(), np.zeros(0, np.float32), np.zeros(0, bool))
     d1 = np.ascontiguousarray(desc1, np.float32)
     d2 = np.ascontiguousarray(desc2, np.float32)
+    sq1 = (d1 * d1).sum(1)
     sq2 = (d2 * d2).sum(1)
+    d1m2 = d1 * np.float32(-2.0)
     threads = max(1, int(threads))
-    rows = min(MATCH_BLOCK_ROWS, max(256, -(-n1 // threads)))
+    rows = MATCH_BLOCK_ROWS  # not from ``threads``: the same blocks, so the same result, with any thread count
     starts = range(0, n1, rows)
     if threads > 1 and len(starts) > 1:
         from concurrent.futures import ThreadPoolExecutor
 
         with ThreadPoolExecutor(min(threads, len(starts)), thread_name_prefix="llha-nn") as pool:
-            blocks = list(pool.map(lambda i0: _match_block(d1[i0:i0 + rows], d2, sq2), starts))
+            blocks = list(pool.map(lambda i0: _match_block(d1m2[i0:i0 + rows], sq1[i0:i0 + rows], d2, sq2), starts))
     else:
-        blocks = [_match_block(d1[i0:i0 + rows], d2, sq2) for i0 in starts]
+        blocks = [_match_block(d1m2[i0:i0 + rows], sq1[i0:i0 + rows], d2, sq2) for i0 in starts]
     nn = np.concatenate([b[0] for b in blocks])
     best = np.concatenate([b[1] for b in blocks])
     second = np.concatenate([b[2] for b in blocks])

@@ -127,12 +127,15 @@ class NumpyLLHANet:
         return x * scale + shift
 
     def _in_bn(self, p: str, x: np.ndarray, eps: float) -> np.ndarray:
-        """Instance norm over N (no affine), then batch norm ``p``, as one affine map."""
+        """Instance norm over N (no affine), then batch norm ``p``, as one affine map.
+        Two-pass variance like ``np.var``, in place: this runs ~90 times a forward."""
         scale, shift = self._bn_affine(p)
-        mean = x.mean(1, keepdims=True)
-        var = x.var(1, keepdims=True)
-        a = scale / np.sqrt(var + eps)
-        return x * a + (shift - mean * a)
+        n = x.shape[1]
+        d = x - x.sum(1, keepdims=True) / n
+        var = np.einsum("cn,cn->c", d, d)[:, None] / n
+        d *= scale / np.sqrt(var + eps)
+        d += shift
+        return d
 
     # -- blocks ---------------------------------------------------------------------------
     def _pcn(self, p: str, x: np.ndarray) -> np.ndarray:

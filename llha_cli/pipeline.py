@@ -27,7 +27,7 @@ import numpy as np
 
 from .camera import Intrinsics, default_intrinsics, load_intrinsics
 from .defaults import DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_ROBUST, MIN_MATCHES, NO_RANSAC_SCALE_PX
-from .features import Matches, detect_sift, match_nearest_neighbour
+from .features import MATCH_THREADS, Matches, detect_sift, match_nearest_neighbour
 from .geometry import fundamental_from_essential, normalize_keypoints
 from .images import LoadedImage, image_from_array, load_image
 from .two_view import PairGeometry, classify_pair
@@ -334,6 +334,7 @@ class Matcher:
         self.max_size = max_size
         self.ransac_threshold_px = float(ransac_threshold_px)
         self.seed = int(seed)
+        self.match_threads = MATCH_THREADS  # threads of the nearest-neighbour search (same result with any)
 
     @property
     def settings(self) -> dict:
@@ -369,7 +370,7 @@ class Matcher:
         shared first half of :meth:`match_features` and :meth:`register_features`)."""
         pair = f"{f1.name} / {f2.name}"
         t0 = time.perf_counter()
-        nn = match_nearest_neighbour(f1.descriptors, f2.descriptors)
+        nn = match_nearest_neighbour(f1.descriptors, f2.descriptors, self.match_threads)
         t_match = time.perf_counter() - t0
         if len(nn) < MIN_MATCHES:
             raise PipelineError(f"{pair}: only {len(nn)} matches (need at least {MIN_MATCHES})")
