@@ -1,12 +1,15 @@
 """`llha batch` throughput: the engine behind the command on 50 consecutive pairs.
 
-    python benchmarks/bench_batch.py [--workers 1 2 3] [--repeats 2] [--engine local]
+    python benchmarks/bench_batch.py [--workers 1 2 3] [--repeats 2] [--engines local ray]
 
 51 frames of ../shared/data KITTI_sequence_1 when present (1226 x 370), else 51 warps of
 the example; consecutive pairs, so each pair brings one new image (SIFT once per image,
-reused). For each --workers value: pairs/s over the whole run (median of --repeats), and
-whether every per-pair result equals the first configuration's (timings aside). The
-first configuration is the reference: --workers 1 is the sequential engine.
+reused). For each engine and --workers value: pairs/s over the whole run (median of
+--repeats), and whether every per-pair result equals the reference's (timings aside):
+`Matcher.match` on each pair, one after the other, no overlap. For Ray, --workers is the
+number of matcher actors (capped at the cluster's CPUs - 1: the rest run SIFT tasks), the
+local cluster is started once before the timed runs (its start time is printed), and the
+overhead per pair is the difference of seconds per pair against the best local run.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import statistics
 import sys
 import tempfile
@@ -47,8 +51,12 @@ def frames(folder: Path) -> tuple[list[Path], np.ndarray, str]:
 
 
 def comparable(doc: dict) -> dict:
-    doc = dict(doc)
-    doc.pop("timings", None)
+    """A result without timings, images named by file name (the batch names them relative
+    to the folder, Matcher.match by path)."""
+    doc = {k: v for k, v in doc.items() if k != "timings"}
+    for k in ("image1", "image2"):
+        doc[k] = {**doc[k], "name": Path(doc[k]["name"]).name}
+    doc["warnings"] = [re.sub(r"\S*/", "", w) for w in doc["warnings"]]  # warnings name the images too
     return doc
 
 
@@ -56,7 +64,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--repeats", type=int, default=2)
-    ap.add_argument("--engine", default="local", help="local or ray")
+    ap.add_argument("--engines", nargs="+", default=["local"], help="local and / or ray")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
 
@@ -64,36 +72,58 @@ def main() -> None:
     from llha_cli.batch import PairSpec, run_batch
     from llha_cli.camera import load_intrinsics
 
+    rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         paths, K, source = frames(tmp)
         pairs = [PairSpec(a.name, b.name, a, b) for a, b in zip(paths, paths[1:])]
         intr = load_intrinsics(K)
         matcher = Matcher()
-        reference = None
-        rows = []
-        for workers in args.workers:
-            rates = []
-            for r in range(args.repeats):
-                out = tmp / f"out_{workers}_{r}"
-                out.mkdir()
+        t = time.perf_counter()
+        reference = {}
+        for p in pairs:  # the sequential reference, through the public one-pair API
+            doc = comparable(matcher.match(p.path1, p.path2, intr).to_dict())
+            reference[doc["image1"]["name"], doc["image2"]["name"]] = doc
+        sequential = len(pairs) / (time.perf_counter() - t)
+        print(f"sequential Matcher.match: {sequential:5.2f} pairs/s (each image extracted twice, no overlap)")
+        for engine in args.engines:
+            if engine == "ray":
+                from llha_cli.ray_engine import connect
+
                 t = time.perf_counter()
-                report = run_batch(matcher, pairs, out, intr, workers=workers, engine=args.engine)
-                rates.append(len(pairs) / (time.perf_counter() - t))
-                assert report.ok == len(pairs), report.failures
-                docs = {p.name: comparable(json.loads(p.read_text())) for p in sorted(out.glob("*__*.json"))}
-                if reference is None:
-                    reference = docs
-                    same = True
-                else:
-                    same = docs == reference
-            rows.append({"workers": workers, "pairs_per_s": statistics.median(rates), "identical": same})
-            print(f"workers {workers}: {statistics.median(rates):5.2f} pairs/s  (runs: "
-                  f"{', '.join(f'{x:.2f}' for x in rates)})  results identical to the first: {same}", flush=True)
-    print(f"{len(pairs)} consecutive pairs of {source}, engine {args.engine}, {os.cpu_count()} cores, "
-          f"Python {sys.version.split()[0]}")
+                cpus = int(connect(None).get("CPU", 0))
+                print(f"ray: local cluster of {cpus} CPUs started in {time.perf_counter() - t:.1f} s")
+            for workers in args.workers:
+                rates = []
+                same = True
+                for r in range(args.repeats):
+                    out = tmp / f"out_{engine}_{workers}_{r}"
+                    out.mkdir()
+                    t = time.perf_counter()
+                    report = run_batch(matcher, pairs, out, intr, workers=workers, engine=engine)
+                    rates.append(len(pairs) / (time.perf_counter() - t))
+                    assert report.ok == len(pairs), report.failures
+                    for f in sorted(out.glob("*__*.json")):
+                        doc = comparable(json.loads(f.read_text()))
+                        ref = reference.get((doc["image1"]["name"], doc["image2"]["name"]), {})
+                        if doc != ref:
+                            if same:
+                                print(f"  {f.name} differs in: {[k for k in doc if doc.get(k) != ref.get(k)]}")
+                            same = False
+                row = {"engine": engine, "workers": workers, "pairs_per_s": statistics.median(rates),
+                       "runs": rates, "identical_to_sequential": same}
+                rows.append(row)
+                print(f"{engine} workers {workers}: {row['pairs_per_s']:5.2f} pairs/s  (runs: "
+                      f"{', '.join(f'{x:.2f}' for x in rates)})  results identical to sequential: {same}", flush=True)
+    local = [r["pairs_per_s"] for r in rows if r["engine"] == "local"]
+    remote = [r["pairs_per_s"] for r in rows if r["engine"] == "ray"]
+    if local and remote:
+        print(f"ray overhead per pair on this machine: {1000 * (1 / max(remote) - 1 / max(local)):.0f} ms "
+              f"(best ray {max(remote):.2f} vs best local {max(local):.2f} pairs/s)")
+    print(f"{len(pairs)} consecutive pairs of {source}, {os.cpu_count()} cores, Python {sys.version.split()[0]}")
     if args.json:
-        args.json.write_text(json.dumps({"source": source, "engine": args.engine, "rows": rows}, indent=1) + "\n")
+        args.json.write_text(json.dumps({"source": source, "sequential_pairs_per_s": sequential, "rows": rows},
+                                        indent=1) + "\n")
 
 
 if __name__ == "__main__":
