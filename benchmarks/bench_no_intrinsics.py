@@ -46,7 +46,7 @@ def main() -> None:
     from llha_cli.evaluation.metrics import pose_summary
     from llha_cli.features import match_nearest_neighbour
     from llha_cli.geometry import normalize_keypoints, rotation_error_deg, translation_error_deg
-    from llha_cli.robust import UNCALIBRATED_ESTIMATORS, poselib_prosac
+    from llha_cli.robust import PROSAC_OPTIONS, UNCALIBRATED_ESTIMATORS, poselib_prosac
 
     net = load_network()
     cache = FeatureCache(args.feature_cache)
@@ -74,8 +74,9 @@ def main() -> None:
             for seed in range(args.seeds):
                 s = 1000 * seed + i
                 runs = {
-                    "E, prior focal": (poselib_prosac, (corr_p[keep], K1p, K2p, 1.0, s, logits[keep])),
-                    "E, true K (reference)": (poselib_prosac, (corr_true[keep], p.K1, p.K2, 1.0, s, logits[keep])),
+                    "E, prior focal": (poselib_prosac, (corr_p[keep], K1p, K2p, 1.0, s, logits[keep], PROSAC_OPTIONS)),
+                    "E, true K (reference)": (poselib_prosac, (corr_true[keep], p.K1, p.K2, 1.0, s, logits[keep],
+                                                               PROSAC_OPTIONS)),
                     **{name: (fn, (px1[keep], px2[keep], K1p, K2p, 1.0, s, logits[keep]))
                        for name, fn in UNCALIBRATED_ESTIMATORS.items()},
                 }
