@@ -10,7 +10,9 @@ matches normalised with the prior f = 1.2 max(w, h), principal point at the cent
 - `shared focal`: PoseLib's relative pose with one unknown focal length shared by both
   images (principal points at the centres), which also estimates the focal length;
 - `F -> E with prior K`: PoseLib's fundamental matrix, then E = K^T F K and the pose;
-- `E, true K` (reference): the calibrated pose with the withheld K.
+- `E, true K` (reference): the calibrated pose with the withheld K;
+- `shared focal if m x the inliers`: both fits, the shared-focal one kept when it has at
+  least m times the inliers of E with the prior focal (model selection).
 
 Prints AUC@10 of the pose (max of rotation and translation-direction error) per set,
 mean over seeds, the median relative focal error of the shared-focal fit and the median
@@ -29,6 +31,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
+SELECTION_MARGINS = (0.0, 0.1, 0.25, 0.5)
 SETS = ("kitti", "middlebury_mview", "scannet_samples", "sevenscenes_kitchen", "lund_door")
 
 
@@ -80,10 +83,20 @@ def main() -> None:
                     **{name: (fn, (px1[keep], px2[keep], K1p, K2p, 1.0, s, logits[keep]))
                        for name, fn in UNCALIBRATED_ESTIMATORS.items()},
                 }
+                ests = {}
                 for method, (fn, fn_args) in runs.items():
                     t0 = time.perf_counter()
-                    est = fn(*fn_args)
+                    ests[method] = fn(*fn_args)
                     times.setdefault(method, []).append(time.perf_counter() - t0)
+                # model selection between the two: the shared-focal fit when it explains clearly more
+                # matches than E with the prior focal (it has one more degree of freedom)
+                prior, shared = ests["E, prior focal"], ests["shared focal"]
+                n_prior = 0 if prior is None else int(prior.inliers.sum())
+                n_shared = 0 if shared is None else int(shared.inliers.sum())
+                for margin in SELECTION_MARGINS:
+                    ests[f"shared focal if {1 + margin:g}x the inliers of E, prior focal"] = \
+                        shared if n_shared >= (1 + margin) * max(n_prior, 1) else prior
+                for method, est in ests.items():
                     e = (180.0, 90.0) if est is None else (rotation_error_deg(est.R, p.R),
                                                           translation_error_deg(est.t, p.t))
                     errs.setdefault(method, [[] for _ in range(args.seeds)])[seed].append(e)
@@ -100,7 +113,8 @@ def main() -> None:
     for method, row in table.items():
         vals = [row[s] for s in sets]
         print(f"| {method} | " + " | ".join(f"{v:.1f}" for v in vals) +
-              f" | {np.mean(vals):.1f} | {1000 * np.median(times[method]):.1f} |")
+              f" | {np.mean(vals):.1f} | {1000 * np.median(times[method]):.1f} |" if method in times else
+              f" | {np.mean(vals):.1f} | (both) |")
     if focal_err:
         print(f"\nshared focal: median relative focal error {100 * np.median(focal_err):.1f} % over {len(focal_err)} "
               "pairs (seed 0)")

@@ -40,7 +40,7 @@ COLMAP_MODELS: dict[str, tuple[int, tuple[str, ...]]] = {
 }
 YAML_MATRIX_NODES = ("camera_matrix", "K", "cameraMatrix")
 YAML_DISTORTION_NODES = ("distortion_coefficients", "dist_coeffs", "distCoeffs", "D")
-INTRINSICS_SOURCES = ("file", "inline", "exif", "prior")
+INTRINSICS_SOURCES = ("file", "inline", "exif", "prior", "estimated")  # estimated: the shared-focal fit
 _NUMBER = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
 
 

@@ -8,3 +8,5 @@ DEFAULT_MAX_KEYPOINTS = 2000
 MIN_MATCHES = 8
 PROFILE_NAMES = ("paper", "cpu", "tiny")  # llha_cli.model.PROFILES, by name
 DEFAULT_MAX_LINES = 500  # match lines in a drawing (llha match --draw-max-lines)
+UNCALIBRATED_MODELS = ("auto", "prior", "shared-focal", "fundamental")  # Matcher(uncalibrated=...)
+UNCALIBRATED_DEFAULT = "shared-focal"  # benchmarks/bench_no_intrinsics.py: see the README

@@ -26,7 +26,14 @@ import cv2
 import numpy as np
 
 from .camera import Intrinsics, default_intrinsics, load_intrinsics
-from .defaults import DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_ROBUST, MIN_MATCHES, NO_RANSAC_SCALE_PX
+from .defaults import (
+    DEFAULT_RANSAC_THRESHOLD_PX,
+    DEFAULT_ROBUST,
+    MIN_MATCHES,
+    NO_RANSAC_SCALE_PX,
+    UNCALIBRATED_DEFAULT,
+    UNCALIBRATED_MODELS,
+)
 from .features import MATCH_THREADS, Matches, detect_sift, match_nearest_neighbour
 from .geometry import fundamental_from_essential, normalize_keypoints
 from .images import LoadedImage, image_from_array, load_image
@@ -286,13 +293,18 @@ class Matcher:
     by the network when its logit is above it; ``max_size``: downscale images whose long
     side is larger (results stay in original pixels); ``ransac_threshold_px``: the robust
     estimators' inlier threshold in pixels; ``seed``: their RNG seed; ``backend``: the
-    network's forward, ``auto`` (numpy on the CPU, torch on a GPU), ``numpy`` or ``torch``.
+    network's forward, ``auto`` (numpy on the CPU, torch on a GPU), ``numpy`` or ``torch``;
+    ``uncalibrated``: what PoseLib fits when an image has no intrinsics (no K given, no
+    EXIF focal length): ``prior`` (E with f = 1.2 max(w, h)), ``shared-focal`` (one unknown
+    focal length for both images, estimated and reported as the intrinsics),
+    ``fundamental`` (F, then the pose with the prior K) or ``auto``
+    (:data:`~llha_cli.defaults.UNCALIBRATED_DEFAULT`, chosen by measurement).
     """
 
     def __init__(self, weights: str | Path | None = None, device: str = "cpu", max_keypoints: int = 2000,
                  robust: str = DEFAULT_ROBUST, threshold: float = 0.0, max_size: int | None = None,
                  ransac_threshold_px: float = DEFAULT_RANSAC_THRESHOLD_PX, seed: int = 0,
-                 backend: str = "auto"):
+                 backend: str = "auto", uncalibrated: str = "auto"):
         from . import __version__
         from .robust import NO_RANSAC_ESTIMATORS, needs_poselib, poselib_available, resolve_robust
 
@@ -300,7 +312,7 @@ class Matcher:
         self.options = {"weights": None if weights is None else str(weights), "device": device,
                         "max_keypoints": max_keypoints, "robust": robust, "threshold": threshold,
                         "max_size": max_size, "ransac_threshold_px": ransac_threshold_px, "seed": seed,
-                        "backend": backend}
+                        "backend": backend, "uncalibrated": uncalibrated}
 
         try:
             estimator = resolve_robust(robust)
@@ -312,6 +324,8 @@ class Matcher:
             raise PipelineError(f"max_keypoints must be at least {MIN_MATCHES}, got {max_keypoints}")
         if max_size is not None and max_size < 16:
             raise PipelineError(f"max_size must be at least 16 pixels, got {max_size}")
+        if uncalibrated not in UNCALIBRATED_MODELS:
+            raise PipelineError(f"uncalibrated model {uncalibrated!r}: choose from {', '.join(UNCALIBRATED_MODELS)}")
         if not ransac_threshold_px > 0:
             raise PipelineError(f"the robust threshold must be positive, got {ransac_threshold_px}")
         from .checkpoint import CheckpointError, default_weights_path, file_sha256, load_network, resolve_backend
@@ -335,6 +349,7 @@ class Matcher:
         self.ransac_threshold_px = float(ransac_threshold_px)
         self.seed = int(seed)
         self.match_threads = MATCH_THREADS  # threads of the nearest-neighbour search (same result with any)
+        self.uncalibrated = uncalibrated
 
     @property
     def settings(self) -> dict:
@@ -347,6 +362,7 @@ class Matcher:
             "seed": self.seed,
             "device": str(self.device),
             "backend": self.backend,
+            "uncalibrated": self.uncalibrated,
             "min_matches": MIN_MATCHES,
             "model": self.model.config.to_dict(),
         }
@@ -400,6 +416,40 @@ class Matcher:
         f1, f2 = extract_pair(img1, img2, self.max_keypoints, self.max_size)
         return self.register_features(f1, f2, model, threshold_px)
 
+    def _uncalibrated_model(self, intr1: Intrinsics, intr2: Intrinsics) -> str | None:
+        """The model for a pair whose intrinsics are only the prior (no K, no EXIF), or None
+        to fit E with the prior K. ``shared-focal`` needs one camera: images of one size."""
+        if "prior" not in (intr1.source, intr2.source) or self.estimator != "poselib":
+            return None
+        model = UNCALIBRATED_DEFAULT if self.uncalibrated == "auto" else self.uncalibrated
+        if model == "shared-focal" and intr1.size != intr2.size:
+            return None
+        return None if model == "prior" else model
+
+    def _uncalibrated_pose(self, model: str, pts1: np.ndarray, pts2: np.ndarray, scores: np.ndarray,
+                           intr1: Intrinsics, intr2: Intrinsics):
+        """(estimate, intrinsics 1, intrinsics 2) of :meth:`_uncalibrated_model`'s model:
+        the shared-focal fit reports the focal length it found as the intrinsics."""
+        from dataclasses import replace
+
+        from .robust import fundamental_pose, shared_focal_pose
+
+        if model == "fundamental":
+            return fundamental_pose(pts1, pts2, intr1.K, intr2.K, self.ransac_threshold_px, self.seed, scores), \
+                intr1, intr2
+        est = shared_focal_pose(pts1, pts2, intr1.K, intr2.K, self.ransac_threshold_px, self.seed, scores)
+        if est is None:
+            return None, intr1, intr2
+        out = []
+        for intr in (intr1, intr2):
+            K = intr.K.copy()
+            K[0, 0] = K[1, 1] = est.focal_px
+            note = (f"no intrinsics given: focal length {est.focal_px:.1f} px estimated from the matches (one camera "
+                    "for both images), principal point at the centre; pass --K for an accurate pose")
+            out.append(replace(intr, K=K, source="estimated", origin="shared focal length from the matches",
+                               notes=(note,)))
+        return est, out[0], out[1]
+
     def match_features(self, f1: ImageFeatures, f2: ImageFeatures, K1: IntrinsicsInput = None,
                        K2: IntrinsicsInput = None) -> MatchResult:
         """Match two extracted images. ``K1`` applies to both images unless ``K2`` is
@@ -422,8 +472,14 @@ class Matcher:
                 # PoseLib samples the kept matches best-first by logit (PROSAC); measured on
                 # realpairs: AUC@10 mean 55.8 against 54.1 with uniform sampling
                 # (benchmarks/bench_postprocess.py)
-                est = estimate_pose(self.estimator, corr[kept], intr1.K, intr2.K, self.ransac_threshold_px,
-                                    self.seed, scores=logits[kept])
+                uncalibrated = self._uncalibrated_model(intr1, intr2)
+                if uncalibrated is not None:
+                    est, intr1, intr2 = self._uncalibrated_pose(uncalibrated, pts1[kept], pts2[kept], logits[kept],
+                                                                intr1, intr2)
+                    method = f"poselib {uncalibrated}"
+                else:
+                    est = estimate_pose(self.estimator, corr[kept], intr1.K, intr2.K, self.ransac_threshold_px,
+                                        self.seed, scores=logits[kept])
             if est is not None:
                 inliers = np.zeros(len(nn), bool)
                 inliers[kept[est.inliers]] = True

@@ -52,7 +52,7 @@ def test_match_example_outputs_and_determinism(run_cli, example_dir, test_weight
     saved = json.loads((tmp_path / "r.json").read_text())
     assert _without_timings(saved) == _without_timings(doc)
     drawing = cv2.imread(str(tmp_path / "d.png"))
-    assert drawing is not None and drawing.shape[1] == 2 * 751 and drawing.shape[0] == 563
+    assert drawing is not None and drawing.shape[1] == 2 * 751 and drawing.shape[0] > 563  # the photos under a header band
     assert (tmp_path / "db.db").stat().st_size > 0
     # same inputs and flags: the same document apart from timings
     again = run_cli("match", *common, "--json", "--quiet")
@@ -135,7 +135,10 @@ def test_batch_pairs_file_with_K_and_colmap(run_cli, corner_pair, test_weights, 
     assert [s["status"] for s in lines] == ["ok", "ok"]
     first = json.loads((out / lines[0]["result"]).read_text())
     second = json.loads((out / lines[1]["result"]).read_text())
-    assert first["intrinsics"]["K1"]["source"] == "inline" and second["intrinsics"]["K1"]["source"] == "prior"
+    from llha_cli.defaults import UNCALIBRATED_DEFAULT
+
+    no_K = "estimated" if UNCALIBRATED_DEFAULT == "shared-focal" else "prior"  # the shared-focal fit reports its f
+    assert first["intrinsics"]["K1"]["source"] == "inline" and second["intrinsics"]["K1"]["source"] == no_K
     import sqlite3
 
     con = sqlite3.connect(tmp_path / "db.db")

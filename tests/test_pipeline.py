@@ -121,7 +121,7 @@ def test_poselib(test_weights, corner_pair):
 def test_arrays_and_match_pair(test_weights, corner_pair):
     a = cv2.imread(str(corner_pair["a"]))
     b = cv2.imread(str(corner_pair["b"]), cv2.IMREAD_GRAYSCALE)
-    r = match_pair(a, b, weights=test_weights, max_keypoints=300, threshold=-1e9)
+    r = match_pair(a, b, weights=test_weights, max_keypoints=300, threshold=-1e9, uncalibrated="prior")
     assert r.intrinsics1.source == "prior" and r.intrinsics1.K[0, 0] == pytest.approx(1.2 * 480)
     assert any("no intrinsics given" in w for w in r.warnings)
 

@@ -139,3 +139,42 @@ def test_ranked_no_ransac_pose_survives_heavily_weighted_outliers():
     assert rotation_error_deg(a.R, R) < 1.0 and translation_error_deg(a.t, t) < 5.0
     irls = pose_from_network_irls(corr, logits, K, K)
     assert irls is None or rotation_error_deg(a.R, R) < rotation_error_deg(irls.R, R)
+
+
+def test_shared_focal_pose_recovers_the_focal_length():
+    from helpers import random_rotation
+
+    from llha_cli.geometry import rotation_error_deg
+    from llha_cli.robust import fundamental_pose, shared_focal_pose
+
+    rng = np.random.default_rng(4)
+    f, w, h = 900.0, 1200, 800
+    K_true = np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1]])
+    K_prior = np.array([[1.2 * w, 0, (w - 1) / 2], [0, 1.2 * w, (h - 1) / 2], [0, 0, 1]])
+    R = random_rotation(rng, 20)
+    t = np.array([0.8, 0.1, 0.3])
+    X = np.c_[rng.uniform(-3, 3, 300), rng.uniform(-2, 2, 300), rng.uniform(5, 12, 300)]
+    X2 = X @ R.T + t
+    x1 = X[:, :2] / X[:, 2:] * f + K_true[:2, 2]
+    x2 = X2[:, :2] / X2[:, 2:] * f + K_true[:2, 2]
+    x2[250:] = rng.uniform(0, [w, h], (50, 2))  # outliers
+    est = shared_focal_pose(x1, x2, K_prior, K_prior, 1.0, seed=0, scores=-np.arange(300.0))
+    assert abs(est.focal_px - f) / f < 0.02 and rotation_error_deg(est.R, R) < 0.5
+    assert est.inliers[:250].mean() > 0.95 and est.inliers[250:].mean() < 0.1
+    fund = fundamental_pose(x1, x2, K_prior, K_prior, 1.0, seed=0)
+    assert fund is not None and fund.inliers[:250].mean() > 0.95 and fund.focal_px is None
+
+
+def test_matcher_without_intrinsics_estimates_the_focal_length(corner_pair):
+    from llha_cli.geometry import rotation_error_deg
+    from llha_cli.pipeline import Matcher
+
+    a, b, R = corner_pair["a"], corner_pair["b"], corner_pair["R"]
+    shared = Matcher(uncalibrated="shared-focal").match(a, b)
+    prior = Matcher(uncalibrated="prior").match(a, b)
+    assert shared.pose_method == "poselib shared-focal" and shared.intrinsics1.source == "estimated"
+    assert abs(shared.intrinsics1.K[0, 0] - 400) / 400 < 0.15  # the rendering's focal length (prior: 576)
+    assert prior.intrinsics1.source == "prior" and prior.pose_method == "poselib"
+    assert rotation_error_deg(shared.R, R) < rotation_error_deg(prior.R, R)
+    with_K = Matcher(uncalibrated="shared-focal").match(a, b, corner_pair["K"])
+    assert with_K.pose_method == "poselib" and with_K.intrinsics1.source != "estimated"

@@ -63,6 +63,7 @@ def batch(
     weights: Optional[Path] = typer.Option(None, "--weights", help=common.WEIGHTS_HELP),
     device: str = typer.Option("cpu", help="Device for the network (cpu, cuda, cuda:0, mps)."),
     backend: str = typer.Option("auto", help=common.BACKEND_HELP),
+    uncalibrated: str = typer.Option("auto", help=common.UNCALIBRATED_HELP),
     max_keypoints: int = typer.Option(DEFAULT_MAX_KEYPOINTS, help="SIFT keypoints per image."),
     max_size: Optional[int] = typer.Option(None, help="Downscale images whose long side is larger."),
     robust: str = typer.Option(DEFAULT_ROBUST, help=common.ROBUST_HELP),
@@ -101,7 +102,7 @@ def batch(
     except OSError as e:
         common.fail(str(e))
     matcher = common.make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ransac_threshold, seed,
-                                  backend)
+                                  backend, uncalibrated)
     if engine == "ray":  # join (or start) the cluster before any output: an unreachable one is one line
         from ..ray_engine import connect
 

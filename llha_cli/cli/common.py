@@ -22,6 +22,9 @@ ROBUST_HELP = ("Pose from the network-kept matches: auto (poselib when installed
                "E), ransac, magsac or poselib (optional extra; samples the matches best-first by network score).")
 BACKEND_HELP = ("The network's forward: auto (numpy on the CPU, no torch import; torch on a GPU), numpy or "
                 "torch.")
+UNCALIBRATED_HELP = ("Without intrinsics (no --K, no EXIF focal length): auto, prior (E with f = 1.2 max(w, h)), "
+                     "shared-focal (estimate one focal length for both images) or fundamental (F, then the "
+                     "pose with the prior f).")
 WEIGHTS_HELP = "Checkpoint (default: $LLHA_WEIGHTS or the bundled one)."
 
 
@@ -87,7 +90,7 @@ def intrinsics_options(K: Optional[str], K2: Optional[str], camera_id: Optional[
 
 
 def make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ransac_threshold, seed,
-                 backend="auto"):
+                 backend="auto", uncalibrated="auto"):
     """A :class:`~llha_cli.pipeline.Matcher`, or a one-line failure (bad checkpoint, device)."""
     from ..batch import first_line
     from ..checkpoint import CheckpointError
@@ -96,7 +99,7 @@ def make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ra
     try:
         return Matcher(weights=weights, device=device, max_keypoints=max_keypoints, robust=robust,
                        threshold=threshold, max_size=max_size, ransac_threshold_px=ransac_threshold, seed=seed,
-                       backend=backend)
+                       backend=backend, uncalibrated=uncalibrated)
     except (CheckpointError, PipelineError) as e:
         fail(str(e))
     except (RuntimeError, OSError) as e:

@@ -15,6 +15,7 @@ from .common import (
     BACKEND_HELP,
     K_HELP,
     ROBUST_HELP,
+    UNCALIBRATED_HELP,
     WEIGHTS_HELP,
     check_at_least,
     check_input_image,
@@ -82,6 +83,7 @@ def match(
     weights: Optional[Path] = typer.Option(None, "--weights", help=WEIGHTS_HELP),
     device: str = typer.Option("cpu", help="Device for the network (cpu, cuda, cuda:0, mps)."),
     backend: str = typer.Option("auto", help=BACKEND_HELP),
+    uncalibrated: str = typer.Option("auto", help=UNCALIBRATED_HELP),
     max_keypoints: int = typer.Option(DEFAULT_MAX_KEYPOINTS, help="SIFT keypoints per image."),
     max_size: Optional[int] = typer.Option(None, help="Downscale images whose long side is larger "
                                            "(results stay in original pixels)."),
@@ -141,7 +143,7 @@ def match(
     matcher = None
     if numpy_backend:
         matcher = make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ransac_threshold, seed,
-                               backend)
+                               backend, uncalibrated)
     try:
         f1, f2 = pending.result()
     except (ImageError, PipelineError) as e:
@@ -150,7 +152,7 @@ def match(
         fail(f"{image1} / {image2}: {first_line(e)}")
     if matcher is None:
         matcher = make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ransac_threshold, seed,
-                               backend)
+                               backend, uncalibrated)
     try:
         result = matcher.match_features(f1, f2, intr1, intr2)
     except (ImageError, IntrinsicsError, PipelineError) as e:
