@@ -94,7 +94,7 @@ def match(
     seed: int = typer.Option(0, help="Robust estimator seed."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as one JSON document on stdout."),
     out: Optional[Path] = typer.Option(None, "--out", help="Write the result to FILE.json or FILE.npz."),
-    draw: Optional[Path] = typer.Option(None, "--draw", help="Write a side-by-side PNG of the inlier matches."),
+    draw: Optional[Path] = typer.Option(None, "--draw", help="Write the match figure (PNG or JPEG by the suffix)."),
     draw_rejected: bool = typer.Option(False, "--draw-rejected", help="Also draw rejected matches (faint red)."),
     draw_max_lines: int = typer.Option(DEFAULT_MAX_LINES, "--draw-max-lines", help="At most this many match lines "
                                        "in the drawing (a fixed random subset beyond)."),
@@ -110,7 +110,7 @@ def match(
     from ..camera import IntrinsicsError
     from ..checkpoint import resolve_backend
     from ..images import ImageError
-    from ..io.drawing import draw_result, write_png
+    from ..io.drawing import FIGURE_SUFFIXES, draw_result, write_image
     from ..io.results import RESULT_SUFFIXES, check_writable, write_result
     from ..pipeline import PipelineError, extract_pair_async
 
@@ -118,8 +118,8 @@ def match(
     check_weights_file(weights)
     if out is not None and out.suffix.lower() not in RESULT_SUFFIXES:
         fail(f"{out}: unsupported output type {out.suffix or '(none)'} (use .json or .npz)")
-    if draw is not None and draw.suffix.lower() != ".png":
-        fail(f"{draw}: --draw writes PNG, name it .png")
+    if draw is not None and draw.suffix.lower() not in FIGURE_SUFFIXES:
+        fail(f"{draw}: --draw writes PNG or JPEG, name it .png or .jpg")
     if (draw_rejected or draw_epipolar) and draw is None:
         fail("--draw-rejected / --draw-epipolar need --draw FILE.png")
     check_at_least("--draw-max-lines", draw_max_lines, 1)
@@ -164,7 +164,7 @@ def match(
         if out is not None:
             write_result(out, result)
         if draw is not None:
-            write_png(draw, draw_result(result, f1.image, f2.image, draw_rejected, draw_max_lines, draw_epipolar))
+            write_image(draw, draw_result(result, f1.image, f2.image, draw_rejected, draw_max_lines, draw_epipolar))
         db = open_colmap(colmap_db)
         if db is not None:
             db.add_result(result, *colmap_names(image1, image2), f1.descriptors, f2.descriptors)

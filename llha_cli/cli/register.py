@@ -42,9 +42,9 @@ def register(
     seed: int = typer.Option(0, help="Robust estimator seed."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as one JSON document on stdout."),
     out: Optional[Path] = typer.Option(None, "--out", help="Write the result to FILE.json."),
-    warp: Optional[Path] = typer.Option(None, "--warp", help="Write the source warped onto the target (PNG)."),
+    warp: Optional[Path] = typer.Option(None, "--warp", help="Write the source warped onto the target (PNG / JPEG)."),
     checkerboard: Optional[Path] = typer.Option(None, "--checkerboard", help="Write a checkerboard of the warped "
-                                                "source and the target (PNG)."),
+                                                "source and the target (PNG / JPEG)."),
     tile: int = typer.Option(64, "--tile", help="Checkerboard square size, pixels of the target."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No human summary on stderr."),
 ):
@@ -54,7 +54,7 @@ def register(
 
     from ..batch import first_line
     from ..images import ImageError, load_image
-    from ..io.drawing import write_png
+    from ..io.drawing import FIGURE_SUFFIXES, write_image
     from ..io.results import check_writable, write_json
     from ..pipeline import PipelineError, extract_pair_async
     from ..registration import checkerboard as make_checkerboard
@@ -66,9 +66,11 @@ def register(
     check_at_least("--max-keypoints", max_keypoints, 8)
     check_at_least("--tile", tile, 2)
     check_weights_file(weights)
-    for path, suffix in ((out, ".json"), (warp, ".png"), (checkerboard, ".png")):
-        if path is not None and path.suffix.lower() != suffix:
-            fail(f"{path}: name it {suffix}")
+    if out is not None and out.suffix.lower() != ".json":
+        fail(f"{out}: --out writes JSON, name it .json")
+    for path in (warp, checkerboard):
+        if path is not None and path.suffix.lower() not in FIGURE_SUFFIXES:
+            fail(f"{path}: images are written as PNG or JPEG, name it .png or .jpg")
     try:
         for path in (out, warp, checkerboard):
             if path is not None:
@@ -97,9 +99,9 @@ def register(
             dst_full = load_image(target).color
             warped = warp_onto(src_full, result.H, result.image_size2)
             if warp is not None:
-                write_png(warp, warped)
+                write_image(warp, warped)
             if checkerboard is not None:
-                write_png(checkerboard, make_checkerboard(warped, dst_full, tile))
+                write_image(checkerboard, make_checkerboard(warped, dst_full, tile))
     except (OSError, ValueError) as e:
         fail(str(e))
     if not quiet:

@@ -171,8 +171,16 @@ def _header(result, width: int, shown: int, rejected_shown: int) -> np.ndarray:
     return band
 
 
-def write_png(path: str | Path, image: np.ndarray) -> Path:
-    ok, buf = cv2.imencode(".png", image)
+FIGURE_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
+def write_image(path: str | Path, image: np.ndarray) -> Path:
+    """Write a figure atomically, PNG or JPEG (quality 90) by the file's suffix."""
+    suffix = Path(path).suffix.lower()
+    if suffix not in FIGURE_SUFFIXES:
+        raise ValueError(f"{path}: figures are written as {', '.join(FIGURE_SUFFIXES)}")
+    params = [cv2.IMWRITE_JPEG_QUALITY, 90] if suffix != ".png" else []
+    ok, buf = cv2.imencode(suffix, image, params)
     if not ok:
-        raise OSError(f"{path}: PNG encoding failed")
+        raise OSError(f"{path}: {suffix[1:].upper()} encoding failed")
     return atomic_write_bytes(path, buf.tobytes())
