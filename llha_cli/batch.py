@@ -165,7 +165,10 @@ def summary_line(pair: PairSpec, result_name: str, doc: dict | None = None, reas
                   resumed: bool = False) -> dict:
     line = {"image1": pair.name1, "image2": pair.name2, "status": "ok" if doc is not None else "failed",
             "reason": reason, "result": result_name if doc is not None else None, "resumed": resumed}
-    if doc is not None:
+    if doc is not None and "transform" in doc:  # a registration
+        line.update({"counts": doc["counts"], "model": doc["transform"]["model"], "H": doc["transform"]["H"],
+                     "timing": doc["timings"]})
+    elif doc is not None:
         line.update({
             "counts": doc["counts"],
             "pose_method": doc["pose"]["method"],
@@ -181,7 +184,7 @@ def summary_line(pair: PairSpec, result_name: str, doc: dict | None = None, reas
 def load_existing_result(path: Path) -> dict | None:
     try:
         doc = json.loads(path.read_text())
-        doc["counts"], doc["pose"], doc["timings"]  # noqa: B018 - a complete llha result
+        doc["counts"], doc["pose" if "transform" not in doc else "transform"], doc["timings"]  # noqa: B018
         return doc
     except (OSError, ValueError, KeyError, TypeError):
         return None
@@ -206,6 +209,23 @@ class BatchReport:
         return (self.ok + self.failed - self.resumed) / self.seconds if self.seconds > 0 else 0.0
 
 
+@dataclass(frozen=True)
+class PairTask:
+    """What to do with each pair: ``match`` (relative pose, with ``K1`` / ``K2`` unless the
+    pair has its own) or ``register`` (a 2D ``model``, ``threshold_px``)."""
+
+    kind: str = "match"
+    K1: Intrinsics | None = None
+    K2: Intrinsics | None = None
+    model: str = "homography"
+    threshold_px: float = 3.0
+
+    def run(self, matcher: Matcher, pair: PairSpec, f1, f2):
+        if self.kind == "register":
+            return matcher.register_features(f1, f2, self.model, self.threshold_px)
+        return matcher.match_features(f1, f2, pair.K1 or self.K1, pair.K2 or self.K2)
+
+
 @dataclass
 class PairOutcome:
     """What an engine returns for one pair: the result, or the one-line reason it failed;
@@ -217,8 +237,8 @@ class PairOutcome:
     descriptors: tuple[np.ndarray, np.ndarray] | None = None
 
 
-def local_engine(matcher: Matcher, pairs: list[PairSpec], indices: list[int], K1: Intrinsics | None,
-                 K2: Intrinsics | None, workers: int, want_descriptors: bool) -> Iterator[PairOutcome]:
+def local_engine(matcher: Matcher, pairs: list[PairSpec], indices: list[int], task: PairTask, workers: int,
+                 want_descriptors: bool) -> Iterator[PairOutcome]:
     """The pairs ``indices`` (in order) on this machine: SIFT on ``workers`` threads a few
     pairs ahead (:class:`FeatureStore`), matching on the calling thread, outcomes in order.
 
@@ -237,7 +257,7 @@ def local_engine(matcher: Matcher, pairs: list[PairSpec], indices: list[int], K1
             try:
                 f1 = store.get(pair.path1)
                 f2 = store.get(pair.path2)
-                result = matcher.match_features(f1, f2, pair.K1 or K1, pair.K2 or K2)
+                result = task.run(matcher, pair, f1, f2)
                 yield PairOutcome(i, result, descriptors=(f1.descriptors, f2.descriptors) if want_descriptors else None)
             except PAIR_ERRORS as e:
                 yield PairOutcome(i, reason=first_line(e))
@@ -253,7 +273,8 @@ def local_engine(matcher: Matcher, pairs: list[PairSpec], indices: list[int], K1
 def run_batch(matcher: Matcher, pairs: list[PairSpec], out_dir: Path, K1: Intrinsics | None = None,
               K2: Intrinsics | None = None, resume: bool = False, workers: int | None = 2, colmap_db=None,
               on_pair: Callable[[BatchReport], None] | None = None, engine: str = "local",
-              address: str | None = None) -> BatchReport:
+              address: str | None = None, register: str | None = None,
+              register_threshold_px: float = 3.0) -> BatchReport:
     """Match every pair, writing ``out_dir/<result name>.json`` and ``out_dir/summary.jsonl``
     (one line per pair, in pair order; written as it goes). Pair-file intrinsics take
     precedence over ``K1`` / ``K2``. With ``resume``, pairs whose complete result file
@@ -266,7 +287,14 @@ def run_batch(matcher: Matcher, pairs: list[PairSpec], out_dir: Path, K1: Intrin
     (:mod:`llha_cli.ray_engine`: SIFT tasks and ``workers`` matcher actors on the Ray
     cluster at ``address``, a local one when None). Either way this process writes every
     file, so the outputs are the same. Raises ``OSError`` when the summary cannot be
-    written, :class:`EngineError` when the engine cannot start."""
+    written, :class:`EngineError` when the engine cannot start.
+
+    ``register``: ``homography`` or ``affine`` registers each pair instead
+    (:meth:`~llha_cli.pipeline.Matcher.register_features`, ``register_threshold_px``)."""
+    if register is not None and colmap_db is not None:
+        raise ValueError("a COLMAP database takes relative poses: registration writes none")
+    task = PairTask("register", model=register, threshold_px=register_threshold_px) if register else \
+        PairTask("match", K1, K2)
     if engine not in ENGINES:
         raise EngineError(f"unknown engine {engine!r} (choose from {', '.join(ENGINES)})")
     names = unique_result_names(pairs)
@@ -277,9 +305,9 @@ def run_batch(matcher: Matcher, pairs: list[PairSpec], out_dir: Path, K1: Intrin
     if engine == "ray":
         from .ray_engine import ray_engine
 
-        outcomes = ray_engine(matcher, pairs, todo, K1, K2, workers, colmap_db is not None, address)
+        outcomes = ray_engine(matcher, pairs, todo, task, workers, colmap_db is not None, address)
     else:
-        outcomes = local_engine(matcher, pairs, todo, K1, K2, workers or 2, colmap_db is not None)
+        outcomes = local_engine(matcher, pairs, todo, task, workers or 2, colmap_db is not None)
     try:
         with open(report.summary_path, "w", encoding="utf-8") as summary:
             for i, (pair, name) in enumerate(zip(pairs, names)):

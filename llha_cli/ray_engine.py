@@ -22,8 +22,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from .batch import PAIR_ERRORS, EngineError, PairOutcome, PairSpec, first_line
-from .camera import Intrinsics
+from .batch import PAIR_ERRORS, EngineError, PairOutcome, PairSpec, PairTask, first_line
 from .pipeline import Matcher, extract_features
 
 try:
@@ -80,13 +79,12 @@ class _PairWorker:
     def pid(self) -> int:
         return os.getpid()
 
-    def match(self, index: int, f1, f2, K1: Intrinsics | None, K2: Intrinsics | None,
-              want_descriptors: bool) -> PairOutcome:
+    def run(self, index: int, pair: PairSpec, f1, f2, task: PairTask, want_descriptors: bool) -> PairOutcome:
         for f in (f1, f2):
             if isinstance(f, _Failed):
                 return PairOutcome(index, reason=f.reason)
         try:
-            result = self.matcher.match_features(f1, f2, K1, K2)
+            result = task.run(self.matcher, pair, f1, f2)
         except PAIR_ERRORS as e:
             return PairOutcome(index, reason=first_line(e))
         return PairOutcome(index, result, descriptors=(f1.descriptors, f2.descriptors) if want_descriptors else None)
@@ -126,9 +124,8 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
         raise EngineError(f"cannot reach the Ray cluster at {address}: {e.strerror or e}") from None
 
 
-def ray_engine(matcher: Matcher, pairs: list[PairSpec], indices: list[int], K1: Intrinsics | None,
-               K2: Intrinsics | None, workers: int | None, want_descriptors: bool,
-               address: str | None = None) -> Iterator[PairOutcome]:
+def ray_engine(matcher: Matcher, pairs: list[PairSpec], indices: list[int], task: PairTask, workers: int | None,
+               want_descriptors: bool, address: str | None = None) -> Iterator[PairOutcome]:
     """The pairs ``indices`` on Ray, outcomes yielded in pair order (see the module doc).
     ``workers``: matcher actors (default: half the cluster's CPUs, the other half runs
     SIFT tasks)."""
@@ -161,7 +158,7 @@ def ray_engine(matcher: Matcher, pairs: list[PairSpec], indices: list[int], K1: 
         pair = todo[k]
         f1, f2 = features_of(pair.path1), features_of(pair.path2)
         actor = actors[k % n_actors]
-        in_flight[k] = actor.match.remote(indices[k], f1, f2, pair.K1 or K1, pair.K2 or K2, want_descriptors)
+        in_flight[k] = actor.run.remote(indices[k], pair, f1, f2, task, want_descriptors)
 
     submitted = 0
     try:

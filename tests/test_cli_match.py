@@ -52,7 +52,7 @@ def test_match_example_outputs_and_determinism(run_cli, example_dir, test_weight
     saved = json.loads((tmp_path / "r.json").read_text())
     assert _without_timings(saved) == _without_timings(doc)
     drawing = cv2.imread(str(tmp_path / "d.png"))
-    assert drawing is not None and drawing.shape[1] == 2 * 751 and drawing.shape[0] > 563  # the photos under a header band
+    assert drawing is not None and drawing.shape[1] == 2 * 751 and drawing.shape[0] > 563
     assert (tmp_path / "db.db").stat().st_size > 0
     # same inputs and flags: the same document apart from timings
     again = run_cli("match", *common, "--json", "--quiet")

@@ -82,3 +82,24 @@ def test_cli_register_writes_json_warp_and_checkerboard(run_cli, warped_example,
         assert cv2.imread(str(tmp_path / name)).shape == (h, w, 3)
     bad = run_cli("register", src, dst, "--model", "similarity")
     assert bad.returncode == 2 and "similarity" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_batch_registers_pairs_with_either_engine(run_cli, warped_example, tmp_path):
+    src, dst, (w, h) = warped_example
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text(f"{src} {dst}\n{src} {src}\n")
+    out = tmp_path / "out"
+    proc = run_cli("batch", "--pairs", pairs, "--out-dir", out, "--register", "homography", "-q")
+    assert proc.returncode == 0, proc.stderr
+    lines = [json.loads(x) for x in (out / "summary.jsonl").read_text().splitlines()]
+    assert [s["model"] for s in lines] == ["homography", "homography"]
+    assert corner_error(np.array(lines[0]["H"]), H_TRUE, w, h) < 1.0
+    assert corner_error(np.array(lines[1]["H"]), np.eye(3), w, h) < 0.5
+    doc = json.loads((out / lines[0]["result"]).read_text())
+    assert doc["transform"]["H"] == lines[0]["H"]
+    again = run_cli("batch", "--pairs", pairs, "--out-dir", out, "--register", "homography", "-q", "--resume")
+    assert again.returncode == 0 and all(json.loads(x)["resumed"] for x in (out / "summary.jsonl").read_text()
+                                         .splitlines())
+    bad = run_cli("batch", "--pairs", pairs, "--out-dir", out, "--register", "homography", "--colmap-db",
+                  tmp_path / "db.db")
+    assert bad.returncode == 2 and "--colmap-db" in bad.stderr

@@ -72,6 +72,10 @@ def batch(
                                            help="Robust estimator inlier threshold, pixels."),
     seed: int = typer.Option(0, help="Robust estimator seed."),
     colmap_db: Optional[Path] = typer.Option(None, "--colmap-db", help="Add every ok pair to a COLMAP database."),
+    register: Optional[str] = typer.Option(None, "--register", help="Register each pair with a homography or an "
+                                           "affine transform instead (as llha register)."),
+    register_threshold: float = typer.Option(3.0, "--register-threshold", help="--register: inlier threshold, "
+                                             "pixels."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or summary on stderr."),
 ):
     """Match many pairs (a folder or a pairs file), SIFT once per image; exit 1 if any pair failed."""
@@ -84,6 +88,11 @@ def batch(
     common.check_weights_file(weights)
     common.check_at_least("--window", window, 1)
     common.check_at_least("--workers", workers, 1)
+    if register is not None and register not in ("homography", "affine"):
+        common.fail(f"--register {register!r}: choose from homography, affine")
+    if register is not None and colmap_db is not None:
+        common.fail("--colmap-db takes relative poses: not with --register")
+    common.check_positive("--register-threshold", register_threshold)
     if engine not in ("local", "ray"):
         common.fail(f"--engine {engine!r}: choose from local, ray")
     if address is not None and engine != "ray":
@@ -123,7 +132,8 @@ def batch(
                                on_pair=lambda r: progress.update(task, completed=r.ok + r.failed,
                                                                  status=f"ok {r.ok} failed {r.failed}, "
                                                                         f"{r.pairs_per_s:.2f} pairs/s"),
-                               engine=engine, address=address)
+                               engine=engine, address=address, register=register,
+                               register_threshold_px=register_threshold)
     except EngineError as e:
         common.fail(str(e))
     except OSError as e:
