@@ -112,9 +112,8 @@ def main() -> None:
     print("|---|" + "---|" * (len(sets) + 2))
     for method, row in table.items():
         vals = [row[s] for s in sets]
-        print(f"| {method} | " + " | ".join(f"{v:.1f}" for v in vals) +
-              f" | {np.mean(vals):.1f} | {1000 * np.median(times[method]):.1f} |" if method in times else
-              f" | {np.mean(vals):.1f} | (both) |")
+        timing = f"{1000 * np.median(times[method]):.1f}" if method in times else "(both fits)"
+        print(f"| {method} | " + " | ".join(f"{v:.1f}" for v in vals) + f" | {np.mean(vals):.1f} | {timing} |")
     if focal_err:
         print(f"\nshared focal: median relative focal error {100 * np.median(focal_err):.1f} % over {len(focal_err)} "
               "pairs (seed 0)")
