@@ -90,7 +90,7 @@ def main() -> None:
                     times.setdefault(method, []).append(time.perf_counter() - t0)
                 # model selection between the two: the shared-focal fit when it explains clearly more
                 # matches than E with the prior focal (it has one more degree of freedom)
-                prior, shared = ests["E, prior focal"], ests["shared focal"]
+                prior, shared = ests["E, prior focal"], ests["shared-focal"]
                 n_prior = 0 if prior is None else int(prior.inliers.sum())
                 n_shared = 0 if shared is None else int(shared.inliers.sum())
                 for margin in SELECTION_MARGINS:
@@ -100,7 +100,7 @@ def main() -> None:
                     e = (180.0, 90.0) if est is None else (rotation_error_deg(est.R, p.R),
                                                           translation_error_deg(est.t, p.t))
                     errs.setdefault(method, [[] for _ in range(args.seeds)])[seed].append(e)
-                    if method == "shared focal" and est is not None and seed == 0 and est.focal_px:
+                    if method == "shared-focal" and est is not None and seed == 0 and est.focal_px:
                         focal_err.append(abs(est.focal_px - p.K1[0, 0]) / p.K1[0, 0])
         for method, per_seed in errs.items():
             aucs = [pose_summary([e[0] for e in s], [e[1] for e in s])["AUC@10"] for s in per_seed]

@@ -102,7 +102,7 @@ def main() -> None:
                         "OpenCV USAC_MAGSAC, ratio test": ratio_test(scored.matches.ratio)}
                 for method, keep in sets.items():
                     t0 = time.perf_counter()
-                    fit = TRANSFORMS[set_name.split("-")[0]](scored.points1[keep], scored.points2[keep], 3.0, 0) \
+                    fit = TRANSFORMS[set_name.split("-")[0]](scored.points1[keep], scored.points2[keep], 3.0) \
                         if keep.sum() >= 8 else None
                     dt = time.perf_counter() - t0
                     err = corner_error(fit[0], H, w, h) if fit is not None else float("inf")

@@ -24,13 +24,15 @@ import cv2
 import numpy as np
 
 from .camera import Intrinsics, IntrinsicsError, load_intrinsics
+from .defaults import DEFAULT_REGISTER_THRESHOLD_PX, ENGINES
 from .images import ImageError
 from .io.results import write_json
 from .pipeline import Matcher, MatchResult, PipelineError
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp", ".pgm", ".ppm", ".pnm", ".jp2")
 # What a pair can fail with and the batch still go on (all one-line messages).
-PAIR_ERRORS = (ImageError, IntrinsicsError, PipelineError, OSError, cv2.error, RuntimeError)
+# ValueError covers numpy's LinAlgError on degenerate geometry.
+PAIR_ERRORS = (ImageError, IntrinsicsError, PipelineError, OSError, cv2.error, RuntimeError, ValueError)
 
 
 def first_line(e: BaseException) -> str:
@@ -181,10 +183,12 @@ def summary_line(pair: PairSpec, result_name: str, doc: dict | None = None, reas
     return line
 
 
-def load_existing_result(path: Path) -> dict | None:
+def load_existing_result(path: Path, kind: str = "match") -> dict | None:
+    """A complete result of ``kind`` (``match``: a pose, ``register``: a transform) at
+    ``path``, or None (missing, unreadable, incomplete or of the other kind)."""
     try:
         doc = json.loads(path.read_text())
-        doc["counts"], doc["pose" if "transform" not in doc else "transform"], doc["timings"]  # noqa: B018
+        doc["counts"], doc["pose" if kind == "match" else "transform"], doc["timings"]  # noqa: B018
         return doc
     except (OSError, ValueError, KeyError, TypeError):
         return None
@@ -218,7 +222,7 @@ class PairTask:
     K1: Intrinsics | None = None
     K2: Intrinsics | None = None
     model: str = "homography"
-    threshold_px: float = 3.0
+    threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX
 
     def run(self, matcher: Matcher, pair: PairSpec, f1, f2):
         if self.kind == "register":
@@ -274,7 +278,7 @@ def run_batch(matcher: Matcher, pairs: list[PairSpec], out_dir: Path, K1: Intrin
               K2: Intrinsics | None = None, resume: bool = False, workers: int | None = 2, colmap_db=None,
               on_pair: Callable[[BatchReport], None] | None = None, engine: str = "local",
               address: str | None = None, register: str | None = None,
-              register_threshold_px: float = 3.0) -> BatchReport:
+              register_threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX) -> BatchReport:
     """Match every pair, writing ``out_dir/<result name>.json`` and ``out_dir/summary.jsonl``
     (one line per pair, in pair order; written as it goes). Pair-file intrinsics take
     precedence over ``K1`` / ``K2``. With ``resume``, pairs whose complete result file
@@ -298,7 +302,8 @@ def run_batch(matcher: Matcher, pairs: list[PairSpec], out_dir: Path, K1: Intrin
     if engine not in ENGINES:
         raise EngineError(f"unknown engine {engine!r} (choose from {', '.join(ENGINES)})")
     names = unique_result_names(pairs)
-    done = {i: doc for i, n in enumerate(names) if resume and (doc := load_existing_result(out_dir / n)) is not None}
+    done = {i: doc for i, n in enumerate(names)
+            if resume and (doc := load_existing_result(out_dir / n, task.kind)) is not None}
     todo = [i for i in range(len(pairs)) if i not in done]
     report = BatchReport(len(pairs), summary_path=out_dir / "summary.jsonl", engine=engine)
     t_start = time.perf_counter()
@@ -333,7 +338,6 @@ class EngineError(RuntimeError):
     """A batch engine that cannot run (Ray missing, cluster unreachable); one line."""
 
 
-ENGINES = ("local", "ray")
 
 
 def _record(outcome: PairOutcome, pair: PairSpec, name: str, out_dir: Path, colmap_db, report: BatchReport) -> dict:

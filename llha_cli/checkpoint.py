@@ -168,20 +168,22 @@ BUFFER_SUFFIXES = (".running_mean", ".running_var", ".num_batches_tracked")  # b
 def describe_checkpoint(path: str | Path | None = None) -> dict:
     """What ``llha info`` shows of a checkpoint (torch-free): path, sha256, parameter count,
     config and metadata (JSON values parsed). Raises :class:`CheckpointError`."""
-    from .numpy_model import load_numpy_model
+    from .numpy_model import NumpyLLHANet
 
-    net = load_numpy_model(path)  # also checks the tensors against the config
-    path = Path(path) if path is not None else default_weights_path()
-    meta = {k: v for k, v in net.metadata.items() if k != "config"}
+    path, config, tensors, meta = load_state(path)
+    try:
+        NumpyLLHANet(config, tensors, meta).check_tensors()
+    except ValueError as e:
+        raise CheckpointError(f"{path}: {e}") from None
+    meta = {k: v for k, v in meta.items() if k != "config"}
     for k, v in list(meta.items()):
         try:
             meta[k] = json.loads(v)
         except (TypeError, json.JSONDecodeError):
             pass
-    _, _, tensors, _ = load_state(path)
     parameters = sum(int(v.size) for k, v in tensors.items() if not k.endswith(BUFFER_SUFFIXES))
     return {"weights": str(path), "sha256": file_sha256(path), "parameters": parameters,
-            "config": net.config.to_dict(), "metadata": meta}
+            "config": config.to_dict(), "metadata": meta}
 
 
 def _short(e: Exception) -> str:

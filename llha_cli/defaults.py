@@ -10,3 +10,6 @@ PROFILE_NAMES = ("paper", "cpu", "tiny")  # llha_cli.model.PROFILES, by name
 DEFAULT_MAX_LINES = 500  # match lines in a drawing (llha match --draw-max-lines)
 UNCALIBRATED_MODELS = ("auto", "prior", "shared-focal", "fundamental")  # Matcher(uncalibrated=...)
 UNCALIBRATED_DEFAULT = "shared-focal"  # benchmarks/bench_no_intrinsics.py: see the README
+REGISTRATION_MODELS = ("homography", "affine")  # llha_cli.registration.TRANSFORMS, by name
+ENGINES = ("local", "ray")  # llha batch --engine
+DEFAULT_REGISTER_THRESHOLD_PX = 3.0

@@ -232,7 +232,7 @@ class NumpyLLHANet:
         s = self.config.side_channels
         side_s = None
         if s:
-            if side is None or len(side) != len(corr) or np.asarray(side).shape[1] < s:
+            if side is None or np.ndim(side) != 2 or len(side) != len(corr) or np.shape(side)[1] < s:
                 raise ValueError(f"this model needs side information of shape M x {s}")
             side_s = np.asarray(side)[:, :s]
         logits, E = self.forward(corr, side_s)[-1]
@@ -251,9 +251,9 @@ class NumpyLLHANet:
                 self.forward(corr, side if self.config.side_channels else None)
         except KeyError as e:
             raise ValueError(f"tensors do not match its config: missing {e.args[0]}") from None
-        except ValueError as e:
+        except (ValueError, IndexError) as e:
             raise ValueError(f"tensors do not match its config: a shape differs ({e})") from None
-        unused = sorted(k for k in set(self._t) - self._t.read if not k.endswith("num_batches_tracked"))
+        unused = sorted(k for k in set(self._t) - self._t.read if not k.endswith(".num_batches_tracked"))
         if unused:
             raise ValueError(f"tensors do not match its config: {len(unused)} unexpected (e.g. {unused[0]})")
 

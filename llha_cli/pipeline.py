@@ -28,6 +28,7 @@ import numpy as np
 from .camera import Intrinsics, default_intrinsics, load_intrinsics
 from .defaults import (
     DEFAULT_RANSAC_THRESHOLD_PX,
+    DEFAULT_REGISTER_THRESHOLD_PX,
     DEFAULT_ROBUST,
     MIN_MATCHES,
     NO_RANSAC_SCALE_PX,
@@ -400,7 +401,7 @@ class Matcher:
         return ScoredMatches(nn, pts1, pts2, corr, logits, E_net, t_match, time.perf_counter() - t0)
 
     def register_features(self, f1: ImageFeatures, f2: ImageFeatures, model: str = "homography",
-                          threshold_px: float = 3.0) -> RegistrationResult:
+                          threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX) -> RegistrationResult:
         """Register image 1 onto image 2 with a 2D transform (``affine`` or ``homography``,
         :data:`llha_cli.registration.TRANSFORMS`) fitted to the network-kept matches."""
         from .registration import register_scored
@@ -408,18 +409,19 @@ class Matcher:
         intr1, intr2 = f1.default_intrinsics.for_image_size(*f1.original_size), \
             f2.default_intrinsics.for_image_size(*f2.original_size)
         scored = self.score_matches(f1, f2, intr1, intr2)
-        return register_scored(f1, f2, scored, model, threshold_px, self.threshold, self.seed, self.settings)
+        return register_scored(f1, f2, scored, model, threshold_px, self.threshold, self.settings)
 
     def register(self, img1: ImageInput, img2: ImageInput, model: str = "homography",
-                 threshold_px: float = 3.0) -> RegistrationResult:
+                 threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX) -> RegistrationResult:
         """Extract both images and register image 1 onto image 2 (see :meth:`register_features`)."""
         f1, f2 = extract_pair(img1, img2, self.max_keypoints, self.max_size)
         return self.register_features(f1, f2, model, threshold_px)
 
     def _uncalibrated_model(self, intr1: Intrinsics, intr2: Intrinsics) -> str | None:
-        """The model for a pair whose intrinsics are only the prior (no K, no EXIF), or None
-        to fit E with the prior K. ``shared-focal`` needs one camera: images of one size."""
-        if "prior" not in (intr1.source, intr2.source) or self.estimator != "poselib":
+        """The model for a pair whose two images have only the prior intrinsics (no K, no
+        EXIF), or None to fit E with the K's at hand. ``shared-focal`` needs one camera:
+        images of one size."""
+        if (intr1.source, intr2.source) != ("prior", "prior") or self.estimator != "poselib":
             return None
         model = UNCALIBRATED_DEFAULT if self.uncalibrated == "auto" else self.uncalibrated
         if model == "shared-focal" and intr1.size != intr2.size:
@@ -432,12 +434,12 @@ class Matcher:
         the shared-focal fit reports the focal length it found as the intrinsics."""
         from dataclasses import replace
 
-        from .robust import fundamental_pose, shared_focal_pose
+        from .robust import UNCALIBRATED_ESTIMATORS
 
+        est = UNCALIBRATED_ESTIMATORS[model](pts1, pts2, intr1.K, intr2.K, self.ransac_threshold_px, self.seed,
+                                             scores)
         if model == "fundamental":
-            return fundamental_pose(pts1, pts2, intr1.K, intr2.K, self.ransac_threshold_px, self.seed, scores), \
-                intr1, intr2
-        est = shared_focal_pose(pts1, pts2, intr1.K, intr2.K, self.ransac_threshold_px, self.seed, scores)
+            return est, intr1, intr2
         if est is None:
             return None, intr1, intr2
         out = []
@@ -503,7 +505,7 @@ class Matcher:
         t = np.asarray(est.t, np.float64).reshape(3)
         F = fundamental_from_essential(E, intr1.K, intr2.K)
         inliers = np.asarray(inliers, bool)
-        geometry = classify_pair(pts1, pts2, inliers, intr1.K, intr2.K, R, t, seed=self.seed)
+        geometry = classify_pair(pts1, pts2, inliers, intr1.K, intr2.K, R, t)
         t_pose = time.perf_counter() - t0
         warnings = list(intr1.notes) + [n for n in intr2.notes if n not in intr1.notes]
         if fallback:

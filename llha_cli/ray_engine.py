@@ -6,8 +6,8 @@ each hold a loaded :class:`~llha_cli.pipeline.Matcher` (the network is loaded on
 actor). Actors return :class:`~llha_cli.batch.PairOutcome` objects and the driver
 (:func:`llha_cli.batch.run_batch`) writes every file, so result files, ``summary.jsonl``,
 resume and the COLMAP database are those of the local engine, whatever the cluster's
-file systems. A killed worker is restarted by Ray and its pairs retried; a pair that
-still fails is recorded as failed.
+file systems. A killed worker is restarted by Ray and its pairs retried (up to
+:data:`RETRIES` times); a pair that still fails is recorded as failed.
 
 Images must be readable at the same paths on every node (a shared file system); the
 checkpoint travels through the object store when a node does not have it.
@@ -15,6 +15,7 @@ checkpoint travels through the object store when a node does not have it.
 
 from __future__ import annotations
 
+import atexit
 import os
 import tempfile
 from collections import Counter
@@ -38,6 +39,7 @@ def worker_env() -> dict:
     return {"OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "1"), "OMP_NUM_THREADS": "1"}
 
 IN_FLIGHT_PER_ACTOR = 4  # pairs queued on each actor: keeps them busy, bounds object-store use
+RETRIES = 3  # restarts of a dead actor / retries of its pairs and of SIFT tasks; then the pair fails
 
 
 @dataclass
@@ -72,6 +74,7 @@ class _PairWorker:
             fd, tmp = tempfile.mkstemp(suffix=".safetensors")
             with os.fdopen(fd, "wb") as f:
                 f.write(blob)
+            atexit.register(os.unlink, tmp)
             path = Path(tmp)
         self.matcher = Matcher(**{**options, "weights": str(path)})
         self.matcher.weights = Path(weights_path)  # reported as on the driver
@@ -126,21 +129,32 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
 
 def ray_engine(matcher: Matcher, pairs: list[PairSpec], indices: list[int], task: PairTask, workers: int | None,
                want_descriptors: bool, address: str | None = None) -> Iterator[PairOutcome]:
-    """The pairs ``indices`` on Ray, outcomes yielded in pair order (see the module doc).
+    """The pairs ``indices`` on Ray, outcomes in pair order (see the module doc).
     ``workers``: matcher actors (default: half the cluster's CPUs, the other half runs
-    SIFT tasks)."""
+    SIFT tasks). Connects and starts the actors before returning, so a cluster that
+    cannot be used fails here (:class:`EngineError`), before any output is written."""
     resources = connect(address)
-    cpus = int(resources.get("CPU", 1))
-    n_actors = max(1, workers if workers else cpus // 2)
+    cpus = int(resources.get("CPU", 0))
+    if cpus < 2:
+        raise EngineError(f"the Ray cluster has {cpus} CPU(s): --engine ray needs at least 2 (one matcher actor, "
+                          "one for SIFT tasks); use the local engine")
     # an actor holds a CPU for its lifetime: leave at least one for the SIFT tasks
-    n_actors = min(n_actors, max(1, cpus - 1))
+    n_actors = min(max(1, workers if workers else cpus // 2), cpus - 1)
+    gpus = 1 if str(matcher.device).startswith("cuda") else 0
+    if gpus and resources.get("GPU", 0) < 1:
+        raise EngineError(f"--device {matcher.device}: the Ray cluster has no GPU")
     from .checkpoint import file_sha256
 
-    extract = ray.remote(num_cpus=1, max_retries=3)(_extract)
-    worker_cls = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=-1)(_PairWorker)
+    extract = ray.remote(num_cpus=1, max_retries=RETRIES)(_extract)
+    worker_cls = ray.remote(num_cpus=1, num_gpus=gpus, max_restarts=RETRIES, max_task_retries=RETRIES)(_PairWorker)
     weights_ref = ray.put(Path(matcher.weights).read_bytes())
     actors = [worker_cls.remote(matcher.options, str(matcher.weights), file_sha256(matcher.weights), [weights_ref])
               for _ in range(n_actors)]
+    return _outcomes(matcher, pairs, indices, task, want_descriptors, actors, extract)
+
+
+def _outcomes(matcher, pairs, indices, task, want_descriptors, actors, extract) -> Iterator[PairOutcome]:
+    n_actors = len(actors)
     todo = [pairs[i] for i in indices]
     remaining = Counter(str(p) for q in todo for p in (q.path1, q.path2))
     names = {str(p): n for q in todo for p, n in ((q.path1, q.name1), (q.path2, q.name2))}

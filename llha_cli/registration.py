@@ -20,9 +20,9 @@ import numpy as np
 MIN_TRANSFORM_MATCHES = {"affine": 3, "homography": 4}
 
 
-def fit_homography(src: np.ndarray, dst: np.ndarray, threshold_px: float, seed: int = 0) -> tuple | None:
-    """USAC_MAGSAC homography: ``src``, ``dst`` N x 2 pixels -> (3 x 3, inlier mask) or None."""
-    cv2.setRNGSeed(int(seed))
+def fit_homography(src: np.ndarray, dst: np.ndarray, threshold_px: float) -> tuple | None:
+    """USAC_MAGSAC homography: ``src``, ``dst`` N x 2 pixels -> (3 x 3, inlier mask) or None.
+    Deterministic: OpenCV's USAC seeds its own generator."""
     try:
         H, mask = cv2.findHomography(np.float64(src), np.float64(dst), cv2.USAC_MAGSAC, float(threshold_px),
                                      maxIters=10000, confidence=0.9999)
@@ -33,10 +33,9 @@ def fit_homography(src: np.ndarray, dst: np.ndarray, threshold_px: float, seed: 
     return H / H[2, 2], mask.ravel().astype(bool)
 
 
-def fit_affine(src: np.ndarray, dst: np.ndarray, threshold_px: float, seed: int = 0) -> tuple | None:
+def fit_affine(src: np.ndarray, dst: np.ndarray, threshold_px: float) -> tuple | None:
     """Robust 6-dof affine transform (OpenCV ``estimateAffine2D``, USAC_MAGSAC) as a 3 x 3
-    matrix, with its inlier mask, or None."""
-    cv2.setRNGSeed(int(seed))
+    matrix, with its inlier mask, or None. Deterministic, as :func:`fit_homography`."""
     try:
         A, mask = cv2.estimateAffine2D(np.float64(src), np.float64(dst), method=cv2.USAC_MAGSAC,
                                        ransacReprojThreshold=float(threshold_px), maxIters=10000, confidence=0.9999)
@@ -112,7 +111,7 @@ class RegistrationResult:
         return doc
 
 
-def register_scored(f1, f2, scored, model: str, threshold_px: float, keep_threshold: float, seed: int,
+def register_scored(f1, f2, scored, model: str, threshold_px: float, keep_threshold: float,
                     settings: dict) -> RegistrationResult:
     """The robust fit of :meth:`llha_cli.pipeline.Matcher.register_features` on scored
     matches: the network-kept ones (logit > ``keep_threshold``); when they are too few or
@@ -127,12 +126,13 @@ def register_scored(f1, f2, scored, model: str, threshold_px: float, keep_thresh
     fit = None
     if kept.sum() >= max(MIN_TRANSFORM_MATCHES[model], 8):
         idx = np.flatnonzero(kept)
-        fit = TRANSFORMS[model](scored.points1[idx], scored.points2[idx], threshold_px, seed)
+        fit = TRANSFORMS[model](scored.points1[idx], scored.points2[idx], threshold_px)
     if fit is None:
+        why = "no fit on them" if kept.sum() >= 8 else "too few"
         idx = np.arange(len(kept))
-        fit = TRANSFORMS[model](scored.points1, scored.points2, threshold_px, seed)
-        warnings.append(f"{f1.name} / {f2.name}: the network kept {int(kept.sum())} matches, too few for a "
-                        f"{model}; fitted to all {len(kept)}")
+        fit = TRANSFORMS[model](scored.points1, scored.points2, threshold_px)
+        warnings.append(f"{f1.name} / {f2.name}: the network kept {int(kept.sum())} matches ({why} for a "
+                        f"{model}); fitted to all {len(kept)}")
     if fit is None:
         raise PipelineError(f"{f1.name} / {f2.name}: no {model} found from {len(kept)} matches")
     H, mask = fit
@@ -146,6 +146,20 @@ def register_scored(f1, f2, scored, model: str, threshold_px: float, keep_thresh
                               f2.keypoints, np.stack([nn.idx1, nn.idx2], 1).astype(np.int64),
                               scored.logits.astype(np.float32), kept, inliers, timings,
                               {**settings, "transform_threshold_px": threshold_px}, warnings)
+
+
+def render_overlays(result: RegistrationResult, source, target, tile: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """The source warped onto the target and the checkerboard of the two, at the images'
+    full resolution (``result.H`` maps original pixels). ``source``, ``target``: paths or
+    BGR arrays. Raises ImageError for an unreadable image."""
+    from .images import image_from_array, load_image
+
+    def colour(img):
+        return (image_from_array(img) if isinstance(img, np.ndarray) else load_image(img)).color
+
+    src, dst = colour(source), colour(target)
+    warped = warp_onto(src, result.H, result.image_size2)
+    return warped, checkerboard(warped, dst, tile)
 
 
 def warp_onto(src: np.ndarray, H: np.ndarray, size: tuple[int, int]) -> np.ndarray:

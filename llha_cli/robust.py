@@ -364,8 +364,7 @@ def poselib_essential(corr: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshol
         return None
     kp1 = denormalize_keypoints(corr[:, :2], K1)
     kp2 = denormalize_keypoints(corr[:, 2:4], K2)
-    opts = {"max_epipolar_error": float(threshold_px), "seed": int(seed), "progressive_sampling": bool(progressive)}
-    opts.update(options or {})
+    opts = {**_ransac_options(threshold_px, seed, progressive), **(options or {})}
     try:
         pose, info = poselib.estimate_relative_pose(kp1, kp2, _poselib_camera(K1), _poselib_camera(K2), opts)
     except Exception:  # poselib raises plain RuntimeError / ValueError on degenerate input
@@ -403,12 +402,10 @@ def _poselib_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=No
 def poselib_prosac(corr: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshold_px: float, seed: int,
                    scores: np.ndarray, options: dict | None = None) -> PoseEstimate | None:
     """PoseLib with PROSAC sampling, best ``scores`` first; inliers in the caller's order."""
-    order = np.argsort(-np.asarray(scores), kind="stable")
+    order = _prosac_order(scores, len(corr))
     est = poselib_essential(corr[order], K1, K2, threshold_px, seed, progressive=True, options=options)
     if est is not None:
-        inl = np.zeros(len(order), bool)
-        inl[order] = est.inliers
-        est.inliers = inl
+        est.inliers = _in_caller_order(order, est.inliers)
     return est
 
 
@@ -428,8 +425,8 @@ def _in_caller_order(order: np.ndarray, inl_sorted: np.ndarray) -> np.ndarray:
 
 
 def _ransac_options(threshold_px: float, seed: int, progressive: bool) -> dict:
-    return {"max_epipolar_error": float(threshold_px), "seed": int(seed), "progressive_sampling": progressive,
-            **PROSAC_OPTIONS}
+    """PoseLib's RANSAC options: the pixel threshold, the seed, PROSAC or not."""
+    return {"max_epipolar_error": float(threshold_px), "seed": int(seed), "progressive_sampling": bool(progressive)}
 
 
 def shared_focal_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshold_px: float,
@@ -445,7 +442,7 @@ def shared_focal_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np
     x2 = np.asarray(pts2, np.float64)[order] - K2[:2, 2]
     try:
         pair, info = poselib.estimate_shared_focal_relative_pose(
-            x1, x2, np.zeros(2), _ransac_options(threshold_px, seed, scores is not None), {})
+            x1, x2, np.zeros(2), {**_ransac_options(threshold_px, seed, scores is not None), **PROSAC_OPTIONS}, {})
     except Exception:  # poselib raises plain RuntimeError / ValueError on degenerate input
         return None
     f = float(pair.camera1.focal())
@@ -468,7 +465,8 @@ def fundamental_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.
     order = _prosac_order(scores, len(pts1))
     x1, x2 = np.asarray(pts1, np.float64)[order], np.asarray(pts2, np.float64)[order]
     try:
-        F, info = poselib.estimate_fundamental(x1, x2, _ransac_options(threshold_px, seed, scores is not None), {})
+        F, info = poselib.estimate_fundamental(
+            x1, x2, {**_ransac_options(threshold_px, seed, scores is not None), **PROSAC_OPTIONS}, {})
     except Exception:
         return None
     inl = np.asarray(info.get("inliers", []), bool)
@@ -480,11 +478,12 @@ def fundamental_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.
     best = pose_from_essential(E, n1, n2)
     if best is None:
         return None
-    E, R, t, _ = best
-    return PoseEstimate(E / np.linalg.norm(E), R, t / np.linalg.norm(t), _in_caller_order(order, inl))
+    _, R, t, _ = best
+    t = t / np.linalg.norm(t)
+    return PoseEstimate(essential_from_pose(R, t), R, t, _in_caller_order(order, inl))
 
 
-UNCALIBRATED_ESTIMATORS: dict[str, Callable[..., PoseEstimate | None]] = {
-    "shared focal": shared_focal_pose,
-    "F -> E with prior K": fundamental_pose,
+UNCALIBRATED_ESTIMATORS: dict[str, Callable[..., PoseEstimate | None]] = {  # by defaults.UNCALIBRATED_MODELS
+    "shared-focal": shared_focal_pose,
+    "fundamental": fundamental_pose,
 }

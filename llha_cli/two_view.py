@@ -81,13 +81,13 @@ def triangulation_angles_deg(p1: np.ndarray, p2: np.ndarray, R: np.ndarray, t: n
     return np.degrees(np.arccos(np.clip(np.abs(cos), -1.0, 1.0)))
 
 
-def homography_inliers(pts1_px: np.ndarray, pts2_px: np.ndarray, threshold_px: float, seed: int = 0,
+def homography_inliers(pts1_px: np.ndarray, pts2_px: np.ndarray, threshold_px: float,
                        max_iters: int = 100) -> np.ndarray:
     """Inlier mask of an OpenCV RANSAC homography (reprojection error in image 2, pixels);
-    all False when none is found. ``pts1_px``, ``pts2_px``: N x 2."""
+    all False when none is found. ``pts1_px``, ``pts2_px``: N x 2. Deterministic: OpenCV's
+    RANSAC seeds its own generator."""
     if len(pts1_px) < 4:
         return np.zeros(len(pts1_px), bool)
-    cv2.setRNGSeed(int(seed))
     try:
         H, mask = cv2.findHomography(np.float64(pts1_px), np.float64(pts2_px), cv2.RANSAC, float(threshold_px),
                                      maxIters=max_iters, confidence=0.999)
@@ -99,7 +99,7 @@ def homography_inliers(pts1_px: np.ndarray, pts2_px: np.ndarray, threshold_px: f
 
 
 def classify_pair(pts1_px: np.ndarray, pts2_px: np.ndarray, inliers: np.ndarray, K1: np.ndarray, K2: np.ndarray,
-                  R: np.ndarray, t: np.ndarray, threshold_px: float = 4.0, seed: int = 0) -> PairGeometry:
+                  R: np.ndarray, t: np.ndarray, threshold_px: float = 4.0) -> PairGeometry:
     """The configuration of a pose estimate.
 
     ``pts1_px``, ``pts2_px``: M x 2 matched keypoints (undistorted pixels); ``inliers``:
@@ -107,9 +107,9 @@ def classify_pair(pts1_px: np.ndarray, pts2_px: np.ndarray, inliers: np.ndarray,
     default 4 px); ``R``, ``t``: the pose."""
     inliers = np.asarray(inliers, bool)
     n_e = int(inliers.sum())
-    h_inl = homography_inliers(pts1_px[inliers], pts2_px[inliers], threshold_px, seed)
+    h_inl = homography_inliers(pts1_px[inliers], pts2_px[inliers], threshold_px)
     n_h = int(h_inl.sum())
-    ratio = n_h / n_e if n_e else float("inf") if n_h else 0.0
+    ratio = n_h / n_e if n_e else 0.0
     if n_e:
         p1 = normalize_keypoints(pts1_px[inliers], K1)
         p2 = normalize_keypoints(pts2_px[inliers], K2)

@@ -100,6 +100,16 @@ def test_batch_registers_pairs_with_either_engine(run_cli, warped_example, tmp_p
     again = run_cli("batch", "--pairs", pairs, "--out-dir", out, "--register", "homography", "-q", "--resume")
     assert again.returncode == 0 and all(json.loads(x)["resumed"] for x in (out / "summary.jsonl").read_text()
                                          .splitlines())
+    matched = run_cli("batch", "--pairs", pairs, "--out-dir", out, "-q", "--resume")  # another kind: recomputed
+    lines = [json.loads(x) for x in (out / "summary.jsonl").read_text().splitlines()]
+    assert matched.returncode == 0 and not any(s["resumed"] for s in lines) and "pose_method" in lines[0]
     bad = run_cli("batch", "--pairs", pairs, "--out-dir", out, "--register", "homography", "--colmap-db",
                   tmp_path / "db.db")
     assert bad.returncode == 2 and "--colmap-db" in bad.stderr
+
+
+def test_model_names_are_one_list():
+    from llha_cli.defaults import REGISTRATION_MODELS
+    from llha_cli.registration import TRANSFORMS
+
+    assert tuple(TRANSFORMS) == REGISTRATION_MODELS

@@ -8,7 +8,14 @@ from typing import Optional
 import typer
 from rich.markup import escape
 
-from ..defaults import DEFAULT_MAX_KEYPOINTS, DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_ROBUST
+from ..defaults import (
+    DEFAULT_MAX_KEYPOINTS,
+    DEFAULT_RANSAC_THRESHOLD_PX,
+    DEFAULT_REGISTER_THRESHOLD_PX,
+    DEFAULT_ROBUST,
+    ENGINES,
+    REGISTRATION_MODELS,
+)
 from . import common
 
 
@@ -74,8 +81,8 @@ def batch(
     colmap_db: Optional[Path] = typer.Option(None, "--colmap-db", help="Add every ok pair to a COLMAP database."),
     register: Optional[str] = typer.Option(None, "--register", help="Register each pair with a homography or an "
                                            "affine transform instead (as llha register)."),
-    register_threshold: float = typer.Option(3.0, "--register-threshold", help="--register: inlier threshold, "
-                                             "pixels."),
+    register_threshold: float = typer.Option(DEFAULT_REGISTER_THRESHOLD_PX, "--register-threshold",
+                                             help="--register: inlier threshold, pixels."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or summary on stderr."),
 ):
     """Match many pairs (a folder or a pairs file), SIFT once per image; exit 1 if any pair failed."""
@@ -88,13 +95,13 @@ def batch(
     common.check_weights_file(weights)
     common.check_at_least("--window", window, 1)
     common.check_at_least("--workers", workers, 1)
-    if register is not None and register not in ("homography", "affine"):
-        common.fail(f"--register {register!r}: choose from homography, affine")
+    if register is not None and register not in REGISTRATION_MODELS:
+        common.fail(f"--register {register!r}: choose from {', '.join(REGISTRATION_MODELS)}")
     if register is not None and colmap_db is not None:
         common.fail("--colmap-db takes relative poses: not with --register")
     common.check_positive("--register-threshold", register_threshold)
-    if engine not in ("local", "ray"):
-        common.fail(f"--engine {engine!r}: choose from local, ray")
+    if engine not in ENGINES:
+        common.fail(f"--engine {engine!r}: choose from {', '.join(ENGINES)}")
     if address is not None and engine != "ray":
         common.fail("--address applies to --engine ray")
     if engine == "ray":

@@ -146,7 +146,7 @@ def match(
                                backend, uncalibrated)
     try:
         f1, f2 = pending.result()
-    except (ImageError, PipelineError) as e:
+    except (ImageError, PipelineError, OSError) as e:
         fail(str(e))
     except cv2.error as e:
         fail(f"{image1} / {image2}: {first_line(e)}")

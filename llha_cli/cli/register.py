@@ -11,12 +11,13 @@ from typing import Optional
 import typer
 from rich.markup import escape
 
-from ..defaults import DEFAULT_MAX_KEYPOINTS
+from ..defaults import DEFAULT_MAX_KEYPOINTS, DEFAULT_REGISTER_THRESHOLD_PX, REGISTRATION_MODELS
 from .common import (
     BACKEND_HELP,
     WEIGHTS_HELP,
     check_at_least,
     check_input_image,
+    check_match_options,
     check_positive,
     check_weights_file,
     err,
@@ -25,14 +26,13 @@ from .common import (
     warn,
 )
 
-MODELS = ("homography", "affine")  # llha_cli.registration.TRANSFORMS, by name
-
 
 def register(
     source: Path = typer.Argument(..., help="The image to align."),
     target: Path = typer.Argument(..., help="The image it is aligned onto."),
     model: str = typer.Option("homography", "--model", help="Transform: homography or affine."),
-    threshold_px: float = typer.Option(3.0, "--threshold-px", help="Inlier threshold of the fit, pixels."),
+    threshold_px: float = typer.Option(DEFAULT_REGISTER_THRESHOLD_PX, "--threshold-px",
+                                       help="Inlier threshold of the fit, pixels."),
     weights: Optional[Path] = typer.Option(None, "--weights", help=WEIGHTS_HELP),
     device: str = typer.Option("cpu", help="Device for the network (cpu, cuda, cuda:0, mps)."),
     backend: str = typer.Option("auto", help=BACKEND_HELP),
@@ -53,18 +53,22 @@ def register(
     import cv2
 
     from ..batch import first_line
-    from ..images import ImageError, load_image
+    from ..checkpoint import resolve_backend
+    from ..images import ImageError
     from ..io.drawing import FIGURE_SUFFIXES, write_image
     from ..io.results import check_writable, write_json
-    from ..pipeline import PipelineError, extract_pair_async
-    from ..registration import checkerboard as make_checkerboard
-    from ..registration import warp_onto
+    from ..pipeline import PipelineError, extract_pair
+    from ..registration import render_overlays
 
-    if model not in MODELS:
-        fail(f"--model {model!r}: choose from {', '.join(MODELS)}")
+    if model not in REGISTRATION_MODELS:
+        fail(f"--model {model!r}: choose from {', '.join(REGISTRATION_MODELS)}")
     check_positive("--threshold-px", threshold_px)
-    check_at_least("--max-keypoints", max_keypoints, 8)
+    check_match_options(max_keypoints, max_size, 1.0, "auto", device)
     check_at_least("--tile", tile, 2)
+    try:
+        resolve_backend(backend, device)
+    except ValueError as e:
+        fail(str(e))
     check_weights_file(weights)
     if out is not None and out.suffix.lower() != ".json":
         fail(f"{out}: --out writes JSON, name it .json")
@@ -79,10 +83,9 @@ def register(
         fail(str(e))
     for path in (source, target):
         check_input_image(path)
-    pending = extract_pair_async(source, target, max_keypoints, max_size, (str(source), str(target)))
-    try:
-        f1, f2 = pending.result()
-    except (ImageError, PipelineError) as e:
+    try:  # before the network: bad images fail fast
+        f1, f2 = extract_pair(source, target, max_keypoints, max_size, (str(source), str(target)))
+    except (ImageError, PipelineError, OSError) as e:
         fail(str(e))
     except cv2.error as e:
         fail(f"{source} / {target}: {first_line(e)}")
@@ -95,15 +98,15 @@ def register(
         if out is not None:
             write_json(out, result.to_dict())
         if warp is not None or checkerboard is not None:
-            src_full = load_image(source).color  # full resolution: H maps original pixels
-            dst_full = load_image(target).color
-            warped = warp_onto(src_full, result.H, result.image_size2)
+            warped, board = render_overlays(result, source, target, tile)
             if warp is not None:
                 write_image(warp, warped)
             if checkerboard is not None:
-                write_image(checkerboard, make_checkerboard(warped, dst_full, tile))
-    except (OSError, ValueError) as e:
+                write_image(checkerboard, board)
+    except (OSError, ValueError) as e:  # ImageError is a ValueError
         fail(str(e))
+    except cv2.error as e:
+        fail(f"{source} / {target}: {first_line(e)}")
     if not quiet:
         for w in result.warnings:
             warn(w)

@@ -39,7 +39,6 @@ def draw_result(result, image1, image2, draw_rejected: bool = False, max_lines: 
     inliers (in both images, F in undistorted pixels; lens distortion is not drawn).
     Returns H x W x 3 uint8 BGR, at most ``max_width`` wide."""
     canvas, to1, to2 = _side_by_side(image1.color, image2.color, result.image_size1, result.image_size2, max_width)
-    h_img = canvas.shape[0]
     m = result.matches
     p1 = to1(np.asarray(result.keypoints1, np.float64)[m[:, 0]])
     p2 = to2(np.asarray(result.keypoints2, np.float64)[m[:, 1]])
@@ -72,7 +71,7 @@ def draw_result(result, image1, image2, draw_rejected: bool = False, max_lines: 
     if epipolar:
         _epipolar_lines(canvas, result, np.flatnonzero(inl), epipolar, to1, to2)
     header = _header(result, canvas.shape[1], len(shown), len(rejected))
-    return np.concatenate([header, canvas[:h_img]], 0)
+    return np.concatenate([header, canvas], 0)
 
 
 def _side_by_side(color1, color2, size1, size2, max_width):
@@ -128,8 +127,12 @@ def _clip_line(a: float, b: float, c: float, w: int, h: int) -> np.ndarray | Non
         pts += [(x, -(a * x + c) / b) for x in (0.0, w - 1.0)]
     if abs(a) > 1e-12:
         pts += [(-(b * y + c) / a, y) for y in (0.0, h - 1.0)]
-    pts = [p for p in pts if -0.5 <= p[0] <= w - 0.5 and -0.5 <= p[1] <= h - 0.5]
-    return np.array(pts[:2]) if len(pts) >= 2 else None
+    inside = []
+    for p in pts:  # a line through a corner meets two borders there: keep distinct points
+        if -0.5 <= p[0] <= w - 0.5 and -0.5 <= p[1] <= h - 0.5 and all(np.hypot(*np.subtract(p, q)) > 1e-6
+                                                                        for q in inside):
+            inside.append(p)
+    return np.array(inside[:2]) if len(inside) >= 2 else None
 
 
 def _header(result, width: int, shown: int, rejected_shown: int) -> np.ndarray:
