@@ -12,7 +12,10 @@ matches normalised with the prior f = 1.2 max(w, h), principal point at the cent
 - `F -> E with prior K`: PoseLib's fundamental matrix, then E = K^T F K and the pose;
 - `E, true K` (reference): the calibrated pose with the withheld K;
 - `shared focal if m x the inliers`: both fits, the shared-focal one kept when it has at
-  least m times the inliers of E with the prior focal (model selection).
+  least m times the inliers of E with the prior focal (model selection);
+- `shared focal unless it rotates less than a deg`: the shared-focal fit unless its
+  rotation is below a degrees (the focal length is not observable without rotation),
+  then E with the prior focal.
 
 Prints AUC@10 of the pose (max of rotation and translation-direction error) per set,
 mean over seeds, the median relative focal error of the shared-focal fit and the median
@@ -32,6 +35,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 SELECTION_MARGINS = (0.0, 0.1, 0.25, 0.5)
+MIN_ROTATION_DEG = (2.0, 5.0, 10.0)  # a focal length is not observable from a (near) pure translation
 SETS = ("kitti", "middlebury_mview", "scannet_samples", "sevenscenes_kitchen", "lund_door")
 
 
@@ -93,6 +97,10 @@ def main() -> None:
                 prior, shared = ests["E, prior focal"], ests["shared-focal"]
                 n_prior = 0 if prior is None else int(prior.inliers.sum())
                 n_shared = 0 if shared is None else int(shared.inliers.sum())
+                shared_angle = 0.0 if shared is None else rotation_error_deg(shared.R, np.eye(3))
+                for min_angle in MIN_ROTATION_DEG:
+                    ests[f"shared focal unless it rotates less than {min_angle:g} deg"] = \
+                        shared if shared_angle >= min_angle else prior
                 for margin in SELECTION_MARGINS:
                     ests[f"shared focal if {1 + margin:g}x the inliers of E, prior focal"] = \
                         shared if n_shared >= (1 + margin) * max(n_prior, 1) else prior
