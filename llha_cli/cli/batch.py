@@ -59,7 +59,7 @@ def batch(
     workers: Optional[int] = typer.Option(None, "--workers", help="local: threads for SIFT (default 2); ray: "
                                           "matcher actors (default: half the cluster's CPUs)."),
     engine: str = typer.Option("local", "--engine", help="local (this process) or ray (a Ray cluster; the "
-                               "optional extra llha[ray])."),
+                               "optional extra llha\\[ray])."),
     address: Optional[str] = typer.Option(None, "--address", help="--engine ray: the cluster (auto = the one "
                                           "'ray start' runs on this machine, or HOST:PORT); default: a local "
                                           "Ray cluster on this machine's cores."),
