@@ -9,7 +9,8 @@ MIN_MATCHES = 8
 PROFILE_NAMES = ("paper", "cpu", "tiny")  # llha_cli.model.PROFILES, by name
 DEFAULT_MAX_LINES = 500  # match lines in a drawing (llha match --draw-max-lines)
 UNCALIBRATED_MODELS = ("auto", "prior", "shared-focal", "fundamental")  # Matcher(uncalibrated=...)
-UNCALIBRATED_DEFAULT = "shared-focal"  # benchmarks/bench_no_intrinsics.py: see the README
+UNCALIBRATED_DEFAULT = "shared-focal"  # what ``auto`` fits: benchmarks/bench_no_intrinsics.py, see the README
+SHARED_FOCAL_MIN_ROTATION_DEG = 2.0  # ``auto``: below it, E with the prior focal instead (no focal without rotation)
 REGISTRATION_MODELS = ("homography", "affine")  # llha_cli.registration.TRANSFORMS, by name
 ENGINES = ("local", "ray")  # llha batch --engine
 DEFAULT_REGISTER_THRESHOLD_PX = 3.0

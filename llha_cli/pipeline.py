@@ -32,6 +32,7 @@ from .defaults import (
     DEFAULT_ROBUST,
     MIN_MATCHES,
     NO_RANSAC_SCALE_PX,
+    SHARED_FOCAL_MIN_ROTATION_DEG,
     UNCALIBRATED_DEFAULT,
     UNCALIBRATED_MODELS,
 )
@@ -298,8 +299,9 @@ class Matcher:
     ``uncalibrated``: what PoseLib fits when an image has no intrinsics (no K given, no
     EXIF focal length): ``prior`` (E with f = 1.2 max(w, h)), ``shared-focal`` (one unknown
     focal length for both images, estimated and reported as the intrinsics),
-    ``fundamental`` (F, then the pose with the prior K) or ``auto``
-    (:data:`~llha_cli.defaults.UNCALIBRATED_DEFAULT`, chosen by measurement).
+    ``fundamental`` (F, then the pose with the prior K) or ``auto`` (chosen by
+    measurement: the shared-focal fit when it rotates at least 2 degrees, else E with the
+    prior focal).
     """
 
     def __init__(self, weights: str | Path | None = None, device: str = "cpu", max_keypoints: int = 2000,
@@ -428,6 +430,16 @@ class Matcher:
             return None
         return None if model == "prior" else model
 
+    def _trust_uncalibrated(self, model: str, est) -> bool:
+        """``auto`` keeps a shared-focal fit only when it rotates at least
+        :data:`~llha_cli.defaults.SHARED_FOCAL_MIN_ROTATION_DEG`: without rotation the
+        focal length is not observable (forward motion), and E with the prior focal did
+        better there (benchmarks/bench_no_intrinsics.py)."""
+        if self.uncalibrated != "auto" or model != "shared-focal":
+            return True
+        angle = float(np.degrees(np.linalg.norm(cv2.Rodrigues(np.asarray(est.R, np.float64))[0])))
+        return angle >= SHARED_FOCAL_MIN_ROTATION_DEG
+
     def _uncalibrated_pose(self, model: str, pts1: np.ndarray, pts2: np.ndarray, scores: np.ndarray,
                            intr1: Intrinsics, intr2: Intrinsics):
         """(estimate, intrinsics 1, intrinsics 2) of :meth:`_uncalibrated_model`'s model:
@@ -476,10 +488,13 @@ class Matcher:
                 # (benchmarks/bench_postprocess.py)
                 uncalibrated = self._uncalibrated_model(intr1, intr2)
                 if uncalibrated is not None:
-                    est, intr1, intr2 = self._uncalibrated_pose(uncalibrated, pts1[kept], pts2[kept], logits[kept],
-                                                                intr1, intr2)
-                    method = f"poselib {uncalibrated}"
-                else:
+                    est, u1, u2 = self._uncalibrated_pose(uncalibrated, pts1[kept], pts2[kept], logits[kept],
+                                                          intr1, intr2)
+                    if est is not None and not self._trust_uncalibrated(uncalibrated, est):
+                        est = None
+                    if est is not None:
+                        intr1, intr2, method = u1, u2, f"poselib {uncalibrated}"
+                if est is None:
                     est = estimate_pose(self.estimator, corr[kept], intr1.K, intr2.K, self.ransac_threshold_px,
                                         self.seed, scores=logits[kept])
             if est is not None:

@@ -178,3 +178,18 @@ def test_matcher_without_intrinsics_estimates_the_focal_length(corner_pair):
     assert rotation_error_deg(shared.R, R) < rotation_error_deg(prior.R, R)
     with_K = Matcher(uncalibrated="shared-focal").match(a, b, corner_pair["K"])
     assert with_K.pose_method == "poselib" and with_K.intrinsics1.source != "estimated"
+
+
+def test_auto_keeps_the_prior_focal_when_the_camera_hardly_rotates(tmp_path):
+    import cv2
+    from conftest import render_corner_pair
+
+    from llha_cli.pipeline import Matcher
+
+    img1, img2, K, R, t = render_corner_pair(angle_deg=0.5, centre2=(0.6, 0.05, 0.3))
+    cv2.imwrite(str(tmp_path / "a.png"), img1)
+    cv2.imwrite(str(tmp_path / "b.png"), img2)
+    auto = Matcher().match(tmp_path / "a.png", tmp_path / "b.png")
+    shared = Matcher(uncalibrated="shared-focal").match(tmp_path / "a.png", tmp_path / "b.png")
+    assert auto.pose_method == "poselib" and auto.intrinsics1.source == "prior"
+    assert shared.pose_method == "poselib shared-focal"

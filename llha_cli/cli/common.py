@@ -22,9 +22,9 @@ ROBUST_HELP = ("Pose from the network-kept matches: auto (poselib when installed
                "E), ransac, magsac or poselib (optional extra; samples the matches best-first by network score).")
 BACKEND_HELP = ("The network's forward: auto (numpy on the CPU, no torch import; torch on a GPU), numpy or "
                 "torch.")
-UNCALIBRATED_HELP = ("Without intrinsics (no --K, no EXIF focal length): auto, prior (E with f = 1.2 max(w, h)), "
-                     "shared-focal (estimate one focal length for both images) or fundamental (F, then the "
-                     "pose with the prior f).")
+UNCALIBRATED_HELP = ("Without intrinsics (no --K, no EXIF focal length): auto (shared-focal when the pose rotates "
+                     "at least 2 deg, else prior), prior (E with f = 1.2 max(w, h)), shared-focal (estimate one "
+                     "focal length for both images) or fundamental (F, then the pose with the prior f).")
 WEIGHTS_HELP = "Checkpoint (default: $LLHA_WEIGHTS or the bundled one)."
 
 
