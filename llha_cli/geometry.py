@@ -49,10 +49,13 @@ def fundamental_from_essential(E: np.ndarray, K1: np.ndarray, K2: np.ndarray) ->
     return F / n if n > 0 else F
 
 
-def symmetric_epipolar_distance(corr: np.ndarray, E: np.ndarray) -> np.ndarray:
-    """Spec section 5 distance of each correspondence under ``E``. ``corr``: N x 4 -> N."""
-    corr = np.asarray(corr, dtype=np.float64)
-    p1, p2 = homogeneous(corr[:, :2]), homogeneous(corr[:, 2:4])
+def symmetric_epipolar_distance(corr: np.ndarray, E: np.ndarray, dtype: type = np.float64) -> np.ndarray:
+    """Spec section 5 distance of each correspondence under ``E``, computed in ``dtype``
+    (float32 where it must round as the network's torch forward does). ``corr``: N x 4 -> N."""
+    corr = np.asarray(corr, dtype=dtype)
+    E = np.asarray(E, dtype=dtype)
+    ones = np.ones((len(corr), 1), dtype)
+    p1, p2 = np.concatenate([corr[:, :2], ones], 1), np.concatenate([corr[:, 2:4], ones], 1)
     Ep1 = p1 @ E.T
     Etp2 = p2 @ E
     num = np.sum(p2 * Ep1, 1) ** 2

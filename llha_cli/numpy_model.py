@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import LLHAConfig
+from .geometry import symmetric_epipolar_distance
 
 BN_EPS = 1e-5  # torch's BatchNorm2d default
 IN_EPS = 1e-5  # the PCN / PIHA instance norms
@@ -58,19 +59,6 @@ def _eight_point(corr: np.ndarray, logits: np.ndarray) -> np.ndarray:
         M = np.nan_to_num(M, nan=0.0, posinf=0.0, neginf=0.0) + 1e-12 * np.eye(9)
     e = np.linalg.eigh(M)[1][:, 0]
     return (e / max(np.linalg.norm(e), 1e-12)).reshape(3, 3)
-
-
-def _epipolar_residual(corr: np.ndarray, E: np.ndarray) -> np.ndarray:
-    """The fed-back symmetric epipolar distance in the dtype of ``corr`` (N x 4), as the
-    torch forward computes it -> N."""
-    E = E.astype(corr.dtype)
-    ones = np.ones((len(corr), 1), corr.dtype)
-    p1 = np.concatenate([corr[:, :2], ones], 1)
-    p2 = np.concatenate([corr[:, 2:4], ones], 1)
-    Ep1 = p1 @ E.T
-    Etp2 = p2 @ E
-    num = np.sum(p2 * Ep1, 1) ** 2
-    return num * (1.0 / (Ep1[:, 0] ** 2 + Ep1[:, 1] ** 2 + 1e-15) + 1.0 / (Etp2[:, 0] ** 2 + Etp2[:, 1] ** 2 + 1e-15))
 
 
 class _RecordingDict(dict):
@@ -210,7 +198,7 @@ class NumpyLLHANet:
             outputs.append((logits, E))
             features.append(feat)
             if i + 1 < cfg.stages:
-                residual = _epipolar_residual(corr, E)
+                residual = symmetric_epipolar_distance(corr, E, corr.dtype)  # rounded as torch does
                 if cfg.residual_clamp > 0:
                     residual = np.minimum(residual, self.dtype.type(cfg.residual_clamp))
                 weights = np.maximum(np.tanh(logits), 0)

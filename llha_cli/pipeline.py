@@ -151,14 +151,7 @@ class MatchResult:
         return r / n if n > 1e-12 else np.zeros(3)
 
     def counts(self) -> dict:
-        return {
-            "keypoints1": len(self.keypoints1),
-            "keypoints2": len(self.keypoints2),
-            "matches": self.num_matches,
-            "network_inliers": self.num_network_inliers,
-            "inliers": self.num_inliers,
-            "inlier_ratio": self.inlier_ratio,
-        }
+        return match_counts(self)
 
     def to_dict(self, arrays: bool = True) -> dict:
         """A JSON-ready document (lists and plain numbers). ``arrays=False`` leaves out
@@ -188,15 +181,31 @@ class MatchResult:
             "timings": dict(self.timings),
         }
         if arrays:
-            doc.update({
-                "keypoints1": self.keypoints1.tolist(),
-                "keypoints2": self.keypoints2.tolist(),
-                "matches": self.matches.tolist(),
-                "scores": self.scores.tolist(),
-                "network_inliers": self.network_inliers.tolist(),
-                "inliers": self.inliers.tolist(),
-            })
+            doc.update(match_arrays(self))
         return doc
+
+
+MATCH_ARRAYS = ("keypoints1", "keypoints2", "matches", "scores", "network_inliers", "inliers")
+
+
+def match_counts(result) -> dict:
+    """The ``counts`` of a result with the :data:`MATCH_ARRAYS` (a MatchResult or a
+    RegistrationResult)."""
+    n, inl = len(result.matches), int(np.sum(result.inliers))
+    return {"keypoints1": len(result.keypoints1), "keypoints2": len(result.keypoints2), "matches": n,
+            "network_inliers": int(np.sum(result.network_inliers)), "inliers": inl, "inlier_ratio": inl / max(n, 1)}
+
+
+def match_arrays(result) -> dict:
+    """The per-keypoint and per-match arrays of a result, as JSON lists."""
+    return {name: getattr(result, name).tolist() for name in MATCH_ARRAYS}
+
+
+def stage_timings(f1: "ImageFeatures", f2: "ImageFeatures", **stages: float) -> dict[str, float]:
+    """Seconds per stage of a pair: both images' load and SIFT, then ``stages``, and the total."""
+    timings = {"load": f1.load_s + f2.load_s, "sift": f1.sift_s + f2.sift_s, **stages}
+    timings["total"] = sum(timings.values())
+    return timings
 
 
 def _to_original_pixels(kpts: np.ndarray, processed: tuple[int, int], original: tuple[int, int]) -> np.ndarray:
@@ -408,9 +417,7 @@ class Matcher:
         :data:`llha_cli.registration.TRANSFORMS`) fitted to the network-kept matches."""
         from .registration import register_scored
 
-        intr1, intr2 = f1.default_intrinsics.for_image_size(*f1.original_size), \
-            f2.default_intrinsics.for_image_size(*f2.original_size)
-        scored = self.score_matches(f1, f2, intr1, intr2)
+        scored = self.score_matches(f1, f2, *self._intrinsics(f1, f2, None, None))
         return register_scored(f1, f2, scored, model, threshold_px, self.threshold, self.settings)
 
     def register(self, img1: ImageInput, img2: ImageInput, model: str = "homography",
@@ -527,9 +534,7 @@ class Matcher:
             warnings.append(f"{pair}: {fallback}")
         if geometry.warning:
             warnings.append(f"{pair}: {geometry.warning}")
-        timings = {"load": f1.load_s + f2.load_s, "sift": f1.sift_s + f2.sift_s, "matching": t_match,
-                   "network": t_net, "pose": t_pose}
-        timings["total"] = sum(timings.values())
+        timings = stage_timings(f1, f2, matching=t_match, network=t_net, pose=t_pose)
         return MatchResult(
             name1=f1.name, name2=f2.name,
             image_size1=f1.original_size, image_size2=f2.original_size,

@@ -17,7 +17,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-MIN_TRANSFORM_MATCHES = {"affine": 3, "homography": 4}
+from .defaults import MIN_MATCHES
+from .pipeline import PipelineError, match_arrays, match_counts, stage_timings
 
 
 def fit_homography(src: np.ndarray, dst: np.ndarray, threshold_px: float) -> tuple | None:
@@ -94,9 +95,7 @@ class RegistrationResult:
         return int(self.inliers.sum())
 
     def counts(self) -> dict:
-        return {"keypoints1": len(self.keypoints1), "keypoints2": len(self.keypoints2), "matches": len(self.matches),
-                "network_inliers": int(self.network_inliers.sum()), "inliers": self.num_inliers,
-                "inlier_ratio": self.num_inliers / max(len(self.matches), 1)}
+        return match_counts(self)
 
     def to_dict(self, arrays: bool = True) -> dict:
         doc = {"image1": {"name": self.name1, "size": list(self.image_size1)},
@@ -105,9 +104,7 @@ class RegistrationResult:
                "transform": {"model": self.model, "H": self.H.tolist()},
                "warnings": list(self.warnings), "timings": dict(self.timings)}
         if arrays:
-            doc.update({"keypoints1": self.keypoints1.tolist(), "keypoints2": self.keypoints2.tolist(),
-                        "matches": self.matches.tolist(), "scores": self.scores.tolist(),
-                        "network_inliers": self.network_inliers.tolist(), "inliers": self.inliers.tolist()})
+            doc.update(match_arrays(self))
         return doc
 
 
@@ -116,19 +113,17 @@ def register_scored(f1, f2, scored, model: str, threshold_px: float, keep_thresh
     """The robust fit of :meth:`llha_cli.pipeline.Matcher.register_features` on scored
     matches: the network-kept ones (logit > ``keep_threshold``); when they are too few or
     give no transform, every match. Raises PipelineError when no transform is found."""
-    from .pipeline import PipelineError
-
     if model not in TRANSFORMS:
         raise PipelineError(f"unknown transform model {model!r} (choose from {', '.join(TRANSFORMS)})")
     t0 = time.perf_counter()
     kept = scored.logits > keep_threshold
     warnings = []
     fit = None
-    if kept.sum() >= max(MIN_TRANSFORM_MATCHES[model], 8):
+    if kept.sum() >= MIN_MATCHES:
         idx = np.flatnonzero(kept)
         fit = TRANSFORMS[model](scored.points1[idx], scored.points2[idx], threshold_px)
     if fit is None:
-        why = "no fit on them" if kept.sum() >= 8 else "too few"
+        why = "no fit on them" if kept.sum() >= MIN_MATCHES else "too few"
         idx = np.arange(len(kept))
         fit = TRANSFORMS[model](scored.points1, scored.points2, threshold_px)
         warnings.append(f"{f1.name} / {f2.name}: the network kept {int(kept.sum())} matches ({why} for a "
@@ -138,9 +133,8 @@ def register_scored(f1, f2, scored, model: str, threshold_px: float, keep_thresh
     H, mask = fit
     inliers = np.zeros(len(kept), bool)
     inliers[idx[mask]] = True
-    timings = {"load": f1.load_s + f2.load_s, "sift": f1.sift_s + f2.sift_s, "matching": scored.matching_s,
-               "network": scored.network_s, "transform": time.perf_counter() - t0}
-    timings["total"] = sum(timings.values())
+    timings = stage_timings(f1, f2, matching=scored.matching_s, network=scored.network_s,
+                            transform=time.perf_counter() - t0)
     nn = scored.matches
     return RegistrationResult(f1.name, f2.name, f1.original_size, f2.original_size, model, H, f1.keypoints,
                               f2.keypoints, np.stack([nn.idx1, nn.idx2], 1).astype(np.int64),

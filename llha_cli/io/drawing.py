@@ -24,8 +24,13 @@ def score_colours(scores: np.ndarray) -> np.ndarray:
     """Network logits -> BGR colours, red (low) through yellow to green (high): M -> M x 3 uint8."""
     lo, hi = SCORE_RANGE
     u = np.clip((np.asarray(scores, np.float64) - lo) / (hi - lo), 0, 1)
-    # OpenCV hue 0-60 is 0-120 degrees: red, yellow, green
-    hsv = np.stack([u * 60, np.full_like(u, 230), np.full_like(u, 255)], 1)[None].astype(np.uint8)
+    return _hues_to_bgr(u * 60, saturation=230)  # OpenCV hue 0-60 is 0-120 degrees: red, yellow, green
+
+
+def _hues_to_bgr(hues: np.ndarray, saturation: int = 255) -> np.ndarray:
+    """OpenCV hues (0-180), full value -> M x 3 uint8 BGR."""
+    hues = np.asarray(hues, np.float64)
+    hsv = np.stack([hues, np.full_like(hues, saturation), np.full_like(hues, 255)], 1)[None].astype(np.uint8)
     return cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)[0]
 
 
@@ -108,9 +113,7 @@ def _epipolar_lines(canvas, result, inliers, count, to1, to2) -> None:
     w2, h2 = result.image_size2
     x1 = np.c_[np.asarray(result.keypoints1, np.float64)[result.matches[pick, 0]], np.ones(len(pick))]
     x2 = np.c_[np.asarray(result.keypoints2, np.float64)[result.matches[pick, 1]], np.ones(len(pick))]
-    hues = np.linspace(0, 170, len(pick), endpoint=False)
-    colours = cv2.cvtColor(np.stack([hues, np.full_like(hues, 255), np.full_like(hues, 255)], 1)[None].astype(
-        np.uint8), cv2.COLOR_HSV2BGR)[0]
+    colours = _hues_to_bgr(np.linspace(0, 170, len(pick), endpoint=False))
     for line, w, h, to in ((x1 @ F.T, w2, h2, to2), (x2 @ F, w1, h1, to1)):  # l2 = F x1, l1 = F^T x2
         for (a, b, c), colour in zip(line, colours):
             ends = _clip_line(a, b, c, w, h)
