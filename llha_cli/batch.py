@@ -23,22 +23,17 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .camera import Intrinsics, IntrinsicsError, load_intrinsics
+from .camera import Intrinsics, load_intrinsics
 from .defaults import DEFAULT_REGISTER_THRESHOLD_PX, ENGINES
-from .images import ImageError
+from .errors import LlhaError, first_line
 from .io.results import write_json
-from .pipeline import Matcher, MatchResult, PipelineError
+from .pipeline import Matcher, MatchResult
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp", ".pgm", ".ppm", ".pnm", ".jp2")
-# What a pair can fail with and the batch still go on (all one-line messages).
-# ValueError covers numpy's LinAlgError on degenerate geometry.
-PAIR_ERRORS = (ImageError, IntrinsicsError, PipelineError, OSError, cv2.error, RuntimeError, ValueError)
-
-
-def first_line(e: BaseException) -> str:
-    """A one-line reason for an exception (OpenCV puts its reason on the last line)."""
-    text = str(e).strip()
-    return text.splitlines()[-1 if isinstance(e, cv2.error) else 0][:300] if text else type(e).__name__
+# What a pair can fail with and the batch still go on (all one-line messages): llha's own
+# errors, I/O, OpenCV on a degenerate input and numpy's LinAlgError on degenerate
+# geometry. Anything else is a bug and is raised.
+PAIR_ERRORS = (LlhaError, OSError, cv2.error, np.linalg.LinAlgError)
 
 
 @dataclass
@@ -334,7 +329,7 @@ def run_batch(matcher: Matcher, pairs: list[PairSpec], out_dir: Path, K1: Intrin
     return report
 
 
-class EngineError(RuntimeError):
+class EngineError(LlhaError, RuntimeError):
     """A batch engine that cannot run (Ray missing, cluster unreachable); one line."""
 
 

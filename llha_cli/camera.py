@@ -27,6 +27,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .errors import LlhaError, first_line
+
 PRIOR_FOCAL_FACTOR = 1.2
 FULL_FRAME_DIAGONAL_MM = float(np.hypot(36.0, 24.0))
 # COLMAP models supported: name -> (model id, parameter names). Distortion parameters map
@@ -44,7 +46,7 @@ INTRINSICS_SOURCES = ("file", "inline", "exif", "prior", "estimated")  # estimat
 _NUMBER = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
 
 
-class IntrinsicsError(ValueError):
+class IntrinsicsError(LlhaError, ValueError):
     """Intrinsics that cannot be parsed or used; the message names the file or option."""
 
 
@@ -248,8 +250,8 @@ def read_file_storage(path: Path) -> Intrinsics:
     """An OpenCV FileStorage YAML / XML calibration file."""
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except (cv2.error, SystemError) as e:
-        raise IntrinsicsError(f"{path}: not a readable OpenCV YAML/XML file ({_cv_reason(e)})") from None
+    except (cv2.error, SystemError):
+        raise IntrinsicsError(f"{path}: not a readable OpenCV YAML/XML file (syntax error or truncated)") from None
     try:
         if not fs.isOpened():
             raise IntrinsicsError(f"{path}: not a readable OpenCV YAML/XML file")
@@ -257,7 +259,7 @@ def read_file_storage(path: Path) -> Intrinsics:
             K = _file_storage_node(fs, YAML_MATRIX_NODES)
             dist = _file_storage_node(fs, YAML_DISTORTION_NODES)
         except (cv2.error, SystemError) as e:
-            raise IntrinsicsError(f"{path}: unreadable node ({_cv_reason(e)})") from None
+            raise IntrinsicsError(f"{path}: unreadable node ({first_line(e)})") from None
     finally:
         fs.release()
     if K is None:
@@ -272,12 +274,6 @@ def read_file_storage(path: Path) -> Intrinsics:
         if not np.any(dist != 0):
             dist = None
     return Intrinsics(K, "file", str(path), dist, "OPENCV" if dist is not None else "PINHOLE")
-
-
-def _cv_reason(e: Exception) -> str:
-    cause = e.__cause__ or e
-    lines = [line for line in str(cause).strip().splitlines() if line.strip()]
-    return lines[-1].split("error:", 1)[-1].strip()[:160] if lines else type(e).__name__
 
 
 def read_intrinsics_file(path: str | Path, camera_id: int | None = None) -> Intrinsics:

@@ -19,6 +19,7 @@ from safetensors import SafetensorError, safe_open
 
 from .atomic import atomic_path
 from .config import LLHAConfig
+from .errors import LlhaError, first_line
 
 if TYPE_CHECKING:  # torch is imported only by the functions that build a torch model
     import torch
@@ -30,7 +31,7 @@ DEFAULT_WEIGHTS_NAME = "llha_cpu.safetensors"
 WEIGHTS_PACKAGE = "llha_cli.weights"  # the repository's weights/ folder, installed as package data
 
 
-class CheckpointError(ValueError):
+class CheckpointError(LlhaError, ValueError):
     """A weights file that is missing, unreadable or does not fit the model."""
 
 
@@ -79,7 +80,7 @@ def read_metadata(path: str | Path) -> dict:
         with safe_open(str(path), framework="numpy") as f:
             meta = dict(f.metadata() or {})
     except (SafetensorError, OSError, ValueError, RuntimeError) as e:
-        raise CheckpointError(f"{path}: not a readable safetensors file ({_short(e)})") from None
+        raise CheckpointError(f"{path}: not a readable safetensors file ({first_line(e)})") from None
     if "llha_format" not in meta or "config" not in meta:
         raise CheckpointError(f"{path}: safetensors file without llha metadata (not an llha checkpoint)")
     if meta["llha_format"] != FORMAT_VERSION:
@@ -101,17 +102,22 @@ def load_state(path: str | Path | None = None) -> tuple[Path, LLHAConfig, dict[s
     try:
         config = LLHAConfig.from_dict(meta["config"])
     except (TypeError, ValueError) as e:
-        raise CheckpointError(f"{path}: config in metadata does not describe an LLHA-Net ({_short(e)})") from None
+        raise CheckpointError(f"{path}: config in metadata does not describe an LLHA-Net ({first_line(e)})") from None
     try:
         tensors = load_file(str(path))
     except (SafetensorError, OSError, ValueError, RuntimeError) as e:
-        raise CheckpointError(f"{path}: tensors unreadable ({_short(e)})") from None
+        raise CheckpointError(f"{path}: tensors unreadable ({first_line(e)})") from None
+    bad = sorted(k for k, v in tensors.items() if np.issubdtype(v.dtype, np.floating) and not np.all(np.isfinite(v)))
+    if bad:
+        raise CheckpointError(f"{path}: {len(bad)} tensor(s) hold NaN or infinite values (e.g. {bad[0]}): "
+                              "the weights are corrupt")
     return path, config, tensors, meta
 
 
 def load_model(path: str | Path | None = None, device: "str | torch.device" = "cpu") -> "LLHANet":
     """Rebuild the torch model from the checkpoint's metadata alone and load its weights
-    (eval mode)."""
+    (eval mode). Needs torch (the ``train`` extra)."""
+    require_torch()
     import torch
 
     from .model import LLHANet
@@ -136,17 +142,31 @@ def load_model(path: str | Path | None = None, device: "str | torch.device" = "c
 
 
 BACKENDS = ("auto", "numpy", "torch")
+TORCH_EXTRA = "pip install 'llha[train]' (or pip install torch)"
+
+
+def torch_available() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("torch") is not None
+
+
+def require_torch(what: str = "the torch backend") -> None:
+    """``ValueError`` naming the extra when torch is not installed."""
+    if not torch_available():
+        raise ValueError(f"{what} needs torch, which is not installed: {TORCH_EXTRA}")
 
 
 def resolve_backend(backend: str, device: str = "cpu") -> str:
     """``auto`` is numpy on the CPU (no torch import) and torch on a GPU."""
     if backend not in BACKENDS:
         raise ValueError(f"backend {backend!r}: choose from {', '.join(BACKENDS)}")
-    if backend == "auto":
-        return "numpy" if str(device) == "cpu" else "torch"
     if backend == "numpy" and str(device) != "cpu":
         raise ValueError(f"the numpy backend runs on the CPU only (device {str(device)!r}); use --backend torch")
-    return backend
+    resolved = "numpy" if backend == "auto" and str(device) == "cpu" else "torch" if backend == "auto" else backend
+    if resolved == "torch":
+        require_torch("--backend torch" if str(device) == "cpu" else f"device {str(device)!r}")
+    return resolved
 
 
 def load_network(path: str | Path | None = None, device: str = "cpu", backend: str = "auto"):
@@ -186,5 +206,3 @@ def describe_checkpoint(path: str | Path | None = None) -> dict:
             "config": config.to_dict(), "metadata": meta}
 
 
-def _short(e: Exception) -> str:
-    return str(e).strip().splitlines()[0][:160] if str(e).strip() else type(e).__name__

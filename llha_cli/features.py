@@ -7,6 +7,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .threads import single_threaded
+
 
 @dataclass
 class Features:
@@ -87,6 +89,7 @@ def _match_block(a2: np.ndarray, sq1: np.ndarray, d2: np.ndarray, sq2: np.ndarra
     return nn, np.maximum(best, 0), np.maximum(second, 0), col_arg, col_best
 
 
+@single_threaded
 def match_nearest_neighbour(desc1: np.ndarray, desc2: np.ndarray, threads: int = MATCH_THREADS) -> Matches:
     """Exact brute-force L2 nearest neighbour of every descriptor of image 1 in image 2,
     no filtering; keeps the ratio score and the mutual flag as side information.

@@ -8,10 +8,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .errors import LlhaError
+
 MIN_IMAGE_SIDE = 16
 
 
-class ImageError(ValueError):
+class ImageError(LlhaError, ValueError):
     """An input image that cannot be used; the message names the file and the problem."""
 
 

@@ -17,6 +17,7 @@ from torch import nn
 
 from .config import PROFILES, SIDE_INFO_CHANNELS, LLHAConfig, resolve_config
 from .geometry_torch import symmetric_epipolar_distance_torch, weighted_eight_point
+from .threads import single_threaded
 
 __all__ = ["PROFILES", "SIDE_INFO_CHANNELS", "LLHAConfig", "LLHANet", "build_model", "resolve_config"]
 
@@ -227,6 +228,7 @@ class LLHANet(nn.Module):
         return {"logits": logits, "E": E, "outputs": outputs}
 
     @torch.inference_mode()
+    @single_threaded
     def score(self, corr: np.ndarray, side: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """One pair, numpy in and out: ``corr`` M x 4 normalised, ``side`` M x S' (S' >=
         ``config.side_channels``; extra columns are ignored) -> logits (M, float64) and the

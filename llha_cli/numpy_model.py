@@ -21,6 +21,7 @@ import numpy as np
 
 from .config import LLHAConfig
 from .geometry import symmetric_epipolar_distance
+from .threads import single_threaded
 
 BN_EPS = 1e-5  # torch's BatchNorm2d default
 IN_EPS = 1e-5  # the PCN / PIHA instance norms
@@ -210,6 +211,7 @@ class NumpyLLHANet:
         outputs.append((logits, _eight_point(corr, logits)))
         return outputs
 
+    @single_threaded
     def score(self, corr: np.ndarray, side: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """One pair, as :meth:`llha_cli.model.LLHANet.score`: ``corr`` M x 4 normalised,
         ``side`` M x S' (S' >= ``config.side_channels``; extra columns ignored) -> logits

@@ -36,9 +36,11 @@ from .defaults import (
     UNCALIBRATED_DEFAULT,
     UNCALIBRATED_MODELS,
 )
+from .errors import LlhaError
 from .features import MATCH_THREADS, Matches, detect_sift, match_nearest_neighbour
 from .geometry import fundamental_from_essential, normalize_keypoints
 from .images import LoadedImage, image_from_array, load_image
+from .threads import single_threaded
 from .two_view import PairGeometry, classify_pair
 
 if TYPE_CHECKING:
@@ -52,7 +54,7 @@ ImageInput = Union[str, Path, np.ndarray]
 IntrinsicsInput = Union[str, Path, np.ndarray, Intrinsics, None]
 
 
-class PipelineError(ValueError):
+class PipelineError(LlhaError, ValueError):
     """A pair the pipeline cannot handle (no keypoints, too few matches, no pose); the
     message names the image(s)."""
 
@@ -411,6 +413,7 @@ class Matcher:
         logits, E_net = self.model.score(corr, nn.side_info())
         return ScoredMatches(nn, pts1, pts2, corr, logits, E_net, t_match, time.perf_counter() - t0)
 
+    @single_threaded
     def register_features(self, f1: ImageFeatures, f2: ImageFeatures, model: str = "homography",
                           threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX) -> RegistrationResult:
         """Register image 1 onto image 2 with a 2D transform (``affine`` or ``homography``,
@@ -471,6 +474,7 @@ class Matcher:
                                notes=(note,)))
         return est, out[0], out[1]
 
+    @single_threaded
     def match_features(self, f1: ImageFeatures, f2: ImageFeatures, K1: IntrinsicsInput = None,
                        K2: IntrinsicsInput = None) -> MatchResult:
         """Match two extracted images. ``K1`` applies to both images unless ``K2`` is

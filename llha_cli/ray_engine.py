@@ -23,7 +23,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from .batch import PAIR_ERRORS, EngineError, PairOutcome, PairSpec, PairTask, first_line
+from .batch import PAIR_ERRORS, EngineError, PairOutcome, PairSpec, PairTask
+from .errors import first_line
 from .pipeline import Matcher, extract_features
 
 try:

@@ -92,8 +92,8 @@ def intrinsics_options(K: Optional[str], K2: Optional[str], camera_id: Optional[
 def make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ransac_threshold, seed,
                  backend="auto", uncalibrated="auto"):
     """A :class:`~llha_cli.pipeline.Matcher`, or a one-line failure (bad checkpoint, device)."""
-    from ..batch import first_line
     from ..checkpoint import CheckpointError
+    from ..errors import first_line
     from ..pipeline import Matcher, PipelineError
 
     try:

@@ -26,6 +26,7 @@ def data_build(
     max_images: int = typer.Option(0, help="sfm: images per scene, evenly spaced; 0 = all (matching is exhaustive)."),
     pairs_per_scene: int = typer.Option(1000, help="sfm: at most this many co-visible pairs per scene."),
     threads: int = typer.Option(2, help="sfm: pycolmap threads."),
+    max_keypoints: int = typer.Option(2000, help="sfm: SIFT keypoints per image of the records (llha's budget)."),
     seed: int = typer.Option(0),
 ):
     """Generate and cache a dataset (resumable: finished shards are kept; seeded)."""
@@ -41,6 +42,7 @@ def data_build(
             fail(f"--max-images {max_images}: must be 0 (all) or at least 2")
         check_at_least("--pairs-per-scene", pairs_per_scene, 1)
         check_at_least("--threads", threads, 1)
+        check_at_least("--max-keypoints", max_keypoints, 8)
         if scenes is None or not scenes.is_dir():
             fail(f"--scenes {scenes}: the sfm source needs a folder of scenes" if scenes else
                  "the sfm source needs --scenes, a folder of scenes (each with images/)")
@@ -60,7 +62,8 @@ def data_build(
             else:
                 from ..data.sfm import SfmConfig
 
-                cfg = SfmConfig(max_images=max_images, pairs_per_scene=pairs_per_scene, threads=threads, seed=seed)
+                cfg = SfmConfig(max_images=max_images, pairs_per_scene=pairs_per_scene, threads=threads,
+                                max_keypoints=max_keypoints, seed=seed)
                 build_sfm(out, scenes, cfg, progress=step, set_total=lambda n: prog.update(task, total=n),
                           log=lambda line: prog.console.print(line, highlight=False, soft_wrap=True))
     except (ValueError, OSError, RuntimeError) as e:  # RuntimeError: pycolmap

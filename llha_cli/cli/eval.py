@@ -82,7 +82,7 @@ def evaluate(
 
     from rich.progress import Progress
 
-    from ..checkpoint import CheckpointError, default_weights_path, file_sha256, load_model
+    from ..checkpoint import CheckpointError, default_weights_path, file_sha256, load_network
     from ..data.realpairs import FeatureCache
     from ..evaluation.report import evaluate_set, load_eval_set, markdown_report, mean_over_sets, set_name, write_plot
 
@@ -90,7 +90,7 @@ def evaluate(
     wpath = weights or default_weights_path()
     if any(METHODS[m].needs_network for m in chosen):
         try:
-            model = load_model(wpath)
+            model = load_network(wpath)  # the numpy forward users run on the CPU
         except CheckpointError as e:
             fail(str(e))
     cache = FeatureCache(feature_cache, max_keypoints)

@@ -106,9 +106,9 @@ def match(
     """Match two photos: SIFT, LLHA-Net scores, relative pose (E, F, R, t)."""
     import cv2
 
-    from ..batch import first_line
     from ..camera import IntrinsicsError
     from ..checkpoint import resolve_backend
+    from ..errors import first_line
     from ..images import ImageError
     from ..io.drawing import FIGURE_SUFFIXES, draw_result, write_image
     from ..io.results import RESULT_SUFFIXES, check_writable, write_result

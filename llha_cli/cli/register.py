@@ -52,8 +52,8 @@ def register(
     scores, a robust affine or homography fit."""
     import cv2
 
-    from ..batch import first_line
     from ..checkpoint import resolve_backend
+    from ..errors import first_line
     from ..images import ImageError
     from ..io.drawing import FIGURE_SUFFIXES, write_image
     from ..io.results import check_writable, write_json

@@ -20,6 +20,8 @@ def train(
     recipe: str = typer.Option("cpu", help="cpu (2-core recipe) or paper (the paper's hyper-parameters)."),
     recipe_id: Optional[str] = typer.Option(None, help="Name stored as the checkpoint's recipe id."),
     iterations: Optional[int] = typer.Option(None),
+    max_matches: Optional[int] = typer.Option(None, help="Matches per training pair (a batch is subsampled to the "
+                                              "smallest pair, at most this many)."),
     side_info: Optional[str] = typer.Option(None, help="Override: none, ratio, ratio+mutual."),
     att_sigmoid: Optional[bool] = typer.Option(None, help="Override the HA sigmoid decision."),
     label_rule: Optional[str] = typer.Option(None, help="Override: spec, pixel, both."),
@@ -53,7 +55,8 @@ def train(
         cfg = recipe_config(recipe, recipe=recipe_id, iterations=iterations, side_info=side_info,
                             att_sigmoid=att_sigmoid, label_rule=label_rule, validate_every=validate_every,
                             essential_start=essential_start, essential_weight=essential_weight, lr=lr,
-                            lr_decay_at=lr_decay_at, seed=seed, threads=threads)
+                            lr_decay_at=lr_decay_at, seed=seed, threads=threads,
+                            max_matches=max_matches)
     except ValueError as e:
         fail(str(e))
     from ..data.realpairs import FeatureCache

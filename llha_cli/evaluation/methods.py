@@ -31,6 +31,7 @@ from ..data.records import PairRecord
 from ..features import ratio_test
 from ..geometry import mean_focal, rotation_error_deg, translation_error_deg
 from ..robust import PoseEstimate, estimate_pose, needs_poselib, poselib_available
+from ..threads import single_threaded
 from ..validation import check_literal_fields
 from .metrics import FAILURE_ROTATION_DEG, FAILURE_TRANSLATION_DEG, pose_summary, precision_recall, precision_recall_f
 
@@ -85,6 +86,7 @@ METHODS: dict[str, EvalMethod] = {
 ALL_METHODS = tuple(METHODS)
 
 
+@single_threaded
 def run_method(method: str, rec: PairRecord, logits: np.ndarray | None, E: np.ndarray | None,
                seed: int = 0) -> tuple[PoseEstimate | None, int]:
     """The pose a method estimates on a record, and how many matches it used (the
@@ -129,7 +131,7 @@ def evaluate_records(
     """Every method on every record (record ``i`` seeds the RANSAC methods with ``i``).
     Returns ``{method: metrics}`` plus ``_prf`` (the network's P / R / F against the
     label) and ``_timing``."""
-    if model is not None:
+    if hasattr(model, "eval"):  # a torch model (training's validation); the numpy forward has no modes
         model.eval()
     methods = available_methods(methods)
     needs_net = model is not None and any(METHODS[m].needs_network for m in methods)
