@@ -28,15 +28,56 @@ def atomic_path(path: str | Path, suffix: str = ".tmp") -> Iterator[Path]:
     file written there replaces ``path`` (with the usual file mode); otherwise it is
     removed. ``suffix`` is for writers that insist on an extension (``np.savez``)."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
+    except OSError as e:
+        raise _naming(e, path) from None
     os.close(fd)
     try:
-        yield Path(tmp)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs get the usual mode
-        os.replace(tmp, path)
+        try:
+            yield Path(tmp)
+            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs get the usual mode
+            os.replace(tmp, path)
+        except OSError as e:  # a full disk, a quota: the message names the file, not the temp file
+            raise _naming(e, path) from None
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def _naming(e: OSError, path: Path) -> OSError:
+    """``e`` as an OSError whose message names ``path`` (``strerror`` alone does not)."""
+    if str(path) in str(e):
+        return e
+    named = OSError(f"{path}: cannot write ({e.strerror or e})")
+    named.errno, named.strerror = e.errno, e.strerror
+    return named
+
+
+@contextlib.contextmanager
+def exclusive_lock(path: str | Path, what: str) -> Iterator[None]:
+    """Hold an exclusive advisory lock on ``path`` (created if needed) for the block; a
+    second holder fails at once with ``BlockingIOError`` naming ``what``. The operating
+    system releases the lock when the process dies, so a killed run never leaves it stuck."""
+    import fcntl
+
+    path = Path(path)
+    f = open(path, "a+")
+    try:
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "another process"
+            raise BlockingIOError(f"{what} is in use by {holder} (lock {path}); wait for it to finish or choose "
+                                  "another folder") from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"llha (pid {os.getpid()})")
+        f.flush()
+        yield
+    finally:
+        f.close()
 
 
 def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:

@@ -23,6 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .atomic import exclusive_lock
 from .camera import Intrinsics, load_intrinsics
 from .defaults import DEFAULT_REGISTER_THRESHOLD_PX, ENGINES
 from .errors import LlhaError, first_line
@@ -71,8 +72,10 @@ def read_pairs_file(path: Path, image_dir: Path | None = None) -> list[PairSpec]
         raise ValueError(f"{path}: pairs file not found") from None
     except IsADirectoryError:
         raise ValueError(f"{path}: is a directory, not a pairs file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ValueError(f"{path}: cannot read pairs file ({e})") from None
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not UTF-8 text (byte {e.start}); a pairs file is text") from None
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read pairs file ({e.strerror or e})") from None
     pairs = []
     for lineno, line in enumerate(text.splitlines(), 1):
         tok = line.split("#", 1)[0].split()
@@ -189,6 +192,37 @@ def load_existing_result(path: Path, kind: str = "match") -> dict | None:
         return None
 
 
+LOCK_NAME = ".llha-batch.lock"
+
+
+def _json_normal(value):
+    return json.loads(json.dumps(value))
+
+
+def result_matches_run(doc: dict, matcher: Matcher, task: "PairTask", pair: PairSpec) -> bool:
+    """Whether a result file was made by this run's options: the same settings, weights
+    and, where this run gives intrinsics (``--K`` or the pairs file), the same K's."""
+    if doc.get("settings") != _json_normal(task.settings(matcher)):
+        return False
+    if (doc.get("weights") or {}).get("sha256", matcher.weights_sha256) != matcher.weights_sha256:
+        return False
+    if task.kind != "match":
+        return True
+    try:
+        for which, given in (("1", pair.K1 or task.K1), ("2", pair.K2 or task.K2 or (pair.K1 or task.K1))):
+            stored = doc["intrinsics"][f"K{which}"]
+            if given is None:
+                if stored["source"] in ("file", "inline"):
+                    return False  # made with a K this run does not give
+                continue
+            size = doc[f"image{which}"]["size"]
+            if not np.allclose(np.asarray(stored["K"]), given.for_image_size(*size).K, rtol=1e-12, atol=1e-9):
+                return False
+    except (KeyError, TypeError, ValueError):
+        return False
+    return True
+
+
 @dataclass
 class BatchReport:
     """What a :func:`run_batch` did: counts, the failures (``"name1 / name2: reason"``),
@@ -198,6 +232,8 @@ class BatchReport:
     ok: int = 0
     failed: int = 0
     resumed: int = 0
+    recomputed: int = 0  # result files found but made with other settings
+    readded: int = 0  # results recomputed because the COLMAP database lacked them
     failures: list[str] = field(default_factory=list)
     seconds: float = 0.0
     summary_path: Path | None = None
@@ -218,6 +254,12 @@ class PairTask:
     K2: Intrinsics | None = None
     model: str = "homography"
     threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX
+
+    def settings(self, matcher: Matcher) -> dict:
+        """The ``settings`` a result of this task records (what resume compares)."""
+        if self.kind == "register":
+            return {**matcher.settings, "transform_threshold_px": self.threshold_px}
+        return matcher.settings
 
     def run(self, matcher: Matcher, pair: PairSpec, f1, f2):
         if self.kind == "register":
@@ -297,11 +339,28 @@ def run_batch(matcher: Matcher, pairs: list[PairSpec], out_dir: Path, K1: Intrin
     if engine not in ENGINES:
         raise EngineError(f"unknown engine {engine!r} (choose from {', '.join(ENGINES)})")
     names = unique_result_names(pairs)
-    done = {i: doc for i, n in enumerate(names)
-            if resume and (doc := load_existing_result(out_dir / n, task.kind)) is not None}
-    todo = [i for i in range(len(pairs)) if i not in done]
+    done = {}
     report = BatchReport(len(pairs), summary_path=out_dir / "summary.jsonl", engine=engine)
+    if resume:
+        for i, n in enumerate(names):
+            doc = load_existing_result(out_dir / n, task.kind)
+            if doc is None:
+                continue
+            if not result_matches_run(doc, matcher, task, pairs[i]):
+                report.recomputed += 1  # made with other options, weights or intrinsics
+            elif colmap_db is not None and not colmap_db.has_pair(pairs[i].name1, pairs[i].name2):
+                report.readded += 1  # the database lacks it (a new database, or a run cut short)
+            else:
+                done[i] = doc
+    todo = [i for i in range(len(pairs)) if i not in done]
     t_start = time.perf_counter()
+    with exclusive_lock(out_dir / LOCK_NAME, f"{out_dir} (an llha batch output folder)"):
+        return _run_locked(matcher, pairs, names, done, todo, task, report, out_dir, workers, colmap_db, on_pair,
+                           engine, address, t_start)
+
+
+def _run_locked(matcher, pairs, names, done, todo, task, report, out_dir, workers, colmap_db, on_pair, engine,
+                address, t_start) -> BatchReport:
     if engine == "ray":
         from .ray_engine import ray_engine
 
@@ -341,9 +400,9 @@ def _record(outcome: PairOutcome, pair: PairSpec, name: str, out_dir: Path, colm
     if outcome.result is not None:
         try:
             doc = outcome.result.to_dict()
-            write_json(out_dir / name, doc)
-            if colmap_db is not None:
+            if colmap_db is not None:  # first: a pair the database refuses leaves no result file to resume from
                 colmap_db.add_result(outcome.result, pair.name1, pair.name2, *outcome.descriptors)
+            write_json(out_dir / name, doc)
             report.ok += 1
             return summary_line(pair, name, doc)
         except PAIR_ERRORS as e:

@@ -46,6 +46,9 @@ INTRINSICS_SOURCES = ("file", "inline", "exif", "prior", "estimated")  # estimat
 _NUMBER = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
 
 
+PRINCIPAL_POINT_MARGIN = 0.25  # fraction of the image size beyond its border that still looks like a crop
+
+
 class IntrinsicsError(LlhaError, ValueError):
     """Intrinsics that cannot be parsed or used; the message names the file or option."""
 
@@ -91,7 +94,11 @@ class Intrinsics:
 
     def for_image_size(self, width: int, height: int) -> "Intrinsics":
         """These intrinsics for an image of ``width`` x ``height``: scaled when the
-        calibration was for another size of the same aspect ratio, with a note either way."""
+        calibration was for another size of the same aspect ratio, with a note either way,
+        and a note when the principal point lies far outside the image."""
+        return self._scaled_to(width, height)._checked_principal_point(width, height)
+
+    def _scaled_to(self, width: int, height: int) -> "Intrinsics":
         if self.size is None or tuple(self.size) == (width, height):
             return self
         cw, ch = self.size
@@ -106,6 +113,15 @@ class Intrinsics:
         K[1, 2] = sy * (self.K[1, 2] + 0.5) - 0.5
         note = f"{self.origin}: calibrated for {cw}x{ch}, scaled to the {width}x{height} image"
         return replace(self, K=K, size=(width, height), notes=self.notes + (note,))
+
+    def _checked_principal_point(self, width: int, height: int) -> "Intrinsics":
+        cx, cy = float(self.K[0, 2]), float(self.K[1, 2])
+        margin = PRINCIPAL_POINT_MARGIN
+        if -margin * width <= cx <= (1 + margin) * width and -margin * height <= cy <= (1 + margin) * height:
+            return self
+        note = (f"{self.origin}: principal point ({cx:.0f}, {cy:.0f}) lies far outside the {width}x{height} image: "
+                "check the intrinsics (fx, fy, cx, cy order, or K for another image size)")
+        return replace(self, notes=self.notes + (note,))
 
     def to_dict(self) -> dict:
         return {
@@ -311,6 +327,10 @@ def read_intrinsics_file(path: str | Path, camera_id: int | None = None) -> Intr
     if values is None:
         raise IntrinsicsError(f"{path}: not an intrinsics file (expected a 3x3 matrix, 9 numbers, "
                               "OpenCV YAML/XML or a COLMAP cameras.txt)")
+    rows = [line for line in body.splitlines() if line.strip()]
+    if len(values) != 9 and len(rows) > 1:  # 4 numbers on two lines are a 2 x 2 matrix, not fx,fy,cx,cy
+        raise IntrinsicsError(f"{path}: a {len(rows)}-row matrix of {len(values)} numbers; a K file holds a 3x3 "
+                              "matrix (or fx fy cx cy on one line)")
     return Intrinsics(K_from_numbers(values, str(path)), "file", str(path))
 
 

@@ -20,6 +20,7 @@ from safetensors import SafetensorError, safe_open
 from .atomic import atomic_path
 from .config import LLHAConfig
 from .errors import LlhaError, first_line
+from .matcher_config import BACKENDS
 
 if TYPE_CHECKING:  # torch is imported only by the functions that build a torch model
     import torch
@@ -141,7 +142,6 @@ def load_model(path: str | Path | None = None, device: "str | torch.device" = "c
     return model.to(device).eval()
 
 
-BACKENDS = ("auto", "numpy", "torch")
 TORCH_EXTRA = "pip install 'llha[train]' (or pip install torch)"
 
 

@@ -1,6 +1,7 @@
 """Defaults shared by the library and the command line (torch- and OpenCV-free, so the
 CLI can show them in ``--help`` without importing either)."""
 
+ROBUST_METHODS = ("auto", "none", "network", "ransac", "magsac", "poselib")  # ``llha match --robust``
 DEFAULT_ROBUST = "auto"  # PoseLib when installed, else MAGSAC (robust.resolve_robust)
 DEFAULT_RANSAC_THRESHOLD_PX = 1.0
 NO_RANSAC_SCALE_PX = 2.0  # the Cauchy / truncation scale of the no-RANSAC poses (--robust none)

@@ -27,19 +27,17 @@ import numpy as np
 
 from .camera import Intrinsics, default_intrinsics, load_intrinsics
 from .defaults import (
-    DEFAULT_RANSAC_THRESHOLD_PX,
     DEFAULT_REGISTER_THRESHOLD_PX,
-    DEFAULT_ROBUST,
     MIN_MATCHES,
     NO_RANSAC_SCALE_PX,
     SHARED_FOCAL_MIN_ROTATION_DEG,
     UNCALIBRATED_DEFAULT,
-    UNCALIBRATED_MODELS,
 )
-from .errors import LlhaError
+from .errors import ConfigError, LlhaError
 from .features import MATCH_THREADS, Matches, detect_sift, match_nearest_neighbour
 from .geometry import fundamental_from_essential, normalize_keypoints
 from .images import LoadedImage, image_from_array, load_image
+from .matcher_config import MatcherConfig
 from .threads import single_threaded
 from .two_view import PairGeometry, classify_pair
 
@@ -315,55 +313,52 @@ class Matcher:
     prior focal).
     """
 
-    def __init__(self, weights: str | Path | None = None, device: str = "cpu", max_keypoints: int = 2000,
-                 robust: str = DEFAULT_ROBUST, threshold: float = 0.0, max_size: int | None = None,
-                 ransac_threshold_px: float = DEFAULT_RANSAC_THRESHOLD_PX, seed: int = 0,
-                 backend: str = "auto", uncalibrated: str = "auto"):
+    def __init__(self, config: MatcherConfig | str | Path | None = None, **options):
         from . import __version__
-        from .robust import NO_RANSAC_ESTIMATORS, needs_poselib, poselib_available, resolve_robust
+        from .checkpoint import default_weights_path, file_sha256, load_network, resolve_backend
+        from .robust import NO_RANSAC_ESTIMATORS, resolve_robust
 
-        # what rebuilds this matcher elsewhere (a Ray actor): the constructor's arguments
-        self.options = {"weights": None if weights is None else str(weights), "device": device,
-                        "max_keypoints": max_keypoints, "robust": robust, "threshold": threshold,
-                        "max_size": max_size, "ransac_threshold_px": ransac_threshold_px, "seed": seed,
-                        "backend": backend, "uncalibrated": uncalibrated}
-
+        if isinstance(config, (str, Path)):  # Matcher("w.safetensors", ...): 0.3's first argument, the weights
+            config, options = None, {"weights": config, **options}
+        if "threshold" in options:  # the 0.3 name of keep_logit
+            options["keep_logit"] = options.pop("threshold")
+        if "weights" in options and options["weights"] is not None:
+            options["weights"] = str(options["weights"])
         try:
-            estimator = resolve_robust(robust)
-        except ValueError as e:
-            raise PipelineError(str(e)) from None
-        if needs_poselib(estimator) and not poselib_available():
-            raise PipelineError("robust method 'poselib' needs the optional extra: pip install 'llha[poselib]'")
-        if max_keypoints < MIN_MATCHES:
-            raise PipelineError(f"max_keypoints must be at least {MIN_MATCHES}, got {max_keypoints}")
-        if max_size is not None and max_size < 16:
-            raise PipelineError(f"max_size must be at least 16 pixels, got {max_size}")
-        if uncalibrated not in UNCALIBRATED_MODELS:
-            raise PipelineError(f"uncalibrated model {uncalibrated!r}: choose from {', '.join(UNCALIBRATED_MODELS)}")
-        if not ransac_threshold_px > 0:
-            raise PipelineError(f"the robust threshold must be positive, got {ransac_threshold_px}")
-        from .checkpoint import CheckpointError, default_weights_path, file_sha256, load_network, resolve_backend
-
-        self.weights = Path(weights) if weights is not None else default_weights_path()
+            config = (config or MatcherConfig()).replace(**options) if options else (config or MatcherConfig())
+        except TypeError as e:  # an unknown keyword
+            raise ConfigError(f"Matcher: {e}") from None
+        self.config = config
+        estimator = resolve_robust(config.robust)
+        self.weights = Path(config.weights) if config.weights is not None else default_weights_path()
         try:
-            self.backend = resolve_backend(backend, device)
-            self.model = load_network(self.weights, device, self.backend)
-        except CheckpointError:
+            self.backend = resolve_backend(config.backend, config.device)
+        except ValueError as e:  # the numpy backend on a GPU, torch not installed
+            raise ConfigError(str(e)) from None
+        try:
+            self.model = load_network(self.weights, config.device, self.backend)
+        except LlhaError:
             raise
-        except ValueError as e:  # an unknown backend or an unavailable device
-            raise PipelineError(str(e)) from None
-        self.device = str(device)
+        except ValueError as e:  # an unavailable device (torch's resolve_device)
+            raise ConfigError(str(e)) from None
+        self.device = str(config.device)
         self.weights_sha256 = file_sha256(self.weights)
         self.version = __version__
-        self.max_keypoints = int(max_keypoints)
-        self.robust = robust if estimator in NO_RANSAC_ESTIMATORS else estimator  # as reported in settings
+        self.robust = config.robust if estimator in NO_RANSAC_ESTIMATORS else estimator  # as reported in settings
         self.estimator = estimator
-        self.threshold = float(threshold)
-        self.max_size = max_size
-        self.ransac_threshold_px = float(ransac_threshold_px)
-        self.seed = int(seed)
         self.match_threads = MATCH_THREADS  # threads of the nearest-neighbour search (same result with any)
-        self.uncalibrated = uncalibrated
+        self.warnings: list[str] = []
+        if config.robust == "auto" and estimator != "poselib":
+            self.warnings.append("--robust auto fell back to OpenCV MAGSAC: PoseLib is not installed "
+                                 "(pip install poselib), and the pose is less accurate without it")
+
+    # the settings by their 0.3 names
+    max_keypoints = property(lambda self: self.config.max_keypoints)
+    max_size = property(lambda self: self.config.max_size)
+    threshold = property(lambda self: self.config.keep_logit)
+    ransac_threshold_px = property(lambda self: self.config.ransac_threshold_px)
+    seed = property(lambda self: self.config.seed)
+    uncalibrated = property(lambda self: self.config.uncalibrated)
 
     @property
     def settings(self) -> dict:
@@ -533,7 +528,7 @@ class Matcher:
         inliers = np.asarray(inliers, bool)
         geometry = classify_pair(pts1, pts2, inliers, intr1.K, intr2.K, R, t)
         t_pose = time.perf_counter() - t0
-        warnings = list(intr1.notes) + [n for n in intr2.notes if n not in intr1.notes]
+        warnings = list(self.warnings) + list(intr1.notes) + [n for n in intr2.notes if n not in intr1.notes]
         if fallback:
             warnings.append(f"{pair}: {fallback}")
         if geometry.warning:

@@ -25,6 +25,7 @@ from pathlib import Path
 
 from .batch import PAIR_ERRORS, EngineError, PairOutcome, PairSpec, PairTask
 from .errors import first_line
+from .matcher_config import MatcherConfig
 from .pipeline import Matcher, extract_features
 
 try:
@@ -77,7 +78,7 @@ class _PairWorker:
                 f.write(blob)
             atexit.register(os.unlink, tmp)
             path = Path(tmp)
-        self.matcher = Matcher(**{**options, "weights": str(path)})
+        self.matcher = Matcher(MatcherConfig.from_dict({**options, "weights": str(path)}))
         self.matcher.weights = Path(weights_path)  # reported as on the driver
 
     def pid(self) -> int:
@@ -149,7 +150,8 @@ def ray_engine(matcher: Matcher, pairs: list[PairSpec], indices: list[int], task
     extract = ray.remote(num_cpus=1, max_retries=RETRIES)(_extract)
     worker_cls = ray.remote(num_cpus=1, num_gpus=gpus, max_restarts=RETRIES, max_task_retries=RETRIES)(_PairWorker)
     weights_ref = ray.put(Path(matcher.weights).read_bytes())
-    actors = [worker_cls.remote(matcher.options, str(matcher.weights), file_sha256(matcher.weights), [weights_ref])
+    actors = [worker_cls.remote(matcher.config.to_dict(), str(matcher.weights), file_sha256(matcher.weights),
+                                [weights_ref])
               for _ in range(n_actors)]
     return _outcomes(matcher, pairs, indices, task, want_descriptors, actors, extract)
 

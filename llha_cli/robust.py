@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .defaults import ROBUST_METHODS
 from .geometry import (
     denormalize_keypoints,
     essential_from_pose,
@@ -32,7 +33,6 @@ from .geometry import (
     weighted_eight_point_normalized,
 )
 
-ROBUST_METHODS = ("auto", "none", "network", "ransac", "magsac", "poselib")  # ``llha match --robust`` choices
 NO_RANSAC_ESTIMATORS = ("ranked", "network")  # deterministic, from the network's scores on every match
 
 

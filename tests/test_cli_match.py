@@ -111,7 +111,7 @@ def test_batch_with_corrupt_image_and_resume(run_cli, batch_folder, test_weights
     for s in lines[:2]:
         doc = json.loads((out / s["result"]).read_text())
         assert doc["counts"] == s["counts"] and s["R"] == doc["pose"]["R"] and "total" in s["timing"]
-    assert sorted(p.name for p in out.iterdir()) == ["01.png__02.png.json", "02.png__03.png.json", "summary.jsonl"]
+    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == ["01.png__02.png.json", "02.png__03.png.json", "summary.jsonl"]
     mtimes = {p.name: p.stat().st_mtime_ns for p in out.glob("*.json")}
 
     again = run_cli(*args, "--resume")
@@ -129,21 +129,19 @@ def test_batch_pairs_file_with_K_and_colmap(run_cli, corner_pair, test_weights, 
     pairs.write_text(f"# img1 img2 [K1 K2]\na.png b.png {K} {K}\nb.png a.png\n")
     out = tmp_path / "out"
     proc = run_cli("batch", "--pairs", pairs, "--out-dir", out, "--weights", test_weights, "--max-keypoints", 300,
-                   "--threshold", "-1e9", "--colmap-db", tmp_path / "db.db", "-q")
-    assert proc.returncode == 0, proc.stderr
+                   "--keep-logit", "-1e9", "--colmap-db", tmp_path / "db.db", "-q")
+    # the second pair has no K: its geometry would disagree with the cameras the first pair stored
+    assert proc.returncode == 1, proc.stderr
     lines = [json.loads(line) for line in (out / "summary.jsonl").read_text().splitlines()]
-    assert [s["status"] for s in lines] == ["ok", "ok"]
+    assert [s["status"] for s in lines] == ["ok", "failed"]
+    assert "other intrinsics" in lines[1]["reason"] and "b.png" in lines[1]["reason"]
     first = json.loads((out / lines[0]["result"]).read_text())
-    second = json.loads((out / lines[1]["result"]).read_text())
-    from llha_cli.defaults import UNCALIBRATED_DEFAULT
-
-    no_K = "estimated" if UNCALIBRATED_DEFAULT == "shared-focal" else "prior"  # the shared-focal fit reports its f
-    assert first["intrinsics"]["K1"]["source"] == "inline" and second["intrinsics"]["K1"]["source"] == no_K
+    assert first["intrinsics"]["K1"]["source"] == "inline"
     import sqlite3
 
     con = sqlite3.connect(tmp_path / "db.db")
     assert con.execute("SELECT COUNT(*) FROM images").fetchone()[0] == 2  # reused by name
-    assert con.execute("SELECT COUNT(*) FROM two_view_geometries").fetchone()[0] == 1  # same pair both ways
+    assert con.execute("SELECT COUNT(*) FROM two_view_geometries").fetchone()[0] == 1
     con.close()
 
 

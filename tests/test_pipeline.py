@@ -10,6 +10,7 @@ import pytest
 from llha_cli import Matcher, MatchResult, match_pair
 from llha_cli.camera import load_intrinsics
 from llha_cli.defaults import DEFAULT_ROBUST
+from llha_cli.errors import ConfigError
 from llha_cli.geometry import rotation_error_deg, translation_error_deg
 from llha_cli.images import ImageError
 from llha_cli.io.colmap import COLMAP_PAIR_ID_FACTOR, ColmapDatabase, colmap_pair_id
@@ -140,7 +141,7 @@ def test_pipeline_errors(matcher, tmp_path, bad_inputs, corner_pair):
         matcher.match(bad_inputs["oneblob"], corner_pair["a"])
     with pytest.raises(ImageError, match="truncated"):
         matcher.extract(bad_inputs["truncated"])
-    with pytest.raises(PipelineError, match="unknown robust"):
+    with pytest.raises(ConfigError, match="robust method 'foo'"):
         Matcher(robust="foo")
 
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import Annotated, Optional
 
 import typer
 from rich.markup import escape
@@ -17,6 +17,7 @@ from ..defaults import (
     REGISTRATION_MODELS,
 )
 from . import common
+from . import options as o
 
 
 def _pairs(folder: Optional[Path], pairs_file: Optional[Path], image_dir: Optional[Path], exhaustive: bool,
@@ -55,7 +56,8 @@ def batch(
     exhaustive: bool = typer.Option(False, "--exhaustive", help="All pairs of the folder's images."),
     window: Optional[int] = typer.Option(None, "--window", help="Pair each image with the next W images by name."),
     out_dir: Path = typer.Option(..., "--out-dir", help="Folder for one result JSON per pair and summary.jsonl."),
-    resume: bool = typer.Option(False, "--resume", help="Skip pairs whose result file exists."),
+    resume: bool = typer.Option(False, "--resume", help="Skip pairs whose result file exists and was made with the same options, weights and "
+                                "intrinsics (others are recomputed, as are pairs missing from --colmap-db)."),
     workers: Optional[int] = typer.Option(None, "--workers", help="local: threads for SIFT (default 2); ray: "
                                           "matcher actors (default: half the cluster's CPUs)."),
     engine: str = typer.Option("local", "--engine", help="local (this process) or ray (a Ray cluster; the "
@@ -63,27 +65,27 @@ def batch(
     address: Optional[str] = typer.Option(None, "--address", help="--engine ray: the cluster (auto = the one "
                                           "'ray start' runs on this machine, or HOST:PORT); default: a local "
                                           "Ray cluster on this machine's cores."),
-    K: Optional[str] = typer.Option(None, "--K", help=common.K_HELP + " Pairs-file K's take precedence."),
-    K2: Optional[str] = typer.Option(None, "--K2", help="Intrinsics of every pair's second image."),
-    camera_id: Optional[int] = typer.Option(None, "--camera-id", help="COLMAP camera id in --K (default: the first)."),
-    camera_id2: Optional[int] = typer.Option(None, "--camera-id2", help="COLMAP camera id of the second images."),
-    weights: Optional[Path] = typer.Option(None, "--weights", help=common.WEIGHTS_HELP),
-    device: str = typer.Option("cpu", help="Device for the network (cpu, cuda, cuda:0, mps)."),
-    backend: str = typer.Option("auto", help=common.BACKEND_HELP),
-    uncalibrated: str = typer.Option("auto", help=common.UNCALIBRATED_HELP),
-    max_keypoints: int = typer.Option(DEFAULT_MAX_KEYPOINTS, help="SIFT keypoints per image."),
-    max_size: Optional[int] = typer.Option(None, help="Downscale images whose long side is larger."),
-    robust: str = typer.Option(DEFAULT_ROBUST, help=common.ROBUST_HELP),
-    threshold: float = typer.Option(0.0, help="The network keeps a match when its logit is above this."),
-    ransac_threshold: float = typer.Option(DEFAULT_RANSAC_THRESHOLD_PX,
-                                           help="Robust estimator inlier threshold, pixels."),
-    seed: int = typer.Option(0, help="Robust estimator seed."),
+    K: o.KOption = None,
+    K2: o.K2Option = None,
+    camera_id: o.CameraId = None,
+    camera_id2: o.CameraId2 = None,
+    weights: o.Weights = None,
+    device: o.Device = "cpu",
+    backend: o.Backend = "auto",
+    uncalibrated: o.Uncalibrated = "auto",
+    max_keypoints: o.MaxKeypoints = DEFAULT_MAX_KEYPOINTS,
+    max_size: o.MaxSize = None,
+    robust: o.Robust = DEFAULT_ROBUST,
+    keep_logit: o.KeepLogit = 0.0,
+    threshold: o.DeprecatedThreshold = None,
+    ransac_threshold: o.RansacThreshold = DEFAULT_RANSAC_THRESHOLD_PX,
+    seed: o.Seed = 0,
     colmap_db: Optional[Path] = typer.Option(None, "--colmap-db", help="Add every ok pair to a COLMAP database."),
     register: Optional[str] = typer.Option(None, "--register", help="Register each pair with a homography or an "
                                            "affine transform instead (as llha register)."),
     register_threshold: float = typer.Option(DEFAULT_REGISTER_THRESHOLD_PX, "--register-threshold",
                                              help="--register: inlier threshold, pixels."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or summary on stderr."),
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or summary on stderr.")] = False,
 ):
     """Match many pairs (a folder or a pairs file), SIFT once per image; exit 1 if any pair failed."""
     from rich.progress import TextColumn
@@ -91,7 +93,8 @@ def batch(
     from ..batch import EngineError, run_batch
     from ..io.results import check_directory_writable, check_writable
 
-    common.check_match_options(max_keypoints, max_size, ransac_threshold, robust, device)
+    config = o.matcher_config(weights, device, backend, max_keypoints, max_size, robust,
+                              o.keep_logit_of(keep_logit, threshold), ransac_threshold, seed, uncalibrated)
     common.check_weights_file(weights)
     common.check_at_least("--window", window, 1)
     common.check_at_least("--workers", workers, 1)
@@ -117,8 +120,7 @@ def batch(
             check_writable(colmap_db, "COLMAP database")
     except OSError as e:
         common.fail(str(e))
-    matcher = common.make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ransac_threshold, seed,
-                                  backend, uncalibrated)
+    matcher = common.load_matcher(config)
     if engine == "ray":  # join (or start) the cluster before any output: an unreachable one is one line
         from ..ray_engine import connect
 
@@ -143,12 +145,24 @@ def batch(
                                register_threshold_px=register_threshold)
     except EngineError as e:
         common.fail(str(e))
+    except BlockingIOError as e:  # another batch holds the folder's lock
+        common.fail(str(e))
     except OSError as e:
-        common.fail(f"{out_dir / 'summary.jsonl'}: {e.strerror or e}")
+        common.fail(str(e) if str(out_dir) in str(e) else f"{out_dir / 'summary.jsonl'}: {e.strerror or e}")
+    except KeyboardInterrupt:
+        common.err.print(escape(f"interrupted: every finished pair is saved in {out_dir}; rerun the same command "
+                                "with --resume to continue"), highlight=False, soft_wrap=True)
+        raise typer.Exit(130) from None
     finally:
         if db is not None:
             db.close()
     if not quiet:
+        if report.recomputed:
+            common.warn(f"--resume: {report.recomputed} result file(s) were made with other options, weights or "
+                        "intrinsics and were recomputed")
+        if report.readded:
+            common.warn(f"--resume: {report.readded} finished pair(s) missing from {colmap_db} were recomputed "
+                        "and added to it")
         for f in report.failures[:20]:
             common.err.print(f"[red]failed:[/] {escape(f)}", highlight=False, soft_wrap=True)
         if len(report.failures) > 20:

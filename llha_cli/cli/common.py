@@ -11,8 +11,6 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from ..defaults import MIN_MATCHES
-
 err = Console(stderr=True)
 
 K_HELP = ("Intrinsics of both images: a file (3x3 text matrix, 9 numbers, OpenCV YAML/XML with camera_matrix, "
@@ -50,23 +48,6 @@ def check_positive(option: str, value: Optional[float]) -> None:
         fail(f"{option} {value}: must be positive")
 
 
-def check_match_options(max_keypoints: int, max_size: Optional[int], ransac_threshold: float, robust: str,
-                        device: str) -> None:
-    """The options ``match`` and ``batch`` share; ``device`` is checked by name only here
-    (availability needs torch and is checked when the network loads)."""
-    from ..robust import ROBUST_METHODS, poselib_available
-
-    check_at_least("--max-keypoints", max_keypoints, MIN_MATCHES)
-    check_at_least("--max-size", max_size, 16)
-    check_positive("--ransac-threshold", ransac_threshold)
-    if robust not in ROBUST_METHODS:
-        fail(f"--robust {robust!r}: unknown method (choose from {', '.join(ROBUST_METHODS)})")
-    if robust == "poselib" and not poselib_available():
-        fail("--robust poselib needs the optional extra: pip install 'llha[poselib]'")
-    if device.split(":")[0] not in ("cpu", "cuda", "mps") or (":" in device and not device.split(":", 1)[1].isdigit()):
-        fail(f"--device {device!r}: unknown device (e.g. cpu, cuda, cuda:0, mps)")
-
-
 def intrinsics_options(K: Optional[str], K2: Optional[str], camera_id: Optional[int], camera_id2: Optional[int]):
     """--K / --K2 / --camera-id / --camera-id2 -> (K1, K2) :class:`~llha_cli.camera.Intrinsics`,
     None where not given."""
@@ -89,21 +70,18 @@ def intrinsics_options(K: Optional[str], K2: Optional[str], camera_id: Optional[
     return intr1, intr2
 
 
-def make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ransac_threshold, seed,
-                 backend="auto", uncalibrated="auto"):
-    """A :class:`~llha_cli.pipeline.Matcher`, or a one-line failure (bad checkpoint, device)."""
-    from ..checkpoint import CheckpointError
-    from ..errors import first_line
-    from ..pipeline import Matcher, PipelineError
+def load_matcher(config):
+    """A :class:`~llha_cli.pipeline.Matcher` of a checked ``config``, or a one-line failure
+    (bad checkpoint, unavailable device, torch missing)."""
+    from ..errors import LlhaError, first_line
+    from ..pipeline import Matcher
 
     try:
-        return Matcher(weights=weights, device=device, max_keypoints=max_keypoints, robust=robust,
-                       threshold=threshold, max_size=max_size, ransac_threshold_px=ransac_threshold, seed=seed,
-                       backend=backend, uncalibrated=uncalibrated)
-    except (CheckpointError, PipelineError) as e:
+        return Matcher(config)
+    except LlhaError as e:
         fail(str(e))
     except (RuntimeError, OSError) as e:
-        fail(f"cannot load the model on device {device!r}: {first_line(e)}")
+        fail(f"cannot load the model on device {config.device!r}: {first_line(e)}")
 
 
 def check_weights_file(weights: Optional[Path]) -> None:
@@ -123,6 +101,33 @@ def check_output_dirs(*paths: Optional[Path]) -> None:
     for p in paths:
         if p is not None and not p.parent.exists():
             fail(f"{p}: output directory {p.parent} does not exist")
+
+
+def check_not_an_input(outputs, inputs) -> None:
+    """No output file may be one of the input images (``--draw A.jpg`` of ``A.jpg``)."""
+    for out in outputs:
+        if out is None or not out.exists():
+            continue
+        for image in inputs:
+            try:
+                same = out.samefile(image)
+            except OSError:
+                same = False
+            if same:
+                fail(f"{out}: is an input image; choose another output file name")
+
+
+def write_stdout(text: str) -> None:
+    """Write to stdout, a full disk or closed pipe as one line (stdout is not a file we name)."""
+    import sys
+
+    try:
+        sys.stdout.write(text)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        raise typer.Exit(1) from None
+    except OSError as e:
+        fail(f"cannot write the result to stdout: {e.strerror or e}", code=1)
 
 
 def open_colmap(path: Optional[Path]):

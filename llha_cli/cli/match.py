@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 from typing import Optional
 
@@ -11,22 +10,19 @@ import typer
 from rich.markup import escape
 
 from ..defaults import DEFAULT_MAX_KEYPOINTS, DEFAULT_MAX_LINES, DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_ROBUST
+from . import options as o
 from .common import (
-    BACKEND_HELP,
-    K_HELP,
-    ROBUST_HELP,
-    UNCALIBRATED_HELP,
-    WEIGHTS_HELP,
     check_at_least,
     check_input_image,
-    check_match_options,
+    check_not_an_input,
     check_weights_file,
     err,
     fail,
     intrinsics_options,
-    make_matcher,
+    load_matcher,
     open_colmap,
     warn,
+    write_stdout,
 )
 
 
@@ -75,24 +71,22 @@ def colmap_names(image1: Path, image2: Path) -> tuple[str, str]:
 def match(
     image1: Path = typer.Argument(..., help="First image."),
     image2: Path = typer.Argument(..., help="Second image."),
-    K: Optional[str] = typer.Option(None, "--K", help=K_HELP),
-    K2: Optional[str] = typer.Option(None, "--K2", help="Intrinsics of the second image when they differ "
-                                     "(same forms)."),
-    camera_id: Optional[int] = typer.Option(None, "--camera-id", help="COLMAP camera id in --K (default: the first)."),
-    camera_id2: Optional[int] = typer.Option(None, "--camera-id2", help="COLMAP camera id of the second image."),
-    weights: Optional[Path] = typer.Option(None, "--weights", help=WEIGHTS_HELP),
-    device: str = typer.Option("cpu", help="Device for the network (cpu, cuda, cuda:0, mps)."),
-    backend: str = typer.Option("auto", help=BACKEND_HELP),
-    uncalibrated: str = typer.Option("auto", help=UNCALIBRATED_HELP),
-    max_keypoints: int = typer.Option(DEFAULT_MAX_KEYPOINTS, help="SIFT keypoints per image."),
-    max_size: Optional[int] = typer.Option(None, help="Downscale images whose long side is larger "
-                                           "(results stay in original pixels)."),
-    robust: str = typer.Option(DEFAULT_ROBUST, help=ROBUST_HELP),
-    threshold: float = typer.Option(0.0, help="The network keeps a match when its logit is above this."),
-    ransac_threshold: float = typer.Option(DEFAULT_RANSAC_THRESHOLD_PX,
-                                           help="Robust estimator inlier threshold, pixels."),
-    seed: int = typer.Option(0, help="Robust estimator seed."),
-    as_json: bool = typer.Option(False, "--json", help="Print the result as one JSON document on stdout."),
+    K: o.KOption = None,
+    K2: o.K2Option = None,
+    camera_id: o.CameraId = None,
+    camera_id2: o.CameraId2 = None,
+    weights: o.Weights = None,
+    device: o.Device = "cpu",
+    backend: o.Backend = "auto",
+    uncalibrated: o.Uncalibrated = "auto",
+    max_keypoints: o.MaxKeypoints = DEFAULT_MAX_KEYPOINTS,
+    max_size: o.MaxSize = None,
+    robust: o.Robust = DEFAULT_ROBUST,
+    keep_logit: o.KeepLogit = 0.0,
+    threshold: o.DeprecatedThreshold = None,
+    ransac_threshold: o.RansacThreshold = DEFAULT_RANSAC_THRESHOLD_PX,
+    seed: o.Seed = 0,
+    as_json: o.AsJson = False,
     out: Optional[Path] = typer.Option(None, "--out", help="Write the result to FILE.json or FILE.npz."),
     draw: Optional[Path] = typer.Option(None, "--draw", help="Write the match figure (PNG or JPEG by the suffix)."),
     draw_rejected: bool = typer.Option(False, "--draw-rejected", help="Also draw rejected matches (faint red)."),
@@ -101,7 +95,7 @@ def match(
     draw_epipolar: int = typer.Option(0, "--draw-epipolar", help="Draw the epipolar lines of this many inliers."),
     colmap_db: Optional[Path] = typer.Option(None, "--colmap-db",
                                              help="Add keypoints, matches and geometry to a COLMAP database."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No human summary on stderr."),
+    quiet: o.Quiet = False,
 ):
     """Match two photos: SIFT, LLHA-Net scores, relative pose (E, F, R, t)."""
     import cv2
@@ -114,8 +108,10 @@ def match(
     from ..io.results import RESULT_SUFFIXES, check_writable, write_result
     from ..pipeline import PipelineError, extract_pair_async
 
-    check_match_options(max_keypoints, max_size, ransac_threshold, robust, device)
+    config = o.matcher_config(weights, device, backend, max_keypoints, max_size, robust,
+                              o.keep_logit_of(keep_logit, threshold), ransac_threshold, seed, uncalibrated)
     check_weights_file(weights)
+    check_not_an_input((out, draw, colmap_db), (image1, image2))
     if out is not None and out.suffix.lower() not in RESULT_SUFFIXES:
         fail(f"{out}: unsupported output type {out.suffix or '(none)'} (use .json or .npz)")
     if draw is not None and draw.suffix.lower() not in FIGURE_SUFFIXES:
@@ -134,7 +130,7 @@ def match(
     for path in (image1, image2):
         check_input_image(path)
     try:
-        numpy_backend = resolve_backend(backend, device) == "numpy"
+        numpy_backend = resolve_backend(config.backend, config.device) == "numpy"
     except ValueError as e:
         fail(str(e))
     # Both images are decoded and SIFTed on background threads; the numpy network loads
@@ -142,8 +138,7 @@ def match(
     pending = extract_pair_async(image1, image2, max_keypoints, max_size, (str(image1), str(image2)))
     matcher = None
     if numpy_backend:
-        matcher = make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ransac_threshold, seed,
-                               backend, uncalibrated)
+        matcher = load_matcher(config)
     try:
         f1, f2 = pending.result()
     except (ImageError, PipelineError, OSError) as e:
@@ -151,8 +146,7 @@ def match(
     except cv2.error as e:
         fail(f"{image1} / {image2}: {first_line(e)}")
     if matcher is None:
-        matcher = make_matcher(weights, device, max_keypoints, robust, threshold, max_size, ransac_threshold, seed,
-                               backend, uncalibrated)
+        matcher = load_matcher(config)
     try:
         result = matcher.match_features(f1, f2, intr1, intr2)
     except (ImageError, IntrinsicsError, PipelineError) as e:
@@ -176,5 +170,4 @@ def match(
         for note in db.notes if db is not None else ():
             warn(note)
     if as_json:
-        sys.stdout.write(json.dumps(result.to_dict()) + "\n")
-        sys.stdout.flush()
+        write_stdout(json.dumps(result.to_dict()) + "\n")

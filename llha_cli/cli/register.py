@@ -4,7 +4,6 @@ a thin layer over :meth:`llha_cli.pipeline.Matcher.register`."""
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 from typing import Optional
 
@@ -12,18 +11,18 @@ import typer
 from rich.markup import escape
 
 from ..defaults import DEFAULT_MAX_KEYPOINTS, DEFAULT_REGISTER_THRESHOLD_PX, REGISTRATION_MODELS
+from . import options as o
 from .common import (
-    BACKEND_HELP,
-    WEIGHTS_HELP,
     check_at_least,
     check_input_image,
-    check_match_options,
+    check_not_an_input,
     check_positive,
     check_weights_file,
     err,
     fail,
-    make_matcher,
+    load_matcher,
     warn,
+    write_stdout,
 )
 
 
@@ -33,20 +32,21 @@ def register(
     model: str = typer.Option("homography", "--model", help="Transform: homography or affine."),
     threshold_px: float = typer.Option(DEFAULT_REGISTER_THRESHOLD_PX, "--threshold-px",
                                        help="Inlier threshold of the fit, pixels."),
-    weights: Optional[Path] = typer.Option(None, "--weights", help=WEIGHTS_HELP),
-    device: str = typer.Option("cpu", help="Device for the network (cpu, cuda, cuda:0, mps)."),
-    backend: str = typer.Option("auto", help=BACKEND_HELP),
-    max_keypoints: int = typer.Option(DEFAULT_MAX_KEYPOINTS, help="SIFT keypoints per image."),
-    max_size: Optional[int] = typer.Option(None, help="Downscale images whose long side is larger."),
-    threshold: float = typer.Option(0.0, help="The network keeps a match when its logit is above this."),
-    seed: int = typer.Option(0, help="Robust estimator seed."),
-    as_json: bool = typer.Option(False, "--json", help="Print the result as one JSON document on stdout."),
+    weights: o.Weights = None,
+    device: o.Device = "cpu",
+    backend: o.Backend = "auto",
+    max_keypoints: o.MaxKeypoints = DEFAULT_MAX_KEYPOINTS,
+    max_size: o.MaxSize = None,
+    keep_logit: o.KeepLogit = 0.0,
+    threshold: o.DeprecatedThreshold = None,
+    seed: o.Seed = 0,
+    as_json: o.AsJson = False,
     out: Optional[Path] = typer.Option(None, "--out", help="Write the result to FILE.json."),
     warp: Optional[Path] = typer.Option(None, "--warp", help="Write the source warped onto the target (PNG / JPEG)."),
     checkerboard: Optional[Path] = typer.Option(None, "--checkerboard", help="Write a checkerboard of the warped "
                                                 "source and the target (PNG / JPEG)."),
     tile: int = typer.Option(64, "--tile", help="Checkerboard square size, pixels of the target."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No human summary on stderr."),
+    quiet: o.Quiet = False,
 ):
     """Register two photos (aerial, satellite, documents, planar scenes): SIFT, LLHA-Net
     scores, a robust affine or homography fit."""
@@ -63,13 +63,16 @@ def register(
     if model not in REGISTRATION_MODELS:
         fail(f"--model {model!r}: choose from {', '.join(REGISTRATION_MODELS)}")
     check_positive("--threshold-px", threshold_px)
-    check_match_options(max_keypoints, max_size, 1.0, "auto", device)
+    # registration uses the network's scores, not a pose: the robust settings stay at their defaults
+    config = o.matcher_config(weights, device, backend, max_keypoints, max_size, o.DEFAULTS["robust"],
+                              o.keep_logit_of(keep_logit, threshold), o.DEFAULTS["ransac_threshold"], seed, "auto")
     check_at_least("--tile", tile, 2)
     try:
-        resolve_backend(backend, device)
+        resolve_backend(config.backend, config.device)
     except ValueError as e:
         fail(str(e))
     check_weights_file(weights)
+    check_not_an_input((out, warp, checkerboard), (source, target))
     if out is not None and out.suffix.lower() != ".json":
         fail(f"{out}: --out writes JSON, name it .json")
     for path in (warp, checkerboard):
@@ -89,7 +92,7 @@ def register(
         fail(str(e))
     except cv2.error as e:
         fail(f"{source} / {target}: {first_line(e)}")
-    matcher = make_matcher(weights, device, max_keypoints, "auto", threshold, max_size, 1.0, seed, backend)
+    matcher = load_matcher(config)
     try:
         result = matcher.register_features(f1, f2, model, threshold_px)
     except (PipelineError, cv2.error, RuntimeError) as e:
@@ -116,5 +119,4 @@ def register(
         H = result.H
         err.print("\n".join("  [" + "  ".join(f"{v:+.6g}" for v in row) + "]" for row in H), highlight=False)
     if as_json:
-        sys.stdout.write(json.dumps(result.to_dict()) + "\n")
-        sys.stdout.flush()
+        write_stdout(json.dumps(result.to_dict()) + "\n")

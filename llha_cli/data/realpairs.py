@@ -38,7 +38,11 @@ def read_pairs_jsonl(path: str | Path) -> list[GTPair]:
     if not path.is_file():
         raise ValueError(f"{path}: pairs file not found")
     out = []
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not UTF-8 text (byte {e.start}); a pairs file is JSON lines") from None
+    for lineno, line in enumerate(text.splitlines(), 1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
         try:

@@ -8,9 +8,15 @@ from pathlib import Path
 import numpy as np
 
 from ..camera import COLMAP_MODELS, Intrinsics
+from ..errors import LlhaError
 from ..geometry import fundamental_from_essential
 
+SQLITE_HEADER = b"SQLite format 3\x00"
 COLMAP_PAIR_ID_FACTOR = 2147483647
+
+
+class ColmapDatabaseError(LlhaError, OSError):
+    """A COLMAP database that cannot be opened or written, or would become inconsistent."""
 COLMAP_CONFIG_CALIBRATED = 2
 COLMAP_SCHEMA = (
     """CREATE TABLE IF NOT EXISTS cameras (camera_id INTEGER PRIMARY KEY AUTOINCREMENT NOT NULL,
@@ -99,6 +105,11 @@ class ColmapDatabase:
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
+        if self.path.is_file() and self.path.stat().st_size > 0:
+            with open(self.path, "rb") as f:
+                if f.read(16) != SQLITE_HEADER:
+                    raise ColmapDatabaseError(f"{self.path}: not an SQLite database (refusing to overwrite it); "
+                                              "give a new file name or an existing COLMAP database")
         try:
             self.db = sqlite3.connect(str(self.path))
             for stmt in COLMAP_SCHEMA:
@@ -107,7 +118,7 @@ class ColmapDatabase:
             self._columns = {t: [r[1] for r in self.db.execute(f"PRAGMA table_info({t})")]
                              for t in ("cameras", "images", "descriptors", "two_view_geometries")}
         except sqlite3.DatabaseError as e:
-            raise OSError(f"{self.path}: not a usable COLMAP database ({e})") from None
+            raise ColmapDatabaseError(f"{self.path}: not a usable COLMAP database ({e})") from None
         self.notes: list[str] = []
 
     def __enter__(self) -> "ColmapDatabase":
@@ -135,8 +146,9 @@ class ColmapDatabase:
 
     def image_id(self, name: str, intr: Intrinsics, width: int, height: int) -> int:
         """The image called ``name`` (reused, camera kept), or a new one with a camera for ``intr``."""
-        row = self.db.execute("SELECT image_id FROM images WHERE name = ?", (name,)).fetchone()
+        row = self.db.execute("SELECT image_id, camera_id FROM images WHERE name = ?", (name,)).fetchone()
         if row is not None:
+            self._check_camera(name, int(row[1]), intr, width, height)
             return int(row[0])
         cid = self.camera_id(intr, width, height)
         image_id = int(self.db.execute("INSERT INTO images (name, camera_id) VALUES (?, ?)", (name, cid)).lastrowid)
@@ -149,6 +161,35 @@ class ColmapDatabase:
         self.db.execute("INSERT INTO frame_data (frame_id, data_id, sensor_id, sensor_type) VALUES (?, ?, ?, ?)",
                         (frame_id, image_id, cid, COLMAP_SENSOR_CAMERA))
         return image_id
+
+    def _check_camera(self, name: str, camera_id: int, intr: Intrinsics, width: int, height: int) -> None:
+        """The image's camera must be the one this result was computed with: otherwise the
+        stored two-view geometries and the camera would disagree."""
+        model, params = colmap_camera_params(intr)
+        row = self.db.execute("SELECT model, width, height, params FROM cameras WHERE camera_id = ?",
+                              (camera_id,)).fetchone()
+        if row is None:
+            return
+        old = np.frombuffer(row[3], np.float64) if row[3] else np.zeros(0)
+        if (row[0], row[1], row[2]) == (model, width, height) and old.shape == params.shape and \
+                np.allclose(old, params, rtol=1e-9, atol=1e-9):
+            return
+        raise ColmapDatabaseError(
+            f"{self.path}: image {name!r} is stored with camera {camera_id} (params {np.round(old, 3).tolist()}), "
+            f"this result used other intrinsics ({np.round(params, 3).tolist()}); use a new database or the same K")
+
+    def has_pair(self, name1: str, name2: str) -> bool:
+        """Both images with keypoints, and the pair's matches and two-view geometry."""
+        ids = []
+        for name in (name1, name2):
+            row = self.db.execute("SELECT i.image_id FROM images i JOIN keypoints k ON k.image_id = i.image_id "
+                                  "WHERE i.name = ?", (name,)).fetchone()
+            if row is None:
+                return False
+            ids.append(int(row[0]))
+        pid = colmap_pair_id(*ids)
+        return all(self.db.execute(f"SELECT 1 FROM {table} WHERE pair_id = ?", (pid,)).fetchone() is not None
+                   for table in ("matches", "two_view_geometries"))
 
     def set_features(self, image_id: int, keypoints: np.ndarray, descriptors: np.ndarray | None = None) -> None:
         """Store llha's keypoints (N x 2, OpenCV pixels) and descriptors (N x 128). When the
@@ -215,7 +256,7 @@ class ColmapDatabase:
             id1 = self.image_id(name1, result.intrinsics1, *result.image_size1)
             id2 = self.image_id(name2, result.intrinsics2, *result.image_size2)
             if id1 == id2:
-                raise ValueError(f"{self.path}: both images are named {name1!r}")
+                raise ColmapDatabaseError(f"{self.path}: both images are named {name1!r}")
             self.set_features(id1, result.keypoints1, descriptors1)
             self.set_features(id2, result.keypoints2, descriptors2)
             F = colmap_fundamental(result.E, result.intrinsics1.K, result.intrinsics2.K)
@@ -224,7 +265,10 @@ class ColmapDatabase:
             self.db.commit()
         except sqlite3.DatabaseError as e:
             self.db.rollback()
-            raise OSError(f"{self.path}: cannot write to the COLMAP database ({e})") from None
+            raise ColmapDatabaseError(f"{self.path}: cannot write to the COLMAP database ({e})") from None
+        except ColmapDatabaseError:
+            self.db.rollback()
+            raise
         return id1, id2
 
 

@@ -1,0 +1,105 @@
+"""What a :class:`~llha_cli.pipeline.Matcher` does, as one frozen, torch-free value.
+
+Every entry point builds its matcher from a :class:`MatcherConfig`: the CLI commands
+(checked before any image is read or the network loaded), ``llha eval`` (a method is a
+named config), the benchmarks and the Ray actors (shipped as :meth:`MatcherConfig.to_dict`).
+A bad value fails at construction with a one-line :class:`~llha_cli.errors.ConfigError`
+naming the option.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from .defaults import (
+    DEFAULT_MAX_KEYPOINTS,
+    DEFAULT_RANSAC_THRESHOLD_PX,
+    DEFAULT_ROBUST,
+    MIN_MATCHES,
+    ROBUST_METHODS,
+    UNCALIBRATED_MODELS,
+)
+from .errors import ConfigError
+
+BACKENDS = ("auto", "numpy", "torch")
+MAX_SEED = 2**31 - 1  # OpenCV's and PoseLib's generators take a 32-bit seed
+DEVICE_KINDS = ("cpu", "cuda", "mps")
+
+
+def check_device_name(device: str) -> None:
+    kind, _, index = str(device).partition(":")
+    if kind not in DEVICE_KINDS or (index and not index.isdigit()) or str(device).endswith(":"):
+        raise ConfigError(f"device {device!r}: unknown device (e.g. cpu, cuda, cuda:0, mps)")
+
+
+@dataclass(frozen=True)
+class MatcherConfig:
+    """SIFT, network and pose settings of a matcher (see :class:`~llha_cli.pipeline.Matcher`).
+
+    ``weights``: a checkpoint path, None for ``$LLHA_WEIGHTS`` or the bundled one;
+    ``keep_logit``: the network keeps a match when its logit is above it;
+    ``ransac_threshold_px``: the robust estimator's inlier threshold in pixels;
+    ``robust``: one of :data:`~llha_cli.defaults.ROBUST_METHODS`; ``uncalibrated``: the
+    model for pairs without intrinsics (:data:`~llha_cli.defaults.UNCALIBRATED_MODELS`).
+    """
+
+    weights: str | None = None
+    device: str = "cpu"
+    backend: str = "auto"
+    max_keypoints: int = DEFAULT_MAX_KEYPOINTS
+    max_size: int | None = None
+    robust: str = DEFAULT_ROBUST
+    keep_logit: float = 0.0
+    ransac_threshold_px: float = DEFAULT_RANSAC_THRESHOLD_PX
+    seed: int = 0
+    uncalibrated: str = "auto"
+
+    def __post_init__(self):
+        if self.weights is not None:
+            object.__setattr__(self, "weights", str(self.weights))
+        if self.robust not in ROBUST_METHODS:
+            raise ConfigError(f"robust method {self.robust!r}: choose from {', '.join(ROBUST_METHODS)}")
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"backend {self.backend!r}: choose from {', '.join(BACKENDS)}")
+        if self.uncalibrated not in UNCALIBRATED_MODELS:
+            raise ConfigError(f"uncalibrated model {self.uncalibrated!r}: choose from {', '.join(UNCALIBRATED_MODELS)}")
+        check_device_name(self.device)
+        _check_int("max_keypoints", self.max_keypoints, MIN_MATCHES)
+        if self.max_size is not None:
+            _check_int("max_size", self.max_size, 16)
+        _check_int("seed", self.seed, 0, MAX_SEED)
+        if not (isinstance(self.keep_logit, (int, float)) and math.isfinite(self.keep_logit)):
+            raise ConfigError(f"keep_logit {self.keep_logit!r}: must be a finite number (a logit)")
+        if not (isinstance(self.ransac_threshold_px, (int, float)) and math.isfinite(self.ransac_threshold_px)
+                and self.ransac_threshold_px > 0):
+            raise ConfigError(f"ransac_threshold_px {self.ransac_threshold_px!r}: must be a positive number of pixels")
+        if self.robust == "poselib":
+            from .robust import poselib_available
+
+            if not poselib_available():
+                raise ConfigError("robust method 'poselib' needs PoseLib, which is not installed: pip install poselib")
+
+    def replace(self, **changes) -> "MatcherConfig":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "MatcherConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ConfigError(f"unknown matcher option(s): {', '.join(sorted(unknown))}")
+        return cls(**d)
+
+
+def _check_int(name: str, value, minimum: int, maximum: int | None = None) -> None:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(f"{name} {value!r}: must be an integer")
+    if value < minimum or (maximum is not None and value > maximum):
+        bound = f"between {minimum} and {maximum}" if maximum is not None else f"at least {minimum}"
+        raise ConfigError(f"{name} {value}: must be {bound}")
