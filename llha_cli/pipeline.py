@@ -128,6 +128,11 @@ class MatchResult:
         return len(self.matches)
 
     @property
+    def verified(self) -> bool:
+        """Whether the pair passed verification (:data:`llha_cli.two_view.MIN_VERIFIED_INLIERS`)."""
+        return self.geometry is None or self.geometry.verified
+
+    @property
     def num_network_inliers(self) -> int:
         return int(self.network_inliers.sum())
 
@@ -177,6 +182,7 @@ class MatchResult:
                 "F": self.F.tolist(),
             },
             "geometry": self.geometry.to_dict() if self.geometry is not None else None,
+            "verified": self.verified,
             "warnings": list(self.warnings),
             "timings": dict(self.timings),
         }
@@ -517,6 +523,16 @@ class Matcher:
                 # the spec's pose keeps the network's own inlier set; the ranked pose its
                 # inliers within it
                 inliers = network_inliers if no_ransac == "network" else est.inliers & network_inliers
+        if est is None:  # no essential matrix at all: two photos from one viewpoint fit a pure rotation
+            kept = np.flatnonzero(network_inliers)
+            sel = kept if len(kept) >= 5 else np.arange(len(nn))
+            est = estimate_pose("rotation", corr[sel], intr1.K, intr2.K, self.ransac_threshold_px, self.seed)
+            if est is not None:
+                inliers = np.zeros(len(nn), bool)
+                inliers[sel[est.inliers]] = True
+                method = "rotation"
+                fallback = (f"no essential matrix fits the {len(sel)} matches (no baseline?): fitted a pure rotation; "
+                            "the translation direction is undetermined")
         if est is None:
             raise PipelineError(f"{pair}: degenerate geometry, no pose could be estimated from {len(nn)} matches")
 

@@ -24,7 +24,11 @@ import numpy as np
 
 from .geometry import homogeneous, normalize_keypoints
 
-MIN_INLIERS = 15  # COLMAP's min_num_inliers
+# Below it a pair is not verified: 2000 raw matches always leave COLMAP's 15 "inliers" by chance.
+# benchmarks/bench_verification.py (135 realpairs positives, 100 pairs of images of two
+# different sets): at 50, 95% of the unrelated pairs are rejected and 98% of the
+# positives with a correct pose kept; at 15, none of the unrelated pairs is rejected.
+MIN_VERIFIED_INLIERS = 50
 MAX_H_E_INLIER_RATIO = 0.8  # COLMAP's max_H_inlier_ratio
 MIN_TRIANGULATION_ANGLE_DEG = 1.0  # below it, t is noise (COLMAP's mapper uses 1.5 for initial pairs)
 
@@ -46,6 +50,7 @@ class PairGeometry:
     median_triangulation_angle_deg: float
     translation_determined: bool
     warning: str | None = None
+    verified: bool = True
 
     @property
     def colmap_config(self) -> int:
@@ -99,7 +104,8 @@ def homography_inliers(pts1_px: np.ndarray, pts2_px: np.ndarray, threshold_px: f
 
 
 def classify_pair(pts1_px: np.ndarray, pts2_px: np.ndarray, inliers: np.ndarray, K1: np.ndarray, K2: np.ndarray,
-                  R: np.ndarray, t: np.ndarray, threshold_px: float = 4.0) -> PairGeometry:
+                  R: np.ndarray, t: np.ndarray, threshold_px: float = 4.0,
+                  min_verified_inliers: int = MIN_VERIFIED_INLIERS) -> PairGeometry:
     """The configuration of a pose estimate.
 
     ``pts1_px``, ``pts2_px``: M x 2 matched keypoints (undistorted pixels); ``inliers``:
@@ -117,9 +123,10 @@ def classify_pair(pts1_px: np.ndarray, pts2_px: np.ndarray, inliers: np.ndarray,
     else:
         angle = 0.0
     parallax = angle >= MIN_TRIANGULATION_ANGLE_DEG
-    if n_e < MIN_INLIERS:
+    if n_e < min_verified_inliers:
         config = "degenerate"
-        warning = f"only {n_e} inliers (fewer than {MIN_INLIERS}): the pose is unreliable"
+        warning = (f"not verified: only {n_e} inliers (fewer than {min_verified_inliers}); the images may not show "
+                   "the same scene and the pose is unreliable")
     elif ratio > MAX_H_E_INLIER_RATIO and not parallax:
         config = "panoramic"
         warning = (f"pure rotation or no baseline (median triangulation angle {angle:.2f} deg, a homography explains "
@@ -135,4 +142,4 @@ def classify_pair(pts1_px: np.ndarray, pts2_px: np.ndarray, inliers: np.ndarray,
     else:
         config, warning = "calibrated", None
     determined = parallax and config in ("calibrated", "planar")
-    return PairGeometry(config, n_e, n_h, float(ratio), angle, determined, warning)
+    return PairGeometry(config, n_e, n_h, float(ratio), angle, determined, warning, config != "degenerate")

@@ -10,8 +10,9 @@ import pytest
 from llha_cli.checkpoint import default_weights_path
 from llha_cli.geometry import rotation_error_deg
 
-TOP_KEYS = {"llha_version", "image1", "image2", "weights", "settings", "intrinsics", "counts", "pose", "warnings",
-            "timings", "geometry", "keypoints1", "keypoints2", "matches", "scores", "network_inliers", "inliers"}
+TOP_KEYS = {"llha_version", "image1", "image2", "weights", "settings", "intrinsics", "counts", "pose", "verified",
+            "warnings", "timings", "geometry", "keypoints1", "keypoints2", "matches", "scores", "network_inliers",
+            "inliers"}
 
 
 def _without_timings(doc: dict) -> dict:
@@ -111,7 +112,8 @@ def test_batch_with_corrupt_image_and_resume(run_cli, batch_folder, test_weights
     for s in lines[:2]:
         doc = json.loads((out / s["result"]).read_text())
         assert doc["counts"] == s["counts"] and s["R"] == doc["pose"]["R"] and "total" in s["timing"]
-    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == ["01.png__02.png.json", "02.png__03.png.json", "summary.jsonl"]
+    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == [
+        "01.png__02.png.json", "02.png__03.png.json", "summary.jsonl"]
     mtimes = {p.name: p.stat().st_mtime_ns for p in out.glob("*.json")}
 
     again = run_cli(*args, "--resume")

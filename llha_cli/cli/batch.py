@@ -56,8 +56,9 @@ def batch(
     exhaustive: bool = typer.Option(False, "--exhaustive", help="All pairs of the folder's images."),
     window: Optional[int] = typer.Option(None, "--window", help="Pair each image with the next W images by name."),
     out_dir: Path = typer.Option(..., "--out-dir", help="Folder for one result JSON per pair and summary.jsonl."),
-    resume: bool = typer.Option(False, "--resume", help="Skip pairs whose result file exists and was made with the same options, weights and "
-                                "intrinsics (others are recomputed, as are pairs missing from --colmap-db)."),
+    resume: bool = typer.Option(False, "--resume", help="Skip pairs whose result file exists and was made with the "
+                                "same options, weights and intrinsics (others are recomputed, as are pairs missing "
+                                "from --colmap-db)."),
     workers: Optional[int] = typer.Option(None, "--workers", help="local: threads for SIFT (default 2); ray: "
                                           "matcher actors (default: half the cluster's CPUs)."),
     engine: str = typer.Option("local", "--engine", help="local (this process) or ray (a Ray cluster; the "

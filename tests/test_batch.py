@@ -1,0 +1,114 @@
+"""llha_cli.batch: resume that never reuses a stale result, a COLMAP database that always
+holds every finished pair, one run per output folder, and Ctrl-C that says how to go on."""
+
+from __future__ import annotations
+
+import json
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+
+import cv2
+import pytest
+from conftest import REPO, _cli_env, render_corner_pair
+
+from llha_cli.atomic import exclusive_lock
+from llha_cli.batch import LOCK_NAME, read_pairs_file
+
+
+@pytest.fixture(scope="module")
+def five_pairs(tmp_path_factory):
+    """Six views of one textured corner: five consecutive pairs."""
+    folder = tmp_path_factory.mktemp("six")
+    for i in range(6):
+        a, b, *_ = render_corner_pair(seed=0, angle_deg=1.5 * i, centre2=(0.1 * i, 0.02 * i, 0.05 * i))
+        cv2.imwrite(str(folder / f"{i:02d}.png"), a if i == 0 else b)
+    return folder
+
+
+def _batch(run_cli, folder, out, weights, *extra):
+    return run_cli("batch", folder, "--out-dir", out, "--weights", weights, "--max-keypoints", 300,
+                   "--keep-logit", "-1e9", "-q", *extra)
+
+
+def _db_counts(db):
+    con = sqlite3.connect(db)
+    n = [con.execute(f"SELECT COUNT(*) FROM {t}").fetchone()[0] for t in ("images", "two_view_geometries")]
+    con.close()
+    return n
+
+
+def test_resume_readds_pairs_missing_from_the_database(run_cli, five_pairs, tmp_path, test_weights):
+    out, db = tmp_path / "out", tmp_path / "db.db"
+    assert _batch(run_cli, five_pairs, out, test_weights, "--colmap-db", db).returncode == 0
+    assert _db_counts(db) == [6, 5]
+    con = sqlite3.connect(db)  # a run cut short (disk full): three geometries and an image lost
+    con.execute("DELETE FROM two_view_geometries WHERE rowid IN (SELECT rowid FROM two_view_geometries LIMIT 3)")
+    con.execute("DELETE FROM keypoints WHERE image_id = (SELECT MAX(image_id) FROM images)")
+    con.commit()
+    con.close()
+    proc = _batch(run_cli, five_pairs, out, test_weights, "--colmap-db", db, "--resume")
+    assert proc.returncode == 0, proc.stderr
+    assert _db_counts(db)[1] == 5
+    lines = [json.loads(x) for x in (out / "summary.jsonl").read_text().splitlines()]
+    assert sum(not x["resumed"] for x in lines) >= 3
+
+
+def test_resume_into_a_new_database_fills_it(run_cli, five_pairs, tmp_path, test_weights):
+    out = tmp_path / "out"
+    assert _batch(run_cli, five_pairs, out, test_weights).returncode == 0
+    db = tmp_path / "new.db"
+    proc = _batch(run_cli, five_pairs, out, test_weights, "--colmap-db", db, "--resume")
+    assert proc.returncode == 0, proc.stderr
+    assert _db_counts(db) == [6, 5]
+
+
+def test_resume_recomputes_results_of_other_options(run_cli, five_pairs, tmp_path, test_weights):
+    out = tmp_path / "out"
+    assert _batch(run_cli, five_pairs, out, test_weights).returncode == 0
+    proc = run_cli("batch", five_pairs, "--out-dir", out, "--weights", test_weights, "--max-keypoints", 200,
+                   "--keep-logit", "-1e9", "--resume")
+    assert proc.returncode == 0, proc.stderr
+    assert "5 result file(s) were made with other options" in proc.stderr
+    lines = [json.loads(x) for x in (out / "summary.jsonl").read_text().splitlines()]
+    assert not any(x["resumed"] for x in lines)
+    doc = json.loads((out / lines[0]["result"]).read_text())
+    assert doc["settings"]["max_keypoints"] == 200
+    again = _batch(run_cli, five_pairs, out, test_weights, "--max-keypoints", 200, "--resume")
+    assert again.returncode == 0
+    assert all(json.loads(x)["resumed"] for x in (out / "summary.jsonl").read_text().splitlines())
+
+
+def test_a_second_batch_on_the_same_folder_is_refused(run_cli, five_pairs, tmp_path, test_weights):
+    out = tmp_path / "out"
+    out.mkdir()
+    with exclusive_lock(out / LOCK_NAME, "the test"):
+        proc = _batch(run_cli, five_pairs, out, test_weights)
+    assert proc.returncode != 0 and "Traceback" not in proc.stderr
+    assert "in use by" in proc.stderr and str(out) in proc.stderr
+    assert not (out / "summary.jsonl").exists()
+    assert _batch(run_cli, five_pairs, out, test_weights).returncode == 0  # free again once released
+
+
+def test_ctrl_c_says_how_to_resume(five_pairs, tmp_path, test_weights):
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "llha_cli", "batch", str(five_pairs), "--out-dir", str(out), "--weights",
+           str(test_weights), "--max-keypoints", "300", "--exhaustive"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_cli_env(), cwd=REPO)
+    deadline = time.time() + 60
+    while time.time() < deadline and not (out / "summary.jsonl").exists():
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    if proc.returncode == 0:
+        pytest.skip("the batch finished before the interrupt")
+    assert proc.returncode == 130 and "--resume" in stderr and "Traceback" not in stderr
+
+
+def test_a_non_utf8_pairs_file_is_named(tmp_path):
+    p = tmp_path / "pairs.txt"
+    p.write_bytes(b"a.png b.png\n\xff\xfe\n")
+    with pytest.raises(ValueError, match=f"{p}: not UTF-8"):
+        read_pairs_file(p)
