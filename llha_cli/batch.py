@@ -164,7 +164,8 @@ class FeatureStore:
 def summary_line(pair: PairSpec, result_name: str, doc: dict | None = None, reason: str | None = None,
                   resumed: bool = False) -> dict:
     line = {"image1": pair.name1, "image2": pair.name2, "status": "ok" if doc is not None else "failed",
-            "reason": reason, "result": result_name if doc is not None else None, "resumed": resumed}
+            "reason": reason, "result": result_name if doc is not None else None, "resumed": resumed,
+            "verified": bool(doc.get("verified", True)) if doc is not None else False}
     if doc is not None and "transform" in doc:  # a registration
         line.update({"counts": doc["counts"], "model": doc["transform"]["model"], "H": doc["transform"]["H"],
                      "timing": doc["timings"]})
@@ -232,6 +233,7 @@ class BatchReport:
     ok: int = 0
     failed: int = 0
     resumed: int = 0
+    unverified: list[str] = field(default_factory=list)  # "name1 / name2" of ok pairs that failed verification
     recomputed: int = 0  # result files found but made with other settings
     readded: int = 0  # results recomputed because the COLMAP database lacked them
     failures: list[str] = field(default_factory=list)
@@ -374,6 +376,8 @@ def _run_locked(matcher, pairs, names, done, todo, task, report, out_dir, worker
                     line = summary_line(pair, name, done[i], resumed=True)
                     report.resumed += 1
                     report.ok += 1
+                    if not line["verified"]:
+                        report.unverified.append(f"{pair.name1} / {pair.name2}")
                 else:
                     outcome = next(outcomes)
                     assert outcome.index == i, "engines return outcomes in pair order"
@@ -404,6 +408,8 @@ def _record(outcome: PairOutcome, pair: PairSpec, name: str, out_dir: Path, colm
                 colmap_db.add_result(outcome.result, pair.name1, pair.name2, *outcome.descriptors)
             write_json(out_dir / name, doc)
             report.ok += 1
+            if not doc.get("verified", True):
+                report.unverified.append(f"{pair.name1} / {pair.name2}")
             return summary_line(pair, name, doc)
         except PAIR_ERRORS as e:
             reason = first_line(e)

@@ -19,6 +19,7 @@ import numpy as np
 
 from .defaults import MIN_MATCHES
 from .pipeline import PipelineError, match_arrays, match_counts, stage_timings
+from .two_view import MIN_VERIFIED_INLIERS
 
 
 def fit_homography(src: np.ndarray, dst: np.ndarray, threshold_px: float) -> tuple | None:
@@ -97,8 +98,12 @@ class RegistrationResult:
     def counts(self) -> dict:
         return match_counts(self)
 
+    @property
+    def verified(self) -> bool:
+        return int(np.sum(self.inliers)) >= MIN_VERIFIED_INLIERS
+
     def to_dict(self, arrays: bool = True) -> dict:
-        doc = {"image1": {"name": self.name1, "size": list(self.image_size1)},
+        doc = {"verified": self.verified, "image1": {"name": self.name1, "size": list(self.image_size1)},
                "image2": {"name": self.name2, "size": list(self.image_size2)},
                "settings": self.settings, "counts": self.counts(),
                "transform": {"model": self.model, "H": self.H.tolist()},
@@ -133,6 +138,9 @@ def register_scored(f1, f2, scored, model: str, threshold_px: float, keep_thresh
     H, mask = fit
     inliers = np.zeros(len(kept), bool)
     inliers[idx[mask]] = True
+    if inliers.sum() < MIN_VERIFIED_INLIERS:
+        warnings.append(f"{f1.name} / {f2.name}: not verified: only {int(inliers.sum())} inliers (fewer than "
+                        f"{MIN_VERIFIED_INLIERS}); the images may not show the same scene")
     timings = stage_timings(f1, f2, matching=scored.matching_s, network=scored.network_s,
                             transform=time.perf_counter() - t0)
     nn = scored.matches

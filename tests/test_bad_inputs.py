@@ -45,11 +45,17 @@ def test_unrelated_photos_are_not_verified(run_cli, leuven, tmp_path):
     a, _, K = leuven  # case 2
     other = tmp_path / "texture.png"
     cv2.imwrite(str(other), random_texture(563, 751, seed=5))
-    proc = run_cli("match", a, other, "--K", K, "--json", "-q")
+    db = tmp_path / "u.db"
+    proc = run_cli("match", a, other, "--K", K, "--json", "-q", "--colmap-db", db)
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
     assert doc["verified"] is False and doc["geometry"]["config"] == "degenerate"
     assert any("not verified" in w for w in doc["warnings"])
+    con = sqlite3.connect(db)
+    assert con.execute("SELECT rows, config FROM two_view_geometries").fetchone() == (0, 1)  # no inliers, degenerate
+    con.close()
+    reg = run_cli("register", a, other, "--json", "-q")
+    assert reg.returncode == 0 and json.loads(reg.stdout)["verified"] is False
     good = json.loads(run_cli("match", *leuven[:2], "--K", K, "--json", "-q").stdout)
     assert good["verified"] is True and good["geometry"]["config"] != "degenerate"
 

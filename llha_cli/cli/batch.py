@@ -164,6 +164,10 @@ def batch(
         if report.readded:
             common.warn(f"--resume: {report.readded} finished pair(s) missing from {colmap_db} were recomputed "
                         "and added to it")
+        if report.unverified:
+            shown = ", ".join(report.unverified[:10]) + (" ..." if len(report.unverified) > 10 else "")
+            common.warn(f"{len(report.unverified)} pair(s) not verified (too few inliers; 'verified': false in "
+                        f"summary.jsonl, no inlier matches in --colmap-db): {shown}")
         for f in report.failures[:20]:
             common.err.print(f"[red]failed:[/] {escape(f)}", highlight=False, soft_wrap=True)
         if len(report.failures) > 20:

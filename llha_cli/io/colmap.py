@@ -261,7 +261,10 @@ class ColmapDatabase:
             self.set_features(id2, result.keypoints2, descriptors2)
             F = colmap_fundamental(result.E, result.intrinsics1.K, result.intrinsics2.K)
             config = result.geometry.colmap_config if result.geometry is not None else COLMAP_CONFIG_CALIBRATED
-            self.add_pair(id1, id2, result.matches, result.inliers, result.E, F, result.R, result.t, config)
+            # an unverified pair keeps its raw matches but no inlier matches, as COLMAP stores a pair
+            # that fails its own verification: the mapper does not build on it
+            inliers = result.inliers if getattr(result, "verified", True) else np.zeros(len(result.matches), bool)
+            self.add_pair(id1, id2, result.matches, inliers, result.E, F, result.R, result.t, config)
             self.db.commit()
         except sqlite3.DatabaseError as e:
             self.db.rollback()
