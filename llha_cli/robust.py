@@ -90,7 +90,7 @@ def estimate_pose(name: str, corr: np.ndarray, K1: np.ndarray, K2: np.ndarray, t
     if name not in ESTIMATORS:
         raise ValueError(f"unknown estimator {name!r} (choose from {', '.join(ESTIMATORS)})")
     if needs_poselib(name) and not poselib_available():
-        raise RuntimeError(f"estimator {name!r} needs the optional extra: pip install 'llha[poselib]'")
+        raise RuntimeError(f"estimator {name!r} needs PoseLib, which is not installed: pip install poselib")
     corr = np.asarray(corr, np.float64).reshape(-1, 4)
     return ESTIMATORS[name](corr, np.asarray(K1, float), np.asarray(K2, float), float(threshold_px), seed=int(seed),
                             scores=scores, E_net=E_net)

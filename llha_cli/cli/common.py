@@ -17,7 +17,7 @@ K_HELP = ("Intrinsics of both images: a file (3x3 text matrix, 9 numbers, OpenCV
           "COLMAP cameras.txt) or inline fx,fy,cx,cy. Default: EXIF focal length, else f = 1.2 max(w, h).")
 ROBUST_HELP = ("Pose from the network-kept matches: auto (poselib when installed, else magsac), none (no "
                "RANSAC: a deterministic pose from the network's scores), network (the paper's: the network's own "
-               "E), ransac, magsac or poselib (optional extra; samples the matches best-first by network score).")
+               "E), ransac, magsac or poselib (samples the matches best-first by network score).")
 BACKEND_HELP = ("The network's forward: auto (numpy on the CPU, no torch import; torch on a GPU), numpy or "
                 "torch.")
 UNCALIBRATED_HELP = ("Without intrinsics (no --K, no EXIF focal length): auto (shared-focal when the pose rotates "

@@ -67,7 +67,7 @@ def evaluate(
     check_at_least("--max-keypoints", max_keypoints, 8)
     dropped = [m for m in chosen if m not in available_methods(chosen)]
     if dropped:
-        warn(f"skipping {', '.join(dropped)}: poselib not installed (pip install 'llha[poselib]')")
+        warn(f"skipping {', '.join(dropped)}: poselib not installed (pip install poselib)")
         chosen = available_methods(chosen)
     for s in sets:
         if not s.exists():
