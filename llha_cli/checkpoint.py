@@ -169,13 +169,26 @@ def resolve_backend(backend: str, device: str = "cpu") -> str:
     return resolved
 
 
+def load_numpy_model(path: str | Path | None = None, dtype: type = np.float32):
+    """:class:`~llha_cli.numpy_model.NumpyLLHANet` from a checkpoint (default:
+    ``$LLHA_WEIGHTS`` or the bundled one), with the checks of :func:`load_model`: the
+    tensors must be the ones its config reads, in their shapes. Raises :class:`CheckpointError`."""
+    from .numpy_model import NumpyLLHANet  # numpy only; it imports nothing from here
+
+    path, config, tensors, meta = load_state(path)
+    net = NumpyLLHANet(config, tensors, meta, dtype)
+    try:
+        net.check_tensors()
+    except ValueError as e:
+        raise CheckpointError(f"{path}: {e}") from None
+    return net
+
+
 def load_network(path: str | Path | None = None, device: str = "cpu", backend: str = "auto"):
     """The network for inference: :class:`~llha_cli.numpy_model.NumpyLLHANet` or a torch
     :class:`~llha_cli.model.LLHANet` on ``device`` (see :func:`resolve_backend`). Both have
     ``config``, ``metadata`` and ``score(corr, side) -> (logits, E)``."""
     if resolve_backend(backend, device) == "numpy":
-        from .numpy_model import load_numpy_model
-
         return load_numpy_model(path)
     from .model import resolve_device
 

@@ -9,13 +9,11 @@ agree (logits within 1e-4, same E) in ``tests/test_numpy_model.py``.
 Feature maps are ``C x N`` (one pair, N correspondences); every conv is 1x1, i.e. a
 matrix product; batch norm is in eval mode (running statistics).
 
->>> net = load_numpy_model()                                     # doctest: +SKIP
+>>> net = llha_cli.checkpoint.load_numpy_model()                 # doctest: +SKIP
 >>> logits, E = net.score(corr, side)                            # doctest: +SKIP
 """
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import numpy as np
 
@@ -246,18 +244,3 @@ class NumpyLLHANet:
         unused = sorted(k for k in set(self._t) - self._t.read if not k.endswith(".num_batches_tracked"))
         if unused:
             raise ValueError(f"tensors do not match its config: {len(unused)} unexpected (e.g. {unused[0]})")
-
-
-def load_numpy_model(path: str | Path | None = None, dtype: type = np.float32) -> NumpyLLHANet:
-    """:class:`NumpyLLHANet` from a checkpoint (default: ``$LLHA_WEIGHTS`` or the bundled
-    one), with the checks of :func:`llha_cli.checkpoint.load_model`. Raises
-    :class:`~llha_cli.checkpoint.CheckpointError`."""
-    from .checkpoint import CheckpointError, load_state
-
-    path, config, tensors, meta = load_state(path)
-    net = NumpyLLHANet(config, tensors, meta, dtype)
-    try:
-        net.check_tensors()
-    except ValueError as e:
-        raise CheckpointError(f"{path}: {e}") from None
-    return net

@@ -14,9 +14,9 @@ import pytest
 import torch
 from helpers import synthetic_scene
 
-from llha_cli.checkpoint import CheckpointError, bundled_weights_path, load_model, save_model
+from llha_cli.checkpoint import CheckpointError, bundled_weights_path, load_model, load_numpy_model, save_model
 from llha_cli.model import build_model
-from llha_cli.numpy_model import NumpyLLHANet, load_numpy_model
+from llha_cli.numpy_model import NumpyLLHANet
 
 
 def _randomise_batch_norm(model, seed):
