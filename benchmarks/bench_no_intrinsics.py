@@ -15,7 +15,10 @@ matches normalised with the prior f = 1.2 max(w, h), principal point at the cent
   least m times the inliers of E with the prior focal (model selection);
 - `shared focal unless it rotates less than a deg`: the shared-focal fit unless its
   rotation is below a degrees (the focal length is not observable without rotation),
-  then E with the prior focal.
+  then E with the prior focal;
+- `llha --uncalibrated X` (the user path): :func:`llha_cli.pose_policy.estimate_pair_pose`,
+  the function ``llha match`` runs, with the prior intrinsics and ``--uncalibrated X``.
+  The README's table comes from these rows; the others are the ablations that chose them.
 
 Prints AUC@10 of the pose (max of rotation and translation-direction error) per set,
 mean over seeds, the median relative focal error of the shared-focal fit and the median
@@ -50,9 +53,13 @@ def main() -> None:
     from llha_cli.camera import prior_intrinsics
     from llha_cli.checkpoint import load_network
     from llha_cli.data.realpairs import FeatureCache, read_pairs_jsonl
+    from llha_cli.defaults import UNCALIBRATED_MODELS
+    from llha_cli.errors import PipelineError
     from llha_cli.evaluation.metrics import pose_summary
     from llha_cli.features import match_nearest_neighbour
     from llha_cli.geometry import normalize_keypoints, rotation_error_deg, translation_error_deg
+    from llha_cli.matcher_config import MatcherConfig
+    from llha_cli.pose_policy import estimate_pair_pose
     from llha_cli.robust import PROSAC_OPTIONS, UNCALIBRATED_ESTIMATORS, poselib_prosac
 
     net = load_network()
@@ -70,10 +77,10 @@ def main() -> None:
             f1, f2 = cache.get(p.image1), cache.get(p.image2)
             m = match_nearest_neighbour(f1.descriptors, f2.descriptors)
             px1, px2 = f1.keypoints[m.idx1].astype(np.float64), f2.keypoints[m.idx2].astype(np.float64)
-            K1p = prior_intrinsics(*f1.image_size).K
-            K2p = prior_intrinsics(*f2.image_size).K
+            intr1p, intr2p = prior_intrinsics(*f1.image_size), prior_intrinsics(*f2.image_size)
+            K1p, K2p = intr1p.K, intr2p.K
             corr_p = np.c_[normalize_keypoints(px1, K1p), normalize_keypoints(px2, K2p)]
-            logits, _ = net.score(corr_p, m.side_info())
+            logits, E_net = net.score(corr_p, m.side_info())
             keep = logits > 0
             if keep.sum() < 8:
                 keep = np.ones(len(keep), bool)
@@ -104,6 +111,15 @@ def main() -> None:
                 for margin in SELECTION_MARGINS:
                     ests[f"shared focal if {1 + margin:g}x the inliers of E, prior focal"] = \
                         shared if n_shared >= (1 + margin) * max(n_prior, 1) else prior
+                for model in UNCALIBRATED_MODELS:  # the user path
+                    config = MatcherConfig(uncalibrated=model, seed=s)
+                    t0 = time.perf_counter()
+                    try:
+                        est = estimate_pair_pose(corr_p, px1, px2, logits, E_net, intr1p, intr2p, config).estimate
+                    except PipelineError:
+                        est = None
+                    times.setdefault(f"llha --uncalibrated {model}", []).append(time.perf_counter() - t0)
+                    ests[f"llha --uncalibrated {model}"] = est
                 for method, est in ests.items():
                     e = (180.0, 90.0) if est is None else (rotation_error_deg(est.R, p.R),
                                                           translation_error_deg(est.t, p.t))

@@ -21,7 +21,7 @@ import numpy as np
 
 from llha_cli.checkpoint import default_weights_path, load_network
 from llha_cli.data.realpairs import FeatureCache, read_pairs_jsonl, record_from_gt_pair
-from llha_cli.evaluation.methods import PIXEL_THRESHOLD, pose_error
+from llha_cli.evaluation.methods import PIXEL_THRESHOLD, pose_error, run_method
 from llha_cli.evaluation.metrics import pose_summary
 from llha_cli.features import ratio_test
 from llha_cli.robust import estimate_pose, poselib_prosac
@@ -43,7 +43,7 @@ def variants(rec, logits):
             (logits > 0, {"min_iterations": 100, "success_prob": 0.999}, logits),
         "poselib, ratio test (baseline)": (ratio_ok, "poselib", None),
         "llha keep>0 + poselib, uniform sampling": (logits > 0, "poselib", None),
-        "llha keep>0 + poselib PROSAC (default)": (logits > 0, "poselib", logits),
+        "llha --robust auto (default), llha match's pose policy": (None, "llha:auto", None),
         "llha keep>-1 + poselib PROSAC": (logits > -1, "poselib", logits),
         "llha keep>-2 + poselib PROSAC": (logits > -2, "poselib", logits),
         "llha (keep>0 or ratio) + poselib PROSAC": ((logits > 0) | ratio_ok, "poselib", logits),
@@ -83,7 +83,9 @@ def main():
                     continue
                 for seed in range(args.seeds):
                     t0 = time.perf_counter()
-                    if isinstance(method, dict):
+                    if isinstance(method, str) and method.startswith("llha:"):  # the user path itself
+                        est = run_method(method, rec, logits, E_net, seed=1000 * seed + i)[0]
+                    elif isinstance(method, dict):
                         est = poselib_prosac(corr[mask], rec.K1, rec.K2, PIXEL_THRESHOLD, 1000 * seed + i,
                                              scores[mask], method) if mask.sum() >= 5 else None
                     else:
@@ -94,10 +96,13 @@ def main():
             # deterministic, no RANSAC: the same for every seed
             for v, estimator, px in (("no RANSAC: network E (spec)", "network", 1.0), ("no RANSAC: IRLS", "irls", 2.0),
                                      ("no RANSAC: IRLS + PoseLib refine", "refine", 2.0),
-                                     ("no RANSAC: ranked multi-start (--robust none)", "ranked", 2.0)):
+                                     ("no RANSAC: --robust none (llha match's pose policy)", "llha:none", 2.0)):
                 if args.only and not any(o in v for o in args.only):
                     continue
-                est = estimate_pose(estimator, corr, rec.K1, rec.K2, px, scores=logits, E_net=E_net)
+                if estimator.startswith("llha:"):
+                    est = run_method(estimator, rec, logits, E_net)[0]
+                else:
+                    est = estimate_pose(estimator, corr, rec.K1, rec.K2, px, scores=logits, E_net=E_net)
                 errs.setdefault(v, [[] for _ in range(args.seeds)])
                 for s in range(args.seeds):
                     errs[v][s].append(pose_error(est, rec))

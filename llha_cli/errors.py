@@ -18,6 +18,11 @@ class ConfigError(LlhaError, ValueError):
     """An option or setting out of range (raised when a config is constructed)."""
 
 
+class PipelineError(LlhaError, ValueError):
+    """A pair the pipeline cannot handle (no keypoints, too few matches, no pose); the
+    message names the image(s)."""
+
+
 def _is_opencv_error(e: BaseException) -> bool:
     return type(e).__name__ == "error" and type(e).__module__.startswith("cv2")
 

@@ -92,10 +92,19 @@ def mean_focal(K1: np.ndarray, K2: np.ndarray) -> float:
     return float(np.mean([K1[0, 0], K1[1, 1], K2[0, 0], K2[1, 1]]))
 
 
+def rotation_angle_deg(R: np.ndarray) -> float:
+    """The angle of a rotation matrix, degrees in [0, 180]: ``atan2(sin, cos)`` from its
+    skew and trace parts, accurate at small angles too (``arccos`` of the trace alone
+    loses half the digits there)."""
+    R = np.asarray(R, np.float64)
+    sin = 0.5 * np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    cos = 0.5 * (np.trace(R) - 1.0)
+    return float(np.degrees(np.arctan2(sin, cos)))
+
+
 def rotation_error_deg(R: np.ndarray, R_gt: np.ndarray) -> float:
     """Geodesic angle between two rotations, degrees in [0, 180]."""
-    c = (np.trace(np.asarray(R, float).T @ np.asarray(R_gt, float)) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+    return rotation_angle_deg(np.asarray(R, np.float64).T @ np.asarray(R_gt, np.float64))
 
 
 def translation_error_deg(t: np.ndarray, t_gt: np.ndarray) -> float:

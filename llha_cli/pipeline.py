@@ -29,15 +29,13 @@ from .camera import Intrinsics, default_intrinsics, load_intrinsics
 from .defaults import (
     DEFAULT_REGISTER_THRESHOLD_PX,
     MIN_MATCHES,
-    NO_RANSAC_SCALE_PX,
-    SHARED_FOCAL_MIN_ROTATION_DEG,
-    UNCALIBRATED_DEFAULT,
 )
-from .errors import ConfigError, LlhaError
+from .errors import ConfigError, LlhaError, PipelineError
 from .features import MATCH_THREADS, Matches, detect_sift, match_nearest_neighbour
-from .geometry import fundamental_from_essential, normalize_keypoints
+from .geometry import fundamental_from_essential, normalize_keypoints, rotation_angle_deg
 from .images import LoadedImage, image_from_array, load_image
 from .matcher_config import MatcherConfig
+from .pose_policy import estimate_pair_pose, reported_method
 from .threads import single_threaded
 from .two_view import PairGeometry, classify_pair
 
@@ -50,11 +48,6 @@ if TYPE_CHECKING:
 
 ImageInput = Union[str, Path, np.ndarray]
 IntrinsicsInput = Union[str, Path, np.ndarray, Intrinsics, None]
-
-
-class PipelineError(LlhaError, ValueError):
-    """A pair the pipeline cannot handle (no keypoints, too few matches, no pose); the
-    message names the image(s)."""
 
 
 @dataclass
@@ -146,7 +139,7 @@ class MatchResult:
 
     @property
     def rotation_angle_deg(self) -> float:
-        return float(np.degrees(np.linalg.norm(cv2.Rodrigues(self.R)[0])))
+        return rotation_angle_deg(self.R)
 
     @property
     def rotation_axis(self) -> np.ndarray:
@@ -322,7 +315,7 @@ class Matcher:
     def __init__(self, config: MatcherConfig | str | Path | None = None, **options):
         from . import __version__
         from .checkpoint import default_weights_path, file_sha256, load_network, resolve_backend
-        from .robust import NO_RANSAC_ESTIMATORS, resolve_robust
+        from .robust import resolve_robust
 
         if isinstance(config, (str, Path)):  # Matcher("w.safetensors", ...): 0.3's first argument, the weights
             config, options = None, {"weights": config, **options}
@@ -350,7 +343,7 @@ class Matcher:
         self.device = str(config.device)
         self.weights_sha256 = file_sha256(self.weights)
         self.version = __version__
-        self.robust = config.robust if estimator in NO_RANSAC_ESTIMATORS else estimator  # as reported in settings
+        self.robust = reported_method(config)  # as reported in settings
         self.estimator = estimator
         self.match_threads = MATCH_THREADS  # threads of the nearest-neighbour search (same result with any)
         self.warnings: list[str] = []
@@ -430,58 +423,11 @@ class Matcher:
         f1, f2 = extract_pair(img1, img2, self.max_keypoints, self.max_size)
         return self.register_features(f1, f2, model, threshold_px)
 
-    def _uncalibrated_model(self, intr1: Intrinsics, intr2: Intrinsics) -> str | None:
-        """The model for a pair whose two images have only the prior intrinsics (no K, no
-        EXIF), or None to fit E with the K's at hand. ``shared-focal`` needs one camera:
-        images of one size."""
-        if (intr1.source, intr2.source) != ("prior", "prior") or self.estimator != "poselib":
-            return None
-        model = UNCALIBRATED_DEFAULT if self.uncalibrated == "auto" else self.uncalibrated
-        if model == "shared-focal" and intr1.size != intr2.size:
-            return None
-        return None if model == "prior" else model
-
-    def _trust_uncalibrated(self, model: str, est) -> bool:
-        """``auto`` keeps a shared-focal fit only when it rotates at least
-        :data:`~llha_cli.defaults.SHARED_FOCAL_MIN_ROTATION_DEG`: without rotation the
-        focal length is not observable (forward motion), and E with the prior focal did
-        better there (benchmarks/bench_no_intrinsics.py)."""
-        if self.uncalibrated != "auto" or model != "shared-focal":
-            return True
-        angle = float(np.degrees(np.linalg.norm(cv2.Rodrigues(np.asarray(est.R, np.float64))[0])))
-        return angle >= SHARED_FOCAL_MIN_ROTATION_DEG
-
-    def _uncalibrated_pose(self, model: str, pts1: np.ndarray, pts2: np.ndarray, scores: np.ndarray,
-                           intr1: Intrinsics, intr2: Intrinsics):
-        """(estimate, intrinsics 1, intrinsics 2) of :meth:`_uncalibrated_model`'s model:
-        the shared-focal fit reports the focal length it found as the intrinsics."""
-        from dataclasses import replace
-
-        from .robust import UNCALIBRATED_ESTIMATORS
-
-        est = UNCALIBRATED_ESTIMATORS[model](pts1, pts2, intr1.K, intr2.K, self.ransac_threshold_px, self.seed,
-                                             scores)
-        if model == "fundamental":
-            return est, intr1, intr2
-        if est is None:
-            return None, intr1, intr2
-        out = []
-        for intr in (intr1, intr2):
-            K = intr.K.copy()
-            K[0, 0] = K[1, 1] = est.focal_px
-            note = (f"no intrinsics given: focal length {est.focal_px:.1f} px estimated from the matches (one camera "
-                    "for both images), principal point at the centre; pass --K for an accurate pose")
-            out.append(replace(intr, K=K, source="estimated", origin="shared focal length from the matches",
-                               notes=(note,)))
-        return est, out[0], out[1]
-
     @single_threaded
     def match_features(self, f1: ImageFeatures, f2: ImageFeatures, K1: IntrinsicsInput = None,
                        K2: IntrinsicsInput = None) -> MatchResult:
         """Match two extracted images. ``K1`` applies to both images unless ``K2`` is
         given; without any, each image's EXIF / prior intrinsics are used."""
-        from .robust import NO_RANSAC_ESTIMATORS, estimate_pose
-
         pair = f"{f1.name} / {f2.name}"
         intr1, intr2 = self._intrinsics(f1, f2, K1, K2)
         scored = self.score_matches(f1, f2, intr1, intr2)
@@ -490,52 +436,10 @@ class Matcher:
         t_match, t_net = scored.matching_s, scored.network_s
 
         t0 = time.perf_counter()
-        network_inliers = logits > self.threshold
-        method, fallback, est = self.robust, None, None
-        if self.estimator not in NO_RANSAC_ESTIMATORS:
-            kept = np.flatnonzero(network_inliers)
-            if len(kept) >= 5:
-                # PoseLib samples the kept matches best-first by logit (PROSAC); measured on
-                # realpairs: AUC@10 mean 55.8 against 54.1 with uniform sampling
-                # (benchmarks/bench_postprocess.py)
-                uncalibrated = self._uncalibrated_model(intr1, intr2)
-                if uncalibrated is not None:
-                    est, u1, u2 = self._uncalibrated_pose(uncalibrated, pts1[kept], pts2[kept], logits[kept],
-                                                          intr1, intr2)
-                    if est is not None and not self._trust_uncalibrated(uncalibrated, est):
-                        est = None
-                    if est is not None:
-                        intr1, intr2, method = u1, u2, f"poselib {uncalibrated}"
-                if est is None:
-                    est = estimate_pose(self.estimator, corr[kept], intr1.K, intr2.K, self.ransac_threshold_px,
-                                        self.seed, scores=logits[kept])
-            if est is not None:
-                inliers = np.zeros(len(nn), bool)
-                inliers[kept[est.inliers]] = True
-            else:
-                method = "none"
-                fallback = (f"{self.robust} found no pose on the {len(kept)} matches the network kept; "
-                            "used the no-RANSAC pose")
-        if est is None:  # no RANSAC: a deterministic pose from the network's scores on every match
-            no_ransac = self.estimator if self.estimator in NO_RANSAC_ESTIMATORS else "ranked"
-            est = estimate_pose(no_ransac, corr, intr1.K, intr2.K, NO_RANSAC_SCALE_PX, scores=logits, E_net=E_net)
-            if est is not None:
-                # the spec's pose keeps the network's own inlier set; the ranked pose its
-                # inliers within it
-                inliers = network_inliers if no_ransac == "network" else est.inliers & network_inliers
-        if est is None:  # no essential matrix at all: two photos from one viewpoint fit a pure rotation
-            kept = np.flatnonzero(network_inliers)
-            sel = kept if len(kept) >= 5 else np.arange(len(nn))
-            est = estimate_pose("rotation", corr[sel], intr1.K, intr2.K, self.ransac_threshold_px, self.seed)
-            if est is not None:
-                inliers = np.zeros(len(nn), bool)
-                inliers[sel[est.inliers]] = True
-                method = "rotation"
-                fallback = (f"no essential matrix fits the {len(sel)} matches (no baseline?): fitted a pure rotation; "
-                            "the translation direction is undetermined")
-        if est is None:
-            raise PipelineError(f"{pair}: degenerate geometry, no pose could be estimated from {len(nn)} matches")
-
+        network_inliers = logits > self.config.keep_logit
+        pose = estimate_pair_pose(corr, pts1, pts2, logits, E_net, intr1, intr2, self.config, pair)
+        est, inliers, method, fallback = pose.estimate, pose.inliers, pose.method, pose.fallback
+        intr1, intr2 = pose.intrinsics1, pose.intrinsics2
         E = np.asarray(est.E, np.float64)
         E = E / np.linalg.norm(E)  # OpenCV scales E[2, 2] = 1; report unit Frobenius norm like F
         R = np.asarray(est.R, np.float64)

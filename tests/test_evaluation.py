@@ -61,12 +61,13 @@ def eval_set(tmp_path):
 def test_eval_cli_end_to_end(eval_set, tmp_path, run_cli):
     folder, weights = eval_set
     md, pp = tmp_path / "t.md", tmp_path / "pp.jsonl"
-    out = run_cli("eval", folder, "--weights", weights, "--methods", "llha,llha+ransac,opencv-ransac,opencv-magsac",
+    out = run_cli("eval", folder, "--weights", weights, "--methods",
+                  "llha:network,spec:ransac,opencv-ransac,opencv-magsac",
                   "--json", "--markdown", md, "--per-pair", pp, timeout=300)
     assert out.returncode == 0, out.stderr
     d = json.loads(out.stdout)
     r = d["sets"]["set"]
-    assert set(r) >= {"llha", "llha+ransac", "opencv-ransac", "opencv-magsac", "_prf"}
+    assert set(r) >= {"llha:network", "spec:ransac", "opencv-ransac", "opencv-magsac", "_prf"}
     assert r["opencv-magsac"]["mAP@5"] == 100.0  # 50% uniform junk is easy for MAGSAC
     assert d["mean"]["opencv-magsac"]["AUC@10"] == r["opencv-magsac"]["AUC@10"]
     assert "| opencv-magsac |" in md.read_text()
@@ -86,3 +87,24 @@ def test_eval_cli_errors(eval_set, tmp_path, run_cli):
         out = run_cli("eval", *args)
         assert out.returncode == 2 and needle in out.stderr and "Traceback" not in out.stderr, out.stderr
         assert len(out.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("mode", ["auto", "none", "network", "magsac", "ransac"])
+def test_eval_rows_are_what_llha_match_runs(example_dir, mode):
+    """An eval row of llha is the user path: the same pose as Matcher.match_features."""
+    import numpy as np
+
+    from llha_cli import Matcher
+    from llha_cli.data.records import make_record
+    from llha_cli.evaluation.methods import run_method
+
+    matcher = Matcher(robust=mode, seed=3)
+    f1, f2 = matcher.extract(example_dir / "leuvenA.jpg"), matcher.extract(example_dir / "leuvenB.jpg")
+    result = matcher.match_features(f1, f2, example_dir / "K.txt")
+    K = result.intrinsics1.K
+    scored = matcher.score_matches(f1, f2, result.intrinsics1, result.intrinsics2)
+    rec = make_record(scored.corr, scored.matches.side_info(), np.eye(3), np.array([0, 0, 1.0]), K, K)
+    est, used = run_method(f"llha:{mode}", rec, scored.logits, scored.E_network, seed=3)
+    np.testing.assert_array_equal(est.inliers, result.inliers)
+    np.testing.assert_allclose(est.R, result.R, atol=1e-7)  # records keep float32 coordinates
+    assert used == result.num_inliers

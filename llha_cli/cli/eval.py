@@ -51,13 +51,13 @@ def evaluate(
 ):
     """Evaluate llha (with and without robust post-processing) and classical baselines.
 
-    Methods: llha (weighted eight-point, no RANSAC), llha+irls (no RANSAC, IRLS on the
-    network weights), llha+refine (no RANSAC: IRLS, then PoseLib's robust non-linear
-    refinement on logit>0), llha+ransac (spec: logit>=0, OpenCV RANSAC 1e-3),
-    llha+magsac, llha+poselib (logit>0, PROSAC ordered by logit, 1 px), opencv-ransac
-    (raw NN, 1e-3, the paper's baseline), opencv-magsac and poselib (ratio test 0.8, 1 px)."""
+    Methods: llha's modes, each exactly what `llha match --robust MODE` runs (the same
+    pose policy): llha:auto (the default), llha:none (no RANSAC), llha:network (the
+    paper's network E), llha:magsac, llha:ransac; then spec:ransac (the spec's "with
+    RANSAC": logit>=0, OpenCV RANSAC 1e-3), opencv-ransac (raw NN, 1e-3, the paper's
+    baseline), opencv-magsac and poselib (ratio test 0.8, 1 px)."""
     from ..atomic import atomic_write_text
-    from ..evaluation.methods import ALL_METHODS, METHODS, available_methods
+    from ..evaluation.methods import ALL_METHODS, available_methods, needs_network
 
     chosen = list(ALL_METHODS) if methods == "all" else [m.strip() for m in methods.split(",") if m.strip()]
     unknown = [m for m in chosen if m not in ALL_METHODS]
@@ -88,7 +88,7 @@ def evaluate(
 
     model = None
     wpath = weights or default_weights_path()
-    if any(METHODS[m].needs_network for m in chosen):
+    if any(needs_network(m) for m in chosen):
         try:
             model = load_network(wpath)  # the numpy forward users run on the CPU
         except CheckpointError as e:

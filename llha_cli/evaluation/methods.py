@@ -1,21 +1,19 @@
-"""Evaluation methods: which matches go to which estimator, on the same SIFT + NN matches.
+"""Evaluation methods, on the same SIFT + NN matches of every record.
 
-A method is a row of :data:`METHODS`: a match selection (all, logit >= 0, logit > 0, or
-the ratio test), an estimator of :data:`llha_cli.robust.ESTIMATORS`, its threshold
-(pixels, or the spec's normalised 1e-3 converted per pair with the mean focal), and
-whether the estimator sees the network's scores (PROSAC order, no-RANSAC weights).
+Two kinds of rows:
 
-- ``llha``: no RANSAC, the network's weighted-eight-point E, cheirality on its top 10%
-- ``llha+irls``: no RANSAC: the network's weights refined by deterministic IRLS (Cauchy
-  weights on the Sampson error, 2 px), see :func:`llha_cli.robust.irls_essential`
-- ``llha+refine``: no RANSAC: IRLS, then PoseLib's Cauchy refinement on logit > 0
-- ``llha+ranked``: no RANSAC, deterministic: IRLS from nested top-k sets by logit, the
-  best by robust cost, then PoseLib's refinement (see :func:`llha_cli.robust.pose_from_network_ranked`)
-- ``llha+ransac``: the spec's "with RANSAC": logit >= 0 -> OpenCV RANSAC, 1e-3 normalised
-- ``llha+magsac`` / ``llha+poselib``: logit > 0 -> USAC_MAGSAC / PoseLib LO-RANSAC
-  (PROSAC by logit), 1 px (what ``llha match --robust magsac|poselib`` does)
-- ``opencv-ransac``: raw NN matches -> OpenCV RANSAC 1e-3 (the paper's baseline)
-- ``opencv-magsac`` / ``poselib``: ratio-test (0.8) matches -> USAC_MAGSAC / PoseLib, 1 px
+- **llha's modes** (:data:`USER_MODES`): each is a named
+  :class:`~llha_cli.matcher_config.MatcherConfig`, and its pose comes from
+  :func:`llha_cli.pose_policy.estimate_pair_pose`, the function ``llha match`` runs, so
+  a row is what a user gets with ``--robust ...``: ``llha:auto`` (the default: PoseLib,
+  PROSAC by logit, on the network-kept matches), ``llha:none`` (no RANSAC, the ranked
+  deterministic pose), ``llha:network`` (the paper's: the network's own E),
+  ``llha:magsac``, ``llha:ransac``.
+- **protocol rows and classical baselines** (:data:`BASELINES`, :class:`EvalMethod`): a
+  match selection and one estimator of :data:`llha_cli.robust.ESTIMATORS`:
+  ``spec:ransac`` (the spec's "with RANSAC": logit >= 0, OpenCV RANSAC 1e-3 normalised),
+  ``opencv-ransac`` (raw NN, 1e-3: the paper's baseline), ``opencv-magsac`` and
+  ``poselib`` (ratio-test matches, 1 px).
 """
 
 from __future__ import annotations
@@ -27,9 +25,13 @@ from typing import Literal
 
 import numpy as np
 
+from ..camera import Intrinsics
 from ..data.records import PairRecord
+from ..errors import PipelineError
 from ..features import ratio_test
-from ..geometry import mean_focal, rotation_error_deg, translation_error_deg
+from ..geometry import denormalize_keypoints, mean_focal, rotation_error_deg, translation_error_deg
+from ..matcher_config import MatcherConfig
+from ..pose_policy import estimate_pair_pose
 from ..robust import PoseEstimate, estimate_pose, needs_poselib, poselib_available
 from ..threads import single_threaded
 from ..validation import check_literal_fields
@@ -41,14 +43,13 @@ SPEC_RANSAC_THRESHOLD = 1e-3  # normalised units (the paper's OpenCV RANSAC sett
 
 @dataclass(frozen=True)
 class EvalMethod:
-    """One evaluated method (see the module docstring)."""
+    """A protocol row or classical baseline (see the module docstring)."""
 
     estimator: str
     select: Literal["all", "logit>=0", "logit>0", "ratio"]
     threshold_px: float | None = PIXEL_THRESHOLD
     threshold_normalised: float | None = None  # instead of threshold_px
     with_scores: bool = False  # the estimator sees the network's logits (and E)
-    no_ransac: bool = False  # deterministic, from the network's weights
 
     def __post_init__(self):
         check_literal_fields(self)
@@ -71,29 +72,39 @@ class EvalMethod:
         return logits >= 0 if self.select == "logit>=0" else logits > 0
 
 
-METHODS: dict[str, EvalMethod] = {
-    "llha": EvalMethod("network", "all", with_scores=True, no_ransac=True),
-    "llha+irls": EvalMethod("irls", "all", threshold_px=2.0, with_scores=True, no_ransac=True),
-    "llha+refine": EvalMethod("refine", "all", threshold_px=2.0, with_scores=True, no_ransac=True),
-    "llha+ranked": EvalMethod("ranked", "all", threshold_px=2.0, with_scores=True, no_ransac=True),
-    "llha+ransac": EvalMethod("ransac", "logit>=0", threshold_px=None, threshold_normalised=SPEC_RANSAC_THRESHOLD),
-    "llha+magsac": EvalMethod("magsac", "logit>0", with_scores=True),
-    "llha+poselib": EvalMethod("poselib", "logit>0", with_scores=True),
+USER_MODES: dict[str, MatcherConfig] = {
+    f"llha:{robust}": MatcherConfig(robust=robust) for robust in ("auto", "none", "network", "magsac", "ransac")
+}
+BASELINES: dict[str, EvalMethod] = {
+    "spec:ransac": EvalMethod("ransac", "logit>=0", threshold_px=None, threshold_normalised=SPEC_RANSAC_THRESHOLD),
     "opencv-ransac": EvalMethod("ransac", "all", threshold_px=None, threshold_normalised=SPEC_RANSAC_THRESHOLD),
     "opencv-magsac": EvalMethod("magsac", "ratio"),
     "poselib": EvalMethod("poselib", "ratio"),
 }
-ALL_METHODS = tuple(METHODS)
+ALL_METHODS = (*USER_MODES, *BASELINES)
+
+
+def needs_network(method: str) -> bool:
+    return method in USER_MODES or BASELINES[method].needs_network
+
+
+def needs_poselib_extra(method: str) -> bool:
+    if method in USER_MODES:
+        return False  # auto falls back to MAGSAC, with a warning in match's results
+    return needs_poselib(BASELINES[method].estimator)
 
 
 @single_threaded
 def run_method(method: str, rec: PairRecord, logits: np.ndarray | None, E: np.ndarray | None,
                seed: int = 0) -> tuple[PoseEstimate | None, int]:
-    """The pose a method estimates on a record, and how many matches it used (the
-    selection size; for the no-RANSAC methods the matches the pose rests on)."""
-    if method not in METHODS:
+    """The pose a method estimates on a record (``inliers`` over all its matches), and how
+    many matches it rests on (the final inliers for llha's modes, the selection size for
+    the baselines)."""
+    if method in USER_MODES:
+        return _run_user_mode(USER_MODES[method].replace(seed=seed), rec, logits, E)
+    if method not in BASELINES:
         raise ValueError(f"unknown method {method!r} (choose from {', '.join(ALL_METHODS)})")
-    spec = METHODS[method]
+    spec = BASELINES[method]
     sel = spec.selection(rec, logits)
     corr = rec.corr[sel].astype(np.float64)
     scores = logits[sel] if spec.with_scores else None
@@ -103,8 +114,23 @@ def run_method(method: str, rec: PairRecord, logits: np.ndarray | None, E: np.nd
         full = np.zeros(len(rec), bool)
         full[np.flatnonzero(sel)[est.inliers]] = True
         est.inliers = full
-    used = (0 if est is None else int(est.inliers.sum())) if spec.no_ransac else int(sel.sum())
-    return est, used
+    return est, int(sel.sum())
+
+
+def _run_user_mode(config: MatcherConfig, rec: PairRecord, logits: np.ndarray,
+                   E: np.ndarray | None) -> tuple[PoseEstimate | None, int]:
+    """``llha match``'s pose policy on a record with its ground-truth K (calibrated)."""
+    corr = rec.corr.astype(np.float64)
+    intr1, intr2 = Intrinsics(np.asarray(rec.K1, float), "file", "eval"), Intrinsics(np.asarray(rec.K2, float),
+                                                                                       "file", "eval")
+    pts1, pts2 = denormalize_keypoints(corr[:, :2], rec.K1), denormalize_keypoints(corr[:, 2:], rec.K2)
+    try:
+        pose = estimate_pair_pose(corr, pts1, pts2, np.asarray(logits, np.float64), E, intr1, intr2, config)
+    except PipelineError:
+        return None, 0
+    est = pose.estimate
+    est.inliers = pose.inliers
+    return est, int(pose.inliers.sum())
 
 
 def pose_error(est: PoseEstimate | None, rec: PairRecord) -> tuple[float, float, bool]:
@@ -115,9 +141,9 @@ def pose_error(est: PoseEstimate | None, rec: PairRecord) -> tuple[float, float,
 
 
 def available_methods(methods: Sequence[str]) -> list[str]:
-    """Drop the methods that need PoseLib when the optional extra is missing."""
+    """Drop the baselines that need PoseLib when it is not installed."""
     ok = poselib_available()
-    return [m for m in methods if ok or not needs_poselib(METHODS[m].estimator)]
+    return [m for m in methods if ok or not needs_poselib_extra(m)]
 
 
 def evaluate_records(
@@ -134,7 +160,7 @@ def evaluate_records(
     if hasattr(model, "eval"):  # a torch model (training's validation); the numpy forward has no modes
         model.eval()
     methods = available_methods(methods)
-    needs_net = model is not None and any(METHODS[m].needs_network for m in methods)
+    needs_net = model is not None and any(needs_network(m) for m in methods)
     errs: dict[str, list[tuple[float, float, bool]]] = {m: [] for m in methods}
     times: dict[str, list[float]] = {m: [] for m in methods}
     ps, rs, net_times = [], [], []
@@ -148,7 +174,7 @@ def evaluate_records(
             ps.append(p)
             rs.append(r)
         for m in methods:
-            if METHODS[m].needs_network and logits is None:
+            if needs_network(m) and logits is None:
                 continue
             t0 = time.perf_counter()
             est, kept = run_method(m, rec, logits, E, seed=i)

@@ -9,9 +9,8 @@ from ..evaluation.methods import evaluate_records
 from ..model import LLHANet
 
 # The selection metric's methods: the deterministic no-RANSAC pose and the default
-# post-processing (PoseLib, PROSAC by logit); MAGSAC stands in without the poselib extra.
-VALIDATION_METHODS = ("llha+ranked", "llha+poselib")
-FALLBACK_VALIDATION_METHODS = ("llha", "llha+magsac")
+# post-processing (PoseLib, PROSAC by logit; MAGSAC where PoseLib is missing): llha match's own policy.
+VALIDATION_METHODS = ("llha:none", "llha:auto")
 
 
 def load_validation_pairs(paths, max_pairs: int, cache, log=lambda line: None) -> dict[str, list[PairRecord]]:
@@ -34,12 +33,9 @@ def validation_metrics(model: LLHANet, synthetic: list[PairRecord], real: dict[s
     model-selection metric) is the mean over real sets of the mean AUC@10 of ``methods``
     (default :data:`VALIDATION_METHODS`: without RANSAC and with the default
     post-processing); without real sets, the same on the synthetic ones."""
-    from ..robust import poselib_available
-
     out: dict = {}
-    if methods is None:
-        methods = VALIDATION_METHODS if poselib_available() else FALLBACK_VALIDATION_METHODS
-    tracked = tuple(dict.fromkeys(("llha", *methods)))  # the spec's network E is always tracked
+    methods = methods or VALIDATION_METHODS
+    tracked = tuple(dict.fromkeys(("llha:network", *methods)))  # the spec's network E is always tracked
     if synthetic:
         r = evaluate_records(model, synthetic[:150], tracked)
         out["synthetic"] = {"F": round(r["_prf"]["F"], 2), **{m: round(r[m]["AUC@10"], 2) for m in tracked}}

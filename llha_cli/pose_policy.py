@@ -1,0 +1,154 @@
+"""The pose policy: which scored matches go to which estimator, with which fallback.
+
+One function, :func:`estimate_pair_pose`, decides for every entry point: ``llha match``
+(:meth:`~llha_cli.pipeline.Matcher.match_features`), ``llha batch`` (both engines),
+``llha eval`` (its ``llha:*`` rows are :class:`~llha_cli.matcher_config.MatcherConfig`\\ s)
+and the benchmarks. So a number measured by eval is the number of the path users run.
+
+The policy, for a :class:`MatcherConfig` ``config``:
+
+1. ``keep = logits > config.keep_logit`` (the network-kept matches).
+2. A robust estimator (``--robust auto | poselib | magsac | ransac``) on the kept
+   matches, PoseLib sampling them best-first by logit (PROSAC); for a pair whose images
+   both have only the prior intrinsics, the uncalibrated model of ``config.uncalibrated``
+   first (:func:`uncalibrated_model`).
+3. When there is no robust estimator (``none``, ``network``) or it found nothing: the
+   deterministic no-RANSAC pose from the scores of every match.
+4. When no essential matrix fits at all (no baseline): a pure rotation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .camera import Intrinsics
+from .defaults import NO_RANSAC_SCALE_PX, SHARED_FOCAL_MIN_ROTATION_DEG, UNCALIBRATED_DEFAULT
+from .errors import PipelineError
+from .geometry import rotation_angle_deg
+from .matcher_config import MatcherConfig
+from .robust import NO_RANSAC_ESTIMATORS, UNCALIBRATED_ESTIMATORS, PoseEstimate, estimate_pose, resolve_robust
+
+MIN_KEPT_FOR_RANSAC = 5  # the five-point minimum
+
+
+@dataclass
+class PairPose:
+    """The policy's answer. ``estimate``: E, R, t (``inliers`` over the estimator's input);
+    ``inliers``: M bool over every match, within the network-kept set except for the
+    pure-rotation fallback on too few kept matches; ``method``: the estimator that gave it;
+    ``fallback``: why the configured one was not used, or None; ``intrinsics1/2``: as
+    given, or as estimated (shared focal length)."""
+
+    estimate: PoseEstimate
+    inliers: np.ndarray
+    method: str
+    fallback: str | None
+    intrinsics1: Intrinsics
+    intrinsics2: Intrinsics
+
+
+def reported_method(config: MatcherConfig) -> str:
+    """The estimator a config runs, by the name results report (``auto`` -> ``poselib``)."""
+    estimator = resolve_robust(config.robust)
+    return config.robust if estimator in NO_RANSAC_ESTIMATORS else estimator
+
+
+def uncalibrated_model(config: MatcherConfig, intr1: Intrinsics, intr2: Intrinsics) -> str | None:
+    """The model for a pair whose two images have only the prior intrinsics (no K, no
+    EXIF), or None to fit E with the K's at hand. ``shared-focal`` needs one camera:
+    images of one size; the uncalibrated fits are PoseLib's."""
+    if (intr1.source, intr2.source) != ("prior", "prior") or resolve_robust(config.robust) != "poselib":
+        return None
+    model = UNCALIBRATED_DEFAULT if config.uncalibrated == "auto" else config.uncalibrated
+    if model == "shared-focal" and intr1.size != intr2.size:
+        return None
+    return None if model == "prior" else model
+
+
+def trust_uncalibrated(config: MatcherConfig, model: str, est: PoseEstimate) -> bool:
+    """``auto`` keeps a shared-focal fit only when it rotates at least
+    :data:`~llha_cli.defaults.SHARED_FOCAL_MIN_ROTATION_DEG`: without rotation the focal
+    length is not observable (forward motion), and E with the prior focal did better
+    there (benchmarks/bench_no_intrinsics.py)."""
+    if config.uncalibrated != "auto" or model != "shared-focal":
+        return True
+    return rotation_angle_deg(est.R) >= SHARED_FOCAL_MIN_ROTATION_DEG
+
+
+def uncalibrated_pose(config: MatcherConfig, model: str, pts1: np.ndarray, pts2: np.ndarray, scores: np.ndarray,
+                      intr1: Intrinsics, intr2: Intrinsics) -> tuple[PoseEstimate | None, Intrinsics, Intrinsics]:
+    """(estimate, intrinsics 1, intrinsics 2) of ``model`` on pixel points: the
+    shared-focal fit reports the focal length it found as the intrinsics."""
+    est = UNCALIBRATED_ESTIMATORS[model](pts1, pts2, intr1.K, intr2.K, config.ransac_threshold_px, config.seed,
+                                         scores)
+    if model == "fundamental" or est is None:
+        return est, intr1, intr2
+    out = []
+    for intr in (intr1, intr2):
+        K = intr.K.copy()
+        K[0, 0] = K[1, 1] = est.focal_px
+        note = (f"no intrinsics given: focal length {est.focal_px:.1f} px estimated from the matches (one camera "
+                "for both images), principal point at the centre; pass --K for an accurate pose")
+        out.append(replace(intr, K=K, source="estimated", origin="shared focal length from the matches",
+                           notes=(note,)))
+    return est, out[0], out[1]
+
+
+def estimate_pair_pose(corr: np.ndarray, pts1: np.ndarray, pts2: np.ndarray, logits: np.ndarray,
+                       E_network: np.ndarray | None, intr1: Intrinsics, intr2: Intrinsics, config: MatcherConfig,
+                       pair: str = "pair") -> PairPose:
+    """The pose of one pair's scored matches under ``config`` (see the module docstring).
+
+    ``corr``: M x 4 normalised; ``pts1``, ``pts2``: M x 2 undistorted pixels; ``logits``: M;
+    ``E_network``: the network's own E (3 x 3) or None. Raises
+    :class:`~llha_cli.errors.PipelineError` (naming ``pair``) when not even a pure
+    rotation fits."""
+    estimator = resolve_robust(config.robust)
+    method = reported_method(config)
+    network_inliers = logits > config.keep_logit
+    n = len(logits)
+    fallback, est, inliers = None, None, None
+    if estimator not in NO_RANSAC_ESTIMATORS:
+        kept = np.flatnonzero(network_inliers)
+        if len(kept) >= MIN_KEPT_FOR_RANSAC:
+            model = uncalibrated_model(config, intr1, intr2)
+            if model is not None:
+                est, u1, u2 = uncalibrated_pose(config, model, pts1[kept], pts2[kept], logits[kept], intr1, intr2)
+                if est is not None and not trust_uncalibrated(config, model, est):
+                    est = None
+                if est is not None:
+                    intr1, intr2, method = u1, u2, f"poselib {model}"
+            if est is None:
+                # PROSAC by logit: AUC@10 mean 55.8 against 54.1 with uniform sampling
+                # (benchmarks/bench_postprocess.py)
+                est = estimate_pose(estimator, corr[kept], intr1.K, intr2.K, config.ransac_threshold_px,
+                                    config.seed, scores=logits[kept])
+        if est is not None:
+            inliers = np.zeros(n, bool)
+            inliers[kept[est.inliers]] = True
+        else:
+            method = "none"
+            fallback = (f"{reported_method(config)} found no pose on the {len(kept)} matches the network kept; "
+                        "used the no-RANSAC pose")
+    if est is None:  # no RANSAC: a deterministic pose from the network's scores on every match
+        no_ransac = estimator if estimator in NO_RANSAC_ESTIMATORS else "ranked"
+        est = estimate_pose(no_ransac, corr, intr1.K, intr2.K, NO_RANSAC_SCALE_PX, scores=logits, E_net=E_network)
+        if est is not None:
+            # the spec's pose keeps the network's own inlier set; the ranked pose its inliers within it
+            inliers = network_inliers.copy() if no_ransac == "network" else est.inliers & network_inliers
+    if est is None:  # no essential matrix at all: two photos from one viewpoint fit a pure rotation
+        kept = np.flatnonzero(network_inliers)
+        sel = kept if len(kept) >= MIN_KEPT_FOR_RANSAC else np.arange(n)
+        est = estimate_pose("rotation", corr[sel], intr1.K, intr2.K, config.ransac_threshold_px, config.seed)
+        if est is not None:
+            inliers = np.zeros(n, bool)
+            inliers[sel[est.inliers]] = True
+            method = "rotation"
+            fallback = (f"no essential matrix fits the {len(sel)} matches (no baseline?): fitted a pure rotation; "
+                        "the translation direction is undetermined")
+    if est is None:
+        raise PipelineError(f"{pair}: degenerate geometry, no pose could be estimated from {n} matches")
+    return PairPose(est, np.asarray(inliers, bool), method, fallback, intr1, intr2)
+
