@@ -20,7 +20,7 @@ import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Union
+from typing import Union
 
 import cv2
 import numpy as np
@@ -31,16 +31,15 @@ from .defaults import (
     MIN_MATCHES,
 )
 from .errors import ConfigError, LlhaError, PipelineError
-from .features import MATCH_THREADS, Matches, detect_sift, match_nearest_neighbour
+from .features import MATCH_THREADS, detect_sift, match_nearest_neighbour
 from .geometry import fundamental_from_essential, normalize_keypoints, rotation_angle_deg
 from .images import LoadedImage, image_from_array, load_image
 from .matcher_config import MatcherConfig
 from .pose_policy import estimate_pair_pose, reported_method
+from .registration import RegistrationResult, register_scored
+from .scoring import ScoredMatches, match_arrays, match_counts, stage_timings
 from .threads import single_threaded
 from .two_view import PairGeometry, classify_pair
-
-if TYPE_CHECKING:
-    from .registration import RegistrationResult
 
 # torch is imported only for the torch backend (a GPU, or asked for): on the CPU the
 # network runs in numpy (llha_cli.numpy_model), so a single pair does not pay the second
@@ -184,29 +183,6 @@ class MatchResult:
         return doc
 
 
-MATCH_ARRAYS = ("keypoints1", "keypoints2", "matches", "scores", "network_inliers", "inliers")
-
-
-def match_counts(result) -> dict:
-    """The ``counts`` of a result with the :data:`MATCH_ARRAYS` (a MatchResult or a
-    RegistrationResult)."""
-    n, inl = len(result.matches), int(np.sum(result.inliers))
-    return {"keypoints1": len(result.keypoints1), "keypoints2": len(result.keypoints2), "matches": n,
-            "network_inliers": int(np.sum(result.network_inliers)), "inliers": inl, "inlier_ratio": inl / max(n, 1)}
-
-
-def match_arrays(result) -> dict:
-    """The per-keypoint and per-match arrays of a result, as JSON lists."""
-    return {name: getattr(result, name).tolist() for name in MATCH_ARRAYS}
-
-
-def stage_timings(f1: "ImageFeatures", f2: "ImageFeatures", **stages: float) -> dict[str, float]:
-    """Seconds per stage of a pair: both images' load and SIFT, then ``stages``, and the total."""
-    timings = {"load": f1.load_s + f2.load_s, "sift": f1.sift_s + f2.sift_s, **stages}
-    timings["total"] = sum(timings.values())
-    return timings
-
-
 def _to_original_pixels(kpts: np.ndarray, processed: tuple[int, int], original: tuple[int, int]) -> np.ndarray:
     """Keypoints of a resized image back to the original: ``x + 0.5`` scales (pixel centres)."""
     if processed == original:
@@ -242,21 +218,6 @@ def extract_features(img: "ImageInput | LoadedImage", max_keypoints: int = 2000,
     intr = default_intrinsics(path, *loaded.original_size)
     return ImageFeatures(name, path, kpts.astype(np.float32), feats.descriptors, loaded.original_size, loaded.size,
                          intr, t1 - t0, sift_s, loaded if keep_image else None)
-
-
-@dataclass
-class ScoredMatches:
-    """Nearest-neighbour matches with the network's scores. ``points1``, ``points2``: M x 2
-    undistorted pixels; ``corr``: M x 4 normalised; ``logits``: M; ``E_network``: 3 x 3."""
-
-    matches: Matches
-    points1: np.ndarray
-    points2: np.ndarray
-    corr: np.ndarray
-    logits: np.ndarray
-    E_network: np.ndarray
-    matching_s: float
-    network_s: float
 
 
 @dataclass
@@ -412,8 +373,6 @@ class Matcher:
                           threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX) -> RegistrationResult:
         """Register image 1 onto image 2 with a 2D transform (``affine`` or ``homography``,
         :data:`llha_cli.registration.TRANSFORMS`) fitted to the network-kept matches."""
-        from .registration import register_scored
-
         scored = self.score_matches(f1, f2, *self._intrinsics(f1, f2, None, None))
         return register_scored(f1, f2, scored, model, threshold_px, self.threshold, self.settings)
 

@@ -18,7 +18,8 @@ import cv2
 import numpy as np
 
 from .defaults import MIN_MATCHES
-from .pipeline import PipelineError, match_arrays, match_counts, stage_timings
+from .errors import PipelineError
+from .scoring import match_arrays, match_counts, stage_timings
 from .two_view import MIN_VERIFIED_INLIERS
 
 
