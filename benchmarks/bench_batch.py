@@ -88,7 +88,7 @@ def main() -> None:
         print(f"sequential Matcher.match: {sequential:5.2f} pairs/s (each image extracted twice, no overlap)")
         for engine in args.engines:
             if engine == "ray":
-                from llha_cli.ray_engine import connect
+                from llha_cli.engines.ray_cluster import connect
 
                 t = time.perf_counter()
                 cpus = int(connect(None).get("CPU", 0))

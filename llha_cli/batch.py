@@ -15,39 +15,25 @@ import json
 import re
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from .atomic import exclusive_lock
 from .camera import Intrinsics, load_intrinsics
-from .defaults import DEFAULT_REGISTER_THRESHOLD_PX, ENGINES
-from .errors import LlhaError, first_line
+from .defaults import DEFAULT_REGISTER_THRESHOLD_PX
+from .engines import get_engine
+from .engines.base import PAIR_ERRORS, EngineError, PairOutcome, PairSpec, PairTask
+from .errors import first_line
 from .io.results import write_json
-from .pipeline import Matcher, MatchResult
+from .pipeline import Matcher
+
+__all__ = ["PAIR_ERRORS", "BatchReport", "EngineError", "PairOutcome", "PairSpec", "PairTask", "folder_pairs",
+           "read_pairs_file", "run_batch"]
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp", ".pgm", ".ppm", ".pnm", ".jp2")
-# What a pair can fail with and the batch still go on (all one-line messages): llha's own
-# errors, I/O, OpenCV on a degenerate input and numpy's LinAlgError on degenerate
-# geometry. Anything else is a bug and is raised.
-PAIR_ERRORS = (LlhaError, OSError, cv2.error, np.linalg.LinAlgError)
-
-
-@dataclass
-class PairSpec:
-    """One pair of a batch: names (relative to the image root, posix), paths, optional K."""
-
-    name1: str
-    name2: str
-    path1: Path
-    path2: Path
-    K1: Intrinsics | None = None
-    K2: Intrinsics | None = None
-    line: int | None = None
 
 
 def folder_pairs(folder: Path, exhaustive: bool = False, window: int | None = None) -> list[PairSpec]:
@@ -120,45 +106,6 @@ def unique_result_names(pairs: list[PairSpec]) -> list[str]:
             n = n[:-5] + f"__{h}.json"
         out.append(n)
     return out
-
-
-class FeatureStore:
-    """SIFT of each image computed once, on ``workers`` threads, a few pairs ahead of use,
-    and dropped after the image's last pair (memory stays bounded for long sequences)."""
-
-    def __init__(self, matcher: Matcher, pairs: list[PairSpec], workers: int, lookahead: int):
-        self.matcher = matcher
-        self.pairs = pairs
-        self.remaining = Counter(str(p) for q in pairs for p in (q.path1, q.path2))
-        self.names = {str(p): n for q in pairs for p, n in ((q.path1, q.name1), (q.path2, q.name2))}
-        self.pool = ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="llha-sift")
-        self.futures: dict[str, Future] = {}
-        self.submitted: set[str] = set()
-        self.lookahead = max(1, lookahead)
-
-    def _submit(self, key: str) -> None:
-        if key not in self.submitted:
-            self.submitted.add(key)
-            self.futures[key] = self.pool.submit(self.matcher.extract, Path(key), self.names[key], False)
-
-    def prefetch(self, index: int) -> None:
-        for q in self.pairs[index : index + self.lookahead]:
-            for p in (q.path1, q.path2):
-                self._submit(str(p))
-
-    def get(self, path: Path):
-        key = str(path)
-        self._submit(key)
-        return self.futures[key].result()
-
-    def release(self, path: Path) -> None:
-        key = str(path)
-        self.remaining[key] -= 1
-        if self.remaining[key] <= 0:
-            self.futures.pop(key, None)
-
-    def close(self) -> None:
-        self.pool.shutdown(wait=True, cancel_futures=True)
 
 
 def summary_line(pair: PairSpec, result_name: str, doc: dict | None = None, reason: str | None = None,
@@ -246,73 +193,6 @@ class BatchReport:
         return (self.ok + self.failed - self.resumed) / self.seconds if self.seconds > 0 else 0.0
 
 
-@dataclass(frozen=True)
-class PairTask:
-    """What to do with each pair: ``match`` (relative pose, with ``K1`` / ``K2`` unless the
-    pair has its own) or ``register`` (a 2D ``model``, ``threshold_px``)."""
-
-    kind: str = "match"
-    K1: Intrinsics | None = None
-    K2: Intrinsics | None = None
-    model: str = "homography"
-    threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX
-
-    def settings(self, matcher: Matcher) -> dict:
-        """The ``settings`` a result of this task records (what resume compares)."""
-        if self.kind == "register":
-            return {**matcher.settings, "transform_threshold_px": self.threshold_px}
-        return matcher.settings
-
-    def run(self, matcher: Matcher, pair: PairSpec, f1, f2):
-        if self.kind == "register":
-            return matcher.register_features(f1, f2, self.model, self.threshold_px)
-        return matcher.match_features(f1, f2, pair.K1 or self.K1, pair.K2 or self.K2)
-
-
-@dataclass
-class PairOutcome:
-    """What an engine returns for one pair: the result, or the one-line reason it failed;
-    the two images' descriptors when a COLMAP database wants them."""
-
-    index: int
-    result: MatchResult | None = None
-    reason: str | None = None
-    descriptors: tuple[np.ndarray, np.ndarray] | None = None
-
-
-def local_engine(matcher: Matcher, pairs: list[PairSpec], indices: list[int], task: PairTask, workers: int,
-                 want_descriptors: bool) -> Iterator[PairOutcome]:
-    """The pairs ``indices`` (in order) on this machine: SIFT on ``workers`` threads a few
-    pairs ahead (:class:`FeatureStore`), matching on the calling thread, outcomes in order.
-
-    Every stage runs single-threaded meanwhile (OpenCV, the NN search): the pairs
-    themselves keep the cores busy, and nested thread pools only fought over them
-    (50 KITTI pairs on 2 cores: 6.8 against 6.4 pairs/s)."""
-    todo = [pairs[i] for i in indices]
-    store = FeatureStore(matcher, todo, workers, lookahead=2 * workers + 2)
-    cv_threads, match_threads = cv2.getNumThreads(), matcher.match_threads
-    if workers > 1:
-        cv2.setNumThreads(1)
-        matcher.match_threads = 1
-    try:
-        for k, (i, pair) in enumerate(zip(indices, todo)):
-            store.prefetch(k)
-            try:
-                f1 = store.get(pair.path1)
-                f2 = store.get(pair.path2)
-                result = task.run(matcher, pair, f1, f2)
-                yield PairOutcome(i, result, descriptors=(f1.descriptors, f2.descriptors) if want_descriptors else None)
-            except PAIR_ERRORS as e:
-                yield PairOutcome(i, reason=first_line(e))
-            finally:
-                store.release(pair.path1)
-                store.release(pair.path2)
-    finally:
-        store.close()
-        cv2.setNumThreads(cv_threads)
-        matcher.match_threads = match_threads
-
-
 def run_batch(matcher: Matcher, pairs: list[PairSpec], out_dir: Path, K1: Intrinsics | None = None,
               K2: Intrinsics | None = None, resume: bool = False, workers: int | None = 2, colmap_db=None,
               on_pair: Callable[[BatchReport], None] | None = None, engine: str = "local",
@@ -327,7 +207,7 @@ def run_batch(matcher: Matcher, pairs: list[PairSpec], out_dir: Path, K1: Intrin
     ``on_pair(report)`` is called after each pair.
 
     ``engine``: ``local`` (this process: ``workers`` SIFT threads) or ``ray``
-    (:mod:`llha_cli.ray_engine`: SIFT tasks and ``workers`` matcher actors on the Ray
+    (:mod:`llha_cli.engines.ray_cluster`: SIFT tasks and ``workers`` matcher actors on the Ray
     cluster at ``address``, a local one when None). Either way this process writes every
     file, so the outputs are the same. Raises ``OSError`` when the summary cannot be
     written, :class:`EngineError` when the engine cannot start.
@@ -338,8 +218,7 @@ def run_batch(matcher: Matcher, pairs: list[PairSpec], out_dir: Path, K1: Intrin
         raise ValueError("a COLMAP database takes relative poses: registration writes none")
     task = PairTask("register", model=register, threshold_px=register_threshold_px) if register else \
         PairTask("match", K1, K2)
-    if engine not in ENGINES:
-        raise EngineError(f"unknown engine {engine!r} (choose from {', '.join(ENGINES)})")
+    run_engine = get_engine(engine)
     names = unique_result_names(pairs)
     done = {}
     report = BatchReport(len(pairs), summary_path=out_dir / "summary.jsonl", engine=engine)
@@ -358,17 +237,12 @@ def run_batch(matcher: Matcher, pairs: list[PairSpec], out_dir: Path, K1: Intrin
     t_start = time.perf_counter()
     with exclusive_lock(out_dir / LOCK_NAME, f"{out_dir} (an llha batch output folder)"):
         return _run_locked(matcher, pairs, names, done, todo, task, report, out_dir, workers, colmap_db, on_pair,
-                           engine, address, t_start)
+                           run_engine, address, t_start)
 
 
-def _run_locked(matcher, pairs, names, done, todo, task, report, out_dir, workers, colmap_db, on_pair, engine,
+def _run_locked(matcher, pairs, names, done, todo, task, report, out_dir, workers, colmap_db, on_pair, run_engine,
                 address, t_start) -> BatchReport:
-    if engine == "ray":
-        from .ray_engine import ray_engine
-
-        outcomes = ray_engine(matcher, pairs, todo, task, workers, colmap_db is not None, address)
-    else:
-        outcomes = local_engine(matcher, pairs, todo, task, workers or 2, colmap_db is not None)
+    outcomes = run_engine(matcher, pairs, todo, task, workers, colmap_db is not None, address)
     try:
         with open(report.summary_path, "w", encoding="utf-8") as summary:
             for i, (pair, name) in enumerate(zip(pairs, names)):
@@ -390,12 +264,6 @@ def _run_locked(matcher, pairs, names, done, todo, task, report, out_dir, worker
     finally:
         outcomes.close()
     return report
-
-
-class EngineError(LlhaError, RuntimeError):
-    """A batch engine that cannot run (Ray missing, cluster unreachable); one line."""
-
-
 
 
 def _record(outcome: PairOutcome, pair: PairSpec, name: str, out_dir: Path, colmap_db, report: BatchReport) -> dict:

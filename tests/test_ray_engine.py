@@ -14,8 +14,8 @@ ray = pytest.importorskip("ray")
 
 from llha_cli.batch import PairSpec, folder_pairs, run_batch  # noqa: E402
 from llha_cli.camera import load_intrinsics  # noqa: E402
+from llha_cli.engines.ray_cluster import connect  # noqa: E402
 from llha_cli.pipeline import Matcher  # noqa: E402
-from llha_cli.ray_engine import connect  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -84,6 +84,19 @@ def test_ray_resume_recomputes_only_the_missing_pair(local_ray, frames, tmp_path
     assert len(_summary(out)) == 4
 
 
+def _descends_from(pid: int, ancestor: int) -> bool:
+    """Whether process ``pid`` has ``ancestor`` among its parents (read from /proc)."""
+    while pid > 1:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                pid = int(f.read().rsplit(")", 1)[1].split()[1])  # the field after the state: the parent
+        except (OSError, ValueError, IndexError):
+            return False
+        if pid == ancestor:
+            return True
+    return False
+
+
 def test_killed_worker_loses_nothing(local_ray, frames, tmp_path):
     folder, K = frames
     names = sorted(p.name for p in folder.glob("0[0-6].png"))
@@ -94,8 +107,11 @@ def test_killed_worker_loses_nothing(local_ray, frames, tmp_path):
 
     def kill_a_worker(report):
         if report.ok + report.failed == 1 and not killed:
-            pids = subprocess.run(["pgrep", "-f", "_PairWorker"], capture_output=True, text=True).stdout.split()
-            assert pids, "no matcher actor process found"
+            # only an actor of the cluster this test started (a descendant of this process),
+            # never another run's worker
+            pids = [p for p in subprocess.run(["pgrep", "-f", "_PairWorker"], capture_output=True,
+                                              text=True).stdout.split() if _descends_from(int(p), os.getpid())]
+            assert pids, "no matcher actor process of this test's cluster found"
             os.kill(int(pids[0]), signal.SIGKILL)
             killed.append(pids[0])
 

@@ -123,7 +123,7 @@ def batch(
         common.fail(str(e))
     matcher = common.load_matcher(config)
     if engine == "ray":  # join (or start) the cluster before any output: an unreachable one is one line
-        from ..ray_engine import connect
+        from ..engines.ray_cluster import connect
 
         try:
             cpus = int(connect(address).get("CPU", 0))

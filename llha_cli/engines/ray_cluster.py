@@ -18,15 +18,14 @@ from __future__ import annotations
 import atexit
 import os
 import tempfile
-from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from .batch import PAIR_ERRORS, EngineError, PairOutcome, PairSpec, PairTask
-from .errors import first_line
-from .matcher_config import MatcherConfig
-from .pipeline import Matcher, extract_features
+from ..errors import first_line
+from ..matcher_config import MatcherConfig
+from ..pipeline import Matcher, extract_features
+from .base import PAIR_ERRORS, EngineError, ImageUses, PairOutcome, PairSpec, PairTask, run_pair
 
 try:
     import ray
@@ -67,7 +66,7 @@ class _PairWorker:
     def __init__(self, options: dict, weights_path: str, weights_sha256: str, weights_bytes):
         import cv2
 
-        from .checkpoint import file_sha256
+        from ..checkpoint import file_sha256
 
         cv2.setNumThreads(1)
         path = Path(weights_path)
@@ -88,11 +87,7 @@ class _PairWorker:
         for f in (f1, f2):
             if isinstance(f, _Failed):
                 return PairOutcome(index, reason=f.reason)
-        try:
-            result = task.run(self.matcher, pair, f1, f2)
-        except PAIR_ERRORS as e:
-            return PairOutcome(index, reason=first_line(e))
-        return PairOutcome(index, result, descriptors=(f1.descriptors, f2.descriptors) if want_descriptors else None)
+        return run_pair(self.matcher, task, index, pair, f1, f2, want_descriptors)
 
 
 def connect(address: str | None, num_cpus: int | None = None) -> dict:
@@ -145,7 +140,7 @@ def ray_engine(matcher: Matcher, pairs: list[PairSpec], indices: list[int], task
     gpus = 1 if str(matcher.device).startswith("cuda") else 0
     if gpus and resources.get("GPU", 0) < 1:
         raise EngineError(f"--device {matcher.device}: the Ray cluster has no GPU")
-    from .checkpoint import file_sha256
+    from ..checkpoint import file_sha256
 
     extract = ray.remote(num_cpus=1, max_retries=RETRIES)(_extract)
     worker_cls = ray.remote(num_cpus=1, num_gpus=gpus, max_restarts=RETRIES, max_task_retries=RETRIES)(_PairWorker)
@@ -159,8 +154,7 @@ def ray_engine(matcher: Matcher, pairs: list[PairSpec], indices: list[int], task
 def _outcomes(matcher, pairs, indices, task, want_descriptors, actors, extract) -> Iterator[PairOutcome]:
     n_actors = len(actors)
     todo = [pairs[i] for i in indices]
-    remaining = Counter(str(p) for q in todo for p in (q.path1, q.path2))
-    names = {str(p): n for q in todo for p, n in ((q.path1, q.name1), (q.path2, q.name2))}
+    uses = ImageUses(todo)
     features: dict[str, object] = {}
     in_flight: dict[int, object] = {}
     window = IN_FLIGHT_PER_ACTOR * n_actors
@@ -168,7 +162,7 @@ def _outcomes(matcher, pairs, indices, task, want_descriptors, actors, extract) 
     def features_of(path: Path):
         key = str(path)
         if key not in features:
-            features[key] = extract.remote(key, names[key], matcher.max_keypoints, matcher.max_size)
+            features[key] = extract.remote(key, uses.names[key], matcher.max_keypoints, matcher.max_size)
         return features[key]
 
     def submit(k: int) -> None:
@@ -187,10 +181,8 @@ def _outcomes(matcher, pairs, indices, task, want_descriptors, actors, extract) 
                 outcome = ray.get(in_flight.pop(k))
             except ray.exceptions.RayError as e:
                 outcome = PairOutcome(indices[k], reason=f"ray: {first_line(e)}")
-            for p in (pair.path1, pair.path2):
-                remaining[str(p)] -= 1
-                if remaining[str(p)] <= 0:
-                    features.pop(str(p), None)  # the object store frees it once no task holds it
+            for key in uses.done_with(pair):
+                features.pop(key, None)  # the object store frees it once no task holds it
             yield outcome
     finally:
         for ref in in_flight.values():
