@@ -90,9 +90,19 @@ def test_profile_names_match_the_profiles():
 
 
 def test_literal_ha_conv_changes_parameter_count():
-    a = count_parameters(build_model("tiny"))
+    """The spec's literal C -> C attention conv against the squeezed C -> C/16 -> C one, in
+    every HA (two attention convs each): the parameter counts differ by exactly that."""
+    squeezed = build_model("tiny")
+    a = count_parameters(squeezed)
     b = count_parameters(build_model("tiny", ha_conv="literal"))
-    assert a != b
+    widths = [m.conv_g[1].num_features for m in squeezed.modules() if hasattr(m, "conv_g")]
+    squeeze = squeezed.config.ha_squeeze
+    expected = 0
+    for c in widths:
+        mid = max(c // squeeze, 1)
+        literal, squeezed_conv = c * c + c, (c * mid + mid) + 2 * mid + (mid * c + c)  # convs, their biases, BN
+        expected += 2 * (literal - squeezed_conv)
+    assert widths and b - a == expected
 
 
 def test_missing_side_information_is_an_error():

@@ -47,12 +47,15 @@ def test_degenerate_input_fails_cleanly():
     assert opencv_essential(corr[:3], K, K, "magsac") is None
     for name in ("ransac", "magsac") + (("poselib",) if poselib_available() else ()):
         assert estimate_pose(name, corr, K, K) is None
+    logits = np.zeros(len(corr))
+    for name in ("network", "irls", "ranked") + (("refine",) if poselib_available() else ()):  # no RANSAC
+        assert estimate_pose(name, corr, K, K, 2.0, scores=logits, E_net=None) is None, name
     with pytest.raises(ValueError, match="unknown estimator"):
         estimate_pose("nope", corr, K, K)
 
 
 def test_registry_has_one_entry_per_estimator():
-    assert {"network", "irls", "refine", "ransac", "magsac", "poselib"} <= set(ESTIMATORS)
+    assert {"network", "irls", "refine", "ranked", "rotation", "ransac", "magsac", "poselib"} <= set(ESTIMATORS)
 
 
 @pytest.mark.parametrize("method", ["ransac", "magsac"] + (["poselib"] if poselib_available() else []))
@@ -193,3 +196,18 @@ def test_auto_keeps_the_prior_focal_when_the_camera_hardly_rotates(tmp_path):
     shared = Matcher(uncalibrated="shared-focal").match(tmp_path / "a.png", tmp_path / "b.png")
     assert auto.pose_method == "poselib" and auto.intrinsics1.source == "prior"
     assert shared.pose_method == "poselib shared-focal"
+
+
+def test_pure_rotation_is_recovered_where_no_essential_matrix_fits():
+    from helpers import random_rotation
+
+    rng = np.random.default_rng(3)
+    R = random_rotation(rng, 20)
+    d1 = np.c_[rng.uniform(-0.5, 0.5, (150, 2)), np.ones(150)]
+    d2 = d1 @ R.T
+    corr = np.c_[d1[:, :2], d2[:, :2] / d2[:, 2:]]
+    corr[:30, 2:] = rng.uniform(-0.5, 0.5, (30, 2))  # outliers
+    K = np.diag([500.0, 500.0, 1.0])
+    est = estimate_pose("rotation", corr, K, K, 1.0)
+    assert rotation_error_deg(est.R, R) < 0.01
+    assert est.inliers[30:].all() and est.inliers[:30].mean() < 0.1
