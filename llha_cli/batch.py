@@ -27,13 +27,13 @@ from .defaults import DEFAULT_REGISTER_THRESHOLD_PX
 from .engines import get_engine
 from .engines.base import PAIR_ERRORS, EngineError, PairOutcome, PairSpec, PairTask
 from .errors import first_line
+from .images import IMAGE_SUFFIXES
 from .io.results import write_json
 from .pipeline import Matcher
 
 __all__ = ["PAIR_ERRORS", "BatchReport", "EngineError", "PairOutcome", "PairSpec", "PairTask", "folder_pairs",
            "read_pairs_file", "run_batch"]
 
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp", ".pgm", ".ppm", ".pnm", ".jp2")
 
 
 def folder_pairs(folder: Path, exhaustive: bool = False, window: int | None = None) -> list[PairSpec]:

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .defaults import DEFAULT_MAX_KEYPOINTS
 from .threads import single_threaded
 
 
@@ -45,7 +46,7 @@ class Matches:
         return np.stack([self.ratio, self.mutual.astype(np.float32)], 1).astype(np.float32)
 
 
-def detect_sift(gray: np.ndarray, max_keypoints: int = 2000, contrast_threshold: float = 1e-5) -> Features:
+def detect_sift(gray: np.ndarray, max_keypoints: int = DEFAULT_MAX_KEYPOINTS, contrast_threshold: float = 1e-5) -> Features:
     """OpenCV SIFT on an 8-bit grey image, strongest ``max_keypoints`` kept.
 
     Deterministic: keypoints are sorted by response (ties by position)."""

@@ -10,6 +10,9 @@ import numpy as np
 
 from .errors import LlhaError
 
+# the image files llha picks up from a folder (compared lower-cased)
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp", ".pgm", ".ppm", ".pnm", ".jp2")
+
 MIN_IMAGE_SIDE = 16
 
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from .camera import Intrinsics, default_intrinsics, load_intrinsics
 from .defaults import (
+    DEFAULT_MAX_KEYPOINTS,
     DEFAULT_REGISTER_THRESHOLD_PX,
     MIN_MATCHES,
 )
@@ -194,7 +195,7 @@ def _to_original_pixels(kpts: np.ndarray, processed: tuple[int, int], original: 
     return out
 
 
-def extract_features(img: "ImageInput | LoadedImage", max_keypoints: int = 2000, max_size: int | None = None,
+def extract_features(img: "ImageInput | LoadedImage", max_keypoints: int = DEFAULT_MAX_KEYPOINTS, max_size: int | None = None,
                      name: str | None = None, keep_image: bool = True) -> ImageFeatures:
     """Load one image (a path, an array or a :class:`LoadedImage`) and detect SIFT, keypoints
     mapped back to original pixels. Raises ImageError (unusable image) or PipelineError
@@ -232,7 +233,7 @@ class PendingPair:
 
 
 def extract_pair_async(img1: "ImageInput | LoadedImage", img2: "ImageInput | LoadedImage",
-                       max_keypoints: int = 2000, max_size: int | None = None,
+                       max_keypoints: int = DEFAULT_MAX_KEYPOINTS, max_size: int | None = None,
                        names: tuple[str | None, str | None] = (None, None), keep_image: bool = True) -> PendingPair:
     """Start :func:`extract_features` of both images, one thread each, and return at once.
 
@@ -246,7 +247,7 @@ def extract_pair_async(img1: "ImageInput | LoadedImage", img2: "ImageInput | Loa
     return PendingPair(futures)
 
 
-def extract_pair(img1: "ImageInput | LoadedImage", img2: "ImageInput | LoadedImage", max_keypoints: int = 2000,
+def extract_pair(img1: "ImageInput | LoadedImage", img2: "ImageInput | LoadedImage", max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
                  max_size: int | None = None, names: tuple[str | None, str | None] = (None, None),
                  keep_image: bool = True) -> tuple[ImageFeatures, ImageFeatures]:
     """:func:`extract_features` of two images on two threads (see :func:`extract_pair_async`)."""

@@ -8,6 +8,7 @@ from typing import Optional
 
 import typer
 
+from ..defaults import DEFAULT_MAX_KEYPOINTS
 from .common import check_at_least, fail, progress_bar
 
 data_app = typer.Typer(no_args_is_help=True, help="Build and inspect training datasets.")
@@ -26,7 +27,7 @@ def data_build(
     max_images: int = typer.Option(0, help="sfm: images per scene, evenly spaced; 0 = all (matching is exhaustive)."),
     pairs_per_scene: int = typer.Option(1000, help="sfm: at most this many co-visible pairs per scene."),
     threads: int = typer.Option(2, help="sfm: pycolmap threads."),
-    max_keypoints: int = typer.Option(2000, help="sfm: SIFT keypoints per image of the records (llha's budget)."),
+    max_keypoints: int = typer.Option(DEFAULT_MAX_KEYPOINTS, help="sfm: SIFT keypoints per image of the records (llha's budget)."),
     seed: int = typer.Option(0),
 ):
     """Generate and cache a dataset (resumable: finished shards are kept; seeded)."""
