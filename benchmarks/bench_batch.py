@@ -110,20 +110,31 @@ def main() -> None:
                             if same:
                                 print(f"  {f.name} differs in: {[k for k in doc if doc.get(k) != ref.get(k)]}")
                             same = False
-                row = {"engine": engine, "workers": workers, "pairs_per_s": statistics.median(rates),
-                       "runs": rates, "identical_to_sequential": same}
+                row = {
+                    "engine": engine,
+                    "workers": workers,
+                    "pairs_per_s": statistics.median(rates),
+                    "runs": rates,
+                    "identical_to_sequential": same,
+                }
                 rows.append(row)
-                print(f"{engine} workers {workers}: {row['pairs_per_s']:5.2f} pairs/s  (runs: "
-                      f"{', '.join(f'{x:.2f}' for x in rates)})  results identical to sequential: {same}", flush=True)
+                print(
+                    f"{engine} workers {workers}: {row['pairs_per_s']:5.2f} pairs/s  (runs: "
+                    f"{', '.join(f'{x:.2f}' for x in rates)})  results identical to sequential: {same}",
+                    flush=True,
+                )
     local = [r["pairs_per_s"] for r in rows if r["engine"] == "local"]
     remote = [r["pairs_per_s"] for r in rows if r["engine"] == "ray"]
     if local and remote:
-        print(f"ray overhead per pair on this machine: {1000 * (1 / max(remote) - 1 / max(local)):.0f} ms "
-              f"(best ray {max(remote):.2f} vs best local {max(local):.2f} pairs/s)")
+        print(
+            f"ray overhead per pair on this machine: {1000 * (1 / max(remote) - 1 / max(local)):.0f} ms "
+            f"(best ray {max(remote):.2f} vs best local {max(local):.2f} pairs/s)"
+        )
     print(f"{len(pairs)} consecutive pairs of {source}, {os.cpu_count()} cores, Python {sys.version.split()[0]}")
     if args.json:
-        args.json.write_text(json.dumps({"source": source, "sequential_pairs_per_s": sequential, "rows": rows},
-                                        indent=1) + "\n")
+        args.json.write_text(
+            json.dumps({"source": source, "sequential_pairs_per_s": sequential, "rows": rows}, indent=1) + "\n"
+        )
 
 
 if __name__ == "__main__":

@@ -64,9 +64,11 @@ def main() -> None:
 
             tf, nn = timed(flann_match, args.repeats, flann, d1, d2)
             found = nn == exact.idx2
-            print(f"  FLANN trees {trees} checks {checks}: {1000 * tf:.0f} ms, finds the exact neighbour for "
-                  f"{100 * np.mean(found):.1f} % of matches, {100 * np.mean(found[distinctive]):.1f} % of ratio-test "
-                  "ones")
+            print(
+                f"  FLANN trees {trees} checks {checks}: {1000 * tf:.0f} ms, finds the exact neighbour for "
+                f"{100 * np.mean(found):.1f} % of matches, {100 * np.mean(found[distinctive]):.1f} % of ratio-test "
+                "ones"
+            )
 
 
 if __name__ == "__main__":

@@ -53,12 +53,18 @@ def main() -> None:
     print(f"{'profile':8} {'params':>10} {'N':>6} {'forward ms':>11} {'peak MB':>8}")
     for p in args.profiles:
         for n in args.n:
-            out = subprocess.run([sys.executable, "-c", CHILD, p, str(n), str(args.threads), str(args.repeats)],
-                                 capture_output=True, text=True, check=True)
+            out = subprocess.run(
+                [sys.executable, "-c", CHILD, p, str(n), str(args.threads), str(args.repeats)],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
             row = json.loads(out.stdout.strip().splitlines()[-1])
             rows.append(row)
-            print(f"{p:8} {row['parameters']:>10,} {n:>6} {row['forward_ms']:>11.1f} {row['peak_mem_mb']:>8.0f}",
-                  flush=True)
+            print(
+                f"{p:8} {row['parameters']:>10,} {n:>6} {row['forward_ms']:>11.1f} {row['peak_mem_mb']:>8.0f}",
+                flush=True,
+            )
     if args.json:
         args.json.write_text(json.dumps({"threads": args.threads, "rows": rows}, indent=1))
 

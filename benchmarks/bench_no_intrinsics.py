@@ -89,10 +89,14 @@ def main() -> None:
                 s = 1000 * seed + i
                 runs = {
                     "E, prior focal": (poselib_prosac, (corr_p[keep], K1p, K2p, 1.0, s, logits[keep], PROSAC_OPTIONS)),
-                    "E, true K (reference)": (poselib_prosac, (corr_true[keep], p.K1, p.K2, 1.0, s, logits[keep],
-                                                               PROSAC_OPTIONS)),
-                    **{name: (fn, (px1[keep], px2[keep], K1p, K2p, 1.0, s, logits[keep]))
-                       for name, fn in UNCALIBRATED_ESTIMATORS.items()},
+                    "E, true K (reference)": (
+                        poselib_prosac,
+                        (corr_true[keep], p.K1, p.K2, 1.0, s, logits[keep], PROSAC_OPTIONS),
+                    ),
+                    **{
+                        name: (fn, (px1[keep], px2[keep], K1p, K2p, 1.0, s, logits[keep]))
+                        for name, fn in UNCALIBRATED_ESTIMATORS.items()
+                    },
                 }
                 ests = {}
                 for method, (fn, fn_args) in runs.items():
@@ -106,11 +110,13 @@ def main() -> None:
                 n_shared = 0 if shared is None else int(shared.inliers.sum())
                 shared_angle = 0.0 if shared is None else rotation_error_deg(shared.R, np.eye(3))
                 for min_angle in MIN_ROTATION_DEG:
-                    ests[f"shared focal unless it rotates less than {min_angle:g} deg"] = \
+                    ests[f"shared focal unless it rotates less than {min_angle:g} deg"] = (
                         shared if shared_angle >= min_angle else prior
+                    )
                 for margin in SELECTION_MARGINS:
-                    ests[f"shared focal if {1 + margin:g}x the inliers of E, prior focal"] = \
+                    ests[f"shared focal if {1 + margin:g}x the inliers of E, prior focal"] = (
                         shared if n_shared >= (1 + margin) * max(n_prior, 1) else prior
+                    )
                 for model in UNCALIBRATED_MODELS:  # the user path
                     config = MatcherConfig(uncalibrated=model, seed=s)
                     t0 = time.perf_counter()
@@ -121,8 +127,11 @@ def main() -> None:
                     times.setdefault(f"llha --uncalibrated {model}", []).append(time.perf_counter() - t0)
                     ests[f"llha --uncalibrated {model}"] = est
                 for method, est in ests.items():
-                    e = (180.0, 90.0) if est is None else (rotation_error_deg(est.R, p.R),
-                                                          translation_error_deg(est.t, p.t))
+                    e = (
+                        (180.0, 90.0)
+                        if est is None
+                        else (rotation_error_deg(est.R, p.R), translation_error_deg(est.t, p.t))
+                    )
                     errs.setdefault(method, [[] for _ in range(args.seeds)])[seed].append(e)
                     if method == "shared-focal" and est is not None and seed == 0 and est.focal_px:
                         focal_err.append(abs(est.focal_px - p.K1[0, 0]) / p.K1[0, 0])
@@ -139,8 +148,10 @@ def main() -> None:
         timing = f"{1000 * np.median(times[method]):.1f}" if method in times else "(both fits)"
         print(f"| {method} | " + " | ".join(f"{v:.1f}" for v in vals) + f" | {np.mean(vals):.1f} | {timing} |")
     if focal_err:
-        print(f"\nshared focal: median relative focal error {100 * np.median(focal_err):.1f} % over {len(focal_err)} "
-              "pairs (seed 0)")
+        print(
+            f"\nshared focal: median relative focal error {100 * np.median(focal_err):.1f} % over {len(focal_err)} "
+            "pairs (seed 0)"
+        )
     if args.json:
         args.json.write_text(json.dumps({"auc10": table, "focal_rel_err": focal_err}, indent=1) + "\n")
 

@@ -67,8 +67,10 @@ def main() -> None:
     cv2.setNumThreads(args.threads)
     K = load_intrinsics(str(EXAMPLE / "K.txt")).K.copy()
     s = 1155 / 751
-    imgs = [cv2.resize(cv2.imread(str(EXAMPLE / n)), None, fx=s, fy=s, interpolation=cv2.INTER_CUBIC)
-            for n in ("leuvenA.jpg", "leuvenB.jpg")]
+    imgs = [
+        cv2.resize(cv2.imread(str(EXAMPLE / n)), None, fx=s, fy=s, interpolation=cv2.INTER_CUBIC)
+        for n in ("leuvenA.jpg", "leuvenB.jpg")
+    ]
     K[:2] *= s
     grays = [cv2.cvtColor(i, cv2.COLOR_BGR2GRAY) for i in imgs]
     matcher = Matcher(weights=args.weights)  # the default robust mode
@@ -82,8 +84,10 @@ def main() -> None:
     print(f"  llha match, robust {matcher.robust:8} {1000 * t_llha:7.1f} ms   median stages (ms): {stages}")
     print(f"  llha match, robust magsac   {1000 * t_llha_magsac:7.1f} ms")
     print(f"  OpenCV SIFT+ratio+USAC_MAGSAC {1000 * t_cv:7.1f} ms")
-    print(f"  ratio llha ({matcher.robust}) / OpenCV: {t_llha / t_cv:.2f};  "
-          f"llha (magsac) / OpenCV: {t_llha_magsac / t_cv:.2f}")
+    print(
+        f"  ratio llha ({matcher.robust}) / OpenCV: {t_llha / t_cv:.2f};  "
+        f"llha (magsac) / OpenCV: {t_llha_magsac / t_cv:.2f}"
+    )
 
     # batch throughput
     if KITTI.is_dir():
@@ -112,16 +116,30 @@ def main() -> None:
         matcher.match(a, b, Kb)
     t_noreuse = time.perf_counter() - t
     print(f"batch, 50 consecutive pairs of {source}:")
-    print(f"  features reused: {50 / t_reuse:5.2f} pairs/s   per pair: {50 / t_noreuse:5.2f} pairs/s"
-          f"   speed-up {t_noreuse / t_reuse:.2f}x")
+    print(
+        f"  features reused: {50 / t_reuse:5.2f} pairs/s   per pair: {50 / t_noreuse:5.2f} pairs/s"
+        f"   speed-up {t_noreuse / t_reuse:.2f}x"
+    )
     if args.json:
-        args.json.write_text(json.dumps({
-            "threads": args.threads, "pair_size": [imgs[0].shape[1], imgs[0].shape[0]],
-            "llha_robust": matcher.robust, "llha_ms": 1000 * t_llha, "llha_magsac_ms": 1000 * t_llha_magsac,
-            "opencv_ms": 1000 * t_cv, "ratio": t_llha / t_cv, "ratio_magsac": t_llha_magsac / t_cv,
-            "llha_stages_ms": stages,
-            "batch_source": source, "batch_pairs_per_s_reuse": 50 / t_reuse,
-            "batch_pairs_per_s_no_reuse": 50 / t_noreuse}, indent=1))
+        args.json.write_text(
+            json.dumps(
+                {
+                    "threads": args.threads,
+                    "pair_size": [imgs[0].shape[1], imgs[0].shape[0]],
+                    "llha_robust": matcher.robust,
+                    "llha_ms": 1000 * t_llha,
+                    "llha_magsac_ms": 1000 * t_llha_magsac,
+                    "opencv_ms": 1000 * t_cv,
+                    "ratio": t_llha / t_cv,
+                    "ratio_magsac": t_llha_magsac / t_cv,
+                    "llha_stages_ms": stages,
+                    "batch_source": source,
+                    "batch_pairs_per_s_reuse": 50 / t_reuse,
+                    "batch_pairs_per_s_no_reuse": 50 / t_noreuse,
+                },
+                indent=1,
+            )
+        )
 
 
 if __name__ == "__main__":

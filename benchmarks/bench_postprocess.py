@@ -34,13 +34,23 @@ def variants(rec, logits):
     An estimator may be a dict: PoseLib PROSAC with those RANSAC options."""
     ratio_ok = ratio_test(rec.side[:, 0])
     return {
-        **{f"llha keep>0 + poselib PROSAC, min_iterations {n}": (logits > 0, {"min_iterations": n}, logits)
-           for n in (1000, 200, 100, 50)},
-        **{f"llha keep>0 + poselib PROSAC, min_iterations 100, max_iterations {m}":
-           (logits > 0, {"min_iterations": 100, "max_iterations": m}, logits)
-           for m in (1000, 2000, 5000, 10000, 20000)},
-        "llha keep>0 + poselib PROSAC, min_iterations 100, success_prob 0.999":
-            (logits > 0, {"min_iterations": 100, "success_prob": 0.999}, logits),
+        **{
+            f"llha keep>0 + poselib PROSAC, min_iterations {n}": (logits > 0, {"min_iterations": n}, logits)
+            for n in (1000, 200, 100, 50)
+        },
+        **{
+            f"llha keep>0 + poselib PROSAC, min_iterations 100, max_iterations {m}": (
+                logits > 0,
+                {"min_iterations": 100, "max_iterations": m},
+                logits,
+            )
+            for m in (1000, 2000, 5000, 10000, 20000)
+        },
+        "llha keep>0 + poselib PROSAC, min_iterations 100, success_prob 0.999": (
+            logits > 0,
+            {"min_iterations": 100, "success_prob": 0.999},
+            logits,
+        ),
         "poselib, ratio test (baseline)": (ratio_ok, "poselib", None),
         "llha keep>0 + poselib, uniform sampling": (logits > 0, "poselib", None),
         "llha --robust auto (default), llha match's pose policy": (None, "llha:auto", None),
@@ -86,17 +96,32 @@ def main():
                     if isinstance(method, str) and method.startswith("llha:"):  # the user path itself
                         est = run_method(method, rec, logits, E_net, seed=1000 * seed + i)[0]
                     elif isinstance(method, dict):
-                        est = poselib_prosac(corr[mask], rec.K1, rec.K2, PIXEL_THRESHOLD, 1000 * seed + i,
-                                             scores[mask], method) if mask.sum() >= 5 else None
+                        est = (
+                            poselib_prosac(
+                                corr[mask], rec.K1, rec.K2, PIXEL_THRESHOLD, 1000 * seed + i, scores[mask], method
+                            )
+                            if mask.sum() >= 5
+                            else None
+                        )
                     else:
-                        est = estimate_pose(method, corr[mask], rec.K1, rec.K2, PIXEL_THRESHOLD, seed=1000 * seed + i,
-                                            scores=None if scores is None else scores[mask])
+                        est = estimate_pose(
+                            method,
+                            corr[mask],
+                            rec.K1,
+                            rec.K2,
+                            PIXEL_THRESHOLD,
+                            seed=1000 * seed + i,
+                            scores=None if scores is None else scores[mask],
+                        )
                     times.setdefault(v, []).append(time.perf_counter() - t0)
                     errs.setdefault(v, [[] for _ in range(args.seeds)])[seed].append(pose_error(est, rec))
             # deterministic, no RANSAC: the same for every seed
-            for v, estimator, px in (("no RANSAC: network E (spec)", "network", 1.0), ("no RANSAC: IRLS", "irls", 2.0),
-                                     ("no RANSAC: IRLS + PoseLib refine", "refine", 2.0),
-                                     ("no RANSAC: --robust none (llha match's pose policy)", "llha:none", 2.0)):
+            for v, estimator, px in (
+                ("no RANSAC: network E (spec)", "network", 1.0),
+                ("no RANSAC: IRLS", "irls", 2.0),
+                ("no RANSAC: IRLS + PoseLib refine", "refine", 2.0),
+                ("no RANSAC: --robust none (llha match's pose policy)", "llha:none", 2.0),
+            ):
                 if args.only and not any(o in v for o in args.only):
                     continue
                 if estimator.startswith("llha:"):

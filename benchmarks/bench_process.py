@@ -42,8 +42,9 @@ def make_pair(folder: Path, size: int) -> tuple[Path, Path, Path]:
         img = cv2.imread(str(EXAMPLE / name))
         s = size / max(img.shape[:2])
         out = folder / name
-        cv2.imwrite(str(out), cv2.resize(img, None, fx=s, fy=s, interpolation=cv2.INTER_CUBIC),
-                    [cv2.IMWRITE_JPEG_QUALITY, 95])
+        cv2.imwrite(
+            str(out), cv2.resize(img, None, fx=s, fy=s, interpolation=cv2.INTER_CUBIC), [cv2.IMWRITE_JPEG_QUALITY, 95]
+        )
         paths.append(out)
     K = [[float(v) for v in line.split()] for line in (EXAMPLE / "K.txt").read_text().split("\n") if line.strip()]
     K = [[K[0][0] * s, 0, K[0][2] * s], [0, K[1][1] * s, K[1][2] * s], [0, 0, 1]]
@@ -65,10 +66,17 @@ def main() -> None:
         a, b, kf = make_pair(tmp, args.size)
         llha = [sys.executable, "-m", "llha_cli"]
         cmds = {
-            "llha match": llha + ["match", str(a), str(b), "--K", str(kf), "-q", "--out", str(tmp / "llha.json")]
+            "llha match": llha
+            + ["match", str(a), str(b), "--K", str(kf), "-q", "--out", str(tmp / "llha.json")]
             + shlex.split(args.extra_args),
-            "opencv script": [sys.executable, str(ROOT / "benchmarks" / "opencv_match.py"), str(a), str(b), str(kf),
-                              str(tmp / "cv.json")],
+            "opencv script": [
+                sys.executable,
+                str(ROOT / "benchmarks" / "opencv_match.py"),
+                str(a),
+                str(b),
+                str(kf),
+                str(tmp / "cv.json"),
+            ],
             "llha --help": llha + ["--help"],
             "llha --version": llha + ["--version"],
             "python -c pass": [sys.executable, "-c", "pass"],
@@ -88,11 +96,18 @@ def main() -> None:
     for k, v in med.items():
         print(f"  {k:16s} {1000 * v:7.0f} ms   (min {1000 * min(times[k]):.0f}, max {1000 * max(times[k]):.0f})")
     ratio = med["llha match"] / med["opencv script"]
-    print(f"llha match / opencv script: {ratio:.2f}x  (llha: {doc['counts']['inliers']} inliers, "
-          f"backend {doc['settings']['backend']}, pose {doc['pose']['method']}; opencv: {cv_doc['inliers']} inliers)")
+    print(
+        f"llha match / opencv script: {ratio:.2f}x  (llha: {doc['counts']['inliers']} inliers, "
+        f"backend {doc['settings']['backend']}, pose {doc['pose']['method']}; opencv: {cv_doc['inliers']} inliers)"
+    )
     if args.json:
-        args.json.write_text(json.dumps({"medians_s": med, "ratio": ratio, "runs": args.runs, "size": args.size,
-                                         "extra_args": args.extra_args}, indent=1) + "\n")
+        args.json.write_text(
+            json.dumps(
+                {"medians_s": med, "ratio": ratio, "runs": args.runs, "size": args.size, "extra_args": args.extra_args},
+                indent=1,
+            )
+            + "\n"
+        )
 
 
 if __name__ == "__main__":

@@ -80,8 +80,11 @@ def main() -> None:
     from llha_cli.pipeline import extract_features
     from llha_cli.registration import TRANSFORMS, corner_error
 
-    paths = sorted(AERIAL.glob("*.jpg"))[: args.images] if AERIAL.is_dir() else \
-        [ROOT / "examples" / "leuven" / "leuvenA.jpg"]
+    paths = (
+        sorted(AERIAL.glob("*.jpg"))[: args.images]
+        if AERIAL.is_dir()
+        else [ROOT / "examples" / "leuven" / "leuvenA.jpg"]
+    )
     source = "odm_testdata_aerial" if AERIAL.is_dir() else "the bundled example"
     matcher = Matcher()
     rng = np.random.default_rng(args.seed)
@@ -90,20 +93,28 @@ def main() -> None:
         img = cv2.imread(str(path))
         h, w = img.shape[:2]
         f1 = extract_features(img, matcher.max_keypoints, name=path.name)
-        for set_name, make in (("homography", random_homography), ("homography-hard", random_homography_hard),
-                               ("affine", random_affine)):
+        for set_name, make in (
+            ("homography", random_homography),
+            ("homography-hard", random_homography_hard),
+            ("affine", random_affine),
+        ):
             for _ in range(args.warps):
                 H = make(rng, w, h)
                 warped = photometric(rng, cv2.warpPerspective(img, H, (w, h), borderValue=(0, 0, 0)))
                 f2 = extract_features(warped, matcher.max_keypoints, name="warped")
                 intr1 = f1.default_intrinsics.for_image_size(w, h)
                 scored = matcher.score_matches(f1, f2, intr1, intr1)
-                sets = {"llha (network-kept) + USAC_MAGSAC": scored.logits > matcher.threshold,
-                        "OpenCV USAC_MAGSAC, ratio test": ratio_test(scored.matches.ratio)}
+                sets = {
+                    "llha (network-kept) + USAC_MAGSAC": scored.logits > matcher.threshold,
+                    "OpenCV USAC_MAGSAC, ratio test": ratio_test(scored.matches.ratio),
+                }
                 for method, keep in sets.items():
                     t0 = time.perf_counter()
-                    fit = TRANSFORMS[set_name.split("-")[0]](scored.points1[keep], scored.points2[keep], 3.0) \
-                        if keep.sum() >= 8 else None
+                    fit = (
+                        TRANSFORMS[set_name.split("-")[0]](scored.points1[keep], scored.points2[keep], 3.0)
+                        if keep.sum() >= 8
+                        else None
+                    )
                     dt = time.perf_counter() - t0
                     err = corner_error(fit[0], H, w, h) if fit is not None else float("inf")
                     r = rows.setdefault(set_name, {}).setdefault(method, [])
@@ -117,11 +128,20 @@ def main() -> None:
             e = np.array([x[0] for x in r])
             t = np.array([x[1] for x in r])
             n = np.array([x[2] for x in r])
-            res = {"auc3": auc(e, 3), "auc5": auc(e, 5), "auc10": auc(e, 10), "success": 100 * float(np.mean(e < 5)),
-                   "fit_ms": 1000 * float(np.median(t)), "matches": float(np.median(n)), "pairs": len(r)}
+            res = {
+                "auc3": auc(e, 3),
+                "auc5": auc(e, 5),
+                "auc10": auc(e, 10),
+                "success": 100 * float(np.mean(e < 5)),
+                "fit_ms": 1000 * float(np.median(t)),
+                "matches": float(np.median(n)),
+                "pairs": len(r),
+            }
             out.setdefault(set_name, {})[method] = res
-            print(f"| {set_name} ({len(r)} pairs) | {method} | {res['auc3']:.1f} | {res['auc5']:.1f} | "
-                  f"{res['auc10']:.1f} | {res['success']:.1f} % | {res['fit_ms']:.1f} | {res['matches']:.0f} |")
+            print(
+                f"| {set_name} ({len(r)} pairs) | {method} | {res['auc3']:.1f} | {res['auc5']:.1f} | "
+                f"{res['auc10']:.1f} | {res['success']:.1f} % | {res['fit_ms']:.1f} | {res['matches']:.0f} |"
+            )
     if args.json:
         args.json.write_text(json.dumps(out, indent=1) + "\n")
 

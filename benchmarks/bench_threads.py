@@ -47,8 +47,12 @@ def main():
         with torch.inference_mode():
             return torch.from_numpy(d1) @ torch.from_numpy(d2).T
 
-    cases = {"nothing": lambda: None, "numpy NN product": numpy_product, "torch NN product": torch_product,
-             "OpenCV SIFT": lambda: detect_sift(gray, 2000)}
+    cases = {
+        "nothing": lambda: None,
+        "numpy NN product": numpy_product,
+        "torch NN product": torch_product,
+        "OpenCV SIFT": lambda: detect_sift(gray, 2000),
+    }
     times = {k: [] for k in cases}
     with torch.inference_mode():
         for _ in range(3):

@@ -39,10 +39,14 @@ def roc_auc(score: np.ndarray, label: np.ndarray) -> float:
 
 def signals(r) -> dict:
     top = np.sort(r.scores)[::-1]
-    return {"inliers": r.num_inliers, "network_inliers": r.num_network_inliers,
-            "top50_logit": float(top[:50].mean()) if len(top) else -1e9,
-            "verified": bool(getattr(r, "verified", True)), "confidence": float(getattr(r, "confidence", 0.0)),
-            "config": r.geometry.config if r.geometry else None}
+    return {
+        "inliers": r.num_inliers,
+        "network_inliers": r.num_network_inliers,
+        "top50_logit": float(top[:50].mean()) if len(top) else -1e9,
+        "verified": bool(getattr(r, "verified", True)),
+        "confidence": float(getattr(r, "confidence", 0.0)),
+        "config": r.geometry.config if r.geometry else None,
+    }
 
 
 def main() -> None:
@@ -84,8 +88,10 @@ def main() -> None:
     ok = [r for r in rows if not r.get("failed")]
     label = np.array([r["correct"] for r in ok])
     neg = np.array([r["kind"] == "negative" for r in ok])
-    print(f"{int((~neg).sum())} positives ({int(label.sum())} with a correct pose), {int(neg.sum())} negatives; "
-          f"{len(rows) - len(ok)} pairs failed outright (no pose: counted as rejected)")
+    print(
+        f"{int((~neg).sum())} positives ({int(label.sum())} with a correct pose), {int(neg.sum())} negatives; "
+        f"{len(rows) - len(ok)} pairs failed outright (no pose: counted as rejected)"
+    )
     for key in ("inliers", "network_inliers", "top50_logit", "confidence"):
         s = np.array([r[key] for r in ok], float)
         print(f"{key:16s} ROC-AUC {roc_auc(s, label):.3f}")
@@ -93,11 +99,15 @@ def main() -> None:
         s = np.array([r[key] for r in ok], float)
         for th in ths:
             acc = s >= th
-            print(f"  {key} >= {th}: negatives rejected {100 * (~acc[neg]).mean():.1f}%, "
-                  f"correct positives kept {100 * acc[label].mean():.1f}%")
+            print(
+                f"  {key} >= {th}: negatives rejected {100 * (~acc[neg]).mean():.1f}%, "
+                f"correct positives kept {100 * acc[label].mean():.1f}%"
+            )
     v = np.array([r["verified"] for r in ok])
-    print(f"  verified: negatives rejected {100 * (~v[neg]).mean():.1f}%, correct positives kept "
-          f"{100 * v[label].mean():.1f}%")
+    print(
+        f"  verified: negatives rejected {100 * (~v[neg]).mean():.1f}%, correct positives kept "
+        f"{100 * v[label].mean():.1f}%"
+    )
 
 
 if __name__ == "__main__":

@@ -21,5 +21,12 @@ p2 = np.float64([k2[m.trainIdx].pt for m in good])
 E, mask = cv2.findEssentialMat(p1, p2, K, method=cv2.USAC_MAGSAC, prob=0.999, threshold=1.0)
 _, R, t, mask = cv2.recoverPose(E[:3], p1, p2, K, mask=mask)
 with open(out, "w") as f:
-    json.dump({"matches": len(good), "inliers": int(mask.sum() > 0 and (mask > 0).sum()), "R": R.tolist(),
-               "t": t.ravel().tolist()}, f)
+    json.dump(
+        {
+            "matches": len(good),
+            "inliers": int(mask.sum() > 0 and (mask > 0).sum()),
+            "R": R.tolist(),
+            "t": t.ravel().tolist(),
+        },
+        f,
+    )

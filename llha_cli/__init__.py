@@ -5,15 +5,37 @@ __version__ = "0.4.0"
 # Public names, imported on first use (PEP 562): ``import llha_cli.cli`` stays torch-free,
 # so the command line starts fast and reports bad inputs quickly.
 _EXPORTS = {
-    "CheckpointError": "checkpoint", "load_model": "checkpoint", "save_model": "checkpoint",
-    "LLHAConfig": "config", "LLHANet": "model", "PROFILES": "config", "build_model": "model",
-    "Matcher": "pipeline", "MatchResult": "pipeline", "match_pair": "pipeline",
-    "MatcherConfig": "matcher_config", "LlhaError": "errors", "ConfigError": "errors",
+    "CheckpointError": "checkpoint",
+    "load_model": "checkpoint",
+    "save_model": "checkpoint",
+    "LLHAConfig": "config",
+    "LLHANet": "model",
+    "PROFILES": "config",
+    "build_model": "model",
+    "Matcher": "pipeline",
+    "MatchResult": "pipeline",
+    "match_pair": "pipeline",
+    "MatcherConfig": "matcher_config",
+    "LlhaError": "errors",
+    "ConfigError": "errors",
 }
 
-__all__ = ["__version__", "CheckpointError", "LLHAConfig", "LLHANet", "PROFILES", "build_model", "load_model",
-           "save_model",
-           "Matcher", "MatchResult", "match_pair", "MatcherConfig", "LlhaError", "ConfigError"]
+__all__ = [
+    "__version__",
+    "CheckpointError",
+    "LLHAConfig",
+    "LLHANet",
+    "PROFILES",
+    "build_model",
+    "load_model",
+    "save_model",
+    "Matcher",
+    "MatchResult",
+    "match_pair",
+    "MatcherConfig",
+    "LlhaError",
+    "ConfigError",
+]
 
 
 def __getattr__(name: str):

@@ -69,8 +69,9 @@ def exclusive_lock(path: str | Path, what: str) -> Iterator[None]:
         except BlockingIOError:
             f.seek(0)
             holder = f.read().strip() or "another process"
-            raise BlockingIOError(f"{what} is in use by {holder} (lock {path}); wait for it to finish or choose "
-                                  "another folder") from None
+            raise BlockingIOError(
+                f"{what} is in use by {holder} (lock {path}); wait for it to finish or choose another folder"
+            ) from None
         f.seek(0)
         f.truncate()
         f.write(f"llha (pid {os.getpid()})")

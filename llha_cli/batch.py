@@ -31,21 +31,35 @@ from .images import IMAGE_SUFFIXES
 from .io.results import write_json
 from .pipeline import Matcher
 
-__all__ = ["PAIR_ERRORS", "BatchReport", "EngineError", "PairOutcome", "PairSpec", "PairTask", "folder_pairs",
-           "read_pairs_file", "run_batch"]
-
+__all__ = [
+    "PAIR_ERRORS",
+    "BatchReport",
+    "EngineError",
+    "PairOutcome",
+    "PairSpec",
+    "PairTask",
+    "folder_pairs",
+    "read_pairs_file",
+    "run_batch",
+]
 
 
 def folder_pairs(folder: Path, exhaustive: bool = False, window: int | None = None) -> list[PairSpec]:
     """Pairs of the images in ``folder`` sorted by name: consecutive, within ``window``, or all."""
-    images = sorted(p for p in folder.iterdir()
-                    if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".") and not p.is_dir())
+    images = sorted(
+        p
+        for p in folder.iterdir()
+        if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".") and not p.is_dir()
+    )
     if len(images) < 2:
         raise ValueError(f"{folder}: fewer than 2 images ({', '.join(IMAGE_SUFFIXES)})")
     n = len(images)
     reach = n if exhaustive else (window or 1)
-    return [PairSpec(images[i].name, images[j].name, images[i], images[j])
-            for i in range(n) for j in range(i + 1, min(n, i + reach + 1))]
+    return [
+        PairSpec(images[i].name, images[j].name, images[i], images[j])
+        for i in range(n)
+        for j in range(i + 1, min(n, i + reach + 1))
+    ]
 
 
 def read_pairs_file(path: Path, image_dir: Path | None = None) -> list[PairSpec]:
@@ -69,8 +83,9 @@ def read_pairs_file(path: Path, image_dir: Path | None = None) -> list[PairSpec]
             continue
         where = f"{path} line {lineno}"
         if len(tok) not in (2, 20):
-            raise ValueError(f"{where}: expected 'img1 img2' or 'img1 img2' + 9 + 9 numbers (K1, K2), "
-                             f"got {len(tok)} fields")
+            raise ValueError(
+                f"{where}: expected 'img1 img2' or 'img1 img2' + 9 + 9 numbers (K1, K2), got {len(tok)} fields"
+            )
         K1 = K2 = None
         if len(tok) == 20:
             try:
@@ -80,8 +95,17 @@ def read_pairs_file(path: Path, image_dir: Path | None = None) -> list[PairSpec]
             K1 = load_intrinsics(np.reshape(nums[:9], (3, 3)), what=f"{where} K1")
             K2 = load_intrinsics(np.reshape(nums[9:], (3, 3)), what=f"{where} K2")
         p1, p2 = Path(tok[0]), Path(tok[1])
-        pairs.append(PairSpec(tok[0], tok[1], p1 if p1.is_absolute() else root / p1,
-                              p2 if p2.is_absolute() else root / p2, K1, K2, lineno))
+        pairs.append(
+            PairSpec(
+                tok[0],
+                tok[1],
+                p1 if p1.is_absolute() else root / p1,
+                p2 if p2.is_absolute() else root / p2,
+                K1,
+                K2,
+                lineno,
+            )
+        )
     if not pairs:
         raise ValueError(f"{path}: no pairs")
     return pairs
@@ -89,6 +113,7 @@ def read_pairs_file(path: Path, image_dir: Path | None = None) -> list[PairSpec]
 
 def result_file_name(name1: str, name2: str) -> str:
     """A readable, file-system-safe result name for a pair."""
+
     def safe(s: str) -> str:
         return re.sub(r"[^A-Za-z0-9._-]+", "_", s).strip("._") or "image"
 
@@ -108,24 +133,39 @@ def unique_result_names(pairs: list[PairSpec]) -> list[str]:
     return out
 
 
-def summary_line(pair: PairSpec, result_name: str, doc: dict | None = None, reason: str | None = None,
-                  resumed: bool = False) -> dict:
-    line = {"image1": pair.name1, "image2": pair.name2, "status": "ok" if doc is not None else "failed",
-            "reason": reason, "result": result_name if doc is not None else None, "resumed": resumed,
-            "verified": bool(doc.get("verified", True)) if doc is not None else False}
+def summary_line(
+    pair: PairSpec, result_name: str, doc: dict | None = None, reason: str | None = None, resumed: bool = False
+) -> dict:
+    line = {
+        "image1": pair.name1,
+        "image2": pair.name2,
+        "status": "ok" if doc is not None else "failed",
+        "reason": reason,
+        "result": result_name if doc is not None else None,
+        "resumed": resumed,
+        "verified": bool(doc.get("verified", True)) if doc is not None else False,
+    }
     if doc is not None and "transform" in doc:  # a registration
-        line.update({"counts": doc["counts"], "model": doc["transform"]["model"], "H": doc["transform"]["H"],
-                     "timing": doc["timings"]})
+        line.update(
+            {
+                "counts": doc["counts"],
+                "model": doc["transform"]["model"],
+                "H": doc["transform"]["H"],
+                "timing": doc["timings"],
+            }
+        )
     elif doc is not None:
-        line.update({
-            "counts": doc["counts"],
-            "pose_method": doc["pose"]["method"],
-            "R": doc["pose"]["R"],
-            "t": doc["pose"]["t"],
-            "rotation_angle_deg": doc["pose"]["rotation_angle_deg"],
-            "geometry": (doc.get("geometry") or {}).get("config"),
-            "timing": doc["timings"],
-        })
+        line.update(
+            {
+                "counts": doc["counts"],
+                "pose_method": doc["pose"]["method"],
+                "R": doc["pose"]["R"],
+                "t": doc["pose"]["t"],
+                "rotation_angle_deg": doc["pose"]["rotation_angle_deg"],
+                "geometry": (doc.get("geometry") or {}).get("config"),
+                "timing": doc["timings"],
+            }
+        )
     return line
 
 
@@ -193,11 +233,21 @@ class BatchReport:
         return (self.ok + self.failed - self.resumed) / self.seconds if self.seconds > 0 else 0.0
 
 
-def run_batch(matcher: Matcher, pairs: list[PairSpec], out_dir: Path, K1: Intrinsics | None = None,
-              K2: Intrinsics | None = None, resume: bool = False, workers: int | None = 2, colmap_db=None,
-              on_pair: Callable[[BatchReport], None] | None = None, engine: str = "local",
-              address: str | None = None, register: str | None = None,
-              register_threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX) -> BatchReport:
+def run_batch(
+    matcher: Matcher,
+    pairs: list[PairSpec],
+    out_dir: Path,
+    K1: Intrinsics | None = None,
+    K2: Intrinsics | None = None,
+    resume: bool = False,
+    workers: int | None = 2,
+    colmap_db=None,
+    on_pair: Callable[[BatchReport], None] | None = None,
+    engine: str = "local",
+    address: str | None = None,
+    register: str | None = None,
+    register_threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX,
+) -> BatchReport:
     """Match every pair, writing ``out_dir/<result name>.json`` and ``out_dir/summary.jsonl``
     (one line per pair, in pair order; written as it goes). Pair-file intrinsics take
     precedence over ``K1`` / ``K2``. With ``resume``, pairs whose complete result file
@@ -216,8 +266,11 @@ def run_batch(matcher: Matcher, pairs: list[PairSpec], out_dir: Path, K1: Intrin
     (:meth:`~llha_cli.pipeline.Matcher.register_features`, ``register_threshold_px``)."""
     if register is not None and colmap_db is not None:
         raise ValueError("a COLMAP database takes relative poses: registration writes none")
-    task = PairTask("register", model=register, threshold_px=register_threshold_px) if register else \
-        PairTask("match", K1, K2)
+    task = (
+        PairTask("register", model=register, threshold_px=register_threshold_px)
+        if register
+        else PairTask("match", K1, K2)
+    )
     run_engine = get_engine(engine)
     names = unique_result_names(pairs)
     done = {}
@@ -236,12 +289,27 @@ def run_batch(matcher: Matcher, pairs: list[PairSpec], out_dir: Path, K1: Intrin
     todo = [i for i in range(len(pairs)) if i not in done]
     t_start = time.perf_counter()
     with exclusive_lock(out_dir / LOCK_NAME, f"{out_dir} (an llha batch output folder)"):
-        return _run_locked(matcher, pairs, names, done, todo, task, report, out_dir, workers, colmap_db, on_pair,
-                           run_engine, address, t_start)
+        return _run_locked(
+            matcher,
+            pairs,
+            names,
+            done,
+            todo,
+            task,
+            report,
+            out_dir,
+            workers,
+            colmap_db,
+            on_pair,
+            run_engine,
+            address,
+            t_start,
+        )
 
 
-def _run_locked(matcher, pairs, names, done, todo, task, report, out_dir, workers, colmap_db, on_pair, run_engine,
-                address, t_start) -> BatchReport:
+def _run_locked(
+    matcher, pairs, names, done, todo, task, report, out_dir, workers, colmap_db, on_pair, run_engine, address, t_start
+) -> BatchReport:
     outcomes = run_engine(matcher, pairs, todo, task, workers, colmap_db is not None, address)
     try:
         with open(report.summary_path, "w", encoding="utf-8") as summary:

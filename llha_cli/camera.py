@@ -119,8 +119,10 @@ class Intrinsics:
         margin = PRINCIPAL_POINT_MARGIN
         if -margin * width <= cx <= (1 + margin) * width and -margin * height <= cy <= (1 + margin) * height:
             return self
-        note = (f"{self.origin}: principal point ({cx:.0f}, {cy:.0f}) lies far outside the {width}x{height} image: "
-                "check the intrinsics (fx, fy, cx, cy order, or K for another image size)")
+        note = (
+            f"{self.origin}: principal point ({cx:.0f}, {cy:.0f}) lies far outside the {width}x{height} image: "
+            "check the intrinsics (fx, fy, cx, cy order, or K for another image size)"
+        )
         return replace(self, notes=self.notes + (note,))
 
     def to_dict(self) -> dict:
@@ -161,8 +163,9 @@ def K_from_numbers(values: list[float], origin: str) -> np.ndarray:
         f, cx, cy = values
         K = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]])
     else:
-        raise IntrinsicsError(f"{origin}: expected 9 numbers (3x3 matrix), 4 (fx,fy,cx,cy) or 3 (f,cx,cy), "
-                              f"got {len(values)}")
+        raise IntrinsicsError(
+            f"{origin}: expected 9 numbers (3x3 matrix), 4 (fx,fy,cx,cy) or 3 (f,cx,cy), got {len(values)}"
+        )
     return validate_K(K, origin)
 
 
@@ -200,8 +203,9 @@ def read_colmap_cameras(path: str | Path) -> list[ColmapCamera]:
         try:
             cams.append(ColmapCamera(int(tok[0]), tok[1], int(tok[2]), int(tok[3]), tuple(float(v) for v in tok[4:])))
         except (ValueError, IndexError):
-            raise IntrinsicsError(f"{path}: line {lineno} is not a COLMAP camera "
-                                  "(CAMERA_ID MODEL WIDTH HEIGHT PARAMS[])") from None
+            raise IntrinsicsError(
+                f"{path}: line {lineno} is not a COLMAP camera (CAMERA_ID MODEL WIDTH HEIGHT PARAMS[])"
+            ) from None
     if not cams:
         raise IntrinsicsError(f"{path}: no camera in COLMAP cameras file")
     return cams
@@ -210,12 +214,16 @@ def read_colmap_cameras(path: str | Path) -> list[ColmapCamera]:
 def intrinsics_from_colmap(cam: ColmapCamera, origin: str) -> Intrinsics:
     """A COLMAP camera as :class:`Intrinsics` (principal point shifted to OpenCV's convention)."""
     if cam.model not in COLMAP_MODELS:
-        raise IntrinsicsError(f"{origin}: unsupported COLMAP camera model {cam.model!r} for camera {cam.camera_id} "
-                              f"(supported: {', '.join(COLMAP_MODELS)})")
+        raise IntrinsicsError(
+            f"{origin}: unsupported COLMAP camera model {cam.model!r} for camera {cam.camera_id} "
+            f"(supported: {', '.join(COLMAP_MODELS)})"
+        )
     names = COLMAP_MODELS[cam.model][1]
     if len(cam.params) != len(names):
-        raise IntrinsicsError(f"{origin}: COLMAP {cam.model} camera {cam.camera_id} needs {len(names)} parameters "
-                              f"({', '.join(names)}), got {len(cam.params)}")
+        raise IntrinsicsError(
+            f"{origin}: COLMAP {cam.model} camera {cam.camera_id} needs {len(names)} parameters "
+            f"({', '.join(names)}), got {len(cam.params)}"
+        )
     p = dict(zip(names, cam.params))
     fx, fy = p.get("fx", p.get("f")), p.get("fy", p.get("f"))
     K = validate_K(np.array([[fx, 0, p["cx"] - 0.5], [0, fy, p["cy"] - 0.5], [0, 0, 1.0]]), origin)
@@ -317,25 +325,34 @@ def read_intrinsics_file(path: str | Path, camera_id: int | None = None) -> Intr
             cam = by_id[camera_id]
         intr = intrinsics_from_colmap(cam, str(path))
         if camera_id is None and len(cams) > 1:
-            intr = replace(intr, notes=(f"{path}: {len(cams)} cameras, using the first (id {cam.camera_id}); "
-                                        "choose one with --camera-id",))
+            intr = replace(
+                intr,
+                notes=(
+                    f"{path}: {len(cams)} cameras, using the first (id {cam.camera_id}); choose one with --camera-id",
+                ),
+            )
         return intr
     if camera_id is not None:
         raise IntrinsicsError(f"{path}: --camera-id applies to COLMAP cameras.txt files only")
     body = "\n".join(line.split("#", 1)[0] for line in text.splitlines())
     values = _numbers(body)
     if values is None:
-        raise IntrinsicsError(f"{path}: not an intrinsics file (expected a 3x3 matrix, 9 numbers, "
-                              "OpenCV YAML/XML or a COLMAP cameras.txt)")
+        raise IntrinsicsError(
+            f"{path}: not an intrinsics file (expected a 3x3 matrix, 9 numbers, "
+            "OpenCV YAML/XML or a COLMAP cameras.txt)"
+        )
     rows = [line for line in body.splitlines() if line.strip()]
     if len(values) != 9 and len(rows) > 1:  # 4 numbers on two lines are a 2 x 2 matrix, not fx,fy,cx,cy
-        raise IntrinsicsError(f"{path}: a {len(rows)}-row matrix of {len(values)} numbers; a K file holds a 3x3 "
-                              "matrix (or fx fy cx cy on one line)")
+        raise IntrinsicsError(
+            f"{path}: a {len(rows)}-row matrix of {len(values)} numbers; a K file holds a 3x3 "
+            "matrix (or fx fy cx cy on one line)"
+        )
     return Intrinsics(K_from_numbers(values, str(path)), "file", str(path))
 
 
-def load_intrinsics(spec: "str | Path | np.ndarray | Intrinsics", camera_id: int | None = None,
-                    what: str = "--K") -> Intrinsics:
+def load_intrinsics(
+    spec: "str | Path | np.ndarray | Intrinsics", camera_id: int | None = None, what: str = "--K"
+) -> Intrinsics:
     """Intrinsics from a file path, inline numbers, a 3 x 3 array or an :class:`Intrinsics`.
 
     ``what`` names the option in messages about inline values."""
@@ -484,10 +501,21 @@ def default_intrinsics(path: str | Path | None, width: int, height: int) -> Intr
         f = exif.focal_pixels(width, height) if exif else None
         if f is not None and 0.1 * max(width, height) <= f <= 20 * max(width, height):
             K = np.array([[f, 0, (width - 1) / 2.0], [0, f, (height - 1) / 2.0], [0, 0, 1.0]])
-            return Intrinsics(K, "exif", f"EXIF of {name}", size=(width, height),
-                              notes=(f"{name}: no intrinsics given, focal length {f:.1f} px from EXIF, "
-                                     "principal point at the centre",))
+            return Intrinsics(
+                K,
+                "exif",
+                f"EXIF of {name}",
+                size=(width, height),
+                notes=(
+                    f"{name}: no intrinsics given, focal length {f:.1f} px from EXIF, principal point at the centre",
+                ),
+            )
     intr = prior_intrinsics(width, height, f"prior for {name}")
-    return replace(intr, notes=(f"{name}: no intrinsics given (and no EXIF focal length): assuming f = "
-                                f"{PRIOR_FOCAL_FACTOR} x max(w, h) = {intr.K[0, 0]:.0f} px, principal point at "
-                                "the centre; pass --K for an accurate pose",))
+    return replace(
+        intr,
+        notes=(
+            f"{name}: no intrinsics given (and no EXIF focal length): assuming f = "
+            f"{PRIOR_FOCAL_FACTOR} x max(w, h) = {intr.K[0, 0]:.0f} px, principal point at "
+            "the centre; pass --K for an accurate pose",
+        ),
+    )

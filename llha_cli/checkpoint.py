@@ -110,8 +110,9 @@ def load_state(path: str | Path | None = None) -> tuple[Path, LLHAConfig, dict[s
         raise CheckpointError(f"{path}: tensors unreadable ({first_line(e)})") from None
     bad = sorted(k for k, v in tensors.items() if np.issubdtype(v.dtype, np.floating) and not np.all(np.isfinite(v)))
     if bad:
-        raise CheckpointError(f"{path}: {len(bad)} tensor(s) hold NaN or infinite values (e.g. {bad[0]}): "
-                              "the weights are corrupt")
+        raise CheckpointError(
+            f"{path}: {len(bad)} tensor(s) hold NaN or infinite values (e.g. {bad[0]}): the weights are corrupt"
+        )
     return path, config, tensors, meta
 
 
@@ -135,8 +136,9 @@ def load_model(path: str | Path | None = None, device: "str | torch.device" = "c
         raise CheckpointError(f"{path}: tensors do not match its config: {what}")
     for k, v in state.items():
         if v.shape != expected[k].shape:
-            raise CheckpointError(f"{path}: tensor {k} has shape {tuple(v.shape)}, "
-                                  f"config needs {tuple(expected[k].shape)}")
+            raise CheckpointError(
+                f"{path}: tensor {k} has shape {tuple(v.shape)}, config needs {tuple(expected[k].shape)}"
+            )
     model.load_state_dict(state)
     model.metadata = meta
     return model.to(device).eval()
@@ -215,7 +217,10 @@ def describe_checkpoint(path: str | Path | None = None) -> dict:
         except (TypeError, json.JSONDecodeError):
             pass
     parameters = sum(int(v.size) for k, v in tensors.items() if not k.endswith(BUFFER_SUFFIXES))
-    return {"weights": str(path), "sha256": file_sha256(path), "parameters": parameters,
-            "config": config.to_dict(), "metadata": meta}
-
-
+    return {
+        "weights": str(path),
+        "sha256": file_sha256(path),
+        "parameters": parameters,
+        "config": config.to_dict(),
+        "metadata": meta,
+    }

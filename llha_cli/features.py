@@ -46,7 +46,9 @@ class Matches:
         return np.stack([self.ratio, self.mutual.astype(np.float32)], 1).astype(np.float32)
 
 
-def detect_sift(gray: np.ndarray, max_keypoints: int = DEFAULT_MAX_KEYPOINTS, contrast_threshold: float = 1e-5) -> Features:
+def detect_sift(
+    gray: np.ndarray, max_keypoints: int = DEFAULT_MAX_KEYPOINTS, contrast_threshold: float = 1e-5
+) -> Features:
     """OpenCV SIFT on an 8-bit grey image, strongest ``max_keypoints`` kept.
 
     Deterministic: keypoints are sorted by response (ties by position)."""
@@ -116,9 +118,9 @@ def match_nearest_neighbour(desc1: np.ndarray, desc2: np.ndarray, threads: int =
         from concurrent.futures import ThreadPoolExecutor
 
         with ThreadPoolExecutor(min(threads, len(starts)), thread_name_prefix="llha-nn") as pool:
-            blocks = list(pool.map(lambda i0: _match_block(d1m2[i0:i0 + rows], sq1[i0:i0 + rows], d2, sq2), starts))
+            blocks = list(pool.map(lambda i0: _match_block(d1m2[i0 : i0 + rows], sq1[i0 : i0 + rows], d2, sq2), starts))
     else:
-        blocks = [_match_block(d1m2[i0:i0 + rows], sq1[i0:i0 + rows], d2, sq2) for i0 in starts]
+        blocks = [_match_block(d1m2[i0 : i0 + rows], sq1[i0 : i0 + rows], d2, sq2) for i0 in starts]
     nn = np.concatenate([b[0] for b in blocks])
     best = np.concatenate([b[1] for b in blocks])
     second = np.concatenate([b[2] for b in blocks])

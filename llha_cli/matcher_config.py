@@ -73,8 +73,11 @@ class MatcherConfig:
         _check_int("seed", self.seed, 0, MAX_SEED)
         if not (isinstance(self.keep_logit, (int, float)) and math.isfinite(self.keep_logit)):
             raise ConfigError(f"keep_logit {self.keep_logit!r}: must be a finite number (a logit)")
-        if not (isinstance(self.ransac_threshold_px, (int, float)) and math.isfinite(self.ransac_threshold_px)
-                and self.ransac_threshold_px > 0):
+        if not (
+            isinstance(self.ransac_threshold_px, (int, float))
+            and math.isfinite(self.ransac_threshold_px)
+            and self.ransac_threshold_px > 0
+        ):
             raise ConfigError(f"ransac_threshold_px {self.ransac_threshold_px!r}: must be a positive number of pixels")
         if self.robust == "poselib":
             from .robust import poselib_available

@@ -21,6 +21,7 @@ from .threads import single_threaded
 
 __all__ = ["PROFILES", "SIDE_INFO_CHANNELS", "LLHAConfig", "LLHANet", "build_model", "resolve_config"]
 
+
 def _inorm(c: int, eps: float = 1e-5) -> nn.InstanceNorm2d:
     # No affine, no running stats: context normalisation over the N matches of a pair.
     return nn.InstanceNorm2d(c, eps=eps)
@@ -182,9 +183,7 @@ class LLHANet(nn.Module):
         super().__init__()
         self.config = config
         cin0 = 4 + config.side_channels
-        self.stages = nn.ModuleList(
-            [Stage(cin0 if i == 0 else cin0 + 2, config) for i in range(config.stages)]
-        )
+        self.stages = nn.ModuleList([Stage(cin0 if i == 0 else cin0 + 2, config) for i in range(config.stages)])
         self.integrate_in = PIHA(config.channels * config.stages, config)
         self.integrate = nn.Sequential(*[PIHA(config.channels, config) for _ in range(config.integration_piha)])
         self.head = nn.Conv2d(config.channels, 1, 1)

@@ -82,8 +82,9 @@ class NumpyLLHANet:
 
     backend = "numpy"
 
-    def __init__(self, config: LLHAConfig, tensors: dict[str, np.ndarray], metadata: dict | None = None,
-                 dtype: type = np.float32):
+    def __init__(
+        self, config: LLHAConfig, tensors: dict[str, np.ndarray], metadata: dict | None = None, dtype: type = np.float32
+    ):
         self.config = config
         self.metadata = metadata or {}
         self.dtype = np.dtype(dtype)
@@ -97,8 +98,10 @@ class NumpyLLHANet:
         wb = self._conv_cache.get(p)
         if wb is None:
             w = self._t[p + ".weight"]
-            wb = self._conv_cache[p] = (np.ascontiguousarray(w.reshape(w.shape[0], w.shape[1])),
-                                        self._t[p + ".bias"][:, None])
+            wb = self._conv_cache[p] = (
+                np.ascontiguousarray(w.reshape(w.shape[0], w.shape[1])),
+                self._t[p + ".bias"][:, None],
+            )
         return wb[0] @ x + wb[1]
 
     def _bn_affine(self, p: str) -> tuple[np.ndarray, np.ndarray]:
@@ -226,14 +229,13 @@ class NumpyLLHANet:
         logits, E = self.forward(corr, side_s)[-1]
         return logits.astype(np.float64), E
 
-
     def check_tensors(self) -> None:
         """Run a small probe forward; ``ValueError`` naming the first tensor the config needs
         and the file lacks, has in another shape, or has but this config never reads."""
         n = max(32, self.config.clusters)
         grid = np.sin(np.arange(n * 6, dtype=np.float64) * 12.9898).reshape(n, 6)  # fixed, varied, in [-1, 1]
         corr = grid[:, :4]
-        side = 0.5 + 0.5 * grid[:, 4:4 + self.config.side_channels]
+        side = 0.5 + 0.5 * grid[:, 4 : 4 + self.config.side_channels]
         try:
             with np.errstate(all="ignore"):
                 self.forward(corr, side if self.config.side_channels else None)

@@ -156,10 +156,16 @@ class MatchResult:
         the per-keypoint and per-match arrays."""
         doc = {
             "llha_version": self.llha_version,
-            "image1": {"name": self.name1, "size": list(self.image_size1),
-                       "processed_size": list(self.processed_size1)},
-            "image2": {"name": self.name2, "size": list(self.image_size2),
-                       "processed_size": list(self.processed_size2)},
+            "image1": {
+                "name": self.name1,
+                "size": list(self.image_size1),
+                "processed_size": list(self.processed_size1),
+            },
+            "image2": {
+                "name": self.name2,
+                "size": list(self.image_size2),
+                "processed_size": list(self.processed_size2),
+            },
             "weights": {"path": self.weights, "sha256": self.weights_sha256},
             "settings": self.settings,
             "intrinsics": {"K1": self.intrinsics1.to_dict(), "K2": self.intrinsics2.to_dict()},
@@ -195,8 +201,13 @@ def _to_original_pixels(kpts: np.ndarray, processed: tuple[int, int], original: 
     return out
 
 
-def extract_features(img: "ImageInput | LoadedImage", max_keypoints: int = DEFAULT_MAX_KEYPOINTS, max_size: int | None = None,
-                     name: str | None = None, keep_image: bool = True) -> ImageFeatures:
+def extract_features(
+    img: "ImageInput | LoadedImage",
+    max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
+    max_size: int | None = None,
+    name: str | None = None,
+    keep_image: bool = True,
+) -> ImageFeatures:
     """Load one image (a path, an array or a :class:`LoadedImage`) and detect SIFT, keypoints
     mapped back to original pixels. Raises ImageError (unusable image) or PipelineError
     (no keypoints)."""
@@ -217,8 +228,18 @@ def extract_features(img: "ImageInput | LoadedImage", max_keypoints: int = DEFAU
         raise PipelineError(f"{name}: no keypoints found (blank or textureless image)")
     kpts = _to_original_pixels(feats.keypoints, loaded.size, loaded.original_size)
     intr = default_intrinsics(path, *loaded.original_size)
-    return ImageFeatures(name, path, kpts.astype(np.float32), feats.descriptors, loaded.original_size, loaded.size,
-                         intr, t1 - t0, sift_s, loaded if keep_image else None)
+    return ImageFeatures(
+        name,
+        path,
+        kpts.astype(np.float32),
+        feats.descriptors,
+        loaded.original_size,
+        loaded.size,
+        intr,
+        t1 - t0,
+        sift_s,
+        loaded if keep_image else None,
+    )
 
 
 @dataclass
@@ -232,24 +253,36 @@ class PendingPair:
         return self.futures[0].result(), self.futures[1].result()
 
 
-def extract_pair_async(img1: "ImageInput | LoadedImage", img2: "ImageInput | LoadedImage",
-                       max_keypoints: int = DEFAULT_MAX_KEYPOINTS, max_size: int | None = None,
-                       names: tuple[str | None, str | None] = (None, None), keep_image: bool = True) -> PendingPair:
+def extract_pair_async(
+    img1: "ImageInput | LoadedImage",
+    img2: "ImageInput | LoadedImage",
+    max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
+    max_size: int | None = None,
+    names: tuple[str | None, str | None] = (None, None),
+    keep_image: bool = True,
+) -> PendingPair:
     """Start :func:`extract_features` of both images, one thread each, and return at once.
 
     OpenCV's SIFT releases the GIL and does not keep 2 cores busy on its own: two 1536 px
     images took 767 ms this way against 895 ms one after the other (2 cores), with the
     same keypoints. The caller can do other work (load the network) meanwhile."""
     pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="llha-extract")
-    futures = tuple(pool.submit(extract_features, img, max_keypoints, max_size, name, keep_image)
-                    for img, name in ((img1, names[0]), (img2, names[1])))
+    futures = tuple(
+        pool.submit(extract_features, img, max_keypoints, max_size, name, keep_image)
+        for img, name in ((img1, names[0]), (img2, names[1]))
+    )
     pool.shutdown(wait=False)
     return PendingPair(futures)
 
 
-def extract_pair(img1: "ImageInput | LoadedImage", img2: "ImageInput | LoadedImage", max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
-                 max_size: int | None = None, names: tuple[str | None, str | None] = (None, None),
-                 keep_image: bool = True) -> tuple[ImageFeatures, ImageFeatures]:
+def extract_pair(
+    img1: "ImageInput | LoadedImage",
+    img2: "ImageInput | LoadedImage",
+    max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
+    max_size: int | None = None,
+    names: tuple[str | None, str | None] = (None, None),
+    keep_image: bool = True,
+) -> tuple[ImageFeatures, ImageFeatures]:
     """:func:`extract_features` of two images on two threads (see :func:`extract_pair_async`)."""
     return extract_pair_async(img1, img2, max_keypoints, max_size, names, keep_image).result()
 
@@ -310,8 +343,10 @@ class Matcher:
         self.match_threads = MATCH_THREADS  # threads of the nearest-neighbour search (same result with any)
         self.warnings: list[str] = []
         if config.robust == "auto" and estimator != "poselib":
-            self.warnings.append("--robust auto fell back to OpenCV MAGSAC: PoseLib is not installed "
-                                 "(pip install poselib), and the pose is less accurate without it")
+            self.warnings.append(
+                "--robust auto fell back to OpenCV MAGSAC: PoseLib is not installed "
+                "(pip install poselib), and the pose is less accurate without it"
+            )
 
     # the settings by their 0.3 names
     max_keypoints = property(lambda self: self.config.max_keypoints)
@@ -341,8 +376,9 @@ class Matcher:
         """:func:`extract_features` with this matcher's SIFT and downscale settings."""
         return extract_features(img, self.max_keypoints, self.max_size, name, keep_image)
 
-    def _intrinsics(self, f1: ImageFeatures, f2: ImageFeatures, K1: IntrinsicsInput,
-                    K2: IntrinsicsInput) -> tuple[Intrinsics, Intrinsics]:
+    def _intrinsics(
+        self, f1: ImageFeatures, f2: ImageFeatures, K1: IntrinsicsInput, K2: IntrinsicsInput
+    ) -> tuple[Intrinsics, Intrinsics]:
         intr1 = load_intrinsics(K1, what="--K") if K1 is not None else f1.default_intrinsics
         if K2 is not None:
             intr2 = load_intrinsics(K2, what="--K2")
@@ -350,8 +386,9 @@ class Matcher:
             intr2 = intr1 if K1 is not None else f2.default_intrinsics
         return intr1.for_image_size(*f1.original_size), intr2.for_image_size(*f2.original_size)
 
-    def score_matches(self, f1: ImageFeatures, f2: ImageFeatures, intr1: Intrinsics,
-                      intr2: Intrinsics) -> ScoredMatches:
+    def score_matches(
+        self, f1: ImageFeatures, f2: ImageFeatures, intr1: Intrinsics, intr2: Intrinsics
+    ) -> ScoredMatches:
         """Nearest-neighbour matches of two extracted images, scored by the network (the
         shared first half of :meth:`match_features` and :meth:`register_features`)."""
         pair = f"{f1.name} / {f2.name}"
@@ -370,29 +407,46 @@ class Matcher:
         return ScoredMatches(nn, pts1, pts2, corr, logits, E_net, t_match, time.perf_counter() - t0)
 
     @single_threaded
-    def register_features(self, f1: ImageFeatures, f2: ImageFeatures, model: str = "homography",
-                          threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX) -> RegistrationResult:
+    def register_features(
+        self,
+        f1: ImageFeatures,
+        f2: ImageFeatures,
+        model: str = "homography",
+        threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX,
+    ) -> RegistrationResult:
         """Register image 1 onto image 2 with a 2D transform (``affine`` or ``homography``,
         :data:`llha_cli.registration.TRANSFORMS`) fitted to the network-kept matches."""
         scored = self.score_matches(f1, f2, *self._intrinsics(f1, f2, None, None))
         return register_scored(f1, f2, scored, model, threshold_px, self.threshold, self.settings)
 
-    def register(self, img1: ImageInput, img2: ImageInput, model: str = "homography",
-                 threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX) -> RegistrationResult:
+    def register(
+        self,
+        img1: ImageInput,
+        img2: ImageInput,
+        model: str = "homography",
+        threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX,
+    ) -> RegistrationResult:
         """Extract both images and register image 1 onto image 2 (see :meth:`register_features`)."""
         f1, f2 = extract_pair(img1, img2, self.max_keypoints, self.max_size)
         return self.register_features(f1, f2, model, threshold_px)
 
     @single_threaded
-    def match_features(self, f1: ImageFeatures, f2: ImageFeatures, K1: IntrinsicsInput = None,
-                       K2: IntrinsicsInput = None) -> MatchResult:
+    def match_features(
+        self, f1: ImageFeatures, f2: ImageFeatures, K1: IntrinsicsInput = None, K2: IntrinsicsInput = None
+    ) -> MatchResult:
         """Match two extracted images. ``K1`` applies to both images unless ``K2`` is
         given; without any, each image's EXIF / prior intrinsics are used."""
         pair = f"{f1.name} / {f2.name}"
         intr1, intr2 = self._intrinsics(f1, f2, K1, K2)
         scored = self.score_matches(f1, f2, intr1, intr2)
-        nn, pts1, pts2, corr, logits, E_net = (scored.matches, scored.points1, scored.points2, scored.corr,
-                                               scored.logits, scored.E_network)
+        nn, pts1, pts2, corr, logits, E_net = (
+            scored.matches,
+            scored.points1,
+            scored.points2,
+            scored.corr,
+            scored.logits,
+            scored.E_network,
+        )
         t_match, t_net = scored.matching_s, scored.network_s
 
         t0 = time.perf_counter()
@@ -415,27 +469,45 @@ class Matcher:
             warnings.append(f"{pair}: {geometry.warning}")
         timings = stage_timings(f1, f2, matching=t_match, network=t_net, pose=t_pose)
         return MatchResult(
-            name1=f1.name, name2=f2.name,
-            image_size1=f1.original_size, image_size2=f2.original_size,
-            processed_size1=f1.processed_size, processed_size2=f2.processed_size,
-            keypoints1=f1.keypoints, keypoints2=f2.keypoints,
+            name1=f1.name,
+            name2=f2.name,
+            image_size1=f1.original_size,
+            image_size2=f2.original_size,
+            processed_size1=f1.processed_size,
+            processed_size2=f2.processed_size,
+            keypoints1=f1.keypoints,
+            keypoints2=f2.keypoints,
             matches=np.stack([nn.idx1, nn.idx2], 1).astype(np.int64),
             scores=logits.astype(np.float32),
-            network_inliers=network_inliers, inliers=inliers, geometry=geometry,
-            E=E, F=F, R=R, t=t, pose_method=method, pose_fallback=fallback,
-            intrinsics1=intr1, intrinsics2=intr2, timings=timings,
-            weights=str(self.weights), weights_sha256=self.weights_sha256, llha_version=self.version,
-            settings=self.settings, warnings=warnings,
+            network_inliers=network_inliers,
+            inliers=inliers,
+            geometry=geometry,
+            E=E,
+            F=F,
+            R=R,
+            t=t,
+            pose_method=method,
+            pose_fallback=fallback,
+            intrinsics1=intr1,
+            intrinsics2=intr2,
+            timings=timings,
+            weights=str(self.weights),
+            weights_sha256=self.weights_sha256,
+            llha_version=self.version,
+            settings=self.settings,
+            warnings=warnings,
         )
 
-    def match(self, img1: ImageInput, img2: ImageInput, K1: IntrinsicsInput = None,
-              K2: IntrinsicsInput = None) -> MatchResult:
+    def match(
+        self, img1: ImageInput, img2: ImageInput, K1: IntrinsicsInput = None, K2: IntrinsicsInput = None
+    ) -> MatchResult:
         """Extract both images (concurrently) and match them (see :meth:`match_features`)."""
         f1, f2 = extract_pair(img1, img2, self.max_keypoints, self.max_size)
         return self.match_features(f1, f2, K1, K2)
 
 
-def match_pair(img1: ImageInput, img2: ImageInput, K1: IntrinsicsInput = None, K2: IntrinsicsInput = None,
-               **matcher_kwargs) -> MatchResult:
+def match_pair(
+    img1: ImageInput, img2: ImageInput, K1: IntrinsicsInput = None, K2: IntrinsicsInput = None, **matcher_kwargs
+) -> MatchResult:
     """One-shot :meth:`Matcher.match` (builds a :class:`Matcher` from ``matcher_kwargs``)."""
     return Matcher(**matcher_kwargs).match(img1, img2, K1, K2)

@@ -77,28 +77,43 @@ def trust_uncalibrated(config: MatcherConfig, model: str, est: PoseEstimate) -> 
     return rotation_angle_deg(est.R) >= SHARED_FOCAL_MIN_ROTATION_DEG
 
 
-def uncalibrated_pose(config: MatcherConfig, model: str, pts1: np.ndarray, pts2: np.ndarray, scores: np.ndarray,
-                      intr1: Intrinsics, intr2: Intrinsics) -> tuple[PoseEstimate | None, Intrinsics, Intrinsics]:
+def uncalibrated_pose(
+    config: MatcherConfig,
+    model: str,
+    pts1: np.ndarray,
+    pts2: np.ndarray,
+    scores: np.ndarray,
+    intr1: Intrinsics,
+    intr2: Intrinsics,
+) -> tuple[PoseEstimate | None, Intrinsics, Intrinsics]:
     """(estimate, intrinsics 1, intrinsics 2) of ``model`` on pixel points: the
     shared-focal fit reports the focal length it found as the intrinsics."""
-    est = UNCALIBRATED_ESTIMATORS[model](pts1, pts2, intr1.K, intr2.K, config.ransac_threshold_px, config.seed,
-                                         scores)
+    est = UNCALIBRATED_ESTIMATORS[model](pts1, pts2, intr1.K, intr2.K, config.ransac_threshold_px, config.seed, scores)
     if model == "fundamental" or est is None:
         return est, intr1, intr2
     out = []
     for intr in (intr1, intr2):
         K = intr.K.copy()
         K[0, 0] = K[1, 1] = est.focal_px
-        note = (f"no intrinsics given: focal length {est.focal_px:.1f} px estimated from the matches (one camera "
-                "for both images), principal point at the centre; pass --K for an accurate pose")
-        out.append(replace(intr, K=K, source="estimated", origin="shared focal length from the matches",
-                           notes=(note,)))
+        note = (
+            f"no intrinsics given: focal length {est.focal_px:.1f} px estimated from the matches (one camera "
+            "for both images), principal point at the centre; pass --K for an accurate pose"
+        )
+        out.append(replace(intr, K=K, source="estimated", origin="shared focal length from the matches", notes=(note,)))
     return est, out[0], out[1]
 
 
-def estimate_pair_pose(corr: np.ndarray, pts1: np.ndarray, pts2: np.ndarray, logits: np.ndarray,
-                       E_network: np.ndarray | None, intr1: Intrinsics, intr2: Intrinsics, config: MatcherConfig,
-                       pair: str = "pair") -> PairPose:
+def estimate_pair_pose(
+    corr: np.ndarray,
+    pts1: np.ndarray,
+    pts2: np.ndarray,
+    logits: np.ndarray,
+    E_network: np.ndarray | None,
+    intr1: Intrinsics,
+    intr2: Intrinsics,
+    config: MatcherConfig,
+    pair: str = "pair",
+) -> PairPose:
     """The pose of one pair's scored matches under ``config`` (see the module docstring).
 
     ``corr``: M x 4 normalised; ``pts1``, ``pts2``: M x 2 undistorted pixels; ``logits``: M;
@@ -123,15 +138,24 @@ def estimate_pair_pose(corr: np.ndarray, pts1: np.ndarray, pts2: np.ndarray, log
             if est is None:
                 # PROSAC by logit: AUC@10 mean 55.8 against 54.1 with uniform sampling
                 # (benchmarks/bench_postprocess.py)
-                est = estimate_pose(estimator, corr[kept], intr1.K, intr2.K, config.ransac_threshold_px,
-                                    config.seed, scores=logits[kept])
+                est = estimate_pose(
+                    estimator,
+                    corr[kept],
+                    intr1.K,
+                    intr2.K,
+                    config.ransac_threshold_px,
+                    config.seed,
+                    scores=logits[kept],
+                )
         if est is not None:
             inliers = np.zeros(n, bool)
             inliers[kept[est.inliers]] = True
         else:
             method = "none"
-            fallback = (f"{reported_method(config)} found no pose on the {len(kept)} matches the network kept; "
-                        "used the no-RANSAC pose")
+            fallback = (
+                f"{reported_method(config)} found no pose on the {len(kept)} matches the network kept; "
+                "used the no-RANSAC pose"
+            )
     if est is None:  # no RANSAC: a deterministic pose from the network's scores on every match
         no_ransac = estimator if estimator in NO_RANSAC_ESTIMATORS else "ranked"
         est = estimate_pose(no_ransac, corr, intr1.K, intr2.K, NO_RANSAC_SCALE_PX, scores=logits, E_net=E_network)
@@ -146,9 +170,10 @@ def estimate_pair_pose(corr: np.ndarray, pts1: np.ndarray, pts2: np.ndarray, log
             inliers = np.zeros(n, bool)
             inliers[sel[est.inliers]] = True
             method = "rotation"
-            fallback = (f"no essential matrix fits the {len(sel)} matches (no baseline?): fitted a pure rotation; "
-                        "the translation direction is undetermined")
+            fallback = (
+                f"no essential matrix fits the {len(sel)} matches (no baseline?): fitted a pure rotation; "
+                "the translation direction is undetermined"
+            )
     if est is None:
         raise PipelineError(f"{pair}: degenerate geometry, no pose could be estimated from {n} matches")
     return PairPose(est, np.asarray(inliers, bool), method, fallback, intr1, intr2)
-

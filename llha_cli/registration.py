@@ -27,8 +27,9 @@ def fit_homography(src: np.ndarray, dst: np.ndarray, threshold_px: float) -> tup
     """USAC_MAGSAC homography: ``src``, ``dst`` N x 2 pixels -> (3 x 3, inlier mask) or None.
     Deterministic: OpenCV's USAC seeds its own generator."""
     try:
-        H, mask = cv2.findHomography(np.float64(src), np.float64(dst), cv2.USAC_MAGSAC, float(threshold_px),
-                                     maxIters=10000, confidence=0.9999)
+        H, mask = cv2.findHomography(
+            np.float64(src), np.float64(dst), cv2.USAC_MAGSAC, float(threshold_px), maxIters=10000, confidence=0.9999
+        )
     except cv2.error:
         return None
     if H is None or mask is None or not np.all(np.isfinite(H)):
@@ -40,8 +41,14 @@ def fit_affine(src: np.ndarray, dst: np.ndarray, threshold_px: float) -> tuple |
     """Robust 6-dof affine transform (OpenCV ``estimateAffine2D``, USAC_MAGSAC) as a 3 x 3
     matrix, with its inlier mask, or None. Deterministic, as :func:`fit_homography`."""
     try:
-        A, mask = cv2.estimateAffine2D(np.float64(src), np.float64(dst), method=cv2.USAC_MAGSAC,
-                                       ransacReprojThreshold=float(threshold_px), maxIters=10000, confidence=0.9999)
+        A, mask = cv2.estimateAffine2D(
+            np.float64(src),
+            np.float64(dst),
+            method=cv2.USAC_MAGSAC,
+            ransacReprojThreshold=float(threshold_px),
+            maxIters=10000,
+            confidence=0.9999,
+        )
     except cv2.error:
         return None
     if A is None or mask is None or not np.all(np.isfinite(A)):
@@ -104,18 +111,24 @@ class RegistrationResult:
         return int(np.sum(self.inliers)) >= MIN_VERIFIED_INLIERS
 
     def to_dict(self, arrays: bool = True) -> dict:
-        doc = {"verified": self.verified, "image1": {"name": self.name1, "size": list(self.image_size1)},
-               "image2": {"name": self.name2, "size": list(self.image_size2)},
-               "settings": self.settings, "counts": self.counts(),
-               "transform": {"model": self.model, "H": self.H.tolist()},
-               "warnings": list(self.warnings), "timings": dict(self.timings)}
+        doc = {
+            "verified": self.verified,
+            "image1": {"name": self.name1, "size": list(self.image_size1)},
+            "image2": {"name": self.name2, "size": list(self.image_size2)},
+            "settings": self.settings,
+            "counts": self.counts(),
+            "transform": {"model": self.model, "H": self.H.tolist()},
+            "warnings": list(self.warnings),
+            "timings": dict(self.timings),
+        }
         if arrays:
             doc.update(match_arrays(self))
         return doc
 
 
-def register_scored(f1, f2, scored, model: str, threshold_px: float, keep_threshold: float,
-                    settings: dict) -> RegistrationResult:
+def register_scored(
+    f1, f2, scored, model: str, threshold_px: float, keep_threshold: float, settings: dict
+) -> RegistrationResult:
     """The robust fit of :meth:`llha_cli.pipeline.Matcher.register_features` on scored
     matches: the network-kept ones (logit > ``keep_threshold``); when they are too few or
     give no transform, every match. Raises PipelineError when no transform is found."""
@@ -132,23 +145,41 @@ def register_scored(f1, f2, scored, model: str, threshold_px: float, keep_thresh
         why = "no fit on them" if kept.sum() >= MIN_MATCHES else "too few"
         idx = np.arange(len(kept))
         fit = TRANSFORMS[model](scored.points1, scored.points2, threshold_px)
-        warnings.append(f"{f1.name} / {f2.name}: the network kept {int(kept.sum())} matches ({why} for a "
-                        f"{model}); fitted to all {len(kept)}")
+        warnings.append(
+            f"{f1.name} / {f2.name}: the network kept {int(kept.sum())} matches ({why} for a "
+            f"{model}); fitted to all {len(kept)}"
+        )
     if fit is None:
         raise PipelineError(f"{f1.name} / {f2.name}: no {model} found from {len(kept)} matches")
     H, mask = fit
     inliers = np.zeros(len(kept), bool)
     inliers[idx[mask]] = True
     if inliers.sum() < MIN_VERIFIED_INLIERS:
-        warnings.append(f"{f1.name} / {f2.name}: not verified: only {int(inliers.sum())} inliers (fewer than "
-                        f"{MIN_VERIFIED_INLIERS}); the images may not show the same scene")
-    timings = stage_timings(f1, f2, matching=scored.matching_s, network=scored.network_s,
-                            transform=time.perf_counter() - t0)
+        warnings.append(
+            f"{f1.name} / {f2.name}: not verified: only {int(inliers.sum())} inliers (fewer than "
+            f"{MIN_VERIFIED_INLIERS}); the images may not show the same scene"
+        )
+    timings = stage_timings(
+        f1, f2, matching=scored.matching_s, network=scored.network_s, transform=time.perf_counter() - t0
+    )
     nn = scored.matches
-    return RegistrationResult(f1.name, f2.name, f1.original_size, f2.original_size, model, H, f1.keypoints,
-                              f2.keypoints, np.stack([nn.idx1, nn.idx2], 1).astype(np.int64),
-                              scored.logits.astype(np.float32), kept, inliers, timings,
-                              {**settings, "transform_threshold_px": threshold_px}, warnings)
+    return RegistrationResult(
+        f1.name,
+        f2.name,
+        f1.original_size,
+        f2.original_size,
+        model,
+        H,
+        f1.keypoints,
+        f2.keypoints,
+        np.stack([nn.idx1, nn.idx2], 1).astype(np.int64),
+        scored.logits.astype(np.float32),
+        kept,
+        inliers,
+        timings,
+        {**settings, "transform_threshold_px": threshold_px},
+        warnings,
+    )
 
 
 def render_overlays(result: RegistrationResult, source, target, tile: int = 64) -> tuple[np.ndarray, np.ndarray]:
@@ -167,8 +198,9 @@ def render_overlays(result: RegistrationResult, source, target, tile: int = 64) 
 
 def warp_onto(src: np.ndarray, H: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """``src`` (an image in image-1 pixels) warped into image 2's frame of ``size`` (w, h)."""
-    return cv2.warpPerspective(src, np.asarray(H, np.float64), tuple(size), flags=cv2.INTER_LINEAR,
-                               borderMode=cv2.BORDER_CONSTANT)
+    return cv2.warpPerspective(
+        src, np.asarray(H, np.float64), tuple(size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
+    )
 
 
 def checkerboard(warped: np.ndarray, target: np.ndarray, tile: int = 64) -> np.ndarray:

@@ -83,17 +83,31 @@ def resolve_robust(method: str) -> str:
     return "ranked" if method == "none" else method
 
 
-def estimate_pose(name: str, corr: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshold_px: float = 1.0,
-                  seed: int = 0, scores: np.ndarray | None = None,
-                  E_net: np.ndarray | None = None) -> PoseEstimate | None:
+def estimate_pose(
+    name: str,
+    corr: np.ndarray,
+    K1: np.ndarray,
+    K2: np.ndarray,
+    threshold_px: float = 1.0,
+    seed: int = 0,
+    scores: np.ndarray | None = None,
+    E_net: np.ndarray | None = None,
+) -> PoseEstimate | None:
     """Run the estimator registered as ``name`` (see the module docstring)."""
     if name not in ESTIMATORS:
         raise ValueError(f"unknown estimator {name!r} (choose from {', '.join(ESTIMATORS)})")
     if needs_poselib(name) and not poselib_available():
         raise RuntimeError(f"estimator {name!r} needs PoseLib, which is not installed: pip install poselib")
     corr = np.asarray(corr, np.float64).reshape(-1, 4)
-    return ESTIMATORS[name](corr, np.asarray(K1, float), np.asarray(K2, float), float(threshold_px), seed=int(seed),
-                            scores=scores, E_net=E_net)
+    return ESTIMATORS[name](
+        corr,
+        np.asarray(K1, float),
+        np.asarray(K2, float),
+        float(threshold_px),
+        seed=int(seed),
+        scores=scores,
+        E_net=E_net,
+    )
 
 
 def enough_distinct_points(corr: np.ndarray, minimum: int = 5) -> bool:
@@ -119,8 +133,9 @@ def _network_weights(logits: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------- no RANSAC (network) ---
 
 
-def pose_from_network(corr: np.ndarray, logits: np.ndarray, E: np.ndarray | None = None, top_fraction: float = 0.1,
-                      refit: bool = False) -> PoseEstimate | None:
+def pose_from_network(
+    corr: np.ndarray, logits: np.ndarray, E: np.ndarray | None = None, top_fraction: float = 0.1, refit: bool = False
+) -> PoseEstimate | None:
     """The spec's "without RANSAC" pose: the network's E, decomposed by the cheirality
     test on the top ``top_fraction`` of matches by logit (at least 8).
 
@@ -143,8 +158,14 @@ def pose_from_network(corr: np.ndarray, logits: np.ndarray, E: np.ndarray | None
     return PoseEstimate(E, R, t, inliers)
 
 
-def irls_essential(corr: np.ndarray, weights: np.ndarray, focal_px: float, sigma_px: float = 2.0,
-                   iterations: int = 40, start_factor: float = 16.0) -> np.ndarray | None:
+def irls_essential(
+    corr: np.ndarray,
+    weights: np.ndarray,
+    focal_px: float,
+    sigma_px: float = 2.0,
+    iterations: int = 40,
+    start_factor: float = 16.0,
+) -> np.ndarray | None:
     """Deterministic robust refit of E from the network's weights, no random sampling:
     iteratively reweighted least squares with Cauchy weights on the Sampson error,
     ``w_i = w_net_i / (1 + (r_i / sigma)^2)``, sigma shrinking geometrically from
@@ -169,8 +190,9 @@ def _sampson_px(corr: np.ndarray, E: np.ndarray, focal: float) -> np.ndarray:
     return focal * sampson_distance(corr[:, :2], corr[:, 2:4], E)
 
 
-def pose_from_network_irls(corr: np.ndarray, logits: np.ndarray, K1: np.ndarray, K2: np.ndarray,
-                           sigma_px: float = 2.0) -> PoseEstimate | None:
+def pose_from_network_irls(
+    corr: np.ndarray, logits: np.ndarray, K1: np.ndarray, K2: np.ndarray, sigma_px: float = 2.0
+) -> PoseEstimate | None:
     """No-RANSAC pose: :func:`irls_essential` on ``relu(tanh(logits))``, then the
     cheirality test on the matches within ``sigma_px`` (or the top 10% by logit)."""
     focal = mean_focal(K1, K2)
@@ -189,8 +211,9 @@ def pose_from_network_irls(corr: np.ndarray, logits: np.ndarray, K1: np.ndarray,
     return PoseEstimate(E, R, t, inl)
 
 
-def pose_from_network_refined(corr: np.ndarray, logits: np.ndarray, K1: np.ndarray, K2: np.ndarray,
-                              sigma_px: float = 2.0) -> PoseEstimate | None:
+def pose_from_network_refined(
+    corr: np.ndarray, logits: np.ndarray, K1: np.ndarray, K2: np.ndarray, sigma_px: float = 2.0
+) -> PoseEstimate | None:
     """No-RANSAC pose, deterministic: :func:`pose_from_network_irls`, then PoseLib's
     non-linear relative-pose refinement (Cauchy loss of scale ``sigma_px`` on the Sampson
     error) over the matches the network keeps (logit > 0). Needs the poselib extra."""
@@ -203,9 +226,15 @@ def pose_from_network_refined(corr: np.ndarray, logits: np.ndarray, K1: np.ndarr
 RANKED_TOP_K = (8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256)
 
 
-def pose_from_network_ranked(corr: np.ndarray, logits: np.ndarray, K1: np.ndarray, K2: np.ndarray,
-                             sigma_px: float = 2.0, top_k: tuple[int, ...] = RANKED_TOP_K,
-                             refine: bool = True) -> PoseEstimate | None:
+def pose_from_network_ranked(
+    corr: np.ndarray,
+    logits: np.ndarray,
+    K1: np.ndarray,
+    K2: np.ndarray,
+    sigma_px: float = 2.0,
+    top_k: tuple[int, ...] = RANKED_TOP_K,
+    refine: bool = True,
+) -> PoseEstimate | None:
     """No-RANSAC pose, deterministic: several starts, no random sampling. For each ``k``
     of ``top_k``, the weighted eight-point on the ``k`` best matches by logit, then a few
     refits on its inliers (network-weighted matches within a threshold shrinking to
@@ -260,8 +289,9 @@ def pose_from_network_ranked(corr: np.ndarray, logits: np.ndarray, K1: np.ndarra
     return est
 
 
-def _poselib_refine(corr: np.ndarray, keep: np.ndarray, K1: np.ndarray, K2: np.ndarray, est: PoseEstimate,
-                    sigma_px: float) -> PoseEstimate:
+def _poselib_refine(
+    corr: np.ndarray, keep: np.ndarray, K1: np.ndarray, K2: np.ndarray, est: PoseEstimate, sigma_px: float
+) -> PoseEstimate:
     """PoseLib's Cauchy (scale ``sigma_px``) relative-pose refinement of ``est`` on the
     ``keep`` matches; ``est`` itself when that fails."""
     import poselib
@@ -310,13 +340,24 @@ _register_network_estimator("ranked", lambda c, s, K1, K2, px, E: pose_from_netw
 
 
 def _poselib_camera(K: np.ndarray) -> dict:
-    return {"model": "PINHOLE", "width": int(2 * K[0, 2]), "height": int(2 * K[1, 2]),
-            "params": [float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])]}
+    return {
+        "model": "PINHOLE",
+        "width": int(2 * K[0, 2]),
+        "height": int(2 * K[1, 2]),
+        "params": [float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])],
+    }
 
 
-def opencv_essential(corr: np.ndarray, K1: np.ndarray, K2: np.ndarray, method: str = "ransac",
-                     threshold_px: float = 1.0, seed: int = 0, prob: float = 0.999,
-                     max_iters: int = 1000) -> PoseEstimate | None:
+def opencv_essential(
+    corr: np.ndarray,
+    K1: np.ndarray,
+    K2: np.ndarray,
+    method: str = "ransac",
+    threshold_px: float = 1.0,
+    seed: int = 0,
+    prob: float = 0.999,
+    max_iters: int = 1000,
+) -> PoseEstimate | None:
     """OpenCV ``findEssentialMat`` (``ransac`` or ``magsac``: USAC_MAGSAC) on normalised
     matches, the pixel threshold converted with the mean focal length, then the
     cheirality test on each stacked solution."""
@@ -327,8 +368,9 @@ def opencv_essential(corr: np.ndarray, K1: np.ndarray, K2: np.ndarray, method: s
     p2 = np.ascontiguousarray(corr[:, 2:4], np.float64)
     cv2.setRNGSeed(seed)
     try:
-        E, mask = cv2.findEssentialMat(p1, p2, np.eye(3), method=flag, prob=prob,
-                                       threshold=threshold_px / mean_focal(K1, K2), maxIters=max_iters)
+        E, mask = cv2.findEssentialMat(
+            p1, p2, np.eye(3), method=flag, prob=prob, threshold=threshold_px / mean_focal(K1, K2), maxIters=max_iters
+        )
     except cv2.error:
         return None
     if E is None or mask is None:
@@ -353,8 +395,15 @@ def _magsac_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=Non
     return opencv_essential(corr, K1, K2, "magsac", threshold_px, seed)
 
 
-def poselib_essential(corr: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshold_px: float = 1.0, seed: int = 0,
-                      progressive: bool = False, options: dict | None = None) -> PoseEstimate | None:
+def poselib_essential(
+    corr: np.ndarray,
+    K1: np.ndarray,
+    K2: np.ndarray,
+    threshold_px: float = 1.0,
+    seed: int = 0,
+    progressive: bool = False,
+    options: dict | None = None,
+) -> PoseEstimate | None:
     """PoseLib LO-RANSAC on the relative pose (calibrated cameras, pixel threshold).
     ``progressive=True``: PROSAC sampling, the matches must come best first; ``options``:
     more PoseLib RANSAC options (``min_iterations``, ``success_prob``...)."""
@@ -399,8 +448,15 @@ def _poselib_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=No
     return poselib_prosac(corr, K1, K2, threshold_px, seed, scores, PROSAC_OPTIONS)
 
 
-def poselib_prosac(corr: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshold_px: float, seed: int,
-                   scores: np.ndarray, options: dict | None = None) -> PoseEstimate | None:
+def poselib_prosac(
+    corr: np.ndarray,
+    K1: np.ndarray,
+    K2: np.ndarray,
+    threshold_px: float,
+    seed: int,
+    scores: np.ndarray,
+    options: dict | None = None,
+) -> PoseEstimate | None:
     """PoseLib with PROSAC sampling, best ``scores`` first; inliers in the caller's order."""
     order = _prosac_order(scores, len(corr))
     est = poselib_essential(corr[order], K1, K2, threshold_px, seed, progressive=True, options=options)
@@ -429,8 +485,15 @@ def _ransac_options(threshold_px: float, seed: int, progressive: bool) -> dict:
     return {"max_epipolar_error": float(threshold_px), "seed": int(seed), "progressive_sampling": bool(progressive)}
 
 
-def shared_focal_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshold_px: float,
-                      seed: int = 0, scores: np.ndarray | None = None) -> PoseEstimate | None:
+def shared_focal_pose(
+    pts1: np.ndarray,
+    pts2: np.ndarray,
+    K1: np.ndarray,
+    K2: np.ndarray,
+    threshold_px: float,
+    seed: int = 0,
+    scores: np.ndarray | None = None,
+) -> PoseEstimate | None:
     """PoseLib's relative pose with one unknown focal length shared by both images
     (principal points from the prior K's); sets ``focal_px``. PROSAC order by ``scores``."""
     import poselib
@@ -442,7 +505,8 @@ def shared_focal_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np
     x2 = np.asarray(pts2, np.float64)[order] - K2[:2, 2]
     try:
         pair, info = poselib.estimate_shared_focal_relative_pose(
-            x1, x2, np.zeros(2), {**_ransac_options(threshold_px, seed, scores is not None), **PROSAC_OPTIONS}, {})
+            x1, x2, np.zeros(2), {**_ransac_options(threshold_px, seed, scores is not None), **PROSAC_OPTIONS}, {}
+        )
     except Exception:  # poselib raises plain RuntimeError / ValueError on degenerate input
         return None
     f = float(pair.camera1.focal())
@@ -454,8 +518,15 @@ def shared_focal_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np
     return PoseEstimate(essential_from_pose(R, t), R, t, _in_caller_order(order, inl), f)
 
 
-def fundamental_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshold_px: float,
-                     seed: int = 0, scores: np.ndarray | None = None) -> PoseEstimate | None:
+def fundamental_pose(
+    pts1: np.ndarray,
+    pts2: np.ndarray,
+    K1: np.ndarray,
+    K2: np.ndarray,
+    threshold_px: float,
+    seed: int = 0,
+    scores: np.ndarray | None = None,
+) -> PoseEstimate | None:
     """PoseLib's fundamental matrix (no intrinsics used), then ``E = K2^T F K1`` with the
     prior K's and the cheirality test for R, t. PROSAC order by ``scores``."""
     import poselib
@@ -466,7 +537,8 @@ def fundamental_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.
     x1, x2 = np.asarray(pts1, np.float64)[order], np.asarray(pts2, np.float64)[order]
     try:
         F, info = poselib.estimate_fundamental(
-            x1, x2, {**_ransac_options(threshold_px, seed, scores is not None), **PROSAC_OPTIONS}, {})
+            x1, x2, {**_ransac_options(threshold_px, seed, scores is not None), **PROSAC_OPTIONS}, {}
+        )
     except Exception:
         return None
     inl = np.asarray(info.get("inliers", []), bool)

@@ -30,7 +30,6 @@ class ScoredMatches:
     network_s: float
 
 
-
 MATCH_ARRAYS = ("keypoints1", "keypoints2", "matches", "scores", "network_inliers", "inliers")
 
 
@@ -38,8 +37,14 @@ def match_counts(result) -> dict:
     """The ``counts`` of a result with the :data:`MATCH_ARRAYS` (a MatchResult or a
     RegistrationResult)."""
     n, inl = len(result.matches), int(np.sum(result.inliers))
-    return {"keypoints1": len(result.keypoints1), "keypoints2": len(result.keypoints2), "matches": n,
-            "network_inliers": int(np.sum(result.network_inliers)), "inliers": inl, "inlier_ratio": inl / max(n, 1)}
+    return {
+        "keypoints1": len(result.keypoints1),
+        "keypoints2": len(result.keypoints2),
+        "matches": n,
+        "network_inliers": int(np.sum(result.network_inliers)),
+        "inliers": inl,
+        "inlier_ratio": inl / max(n, 1),
+    }
 
 
 def match_arrays(result) -> dict:

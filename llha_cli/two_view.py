@@ -33,8 +33,15 @@ MAX_H_E_INLIER_RATIO = 0.8  # COLMAP's max_H_inlier_ratio
 MIN_TRIANGULATION_ANGLE_DEG = 1.0  # below it, t is noise (COLMAP's mapper uses 1.5 for initial pairs)
 
 # COLMAP's TwoViewGeometry::ConfigurationType values, as stored in its database
-COLMAP_CONFIGS = {"undefined": 0, "degenerate": 1, "calibrated": 2, "uncalibrated": 3, "planar": 4,
-                  "panoramic": 5, "planar_or_panoramic": 6}
+COLMAP_CONFIGS = {
+    "undefined": 0,
+    "degenerate": 1,
+    "calibrated": 2,
+    "uncalibrated": 3,
+    "planar": 4,
+    "panoramic": 5,
+    "planar_or_panoramic": 6,
+}
 
 
 @dataclass
@@ -76,7 +83,7 @@ def triangulation_angles_deg(p1: np.ndarray, p2: np.ndarray, R: np.ndarray, t: n
     # closest points of the rays c1 + a d1 and c2 + b d2 (c1 = 0)
     b12 = np.sum(d1 * d2, 1)
     dc1, dc2 = d1 @ c2, d2 @ c2
-    den = np.maximum(1.0 - b12 ** 2, 1e-12)
+    den = np.maximum(1.0 - b12**2, 1e-12)
     a = (dc1 - b12 * dc2) / den
     b = (b12 * dc1 - dc2) / den
     X = 0.5 * (a[:, None] * d1 + (c2 + b[:, None] * d2))
@@ -86,16 +93,23 @@ def triangulation_angles_deg(p1: np.ndarray, p2: np.ndarray, R: np.ndarray, t: n
     return np.degrees(np.arccos(np.clip(np.abs(cos), -1.0, 1.0)))
 
 
-def homography_inliers(pts1_px: np.ndarray, pts2_px: np.ndarray, threshold_px: float,
-                       max_iters: int = 100) -> np.ndarray:
+def homography_inliers(
+    pts1_px: np.ndarray, pts2_px: np.ndarray, threshold_px: float, max_iters: int = 100
+) -> np.ndarray:
     """Inlier mask of an OpenCV RANSAC homography (reprojection error in image 2, pixels);
     all False when none is found. ``pts1_px``, ``pts2_px``: N x 2. Deterministic: OpenCV's
     RANSAC seeds its own generator."""
     if len(pts1_px) < 4:
         return np.zeros(len(pts1_px), bool)
     try:
-        H, mask = cv2.findHomography(np.float64(pts1_px), np.float64(pts2_px), cv2.RANSAC, float(threshold_px),
-                                     maxIters=max_iters, confidence=0.999)
+        H, mask = cv2.findHomography(
+            np.float64(pts1_px),
+            np.float64(pts2_px),
+            cv2.RANSAC,
+            float(threshold_px),
+            maxIters=max_iters,
+            confidence=0.999,
+        )
     except cv2.error:
         return np.zeros(len(pts1_px), bool)
     if H is None or mask is None:
@@ -103,9 +117,17 @@ def homography_inliers(pts1_px: np.ndarray, pts2_px: np.ndarray, threshold_px: f
     return mask.ravel().astype(bool)
 
 
-def classify_pair(pts1_px: np.ndarray, pts2_px: np.ndarray, inliers: np.ndarray, K1: np.ndarray, K2: np.ndarray,
-                  R: np.ndarray, t: np.ndarray, threshold_px: float = 4.0,
-                  min_verified_inliers: int = MIN_VERIFIED_INLIERS) -> PairGeometry:
+def classify_pair(
+    pts1_px: np.ndarray,
+    pts2_px: np.ndarray,
+    inliers: np.ndarray,
+    K1: np.ndarray,
+    K2: np.ndarray,
+    R: np.ndarray,
+    t: np.ndarray,
+    threshold_px: float = 4.0,
+    min_verified_inliers: int = MIN_VERIFIED_INLIERS,
+) -> PairGeometry:
     """The configuration of a pose estimate.
 
     ``pts1_px``, ``pts2_px``: M x 2 matched keypoints (undistorted pixels); ``inliers``:
@@ -125,20 +147,27 @@ def classify_pair(pts1_px: np.ndarray, pts2_px: np.ndarray, inliers: np.ndarray,
     parallax = angle >= MIN_TRIANGULATION_ANGLE_DEG
     if n_e < min_verified_inliers:
         config = "degenerate"
-        warning = (f"not verified: only {n_e} inliers (fewer than {min_verified_inliers}); the images may not show "
-                   "the same scene and the pose is unreliable")
+        warning = (
+            f"not verified: only {n_e} inliers (fewer than {min_verified_inliers}); the images may not show "
+            "the same scene and the pose is unreliable"
+        )
     elif ratio > MAX_H_E_INLIER_RATIO and not parallax:
         config = "panoramic"
-        warning = (f"pure rotation or no baseline (median triangulation angle {angle:.2f} deg, a homography explains "
-                   f"{n_h} of the {n_e} inliers): the translation direction is undetermined")
+        warning = (
+            f"pure rotation or no baseline (median triangulation angle {angle:.2f} deg, a homography explains "
+            f"{n_h} of the {n_e} inliers): the translation direction is undetermined"
+        )
     elif ratio > MAX_H_E_INLIER_RATIO:
         config = "planar"
-        warning = (f"planar scene (a homography explains {n_h} of the {n_e} inliers): E and the translation "
-                   "may be ambiguous")
+        warning = (
+            f"planar scene (a homography explains {n_h} of the {n_e} inliers): E and the translation may be ambiguous"
+        )
     elif not parallax:
         config = "calibrated"
-        warning = (f"almost no parallax (median triangulation angle {angle:.2f} deg): the translation direction "
-                   "is undetermined")
+        warning = (
+            f"almost no parallax (median triangulation angle {angle:.2f} deg): the translation direction "
+            "is undetermined"
+        )
     else:
         config, warning = "calibrated", None
     determined = parallax and config in ("calibrated", "planar")

@@ -70,8 +70,14 @@ def random_texture(height: int, width: int, seed: int) -> np.ndarray:
     return (img * 255).astype(np.uint8)
 
 
-def render_corner_pair(seed: int = 0, width: int = 480, height: int = 360, focal: float = 400.0,
-                       angle_deg: float = 8.0, centre2=(0.7, 0.1, 0.2)):
+def render_corner_pair(
+    seed: int = 0,
+    width: int = 480,
+    height: int = 360,
+    focal: float = 400.0,
+    angle_deg: float = 8.0,
+    centre2=(0.7, 0.1, 0.2),
+):
     """Two views of a textured room corner (walls ``z = 6 + x`` and ``z = 6 - x``, so the
     scene has depth and E is well defined). Camera 1 is at the origin and sees the
     texture as its image; camera 2 sits at ``centre2``, rotated by ``angle_deg``, and is

@@ -36,9 +36,16 @@ def random_rotation(rng: np.random.Generator, max_angle_deg: float = 180.0) -> n
     return cv2.Rodrigues(axis * angle)[0]
 
 
-def render_orbit(rng: np.random.Generator, textures: TextureBank, n_views: int, K: np.ndarray, size: tuple[int, int],
-                 radius: float = 7.0, arc_deg: float = 60.0, cfg: RenderConfig = RenderConfig()
-                 ) -> tuple[list[np.ndarray], list[tuple[np.ndarray, np.ndarray]]]:
+def render_orbit(
+    rng: np.random.Generator,
+    textures: TextureBank,
+    n_views: int,
+    K: np.ndarray,
+    size: tuple[int, int],
+    radius: float = 7.0,
+    arc_deg: float = 60.0,
+    cfg: RenderConfig = RenderConfig(),
+) -> tuple[list[np.ndarray], list[tuple[np.ndarray, np.ndarray]]]:
     """One "boxes" scene seen from ``n_views`` cameras on an arc of ``arc_deg`` around its
     centre, all looking at it: uint8 grey images (H x W) and their poses ``(R, t)``
     (``x_cam = R X + t``). A multi-view scene with known cameras, for testing SfM."""

@@ -60,14 +60,17 @@ def test_unrelated_photos_are_not_verified(run_cli, leuven, tmp_path):
     assert good["verified"] is True and good["geometry"]["config"] != "degenerate"
 
 
-@pytest.mark.parametrize("option, value, needle", [
-    ("--keep-logit", "nan", "--keep-logit nan"),  # case 3
-    ("--keep-logit", "inf", "--keep-logit inf"),
-    ("--threshold", "nan", "--keep-logit nan"),  # the deprecated spelling is checked the same way
-    ("--ransac-threshold", "nan", "--ransac-threshold nan"),
-    ("--seed", "99999999999999999999", "--seed"),  # case 4
-    ("--seed", "-1", "--seed"),
-])
+@pytest.mark.parametrize(
+    "option, value, needle",
+    [
+        ("--keep-logit", "nan", "--keep-logit nan"),  # case 3
+        ("--keep-logit", "inf", "--keep-logit inf"),
+        ("--threshold", "nan", "--keep-logit nan"),  # the deprecated spelling is checked the same way
+        ("--ransac-threshold", "nan", "--ransac-threshold nan"),
+        ("--seed", "99999999999999999999", "--seed"),  # case 4
+        ("--seed", "-1", "--seed"),
+    ],
+)
 def test_out_of_range_options_are_one_line_errors(run_cli, leuven, option, value, needle):
     a, b, K = leuven
     _one_line_error(run_cli("match", a, b, "--K", K, option, value), needle)
@@ -78,9 +81,15 @@ def test_stdout_on_a_full_disk_is_one_line(leuven):
     if not __import__("os").path.exists("/dev/full"):
         pytest.skip("no /dev/full here")
     with open("/dev/full", "w") as full:
-        proc = subprocess.run([sys.executable, "-m", "llha_cli", "match", str(a), str(b), "--K", str(K), "--json",
-                               "-q"], stdout=full, stderr=subprocess.PIPE, text=True, env=_cli_env(), cwd=REPO,
-                              timeout=120)
+        proc = subprocess.run(
+            [sys.executable, "-m", "llha_cli", "match", str(a), str(b), "--K", str(K), "--json", "-q"],
+            stdout=full,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=_cli_env(),
+            cwd=REPO,
+            timeout=120,
+        )
     _one_line_error(proc, "stdout")
 
 
@@ -105,8 +114,9 @@ def test_colmap_camera_and_geometry_always_agree(run_cli, leuven, tmp_path):
     a, b, K = leuven  # case 12
     db = tmp_path / "m.db"
     assert run_cli("match", a, b, "--K", K, "--colmap-db", db, "-q").returncode == 0
-    _one_line_error(run_cli("match", a, b, "--K", "700,700,375,281", "--colmap-db", db, "-q"), str(db),
-                    "other intrinsics")
+    _one_line_error(
+        run_cli("match", a, b, "--K", "700,700,375,281", "--colmap-db", db, "-q"), str(db), "other intrinsics"
+    )
     con = sqlite3.connect(db)
     params = np.frombuffer(con.execute("SELECT params FROM cameras").fetchone()[0], np.float64)
     con.close()
@@ -120,8 +130,9 @@ def test_nan_weights_are_named_as_corrupt(run_cli, leuven, tmp_path, test_weight
 
     with safe_open(str(test_weights), "np") as f:
         meta = f.metadata()
-    tensors = {k: np.full_like(v, np.nan) if v.dtype.kind == "f" else v
-               for k, v in load_file(str(test_weights)).items()}
+    tensors = {
+        k: np.full_like(v, np.nan) if v.dtype.kind == "f" else v for k, v in load_file(str(test_weights)).items()
+    }
     bad = tmp_path / "nan.safetensors"
     save_file(tensors, str(bad), metadata=meta)  # case 13
     a, b, K = leuven
@@ -154,12 +165,20 @@ def test_a_broken_yaml_K_names_the_file_without_opencv_text(run_cli, leuven, tmp
 
 def test_torch_backend_without_torch_names_the_extra(leuven):
     a, b, K = leuven  # a light install: what users run needs no torch, asking for it says which extra
-    code = ("import sys\n"
-            "import llha_cli.checkpoint as c\n"
-            "c.torch_available = lambda: False  # as in an install without the train extra\n"
-            "from llha_cli.cli import main\n"
-            "sys.argv = ['llha'] + sys.argv[1:]\n"
-            "main()\n")
-    proc = subprocess.run([sys.executable, "-c", code, "match", str(a), str(b), "--K", str(K), "--backend", "torch"],
-                          capture_output=True, text=True, env=_cli_env(), cwd=REPO, timeout=120)
+    code = (
+        "import sys\n"
+        "import llha_cli.checkpoint as c\n"
+        "c.torch_available = lambda: False  # as in an install without the train extra\n"
+        "from llha_cli.cli import main\n"
+        "sys.argv = ['llha'] + sys.argv[1:]\n"
+        "main()\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code, "match", str(a), str(b), "--K", str(K), "--backend", "torch"],
+        capture_output=True,
+        text=True,
+        env=_cli_env(),
+        cwd=REPO,
+        timeout=120,
+    )
     _one_line_error(proc, "--backend torch", "llha[train]")

@@ -29,8 +29,20 @@ def five_pairs(tmp_path_factory):
 
 
 def _batch(run_cli, folder, out, weights, *extra):
-    return run_cli("batch", folder, "--out-dir", out, "--weights", weights, "--max-keypoints", 300,
-                   "--keep-logit", "-1e9", "-q", *extra)
+    return run_cli(
+        "batch",
+        folder,
+        "--out-dir",
+        out,
+        "--weights",
+        weights,
+        "--max-keypoints",
+        300,
+        "--keep-logit",
+        "-1e9",
+        "-q",
+        *extra,
+    )
 
 
 def _db_counts(db):
@@ -68,8 +80,19 @@ def test_resume_into_a_new_database_fills_it(run_cli, five_pairs, tmp_path, test
 def test_resume_recomputes_results_of_other_options(run_cli, five_pairs, tmp_path, test_weights):
     out = tmp_path / "out"
     assert _batch(run_cli, five_pairs, out, test_weights).returncode == 0
-    proc = run_cli("batch", five_pairs, "--out-dir", out, "--weights", test_weights, "--max-keypoints", 200,
-                   "--keep-logit", "-1e9", "--resume")
+    proc = run_cli(
+        "batch",
+        five_pairs,
+        "--out-dir",
+        out,
+        "--weights",
+        test_weights,
+        "--max-keypoints",
+        200,
+        "--keep-logit",
+        "-1e9",
+        "--resume",
+    )
     assert proc.returncode == 0, proc.stderr
     assert "5 result file(s) were made with other options" in proc.stderr
     lines = [json.loads(x) for x in (out / "summary.jsonl").read_text().splitlines()]
@@ -94,8 +117,20 @@ def test_a_second_batch_on_the_same_folder_is_refused(run_cli, five_pairs, tmp_p
 
 def test_ctrl_c_says_how_to_resume(five_pairs, tmp_path, test_weights):
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "llha_cli", "batch", str(five_pairs), "--out-dir", str(out), "--weights",
-           str(test_weights), "--max-keypoints", "300", "--exhaustive"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "llha_cli",
+        "batch",
+        str(five_pairs),
+        "--out-dir",
+        str(out),
+        "--weights",
+        str(test_weights),
+        "--max-keypoints",
+        "300",
+        "--exhaustive",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_cli_env(), cwd=REPO)
     deadline = time.time() + 60
     while time.time() < deadline and not (out / "summary.jsonl").exists():

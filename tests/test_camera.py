@@ -87,13 +87,16 @@ def colmap_file(tmp_path):
     return p
 
 
-@pytest.mark.parametrize("cid,model,fy,dist", [
-    (1, "SIMPLE_PINHOLE", 500, None),
-    (2, "PINHOLE", 510, None),
-    (3, "SIMPLE_RADIAL", 500, [0.01, 0, 0, 0]),
-    (4, "RADIAL", 500, [0.01, -0.002, 0, 0]),
-    (5, "OPENCV", 510, [-0.2, 0.05, 0.001, -0.002]),
-])
+@pytest.mark.parametrize(
+    "cid,model,fy,dist",
+    [
+        (1, "SIMPLE_PINHOLE", 500, None),
+        (2, "PINHOLE", 510, None),
+        (3, "SIMPLE_RADIAL", 500, [0.01, 0, 0, 0]),
+        (4, "RADIAL", 500, [0.01, -0.002, 0, 0]),
+        (5, "OPENCV", 510, [-0.2, 0.05, 0.001, -0.002]),
+    ],
+)
 def test_colmap_models(colmap_file, cid, model, fy, dist):
     intr = load_intrinsics(colmap_file, camera_id=cid)
     # COLMAP's pixel centres are at +0.5: principal point (320.5, 240.5) is OpenCV's (320, 240)
@@ -121,8 +124,8 @@ def test_colmap_opencv_undistortion_matches_cv2(colmap_file):
     np.testing.assert_allclose(undistorted, expected, atol=0.01)  # cv2's default stops after 5 iterations
     # and it really is the inverse of the distortion model
     x = (undistorted - K[:2, 2]) / [500, 510]
-    r2 = (x ** 2).sum(1)
-    radial = 1 + dist[0] * r2 + dist[1] * r2 ** 2
+    r2 = (x**2).sum(1)
+    radial = 1 + dist[0] * r2 + dist[1] * r2**2
     xd = x[:, 0] * radial + 2 * dist[2] * x[:, 0] * x[:, 1] + dist[3] * (r2 + 2 * x[:, 0] ** 2)
     yd = x[:, 1] * radial + dist[2] * (r2 + 2 * x[:, 1] ** 2) + 2 * dist[3] * x[:, 0] * x[:, 1]
     np.testing.assert_allclose(np.c_[xd * 500 + 320, yd * 510 + 240], pts, atol=1e-6)
@@ -137,14 +140,17 @@ def test_intrinsics_scale_to_image_size(colmap_file):
 # ------------------------------------------------------------------ errors ---
 
 
-@pytest.mark.parametrize("content,needle", [
-    ("focal length five hundred\n", "not an intrinsics file"),
-    ("500 0 320\n0 500 240\n0 0 0\n", "singular"),
-    ("1 2 3\n2 4 6\n0 0 1\n", "singular"),
-    ("-500 0 320\n0 500 240\n0 0 1\n", "non-positive focal"),
-    ("500 0 320 0 500 240\n", "got 6"),
-    ("500 0 320\n0 500 240\n1 0 1\n", "not an intrinsics matrix"),
-])
+@pytest.mark.parametrize(
+    "content,needle",
+    [
+        ("focal length five hundred\n", "not an intrinsics file"),
+        ("500 0 320\n0 500 240\n0 0 0\n", "singular"),
+        ("1 2 3\n2 4 6\n0 0 1\n", "singular"),
+        ("-500 0 320\n0 500 240\n0 0 1\n", "non-positive focal"),
+        ("500 0 320 0 500 240\n", "got 6"),
+        ("500 0 320\n0 500 240\n1 0 1\n", "not an intrinsics matrix"),
+    ],
+)
 def test_bad_text_files(tmp_path, content, needle):
     p = tmp_path / "K.txt"
     p.write_text(content)
@@ -227,9 +233,11 @@ def test_exif_35mm_equivalent(tmp_path):
 
 
 def test_exif_focal_plane_resolution(tmp_path):
-    entries = [(0x920A, 5, struct.pack("<II", 50, 10)),  # 5 mm
-               (0xA20E, 5, struct.pack("<II", 200, 1)),  # 200 px / mm
-               (0xA210, 3, struct.pack("<H", 4))]  # unit: mm
+    entries = [
+        (0x920A, 5, struct.pack("<II", 50, 10)),  # 5 mm
+        (0xA20E, 5, struct.pack("<II", 200, 1)),  # 200 px / mm
+        (0xA210, 3, struct.pack("<H", 4)),
+    ]  # unit: mm
     intr = default_intrinsics(_jpeg_with_exif(tmp_path, entries), 300, 200)
     assert intr.source == "exif" and intr.K[0, 0] == pytest.approx(1000.0)
 

@@ -31,8 +31,14 @@ def probe():
     from conftest import REPO, _cli_env
 
     def run(*args):
-        out = subprocess.run([sys.executable, "-c", _PROBE, json.dumps([str(a) for a in args])], capture_output=True,
-                             text=True, timeout=120, env=_cli_env(), cwd=REPO)
+        out = subprocess.run(
+            [sys.executable, "-c", _PROBE, json.dumps([str(a) for a in args])],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            env=_cli_env(),
+            cwd=REPO,
+        )
         report = json.loads(out.stderr.strip().splitlines()[-1])
         return report, out
 
@@ -44,9 +50,19 @@ def test_version(run_cli):
     assert out.returncode == 0 and out.stdout.strip() == f"llha {__version__}"
 
 
-@pytest.mark.parametrize("args", [["--help"], ["--version"], ["match", "--help"], ["batch", "--help"],
-                                  ["register", "--help"],
-                                  ["eval", "--help"], ["train", "--help"], ["data", "build", "--help"]])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--help"],
+        ["--version"],
+        ["match", "--help"],
+        ["batch", "--help"],
+        ["register", "--help"],
+        ["eval", "--help"],
+        ["train", "--help"],
+        ["data", "build", "--help"],
+    ],
+)
 def test_help_and_version_do_not_import_torch(probe, args):
     report, out = probe(*args)
     assert report == {"code": 0, "torch": False}, out.stderr

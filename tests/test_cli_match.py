@@ -10,9 +10,26 @@ import pytest
 from llha_cli.checkpoint import default_weights_path
 from llha_cli.geometry import rotation_error_deg
 
-TOP_KEYS = {"llha_version", "image1", "image2", "weights", "settings", "intrinsics", "counts", "pose", "verified",
-            "warnings", "timings", "geometry", "keypoints1", "keypoints2", "matches", "scores", "network_inliers",
-            "inliers"}
+TOP_KEYS = {
+    "llha_version",
+    "image1",
+    "image2",
+    "weights",
+    "settings",
+    "intrinsics",
+    "counts",
+    "pose",
+    "verified",
+    "warnings",
+    "timings",
+    "geometry",
+    "keypoints1",
+    "keypoints2",
+    "matches",
+    "scores",
+    "network_inliers",
+    "inliers",
+}
 
 
 def _without_timings(doc: dict) -> dict:
@@ -31,8 +48,18 @@ def _assert_clean_error(proc, needle: str, code: int = 2):
 def test_match_example_outputs_and_determinism(run_cli, example_dir, test_weights, tmp_path):
     a, b, K = example_dir / "leuvenA.jpg", example_dir / "leuvenB.jpg", example_dir / "K.txt"
     common = [a, b, "--K", K, "--weights", test_weights, "--max-keypoints", 800]
-    proc = run_cli("match", *common, "--json", "--out", tmp_path / "r.json", "--draw", tmp_path / "d.png",
-                   "--draw-rejected", "--colmap-db", tmp_path / "db.db")
+    proc = run_cli(
+        "match",
+        *common,
+        "--json",
+        "--out",
+        tmp_path / "r.json",
+        "--draw",
+        tmp_path / "d.png",
+        "--draw-rejected",
+        "--colmap-db",
+        tmp_path / "db.db",
+    )
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)  # stdout holds exactly one JSON document
     assert set(doc) == TOP_KEYS
@@ -65,9 +92,23 @@ def test_match_known_motion(run_cli, corner_pair, test_weights):
     # An untrained network's logits fall either side of 0 at random; --threshold -1e9 keeps
     # every match so this checks the geometry path (MAGSAC on matches that are mostly right).
     K = corner_pair["K"]
-    proc = run_cli("match", corner_pair["a"], corner_pair["b"], "--K", f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}",
-                   "--weights", test_weights, "--robust", "magsac", "--threshold", "-1e9", "--json", "-q",
-                   "--max-keypoints", 1000)
+    proc = run_cli(
+        "match",
+        corner_pair["a"],
+        corner_pair["b"],
+        "--K",
+        f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}",
+        "--weights",
+        test_weights,
+        "--robust",
+        "magsac",
+        "--threshold",
+        "-1e9",
+        "--json",
+        "-q",
+        "--max-keypoints",
+        1000,
+    )
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
     assert doc["intrinsics"]["K1"]["source"] == "inline"
@@ -76,8 +117,9 @@ def test_match_known_motion(run_cli, corner_pair, test_weights):
 
 @pytest.mark.skipif(not default_weights_path().is_file(), reason="bundled checkpoint not trained yet")
 def test_match_example_with_bundled_weights(run_cli, example_dir):
-    proc = run_cli("match", example_dir / "leuvenA.jpg", example_dir / "leuvenB.jpg", "--K", example_dir / "K.txt",
-                   "--json", "-q")
+    proc = run_cli(
+        "match", example_dir / "leuvenA.jpg", example_dir / "leuvenB.jpg", "--K", example_dir / "K.txt", "--json", "-q"
+    )
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
     assert doc["counts"]["inliers"] >= 8 and doc["pose"]["fallback"] is None
@@ -100,20 +142,38 @@ def batch_folder(tmp_path, corner_pair):
 
 def test_batch_with_corrupt_image_and_resume(run_cli, batch_folder, test_weights, tmp_path):
     out = tmp_path / "out"
-    args = ["batch", batch_folder, "--out-dir", out, "--weights", test_weights, "--max-keypoints", 300,
-            "--threshold", "-1e9", "--workers", 2]
+    args = [
+        "batch",
+        batch_folder,
+        "--out-dir",
+        out,
+        "--weights",
+        test_weights,
+        "--max-keypoints",
+        300,
+        "--threshold",
+        "-1e9",
+        "--workers",
+        2,
+    ]
     proc = run_cli(*args)
     assert proc.returncode == 1, proc.stderr
     assert "Traceback" not in proc.stderr
     lines = [json.loads(line) for line in (out / "summary.jsonl").read_text().splitlines()]
     assert [(s["image1"], s["image2"], s["status"]) for s in lines] == [
-        ("01.png", "02.png", "ok"), ("02.png", "03.png", "ok"), ("03.png", "04.png", "failed")]
+        ("01.png", "02.png", "ok"),
+        ("02.png", "03.png", "ok"),
+        ("03.png", "04.png", "failed"),
+    ]
     assert "04.png" in lines[2]["reason"] and lines[2]["result"] is None
     for s in lines[:2]:
         doc = json.loads((out / s["result"]).read_text())
         assert doc["counts"] == s["counts"] and s["R"] == doc["pose"]["R"] and "total" in s["timing"]
     assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == [
-        "01.png__02.png.json", "02.png__03.png.json", "summary.jsonl"]
+        "01.png__02.png.json",
+        "02.png__03.png.json",
+        "summary.jsonl",
+    ]
     mtimes = {p.name: p.stat().st_mtime_ns for p in out.glob("*.json")}
 
     again = run_cli(*args, "--resume")
@@ -130,8 +190,22 @@ def test_batch_pairs_file_with_K_and_colmap(run_cli, corner_pair, test_weights, 
     K = " ".join(f"{v:g}" for v in corner_pair["K"].ravel())
     pairs.write_text(f"# img1 img2 [K1 K2]\na.png b.png {K} {K}\nb.png a.png\n")
     out = tmp_path / "out"
-    proc = run_cli("batch", "--pairs", pairs, "--out-dir", out, "--weights", test_weights, "--max-keypoints", 300,
-                   "--keep-logit", "-1e9", "--colmap-db", tmp_path / "db.db", "-q")
+    proc = run_cli(
+        "batch",
+        "--pairs",
+        pairs,
+        "--out-dir",
+        out,
+        "--weights",
+        test_weights,
+        "--max-keypoints",
+        300,
+        "--keep-logit",
+        "-1e9",
+        "--colmap-db",
+        tmp_path / "db.db",
+        "-q",
+    )
     # the second pair has no K: its geometry would disagree with the cameras the first pair stored
     assert proc.returncode == 1, proc.stderr
     lines = [json.loads(line) for line in (out / "summary.jsonl").read_text().splitlines()]
@@ -178,8 +252,10 @@ ERROR_CASES = {
     "out suffix": (lambda g, b, w, t: ["match", g, g, "--out", t / "r.txt"], "r.txt"),
     "batch folder": (lambda g, b, w, t: ["batch", t / "nofolder", "--out-dir", t / "o"], "nofolder"),
     "batch out-dir": (lambda g, b, w, t: ["batch", b["folder"].parent, "--out-dir", b["afile"] / "o"], "afile"),
-    "pairs file": (lambda g, b, w, t: ["batch", "--pairs", b["K_garbage"], "--out-dir", t / "o"],
-                   "K_garbage.txt line 1"),
+    "pairs file": (
+        lambda g, b, w, t: ["batch", "--pairs", b["K_garbage"], "--out-dir", t / "o"],
+        "K_garbage.txt line 1",
+    ),
 }
 
 

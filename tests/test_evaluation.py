@@ -61,9 +61,20 @@ def eval_set(tmp_path):
 def test_eval_cli_end_to_end(eval_set, tmp_path, run_cli):
     folder, weights = eval_set
     md, pp = tmp_path / "t.md", tmp_path / "pp.jsonl"
-    out = run_cli("eval", folder, "--weights", weights, "--methods",
-                  "llha:network,spec:ransac,opencv-ransac,opencv-magsac",
-                  "--json", "--markdown", md, "--per-pair", pp, timeout=300)
+    out = run_cli(
+        "eval",
+        folder,
+        "--weights",
+        weights,
+        "--methods",
+        "llha:network,spec:ransac,opencv-ransac,opencv-magsac",
+        "--json",
+        "--markdown",
+        md,
+        "--per-pair",
+        pp,
+        timeout=300,
+    )
     assert out.returncode == 0, out.stderr
     d = json.loads(out.stdout)
     r = d["sets"]["set"]

@@ -101,4 +101,3 @@ def test_mean_focal():
     K1 = np.diag([500.0, 510.0, 1.0])
     K2 = np.diag([700.0, 690.0, 1.0])
     assert mean_focal(K1, K2) == pytest.approx(600.0)
-

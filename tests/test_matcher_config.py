@@ -11,21 +11,24 @@ from llha_cli.errors import ConfigError, LlhaError
 from llha_cli.matcher_config import MatcherConfig
 
 
-@pytest.mark.parametrize("field, value, needle", [
-    ("robust", "foo", "robust method 'foo'"),
-    ("keep_logit", float("nan"), "keep_logit nan"),
-    ("keep_logit", float("inf"), "keep_logit inf"),
-    ("ransac_threshold_px", 0.0, "ransac_threshold_px 0.0"),
-    ("ransac_threshold_px", float("nan"), "ransac_threshold_px nan"),
-    ("seed", 2**31, "seed 2147483648"),
-    ("seed", -1, "seed -1"),
-    ("max_keypoints", 3, "max_keypoints 3"),
-    ("max_size", 4, "max_size 4"),
-    ("device", "tpu", "device 'tpu'"),
-    ("device", "cuda:x", "device 'cuda:x'"),
-    ("uncalibrated", "guess", "uncalibrated model 'guess'"),
-    ("backend", "jax", "backend 'jax'"),
-])
+@pytest.mark.parametrize(
+    "field, value, needle",
+    [
+        ("robust", "foo", "robust method 'foo'"),
+        ("keep_logit", float("nan"), "keep_logit nan"),
+        ("keep_logit", float("inf"), "keep_logit inf"),
+        ("ransac_threshold_px", 0.0, "ransac_threshold_px 0.0"),
+        ("ransac_threshold_px", float("nan"), "ransac_threshold_px nan"),
+        ("seed", 2**31, "seed 2147483648"),
+        ("seed", -1, "seed -1"),
+        ("max_keypoints", 3, "max_keypoints 3"),
+        ("max_size", 4, "max_size 4"),
+        ("device", "tpu", "device 'tpu'"),
+        ("device", "cuda:x", "device 'cuda:x'"),
+        ("uncalibrated", "guess", "uncalibrated model 'guess'"),
+        ("backend", "jax", "backend 'jax'"),
+    ],
+)
 def test_bad_values_fail_at_construction(field, value, needle):
     with pytest.raises(ConfigError, match=needle) as e:
         MatcherConfig(**{field: value})
@@ -40,7 +43,9 @@ def test_round_trips_through_a_dict():
 
 
 def test_the_public_configs_import_without_torch():
-    code = ("import sys\nfrom llha_cli import LLHAConfig, MatcherConfig, LlhaError\nMatcherConfig()\n"
-            "assert 'torch' not in sys.modules, 'torch imported'\n")
+    code = (
+        "import sys\nfrom llha_cli import LLHAConfig, MatcherConfig, LlhaError\nMatcherConfig()\n"
+        "assert 'torch' not in sys.modules, 'torch imported'\n"
+    )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr

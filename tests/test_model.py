@@ -79,8 +79,15 @@ def test_side_information_decision_sets_the_input_channels(side_info, channels):
 
 
 def test_config_values_are_checked_at_construction():
-    for bad in ({"ha_conv": "wide"}, {"global_pool": "median"}, {"side_info": "x"}, {"eight_point_dtype": "f16"},
-                {"channels": 0}, {"bottleneck": 30}, {"residual_clamp": -1.0}):
+    for bad in (
+        {"ha_conv": "wide"},
+        {"global_pool": "median"},
+        {"side_info": "x"},
+        {"eight_point_dtype": "f16"},
+        {"channels": 0},
+        {"bottleneck": 30},
+        {"residual_clamp": -1.0},
+    ):
         with pytest.raises(ValueError, match=next(iter(bad))):
             LLHAConfig(**bad)
 

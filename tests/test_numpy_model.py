@@ -55,12 +55,15 @@ def _same_E(E1, E2, atol):
     return np.allclose(E1, s * E2, atol=atol)
 
 
-@pytest.mark.parametrize("overrides", [
-    {},
-    {"side_info": "ratio+mutual"},
-    {"ha_conv": "literal", "global_pool": "max", "att_sigmoid": False, "side_info": "ratio"},
-    {"residual_clamp": 0.5, "stages": 3, "oa_filters": 2},  # (0 = unclamped is chaotic by design)
-])
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {},
+        {"side_info": "ratio+mutual"},
+        {"ha_conv": "literal", "global_pool": "max", "att_sigmoid": False, "side_info": "ratio"},
+        {"residual_clamp": 0.5, "stages": 3, "oa_filters": 2},  # (0 = unclamped is chaotic by design)
+    ],
+)
 def test_numpy_forward_matches_torch_for_every_decision(tmp_path, overrides):
     torch.manual_seed(1)
     model = _randomise_batch_norm(build_model("tiny", **overrides), seed=2)
@@ -139,6 +142,5 @@ def test_checkpoint_that_does_not_fit_its_config_is_rejected(tmp_path):
 
 
 def test_tensors_are_float32_copies():
-    net = NumpyLLHANet(build_model("tiny").config,
-                       {k: v.numpy() for k, v in build_model("tiny").state_dict().items()})
+    net = NumpyLLHANet(build_model("tiny").config, {k: v.numpy() for k, v in build_model("tiny").state_dict().items()})
     assert all(v.dtype == np.float32 for v in net._t.values())

@@ -88,8 +88,9 @@ def test_downscale_reports_original_pixels(test_weights, corner_pair, corner_res
 
 
 def test_robust_network_uses_network_inliers(test_weights, corner_pair):
-    r = Matcher(test_weights, robust="network", max_keypoints=500).match(corner_pair["a"], corner_pair["b"],
-                                                                         corner_pair["K"])
+    r = Matcher(test_weights, robust="network", max_keypoints=500).match(
+        corner_pair["a"], corner_pair["b"], corner_pair["K"]
+    )
     assert r.pose_method == "network" and r.settings["robust"] == "network"
     np.testing.assert_array_equal(r.inliers, r.network_inliers)
     np.testing.assert_array_equal(r.network_inliers, r.scores > 0)
@@ -105,8 +106,9 @@ def test_robust_none_is_deterministic_and_within_the_kept_set(test_weights, corn
 
 
 def test_fallback_when_network_keeps_nothing(test_weights, corner_pair):
-    r = Matcher(test_weights, threshold=1e9, max_keypoints=500).match(corner_pair["a"], corner_pair["b"],
-                                                                      corner_pair["K"])
+    r = Matcher(test_weights, threshold=1e9, max_keypoints=500).match(
+        corner_pair["a"], corner_pair["b"], corner_pair["K"]
+    )
     used = resolve_robust(DEFAULT_ROBUST)
     assert r.pose_method == "none" and used in r.pose_fallback and r.num_network_inliers == 0
     assert any(used in w for w in r.warnings)
@@ -115,7 +117,8 @@ def test_fallback_when_network_keeps_nothing(test_weights, corner_pair):
 @pytest.mark.skipif(not poselib_available(), reason="poselib extra not installed")
 def test_poselib(test_weights, corner_pair):
     r = Matcher(test_weights, robust="poselib", threshold=-1e9, max_keypoints=1000).match(
-        corner_pair["a"], corner_pair["b"], corner_pair["K"])
+        corner_pair["a"], corner_pair["b"], corner_pair["K"]
+    )
     assert r.pose_method == "poselib" and rotation_error_deg(r.R, corner_pair["R"]) < 2.0
 
 
@@ -170,11 +173,14 @@ def test_colmap_database(corner_result, tmp_path):
     assert colmap_pair_id(2, 1) == colmap_pair_id(1, 2)
     np.testing.assert_array_equal(stored, corner_result.matches[:, ::-1])
     rows, cols, blob, config, F, E = con.execute(
-        "SELECT rows, cols, data, config, F, E FROM two_view_geometries").fetchone()
+        "SELECT rows, cols, data, config, F, E FROM two_view_geometries"
+    ).fetchone()
     assert config == 2 and rows == corner_result.num_inliers
     inl = np.frombuffer(blob, np.uint32).reshape(rows, 2)
-    kp = {i: np.frombuffer(b, np.float32).reshape(n, c) for i, n, c, b in
-          con.execute("SELECT image_id, rows, cols, data FROM keypoints")}
+    kp = {
+        i: np.frombuffer(b, np.float32).reshape(n, c)
+        for i, n, c, b in con.execute("SELECT image_id, rows, cols, data FROM keypoints")
+    }
     np.testing.assert_allclose(kp[2], corner_result.keypoints1 + 0.5)  # COLMAP pixel centres
     # F in the stored order maps image-1 ("b") points to epipolar lines in image 2 ("a")
     F = np.frombuffer(F, np.float64).reshape(3, 3)
@@ -196,8 +202,13 @@ def test_colmap_database_reads_in_pycolmap(corner_result, tmp_path):
     pycolmap = pytest.importorskip("pycolmap")
     path = tmp_path / "db.db"
     with ColmapDatabase(path) as db:
-        db.add_result(corner_result, "a.png", "b.png", np.zeros((len(corner_result.keypoints1), 128)),
-                      np.zeros((len(corner_result.keypoints2), 128)))
+        db.add_result(
+            corner_result,
+            "a.png",
+            "b.png",
+            np.zeros((len(corner_result.keypoints1), 128)),
+            np.zeros((len(corner_result.keypoints2), 128)),
+        )
     db = pycolmap.Database.open(str(path)) if hasattr(pycolmap.Database, "open") else pycolmap.Database(str(path))
     try:
         n_keypoints = len(corner_result.keypoints1) + len(corner_result.keypoints2)

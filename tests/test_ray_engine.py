@@ -109,8 +109,11 @@ def test_killed_worker_loses_nothing(local_ray, frames, tmp_path):
         if report.ok + report.failed == 1 and not killed:
             # only an actor of the cluster this test started (a descendant of this process),
             # never another run's worker
-            pids = [p for p in subprocess.run(["pgrep", "-f", "_PairWorker"], capture_output=True,
-                                              text=True).stdout.split() if _descends_from(int(p), os.getpid())]
+            pids = [
+                p
+                for p in subprocess.run(["pgrep", "-f", "_PairWorker"], capture_output=True, text=True).stdout.split()
+                if _descends_from(int(p), os.getpid())
+            ]
             assert pids, "no matcher actor process of this test's cluster found"
             os.kill(int(pids[0]), signal.SIGKILL)
             killed.append(pids[0])
@@ -126,12 +129,24 @@ def test_killed_worker_loses_nothing(local_ray, frames, tmp_path):
 def test_cli_ray_engine_and_its_errors(run_cli, frames, tmp_path):
     folder, _ = frames
     out = tmp_path / "out"
-    proc = run_cli("batch", folder, "--out-dir", out, "--K", "400,400,239.5,179.5", "--max-keypoints", 300,
-                   "--engine", "ray", timeout=300)
+    proc = run_cli(
+        "batch",
+        folder,
+        "--out-dir",
+        out,
+        "--K",
+        "400,400,239.5,179.5",
+        "--max-keypoints",
+        300,
+        "--engine",
+        "ray",
+        timeout=300,
+    )
     assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr  # 1: the corrupt image
     assert "engine ray" in proc.stderr and len(_summary(out)) == 7
-    bad = run_cli("batch", folder, "--out-dir", tmp_path / "o2", "--engine", "ray", "--address", "127.0.0.1:9",
-                  timeout=300)
+    bad = run_cli(
+        "batch", folder, "--out-dir", tmp_path / "o2", "--engine", "ray", "--address", "127.0.0.1:9", timeout=300
+    )
     assert bad.returncode == 2 and "Traceback" not in bad.stderr, bad.stderr
     assert "127.0.0.1:9" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
     wrong = run_cli("batch", folder, "--out-dir", tmp_path / "o3", "--address", "auto")

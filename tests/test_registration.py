@@ -20,8 +20,7 @@ def _points(rng, H, n=200, outliers=100):
     return src, dst
 
 
-@pytest.mark.parametrize("fit, H", [(fit_homography, H_TRUE),
-                                    (fit_affine, np.vstack([H_TRUE[:2], [0, 0, 1]]))])
+@pytest.mark.parametrize("fit, H", [(fit_homography, H_TRUE), (fit_affine, np.vstack([H_TRUE[:2], [0, 0, 1]]))])
 def test_fits_recover_the_transform_despite_outliers(fit, H):
     rng = np.random.default_rng(0)
     src, dst = _points(rng, H)
@@ -72,8 +71,22 @@ def test_matcher_register_finds_the_warp(warped_example):
 
 def test_cli_register_writes_json_warp_and_checkerboard(run_cli, warped_example, tmp_path):
     src, dst, (w, h) = warped_example
-    proc = run_cli("register", src, dst, "--model", "homography", "--out", tmp_path / "r.json", "--warp",
-                   tmp_path / "w.png", "--checkerboard", tmp_path / "c.png", "--tile", 32, "--json")
+    proc = run_cli(
+        "register",
+        src,
+        dst,
+        "--model",
+        "homography",
+        "--out",
+        tmp_path / "r.json",
+        "--warp",
+        tmp_path / "w.png",
+        "--checkerboard",
+        tmp_path / "c.png",
+        "--tile",
+        32,
+        "--json",
+    )
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
     assert doc == json.loads((tmp_path / "r.json").read_text())
@@ -98,13 +111,15 @@ def test_batch_registers_pairs_with_either_engine(run_cli, warped_example, tmp_p
     doc = json.loads((out / lines[0]["result"]).read_text())
     assert doc["transform"]["H"] == lines[0]["H"]
     again = run_cli("batch", "--pairs", pairs, "--out-dir", out, "--register", "homography", "-q", "--resume")
-    assert again.returncode == 0 and all(json.loads(x)["resumed"] for x in (out / "summary.jsonl").read_text()
-                                         .splitlines())
+    assert again.returncode == 0 and all(
+        json.loads(x)["resumed"] for x in (out / "summary.jsonl").read_text().splitlines()
+    )
     matched = run_cli("batch", "--pairs", pairs, "--out-dir", out, "-q", "--resume")  # another kind: recomputed
     lines = [json.loads(x) for x in (out / "summary.jsonl").read_text().splitlines()]
     assert matched.returncode == 0 and not any(s["resumed"] for s in lines) and "pose_method" in lines[0]
-    bad = run_cli("batch", "--pairs", pairs, "--out-dir", out, "--register", "homography", "--colmap-db",
-                  tmp_path / "db.db")
+    bad = run_cli(
+        "batch", "--pairs", pairs, "--out-dir", out, "--register", "homography", "--colmap-db", tmp_path / "db.db"
+    )
     assert bad.returncode == 2 and "--colmap-db" in bad.stderr
 
 

@@ -86,8 +86,9 @@ def test_stacked_opencv_solutions_are_all_tried(monkeypatch):
     corr, R, t, K, true = scene(2, outlier_fraction=0.0)
     E_true = essential_from_pose(R, t)
     E_wrong = essential_from_pose(random_rotation(np.random.default_rng(9), 60), [0.0, 1.0, 0.0])
-    monkeypatch.setattr(cv2, "findEssentialMat",
-                        lambda *a, **k: (np.vstack([E_wrong, E_true]), np.ones((len(corr), 1), np.uint8)))
+    monkeypatch.setattr(
+        cv2, "findEssentialMat", lambda *a, **k: (np.vstack([E_wrong, E_true]), np.ones((len(corr), 1), np.uint8))
+    )
     est = opencv_essential(corr, K, K)
     assert rotation_error_deg(est.R, R) < 1e-3
 

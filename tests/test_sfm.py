@@ -25,8 +25,10 @@ def _random_cameras(n, rng):
 
 
 def _write_gt(path: Path, cams):
-    images = {f"{i}.jpg": {"K": np.diag([500.0, 500.0, 1.0]).tolist(), "R": R.tolist(), "t": t.tolist()}
-              for i, (R, t) in enumerate(cams)}
+    images = {
+        f"{i}.jpg": {"K": np.diag([500.0, 500.0, 1.0]).tolist(), "R": R.tolist(), "t": t.tolist()}
+        for i, (R, t) in enumerate(cams)
+    }
     path.write_text(json.dumps({"images": images}))
 
 
@@ -138,6 +140,7 @@ def test_build_on_a_rendered_multiview_scene(tmp_path):
         err = math.degrees(math.acos(np.clip((np.trace(rec.R.T @ R_true) - 1) / 2, -1, 1)))
         assert err < 1.0  # labels come from a pose that is right
         assert rec.labels("both", 3.0).mean() > 0.05  # and NN matching finds real inliers under it
+
     # a second build reuses the cached reconstruction and the finished shards
     def stamps():
         files = [tmp_path / "out" / "sfm" / "orbit" / "summary.json", *sorted((tmp_path / "out").glob("shard_*.npz"))]

@@ -37,10 +37,14 @@ print(json.dumps(out))
 
 def _probe(example_dir, weights, threads: int, backend: str = "numpy") -> dict:
     env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
-    env.update({"OPENBLAS_NUM_THREADS": str(threads), "OMP_NUM_THREADS": str(threads),
-                "MKL_NUM_THREADS": str(threads)})
-    out = subprocess.run([sys.executable, "-c", PROBE, str(example_dir), str(weights), backend, str(threads)],
-                         capture_output=True, text=True, env=env, timeout=300)
+    env.update({"OPENBLAS_NUM_THREADS": str(threads), "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)})
+    out = subprocess.run(
+        [sys.executable, "-c", PROBE, str(example_dir), str(weights), backend, str(threads)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout.strip().splitlines()[-1])
 

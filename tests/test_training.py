@@ -16,9 +16,17 @@ def records():
 
 
 def cfg(iterations):
-    return TrainConfig(recipe="test", profile="tiny", model_overrides=(("side_info", "ratio+mutual"),),
-                       iterations=iterations, batch_size=2, max_matches=128, essential_start=2,
-                       validate_every=2, threads=1)
+    return TrainConfig(
+        recipe="test",
+        profile="tiny",
+        model_overrides=(("side_info", "ratio+mutual"),),
+        iterations=iterations,
+        batch_size=2,
+        max_matches=128,
+        essential_start=2,
+        validate_every=2,
+        threads=1,
+    )
 
 
 def test_resumed_run_equals_uninterrupted_run(records, tmp_path):
@@ -44,10 +52,17 @@ def test_best_checkpoint_follows_the_selection_metric(records, tmp_path):
     assert json.loads(read_metadata(best)["iterations"]) == 4
 
 
-@pytest.mark.parametrize("changes, needle", [
-    ({"label_rule": "x"}, "label_rule='x'"), ({"side_info": "x"}, "side_info='x'"), ({"recipe": "gpu"}, None),
-    ({"iterations": 0}, "iterations=0"), ({"lr_decay_at": 1.5}, "lr_decay_at=1.5"), ({"bogus": 1}, "bogus"),
-])
+@pytest.mark.parametrize(
+    "changes, needle",
+    [
+        ({"label_rule": "x"}, "label_rule='x'"),
+        ({"side_info": "x"}, "side_info='x'"),
+        ({"recipe": "gpu"}, None),
+        ({"iterations": 0}, "iterations=0"),
+        ({"lr_decay_at": 1.5}, "lr_decay_at=1.5"),
+        ({"bogus": 1}, "bogus"),
+    ],
+)
 def test_recipe_options_are_checked_before_training(changes, needle):
     from llha_cli.training import recipe_config
 
@@ -62,8 +77,12 @@ def test_cli_rejects_bad_training_options_in_one_line(run_cli, tmp_path):
     from llha_cli.data.records import save_shard
 
     save_shard([generate_pair(np.random.default_rng(1))], tmp_path / "shard_00000.npz")
-    for extra, needle in ((["--side-info", "x"], "side_info='x'"), (["--label-rule", "x"], "label_rule='x'"),
-                          (["--mix", "x"], "--mix"), (["--iterations", "0"], "iterations=0")):
+    for extra, needle in (
+        (["--side-info", "x"], "side_info='x'"),
+        (["--label-rule", "x"], "label_rule='x'"),
+        (["--mix", "x"], "--mix"),
+        (["--iterations", "0"], "iterations=0"),
+    ):
         out = run_cli("train", "--data", tmp_path, "--out", tmp_path / "run", *extra)
         assert out.returncode == 2 and needle in out.stderr and "Traceback" not in out.stderr, out.stderr
         assert len(out.stderr.strip().splitlines()) == 1

@@ -25,8 +25,12 @@ from .match import match
 from .register import register
 from .train import train
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
-                  help="llha: learned two-view correspondence filtering and relative pose (LLHA-Net).")
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="llha: learned two-view correspondence filtering and relative pose (LLHA-Net).",
+)
 
 
 def _version(value: bool) -> None:
@@ -38,8 +42,11 @@ def _version(value: bool) -> None:
 
 
 @app.callback()
-def _main(version: Optional[bool] = typer.Option(None, "--version", callback=_version, is_eager=True,
-                                                 help="Print the version and exit.")):
+def _main(
+    version: Optional[bool] = typer.Option(
+        None, "--version", callback=_version, is_eager=True, help="Print the version and exit."
+    ),
+):
     pass
 
 

@@ -20,8 +20,13 @@ from . import common
 from . import options as o
 
 
-def _pairs(folder: Optional[Path], pairs_file: Optional[Path], image_dir: Optional[Path], exhaustive: bool,
-           window: Optional[int]):
+def _pairs(
+    folder: Optional[Path],
+    pairs_file: Optional[Path],
+    image_dir: Optional[Path],
+    exhaustive: bool,
+    window: Optional[int],
+):
     from ..batch import folder_pairs, read_pairs_file
 
     if (folder is None) == (pairs_file is None):
@@ -47,25 +52,40 @@ def _pairs(folder: Optional[Path], pairs_file: Optional[Path], image_dir: Option
 
 
 def batch(
-    folder: Optional[Path] = typer.Argument(None, help="A folder of images (default pairs: consecutive by "
-                                            "sorted name)."),
-    pairs_file: Optional[Path] = typer.Option(None, "--pairs", help="Pairs file: 'img1 img2 [K1 (9 numbers) "
-                                              "K2 (9 numbers)]' per line."),
-    image_dir: Optional[Path] = typer.Option(None, "--image-dir", help="Root of the pairs file's image paths "
-                                             "(default: its folder)."),
+    folder: Optional[Path] = typer.Argument(
+        None, help="A folder of images (default pairs: consecutive by sorted name)."
+    ),
+    pairs_file: Optional[Path] = typer.Option(
+        None, "--pairs", help="Pairs file: 'img1 img2 [K1 (9 numbers) K2 (9 numbers)]' per line."
+    ),
+    image_dir: Optional[Path] = typer.Option(
+        None, "--image-dir", help="Root of the pairs file's image paths (default: its folder)."
+    ),
     exhaustive: bool = typer.Option(False, "--exhaustive", help="All pairs of the folder's images."),
     window: Optional[int] = typer.Option(None, "--window", help="Pair each image with the next W images by name."),
     out_dir: Path = typer.Option(..., "--out-dir", help="Folder for one result JSON per pair and summary.jsonl."),
-    resume: bool = typer.Option(False, "--resume", help="Skip pairs whose result file exists and was made with the "
-                                "same options, weights and intrinsics (others are recomputed, as are pairs missing "
-                                "from --colmap-db)."),
-    workers: Optional[int] = typer.Option(None, "--workers", help="local: threads for SIFT (default 2); ray: "
-                                          "matcher actors (default: half the cluster's CPUs)."),
-    engine: str = typer.Option("local", "--engine", help="local (this process) or ray (a Ray cluster; the "
-                               "optional extra llha\\[ray])."),
-    address: Optional[str] = typer.Option(None, "--address", help="--engine ray: the cluster (auto = the one "
-                                          "'ray start' runs on this machine, or HOST:PORT); default: a local "
-                                          "Ray cluster on this machine's cores."),
+    resume: bool = typer.Option(
+        False,
+        "--resume",
+        help="Skip pairs whose result file exists and was made with the "
+        "same options, weights and intrinsics (others are recomputed, as are pairs missing "
+        "from --colmap-db).",
+    ),
+    workers: Optional[int] = typer.Option(
+        None,
+        "--workers",
+        help="local: threads for SIFT (default 2); ray: matcher actors (default: half the cluster's CPUs).",
+    ),
+    engine: str = typer.Option(
+        "local", "--engine", help="local (this process) or ray (a Ray cluster; the optional extra llha\\[ray])."
+    ),
+    address: Optional[str] = typer.Option(
+        None,
+        "--address",
+        help="--engine ray: the cluster (auto = the one "
+        "'ray start' runs on this machine, or HOST:PORT); default: a local "
+        "Ray cluster on this machine's cores.",
+    ),
     K: o.KOption = None,
     K2: o.K2Option = None,
     camera_id: o.CameraId = None,
@@ -82,10 +102,14 @@ def batch(
     ransac_threshold: o.RansacThreshold = DEFAULT_RANSAC_THRESHOLD_PX,
     seed: o.Seed = 0,
     colmap_db: Optional[Path] = typer.Option(None, "--colmap-db", help="Add every ok pair to a COLMAP database."),
-    register: Optional[str] = typer.Option(None, "--register", help="Register each pair with a homography or an "
-                                           "affine transform instead (as llha register)."),
-    register_threshold: float = typer.Option(DEFAULT_REGISTER_THRESHOLD_PX, "--register-threshold",
-                                             help="--register: inlier threshold, pixels."),
+    register: Optional[str] = typer.Option(
+        None,
+        "--register",
+        help="Register each pair with a homography or an affine transform instead (as llha register).",
+    ),
+    register_threshold: float = typer.Option(
+        DEFAULT_REGISTER_THRESHOLD_PX, "--register-threshold", help="--register: inlier threshold, pixels."
+    ),
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or summary on stderr.")] = False,
 ):
     """Match many pairs (a folder or a pairs file), SIFT once per image; exit 1 if any pair failed."""
@@ -94,8 +118,18 @@ def batch(
     from ..batch import EngineError, run_batch
     from ..io.results import check_directory_writable, check_writable
 
-    config = o.matcher_config(weights, device, backend, max_keypoints, max_size, robust,
-                              o.keep_logit_of(keep_logit, threshold), ransac_threshold, seed, uncalibrated)
+    config = o.matcher_config(
+        weights,
+        device,
+        backend,
+        max_keypoints,
+        max_size,
+        robust,
+        o.keep_logit_of(keep_logit, threshold),
+        ransac_threshold,
+        seed,
+        uncalibrated,
+    )
     common.check_weights_file(weights)
     common.check_at_least("--window", window, 1)
     common.check_at_least("--workers", workers, 1)
@@ -130,20 +164,31 @@ def batch(
         except EngineError as e:
             common.fail(str(e))
         if not quiet:
-            common.err.print(escape(f"ray: {'local cluster' if address is None else address}, {cpus} CPUs"),
-                             highlight=False)
+            common.err.print(
+                escape(f"ray: {'local cluster' if address is None else address}, {cpus} CPUs"), highlight=False
+            )
     db = common.open_colmap(colmap_db)
     progress = common.progress_bar("batch", TextColumn("{task.fields[status]}"), disable=quiet)
     try:
         with progress:
             task = progress.add_task("batch", total=len(pairs), status="")
-            report = run_batch(matcher, pairs, out_dir, intr1, intr2, resume,
-                               workers or (2 if engine == "local" else None), db,
-                               on_pair=lambda r: progress.update(task, completed=r.ok + r.failed,
-                                                                 status=f"ok {r.ok} failed {r.failed}, "
-                                                                        f"{r.pairs_per_s:.2f} pairs/s"),
-                               engine=engine, address=address, register=register,
-                               register_threshold_px=register_threshold)
+            report = run_batch(
+                matcher,
+                pairs,
+                out_dir,
+                intr1,
+                intr2,
+                resume,
+                workers or (2 if engine == "local" else None),
+                db,
+                on_pair=lambda r: progress.update(
+                    task, completed=r.ok + r.failed, status=f"ok {r.ok} failed {r.failed}, {r.pairs_per_s:.2f} pairs/s"
+                ),
+                engine=engine,
+                address=address,
+                register=register,
+                register_threshold_px=register_threshold,
+            )
     except EngineError as e:
         common.fail(str(e))
     except BlockingIOError as e:  # another batch holds the folder's lock
@@ -151,31 +196,50 @@ def batch(
     except OSError as e:
         common.fail(str(e) if str(out_dir) in str(e) else f"{out_dir / 'summary.jsonl'}: {e.strerror or e}")
     except KeyboardInterrupt:
-        common.err.print(escape(f"interrupted: every finished pair is saved in {out_dir}; rerun the same command "
-                                "with --resume to continue"), highlight=False, soft_wrap=True)
+        common.err.print(
+            escape(
+                f"interrupted: every finished pair is saved in {out_dir}; rerun the same command "
+                "with --resume to continue"
+            ),
+            highlight=False,
+            soft_wrap=True,
+        )
         raise typer.Exit(130) from None
     finally:
         if db is not None:
             db.close()
     if not quiet:
         if report.recomputed:
-            common.warn(f"--resume: {report.recomputed} result file(s) were made with other options, weights or "
-                        "intrinsics and were recomputed")
+            common.warn(
+                f"--resume: {report.recomputed} result file(s) were made with other options, weights or "
+                "intrinsics and were recomputed"
+            )
         if report.readded:
-            common.warn(f"--resume: {report.readded} finished pair(s) missing from {colmap_db} were recomputed "
-                        "and added to it")
+            common.warn(
+                f"--resume: {report.readded} finished pair(s) missing from {colmap_db} were recomputed and added to it"
+            )
         if report.unverified:
             shown = ", ".join(report.unverified[:10]) + (" ..." if len(report.unverified) > 10 else "")
-            common.warn(f"{len(report.unverified)} pair(s) not verified (too few inliers; 'verified': false in "
-                        f"summary.jsonl, no inlier matches in --colmap-db): {shown}")
+            common.warn(
+                f"{len(report.unverified)} pair(s) not verified (too few inliers; 'verified': false in "
+                f"summary.jsonl, no inlier matches in --colmap-db): {shown}"
+            )
         for f in report.failures[:20]:
             common.err.print(f"[red]failed:[/] {escape(f)}", highlight=False, soft_wrap=True)
         if len(report.failures) > 20:
-            common.err.print(escape(f"... and {len(report.failures) - 20} more failures (see {report.summary_path})"),
-                      highlight=False)
-        common.err.print(escape(f"{report.pairs} pairs: {report.ok} ok ({report.resumed} resumed), "
-                                f"{report.failed} failed in {report.seconds:.1f} s ({report.pairs_per_s:.2f} "
-                                f"pairs/s, engine {engine}); results in {out_dir}, "
-                                f"summary {report.summary_path}"), highlight=False, soft_wrap=True)
+            common.err.print(
+                escape(f"... and {len(report.failures) - 20} more failures (see {report.summary_path})"),
+                highlight=False,
+            )
+        common.err.print(
+            escape(
+                f"{report.pairs} pairs: {report.ok} ok ({report.resumed} resumed), "
+                f"{report.failed} failed in {report.seconds:.1f} s ({report.pairs_per_s:.2f} "
+                f"pairs/s, engine {engine}); results in {out_dir}, "
+                f"summary {report.summary_path}"
+            ),
+            highlight=False,
+            soft_wrap=True,
+        )
     if report.failed:
         raise typer.Exit(1)

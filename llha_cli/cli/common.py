@@ -13,16 +13,21 @@ from rich.markup import escape
 
 err = Console(stderr=True)
 
-K_HELP = ("Intrinsics of both images: a file (3x3 text matrix, 9 numbers, OpenCV YAML/XML with camera_matrix, "
-          "COLMAP cameras.txt) or inline fx,fy,cx,cy. Default: EXIF focal length, else f = 1.2 max(w, h).")
-ROBUST_HELP = ("Pose from the network-kept matches: auto (poselib when installed, else magsac), none (no "
-               "RANSAC: a deterministic pose from the network's scores), network (the paper's: the network's own "
-               "E), ransac, magsac or poselib (samples the matches best-first by network score).")
-BACKEND_HELP = ("The network's forward: auto (numpy on the CPU, no torch import; torch on a GPU), numpy or "
-                "torch.")
-UNCALIBRATED_HELP = ("Without intrinsics (no --K, no EXIF focal length): auto (shared-focal when the pose rotates "
-                     "at least 2 deg, else prior), prior (E with f = 1.2 max(w, h)), shared-focal (estimate one "
-                     "focal length for both images) or fundamental (F, then the pose with the prior f).")
+K_HELP = (
+    "Intrinsics of both images: a file (3x3 text matrix, 9 numbers, OpenCV YAML/XML with camera_matrix, "
+    "COLMAP cameras.txt) or inline fx,fy,cx,cy. Default: EXIF focal length, else f = 1.2 max(w, h)."
+)
+ROBUST_HELP = (
+    "Pose from the network-kept matches: auto (poselib when installed, else magsac), none (no "
+    "RANSAC: a deterministic pose from the network's scores), network (the paper's: the network's own "
+    "E), ransac, magsac or poselib (samples the matches best-first by network score)."
+)
+BACKEND_HELP = "The network's forward: auto (numpy on the CPU, no torch import; torch on a GPU), numpy or torch."
+UNCALIBRATED_HELP = (
+    "Without intrinsics (no --K, no EXIF focal length): auto (shared-focal when the pose rotates "
+    "at least 2 deg, else prior), prior (E with f = 1.2 max(w, h)), shared-focal (estimate one "
+    "focal length for both images) or fundamental (F, then the pose with the prior f)."
+)
 WEIGHTS_HELP = "Checkpoint (default: $LLHA_WEIGHTS or the bundled one)."
 
 
@@ -152,5 +157,14 @@ def progress_bar(label: str, *columns, disable: bool = False, transient: bool = 
         TimeRemainingColumn,
     )
 
-    return Progress(TextColumn(f"[bold]{escape(label)}"), BarColumn(), MofNCompleteColumn(), *columns,
-                    TimeElapsedColumn(), TimeRemainingColumn(), console=err, disable=disable, transient=transient)
+    return Progress(
+        TextColumn(f"[bold]{escape(label)}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        *columns,
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=err,
+        disable=disable,
+        transient=transient,
+    )

@@ -18,16 +18,24 @@ data_app = typer.Typer(no_args_is_help=True, help="Build and inspect training da
 def data_build(
     out: Path = typer.Argument(..., help="Dataset folder (outside the repository)."),
     pairs: int = typer.Option(24000, help="Number of pairs (synthetic, rendered; sfm takes the co-visible pairs)."),
-    source: str = typer.Option("synthetic", help="synthetic (geometric, simulated NN matching), rendered "
-                               "(textured planar scenes, real SIFT + NN) or sfm (photo collections posed by "
-                               "pycolmap, real SIFT + NN)."),
+    source: str = typer.Option(
+        "synthetic",
+        help="synthetic (geometric, simulated NN matching), rendered "
+        "(textured planar scenes, real SIFT + NN) or sfm (photo collections posed by "
+        "pycolmap, real SIFT + NN).",
+    ),
     textures: Optional[Path] = typer.Option(None, help="rendered: a folder of photos used as textures (recursive)."),
-    scenes: Optional[Path] = typer.Option(None, help="sfm: a folder of scenes, each with images/ (and optionally "
-                                          "meta/intrinsics_prior.json, meta/gt_cameras.json)."),
+    scenes: Optional[Path] = typer.Option(
+        None,
+        help="sfm: a folder of scenes, each with images/ (and optionally "
+        "meta/intrinsics_prior.json, meta/gt_cameras.json).",
+    ),
     max_images: int = typer.Option(0, help="sfm: images per scene, evenly spaced; 0 = all (matching is exhaustive)."),
     pairs_per_scene: int = typer.Option(1000, help="sfm: at most this many co-visible pairs per scene."),
     threads: int = typer.Option(2, help="sfm: pycolmap threads."),
-    max_keypoints: int = typer.Option(DEFAULT_MAX_KEYPOINTS, help="sfm: SIFT keypoints per image of the records (llha's budget)."),
+    max_keypoints: int = typer.Option(
+        DEFAULT_MAX_KEYPOINTS, help="sfm: SIFT keypoints per image of the records (llha's budget)."
+    ),
     seed: int = typer.Option(0),
 ):
     """Generate and cache a dataset (resumable: finished shards are kept; seeded)."""
@@ -45,8 +53,11 @@ def data_build(
         check_at_least("--threads", threads, 1)
         check_at_least("--max-keypoints", max_keypoints, 8)
         if scenes is None or not scenes.is_dir():
-            fail(f"--scenes {scenes}: the sfm source needs a folder of scenes" if scenes else
-                 "the sfm source needs --scenes, a folder of scenes (each with images/)")
+            fail(
+                f"--scenes {scenes}: the sfm source needs a folder of scenes"
+                if scenes
+                else "the sfm source needs --scenes, a folder of scenes (each with images/)"
+            )
     from ..data.build import build_rendered, build_sfm, build_synthetic, statistics_of
 
     try:
@@ -63,10 +74,21 @@ def data_build(
             else:
                 from ..data.sfm import SfmConfig
 
-                cfg = SfmConfig(max_images=max_images, pairs_per_scene=pairs_per_scene, threads=threads,
-                                max_keypoints=max_keypoints, seed=seed)
-                build_sfm(out, scenes, cfg, progress=step, set_total=lambda n: prog.update(task, total=n),
-                          log=lambda line: prog.console.print(line, highlight=False, soft_wrap=True))
+                cfg = SfmConfig(
+                    max_images=max_images,
+                    pairs_per_scene=pairs_per_scene,
+                    threads=threads,
+                    max_keypoints=max_keypoints,
+                    seed=seed,
+                )
+                build_sfm(
+                    out,
+                    scenes,
+                    cfg,
+                    progress=step,
+                    set_total=lambda n: prog.update(task, total=n),
+                    log=lambda line: prog.console.print(line, highlight=False, soft_wrap=True),
+                )
     except (ValueError, OSError, RuntimeError) as e:  # RuntimeError: pycolmap
         fail(str(e))
     print(json.dumps(statistics_of(out), indent=1))
@@ -88,8 +110,11 @@ def data_stats(
     from ..data.build import statistics_of, statistics_of_pairs_file
 
     try:
-        stats = statistics_of_pairs_file(folder, max_pairs, rule, feature_cache) if folder.suffix == ".jsonl" else \
-            statistics_of(folder, max_pairs, rule)
+        stats = (
+            statistics_of_pairs_file(folder, max_pairs, rule, feature_cache)
+            if folder.suffix == ".jsonl"
+            else statistics_of(folder, max_pairs, rule)
+        )
     except (ValueError, OSError) as e:
         fail(str(e))
     print(json.dumps(stats, indent=1))

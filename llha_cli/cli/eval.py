@@ -32,8 +32,10 @@ def _print_tables(results: dict, mean: dict, methods: list[str], to_stderr: bool
         con.print(t)
         if "_prf" in r:
             prf = r["_prf"]
-            con.print(f"llha P / R / F (1e-4 label): {prf['P']:.1f} / {prf['R']:.1f} / {prf['F']:.1f};"
-                      f" network {r['_timing']['network_ms']:.1f} ms/pair")
+            con.print(
+                f"llha P / R / F (1e-4 label): {prf['P']:.1f} / {prf['R']:.1f} / {prf['F']:.1f};"
+                f" network {r['_timing']['network_ms']:.1f} ms/pair"
+            )
 
 
 def evaluate(
@@ -111,8 +113,14 @@ def evaluate(
             rows += [{"set": name, **q} for q in r["per_pair"]]
             prog.remove_task(task)
     mean = mean_over_sets(results)
-    summary = {"sets": results, "mean": mean, "methods": chosen, "weights": str(wpath) if model else None,
-               "weights_sha256": file_sha256(wpath) if model else None, "max_keypoints": max_keypoints}
+    summary = {
+        "sets": results,
+        "mean": mean,
+        "methods": chosen,
+        "weights": str(wpath) if model else None,
+        "weights_sha256": file_sha256(wpath) if model else None,
+        "max_keypoints": max_keypoints,
+    }
     _print_tables(results, mean, chosen, to_stderr=as_json)
     text = json.dumps(summary, indent=1, default=float)
     if as_json:

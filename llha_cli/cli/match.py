@@ -36,14 +36,23 @@ def print_summary(result, image1: Path, image2: Path) -> None:
     table = Table(show_header=False, box=None, pad_edge=False)
     table.add_column(style="bold")
     table.add_column()
-    table.add_row("images", escape(f"{image1.name} ({result.image_size1[0]}x{result.image_size1[1]}) -> "
-                                   f"{image2.name} ({result.image_size2[0]}x{result.image_size2[1]})"))
+    table.add_row(
+        "images",
+        escape(
+            f"{image1.name} ({result.image_size1[0]}x{result.image_size1[1]}) -> "
+            f"{image2.name} ({result.image_size2[0]}x{result.image_size2[1]})"
+        ),
+    )
     i1, i2 = result.intrinsics1, result.intrinsics2
-    table.add_row("intrinsics", escape(f"{i1.source} ({i1.origin})"
-                                       + ("" if i2 is i1 else f" / {i2.source} ({i2.origin})")))
+    table.add_row(
+        "intrinsics", escape(f"{i1.source} ({i1.origin})" + ("" if i2 is i1 else f" / {i2.source} ({i2.origin})"))
+    )
     table.add_row("keypoints", f"{c['keypoints1']} / {c['keypoints2']}")
-    table.add_row("matches", f"{c['matches']} nearest-neighbour, {c['network_inliers']} kept by the network, "
-                             f"{c['inliers']} inliers ({100 * c['inlier_ratio']:.1f}%)")
+    table.add_row(
+        "matches",
+        f"{c['matches']} nearest-neighbour, {c['network_inliers']} kept by the network, "
+        f"{c['inliers']} inliers ({100 * c['inlier_ratio']:.1f}%)",
+    )
     fallback = f" (fallback: {result.pose_fallback})" if result.pose_fallback else ""
     table.add_row("pose", escape(result.pose_method + fallback))
     ax = result.rotation_axis
@@ -53,8 +62,11 @@ def print_summary(result, image1: Path, image2: Path) -> None:
     undetermined = "" if g is None or g.translation_determined else " [yellow](undetermined)[/]"
     table.add_row("translation", f"({t[0]:+.3f}, {t[1]:+.3f}, {t[2]:+.3f}) (unit length){undetermined}")
     if g is not None:
-        table.add_row("geometry", f"{g.config}: median triangulation angle {g.median_triangulation_angle_deg:.2f} deg, "
-                                  f"homography explains {g.num_H_inliers} / {g.num_E_inliers} inliers")
+        table.add_row(
+            "geometry",
+            f"{g.config}: median triangulation angle {g.median_triangulation_angle_deg:.2f} deg, "
+            f"homography explains {g.num_H_inliers} / {g.num_E_inliers} inliers",
+        )
     tm = result.timings
     stages = ("load", "sift", "matching", "network", "pose", "total")
     table.add_row("timings", ", ".join(f"{k} {1000 * tm[k]:.0f} ms" for k in stages))
@@ -90,11 +102,15 @@ def match(
     out: Optional[Path] = typer.Option(None, "--out", help="Write the result to FILE.json or FILE.npz."),
     draw: Optional[Path] = typer.Option(None, "--draw", help="Write the match figure (PNG or JPEG by the suffix)."),
     draw_rejected: bool = typer.Option(False, "--draw-rejected", help="Also draw rejected matches (faint red)."),
-    draw_max_lines: int = typer.Option(DEFAULT_MAX_LINES, "--draw-max-lines", help="At most this many match lines "
-                                       "in the drawing (a fixed random subset beyond)."),
+    draw_max_lines: int = typer.Option(
+        DEFAULT_MAX_LINES,
+        "--draw-max-lines",
+        help="At most this many match lines in the drawing (a fixed random subset beyond).",
+    ),
     draw_epipolar: int = typer.Option(0, "--draw-epipolar", help="Draw the epipolar lines of this many inliers."),
-    colmap_db: Optional[Path] = typer.Option(None, "--colmap-db",
-                                             help="Add keypoints, matches and geometry to a COLMAP database."),
+    colmap_db: Optional[Path] = typer.Option(
+        None, "--colmap-db", help="Add keypoints, matches and geometry to a COLMAP database."
+    ),
     quiet: o.Quiet = False,
 ):
     """Match two photos: SIFT, LLHA-Net scores, relative pose (E, F, R, t)."""
@@ -108,8 +124,18 @@ def match(
     from ..io.results import RESULT_SUFFIXES, check_writable, write_result
     from ..pipeline import PipelineError, extract_pair_async
 
-    config = o.matcher_config(weights, device, backend, max_keypoints, max_size, robust,
-                              o.keep_logit_of(keep_logit, threshold), ransac_threshold, seed, uncalibrated)
+    config = o.matcher_config(
+        weights,
+        device,
+        backend,
+        max_keypoints,
+        max_size,
+        robust,
+        o.keep_logit_of(keep_logit, threshold),
+        ransac_threshold,
+        seed,
+        uncalibrated,
+    )
     check_weights_file(weights)
     check_not_an_input((out, draw, colmap_db), (image1, image2))
     if out is not None and out.suffix.lower() not in RESULT_SUFFIXES:

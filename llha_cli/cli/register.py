@@ -30,8 +30,9 @@ def register(
     source: Path = typer.Argument(..., help="The image to align."),
     target: Path = typer.Argument(..., help="The image it is aligned onto."),
     model: str = typer.Option("homography", "--model", help="Transform: homography or affine."),
-    threshold_px: float = typer.Option(DEFAULT_REGISTER_THRESHOLD_PX, "--threshold-px",
-                                       help="Inlier threshold of the fit, pixels."),
+    threshold_px: float = typer.Option(
+        DEFAULT_REGISTER_THRESHOLD_PX, "--threshold-px", help="Inlier threshold of the fit, pixels."
+    ),
     weights: o.Weights = None,
     device: o.Device = "cpu",
     backend: o.Backend = "auto",
@@ -43,8 +44,9 @@ def register(
     as_json: o.AsJson = False,
     out: Optional[Path] = typer.Option(None, "--out", help="Write the result to FILE.json."),
     warp: Optional[Path] = typer.Option(None, "--warp", help="Write the source warped onto the target (PNG / JPEG)."),
-    checkerboard: Optional[Path] = typer.Option(None, "--checkerboard", help="Write a checkerboard of the warped "
-                                                "source and the target (PNG / JPEG)."),
+    checkerboard: Optional[Path] = typer.Option(
+        None, "--checkerboard", help="Write a checkerboard of the warped source and the target (PNG / JPEG)."
+    ),
     tile: int = typer.Option(64, "--tile", help="Checkerboard square size, pixels of the target."),
     quiet: o.Quiet = False,
 ):
@@ -64,8 +66,18 @@ def register(
         fail(f"--model {model!r}: choose from {', '.join(REGISTRATION_MODELS)}")
     check_positive("--threshold-px", threshold_px)
     # registration uses the network's scores, not a pose: the robust settings stay at their defaults
-    config = o.matcher_config(weights, device, backend, max_keypoints, max_size, o.DEFAULTS["robust"],
-                              o.keep_logit_of(keep_logit, threshold), o.DEFAULTS["ransac_threshold"], seed, "auto")
+    config = o.matcher_config(
+        weights,
+        device,
+        backend,
+        max_keypoints,
+        max_size,
+        o.DEFAULTS["robust"],
+        o.keep_logit_of(keep_logit, threshold),
+        o.DEFAULTS["ransac_threshold"],
+        seed,
+        "auto",
+    )
     check_at_least("--tile", tile, 2)
     try:
         resolve_backend(config.backend, config.device)
@@ -114,8 +126,13 @@ def register(
         for w in result.warnings:
             warn(w)
         c = result.counts()
-        err.print(escape(f"{source.name} -> {target.name}: {result.model}, {c['matches']} matches, "
-                         f"{c['network_inliers']} kept by the network, {c['inliers']} inliers"), highlight=False)
+        err.print(
+            escape(
+                f"{source.name} -> {target.name}: {result.model}, {c['matches']} matches, "
+                f"{c['network_inliers']} kept by the network, {c['inliers']} inliers"
+            ),
+            highlight=False,
+        )
         H = result.H
         err.print("\n".join("  [" + "  ".join(f"{v:+.6g}" for v in row) + "]" for row in H), highlight=False)
     if as_json:

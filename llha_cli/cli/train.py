@@ -20,8 +20,9 @@ def train(
     recipe: str = typer.Option("cpu", help="cpu (2-core recipe) or paper (the paper's hyper-parameters)."),
     recipe_id: Optional[str] = typer.Option(None, help="Name stored as the checkpoint's recipe id."),
     iterations: Optional[int] = typer.Option(None),
-    max_matches: Optional[int] = typer.Option(None, help="Matches per training pair (a batch is subsampled to the "
-                                              "smallest pair, at most this many)."),
+    max_matches: Optional[int] = typer.Option(
+        None, help="Matches per training pair (a batch is subsampled to the smallest pair, at most this many)."
+    ),
     side_info: Optional[str] = typer.Option(None, help="Override: none, ratio, ratio+mutual."),
     att_sigmoid: Optional[bool] = typer.Option(None, help="Override the HA sigmoid decision."),
     label_rule: Optional[str] = typer.Option(None, help="Override: spec, pixel, both."),
@@ -29,13 +30,15 @@ def train(
     essential_start: Optional[int] = typer.Option(None, help="Iteration at which the essential loss starts."),
     essential_weight: Optional[float] = typer.Option(None, help="Weight of the essential loss (alpha)."),
     lr: Optional[float] = typer.Option(None, help="Adam learning rate."),
-    lr_decay_at: Optional[float] = typer.Option(None, help="Fraction of the iterations after which lr drops 10x "
-                                                "(1 = never)."),
+    lr_decay_at: Optional[float] = typer.Option(
+        None, help="Fraction of the iterations after which lr drops 10x (1 = never)."
+    ),
     seed: int = typer.Option(0),
     threads: int = typer.Option(2, help="Torch CPU threads (1 when the machine is shared)."),
     init: Optional[Path] = typer.Option(None, help="Start from this checkpoint's weights (fine-tuning)."),
-    mix: str = typer.Option("proportional", help="proportional: every pair equally likely; equal: every --data "
-                            "folder equally likely."),
+    mix: str = typer.Option(
+        "proportional", help="proportional: every pair equally likely; equal: every --data folder equally likely."
+    ),
     feature_cache: Optional[Path] = typer.Option(None, help="Folder to cache SIFT features of validation images."),
 ):
     """Train LLHA-Net (resumes from OUT/state.safetensors when present)."""
@@ -52,11 +55,22 @@ def train(
     from ..training import train as run_train
 
     try:
-        cfg = recipe_config(recipe, recipe=recipe_id, iterations=iterations, side_info=side_info,
-                            att_sigmoid=att_sigmoid, label_rule=label_rule, validate_every=validate_every,
-                            essential_start=essential_start, essential_weight=essential_weight, lr=lr,
-                            lr_decay_at=lr_decay_at, seed=seed, threads=threads,
-                            max_matches=max_matches)
+        cfg = recipe_config(
+            recipe,
+            recipe=recipe_id,
+            iterations=iterations,
+            side_info=side_info,
+            att_sigmoid=att_sigmoid,
+            label_rule=label_rule,
+            validate_every=validate_every,
+            essential_start=essential_start,
+            essential_weight=essential_weight,
+            lr=lr,
+            lr_decay_at=lr_decay_at,
+            seed=seed,
+            threads=threads,
+            max_matches=max_matches,
+        )
     except ValueError as e:
         fail(str(e))
     from ..data.realpairs import FeatureCache
@@ -65,21 +79,30 @@ def train(
     try:
         per_folder = [load_cache(d) for d in data]
         val_syn = load_cache(val_data, 300) if val_data else []
-        val_real = load_validation_pairs(val_pairs, val_max_pairs, FeatureCache(feature_cache),
-                                         log=lambda line: err.print(line, highlight=False))
+        val_real = load_validation_pairs(
+            val_pairs, val_max_pairs, FeatureCache(feature_cache), log=lambda line: err.print(line, highlight=False)
+        )
     except (FileNotFoundError, ValueError, OSError) as e:
         fail(str(e))
     records = [r for recs in per_folder for r in recs]
     weights = mix_weights([len(r) for r in per_folder], mix)
-    err.print(f"training on {len(records)} pairs from {', '.join(map(str, data))}; recipe {cfg.recipe}; mix {mix}",
-              highlight=False)
+    err.print(
+        f"training on {len(records)} pairs from {', '.join(map(str, data))}; recipe {cfg.recipe}; mix {mix}",
+        highlight=False,
+    )
     with progress_bar("train", TextColumn("loss {task.fields[loss]:.3f}")) as prog:
         task = prog.add_task("train", total=cfg.iterations, loss=float("nan"))
         try:
-            best = run_train(cfg, records, out, validate=lambda model: validation_metrics(model, val_syn, val_real),
-                             progress=lambda it, stats: prog.update(task, completed=it, loss=stats["loss"]),
-                             init=init, sample_weights=weights,
-                             data_note=", ".join(str(Path(d).name) for d in data) + f" (mix {mix})")
+            best = run_train(
+                cfg,
+                records,
+                out,
+                validate=lambda model: validation_metrics(model, val_syn, val_real),
+                progress=lambda it, stats: prog.update(task, completed=it, loss=stats["loss"]),
+                init=init,
+                sample_weights=weights,
+                data_note=", ".join(str(Path(d).name) for d in data) + f" (mix {mix})",
+            )
         except ValueError as e:  # e.g. --init with another model config
             fail(str(e))
     err.print(f"best checkpoint: {best}", highlight=False)

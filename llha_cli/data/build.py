@@ -76,8 +76,9 @@ def build_synthetic(
 
     cfg = SyntheticConfig()
     info = {"source": "synthetic", "pairs": pairs, "seed": seed, "shard_size": shard_size, "config": cfg.__dict__}
-    return build_sharded(folder, info, ("source", "seed", "shard_size"), lambda rng, _: generate_pair(rng, cfg),
-                         progress)
+    return build_sharded(
+        folder, info, ("source", "seed", "shard_size"), lambda rng, _: generate_pair(rng, cfg), progress
+    )
 
 
 def build_rendered(
@@ -96,10 +97,22 @@ def build_rendered(
 
     cfg = cfg or RenderConfig()
     bank = TextureBank(textures_dir)
-    info = {"source": "rendered", "pairs": pairs, "seed": seed, "shard_size": shard_size,
-            "texture_files": len(bank), "textures_dir": str(textures_dir), "config": cfg.__dict__}
-    return build_sharded(folder, info, ("source", "seed", "shard_size", "texture_files"),
-                         lambda rng, _: generate_rendered_pair(rng, bank, cfg), progress)
+    info = {
+        "source": "rendered",
+        "pairs": pairs,
+        "seed": seed,
+        "shard_size": shard_size,
+        "texture_files": len(bank),
+        "textures_dir": str(textures_dir),
+        "config": cfg.__dict__,
+    }
+    return build_sharded(
+        folder,
+        info,
+        ("source", "seed", "shard_size", "texture_files"),
+        lambda rng, _: generate_rendered_pair(rng, bank, cfg),
+        progress,
+    )
 
 
 def build_sfm(
@@ -133,8 +146,13 @@ def build_sfm(
     folder = Path(folder)
     work_dir = Path(work_dir) if work_dir else folder / "sfm"
     settings = {k: v for k, v in cfg.__dict__.items() if k != "threads"}
-    fixed = {"source": "sfm", "seed": cfg.seed, "shard_size": shard_size, "scenes_root": str(scenes_root),
-             "settings": settings}
+    fixed = {
+        "source": "sfm",
+        "seed": cfg.seed,
+        "shard_size": shard_size,
+        "scenes_root": str(scenes_root),
+        "settings": settings,
+    }
     refuse_other_settings(folder, fixed)  # before reconstructing anything
     scenes = list_scenes(scenes_root)
     jobs, report = [], []
@@ -143,8 +161,12 @@ def build_sfm(
         scene = reconstruct_scene(scene_dir, work_dir / scene_dir.name, cfg, log=lambda _: None)
         ok, why = scene_usable(scene.summary, cfg)
         pairs = select_pairs(scene, cfg, shard_rng(cfg.seed, "sfm", i)) if ok else []
-        entry = {**{k: v for k, v in scene.summary.items() if k != "config"}, "used": ok, "why_not": why,
-                 "pairs": len(pairs)}
+        entry = {
+            **{k: v for k, v in scene.summary.items() if k != "config"},
+            "used": ok,
+            "why_not": why,
+            "pairs": len(pairs),
+        }
         report.append(entry)
         log(f"  {describe_scene(scene.summary)}; " + (f"{len(pairs)} pairs" if ok else f"skipped: {why}"))
         jobs += [(scene, a, b, {"covisible": n, "triangulation_deg": ang}) for a, b, n, ang in pairs]
@@ -169,8 +191,9 @@ def statistics_of(folder: str | Path, max_pairs: int | None = 2000, rule: str = 
     return dataset_statistics(load_cache(folder, max_pairs), rule)
 
 
-def statistics_of_pairs_file(path: str | Path, max_pairs: int | None = 2000, rule: str = "spec",
-                             feature_cache: str | Path | None = None) -> dict:
+def statistics_of_pairs_file(
+    path: str | Path, max_pairs: int | None = 2000, rule: str = "spec", feature_cache: str | Path | None = None
+) -> dict:
     """:func:`~llha_cli.data.records.dataset_statistics` of a GT ``pairs.jsonl`` (SIFT + NN
     run on its first ``max_pairs`` pairs)."""
     from .realpairs import FeatureCache, read_pairs_jsonl, record_from_gt_pair

@@ -95,8 +95,13 @@ class FeatureCache:
             self.sift_seconds[str(path)] = time.perf_counter() - t0
             if f is not None:
                 with atomic_path(f, suffix=".tmp.npz") as tmp:
-                    np.savez(tmp, kp=feats.keypoints, desc=feats.descriptors, scores=feats.scores,
-                             size=np.array(feats.image_size))
+                    np.savez(
+                        tmp,
+                        kp=feats.keypoints,
+                        desc=feats.descriptors,
+                        scores=feats.scores,
+                        size=np.array(feats.image_size),
+                    )
         self._mem[key] = feats
         return feats
 
@@ -110,6 +115,10 @@ def record_from_gt_pair(pair: GTPair, cache: FeatureCache, source: str = "") -> 
     corr = np.concatenate(
         [normalize_keypoints(f1.keypoints[m.idx1], pair.K1), normalize_keypoints(f2.keypoints[m.idx2], pair.K2)], 1
     ).reshape(-1, 4)
-    meta = {"image1": str(pair.image1), "image2": str(pair.image2), "match_s": match_s,
-            "sift_s": sum(cache.sift_seconds.get(str(p), float("nan")) for p in (pair.image1, pair.image2))}
+    meta = {
+        "image1": str(pair.image1),
+        "image2": str(pair.image2),
+        "match_s": match_s,
+        "sift_s": sum(cache.sift_seconds.get(str(p), float("nan")) for p in (pair.image1, pair.image2)),
+    }
     return make_record(corr, m.side_info(), pair.R, pair.t, pair.K1, pair.K2, source=source, meta=meta)

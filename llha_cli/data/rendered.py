@@ -78,9 +78,7 @@ class TextureBank:
         self.folder = Path(folder)
         if not self.folder.is_dir():
             raise ValueError(f"{self.folder}: texture folder not found")
-        self.files = sorted(
-            p for p in self.folder.rglob("*") if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()
-        )
+        self.files = sorted(p for p in self.folder.rglob("*") if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file())
         if not self.files:
             raise ValueError(f"{self.folder}: no images (*.jpg, *.png) to use as textures")
         self.max_cached = max_cached
@@ -101,8 +99,9 @@ class TextureBank:
             img = np.full((64, 64), 128, np.uint8)  # unreadable file: a flat texture
         s = self.long_side / max(img.shape)
         if s < 1:
-            img = cv2.resize(img, (max(16, round(img.shape[1] * s)), max(16, round(img.shape[0] * s))),
-                             interpolation=cv2.INTER_AREA)
+            img = cv2.resize(
+                img, (max(16, round(img.shape[1] * s)), max(16, round(img.shape[0] * s))), interpolation=cv2.INTER_AREA
+            )
         pyr = [np.ascontiguousarray(img)]
         for _ in range(self.levels - 1):
             if min(pyr[-1].shape) < 16:
@@ -209,8 +208,9 @@ def _box_quads(center, size, yaw, texturer, inward: bool, density, skip=(), tex_
             tex = None if tex_per_face is None else tex_per_face.get(name)
             floor = inward and name == "y+"  # y points down: y+ is the floor of a room
             dens = density.get(name, density["*"]) if isinstance(density, dict) else density
-            crops, reps, border, shade = texturer(np.linalg.norm(Aw), np.linalg.norm(Bw), Ry @ want, dens,
-                                                  tile=True if floor else None, tex=tex)
+            crops, reps, border, shade = texturer(
+                np.linalg.norm(Aw), np.linalg.norm(Bw), Ry @ want, dens, tile=True if floor else None, tex=tex
+            )
             out.append(_Quad(Ow, Aw, Bw, True, crops, reps, border, shade))
     return out
 
@@ -244,8 +244,9 @@ def _scene_room(rng, bank, cfg):
         return not any(_inside_box(C, c, s, y, 0.15) for c, s, y in boxes)
 
     def camera1():
-        C = np.array([rng.uniform(-W / 2 + 0.3, W / 2 - 0.3), -rng.uniform(0.4, H - 0.3),
-                      rng.uniform(-D / 2 + 0.3, D / 2 - 0.3)])
+        C = np.array(
+            [rng.uniform(-W / 2 + 0.3, W / 2 - 0.3), -rng.uniform(0.4, H - 0.3), rng.uniform(-D / 2 + 0.3, D / 2 - 0.3)]
+        )
         yaw, pitch = rng.uniform(0, 2 * np.pi), np.clip(rng.normal(0, 0.4), -1.3, 1.3)
         d = np.array([np.sin(yaw) * np.cos(pitch), -np.sin(pitch), np.cos(yaw) * np.cos(pitch)])
         return C, C + d
@@ -273,8 +274,13 @@ def _scene_facade(rng, bank, cfg):
 
     def camera1():
         high = rng.random() < 0.3
-        C = np.array([rng.uniform(-10, 10), -(rng.uniform(4, 25) if high else rng.uniform(1.2, 3.0)),
-                      rng.uniform(min(-15.0, zmin - 20), zmin - 3)])
+        C = np.array(
+            [
+                rng.uniform(-10, 10),
+                -(rng.uniform(4, 25) if high else rng.uniform(1.2, 3.0)),
+                rng.uniform(min(-15.0, zmin - 20), zmin - 3),
+            ]
+        )
         q = quads[int(rng.integers(0, len(quads) - 6))]
         return C, q.O + rng.uniform(0.15, 0.85) * q.A + rng.uniform(0.15, 0.85) * q.B
 
@@ -406,8 +412,9 @@ class _View:
                 Mw = T @ Hinv @ shift
                 if not np.all(np.isfinite(Mw)):
                     continue
-                warped = cv2.warpPerspective(c, Mw, (x1b - x0b, y1b - y0b),
-                                             flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=q.border)
+                warped = cv2.warpPerspective(
+                    c, Mw, (x1b - x0b, y1b - y0b), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=q.border
+                )
                 sel = mask & (lvl == L)
                 target[sel] = warped[sel].astype(np.float32) * q.shade
         return img
@@ -470,8 +477,9 @@ def _photometric(img: np.ndarray, rng, cfg: RenderConfig) -> np.ndarray:
 # ----------------------------------------------------------------------- pairs ---
 
 
-def generate_rendered_pair(rng: np.random.Generator, textures: TextureBank,
-                           cfg: RenderConfig = RenderConfig()) -> PairRecord:
+def generate_rendered_pair(
+    rng: np.random.Generator, textures: TextureBank, cfg: RenderConfig = RenderConfig()
+) -> PairRecord:
     """One rendered pair through SIFT + NN matching as a :class:`PairRecord`
     (``source="rendered"``). Bad samples (little overlap, too few keypoints) are redrawn."""
     for _ in range(cfg.max_attempts):
@@ -537,7 +545,8 @@ def _try_generate(rng, bank: TextureBank, cfg: RenderConfig):
     def transfer(pts, depth):
         """Camera-1 pixels with depths -> camera-2 pixels, and whether camera 2 sees them."""
         X1 = (np.concatenate([pts, np.ones((len(pts), 1))], 1) @ np.linalg.inv(K1).T) * np.where(
-            np.isfinite(depth), depth, 1.0)[:, None]
+            np.isfinite(depth), depth, 1.0
+        )[:, None]
         X2 = X1 @ R.T + t
         z = X2[:, 2]
         front = np.isfinite(depth) & (z > _NEAR)

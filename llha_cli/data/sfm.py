@@ -121,8 +121,9 @@ def cameras_per_image(scene_dir: Path) -> bool:
     return bool(_intrinsics_prior(scene_dir).get("per_image"))
 
 
-def reconstruct_scene(scene_dir: str | Path, work_dir: str | Path, cfg: SfmConfig = SfmConfig(),
-                      log: Callable[[str], None] = print) -> SceneCameras:
+def reconstruct_scene(
+    scene_dir: str | Path, work_dir: str | Path, cfg: SfmConfig = SfmConfig(), log: Callable[[str], None] = print
+) -> SceneCameras:
     """Reconstruct one scene with pycolmap, or load the cached result from ``work_dir``.
 
     The largest model is kept. ``summary.json`` in ``work_dir`` records images in and
@@ -161,8 +162,15 @@ def reconstruct_scene(scene_dir: str | Path, work_dir: str | Path, cfg: SfmConfi
     extract.sift.max_num_features = cfg.max_features
     t0 = time.perf_counter()
     mode = pycolmap.CameraMode.PER_IMAGE if per_image else pycolmap.CameraMode.SINGLE
-    pycolmap.extract_features(db, scene_dir / "images", image_names=names, camera_mode=mode,
-                              reader_options=reader, extraction_options=extract, device=pycolmap.Device.cpu)
+    pycolmap.extract_features(
+        db,
+        scene_dir / "images",
+        image_names=names,
+        camera_mode=mode,
+        reader_options=reader,
+        extraction_options=extract,
+        device=pycolmap.Device.cpu,
+    )
     times["extract_s"] = time.perf_counter() - t0
     match = pycolmap.FeatureMatchingOptions()
     match.num_threads = cfg.threads
@@ -170,9 +178,17 @@ def reconstruct_scene(scene_dir: str | Path, work_dir: str | Path, cfg: SfmConfi
     t0 = time.perf_counter()
     pycolmap.match_exhaustive(db, matching_options=match, device=pycolmap.Device.cpu)
     times["match_s"] = time.perf_counter() - t0
-    summary = {"scene": scene_dir.name, "n_input": len(names), "n_registered": 0, "per_image_cameras": per_image,
-               "prior_focal": prior and prior["f"],
-               "prior_source": prior and prior.get("source"), "times": times, "config": asdict(cfg), "attempts": []}
+    summary = {
+        "scene": scene_dir.name,
+        "n_input": len(names),
+        "n_registered": 0,
+        "per_image_cameras": per_image,
+        "prior_focal": prior and prior["f"],
+        "prior_source": prior and prior.get("source"),
+        "times": times,
+        "config": asdict(cfg),
+        "attempts": [],
+    }
     # COLMAP's defaults first; when too few images register, relax the initial-pair test
     # (forward motion, small baselines), then also drop the focal prior (EXIF can be wrong).
     best = None
@@ -182,13 +198,22 @@ def reconstruct_scene(scene_dir: str | Path, work_dir: str | Path, cfg: SfmConfi
         if not use_prior:
             _drop_focal_prior(pycolmap, db)
         t0 = time.perf_counter()
-        models = _incremental_mapping(pycolmap, db, scene_dir / "images", work_dir / f"sparse{attempt}", cfg,
-                                      len(names), relaxed, refine_focal=cfg.refine_focal or not (prior and use_prior))
+        models = _incremental_mapping(
+            pycolmap,
+            db,
+            scene_dir / "images",
+            work_dir / f"sparse{attempt}",
+            cfg,
+            len(names),
+            relaxed,
+            refine_focal=cfg.refine_focal or not (prior and use_prior),
+        )
         times[f"map{attempt}_s"] = time.perf_counter() - t0
         rec = max(models.values(), key=lambda r: r.num_reg_images()) if models else None
         n_reg = rec.num_reg_images() if rec is not None else 0
-        summary["attempts"].append({"relaxed_init": relaxed, "focal_prior": bool(prior and use_prior),
-                                    "n_registered": n_reg})
+        summary["attempts"].append(
+            {"relaxed_init": relaxed, "focal_prior": bool(prior and use_prior), "n_registered": n_reg}
+        )
         if rec is not None and (best is None or n_reg > best.num_reg_images()):
             best = rec
         if best is not None and best.num_reg_images() >= cfg.min_registered_fraction * len(names):
@@ -197,9 +222,13 @@ def reconstruct_scene(scene_dir: str | Path, work_dir: str | Path, cfg: SfmConfi
         model_dir.mkdir()
         best.write(model_dir)
         cams = list(best.cameras.values())
-        summary.update(n_registered=best.num_reg_images(), n_points3D=best.num_points3D(),
-                       mean_reprojection_px=best.compute_mean_reprojection_error(),
-                       focal=[c.mean_focal_length() for c in cams], camera_params=[list(c.params) for c in cams])
+        summary.update(
+            n_registered=best.num_reg_images(),
+            n_points3D=best.num_points3D(),
+            mean_reprojection_px=best.compute_mean_reprojection_error(),
+            focal=[c.mean_focal_length() for c in cams],
+            camera_params=[list(c.params) for c in cams],
+        )
     for d in work_dir.glob("sparse*"):
         shutil.rmtree(d, ignore_errors=True)
     scene = load_scene(scene_dir, work_dir, summary)
@@ -231,8 +260,9 @@ def _principal_point(prior: dict, first_image: Path) -> tuple[float, float]:
     return img.shape[1] / 2.0, img.shape[0] / 2.0
 
 
-def _incremental_mapping(pycolmap, db: Path, images: Path, out: Path, cfg: SfmConfig, n_images: int,
-                         relaxed: bool, refine_focal: bool) -> dict:
+def _incremental_mapping(
+    pycolmap, db: Path, images: Path, out: Path, cfg: SfmConfig, n_images: int, relaxed: bool, refine_focal: bool
+) -> dict:
     opts = pycolmap.IncrementalPipelineOptions()
     opts.num_threads = cfg.threads
     opts.random_seed = cfg.seed
@@ -271,8 +301,10 @@ def load_scene(scene_dir: str | Path, work_dir: str | Path, summary: dict | None
             continue
         cam = image.camera
         pose = image.cam_from_world()
-        out.K[image.name] = np.array([[cam.focal_length_x, 0, cam.principal_point_x],
-                                      [0, cam.focal_length_y, cam.principal_point_y], [0, 0, 1]], float)
+        out.K[image.name] = np.array(
+            [[cam.focal_length_x, 0, cam.principal_point_x], [0, cam.focal_length_y, cam.principal_point_y], [0, 0, 1]],
+            float,
+        )
         out.R[image.name] = np.asarray(pose.rotation.matrix(), float)
         out.t[image.name] = np.asarray(pose.translation, float)
     return out
@@ -301,7 +333,7 @@ def check_against_gt(scene: SceneCameras, gt_path: str | Path) -> dict:
     names = sorted(n for n in scene.R if n in gt)
     rot, tra = [], []
     for i, a in enumerate(names):
-        for b in names[i + 1:]:
+        for b in names[i + 1 :]:
             Rs, ts = relative_pose(scene.R[a], scene.t[a], scene.R[b], scene.t[b])
             Rg, tg = relative_pose(*_gt_pose(gt[a]), *_gt_pose(gt[b]))
             rot.append(_angle_deg(Rs.T @ Rg))
@@ -309,9 +341,14 @@ def check_against_gt(scene: SceneCameras, gt_path: str | Path) -> dict:
     if not rot:
         return {"pairs": 0}
     gt_f = float(np.median([np.asarray(gt[n]["K"])[0, 0] for n in names]))
-    return {"pairs": len(rot), "rot_err_median_deg": float(np.median(rot)),
-            "rot_err_p90_deg": float(np.percentile(rot, 90)), "t_err_median_deg": float(np.median(tra)),
-            "t_err_p90_deg": float(np.percentile(tra, 90)), "gt_focal": gt_f}
+    return {
+        "pairs": len(rot),
+        "rot_err_median_deg": float(np.median(rot)),
+        "rot_err_p90_deg": float(np.percentile(rot, 90)),
+        "t_err_median_deg": float(np.median(tra)),
+        "t_err_p90_deg": float(np.percentile(tra, 90)),
+        "gt_focal": gt_f,
+    }
 
 
 def describe_scene(s: dict) -> str:
@@ -325,8 +362,10 @@ def describe_scene(s: dict) -> str:
         line += f" (prior {s['prior_focal']:.0f})" if s.get("prior_focal") else " (no prior)"
     g = s.get("gt_check")
     if g and g.get("pairs"):
-        line += (f"; vs GT over {g['pairs']} pairs: rot {g['rot_err_median_deg']:.2f} deg median, "
-                 f"t {g['t_err_median_deg']:.1f} deg")
+        line += (
+            f"; vs GT over {g['pairs']} pairs: rot {g['rot_err_median_deg']:.2f} deg median, "
+            f"t {g['t_err_median_deg']:.1f} deg"
+        )
     return line
 
 
@@ -361,7 +400,7 @@ def select_pairs(scene: SceneCameras, cfg: SfmConfig, rng: np.random.Generator) 
     names = sorted(tracks)
     out = []
     for i, a in enumerate(names):
-        for b in names[i + 1:]:
+        for b in names[i + 1 :]:
             shared = tracks[a] & tracks[b]
             if len(shared) < cfg.min_covisible:
                 continue
@@ -384,8 +423,9 @@ def normalize_with_camera(camera, keypoints: np.ndarray) -> np.ndarray:
     return np.asarray(camera.cam_from_img(np.asarray(keypoints, np.float64)), np.float64).reshape(-1, 2)
 
 
-def record_from_sfm_pair(scene: SceneCameras, cameras: dict, name1: str, name2: str, cache,
-                         meta: dict | None = None) -> PairRecord:
+def record_from_sfm_pair(
+    scene: SceneCameras, cameras: dict, name1: str, name2: str, cache, meta: dict | None = None
+) -> PairRecord:
     """Our SIFT + NN protocol on one pair, labelled with the SfM relative pose.
     ``cameras`` maps image name to its pycolmap camera; ``cache`` is a
     :class:`~llha_cli.data.realpairs.FeatureCache`."""
@@ -393,11 +433,18 @@ def record_from_sfm_pair(scene: SceneCameras, cameras: dict, name1: str, name2: 
     for f, name in ((f1, name1), (f2, name2)):
         cam = cameras[name]
         if tuple(f.image_size) != (cam.width, cam.height):
-            raise ValueError(f"{scene.images_dir / name}: read as {f.image_size[0]}x{f.image_size[1]} but pycolmap "
-                             f"saw {cam.width}x{cam.height} (EXIF rotation?); store the pixels upright")
+            raise ValueError(
+                f"{scene.images_dir / name}: read as {f.image_size[0]}x{f.image_size[1]} but pycolmap "
+                f"saw {cam.width}x{cam.height} (EXIF rotation?); store the pixels upright"
+            )
     m = match_nearest_neighbour(f1.descriptors, f2.descriptors)
-    corr = np.concatenate([normalize_with_camera(cameras[name1], f1.keypoints[m.idx1]),
-                           normalize_with_camera(cameras[name2], f2.keypoints[m.idx2])], 1).reshape(-1, 4)
+    corr = np.concatenate(
+        [
+            normalize_with_camera(cameras[name1], f1.keypoints[m.idx1]),
+            normalize_with_camera(cameras[name2], f2.keypoints[m.idx2]),
+        ],
+        1,
+    ).reshape(-1, 4)
     R, t = relative_pose(scene.R[name1], scene.t[name1], scene.R[name2], scene.t[name2])
     meta = {"scene": scene.scene, "image1": name1, "image2": name2, **(meta or {})}
     return make_record(corr, m.side_info(), R, t, scene.K[name1], scene.K[name2], source="sfm", meta=meta)

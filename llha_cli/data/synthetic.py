@@ -196,7 +196,15 @@ def _try_generate(rng, cfg):
     true_match = (ids1[m.idx1] >= 0) & (ids1[m.idx1] == ids2[m.idx2])
     side = np.stack([ratio, m.mutual.astype(np.float32)], 1)
     R, t = R2, t2
-    rec = make_record(corr, side, R, t, K1, K2, true_match=true_match, source="synthetic",
-                      meta={"width": w, "height": h, "view_angle": float(view_angle),
-                            "roll_deg": float(np.degrees(roll))})
+    rec = make_record(
+        corr,
+        side,
+        R,
+        t,
+        K1,
+        K2,
+        true_match=true_match,
+        source="synthetic",
+        meta={"width": w, "height": h, "view_angle": float(view_angle), "roll_deg": float(np.degrees(roll))},
+    )
     return rec

@@ -69,8 +69,9 @@ class PairOutcome:
     descriptors: tuple[np.ndarray, np.ndarray] | None = None
 
 
-def run_pair(matcher: Matcher, task: PairTask, index: int, pair: PairSpec, f1, f2,
-             want_descriptors: bool) -> PairOutcome:
+def run_pair(
+    matcher: Matcher, task: PairTask, index: int, pair: PairSpec, f1, f2, want_descriptors: bool
+) -> PairOutcome:
     """One pair on extracted features: its outcome, a failure recorded as one line."""
     try:
         result = task.run(matcher, pair, f1, f2)

@@ -48,8 +48,15 @@ class FeatureStore:
         self.pool.shutdown(wait=True, cancel_futures=True)
 
 
-def local_engine(matcher: Matcher, pairs: list[PairSpec], indices: list[int], task: PairTask, workers: int | None,
-                 want_descriptors: bool, address: str | None = None) -> Iterator[PairOutcome]:
+def local_engine(
+    matcher: Matcher,
+    pairs: list[PairSpec],
+    indices: list[int],
+    task: PairTask,
+    workers: int | None,
+    want_descriptors: bool,
+    address: str | None = None,
+) -> Iterator[PairOutcome]:
     """The pairs ``indices`` (in order) on this machine: SIFT on ``workers`` threads (default
     2) a few pairs ahead (:class:`FeatureStore`), matching on the calling thread, outcomes in
     order. ``address`` is the Ray engine's and is ignored here.

@@ -39,6 +39,7 @@ def worker_env() -> dict:
     ``llha batch`` sets 1 (see :mod:`llha_cli.cli`)."""
     return {"OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "1"), "OMP_NUM_THREADS": "1"}
 
+
 IN_FLIGHT_PER_ACTOR = 4  # pairs queued on each actor: keeps them busy, bounds object-store use
 RETRIES = 3  # restarts of a dead actor / retries of its pairs and of SIFT tasks; then the pair fails
 
@@ -124,8 +125,15 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
         raise EngineError(f"cannot reach the Ray cluster at {address}: {e.strerror or e}") from None
 
 
-def ray_engine(matcher: Matcher, pairs: list[PairSpec], indices: list[int], task: PairTask, workers: int | None,
-               want_descriptors: bool, address: str | None = None) -> Iterator[PairOutcome]:
+def ray_engine(
+    matcher: Matcher,
+    pairs: list[PairSpec],
+    indices: list[int],
+    task: PairTask,
+    workers: int | None,
+    want_descriptors: bool,
+    address: str | None = None,
+) -> Iterator[PairOutcome]:
     """The pairs ``indices`` on Ray, outcomes in pair order (see the module doc).
     ``workers``: matcher actors (default: half the cluster's CPUs, the other half runs
     SIFT tasks). Connects and starts the actors before returning, so a cluster that
@@ -133,8 +141,10 @@ def ray_engine(matcher: Matcher, pairs: list[PairSpec], indices: list[int], task
     resources = connect(address)
     cpus = int(resources.get("CPU", 0))
     if cpus < 2:
-        raise EngineError(f"the Ray cluster has {cpus} CPU(s): --engine ray needs at least 2 (one matcher actor, "
-                          "one for SIFT tasks); use the local engine")
+        raise EngineError(
+            f"the Ray cluster has {cpus} CPU(s): --engine ray needs at least 2 (one matcher actor, "
+            "one for SIFT tasks); use the local engine"
+        )
     # an actor holds a CPU for its lifetime: leave at least one for the SIFT tasks
     n_actors = min(max(1, workers if workers else cpus // 2), cpus - 1)
     gpus = 1 if str(matcher.device).startswith("cuda") else 0
@@ -145,9 +155,10 @@ def ray_engine(matcher: Matcher, pairs: list[PairSpec], indices: list[int], task
     extract = ray.remote(num_cpus=1, max_retries=RETRIES)(_extract)
     worker_cls = ray.remote(num_cpus=1, num_gpus=gpus, max_restarts=RETRIES, max_task_retries=RETRIES)(_PairWorker)
     weights_ref = ray.put(Path(matcher.weights).read_bytes())
-    actors = [worker_cls.remote(matcher.config.to_dict(), str(matcher.weights), file_sha256(matcher.weights),
-                                [weights_ref])
-              for _ in range(n_actors)]
+    actors = [
+        worker_cls.remote(matcher.config.to_dict(), str(matcher.weights), file_sha256(matcher.weights), [weights_ref])
+        for _ in range(n_actors)
+    ]
     return _outcomes(matcher, pairs, indices, task, want_descriptors, actors, extract)
 
 

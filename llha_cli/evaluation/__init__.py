@@ -17,5 +17,16 @@ from .methods import (
 )
 from .metrics import pose_auc, pose_summary, precision_recall_f
 
-__all__ = ["ALL_METHODS", "BASELINES", "USER_MODES", "EvalMethod", "available_methods", "evaluate_records",
-           "pose_error", "run_method", "pose_auc", "pose_summary", "precision_recall_f"]
+__all__ = [
+    "ALL_METHODS",
+    "BASELINES",
+    "USER_MODES",
+    "EvalMethod",
+    "available_methods",
+    "evaluate_records",
+    "pose_error",
+    "run_method",
+    "pose_auc",
+    "pose_summary",
+    "precision_recall_f",
+]

@@ -95,8 +95,9 @@ def needs_poselib_extra(method: str) -> bool:
 
 
 @single_threaded
-def run_method(method: str, rec: PairRecord, logits: np.ndarray | None, E: np.ndarray | None,
-               seed: int = 0) -> tuple[PoseEstimate | None, int]:
+def run_method(
+    method: str, rec: PairRecord, logits: np.ndarray | None, E: np.ndarray | None, seed: int = 0
+) -> tuple[PoseEstimate | None, int]:
     """The pose a method estimates on a record (``inliers`` over all its matches), and how
     many matches it rests on (the final inliers for llha's modes, the selection size for
     the baselines)."""
@@ -108,8 +109,16 @@ def run_method(method: str, rec: PairRecord, logits: np.ndarray | None, E: np.nd
     sel = spec.selection(rec, logits)
     corr = rec.corr[sel].astype(np.float64)
     scores = logits[sel] if spec.with_scores else None
-    est = estimate_pose(spec.estimator, corr, rec.K1, rec.K2, spec.threshold_for(rec), seed, scores=scores,
-                        E_net=E if spec.with_scores else None)
+    est = estimate_pose(
+        spec.estimator,
+        corr,
+        rec.K1,
+        rec.K2,
+        spec.threshold_for(rec),
+        seed,
+        scores=scores,
+        E_net=E if spec.with_scores else None,
+    )
     if est is not None and not sel.all():
         full = np.zeros(len(rec), bool)
         full[np.flatnonzero(sel)[est.inliers]] = True
@@ -117,12 +126,15 @@ def run_method(method: str, rec: PairRecord, logits: np.ndarray | None, E: np.nd
     return est, int(sel.sum())
 
 
-def _run_user_mode(config: MatcherConfig, rec: PairRecord, logits: np.ndarray,
-                   E: np.ndarray | None) -> tuple[PoseEstimate | None, int]:
+def _run_user_mode(
+    config: MatcherConfig, rec: PairRecord, logits: np.ndarray, E: np.ndarray | None
+) -> tuple[PoseEstimate | None, int]:
     """``llha match``'s pose policy on a record with its ground-truth K (calibrated)."""
     corr = rec.corr.astype(np.float64)
-    intr1, intr2 = Intrinsics(np.asarray(rec.K1, float), "file", "eval"), Intrinsics(np.asarray(rec.K2, float),
-                                                                                       "file", "eval")
+    intr1, intr2 = (
+        Intrinsics(np.asarray(rec.K1, float), "file", "eval"),
+        Intrinsics(np.asarray(rec.K2, float), "file", "eval"),
+    )
     pts1, pts2 = denormalize_keypoints(corr[:, :2], rec.K1), denormalize_keypoints(corr[:, 2:], rec.K2)
     try:
         pose = estimate_pair_pose(corr, pts1, pts2, np.asarray(logits, np.float64), E, intr1, intr2, config)
@@ -183,9 +195,18 @@ def evaluate_records(
             errs[m].append((re, te, failed))
             times[m].append(dt)
             if per_pair is not None:
-                per_pair.append({"pair": i, "method": m, "rot_err": re, "trans_err": te, "failed": failed,
-                                 "kept": kept, "time_s": dt,
-                                 **{k: rec.meta[k] for k in ("image1", "image2") if k in rec.meta}})
+                per_pair.append(
+                    {
+                        "pair": i,
+                        "method": m,
+                        "rot_err": re,
+                        "trans_err": te,
+                        "failed": failed,
+                        "kept": kept,
+                        "time_s": dt,
+                        **{k: rec.meta[k] for k in ("image1", "image2") if k in rec.meta},
+                    }
+                )
         if progress:
             progress(1)
     out: dict = {}

@@ -11,8 +11,18 @@ import numpy as np
 
 from ..atomic import atomic_write_bytes
 
-METRIC_COLUMNS = ("AUC@5", "AUC@10", "AUC@20", "mAP@5", "mAP@10", "mAP@20", "median_rot_deg", "median_trans_deg",
-                  "failure_rate", "estimator_ms")
+METRIC_COLUMNS = (
+    "AUC@5",
+    "AUC@10",
+    "AUC@20",
+    "mAP@5",
+    "mAP@10",
+    "mAP@20",
+    "median_rot_deg",
+    "median_trans_deg",
+    "failure_rate",
+    "estimator_ms",
+)
 
 
 def load_eval_set(path: Path, cache, max_pairs: int | None):
@@ -45,9 +55,11 @@ def evaluate_set(model, records, methods: Sequence[str], progress: Callable[[int
     per_pair: list = []
     r = evaluate_records(model, records, methods, progress=progress, per_pair=per_pair)
     sift = [x.meta.get("sift_s", math.nan) for x in records]
-    r["_timing"] = {**r.get("_timing", {}),
-                    "sift_ms_per_pair": 1000 * float(np.nanmean(sift)) if np.isfinite(sift).any() else None,
-                    "matching_ms": 1000 * float(np.mean([x.meta.get("match_s", 0.0) for x in records]))}
+    r["_timing"] = {
+        **r.get("_timing", {}),
+        "sift_ms_per_pair": 1000 * float(np.nanmean(sift)) if np.isfinite(sift).any() else None,
+        "matching_ms": 1000 * float(np.mean([x.meta.get("match_s", 0.0) for x in records])),
+    }
     errors = {}
     for m in methods:
         e = [max(q["rot_err"], q["trans_err"]) for q in per_pair if q["method"] == m]
@@ -82,10 +94,17 @@ def markdown_report(results: dict[str, dict], mean: dict, methods: list[str]) ->
     """AUC@10 per set, then every metric per set and for the mean."""
     md = ["AUC@10 (%) per set:", "", markdown_table({**results, "mean": mean}, methods), ""]
     for name, r in list(results.items()) + [("mean", mean)]:
-        md += [f"**{name}**", "", "| method | " + " | ".join(METRIC_COLUMNS) + " |",
-               "|---" * (len(METRIC_COLUMNS) + 1) + "|"]
-        md += [f"| {m} | " + " | ".join(f"{r[m].get(c, float('nan')):.1f}" for c in METRIC_COLUMNS) + " |"
-               for m in methods if m in r]
+        md += [
+            f"**{name}**",
+            "",
+            "| method | " + " | ".join(METRIC_COLUMNS) + " |",
+            "|---" * (len(METRIC_COLUMNS) + 1) + "|",
+        ]
+        md += [
+            f"| {m} | " + " | ".join(f"{r[m].get(c, float('nan')):.1f}" for c in METRIC_COLUMNS) + " |"
+            for m in methods
+            if m in r
+        ]
         if "_prf" in r:
             md += ["", f"P / R / F: {r['_prf']['P']:.1f} / {r['_prf']['R']:.1f} / {r['_prf']['F']:.1f}"]
         md.append("")

@@ -17,6 +17,8 @@ COLMAP_PAIR_ID_FACTOR = 2147483647
 
 class ColmapDatabaseError(LlhaError, OSError):
     """A COLMAP database that cannot be opened or written, or would become inconsistent."""
+
+
 COLMAP_CONFIG_CALIBRATED = 2
 COLMAP_SCHEMA = (
     """CREATE TABLE IF NOT EXISTS cameras (camera_id INTEGER PRIMARY KEY AUTOINCREMENT NOT NULL,
@@ -108,15 +110,19 @@ class ColmapDatabase:
         if self.path.is_file() and self.path.stat().st_size > 0:
             with open(self.path, "rb") as f:
                 if f.read(16) != SQLITE_HEADER:
-                    raise ColmapDatabaseError(f"{self.path}: not an SQLite database (refusing to overwrite it); "
-                                              "give a new file name or an existing COLMAP database")
+                    raise ColmapDatabaseError(
+                        f"{self.path}: not an SQLite database (refusing to overwrite it); "
+                        "give a new file name or an existing COLMAP database"
+                    )
         try:
             self.db = sqlite3.connect(str(self.path))
             for stmt in COLMAP_SCHEMA:
                 self.db.execute(stmt)
             self.db.commit()
-            self._columns = {t: [r[1] for r in self.db.execute(f"PRAGMA table_info({t})")]
-                             for t in ("cameras", "images", "descriptors", "two_view_geometries")}
+            self._columns = {
+                t: [r[1] for r in self.db.execute(f"PRAGMA table_info({t})")]
+                for t in ("cameras", "images", "descriptors", "two_view_geometries")
+            }
         except sqlite3.DatabaseError as e:
             raise ColmapDatabaseError(f"{self.path}: not a usable COLMAP database ({e})") from None
         self.notes: list[str] = []
@@ -140,8 +146,10 @@ class ColmapDatabase:
                 if old.shape == params.shape and np.allclose(old, params, rtol=1e-9, atol=1e-9):
                     return int(cid)
         prior = 1 if intr.source in ("file", "inline", "exif") else 0
-        cur = self.db.execute("INSERT INTO cameras (model, width, height, params, prior_focal_length) "
-                              "VALUES (?, ?, ?, ?, ?)", (model, width, height, params.tobytes(), prior))
+        cur = self.db.execute(
+            "INSERT INTO cameras (model, width, height, params, prior_focal_length) VALUES (?, ?, ?, ?, ?)",
+            (model, width, height, params.tobytes(), prior),
+        )
         return int(cur.lastrowid)
 
     def image_id(self, name: str, intr: Intrinsics, width: int, height: int) -> int:
@@ -153,43 +161,59 @@ class ColmapDatabase:
         cid = self.camera_id(intr, width, height)
         image_id = int(self.db.execute("INSERT INTO images (name, camera_id) VALUES (?, ?)", (name, cid)).lastrowid)
         # a trivial rig per camera and a frame per image, as COLMAP's own feature extractor writes
-        row = self.db.execute("SELECT rig_id FROM rigs WHERE ref_sensor_id = ? AND ref_sensor_type = ?",
-                              (cid, COLMAP_SENSOR_CAMERA)).fetchone()
-        rig_id = row[0] if row else self.db.execute("INSERT INTO rigs (ref_sensor_id, ref_sensor_type) VALUES (?, ?)",
-                                                    (cid, COLMAP_SENSOR_CAMERA)).lastrowid
+        row = self.db.execute(
+            "SELECT rig_id FROM rigs WHERE ref_sensor_id = ? AND ref_sensor_type = ?", (cid, COLMAP_SENSOR_CAMERA)
+        ).fetchone()
+        rig_id = (
+            row[0]
+            if row
+            else self.db.execute(
+                "INSERT INTO rigs (ref_sensor_id, ref_sensor_type) VALUES (?, ?)", (cid, COLMAP_SENSOR_CAMERA)
+            ).lastrowid
+        )
         frame_id = self.db.execute("INSERT INTO frames (rig_id) VALUES (?)", (rig_id,)).lastrowid
-        self.db.execute("INSERT INTO frame_data (frame_id, data_id, sensor_id, sensor_type) VALUES (?, ?, ?, ?)",
-                        (frame_id, image_id, cid, COLMAP_SENSOR_CAMERA))
+        self.db.execute(
+            "INSERT INTO frame_data (frame_id, data_id, sensor_id, sensor_type) VALUES (?, ?, ?, ?)",
+            (frame_id, image_id, cid, COLMAP_SENSOR_CAMERA),
+        )
         return image_id
 
     def _check_camera(self, name: str, camera_id: int, intr: Intrinsics, width: int, height: int) -> None:
         """The image's camera must be the one this result was computed with: otherwise the
         stored two-view geometries and the camera would disagree."""
         model, params = colmap_camera_params(intr)
-        row = self.db.execute("SELECT model, width, height, params FROM cameras WHERE camera_id = ?",
-                              (camera_id,)).fetchone()
+        row = self.db.execute(
+            "SELECT model, width, height, params FROM cameras WHERE camera_id = ?", (camera_id,)
+        ).fetchone()
         if row is None:
             return
         old = np.frombuffer(row[3], np.float64) if row[3] else np.zeros(0)
-        if (row[0], row[1], row[2]) == (model, width, height) and old.shape == params.shape and \
-                np.allclose(old, params, rtol=1e-9, atol=1e-9):
+        if (
+            (row[0], row[1], row[2]) == (model, width, height)
+            and old.shape == params.shape
+            and np.allclose(old, params, rtol=1e-9, atol=1e-9)
+        ):
             return
         raise ColmapDatabaseError(
             f"{self.path}: image {name!r} is stored with camera {camera_id} (params {np.round(old, 3).tolist()}), "
-            f"this result used other intrinsics ({np.round(params, 3).tolist()}); use a new database or the same K")
+            f"this result used other intrinsics ({np.round(params, 3).tolist()}); use a new database or the same K"
+        )
 
     def has_pair(self, name1: str, name2: str) -> bool:
         """Both images with keypoints, and the pair's matches and two-view geometry."""
         ids = []
         for name in (name1, name2):
-            row = self.db.execute("SELECT i.image_id FROM images i JOIN keypoints k ON k.image_id = i.image_id "
-                                  "WHERE i.name = ?", (name,)).fetchone()
+            row = self.db.execute(
+                "SELECT i.image_id FROM images i JOIN keypoints k ON k.image_id = i.image_id WHERE i.name = ?", (name,)
+            ).fetchone()
             if row is None:
                 return False
             ids.append(int(row[0]))
         pid = colmap_pair_id(*ids)
-        return all(self.db.execute(f"SELECT 1 FROM {table} WHERE pair_id = ?", (pid,)).fetchone() is not None
-                   for table in ("matches", "two_view_geometries"))
+        return all(
+            self.db.execute(f"SELECT 1 FROM {table} WHERE pair_id = ?", (pid,)).fetchone() is not None
+            for table in ("matches", "two_view_geometries")
+        )
 
     def set_features(self, image_id: int, keypoints: np.ndarray, descriptors: np.ndarray | None = None) -> None:
         """Store llha's keypoints (N x 2, OpenCV pixels) and descriptors (N x 128). When the
@@ -202,15 +226,21 @@ class ColmapDatabase:
             if old.shape[0] == len(kp) and old.shape[1] >= 2 and np.array_equal(old[:, :2], kp):
                 return
             lo = image_id * COLMAP_PAIR_ID_FACTOR
-            cond = ("pair_id BETWEEN ? AND ? OR pair_id % ? = ?", (lo, lo + COLMAP_PAIR_ID_FACTOR - 1,
-                                                                      COLMAP_PAIR_ID_FACTOR, image_id))
+            cond = (
+                "pair_id BETWEEN ? AND ? OR pair_id % ? = ?",
+                (lo, lo + COLMAP_PAIR_ID_FACTOR - 1, COLMAP_PAIR_ID_FACTOR, image_id),
+            )
             n = self.db.execute(f"SELECT COUNT(*) FROM matches WHERE {cond[0]}", cond[1]).fetchone()[0]
             self.db.execute(f"DELETE FROM matches WHERE {cond[0]}", cond[1])
             self.db.execute(f"DELETE FROM two_view_geometries WHERE {cond[0]}", cond[1])
-            self.notes.append(f"{self.path}: image {image_id} had other keypoints; replaced them and "
-                              f"dropped its {n} earlier match lists")
-        self.db.execute("INSERT OR REPLACE INTO keypoints (image_id, rows, cols, data) VALUES (?, ?, ?, ?)",
-                        (image_id, len(kp), 2, np.ascontiguousarray(kp).tobytes()))
+            self.notes.append(
+                f"{self.path}: image {image_id} had other keypoints; replaced them and "
+                f"dropped its {n} earlier match lists"
+            )
+        self.db.execute(
+            "INSERT OR REPLACE INTO keypoints (image_id, rows, cols, data) VALUES (?, ?, ?, ?)",
+            (image_id, len(kp), 2, np.ascontiguousarray(kp).tobytes()),
+        )
         if descriptors is not None:
             desc = np.clip(np.round(np.asarray(descriptors)), 0, 255).astype(np.uint8)
             cols = ["image_id", "rows", "cols", "data"]
@@ -218,12 +248,22 @@ class ColmapDatabase:
             if "type" in self._columns["descriptors"]:  # COLMAP >= 3.13 records the feature type (SIFT = 0)
                 cols.append("type")
                 values.append(0)
-            self.db.execute(f"INSERT OR REPLACE INTO descriptors ({', '.join(cols)}) "
-                            f"VALUES ({', '.join('?' * len(cols))})", values)
+            self.db.execute(
+                f"INSERT OR REPLACE INTO descriptors ({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})", values
+            )
 
-    def add_pair(self, image_id1: int, image_id2: int, matches: np.ndarray, inliers: np.ndarray,
-                 E: np.ndarray, F_colmap: np.ndarray, R: np.ndarray, t: np.ndarray,
-                 config: int = COLMAP_CONFIG_CALIBRATED) -> None:
+    def add_pair(
+        self,
+        image_id1: int,
+        image_id2: int,
+        matches: np.ndarray,
+        inliers: np.ndarray,
+        E: np.ndarray,
+        F_colmap: np.ndarray,
+        R: np.ndarray,
+        t: np.ndarray,
+        config: int = COLMAP_CONFIG_CALIBRATED,
+    ) -> None:
         """Raw matches and the two-view geometry of a pair (image 1 -> image 2 as given;
         swapped into COLMAP's id order when ``image_id1 > image_id2``); ``config``: COLMAP's
         configuration type (:data:`llha_cli.two_view.COLMAP_CONFIGS`)."""
@@ -236,20 +276,40 @@ class ColmapDatabase:
             R, t = R.T, -R.T @ t
         pid = colmap_pair_id(image_id1, image_id2)
         m = np.ascontiguousarray(matches, np.uint32)
-        self.db.execute("INSERT OR REPLACE INTO matches (pair_id, rows, cols, data) VALUES (?, ?, ?, ?)",
-                        (pid, len(m), 2, m.tobytes()))
+        self.db.execute(
+            "INSERT OR REPLACE INTO matches (pair_id, rows, cols, data) VALUES (?, ?, ?, ?)",
+            (pid, len(m), 2, m.tobytes()),
+        )
         i = np.ascontiguousarray(inl, np.uint32)
         cols = ["pair_id", "rows", "cols", "data", "config", "F", "E", "H", "qvec", "tvec"]
-        values = [pid, len(i), 2, i.tobytes(), int(config), np.ascontiguousarray(F).tobytes(),
-                  np.ascontiguousarray(E).tobytes(), np.eye(3).tobytes(), _quaternion_wxyz(R).tobytes(),
-                  np.ascontiguousarray(t.reshape(3)).tobytes()]
+        values = [
+            pid,
+            len(i),
+            2,
+            i.tobytes(),
+            int(config),
+            np.ascontiguousarray(F).tobytes(),
+            np.ascontiguousarray(E).tobytes(),
+            np.eye(3).tobytes(),
+            _quaternion_wxyz(R).tobytes(),
+            np.ascontiguousarray(t.reshape(3)).tobytes(),
+        ]
         have = set(self._columns["two_view_geometries"])
         keep = [k for k, c in enumerate(cols) if c in have]
-        self.db.execute(f"INSERT OR REPLACE INTO two_view_geometries ({', '.join(cols[k] for k in keep)}) "
-                        f"VALUES ({', '.join('?' * len(keep))})", [values[k] for k in keep])
+        self.db.execute(
+            f"INSERT OR REPLACE INTO two_view_geometries ({', '.join(cols[k] for k in keep)}) "
+            f"VALUES ({', '.join('?' * len(keep))})",
+            [values[k] for k in keep],
+        )
 
-    def add_result(self, result, name1: str, name2: str, descriptors1: np.ndarray | None = None,
-                   descriptors2: np.ndarray | None = None) -> tuple[int, int]:
+    def add_result(
+        self,
+        result,
+        name1: str,
+        name2: str,
+        descriptors1: np.ndarray | None = None,
+        descriptors2: np.ndarray | None = None,
+    ) -> tuple[int, int]:
         """Images (by name), keypoints, raw matches and the two-view geometry of one
         :class:`~llha_cli.pipeline.MatchResult`; committed. Returns the two image ids."""
         try:

@@ -34,8 +34,15 @@ def _hues_to_bgr(hues: np.ndarray, saturation: int = 255) -> np.ndarray:
     return cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)[0]
 
 
-def draw_result(result, image1, image2, draw_rejected: bool = False, max_lines: int = DEFAULT_MAX_LINES,
-                epipolar: int = 0, max_width: int = MAX_DRAWING_WIDTH) -> np.ndarray:
+def draw_result(
+    result,
+    image1,
+    image2,
+    draw_rejected: bool = False,
+    max_lines: int = DEFAULT_MAX_LINES,
+    epipolar: int = 0,
+    max_width: int = MAX_DRAWING_WIDTH,
+) -> np.ndarray:
     """The figure of a :class:`~llha_cli.pipeline.MatchResult` and the two
     :class:`~llha_cli.images.LoadedImage` it came from (possibly downscaled).
 
@@ -93,8 +100,11 @@ def _side_by_side(color1, color2, size1, size2, max_width):
     canvas = np.concatenate(imgs, 1)
     shrink = min(1.0, max_width / canvas.shape[1])
     if shrink < 1:
-        canvas = cv2.resize(canvas, (round(canvas.shape[1] * shrink), max(1, round(canvas.shape[0] * shrink))),
-                            interpolation=cv2.INTER_AREA)
+        canvas = cv2.resize(
+            canvas,
+            (round(canvas.shape[1] * shrink), max(1, round(canvas.shape[0] * shrink))),
+            interpolation=cv2.INTER_AREA,
+        )
     offset = imgs[0].shape[1] * shrink
 
     def mapper(s, dx):
@@ -119,8 +129,9 @@ def _epipolar_lines(canvas, result, inliers, count, to1, to2) -> None:
             ends = _clip_line(a, b, c, w, h)
             if ends is not None:
                 e = np.round(to(ends)).astype(int)
-                cv2.line(canvas, tuple(map(int, e[0])), tuple(map(int, e[1])), tuple(int(v) for v in colour), 1,
-                         cv2.LINE_AA)
+                cv2.line(
+                    canvas, tuple(map(int, e[0])), tuple(map(int, e[1])), tuple(int(v) for v in colour), 1, cv2.LINE_AA
+                )
 
 
 def _clip_line(a: float, b: float, c: float, w: int, h: int) -> np.ndarray | None:
@@ -132,8 +143,11 @@ def _clip_line(a: float, b: float, c: float, w: int, h: int) -> np.ndarray | Non
         pts += [(-(b * y + c) / a, y) for y in (0.0, h - 1.0)]
     inside = []
     for p in pts:  # a line through a corner meets two borders there: keep distinct points
-        if -0.5 <= p[0] <= w - 0.5 and -0.5 <= p[1] <= h - 0.5 and all(np.hypot(*np.subtract(p, q)) > 1e-6
-                                                                        for q in inside):
+        if (
+            -0.5 <= p[0] <= w - 0.5
+            and -0.5 <= p[1] <= h - 0.5
+            and all(np.hypot(*np.subtract(p, q)) > 1e-6 for q in inside)
+        ):
             inside.append(p)
     return np.array(inside[:2]) if len(inside) >= 2 else None
 
@@ -146,8 +160,10 @@ def _header(result, width: int, shown: int, rejected_shown: int) -> np.ndarray:
     band[:] = HEADER_BG
     c = result.counts()
     geo = result.geometry
-    first = (f"{result.name1.split('/')[-1]} -> {result.name2.split('/')[-1]}   {c['matches']} matches, "
-             f"{c['network_inliers']} kept by the network, {c['inliers']} inliers ({100 * c['inlier_ratio']:.0f}%)")
+    first = (
+        f"{result.name1.split('/')[-1]} -> {result.name2.split('/')[-1]}   {c['matches']} matches, "
+        f"{c['network_inliers']} kept by the network, {c['inliers']} inliers ({100 * c['inlier_ratio']:.0f}%)"
+    )
     if shown < c["inliers"]:
         first += f", {shown} drawn"
     if rejected_shown:
@@ -158,8 +174,9 @@ def _header(result, width: int, shown: int, rejected_shown: int) -> np.ndarray:
     t = result.timings
     second += "   " + ", ".join(f"{k} {1000 * t[k]:.0f} ms" for k in ("sift", "matching", "network", "pose") if k in t)
     for i, text in enumerate((first, second)):
-        cv2.putText(band, text, (8, 6 + line_h * (i + 1) - int(8 * scale)), font, scale, (240, 240, 240), 1,
-                    cv2.LINE_AA)
+        cv2.putText(
+            band, text, (8, 6 + line_h * (i + 1) - int(8 * scale)), font, scale, (240, 240, 240), 1, cv2.LINE_AA
+        )
     # colour bar: score (logit) low -> high, right-aligned on whichever line leaves room
     bar_w, bar_h = int(160 * scale / 0.6), int(12 * scale / 0.6)
     x0 = width - bar_w - 10
@@ -169,11 +186,12 @@ def _header(result, width: int, shown: int, rejected_shown: int) -> np.ndarray:
     if free:
         y0 = 10 + line_h * free[0] - (0 if free[0] == 0 else 4)
         grad = score_colours(np.linspace(*SCORE_RANGE, bar_w))
-        band[y0:y0 + bar_h, x0:x0 + bar_w] = grad[None]
+        band[y0 : y0 + bar_h, x0 : x0 + bar_w] = grad[None]
         cv2.putText(band, label, (x0 - tw - 8, y0 + bar_h - 1), font, scale * 0.8, (240, 240, 240), 1, cv2.LINE_AA)
         for text, x in ((f"{SCORE_RANGE[0]:g}", x0), (f"{SCORE_RANGE[1]:g}", x0 + bar_w - 14)):
-            cv2.putText(band, text, (x, y0 + bar_h + int(16 * scale / 0.6)), font, scale * 0.7, (200, 200, 200), 1,
-                        cv2.LINE_AA)
+            cv2.putText(
+                band, text, (x, y0 + bar_h + int(16 * scale / 0.6)), font, scale * 0.7, (200, 200, 200), 1, cv2.LINE_AA
+            )
     return band
 
 

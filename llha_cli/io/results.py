@@ -27,11 +27,20 @@ def write_npz(path: str | Path, result) -> Path:
     """Arrays as npz members; everything else as the JSON string member ``meta``
     (loadable with ``np.load(path, allow_pickle=False)``)."""
     arrays = {
-        "keypoints1": result.keypoints1, "keypoints2": result.keypoints2, "matches": result.matches,
-        "scores": result.scores, "network_inliers": result.network_inliers, "inliers": result.inliers,
-        "E": result.E, "F": result.F, "R": result.R, "t": result.t,
-        "K1": result.intrinsics1.K, "K2": result.intrinsics2.K,
-        "image_size1": np.array(result.image_size1), "image_size2": np.array(result.image_size2),
+        "keypoints1": result.keypoints1,
+        "keypoints2": result.keypoints2,
+        "matches": result.matches,
+        "scores": result.scores,
+        "network_inliers": result.network_inliers,
+        "inliers": result.inliers,
+        "E": result.E,
+        "F": result.F,
+        "R": result.R,
+        "t": result.t,
+        "K1": result.intrinsics1.K,
+        "K2": result.intrinsics2.K,
+        "image_size1": np.array(result.image_size1),
+        "image_size2": np.array(result.image_size2),
         "meta": np.array(json.dumps(result.to_dict(arrays=False))),
     }
     return atomic_write(path, lambda f: np.savez_compressed(f, **arrays))

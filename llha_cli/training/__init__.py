@@ -4,5 +4,13 @@ losses (:mod:`.losses`) and the validation that selects checkpoints (:mod:`.vali
 from .loop import TrainConfig, make_batch, mix_weights, recipe_config, train, train_step
 from .validation import load_validation_pairs, validation_metrics
 
-__all__ = ["TrainConfig", "load_validation_pairs", "make_batch", "mix_weights", "recipe_config", "train", "train_step",
-           "validation_metrics"]
+__all__ = [
+    "TrainConfig",
+    "load_validation_pairs",
+    "make_batch",
+    "mix_weights",
+    "recipe_config",
+    "train",
+    "train_step",
+    "validation_metrics",
+]

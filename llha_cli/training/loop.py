@@ -56,8 +56,15 @@ class TrainConfig:
         check_literal_fields(self)
         if self.profile not in PROFILES:
             raise ValueError(f"profile={self.profile!r}: choose from {', '.join(PROFILES)}")
-        check_positive(iterations=self.iterations, batch_size=self.batch_size, max_matches=self.max_matches, lr=self.lr,
-                       validate_every=self.validate_every, threads=self.threads, pixel_threshold=self.pixel_threshold)
+        check_positive(
+            iterations=self.iterations,
+            batch_size=self.batch_size,
+            max_matches=self.max_matches,
+            lr=self.lr,
+            validate_every=self.validate_every,
+            threads=self.threads,
+            pixel_threshold=self.pixel_threshold,
+        )
         if not 0 < self.lr_decay_at <= 1:
             raise ValueError(f"lr_decay_at={self.lr_decay_at!r}: a fraction in (0, 1] (1 = never)")
         if self.essential_start < 0 or self.essential_weight < 0:
@@ -67,9 +74,19 @@ class TrainConfig:
     @classmethod
     def paper(cls) -> "TrainConfig":
         """The paper's hyper-parameters (GPU): batch 32, lr 1e-4, alpha after 20k, 500k its."""
-        return cls(recipe="paper", profile="paper", iterations=500_000, batch_size=32, max_matches=2000,
-                   lr=1e-4, lr_decay_at=1.0, essential_start=20_000, label_rule="spec", rotate_in_plane=False,
-                   validate_every=10_000)
+        return cls(
+            recipe="paper",
+            profile="paper",
+            iterations=500_000,
+            batch_size=32,
+            max_matches=2000,
+            lr=1e-4,
+            lr_decay_at=1.0,
+            essential_start=20_000,
+            label_rule="spec",
+            rotate_in_plane=False,
+            validate_every=10_000,
+        )
 
 
 MODEL_FIELDS = ("side_info", "att_sigmoid")  # recipe options that change the network, not the loop
@@ -227,8 +244,15 @@ def train(
     meta = {"data": data_note, "train_config": dataclasses.asdict(cfg), "init": meta_init}
 
     def checkpoint(path: Path, metrics: dict | None = None):
-        save_model(model, path, recipe=cfg.recipe, iterations=loop["iteration"], wall_s=round(loop["wall_s"], 1),
-                   metrics=metrics or {}, **meta)
+        save_model(
+            model,
+            path,
+            recipe=cfg.recipe,
+            iterations=loop["iteration"],
+            wall_s=round(loop["wall_s"], 1),
+            metrics=metrics or {},
+            **meta,
+        )
 
     t0 = time.time()
     wall0 = loop["wall_s"]

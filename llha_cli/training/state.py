@@ -32,13 +32,13 @@ def load_training_state(model: LLHANet, optimizer: torch.optim.Adam, path: Path)
     with safe_open(str(path), framework="pt") as f:
         meta = f.metadata()
     tensors = load_file(str(path))
-    model.load_state_dict({k[len("model/"):]: v for k, v in tensors.items() if k.startswith("model/")})
+    model.load_state_dict({k[len("model/") :]: v for k, v in tensors.items() if k.startswith("model/")})
     params = [p for g in optimizer.param_groups for p in g["params"]]
     state: dict = {}
     for key, v in tensors.items():
         if not key.startswith("optim/"):
             continue
-        pid, name = key[len("optim/"):].split(".", 1)
+        pid, name = key[len("optim/") :].split(".", 1)
         state.setdefault(int(pid), {})[name] = v.reshape(()) if name == "step" else v.reshape(params[int(pid)].shape)
     optimizer.load_state_dict({"state": state, "param_groups": json.loads(meta["param_groups"])})
     return json.loads(meta["loop"])

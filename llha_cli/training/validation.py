@@ -27,8 +27,12 @@ def load_validation_pairs(paths, max_pairs: int, cache, log=lambda line: None) -
     return out
 
 
-def validation_metrics(model: LLHANet, synthetic: list[PairRecord], real: dict[str, list[PairRecord]],
-                       methods: tuple[str, ...] | None = None) -> dict:
+def validation_metrics(
+    model: LLHANet,
+    synthetic: list[PairRecord],
+    real: dict[str, list[PairRecord]],
+    methods: tuple[str, ...] | None = None,
+) -> dict:
     """Validation on held-out generated pairs and real GT pairs. ``select`` (the
     model-selection metric) is the mean over real sets of the mean AUC@10 of ``methods``
     (default :data:`VALIDATION_METHODS`: without RANSAC and with the default
@@ -43,8 +47,11 @@ def validation_metrics(model: LLHANet, synthetic: list[PairRecord], real: dict[s
     real_scores = []
     for name, recs in real.items():
         r = evaluate_records(model, recs, tracked)
-        out[name] = {"P": round(r["_prf"]["P"], 2), "R": round(r["_prf"]["R"], 2),
-                     **{m: round(r[m]["AUC@10"], 2) for m in tracked}}
+        out[name] = {
+            "P": round(r["_prf"]["P"], 2),
+            "R": round(r["_prf"]["R"], 2),
+            **{m: round(r[m]["AUC@10"], 2) for m in tracked},
+        }
         real_scores.append(np.mean([r[m]["AUC@10"] for m in methods]))
     if real_scores:
         out["select"] = float(np.mean(real_scores))
