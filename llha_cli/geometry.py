@@ -165,6 +165,13 @@ def virtual_correspondences(E_gt: np.ndarray, grid: int = 20) -> np.ndarray:
     return out.astype(np.float32)
 
 
+def eight_point_rows(corr: np.ndarray) -> np.ndarray:
+    """The eight-point design matrix: one row ``vec(p2 p1^T)`` per match, so that
+    ``rows @ vec(E) = p2^T E p1``. ``corr``: N x 4 (x1, y1, x2, y2) -> N x 9, in corr's dtype."""
+    x1, y1, x2, y2 = np.asarray(corr).T
+    return np.stack([x2 * x1, x2 * y1, x2, y2 * x1, y2 * y1, y2, x1, y1, np.ones_like(x1)], 1)
+
+
 def weighted_eight_point_normalized(corr: np.ndarray, weights: np.ndarray) -> np.ndarray | None:
     """Inference-time eight-point in float64 with weighted Hartley conditioning and the
     rank-2 / equal-singular-value projection onto the essential manifold.
@@ -184,9 +191,7 @@ def weighted_eight_point_normalized(corr: np.ndarray, weights: np.ndarray) -> np
         s = np.sqrt(2) / max(d, 1e-12)
         T.append(np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1]]))
         pts.append((p - c) * s)
-    x1, y1 = pts[0][:, 0], pts[0][:, 1]
-    x2, y2 = pts[1][:, 0], pts[1][:, 1]
-    X = np.stack([x2 * x1, x2 * y1, x2, y2 * x1, y2 * y1, y2, x1, y1, np.ones_like(x1)], 1)
+    X = eight_point_rows(np.concatenate(pts, 1))
     M = X.T @ (X * ws[:, None])
     _, vecs = np.linalg.eigh(M)
     En = vecs[:, 0].reshape(3, 3)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from .config import LLHAConfig
-from .geometry import symmetric_epipolar_distance
+from .geometry import eight_point_rows, symmetric_epipolar_distance
 from .threads import single_threaded
 
 BN_EPS = 1e-5  # torch's BatchNorm2d default
@@ -46,17 +46,17 @@ def _sum_over_matches(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum("cn,kn->ck", a, b)
 
 
-def _eight_point(corr: np.ndarray, logits: np.ndarray) -> np.ndarray:
-    """The network's differentiable weighted eight-point, float64, as
-    :func:`llha_cli.geometry_torch.weighted_eight_point`: ``corr`` N x 4, ``logits`` N
-    -> E 3 x 3 (unit Frobenius norm)."""
-    w = np.maximum(np.tanh(logits.astype(np.float64)), 0.0)
-    x1, y1, x2, y2 = corr.astype(np.float64).T
-    X = np.stack([x2 * x1, x2 * y1, x2, y2 * x1, y2 * y1, y2, x1, y1, np.ones_like(x1)], 1)
+def _eight_point(corr: np.ndarray, logits: np.ndarray, dtype: str = "float64") -> np.ndarray:
+    """The network's differentiable weighted eight-point in ``dtype`` (the config's
+    ``eight_point_dtype``), as :func:`llha_cli.geometry_torch.weighted_eight_point`:
+    ``corr`` N x 4, ``logits`` N -> E 3 x 3 (float64, unit Frobenius norm)."""
+    dt = np.dtype(dtype)
+    w = np.maximum(np.tanh(logits.astype(dt)), 0.0)
+    X = eight_point_rows(corr.astype(dt))
     M = np.einsum("ni,nj->ij", X, X * w[:, None])  # a sum over N: see _sum_over_matches
     if not np.all(np.isfinite(M)):
-        M = np.nan_to_num(M, nan=0.0, posinf=0.0, neginf=0.0) + 1e-12 * np.eye(9)
-    e = np.linalg.eigh(M)[1][:, 0]
+        M = np.nan_to_num(M, nan=0.0, posinf=0.0, neginf=0.0) + dt.type(1e-12) * np.eye(9, dtype=dt)
+    e = np.linalg.eigh(M)[1][:, 0].astype(np.float64)
     return (e / max(np.linalg.norm(e), 1e-12)).reshape(3, 3)
 
 
@@ -196,7 +196,7 @@ class NumpyLLHANet:
         outputs, features = [], []
         for i in range(cfg.stages):
             feat, logits = self._stage(f"stages.{i}", x)
-            E = _eight_point(corr, logits)
+            E = _eight_point(corr, logits, self.config.eight_point_dtype)
             outputs.append((logits, E))
             features.append(feat)
             if i + 1 < cfg.stages:
@@ -209,7 +209,7 @@ class NumpyLLHANet:
         for i in range(cfg.integration_piha):
             feat = self._piha(f"integrate.{i}", feat)
         logits = self._conv("head", feat)[0]
-        outputs.append((logits, _eight_point(corr, logits)))
+        outputs.append((logits, _eight_point(corr, logits, self.config.eight_point_dtype)))
         return outputs
 
     @single_threaded

@@ -144,3 +144,21 @@ def test_checkpoint_that_does_not_fit_its_config_is_rejected(tmp_path):
 def test_tensors_are_float32_copies():
     net = NumpyLLHANet(build_model("tiny").config, {k: v.numpy() for k, v in build_model("tiny").state_dict().items()})
     assert all(v.dtype == np.float32 for v in net._t.values())
+
+
+def test_the_eight_point_dtype_is_honoured(tmp_path):
+    """The numpy forward reads ``eight_point_dtype``: float32 changes E (and nothing before it).
+    (Not in the parity test above: a float32 eigh of random weights is too ill-conditioned
+    for numpy and torch to agree beyond the first stage.)"""
+    torch.manual_seed(1)
+    model = _randomise_batch_norm(build_model("tiny"), seed=2)
+    corr, _ = _scene_input(4)
+    outs = {}
+    for dtype in ("float64", "float32"):
+        m = build_model("tiny", eight_point_dtype=dtype)
+        m.load_state_dict(model.state_dict())
+        path = save_model(m.eval(), tmp_path / f"{dtype}.safetensors")
+        outs[dtype] = load_numpy_model(path, dtype=np.float64).forward(corr.astype(np.float64), None)
+    (l64, E64), (l32, E32) = outs["float64"][0], outs["float32"][0]
+    np.testing.assert_array_equal(l64, l32)  # the first stage's logits come before any eight-point
+    assert not np.array_equal(E64, E32) and _same_E(E64, E32, 1e-4)
