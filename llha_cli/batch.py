@@ -145,7 +145,7 @@ def summary_line(
         "resumed": resumed,
         "verified": bool(doc.get("verified", True)) if doc is not None else False,
     }
-    if doc is not None and "transform" in doc:  # a registration
+    if doc is not None and doc.get("kind", "register" if "transform" in doc else "match") == "register":
         line.update(
             {
                 "counts": doc["counts"],
@@ -170,14 +170,16 @@ def summary_line(
 
 
 def load_existing_result(path: Path, kind: str = "match") -> dict | None:
-    """A complete result of ``kind`` (``match``: a pose, ``register``: a transform) at
-    ``path``, or None (missing, unreadable, incomplete or of the other kind)."""
+    """A complete result document of ``kind`` (``match``: a pose, ``register``: a
+    transform) at ``path``, or None (missing, unreadable, incomplete or of the other kind)."""
     try:
         doc = json.loads(path.read_text())
-        doc["counts"], doc["pose" if kind == "match" else "transform"], doc["timings"]  # noqa: B018
-        return doc
+        payload = "pose" if kind == "match" else "transform"
+        doc["counts"], doc[payload], doc["timings"]  # noqa: B018  (complete)
     except (OSError, ValueError, KeyError, TypeError):
         return None
+    # 0.3's documents had no "kind": their payload key tells
+    return doc if doc.get("kind", kind) == kind else None
 
 
 LOCK_NAME = ".llha-batch.lock"

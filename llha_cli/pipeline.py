@@ -18,9 +18,9 @@ from __future__ import annotations
 
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Union
+from typing import ClassVar, Union
 
 import cv2
 import numpy as np
@@ -38,7 +38,7 @@ from .images import LoadedImage, image_from_array, load_image
 from .matcher_config import MatcherConfig
 from .pose_policy import estimate_pair_pose, reported_method
 from .registration import RegistrationResult, register_scored
-from .scoring import ScoredMatches, match_arrays, match_counts, stage_timings
+from .scoring import PairResult, ScoredMatches, stage_timings
 from .threads import single_threaded
 from .two_view import PairGeometry, classify_pair
 
@@ -75,31 +75,17 @@ class ImageFeatures:
         return len(self.keypoints)
 
 
-@dataclass
-class MatchResult:
-    """Everything ``llha match`` reports about a pair.
-
-    ``keypoints1``: N1 x 2, ``keypoints2``: N2 x 2 (float32, original pixels);
-    ``matches``: M x 2 int64 (index into keypoints1, keypoints2): the raw nearest-neighbour
-    matches; ``scores``: M float32 network logits; ``network_inliers``: M bool (logit >
-    threshold); ``inliers``: M bool, the final inliers, always within the network-kept set
-    (the robust estimator's; with ``robust="none"`` those of the no-RANSAC pose; with
-    ``robust="network"`` the network-kept set itself); ``E``, ``F``, ``R``:
-    3 x 3 float64; ``t``: 3 (unit); ``x2 ~ K2 (R X1 + t)``, ``p2^T E p1 = 0``.
+@dataclass(kw_only=True)
+class MatchResult(PairResult):
+    """Everything ``llha match`` reports about a pair: the :class:`PairResult` fields and
+    the relative pose. ``inliers``: M bool, always within the network-kept set (the robust
+    estimator's; with ``robust="none"`` those of the no-RANSAC pose; with
+    ``robust="network"`` the network-kept set itself); ``E``, ``F``, ``R``: 3 x 3 float64;
+    ``t``: 3 (unit); ``x2 ~ K2 (R X1 + t)``, ``p2^T E p1 = 0``.
     """
 
-    name1: str
-    name2: str
-    image_size1: tuple[int, int]
-    image_size2: tuple[int, int]
-    processed_size1: tuple[int, int]
-    processed_size2: tuple[int, int]
-    keypoints1: np.ndarray
-    keypoints2: np.ndarray
-    matches: np.ndarray
-    scores: np.ndarray
-    network_inliers: np.ndarray
-    inliers: np.ndarray
+    kind: ClassVar[str] = "match"
+
     E: np.ndarray
     F: np.ndarray
     R: np.ndarray
@@ -108,34 +94,12 @@ class MatchResult:
     pose_fallback: str | None
     intrinsics1: Intrinsics
     intrinsics2: Intrinsics
-    timings: dict[str, float]
-    weights: str
-    weights_sha256: str
-    llha_version: str
-    settings: dict
-    warnings: list[str] = field(default_factory=list)
     geometry: PairGeometry | None = None
-
-    @property
-    def num_matches(self) -> int:
-        return len(self.matches)
 
     @property
     def verified(self) -> bool:
         """Whether the pair passed verification (:data:`llha_cli.two_view.MIN_VERIFIED_INLIERS`)."""
         return self.geometry is None or self.geometry.verified
-
-    @property
-    def num_network_inliers(self) -> int:
-        return int(self.network_inliers.sum())
-
-    @property
-    def num_inliers(self) -> int:
-        return int(self.inliers.sum())
-
-    @property
-    def inlier_ratio(self) -> float:
-        return self.num_inliers / max(self.num_matches, 1)
 
     @property
     def rotation_angle_deg(self) -> float:
@@ -148,26 +112,8 @@ class MatchResult:
         n = np.linalg.norm(r)
         return r / n if n > 1e-12 else np.zeros(3)
 
-    def counts(self) -> dict:
-        return match_counts(self)
-
-    def to_dict(self, arrays: bool = True) -> dict:
-        """A JSON-ready document (lists and plain numbers). ``arrays=False`` leaves out
-        the per-keypoint and per-match arrays."""
-        doc = {
-            "llha_version": self.llha_version,
-            "image1": {
-                "name": self.name1,
-                "size": list(self.image_size1),
-                "processed_size": list(self.processed_size1),
-            },
-            "image2": {
-                "name": self.name2,
-                "size": list(self.image_size2),
-                "processed_size": list(self.processed_size2),
-            },
-            "weights": {"path": self.weights, "sha256": self.weights_sha256},
-            "settings": self.settings,
+    def payload(self) -> dict:
+        return {
             "intrinsics": {"K1": self.intrinsics1.to_dict(), "K2": self.intrinsics2.to_dict()},
             "counts": self.counts(),
             "pose": {
@@ -181,13 +127,7 @@ class MatchResult:
                 "F": self.F.tolist(),
             },
             "geometry": self.geometry.to_dict() if self.geometry is not None else None,
-            "verified": self.verified,
-            "warnings": list(self.warnings),
-            "timings": dict(self.timings),
         }
-        if arrays:
-            doc.update(match_arrays(self))
-        return doc
 
 
 def _to_original_pixels(kpts: np.ndarray, processed: tuple[int, int], original: tuple[int, int]) -> np.ndarray:
@@ -357,6 +297,16 @@ class Matcher:
     uncalibrated = property(lambda self: self.config.uncalibrated)
 
     @property
+    def provenance(self) -> dict:
+        """What every result records of the matcher that made it."""
+        return {
+            "weights": str(self.weights),
+            "weights_sha256": self.weights_sha256,
+            "llha_version": self.version,
+            "settings": self.settings,
+        }
+
+    @property
     def settings(self) -> dict:
         return {
             "max_keypoints": self.max_keypoints,
@@ -417,7 +367,7 @@ class Matcher:
         """Register image 1 onto image 2 with a 2D transform (``affine`` or ``homography``,
         :data:`llha_cli.registration.TRANSFORMS`) fitted to the network-kept matches."""
         scored = self.score_matches(f1, f2, *self._intrinsics(f1, f2, None, None))
-        return register_scored(f1, f2, scored, model, threshold_px, self.threshold, self.settings)
+        return register_scored(f1, f2, scored, model, threshold_px, self.config.keep_logit, self.provenance)
 
     def register(
         self,

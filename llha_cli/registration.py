@@ -12,14 +12,15 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import ClassVar
 
 import cv2
 import numpy as np
 
 from .defaults import MIN_MATCHES
 from .errors import PipelineError
-from .scoring import match_arrays, match_counts, stage_timings
+from .scoring import PairResult, stage_timings
 from .two_view import MIN_VERIFIED_INLIERS
 
 
@@ -77,61 +78,33 @@ def corner_error(H_est: np.ndarray, H_true: np.ndarray, width: int, height: int)
     return float(np.mean(e)) if np.all(np.isfinite(e)) else float("inf")
 
 
-@dataclass
-class RegistrationResult:
-    """``H``: 3 x 3 mapping image-1 pixels to image-2 pixels (``model`` affine has a last
-    row 0 0 1); ``matches``: M x 2; ``scores``: M logits; ``network_inliers``, ``inliers``:
-    M bool; keypoints in original pixels."""
+@dataclass(kw_only=True)
+class RegistrationResult(PairResult):
+    """A 2D registration: the :class:`~llha_cli.scoring.PairResult` fields and ``H``: 3 x 3
+    mapping image-1 pixels to image-2 pixels (``model`` affine has a last row 0 0 1);
+    ``inliers``: M bool, the transform's."""
 
-    name1: str
-    name2: str
-    image_size1: tuple[int, int]
-    image_size2: tuple[int, int]
+    kind: ClassVar[str] = "register"
+
     model: str
     H: np.ndarray
-    keypoints1: np.ndarray
-    keypoints2: np.ndarray
-    matches: np.ndarray
-    scores: np.ndarray
-    network_inliers: np.ndarray
-    inliers: np.ndarray
-    timings: dict[str, float]
-    settings: dict
-    warnings: list[str] = field(default_factory=list)
-
-    @property
-    def num_inliers(self) -> int:
-        return int(self.inliers.sum())
-
-    def counts(self) -> dict:
-        return match_counts(self)
 
     @property
     def verified(self) -> bool:
-        return int(np.sum(self.inliers)) >= MIN_VERIFIED_INLIERS
+        return self.num_inliers >= MIN_VERIFIED_INLIERS
 
-    def to_dict(self, arrays: bool = True) -> dict:
-        doc = {
-            "verified": self.verified,
-            "image1": {"name": self.name1, "size": list(self.image_size1)},
-            "image2": {"name": self.name2, "size": list(self.image_size2)},
-            "settings": self.settings,
-            "counts": self.counts(),
-            "transform": {"model": self.model, "H": self.H.tolist()},
-            "warnings": list(self.warnings),
-            "timings": dict(self.timings),
-        }
-        if arrays:
-            doc.update(match_arrays(self))
-        return doc
+    def payload(self) -> dict:
+        return {"counts": self.counts(), "transform": {"model": self.model, "H": self.H.tolist()}}
 
 
 def register_scored(
-    f1, f2, scored, model: str, threshold_px: float, keep_threshold: float, settings: dict
+    f1, f2, scored, model: str, threshold_px: float, keep_threshold: float, provenance: dict
 ) -> RegistrationResult:
     """The robust fit of :meth:`llha_cli.pipeline.Matcher.register_features` on scored
     matches: the network-kept ones (logit > ``keep_threshold``); when they are too few or
-    give no transform, every match. Raises PipelineError when no transform is found."""
+    give no transform, every match. ``provenance``: ``weights``, ``weights_sha256``,
+    ``llha_version`` and ``settings`` of the matcher. Raises PipelineError when no
+    transform is found."""
     if model not in TRANSFORMS:
         raise PipelineError(f"unknown transform model {model!r} (choose from {', '.join(TRANSFORMS)})")
     t0 = time.perf_counter()
@@ -164,21 +137,26 @@ def register_scored(
     )
     nn = scored.matches
     return RegistrationResult(
-        f1.name,
-        f2.name,
-        f1.original_size,
-        f2.original_size,
-        model,
-        H,
-        f1.keypoints,
-        f2.keypoints,
-        np.stack([nn.idx1, nn.idx2], 1).astype(np.int64),
-        scored.logits.astype(np.float32),
-        kept,
-        inliers,
-        timings,
-        {**settings, "transform_threshold_px": threshold_px},
-        warnings,
+        name1=f1.name,
+        name2=f2.name,
+        image_size1=f1.original_size,
+        image_size2=f2.original_size,
+        processed_size1=f1.processed_size,
+        processed_size2=f2.processed_size,
+        keypoints1=f1.keypoints,
+        keypoints2=f2.keypoints,
+        matches=np.stack([nn.idx1, nn.idx2], 1).astype(np.int64),
+        scores=scored.logits.astype(np.float32),
+        network_inliers=kept,
+        inliers=inliers,
+        timings=timings,
+        weights=provenance["weights"],
+        weights_sha256=provenance["weights_sha256"],
+        llha_version=provenance["llha_version"],
+        settings={**provenance["settings"], "transform_threshold_px": threshold_px},
+        warnings=warnings,
+        model=model,
+        H=H,
     )
 
 

@@ -4,8 +4,8 @@ below both so that neither imports the other's module to get them."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
@@ -57,3 +57,91 @@ def stage_timings(f1: "ImageFeatures", f2: "ImageFeatures", **stages: float) -> 
     timings = {"load": f1.load_s + f2.load_s, "sift": f1.sift_s + f2.sift_s, **stages}
     timings["total"] = sum(timings.values())
     return timings
+
+
+@dataclass(kw_only=True)
+class PairResult:
+    """What every result of a pair carries, whatever its payload (a relative pose,
+    :class:`~llha_cli.pipeline.MatchResult`, or a 2D transform,
+    :class:`~llha_cli.registration.RegistrationResult`), and the one document writer.
+
+    ``keypoints1``: N1 x 2, ``keypoints2``: N2 x 2 (float32, original pixels);
+    ``matches``: M x 2 int64 (index into keypoints1, keypoints2): the raw nearest-neighbour
+    matches; ``scores``: M float32 network logits; ``network_inliers``: M bool (logit >
+    ``keep_logit``); ``inliers``: M bool, the payload's inliers.
+    """
+
+    kind: ClassVar[str] = "pair"  # "match" or "register": the document's ``kind``
+
+    name1: str
+    name2: str
+    image_size1: tuple[int, int]
+    image_size2: tuple[int, int]
+    processed_size1: tuple[int, int]
+    processed_size2: tuple[int, int]
+    keypoints1: np.ndarray
+    keypoints2: np.ndarray
+    matches: np.ndarray
+    scores: np.ndarray
+    network_inliers: np.ndarray
+    inliers: np.ndarray
+    timings: dict[str, float]
+    weights: str
+    weights_sha256: str
+    llha_version: str
+    settings: dict
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def num_matches(self) -> int:
+        return len(self.matches)
+
+    @property
+    def num_network_inliers(self) -> int:
+        return int(np.sum(self.network_inliers))
+
+    @property
+    def num_inliers(self) -> int:
+        return int(np.sum(self.inliers))
+
+    @property
+    def inlier_ratio(self) -> float:
+        return self.num_inliers / max(self.num_matches, 1)
+
+    @property
+    def verified(self) -> bool:
+        raise NotImplementedError
+
+    def counts(self) -> dict:
+        return match_counts(self)
+
+    def payload(self) -> dict:
+        """The kind's own sections of the document (pose, geometry, transform...)."""
+        raise NotImplementedError
+
+    def to_dict(self, arrays: bool = True) -> dict:
+        """A JSON-ready document (lists and plain numbers), the same header for every kind.
+        ``arrays=False`` leaves out the per-keypoint and per-match arrays."""
+        doc = {
+            "llha_version": self.llha_version,
+            "kind": self.kind,
+            "image1": {
+                "name": self.name1,
+                "size": list(self.image_size1),
+                "processed_size": list(self.processed_size1),
+            },
+            "image2": {
+                "name": self.name2,
+                "size": list(self.image_size2),
+                "processed_size": list(self.processed_size2),
+            },
+            "weights": {"path": self.weights, "sha256": self.weights_sha256},
+            "settings": self.settings,
+            **self.payload(),
+            "verified": self.verified,
+            "warnings": list(self.warnings),
+            "timings": dict(self.timings),
+        }
+        if arrays:
+            doc.update(match_arrays(self))
+        return doc

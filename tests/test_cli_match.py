@@ -12,6 +12,7 @@ from llha_cli.geometry import rotation_error_deg
 
 TOP_KEYS = {
     "llha_version",
+    "kind",
     "image1",
     "image2",
     "weights",

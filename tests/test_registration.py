@@ -128,3 +128,32 @@ def test_model_names_are_one_list():
     from llha_cli.registration import TRANSFORMS
 
     assert tuple(TRANSFORMS) == REGISTRATION_MODELS
+
+
+def test_match_and_register_documents_share_one_header(example_dir):
+    """One result type: the same header fields (version, kind, sizes, weights, settings,
+    counts, verified, warnings, timings) whatever the payload."""
+    from llha_cli import Matcher
+
+    m = Matcher()
+    a, b = example_dir / "leuvenA.jpg", example_dir / "leuvenB.jpg"
+    match_doc = m.match(a, b, example_dir / "K.txt").to_dict(arrays=False)
+    reg_doc = m.register(a, b).to_dict(arrays=False)
+    header = {
+        "llha_version",
+        "kind",
+        "image1",
+        "image2",
+        "weights",
+        "settings",
+        "counts",
+        "verified",
+        "warnings",
+        "timings",
+    }
+    assert header <= set(match_doc) and header <= set(reg_doc)
+    assert (match_doc["kind"], reg_doc["kind"]) == ("match", "register")
+    for key in ("llha_version", "weights"):
+        assert match_doc[key] == reg_doc[key]
+    assert match_doc["image1"] == reg_doc["image1"]  # processed_size included
+    assert set(reg_doc) - header == {"transform"} and {"pose", "geometry", "intrinsics"} <= set(match_doc) - header
