@@ -60,7 +60,7 @@ def main() -> None:
     from llha_cli.geometry import normalize_keypoints, rotation_error_deg, translation_error_deg
     from llha_cli.matcher_config import MatcherConfig
     from llha_cli.pose_policy import estimate_pair_pose
-    from llha_cli.robust import PROSAC_OPTIONS, UNCALIBRATED_ESTIMATORS, poselib_prosac
+    from llha_cli.robust import ESTIMATORS, PROSAC_OPTIONS, poselib_prosac
 
     net = load_network()
     cache = FeatureCache(args.feature_cache)
@@ -94,8 +94,8 @@ def main() -> None:
                         (corr_true[keep], p.K1, p.K2, 1.0, s, logits[keep], PROSAC_OPTIONS),
                     ),
                     **{
-                        name: (fn, (px1[keep], px2[keep], K1p, K2p, 1.0, s, logits[keep]))
-                        for name, fn in UNCALIBRATED_ESTIMATORS.items()
+                        name: (ESTIMATORS[name], (corr_p[keep], K1p, K2p, 1.0, s, logits[keep]))
+                        for name in ("shared-focal", "fundamental")
                     },
                 }
                 ests = {}
@@ -121,7 +121,7 @@ def main() -> None:
                     config = MatcherConfig(uncalibrated=model, seed=s)
                     t0 = time.perf_counter()
                     try:
-                        est = estimate_pair_pose(corr_p, px1, px2, logits, E_net, intr1p, intr2p, config).estimate
+                        est = estimate_pair_pose(corr_p, logits, E_net, intr1p, intr2p, config).estimate
                     except PipelineError:
                         est = None
                     times.setdefault(f"llha --uncalibrated {model}", []).append(time.perf_counter() - t0)

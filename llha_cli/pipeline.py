@@ -401,7 +401,7 @@ class Matcher:
 
         t0 = time.perf_counter()
         network_inliers = logits > self.config.keep_logit
-        pose = estimate_pair_pose(corr, pts1, pts2, logits, E_net, intr1, intr2, self.config, pair)
+        pose = estimate_pair_pose(corr, logits, E_net, intr1, intr2, self.config, pair)
         est, inliers, method, fallback = pose.estimate, pose.inliers, pose.method, pose.fallback
         intr1, intr2 = pose.intrinsics1, pose.intrinsics2
         E = np.asarray(est.E, np.float64)

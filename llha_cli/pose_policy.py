@@ -28,7 +28,7 @@ from .defaults import NO_RANSAC_SCALE_PX, SHARED_FOCAL_MIN_ROTATION_DEG, UNCALIB
 from .errors import PipelineError
 from .geometry import rotation_angle_deg
 from .matcher_config import MatcherConfig
-from .robust import NO_RANSAC_ESTIMATORS, UNCALIBRATED_ESTIMATORS, PoseEstimate, estimate_pose, resolve_robust
+from .robust import NO_RANSAC_ESTIMATORS, PoseEstimate, estimate_pose, resolve_robust
 
 MIN_KEPT_FOR_RANSAC = 5  # the five-point minimum
 
@@ -80,15 +80,15 @@ def trust_uncalibrated(config: MatcherConfig, model: str, est: PoseEstimate) -> 
 def uncalibrated_pose(
     config: MatcherConfig,
     model: str,
-    pts1: np.ndarray,
-    pts2: np.ndarray,
+    corr: np.ndarray,
     scores: np.ndarray,
     intr1: Intrinsics,
     intr2: Intrinsics,
 ) -> tuple[PoseEstimate | None, Intrinsics, Intrinsics]:
-    """(estimate, intrinsics 1, intrinsics 2) of ``model`` on pixel points: the
-    shared-focal fit reports the focal length it found as the intrinsics."""
-    est = UNCALIBRATED_ESTIMATORS[model](pts1, pts2, intr1.K, intr2.K, config.ransac_threshold_px, config.seed, scores)
+    """(estimate, intrinsics 1, intrinsics 2) of ``model`` (an estimator of the one
+    registry) on matches normalised with the prior K's: the shared-focal fit reports the
+    focal length it found as the intrinsics."""
+    est = estimate_pose(model, corr, intr1.K, intr2.K, config.ransac_threshold_px, config.seed, scores=scores)
     if model == "fundamental" or est is None:
         return est, intr1, intr2
     out = []
@@ -105,8 +105,6 @@ def uncalibrated_pose(
 
 def estimate_pair_pose(
     corr: np.ndarray,
-    pts1: np.ndarray,
-    pts2: np.ndarray,
     logits: np.ndarray,
     E_network: np.ndarray | None,
     intr1: Intrinsics,
@@ -116,7 +114,7 @@ def estimate_pair_pose(
 ) -> PairPose:
     """The pose of one pair's scored matches under ``config`` (see the module docstring).
 
-    ``corr``: M x 4 normalised; ``pts1``, ``pts2``: M x 2 undistorted pixels; ``logits``: M;
+    ``corr``: M x 4, undistorted and normalised with ``intr1.K`` / ``intr2.K``; ``logits``: M;
     ``E_network``: the network's own E (3 x 3) or None. Raises
     :class:`~llha_cli.errors.PipelineError` (naming ``pair``) when not even a pure
     rotation fits."""
@@ -130,7 +128,7 @@ def estimate_pair_pose(
         if len(kept) >= MIN_KEPT_FOR_RANSAC:
             model = uncalibrated_model(config, intr1, intr2)
             if model is not None:
-                est, u1, u2 = uncalibrated_pose(config, model, pts1[kept], pts2[kept], logits[kept], intr1, intr2)
+                est, u1, u2 = uncalibrated_pose(config, model, corr[kept], logits[kept], intr1, intr2)
                 if est is not None and not trust_uncalibrated(config, model, est):
                     est = None
                 if est is not None:

@@ -29,7 +29,7 @@ from ..camera import Intrinsics
 from ..data.records import PairRecord
 from ..errors import PipelineError
 from ..features import ratio_test
-from ..geometry import denormalize_keypoints, mean_focal, rotation_error_deg, translation_error_deg
+from ..geometry import mean_focal, rotation_error_deg, translation_error_deg
 from ..matcher_config import MatcherConfig
 from ..pose_policy import estimate_pair_pose
 from ..robust import PoseEstimate, estimate_pose, needs_poselib, poselib_available
@@ -135,9 +135,8 @@ def _run_user_mode(
         Intrinsics(np.asarray(rec.K1, float), "file", "eval"),
         Intrinsics(np.asarray(rec.K2, float), "file", "eval"),
     )
-    pts1, pts2 = denormalize_keypoints(corr[:, :2], rec.K1), denormalize_keypoints(corr[:, 2:], rec.K2)
     try:
-        pose = estimate_pair_pose(corr, pts1, pts2, np.asarray(logits, np.float64), E, intr1, intr2, config)
+        pose = estimate_pair_pose(corr, np.asarray(logits, np.float64), E, intr1, intr2, config)
     except PipelineError:
         return None, 0
     est = pose.estimate

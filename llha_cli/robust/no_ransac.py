@@ -1,0 +1,237 @@
+"""No RANSAC: deterministic poses from the network's scores on every match (``--robust
+none`` is ``ranked``; ``network`` is the spec's weighted eight-point E)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from ..geometry import (
+    denormalize_keypoints,
+    essential_from_pose,
+    mean_focal,
+    pose_from_essential,
+    sampson_distance,
+    weighted_eight_point_normalized,
+)
+from .poselib_fits import poselib_camera
+from .registry import PoseEstimate, poselib_available, register_estimator
+
+
+def _top_by_score(scores: np.ndarray, fraction: float, minimum: int = 8) -> np.ndarray:
+    """Indices of the best ``fraction`` of matches by score (at least ``minimum``)."""
+    n = len(scores)
+    k = max(int(np.ceil(fraction * n)), min(minimum, n))
+    return np.argsort(-np.asarray(scores), kind="stable")[:k]
+
+
+def _network_weights(logits: np.ndarray) -> np.ndarray:
+    """The spec's per-match weights ``relu(tanh(logit))``."""
+    return np.maximum(np.tanh(np.asarray(logits, np.float64)), 0)
+
+
+# ------------------------------------------------------- no RANSAC (network) ---
+
+
+def pose_from_network(
+    corr: np.ndarray, logits: np.ndarray, E: np.ndarray | None = None, top_fraction: float = 0.1, refit: bool = False
+) -> PoseEstimate | None:
+    """The spec's "without RANSAC" pose: the network's E, decomposed by the cheirality
+    test on the top ``top_fraction`` of matches by logit (at least 8).
+
+    ``refit=True`` (or no ``E``) re-estimates E first with a conditioned float64 weighted
+    eight-point on ``relu(tanh(logits))`` (with the essential-manifold projection)."""
+    n = len(corr)
+    if n < 5:
+        return None
+    top = _top_by_score(logits, top_fraction)
+    if refit or E is None:
+        E = weighted_eight_point_normalized(corr, _network_weights(logits))
+        if E is None:
+            return None
+    res = pose_from_essential(E, corr[top, :2], corr[top, 2:4])
+    if res is None:
+        return None
+    E, R, t, _ = res
+    inliers = np.zeros(n, bool)
+    inliers[top] = True
+    return PoseEstimate(E, R, t, inliers)
+
+
+def irls_essential(
+    corr: np.ndarray,
+    weights: np.ndarray,
+    focal_px: float,
+    sigma_px: float = 2.0,
+    iterations: int = 40,
+    start_factor: float = 16.0,
+) -> np.ndarray | None:
+    """Deterministic robust refit of E from the network's weights, no random sampling:
+    iteratively reweighted least squares with Cauchy weights on the Sampson error,
+    ``w_i = w_net_i / (1 + (r_i / sigma)^2)``, sigma shrinking geometrically from
+    ``start_factor * sigma_px`` to ``sigma_px`` (pixels, via ``focal_px``).
+
+    ``corr``: N x 4 normalised, ``weights``: N (>= 0) -> E 3 x 3 or None."""
+    w0 = np.clip(np.asarray(weights, np.float64), 0, None)
+    E = weighted_eight_point_normalized(corr, w0)
+    if E is None:
+        return None
+    for sigma in np.geomspace(start_factor * sigma_px, sigma_px, iterations) / focal_px:
+        r = sampson_distance(corr[:, :2], corr[:, 2:4], E)
+        E_new = weighted_eight_point_normalized(corr, w0 / (1.0 + (r / sigma) ** 2))
+        if E_new is None:
+            break
+        E = E_new
+    return E
+
+
+def _sampson_px(corr: np.ndarray, E: np.ndarray, focal: float) -> np.ndarray:
+    """Sampson distance of normalised matches under E, scaled to pixels by one focal."""
+    return focal * sampson_distance(corr[:, :2], corr[:, 2:4], E)
+
+
+def pose_from_network_irls(
+    corr: np.ndarray, logits: np.ndarray, K1: np.ndarray, K2: np.ndarray, sigma_px: float = 2.0
+) -> PoseEstimate | None:
+    """No-RANSAC pose: :func:`irls_essential` on ``relu(tanh(logits))``, then the
+    cheirality test on the matches within ``sigma_px`` (or the top 10% by logit)."""
+    focal = mean_focal(K1, K2)
+    w = _network_weights(logits)
+    E = irls_essential(corr, w, focal, sigma_px)
+    if E is None:
+        return None
+    inl = (_sampson_px(corr, E, focal) < sigma_px) & (w > 0)
+    if inl.sum() < 8:
+        inl = np.zeros(len(corr), bool)
+        inl[_top_by_score(logits, 0.1)] = True
+    res = pose_from_essential(E, corr[inl, :2], corr[inl, 2:4])
+    if res is None:
+        return None
+    E, R, t, _ = res
+    return PoseEstimate(E, R, t, inl)
+
+
+def pose_from_network_refined(
+    corr: np.ndarray, logits: np.ndarray, K1: np.ndarray, K2: np.ndarray, sigma_px: float = 2.0
+) -> PoseEstimate | None:
+    """No-RANSAC pose, deterministic: :func:`pose_from_network_irls`, then PoseLib's
+    non-linear relative-pose refinement (Cauchy loss of scale ``sigma_px`` on the Sampson
+    error) over the matches the network keeps (logit > 0). Needs the poselib extra."""
+    est = pose_from_network_irls(corr, logits, K1, K2, sigma_px)
+    if est is None:
+        return None
+    return _poselib_refine(corr, logits > 0, K1, K2, est, sigma_px)
+
+
+RANKED_TOP_K = (8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256)
+
+
+def pose_from_network_ranked(
+    corr: np.ndarray,
+    logits: np.ndarray,
+    K1: np.ndarray,
+    K2: np.ndarray,
+    sigma_px: float = 2.0,
+    top_k: tuple[int, ...] = RANKED_TOP_K,
+    refine: bool = True,
+) -> PoseEstimate | None:
+    """No-RANSAC pose, deterministic: several starts, no random sampling. For each ``k``
+    of ``top_k``, the weighted eight-point on the ``k`` best matches by logit, then a few
+    refits on its inliers (network-weighted matches within a threshold shrinking to
+    ``sigma_px``) and, with the poselib extra, PoseLib's refinement of it; the start with
+    the lowest truncated (MSAC) cost over the network-weighted matches wins, then the
+    cheirality test and (``refine``, with the poselib extra) PoseLib's Cauchy
+    refinement. A network whose best-ranked matches are
+    right but whose weights still admit many outliers gets a usable pose this way where
+    one global weighted fit (:func:`pose_from_network_irls`) does not."""
+    focal = mean_focal(K1, K2)
+    w = _network_weights(logits)
+    order = np.argsort(-np.asarray(logits), kind="stable")
+    n_weighted = int(np.count_nonzero(w > 0))
+    best_E, best_cost = None, np.inf
+    for k in sorted({min(k, n_weighted) for k in top_k}):
+        if k < 8:
+            continue
+        start = np.zeros(len(corr))
+        start[order[:k]] = np.maximum(w[order[:k]], 1e-6)
+        E = weighted_eight_point_normalized(corr, start)
+        for thr in np.geomspace(4 * sigma_px, sigma_px, 4):
+            if E is None:
+                break
+            inl = (_sampson_px(corr, E, focal) < thr) & (w > 0)
+            E_new = weighted_eight_point_normalized(corr, w * inl) if inl.sum() >= 8 else None
+            if E_new is None:
+                break
+            E = E_new
+        if E is None:
+            continue
+        if poselib_available():
+            res = pose_from_essential(E, corr[inl, :2], corr[inl, 2:4]) if inl.sum() >= 8 else None
+            if res is not None:
+                E = _poselib_refine(corr, inl, K1, K2, PoseEstimate(*res[:3], inl), sigma_px).E
+        r_px = _sampson_px(corr, E, focal)
+        cost = float(np.sum(w * np.minimum(r_px, sigma_px) ** 2))
+        if cost < best_cost:
+            best_E, best_cost = E, cost
+    if best_E is None:
+        return pose_from_network_irls(corr, logits, K1, K2, sigma_px)
+    inl = (_sampson_px(corr, best_E, focal) < sigma_px) & (w > 0)
+    if inl.sum() < 8:
+        inl = np.zeros(len(corr), bool)
+        inl[order[:8]] = True
+    res = pose_from_essential(best_E, corr[inl, :2], corr[inl, 2:4])
+    if res is None:
+        return None
+    E, R, t, _ = res
+    est = PoseEstimate(E, R, t, inl)
+    if refine and poselib_available():
+        est = _poselib_refine(corr, inl, K1, K2, est, sigma_px)
+    return est
+
+
+def _poselib_refine(
+    corr: np.ndarray, keep: np.ndarray, K1: np.ndarray, K2: np.ndarray, est: PoseEstimate, sigma_px: float
+) -> PoseEstimate:
+    """PoseLib's Cauchy (scale ``sigma_px``) relative-pose refinement of ``est`` on the
+    ``keep`` matches; ``est`` itself when that fails."""
+    import poselib
+
+    if keep.sum() < 8:
+        return est
+    kp1 = denormalize_keypoints(corr[keep, :2], K1)
+    kp2 = denormalize_keypoints(corr[keep, 2:4], K2)
+    init = poselib.CameraPose()
+    init.R, init.t = est.R, est.t
+    opts = {"loss_type": "CAUCHY", "loss_scale": float(sigma_px), "max_iterations": 100}
+    try:
+        pose, _ = poselib.refine_relative_pose(kp1, kp2, init, poselib_camera(K1), poselib_camera(K2), opts)
+    except Exception:  # degenerate input: keep the unrefined pose
+        return est
+    R, t = np.asarray(pose.R), np.asarray(pose.t).reshape(3)
+    n = np.linalg.norm(t)
+    if not (np.all(np.isfinite(R)) and np.isfinite(n) and n > 0):
+        return est
+    t = t / n
+    E = essential_from_pose(R, t)
+    return PoseEstimate(E, R, t, keep & (_sampson_px(corr, E, mean_focal(K1, K2)) < sigma_px))
+
+
+def _register_network_estimator(name: str, pose: Callable[..., PoseEstimate | None]) -> None:
+    """Register ``pose(corr, logits, K1, K2, threshold_px, E_net)`` under the common
+    estimator signature; these estimators need the network's scores."""
+
+    def estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None):
+        if scores is None:
+            raise ValueError(f"the {name} estimator needs the network's scores")
+        return pose(corr, scores, K1, K2, threshold_px, E_net)
+
+    register_estimator(name)(estimator)
+
+
+# No RANSAC, deterministic. network: the spec's weighted-eight-point E (threshold unused);
+# irls / refine / ranked: Cauchy or truncation scale = the threshold in pixels.
+_register_network_estimator("network", lambda c, s, K1, K2, px, E: pose_from_network(c, s, E))
+_register_network_estimator("irls", lambda c, s, K1, K2, px, E: pose_from_network_irls(c, s, K1, K2, px))
+_register_network_estimator("refine", lambda c, s, K1, K2, px, E: pose_from_network_refined(c, s, K1, K2, px))
+_register_network_estimator("ranked", lambda c, s, K1, K2, px, E: pose_from_network_ranked(c, s, K1, K2, px))
