@@ -52,10 +52,11 @@ def main() -> None:
     args = ap.parse_args()
     from llha_cli.camera import prior_intrinsics
     from llha_cli.checkpoint import load_network
-    from llha_cli.data.realpairs import FeatureCache, read_pairs_jsonl
+    from llha_cli.data.realpairs import read_pairs_jsonl
     from llha_cli.defaults import UNCALIBRATED_MODELS
     from llha_cli.errors import PipelineError
     from llha_cli.evaluation.metrics import pose_summary
+    from llha_cli.feature_cache import FeatureCache
     from llha_cli.features import match_nearest_neighbour
     from llha_cli.geometry import normalize_keypoints, rotation_error_deg, translation_error_deg
     from llha_cli.matcher_config import MatcherConfig

@@ -5,14 +5,13 @@ import numpy as np
 import pytest
 
 from llha_cli.camera import (
-    FULL_FRAME_DIAGONAL_MM,
     IntrinsicsError,
     default_intrinsics,
     load_intrinsics,
     prior_intrinsics,
-    read_exif_focal,
     read_intrinsics_file,
 )
+from llha_cli.exif import FULL_FRAME_DIAGONAL_MM, read_exif_focal
 
 K_REF = np.array([[500.0, 0, 320], [0, 510, 240], [0, 0, 1]])
 

@@ -85,8 +85,8 @@ def evaluate(
     from rich.progress import Progress
 
     from ..checkpoint import CheckpointError, default_weights_path, file_sha256, load_network
-    from ..data.realpairs import FeatureCache
     from ..evaluation.report import evaluate_set, load_eval_set, markdown_report, mean_over_sets, set_name, write_plot
+    from ..feature_cache import FeatureCache
 
     model = None
     wpath = weights or default_weights_path()

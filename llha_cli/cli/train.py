@@ -73,8 +73,8 @@ def train(
         )
     except ValueError as e:
         fail(str(e))
-    from ..data.realpairs import FeatureCache
     from ..data.records import load_cache
+    from ..feature_cache import FeatureCache
 
     try:
         per_folder = [load_cache(d) for d in data]

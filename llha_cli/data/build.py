@@ -130,7 +130,7 @@ def build_sfm(
     and write their SIFT + NN records labelled with the SfM poses. Resumable at two
     levels: finished scenes and finished shards are reused. ``info.json`` keeps the
     per-scene report (registered images, reprojection error, check against GT)."""
-    from .realpairs import FeatureCache
+    from ..feature_cache import FeatureCache
     from .sfm import (
         SfmConfig,
         describe_scene,
@@ -196,7 +196,8 @@ def statistics_of_pairs_file(
 ) -> dict:
     """:func:`~llha_cli.data.records.dataset_statistics` of a GT ``pairs.jsonl`` (SIFT + NN
     run on its first ``max_pairs`` pairs)."""
-    from .realpairs import FeatureCache, read_pairs_jsonl, record_from_gt_pair
+    from ..feature_cache import FeatureCache
+    from .realpairs import read_pairs_jsonl, record_from_gt_pair
 
     cache = FeatureCache(feature_cache)
     return dataset_statistics([record_from_gt_pair(p, cache) for p in read_pairs_jsonl(path)[:max_pairs]], rule)

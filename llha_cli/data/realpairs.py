@@ -7,7 +7,6 @@ are cached per image (``.npz`` in a cache folder) so reruns are fast.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 from dataclasses import dataclass
@@ -15,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_path
-from ..features import Features, detect_sift, match_nearest_neighbour
+from ..feature_cache import FeatureCache
+from ..features import match_nearest_neighbour
 from ..geometry import normalize_keypoints
 from .records import PairRecord, make_record
 
@@ -59,51 +58,6 @@ def read_pairs_jsonl(path: str | Path) -> list[GTPair]:
     if not out:
         raise ValueError(f"{path}: no pairs in file")
     return out
-
-
-class FeatureCache:
-    """SIFT features per image path, memoised in memory and optionally on disk."""
-
-    def __init__(self, folder: str | Path | None = None, max_keypoints: int = 2000):
-        self.folder = Path(folder) if folder else None
-        self.max_keypoints = max_keypoints
-        self._mem: dict[str, Features] = {}
-        self.sift_seconds: dict[str, float] = {}  # per image path, when computed in this process
-        if self.folder:
-            self.folder.mkdir(parents=True, exist_ok=True)
-
-    def _key(self, path: Path) -> str:
-        st = path.stat()
-        h = hashlib.sha1(f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{self.max_keypoints}".encode()).hexdigest()
-        return h[:20]
-
-    def get(self, path: str | Path) -> Features:
-        from ..images import load_image
-
-        path = Path(path)
-        key = self._key(path)
-        if key in self._mem:
-            return self._mem[key]
-        f = self.folder / f"{key}.npz" if self.folder else None
-        if f is not None and f.exists():
-            with np.load(f) as z:
-                feats = Features(z["kp"], z["desc"], z["scores"], tuple(int(v) for v in z["size"]))
-        else:
-            gray = load_image(path).gray
-            t0 = time.perf_counter()
-            feats = detect_sift(gray, self.max_keypoints)
-            self.sift_seconds[str(path)] = time.perf_counter() - t0
-            if f is not None:
-                with atomic_path(f, suffix=".tmp.npz") as tmp:
-                    np.savez(
-                        tmp,
-                        kp=feats.keypoints,
-                        desc=feats.descriptors,
-                        scores=feats.scores,
-                        size=np.array(feats.image_size),
-                    )
-        self._mem[key] = feats
-        return feats
 
 
 def record_from_gt_pair(pair: GTPair, cache: FeatureCache, source: str = "") -> PairRecord:

@@ -428,7 +428,7 @@ def record_from_sfm_pair(
 ) -> PairRecord:
     """Our SIFT + NN protocol on one pair, labelled with the SfM relative pose.
     ``cameras`` maps image name to its pycolmap camera; ``cache`` is a
-    :class:`~llha_cli.data.realpairs.FeatureCache`."""
+    :class:`~llha_cli.feature_cache.FeatureCache`."""
     f1, f2 = cache.get(scene.images_dir / name1), cache.get(scene.images_dir / name2)
     for f, name in ((f1, name1), (f2, name2)):
         cam = cameras[name]

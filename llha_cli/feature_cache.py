@@ -1,0 +1,59 @@
+"""SIFT features per image file, memoised in memory and optionally on disk (one ``.npz``
+per image, keyed by path, size, modification time and keypoint budget): what evaluation,
+training and the data engine use to run SIFT once per image across runs."""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_path
+from .defaults import DEFAULT_MAX_KEYPOINTS
+from .features import Features, detect_sift
+from .images import load_image
+
+
+class FeatureCache:
+    """SIFT features per image path, memoised in memory and optionally on disk."""
+
+    def __init__(self, folder: str | Path | None = None, max_keypoints: int = DEFAULT_MAX_KEYPOINTS):
+        self.folder = Path(folder) if folder else None
+        self.max_keypoints = max_keypoints
+        self._mem: dict[str, Features] = {}
+        self.sift_seconds: dict[str, float] = {}  # per image path, when computed in this process
+        if self.folder:
+            self.folder.mkdir(parents=True, exist_ok=True)
+
+    def _key(self, path: Path) -> str:
+        st = path.stat()
+        h = hashlib.sha1(f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{self.max_keypoints}".encode()).hexdigest()
+        return h[:20]
+
+    def get(self, path: str | Path) -> Features:
+        path = Path(path)
+        key = self._key(path)
+        if key in self._mem:
+            return self._mem[key]
+        f = self.folder / f"{key}.npz" if self.folder else None
+        if f is not None and f.exists():
+            with np.load(f) as z:
+                feats = Features(z["kp"], z["desc"], z["scores"], tuple(int(v) for v in z["size"]))
+        else:
+            gray = load_image(path).gray
+            t0 = time.perf_counter()
+            feats = detect_sift(gray, self.max_keypoints)
+            self.sift_seconds[str(path)] = time.perf_counter() - t0
+            if f is not None:
+                with atomic_path(f, suffix=".tmp.npz") as tmp:
+                    np.savez(
+                        tmp,
+                        kp=feats.keypoints,
+                        desc=feats.descriptors,
+                        scores=feats.scores,
+                        size=np.array(feats.image_size),
+                    )
+        self._mem[key] = feats
+        return feats
