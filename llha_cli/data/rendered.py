@@ -28,8 +28,8 @@ import numpy as np
 
 from ..features import detect_sift, match_nearest_neighbour
 from ..geometry import normalize_keypoints
+from .cameras import look_at_rotation, random_intrinsics, roll_rotation
 from .records import PairRecord, make_record
-from .synthetic import _intrinsics, _look_at, _roll
 
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png")
 _NEAR = 0.05
@@ -490,7 +490,7 @@ def generate_rendered_pair(
 
 
 def _pose(C, target, roll):
-    R = _roll(roll) @ _look_at(C, np.asarray(target, float), _UP)
+    R = roll_rotation(roll) @ look_at_rotation(C, np.asarray(target, float), _UP)
     return R, -R @ C
 
 
@@ -499,8 +499,8 @@ def _try_generate(rng, bank: TextureBank, cfg: RenderConfig):
     h = int(round(w * rng.uniform(*cfg.aspect_range)))
     if rng.random() < cfg.portrait_prob:
         w, h = h, w
-    K1 = _intrinsics(rng, w, h, cfg.focal_range)
-    K2 = K1.copy() if rng.random() < 0.5 else _intrinsics(rng, w, h, cfg.focal_range)
+    K1 = random_intrinsics(rng, w, h, cfg.focal_range)
+    K2 = K1.copy() if rng.random() < 0.5 else random_intrinsics(rng, w, h, cfg.focal_range)
     kind = cfg.scenes[int(rng.choice(len(cfg.scenes), p=np.asarray(cfg.scene_weights) / sum(cfg.scene_weights)))]
     quads, free, camera1 = _SCENES[kind](rng, bank, cfg)
 

@@ -18,6 +18,7 @@ import numpy as np
 
 from ..features import match_nearest_neighbour
 from ..geometry import normalize_keypoints
+from .cameras import look_at_rotation, random_intrinsics, roll_rotation
 from .records import PairRecord, make_record
 
 
@@ -30,31 +31,6 @@ class SyntheticConfig:
     descriptor_dim: int = 32
     keypoint_noise_px: tuple[float, float] = (0.3, 2.5)
     planes: tuple[int, int] = (1, 5)
-
-
-def _look_at(center: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
-    """World-to-camera rotation of a camera at ``center`` looking at ``target``."""
-    z = target - center
-    z /= np.linalg.norm(z)
-    x = np.cross(up, z)
-    if np.linalg.norm(x) < 1e-6:
-        x = np.cross(np.array([1.0, 0, 0]), z)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return np.stack([x, y, z])
-
-
-def _roll(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-
-
-def _intrinsics(rng, w, h, focal_range):
-    f = w * np.exp(rng.uniform(np.log(focal_range[0]), np.log(focal_range[1])))
-    fy = f * rng.uniform(0.98, 1.02)
-    cx = w / 2 + rng.uniform(-0.04, 0.04) * w
-    cy = h / 2 + rng.uniform(-0.04, 0.04) * h
-    return np.array([[f, 0, cx], [0, fy, cy], [0, 0, 1.0]])
 
 
 def _scene_points(rng, K1, w, h, n, cfg):
@@ -116,8 +92,8 @@ def _try_generate(rng, cfg):
     h = int(w * rng.uniform(0.5, 1.0))
     if rng.random() < 0.2:
         w, h = h, w
-    K1 = _intrinsics(rng, w, h, cfg.focal_range)
-    K2 = K1.copy() if rng.random() < 0.5 else _intrinsics(rng, w, h, cfg.focal_range)
+    K1 = random_intrinsics(rng, w, h, cfg.focal_range)
+    K2 = K1.copy() if rng.random() < 0.5 else random_intrinsics(rng, w, h, cfg.focal_range)
     n_pts = int(rng.integers(2500, 6000))
     X, patch = _scene_points(rng, K1, w, h, n_pts, cfg)
 
@@ -128,14 +104,14 @@ def _try_generate(rng, cfg):
     direction = rng.normal(size=3)
     direction /= np.linalg.norm(direction)
     C2 = baseline * direction
-    R2 = _look_at(C2, target, np.array([0, -1.0, 0]))
+    R2 = look_at_rotation(C2, target, np.array([0, -1.0, 0]))
     # Known quirk of data version 1, kept so that cached datasets rebuild identically:
     # with this up vector the look-at camera is rolled ~180 deg relative to camera 1
     # (x_cam = K[R|t] with image y pointing down), so most pairs are "upside down" and
     # the full_roll_prob pairs are uniform. Training randomises both cameras' roll
     # anyway (TrainConfig.rotate_in_plane), which makes the base roll irrelevant there.
     roll = rng.uniform(-np.pi, np.pi) if rng.random() < cfg.full_roll_prob else rng.normal(0, 0.15)
-    R2 = _roll(roll) @ R2
+    R2 = roll_rotation(roll) @ R2
     t2 = -R2 @ C2
     # Reject cameras turned too far from camera 1 (rotation angle excluding roll).
     view_angle = np.degrees(np.arccos(np.clip(R2[2, 2], -1, 1)))
