@@ -1,7 +1,6 @@
 """The library API on generated pairs (in-process; the CLI tests run the real command)."""
 
 import json
-import sqlite3
 
 import cv2
 import numpy as np
@@ -13,7 +12,6 @@ from llha_cli.defaults import DEFAULT_ROBUST
 from llha_cli.errors import ConfigError
 from llha_cli.geometry import rotation_error_deg, translation_error_deg
 from llha_cli.images import ImageError
-from llha_cli.io.colmap import COLMAP_PAIR_ID_FACTOR, ColmapDatabase, colmap_pair_id
 from llha_cli.io.results import write_npz, write_result
 from llha_cli.pipeline import PipelineError
 from llha_cli.robust import poselib_available, resolve_robust
@@ -157,71 +155,6 @@ def test_npz_without_pickle(corner_result, tmp_path):
     write_result(tmp_path / "r.json", corner_result)
     assert json.loads((tmp_path / "r.json").read_text())["counts"] == corner_result.counts()
     assert not list(tmp_path.glob("*.tmp"))
-
-
-def test_colmap_database(corner_result, tmp_path):
-    path = tmp_path / "db.db"
-    with ColmapDatabase(path) as db:
-        # image 2 first: the pair is stored swapped (image_id of "b" < image_id of "a")
-        db.image_id("b.png", corner_result.intrinsics2, *corner_result.image_size2)
-        id1, id2 = db.add_result(corner_result, "a.png", "b.png")
-    assert (id1, id2) == (2, 1)
-    con = sqlite3.connect(path)
-    rows, cols, blob = con.execute("SELECT rows, cols, data FROM matches").fetchone()
-    stored = np.frombuffer(blob, np.uint32).reshape(rows, cols)
-    assert con.execute("SELECT pair_id FROM matches").fetchone()[0] == 1 * COLMAP_PAIR_ID_FACTOR + 2
-    assert colmap_pair_id(2, 1) == colmap_pair_id(1, 2)
-    np.testing.assert_array_equal(stored, corner_result.matches[:, ::-1])
-    rows, cols, blob, config, F, E = con.execute(
-        "SELECT rows, cols, data, config, F, E FROM two_view_geometries"
-    ).fetchone()
-    assert config == 2 and rows == corner_result.num_inliers
-    inl = np.frombuffer(blob, np.uint32).reshape(rows, 2)
-    kp = {
-        i: np.frombuffer(b, np.float32).reshape(n, c)
-        for i, n, c, b in con.execute("SELECT image_id, rows, cols, data FROM keypoints")
-    }
-    np.testing.assert_allclose(kp[2], corner_result.keypoints1 + 0.5)  # COLMAP pixel centres
-    # F in the stored order maps image-1 ("b") points to epipolar lines in image 2 ("a")
-    F = np.frombuffer(F, np.float64).reshape(3, 3)
-    x1 = np.c_[kp[1][inl[:, 0]], np.ones(rows)]
-    x2 = np.c_[kp[2][inl[:, 1]], np.ones(rows)]
-    Fx1 = x1 @ F.T
-    assert np.median(np.abs((x2 * Fx1).sum(1)) / np.hypot(Fx1[:, 0], Fx1[:, 1])) < 1.0
-    cams = con.execute("SELECT model, width, height, params FROM cameras").fetchall()
-    assert len(cams) == 1 and cams[0][:3] == (1, 480, 360)
-    np.testing.assert_allclose(np.frombuffer(cams[0][3]), [400, 400, 240, 180])
-    assert con.execute("SELECT COUNT(*) FROM frame_data").fetchone()[0] == 2
-    con.close()
-    # a second write with the same keypoints keeps everything; images are reused by name
-    with ColmapDatabase(path) as db:
-        assert db.add_result(corner_result, "a.png", "b.png") == (2, 1) and not db.notes
-
-
-def test_colmap_database_reads_in_pycolmap(corner_result, tmp_path):
-    pycolmap = pytest.importorskip("pycolmap")
-    path = tmp_path / "db.db"
-    with ColmapDatabase(path) as db:
-        db.add_result(
-            corner_result,
-            "a.png",
-            "b.png",
-            np.zeros((len(corner_result.keypoints1), 128)),
-            np.zeros((len(corner_result.keypoints2), 128)),
-        )
-    db = pycolmap.Database.open(str(path)) if hasattr(pycolmap.Database, "open") else pycolmap.Database(str(path))
-    try:
-        n_keypoints = len(corner_result.keypoints1) + len(corner_result.keypoints2)
-        assert db.num_images() == 2 and db.num_keypoints() == n_keypoints
-        assert db.read_matches(1, 2).shape == (corner_result.num_matches, 2)
-        tvg = db.read_two_view_geometry(1, 2)
-        assert tvg.inlier_matches.shape[0] == corner_result.num_inliers
-        np.testing.assert_allclose(tvg.E, corner_result.E, atol=1e-12)
-        pose = getattr(tvg, "cam2_from_cam1", None)
-        if pose is not None:
-            np.testing.assert_allclose(pose.rotation.matrix(), corner_result.R, atol=1e-9)
-    finally:
-        db.close()
 
 
 def test_pairs_of_intrinsics_parse_once():

@@ -8,7 +8,7 @@ from ..geometry import (
     essential_from_pose,
     mean_focal,
 )
-from .registry import PoseEstimate, register_estimator
+from .registry import PoseEstimate, enough_distinct_points, register_estimator
 
 PURE_ROTATION_ITERATIONS = 200
 
@@ -31,7 +31,7 @@ def pure_rotation_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_n
     the inliers (angular error under ``threshold_px / focal``). The fallback when no
     essential matrix fits, as for two photos from one viewpoint: ``t`` is undetermined and
     set to the optical axis, and E = [t]x R is reported only to keep the document's shape."""
-    if len(corr) < 2:
+    if not enough_distinct_points(corr, 5):  # coincident points fit any rotation
         return None
     p1, p2 = corr[:, :2], corr[:, 2:]
     d1 = np.c_[p1, np.ones(len(p1))]

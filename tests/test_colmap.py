@@ -1,0 +1,110 @@
+"""llha_cli.io.colmap: the COLMAP database export (keypoints, matches, two-view
+geometries), as COLMAP and pycolmap read it, and what it refuses."""
+
+import sqlite3
+
+import numpy as np
+import pytest
+
+from llha_cli import Matcher, MatchResult
+from llha_cli.io.colmap import COLMAP_PAIR_ID_FACTOR, ColmapDatabase, ColmapDatabaseError, colmap_pair_id
+
+pytestmark = pytest.mark.usefixtures("single_thread_torch")
+
+
+@pytest.fixture(scope="module")
+def corner_result(test_weights, corner_pair) -> MatchResult:
+    # an untrained network keeping every match: the checks are about the export
+    matcher = Matcher(test_weights, keep_logit=-1e9, max_keypoints=1000)
+    return matcher.match(corner_pair["a"], corner_pair["b"], corner_pair["K"])
+
+
+def test_colmap_database(corner_result, tmp_path):
+    path = tmp_path / "db.db"
+    with ColmapDatabase(path) as db:
+        # image 2 first: the pair is stored swapped (image_id of "b" < image_id of "a")
+        db.image_id("b.png", corner_result.intrinsics2, *corner_result.image_size2)
+        id1, id2 = db.add_result(corner_result, "a.png", "b.png")
+    assert (id1, id2) == (2, 1)
+    con = sqlite3.connect(path)
+    rows, cols, blob = con.execute("SELECT rows, cols, data FROM matches").fetchone()
+    stored = np.frombuffer(blob, np.uint32).reshape(rows, cols)
+    assert con.execute("SELECT pair_id FROM matches").fetchone()[0] == 1 * COLMAP_PAIR_ID_FACTOR + 2
+    assert colmap_pair_id(2, 1) == colmap_pair_id(1, 2)
+    np.testing.assert_array_equal(stored, corner_result.matches[:, ::-1])
+    rows, cols, blob, config, F, E = con.execute(
+        "SELECT rows, cols, data, config, F, E FROM two_view_geometries"
+    ).fetchone()
+    assert config == 2 and rows == corner_result.num_inliers
+    inl = np.frombuffer(blob, np.uint32).reshape(rows, 2)
+    kp = {
+        i: np.frombuffer(b, np.float32).reshape(n, c)
+        for i, n, c, b in con.execute("SELECT image_id, rows, cols, data FROM keypoints")
+    }
+    np.testing.assert_allclose(kp[2], corner_result.keypoints1 + 0.5)  # COLMAP pixel centres
+    # F in the stored order maps image-1 ("b") points to epipolar lines in image 2 ("a")
+    F = np.frombuffer(F, np.float64).reshape(3, 3)
+    x1 = np.c_[kp[1][inl[:, 0]], np.ones(rows)]
+    x2 = np.c_[kp[2][inl[:, 1]], np.ones(rows)]
+    Fx1 = x1 @ F.T
+    assert np.median(np.abs((x2 * Fx1).sum(1)) / np.hypot(Fx1[:, 0], Fx1[:, 1])) < 1.0
+    cams = con.execute("SELECT model, width, height, params FROM cameras").fetchall()
+    assert len(cams) == 1 and cams[0][:3] == (1, 480, 360)
+    np.testing.assert_allclose(np.frombuffer(cams[0][3]), [400, 400, 240, 180])
+    assert con.execute("SELECT COUNT(*) FROM frame_data").fetchone()[0] == 2
+    con.close()
+    # a second write with the same keypoints keeps everything; images are reused by name
+    with ColmapDatabase(path) as db:
+        assert db.add_result(corner_result, "a.png", "b.png") == (2, 1) and not db.notes
+
+
+def test_colmap_database_reads_in_pycolmap(corner_result, tmp_path):
+    pycolmap = pytest.importorskip("pycolmap")
+    path = tmp_path / "db.db"
+    with ColmapDatabase(path) as db:
+        db.add_result(
+            corner_result,
+            "a.png",
+            "b.png",
+            np.zeros((len(corner_result.keypoints1), 128)),
+            np.zeros((len(corner_result.keypoints2), 128)),
+        )
+    db = pycolmap.Database.open(str(path)) if hasattr(pycolmap.Database, "open") else pycolmap.Database(str(path))
+    try:
+        n_keypoints = len(corner_result.keypoints1) + len(corner_result.keypoints2)
+        assert db.num_images() == 2 and db.num_keypoints() == n_keypoints
+        assert db.read_matches(1, 2).shape == (corner_result.num_matches, 2)
+        tvg = db.read_two_view_geometry(1, 2)
+        assert tvg.inlier_matches.shape[0] == corner_result.num_inliers
+        np.testing.assert_allclose(tvg.E, corner_result.E, atol=1e-12)
+        pose = getattr(tvg, "cam2_from_cam1", None)
+        if pose is not None:
+            np.testing.assert_allclose(pose.rotation.matrix(), corner_result.R, atol=1e-9)
+    finally:
+        db.close()
+
+
+def test_has_pair_and_a_camera_that_would_disagree(corner_result, tmp_path):
+    from dataclasses import replace
+
+    path = tmp_path / "db.db"
+    with ColmapDatabase(path) as db:
+        assert not db.has_pair("a.png", "b.png")
+        db.add_result(corner_result, "a.png", "b.png")
+        assert db.has_pair("a.png", "b.png") and db.has_pair("b.png", "a.png")
+        K = corner_result.intrinsics1.K.copy()
+        K[0, 0] *= 1.1
+        other = replace(corner_result, intrinsics1=replace(corner_result.intrinsics1, K=K))
+        with pytest.raises(ColmapDatabaseError, match="other intrinsics"):
+            db.add_result(other, "a.png", "b.png")
+    con = sqlite3.connect(path)
+    assert con.execute("SELECT COUNT(*) FROM cameras").fetchone()[0] == 1  # nothing of the refused write
+    con.close()
+
+
+def test_a_file_that_is_not_sqlite_is_refused_untouched(tmp_path):
+    path = tmp_path / "notes.db"
+    path.write_bytes(b"my notes")
+    with pytest.raises(ColmapDatabaseError, match="not an SQLite database"):
+        ColmapDatabase(path)
+    assert path.read_bytes() == b"my notes"
