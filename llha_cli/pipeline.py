@@ -38,7 +38,7 @@ from .images import LoadedImage, image_from_array, load_image
 from .matcher_config import MatcherConfig
 from .pose_policy import estimate_pair_pose, reported_method
 from .registration import RegistrationResult, register_scored
-from .scoring import PairResult, ScoredMatches, stage_timings
+from .scoring import PairResult, ScoredMatches, pair_fields, stage_timings
 from .threads import single_threaded
 from .two_view import PairGeometry, classify_pair
 
@@ -389,14 +389,7 @@ class Matcher:
         pair = f"{f1.name} / {f2.name}"
         intr1, intr2 = self._intrinsics(f1, f2, K1, K2)
         scored = self.score_matches(f1, f2, intr1, intr2)
-        nn, pts1, pts2, corr, logits, E_net = (
-            scored.matches,
-            scored.points1,
-            scored.points2,
-            scored.corr,
-            scored.logits,
-            scored.E_network,
-        )
+        pts1, pts2, corr, logits, E_net = scored.points1, scored.points2, scored.corr, scored.logits, scored.E_network
         t_match, t_net = scored.matching_s, scored.network_s
 
         t0 = time.perf_counter()
@@ -419,18 +412,9 @@ class Matcher:
             warnings.append(f"{pair}: {geometry.warning}")
         timings = stage_timings(f1, f2, matching=t_match, network=t_net, pose=t_pose)
         return MatchResult(
-            name1=f1.name,
-            name2=f2.name,
-            image_size1=f1.original_size,
-            image_size2=f2.original_size,
-            processed_size1=f1.processed_size,
-            processed_size2=f2.processed_size,
-            keypoints1=f1.keypoints,
-            keypoints2=f2.keypoints,
-            matches=np.stack([nn.idx1, nn.idx2], 1).astype(np.int64),
-            scores=logits.astype(np.float32),
-            network_inliers=network_inliers,
-            inliers=inliers,
+            **pair_fields(f1, f2, scored, network_inliers, inliers, self.provenance),
+            timings=timings,
+            warnings=warnings,
             geometry=geometry,
             E=E,
             F=F,
@@ -440,12 +424,6 @@ class Matcher:
             pose_fallback=fallback,
             intrinsics1=intr1,
             intrinsics2=intr2,
-            timings=timings,
-            weights=str(self.weights),
-            weights_sha256=self.weights_sha256,
-            llha_version=self.version,
-            settings=self.settings,
-            warnings=warnings,
         )
 
     def match(

@@ -20,7 +20,7 @@ import numpy as np
 
 from .defaults import MIN_MATCHES
 from .errors import PipelineError
-from .scoring import PairResult, stage_timings
+from .scoring import PairResult, pair_fields, stage_timings
 from .two_view import MIN_VERIFIED_INLIERS
 
 
@@ -135,25 +135,10 @@ def register_scored(
     timings = stage_timings(
         f1, f2, matching=scored.matching_s, network=scored.network_s, transform=time.perf_counter() - t0
     )
-    nn = scored.matches
+    provenance = {**provenance, "settings": {**provenance["settings"], "transform_threshold_px": threshold_px}}
     return RegistrationResult(
-        name1=f1.name,
-        name2=f2.name,
-        image_size1=f1.original_size,
-        image_size2=f2.original_size,
-        processed_size1=f1.processed_size,
-        processed_size2=f2.processed_size,
-        keypoints1=f1.keypoints,
-        keypoints2=f2.keypoints,
-        matches=np.stack([nn.idx1, nn.idx2], 1).astype(np.int64),
-        scores=scored.logits.astype(np.float32),
-        network_inliers=kept,
-        inliers=inliers,
+        **pair_fields(f1, f2, scored, kept, inliers, provenance),
         timings=timings,
-        weights=provenance["weights"],
-        weights_sha256=provenance["weights_sha256"],
-        llha_version=provenance["llha_version"],
-        settings={**provenance["settings"], "transform_threshold_px": threshold_px},
         warnings=warnings,
         model=model,
         H=H,

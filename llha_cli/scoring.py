@@ -59,6 +59,30 @@ def stage_timings(f1: "ImageFeatures", f2: "ImageFeatures", **stages: float) -> 
     return timings
 
 
+def pair_fields(
+    f1: "ImageFeatures",
+    f2: "ImageFeatures",
+    scored: ScoredMatches,
+    network_inliers: np.ndarray,
+    inliers: np.ndarray,
+    provenance: dict,
+) -> dict:
+    """The :class:`PairResult` fields of a pair's scored matches: names, sizes, keypoints,
+    matches, scores, masks and the matcher's ``provenance`` (weights, their sha256, the
+    version, settings); a result adds its timings, warnings and payload."""
+    nn = scored.matches
+    return {
+        "name1": f1.name, "name2": f2.name,
+        "image_size1": f1.original_size, "image_size2": f2.original_size,
+        "processed_size1": f1.processed_size, "processed_size2": f2.processed_size,
+        "keypoints1": f1.keypoints, "keypoints2": f2.keypoints,
+        "matches": np.stack([nn.idx1, nn.idx2], 1).astype(np.int64),
+        "scores": scored.logits.astype(np.float32),
+        "network_inliers": network_inliers, "inliers": inliers,
+        **provenance,
+    }  # fmt: skip
+
+
 @dataclass(kw_only=True)
 class PairResult:
     """What every result of a pair carries, whatever its payload (a relative pose,
