@@ -37,14 +37,40 @@ def roc_auc(score: np.ndarray, label: np.ndarray) -> float:
     return float(greater / (len(pos) * len(neg)))
 
 
+def fit_logistic(X: np.ndarray, y: np.ndarray, l2: float = 1e-2, iterations: int = 50):
+    """L2-regularised logistic regression by Newton's method on standardised features:
+    (weights, bias, mean, std)."""
+    mean, std = X.mean(0), X.std(0) + 1e-9
+    Z = np.c_[(X - mean) / std, np.ones(len(X))]
+    w = np.zeros(Z.shape[1])
+    reg = l2 * np.r_[np.ones(Z.shape[1] - 1), 0.0]
+    for _ in range(iterations):
+        p = 1 / (1 + np.exp(-Z @ w))
+        g = Z.T @ (p - y) + reg * w
+        H = (Z * (p * (1 - p))[:, None]).T @ Z + np.diag(reg + 1e-9)
+        step = np.linalg.solve(H, g)
+        w -= step
+        if np.abs(step).max() < 1e-10:
+            break
+    return w[:-1], float(w[-1]), mean, std
+
+
+def threshold_for_negatives(conf_neg: np.ndarray, reject: float) -> float:
+    """The smallest confidence threshold that rejects at least ``reject`` of the negatives."""
+    s = np.sort(conf_neg)
+    k = int(np.ceil(reject * len(s))) - 1
+    return float(min(max(s[k] + 1e-6, 0.5), 0.999)) if len(s) else 0.5
+
+
 def signals(r) -> dict:
     top = np.sort(r.scores)[::-1]
     return {
         "inliers": r.num_inliers,
         "network_inliers": r.num_network_inliers,
         "top50_logit": float(top[:50].mean()) if len(top) else -1e9,
-        "verified": bool(getattr(r, "verified", True)),
-        "confidence": float(getattr(r, "confidence", 0.0)),
+        "verified": bool(r.verified),
+        "confidence": float(r.confidence) if r.confidence is not None else float("nan"),
+        "features": r.geometry.verification_features if r.geometry else None,
         "config": r.geometry.config if r.geometry else None,
     }
 
@@ -55,7 +81,14 @@ def main() -> None:
     ap.add_argument("--negatives", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, help="JSONL of every pair's signals")
+    ap.add_argument("--rows", type=Path, help="read the signals from this JSONL (an earlier --out) instead")
+    ap.add_argument("--fit", type=Path, help="fit the verification model on every pair and write it here")
+    ap.add_argument("--reject", type=float, default=0.99, help="--fit: share of the negatives to reject")
     args = ap.parse_args()
+    if args.rows:
+        rows = [json.loads(line) for line in args.rows.read_text().splitlines()]
+        report(rows, args)
+        return
     sets = {s: read_pairs_jsonl(ROOT / s / "pairs.jsonl") for s in SETS if (ROOT / s / "pairs.jsonl").is_file()}
     if len(sets) < 2:
         raise SystemExit(f"needs at least two sets under {ROOT}")
@@ -85,6 +118,12 @@ def main() -> None:
         rows.append({"kind": "negative", "set": f"{names[a]}+{names[b]}", "correct": False, **signals(r)})
     if args.out:
         args.out.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    report(rows, args)
+
+
+def report(rows: list[dict], args) -> None:
+    from llha_cli.verification import FEATURES, VerificationModel
+
     ok = [r for r in rows if not r.get("failed")]
     label = np.array([r["correct"] for r in ok])
     neg = np.array([r["kind"] == "negative" for r in ok])
@@ -92,22 +131,65 @@ def main() -> None:
         f"{int((~neg).sum())} positives ({int(label.sum())} with a correct pose), {int(neg.sum())} negatives; "
         f"{len(rows) - len(ok)} pairs failed outright (no pose: counted as rejected)"
     )
-    for key in ("inliers", "network_inliers", "top50_logit", "confidence"):
+    for key in ("inliers", "network_inliers", "top50_logit"):
         s = np.array([r[key] for r in ok], float)
         print(f"{key:16s} ROC-AUC {roc_auc(s, label):.3f}")
-    for key, ths in (("inliers", (15, 30, 50, 80)), ("confidence", (0.5,))):
-        s = np.array([r[key] for r in ok], float)
-        for th in ths:
-            acc = s >= th
-            print(
-                f"  {key} >= {th}: negatives rejected {100 * (~acc[neg]).mean():.1f}%, "
-                f"correct positives kept {100 * acc[label].mean():.1f}%"
-            )
+    s = np.array([r["inliers"] for r in ok], float)
+    for th in (15, 30, 50, 80):
+        acc = s >= th
+        print(
+            f"  inliers >= {th}: negatives rejected {100 * (~acc[neg]).mean():.1f}%, "
+            f"correct positives kept {100 * acc[label].mean():.1f}%"
+        )
     v = np.array([r["verified"] for r in ok])
     print(
-        f"  verified: negatives rejected {100 * (~v[neg]).mean():.1f}%, correct positives kept "
-        f"{100 * v[label].mean():.1f}%"
+        f"verified (this llha's verdict): negatives rejected {100 * (~v[neg]).mean():.1f}%, correct positives "
+        f"kept {100 * v[label].mean():.1f}%"
     )
+    X = np.array([[r["features"][f] for f in FEATURES] for r in ok])
+    # held out: two folds by pair order within each kind, fitted on one, measured on the other
+    order = np.zeros(len(ok), int)
+    for kind in (True, False):
+        idx = np.flatnonzero(neg == kind)
+        order[idx] = np.arange(len(idx)) % 2
+    conf = np.zeros(len(ok))
+    ths = []
+    for fold in (0, 1):
+        train, test = order != fold, order == fold
+        w, b, mu, sd = fit_logistic(X[train], label[train].astype(float))
+        z = ((X - mu) / sd) @ w + b
+        conf[test] = 1 / (1 + np.exp(-z[test]))
+        conf_train = 1 / (1 + np.exp(-z[train]))
+        ths.append(threshold_for_negatives(conf_train[neg[train]], args.reject))
+    th_test = np.array([ths[f] for f in order])
+    acc = conf >= th_test
+    held_out = {
+        "roc_auc": roc_auc(conf, label),
+        "negatives_rejected": float((~acc[neg]).mean()),
+        "correct_positives_kept": float(acc[label].mean()),
+        "thresholds": ths,
+    }
+    print(
+        f"learned verdict, held out (2 folds): ROC-AUC {held_out['roc_auc']:.3f}, negatives rejected "
+        f"{100 * held_out['negatives_rejected']:.1f}%, correct positives kept "
+        f"{100 * held_out['correct_positives_kept']:.1f}% (thresholds {ths[0]:.2f} / {ths[1]:.2f})"
+    )
+    bins = np.linspace(0, 1, 6)
+    for lo, hi in zip(bins[:-1], bins[1:]):
+        m = (conf >= lo) & (conf < hi if hi < 1 else conf <= hi)
+        if m.any():
+            print(f"  confidence {lo:.1f}-{hi:.1f}: {int(m.sum())} pairs, {100 * label[m].mean():.0f}% correct")
+    if args.fit:
+        w, b, mu, sd = fit_logistic(X, label.astype(float))
+        conf_all = 1 / (1 + np.exp(-(((X - mu) / sd) @ w + b)))
+        th = threshold_for_negatives(conf_all[neg], args.reject)
+        fit = {"command": "python benchmarks/bench_verification.py --per-set {} --negatives {} --fit {}".format(
+                   args.per_set, args.negatives, args.fit),
+               "positives": int((~neg).sum()), "correct_positives": int(label.sum()), "negatives": int(neg.sum()),
+               "held_out": held_out, "reject": args.reject}  # fmt: skip
+        model = VerificationModel(tuple(map(float, w)), b, tuple(map(float, mu)), tuple(map(float, sd)), th, fit)
+        args.fit.write_text(json.dumps(model.to_dict(), indent=1) + "\n")
+        print(f"wrote {args.fit}: threshold {th:.3f}")
 
 
 if __name__ == "__main__":

@@ -41,6 +41,8 @@ from .registration import RegistrationResult, register_scored
 from .scoring import PairResult, ScoredMatches, pair_fields, stage_timings
 from .threads import single_threaded
 from .two_view import PairGeometry, classify_pair
+from .verification import FEATURES as VERIFICATION_FEATURES
+from .verification import load_verification_model, verification_features
 
 # torch is imported only for the torch backend (a GPU, or asked for): on the CPU the
 # network runs in numpy (llha_cli.numpy_model), so a single pair does not pay the second
@@ -98,8 +100,13 @@ class MatchResult(PairResult):
 
     @property
     def verified(self) -> bool:
-        """Whether the pair passed verification (:data:`llha_cli.two_view.MIN_VERIFIED_INLIERS`)."""
+        """Whether the pair passed verification (:mod:`llha_cli.verification`)."""
         return self.geometry is None or self.geometry.verified
+
+    @property
+    def confidence(self) -> float | None:
+        """The learned verdict's confidence (0-1) that the pose is right, when a model is shipped."""
+        return None if self.geometry is None else self.geometry.confidence
 
     @property
     def rotation_angle_deg(self) -> float:
@@ -282,6 +289,7 @@ class Matcher:
         self.estimator = estimator
         self.match_threads = MATCH_THREADS  # threads of the nearest-neighbour search (same result with any)
         self.warnings: list[str] = []
+        self.verification = load_verification_model()
         if config.robust == "auto" and estimator != "poselib":
             self.warnings.append(
                 "--robust auto fell back to OpenCV MAGSAC: PoseLib is not installed "
@@ -403,7 +411,13 @@ class Matcher:
         t = np.asarray(est.t, np.float64).reshape(3)
         F = fundamental_from_essential(E, intr1.K, intr2.K)
         inliers = np.asarray(inliers, bool)
-        geometry = classify_pair(pts1, pts2, inliers, intr1.K, intr2.K, R, t)
+        m = scored.matches
+        features = verification_features(logits, m.ratio, m.mutual, network_inliers, inliers)
+        confidence = self.verification.confidence(features) if self.verification is not None else None
+        min_confidence = self.verification.threshold if self.verification is not None else 0.5
+        geometry = classify_pair(pts1, pts2, inliers, intr1.K, intr2.K, R, t, confidence=confidence,
+                                 min_confidence=min_confidence)  # fmt: skip
+        geometry.verification_features = dict(zip(VERIFICATION_FEATURES, map(float, features)))
         t_pose = time.perf_counter() - t0
         warnings = list(self.warnings) + list(intr1.notes) + [n for n in intr2.notes if n not in intr1.notes]
         if fallback:

@@ -29,6 +29,7 @@ from .geometry import homogeneous, normalize_keypoints
 # different sets): at 50, 95% of the unrelated pairs are rejected and 98% of the
 # positives with a correct pose kept; at 15, none of the unrelated pairs is rejected.
 MIN_VERIFIED_INLIERS = 50
+COLMAP_MIN_INLIERS = 15  # COLMAP's min_num_inliers: the floor under the learned verdict too
 MAX_H_E_INLIER_RATIO = 0.8  # COLMAP's max_H_inlier_ratio
 MIN_TRIANGULATION_ANGLE_DEG = 1.0  # below it, t is noise (COLMAP's mapper uses 1.5 for initial pairs)
 
@@ -58,6 +59,8 @@ class PairGeometry:
     translation_determined: bool
     warning: str | None = None
     verified: bool = True
+    confidence: float | None = None  # the learned verdict's (llha_cli.verification), when a model is shipped
+    verification_features: dict[str, float] | None = None  # what the verdict was computed from
 
     @property
     def colmap_config(self) -> int:
@@ -127,12 +130,16 @@ def classify_pair(
     t: np.ndarray,
     threshold_px: float = 4.0,
     min_verified_inliers: int = MIN_VERIFIED_INLIERS,
+    confidence: float | None = None,
+    min_confidence: float = 0.5,
 ) -> PairGeometry:
     """The configuration of a pose estimate.
 
     ``pts1_px``, ``pts2_px``: M x 2 matched keypoints (undistorted pixels); ``inliers``:
     M bool, the E inliers; ``threshold_px``: the homography's inlier threshold (COLMAP's
-    default 4 px); ``R``, ``t``: the pose."""
+    default 4 px); ``R``, ``t``: the pose. The pair is not verified (``degenerate``) when
+    it has fewer than ``min_verified_inliers`` inliers or, with a learned ``confidence``
+    (:mod:`llha_cli.verification`), when that is below ``min_confidence``."""
     inliers = np.asarray(inliers, bool)
     n_e = int(inliers.sum())
     h_inl = homography_inliers(pts1_px[inliers], pts2_px[inliers], threshold_px)
@@ -145,7 +152,13 @@ def classify_pair(
     else:
         angle = 0.0
     parallax = angle >= MIN_TRIANGULATION_ANGLE_DEG
-    if n_e < min_verified_inliers:
+    if confidence is not None and (confidence < min_confidence or n_e < COLMAP_MIN_INLIERS):
+        config = "degenerate"
+        warning = (
+            f"not verified: confidence {confidence:.2f} (at least {min_confidence:.2f} needed; {n_e} inliers); the "
+            "images may not show the same scene and the pose is unreliable"
+        )
+    elif confidence is None and n_e < min_verified_inliers:
         config = "degenerate"
         warning = (
             f"not verified: only {n_e} inliers (fewer than {min_verified_inliers}); the images may not show "
@@ -171,4 +184,4 @@ def classify_pair(
     else:
         config, warning = "calibrated", None
     determined = parallax and config in ("calibrated", "planar")
-    return PairGeometry(config, n_e, n_h, float(ratio), angle, determined, warning, config != "degenerate")
+    return PairGeometry(config, n_e, n_h, float(ratio), angle, determined, warning, config != "degenerate", confidence)
