@@ -38,7 +38,7 @@ from .images import LoadedImage, image_from_array, load_image
 from .matcher_config import MatcherConfig
 from .pose_policy import estimate_pair_pose, reported_method
 from .registration import RegistrationResult, register_scored
-from .scoring import PairResult, ScoredMatches, pair_fields, stage_timings
+from .scoring import ImageFeatures, PairResult, ScoredMatches, pair_fields, stage_timings
 from .threads import single_threaded
 from .two_view import PairGeometry, classify_pair
 from .verification import FEATURES as VERIFICATION_FEATURES
@@ -50,31 +50,6 @@ from .verification import load_verification_model, verification_features
 
 ImageInput = Union[str, Path, np.ndarray]
 IntrinsicsInput = Union[str, Path, np.ndarray, Intrinsics, None]
-
-
-@dataclass
-class ImageFeatures:
-    """SIFT features of one image.
-
-    ``keypoints``: N x 2 float32 in original pixels; ``descriptors``: N x 128 float32;
-    ``original_size`` / ``processed_size``: (width, height) before / after ``max_size``;
-    ``default_intrinsics``: EXIF or prior intrinsics of this image; ``image``: the
-    decoded image (for drawing) unless extraction was asked not to keep it.
-    """
-
-    name: str
-    path: str | None
-    keypoints: np.ndarray
-    descriptors: np.ndarray
-    original_size: tuple[int, int]
-    processed_size: tuple[int, int]
-    default_intrinsics: Intrinsics
-    load_s: float
-    sift_s: float
-    image: LoadedImage | None = None
-
-    def __len__(self) -> int:
-        return len(self.keypoints)
 
 
 @dataclass(kw_only=True)

@@ -1,18 +1,42 @@
-"""Scored matches and what every result reports of them: the types and helpers shared by
+"""Extracted images, scored matches and what every result reports of them: the types and helpers shared by
 :mod:`llha_cli.pipeline` (relative pose) and :mod:`llha_cli.registration` (2D transforms),
 below both so that neither imports the other's module to get them."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 import numpy as np
 
+from .camera import Intrinsics
 from .features import Matches
+from .images import LoadedImage
 
-if TYPE_CHECKING:
-    from .pipeline import ImageFeatures
+
+@dataclass
+class ImageFeatures:
+    """SIFT features of one image.
+
+    ``keypoints``: N x 2 float32 in original pixels; ``descriptors``: N x 128 float32;
+    ``original_size`` / ``processed_size``: (width, height) before / after ``max_size``;
+    ``default_intrinsics``: EXIF or prior intrinsics of this image; ``image``: the
+    decoded image (for drawing) unless extraction was asked not to keep it.
+    """
+
+    name: str
+    path: str | None
+    keypoints: np.ndarray
+    descriptors: np.ndarray
+    original_size: tuple[int, int]
+    processed_size: tuple[int, int]
+    default_intrinsics: Intrinsics
+    load_s: float
+    sift_s: float
+    image: LoadedImage | None = None
+
+    def __len__(self) -> int:
+        return len(self.keypoints)
 
 
 @dataclass
@@ -52,7 +76,7 @@ def match_arrays(result) -> dict:
     return {name: getattr(result, name).tolist() for name in MATCH_ARRAYS}
 
 
-def stage_timings(f1: "ImageFeatures", f2: "ImageFeatures", **stages: float) -> dict[str, float]:
+def stage_timings(f1: ImageFeatures, f2: ImageFeatures, **stages: float) -> dict[str, float]:
     """Seconds per stage of a pair: both images' load and SIFT, then ``stages``, and the total."""
     timings = {"load": f1.load_s + f2.load_s, "sift": f1.sift_s + f2.sift_s, **stages}
     timings["total"] = sum(timings.values())
@@ -60,8 +84,8 @@ def stage_timings(f1: "ImageFeatures", f2: "ImageFeatures", **stages: float) -> 
 
 
 def pair_fields(
-    f1: "ImageFeatures",
-    f2: "ImageFeatures",
+    f1: ImageFeatures,
+    f2: ImageFeatures,
     scored: ScoredMatches,
     network_inliers: np.ndarray,
     inliers: np.ndarray,
