@@ -26,6 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..defaults import DEFAULT_MAX_KEYPOINTS
 from ..features import detect_sift, match_nearest_neighbour
 from ..geometry import normalize_keypoints
 from .cameras import look_at_rotation, random_intrinsics, roll_rotation
@@ -38,7 +39,7 @@ _UP = np.array([0.0, -1.0, 0.0])
 
 @dataclass(frozen=True)
 class RenderConfig:
-    max_keypoints: int = 2000
+    max_keypoints: int = DEFAULT_MAX_KEYPOINTS
     width_range: tuple[int, int] = (480, 800)
     aspect_range: tuple[float, float] = (0.6, 0.8)  # height / width
     portrait_prob: float = 0.15

@@ -35,10 +35,10 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_write_text
+from ..defaults import DEFAULT_MAX_KEYPOINTS
 from ..features import match_nearest_neighbour
+from ..images import IMAGE_SUFFIXES
 from .records import PairRecord, make_record
-
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff")  # compared lower-cased
 
 
 @dataclass(frozen=True)
@@ -55,7 +55,7 @@ class SfmConfig:
     min_covisible: int = 50  # shared 3-D points for a pair to count as co-visible
     min_triangulation_deg: float = 2.0  # median angle between the two rays of shared points
     pairs_per_scene: int = 1000  # at most this many pairs per scene (random, seeded)
-    max_keypoints: int = 2000  # our protocol's SIFT budget per image
+    max_keypoints: int = DEFAULT_MAX_KEYPOINTS  # our protocol's SIFT budget per image
     threads: int = 2
     seed: int = 0
 

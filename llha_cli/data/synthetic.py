@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..defaults import DEFAULT_MAX_KEYPOINTS
 from ..features import match_nearest_neighbour
 from ..geometry import normalize_keypoints
 from .cameras import look_at_rotation, random_intrinsics, roll_rotation
@@ -24,7 +25,7 @@ from .records import PairRecord, make_record
 
 @dataclass(frozen=True)
 class SyntheticConfig:
-    max_keypoints: int = 2000
+    max_keypoints: int = DEFAULT_MAX_KEYPOINTS
     focal_range: tuple[float, float] = (0.5, 3.0)  # x image width, log-uniform
     max_view_angle_deg: float = 60.0
     full_roll_prob: float = 0.35  # pairs with an in-plane rotation anywhere in [-180, 180)
