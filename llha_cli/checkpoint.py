@@ -93,6 +93,39 @@ def read_metadata(path: str | Path) -> dict:
     return meta
 
 
+# llha <= 0.3 built LLHA-Net's layers as nn.Sequential, so their tensors were named by
+# position (``pcn1.0.weight``); 0.4 names them (``pcn1.conv.weight``). Checkpoints of
+# either kind load: old names are rewritten, in this order, on reading.
+LEGACY_KEY_RULES = (
+    (r"\.conv_([gs])\.0\.0\.", r".conv_\1.conv.squeeze."),
+    (r"\.conv_([gs])\.0\.1\.", r".conv_\1.conv.bn."),
+    (r"\.conv_([gs])\.0\.3\.", r".conv_\1.conv.expand."),
+    (r"\.conv_([gs])\.0\.(weight|bias)$", r".conv_\1.conv.\2"),  # the literal C -> C conv
+    (r"\.conv_([gs])\.1\.", r".conv_\1.bn."),
+    (r"\.(pcn[1-4]|down|up)\.0\.", r".\1.conv."),
+    (r"\.(pcn[1-4]|down|up)\.2\.", r".\1.bn."),
+    (r"\.(head|conv1|conv3)\.1\.", r".\1.bn."),
+    (r"\.(head|conv1|conv3)\.3\.", r".\1.conv."),
+    (r"\.conv2\.0\.", r".conv2.bn."),
+    (r"\.conv2\.2\.", r".conv2.conv."),
+)
+
+
+def upgrade_state_keys(tensors: dict) -> dict:
+    """A state dict with llha 0.3's positional tensor names renamed to 0.4's (see
+    :data:`LEGACY_KEY_RULES`); a 0.4 state dict comes back unchanged."""
+    import re
+
+    if not any(re.search(r"\.(pcn[1-4]|down|up)\.0\.weight$", k) for k in tensors):
+        return tensors
+    out = {}
+    for key, value in tensors.items():
+        for pattern, repl in LEGACY_KEY_RULES:
+            key = re.sub(pattern, repl, key)
+        out[key] = value
+    return out
+
+
 def load_state(path: str | Path | None = None) -> tuple[Path, LLHAConfig, dict[str, np.ndarray], dict]:
     """Read a checkpoint without torch: ``(path, config, tensors as numpy arrays, metadata)``.
     Raises :class:`CheckpointError` (the shapes are checked by whoever builds the model)."""
@@ -105,7 +138,7 @@ def load_state(path: str | Path | None = None) -> tuple[Path, LLHAConfig, dict[s
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"{path}: config in metadata does not describe an LLHA-Net ({first_line(e)})") from None
     try:
-        tensors = load_file(str(path))
+        tensors = upgrade_state_keys(load_file(str(path)))
     except (SafetensorError, OSError, ValueError, RuntimeError) as e:
         raise CheckpointError(f"{path}: tensors unreadable ({first_line(e)})") from None
     bad = sorted(k for k, v in tensors.items() if np.issubdtype(v.dtype, np.floating) and not np.all(np.isfinite(v)))

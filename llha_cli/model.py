@@ -27,11 +27,40 @@ def _inorm(c: int, eps: float = 1e-5) -> nn.InstanceNorm2d:
     return nn.InstanceNorm2d(c, eps=eps)
 
 
-class PCN(nn.Sequential):
+class ConvNorm(nn.Module):
+    """``conv -> IN -> BN`` (then ReLU when ``relu``): PCN, PIHA's down and up projections."""
+
+    def __init__(self, cin: int, cout: int, relu: bool = True):
+        super().__init__()
+        self.conv = nn.Conv2d(cin, cout, 1)
+        self.norm = _inorm(cout)
+        self.bn = nn.BatchNorm2d(cout)
+        self.relu = relu
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = self.bn(self.norm(self.conv(x)))
+        return torch.relu(y) if self.relu else y
+
+
+class PCN(ConvNorm):
     """The single layer used inside LLF: conv -> IN -> BN -> ReLU."""
 
     def __init__(self, cin: int, cout: int):
-        super().__init__(nn.Conv2d(cin, cout, 1), _inorm(cout), nn.BatchNorm2d(cout), nn.ReLU())
+        super().__init__(cin, cout, relu=True)
+
+
+class NormConv(nn.Module):
+    """``[IN ->] BN -> ReLU -> conv``: the cluster heads and OAFilter's convs (IN eps 1e-3,
+    as OANet's)."""
+
+    def __init__(self, cin: int, cout: int, instance_norm: bool = True):
+        super().__init__()
+        self.norm = _inorm(cin, 1e-3) if instance_norm else nn.Identity()
+        self.bn = nn.BatchNorm2d(cin)
+        self.conv = nn.Conv2d(cin, cout, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.conv(torch.relu(self.bn(self.norm(x))))
 
 
 class LLF(nn.Module):
@@ -52,13 +81,36 @@ class LLF(nn.Module):
         return self.pcn4(torch.cat([a1, a2, a3], 1))
 
 
-def _attention_conv(c: int, form: str, squeeze: int) -> nn.Module:
-    if form == "squeezed":
+class SqueezedConv(nn.Module):
+    """``C -> C / squeeze -> C``: conv, BN, ReLU, conv (the ``squeezed`` ha_conv Decision)."""
+
+    def __init__(self, c: int, squeeze: int):
+        super().__init__()
         mid = max(c // squeeze, 1)
-        return nn.Sequential(nn.Conv2d(c, mid, 1), nn.BatchNorm2d(mid), nn.ReLU(), nn.Conv2d(mid, c, 1))
-    if form == "literal":
-        return nn.Conv2d(c, c, 1)
-    raise ValueError(f"unknown ha_conv {form!r} (expected 'squeezed' or 'literal')")
+        self.squeeze = nn.Conv2d(c, mid, 1)
+        self.bn = nn.BatchNorm2d(mid)
+        self.expand = nn.Conv2d(mid, c, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.expand(torch.relu(self.bn(self.squeeze(x))))
+
+
+class AttentionConv(nn.Module):
+    """HA's attention branch: the ``ha_conv`` conv (``squeezed`` or the spec's ``literal``
+    C -> C), then BN."""
+
+    def __init__(self, c: int, form: str, squeeze: int):
+        super().__init__()
+        if form == "squeezed":
+            self.conv = SqueezedConv(c, squeeze)
+        elif form == "literal":
+            self.conv = nn.Conv2d(c, c, 1)
+        else:
+            raise ValueError(f"unknown ha_conv {form!r} (expected 'squeezed' or 'literal')")
+        self.bn = nn.BatchNorm2d(c)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.bn(self.conv(x))
 
 
 class HA(nn.Module):
@@ -67,8 +119,8 @@ class HA(nn.Module):
     def __init__(self, c: int, cfg: LLHAConfig):
         super().__init__()
         self.llf_in = LLF(c)
-        self.conv_g = nn.Sequential(_attention_conv(c, cfg.ha_conv, cfg.ha_squeeze), nn.BatchNorm2d(c))
-        self.conv_s = nn.Sequential(_attention_conv(c, cfg.ha_conv, cfg.ha_squeeze), nn.BatchNorm2d(c))
+        self.conv_g = AttentionConv(c, cfg.ha_conv, cfg.ha_squeeze)
+        self.conv_s = AttentionConv(c, cfg.ha_conv, cfg.ha_squeeze)
         self.a1 = nn.Parameter(torch.ones(()))
         self.a2 = nn.Parameter(torch.ones(()))
         self.llf_out = LLF(c)
@@ -92,9 +144,9 @@ class PIHA(nn.Module):
     def __init__(self, cin: int, cfg: LLHAConfig):
         super().__init__()
         b, c = cfg.bottleneck, cfg.channels
-        self.down = nn.Sequential(nn.Conv2d(cin, b, 1), _inorm(b), nn.BatchNorm2d(b), nn.ReLU())
+        self.down = ConvNorm(cin, b, relu=True)
         self.ha = HA(b, cfg)
-        self.up = nn.Sequential(nn.Conv2d(b, c, 1), _inorm(c), nn.BatchNorm2d(c))
+        self.up = ConvNorm(b, c, relu=False)
         self.shortcut = nn.Identity() if cin == c else nn.Conv2d(cin, c, 1)
         self.relu = nn.ReLU()
 
@@ -102,16 +154,12 @@ class PIHA(nn.Module):
         return self.relu(self.up(self.ha(self.down(x))) + self.shortcut(x))
 
 
-def _cluster_head(c: int, k: int) -> nn.Sequential:
-    return nn.Sequential(_inorm(c, 1e-3), nn.BatchNorm2d(c), nn.ReLU(), nn.Conv2d(c, k, 1))
-
-
 class DiffPool(nn.Module):
     """Soft assignment of N matches to K clusters: ``B x C x N x 1 -> B x C x K x 1``."""
 
     def __init__(self, c: int, k: int):
         super().__init__()
-        self.head = _cluster_head(c, k)
+        self.head = NormConv(c, k)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         scores = torch.softmax(self.head(x), dim=2).squeeze(3)  # B x K x N
@@ -123,7 +171,7 @@ class DiffUnpool(nn.Module):
 
     def __init__(self, c: int, k: int):
         super().__init__()
-        self.head = _cluster_head(c, k)
+        self.head = NormConv(c, k)
 
     def forward(self, x_full: torch.Tensor, x_pooled: torch.Tensor) -> torch.Tensor:
         assign = torch.softmax(self.head(x_full), dim=1).squeeze(3)  # B x K x N
@@ -135,9 +183,9 @@ class OAFilter(nn.Module):
 
     def __init__(self, c: int, k: int):
         super().__init__()
-        self.conv1 = nn.Sequential(_inorm(c, 1e-3), nn.BatchNorm2d(c), nn.ReLU(), nn.Conv2d(c, c, 1))
-        self.conv2 = nn.Sequential(nn.BatchNorm2d(k), nn.ReLU(), nn.Conv2d(k, k, 1))
-        self.conv3 = nn.Sequential(_inorm(c, 1e-3), nn.BatchNorm2d(c), nn.ReLU(), nn.Conv2d(c, c, 1))
+        self.conv1 = NormConv(c, c)
+        self.conv2 = NormConv(k, k, instance_norm=False)
+        self.conv3 = NormConv(c, c)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         out = self.conv1(x).transpose(1, 2)  # B x K x C x 1: clusters are channels

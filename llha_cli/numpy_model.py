@@ -129,7 +129,7 @@ class NumpyLLHANet:
 
     # -- blocks ---------------------------------------------------------------------------
     def _pcn(self, p: str, x: np.ndarray) -> np.ndarray:
-        return _relu(self._in_bn(p + ".2", self._conv(p + ".0", x), IN_EPS))
+        return _relu(self._in_bn(p + ".bn", self._conv(p + ".conv", x), IN_EPS))
 
     def _llf(self, p: str, x: np.ndarray) -> np.ndarray:
         a1 = self._pcn(p + ".pcn1", x)
@@ -140,10 +140,10 @@ class NumpyLLHANet:
     def _attention(self, p: str, x: np.ndarray) -> np.ndarray:
         """``conv_g`` / ``conv_s``: the attention conv (squeezed or literal), then BN."""
         if self.config.ha_conv == "squeezed":
-            y = self._conv(p + ".0.3", _relu(self._bn(p + ".0.1", self._conv(p + ".0.0", x))))
+            y = self._conv(p + ".conv.expand", _relu(self._bn(p + ".conv.bn", self._conv(p + ".conv.squeeze", x))))
         else:
-            y = self._conv(p + ".0", x)
-        return self._bn(p + ".1", y)
+            y = self._conv(p + ".conv", x)
+        return self._bn(p + ".bn", y)
 
     def _ha(self, p: str, x: np.ndarray) -> np.ndarray:
         f = self._llf(p + ".llf_in", x)
@@ -156,18 +156,18 @@ class NumpyLLHANet:
         return self._llf(p + ".llf_out", f * att)
 
     def _piha(self, p: str, x: np.ndarray) -> np.ndarray:
-        d = _relu(self._in_bn(p + ".down.2", self._conv(p + ".down.0", x), IN_EPS))
-        u = self._in_bn(p + ".up.2", self._conv(p + ".up.0", self._ha(p + ".ha", d)), IN_EPS)
+        d = _relu(self._in_bn(p + ".down.bn", self._conv(p + ".down.conv", x), IN_EPS))
+        u = self._in_bn(p + ".up.bn", self._conv(p + ".up.conv", self._ha(p + ".ha", d)), IN_EPS)
         shortcut = self._conv(p + ".shortcut", x) if p + ".shortcut.weight" in self._t else x
         return _relu(u + shortcut)
 
     def _cluster_head(self, p: str, x: np.ndarray) -> np.ndarray:
-        return self._conv(p + ".3", _relu(self._in_bn(p + ".1", x, CLUSTER_IN_EPS)))
+        return self._conv(p + ".conv", _relu(self._in_bn(p + ".bn", x, CLUSTER_IN_EPS)))
 
     def _oa_filter(self, p: str, x: np.ndarray) -> np.ndarray:
         """``x``: C x K clusters; the middle conv mixes clusters (K as channels)."""
         out = self._cluster_head(p + ".conv1", x).T  # K x C
-        out = out + self._conv(p + ".conv2.2", _relu(self._bn(p + ".conv2.0", out)))
+        out = out + self._conv(p + ".conv2.conv", _relu(self._bn(p + ".conv2.bn", out)))
         return self._cluster_head(p + ".conv3", np.ascontiguousarray(out.T)) + x
 
     def _stage(self, p: str, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -122,3 +122,40 @@ def test_info_cli_bad_weights_is_one_line_error(tmp_path, run_cli):
 def test_info_cli_paper_profile(run_cli):
     out = run_cli("info", "--profile", "paper", "--json")
     assert out.returncode == 0 and json.loads(out.stdout)["parameters"] == 3_944_786
+
+
+def test_a_checkpoint_with_0_3_tensor_names_loads_the_same(tmp_path, test_weights):
+    """llha <= 0.3 named LLHA-Net's layers by position (pcn1.0.weight); such files load,
+    renamed, into the same network."""
+    import re
+
+    import numpy as np
+    from safetensors import safe_open
+    from safetensors.numpy import load_file, save_file
+
+    from llha_cli.checkpoint import load_numpy_model, upgrade_state_keys
+
+    tensors = load_file(str(test_weights))
+    with safe_open(str(test_weights), "np") as f:
+        meta = f.metadata()
+    inverse = {}  # 0.4 name -> a 0.3 name, by trying the rules on every plausible old spelling
+    for key in tensors:
+        old = key
+        for new_part, old_part in ((".conv.squeeze.", ".0.0."), (".conv.expand.", ".0.3."), (".conv.bn.", ".0.1.")):
+            old = old.replace(new_part, old_part) if re.search(r"\.conv_[gs]" + re.escape(new_part), old) else old
+        old = re.sub(r"\.conv_([gs])\.bn\.", r".conv_\1.1.", old)
+        old = re.sub(r"\.(pcn[1-4]|down|up)\.conv\.", r".\1.0.", old)
+        old = re.sub(r"\.(pcn[1-4]|down|up)\.bn\.", r".\1.2.", old)
+        old = re.sub(r"\.(head|conv1|conv3)\.bn\.", r".\1.1.", old)
+        old = re.sub(r"\.(head|conv1|conv3)\.conv\.", r".\1.3.", old)
+        old = re.sub(r"\.conv2\.bn\.", r".conv2.0.", old)
+        old = re.sub(r"\.conv2\.conv\.", r".conv2.2.", old)
+        inverse[key] = old
+    assert len(set(inverse.values())) == len(inverse) and any(".pcn1.0." in v for v in inverse.values())
+    legacy = tmp_path / "v03.safetensors"
+    save_file({inverse[k]: v for k, v in tensors.items()}, str(legacy), metadata=meta)
+    assert upgrade_state_keys({inverse[k]: v for k, v in tensors.items()}).keys() == tensors.keys()
+    rng = np.random.default_rng(0)
+    corr, side = rng.uniform(-0.5, 0.5, (80, 4)), rng.uniform(0, 1, (80, 2))
+    a, b = load_numpy_model(test_weights), load_numpy_model(legacy)
+    np.testing.assert_array_equal(a.score(corr, side)[0], b.score(corr, side)[0])

@@ -102,7 +102,7 @@ def test_literal_ha_conv_changes_parameter_count():
     squeezed = build_model("tiny")
     a = count_parameters(squeezed)
     b = count_parameters(build_model("tiny", ha_conv="literal"))
-    widths = [m.conv_g[1].num_features for m in squeezed.modules() if hasattr(m, "conv_g")]
+    widths = [m.conv_g.bn.num_features for m in squeezed.modules() if hasattr(m, "conv_g")]
     squeeze = squeezed.config.ha_squeeze
     expected = 0
     for c in widths:

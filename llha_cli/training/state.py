@@ -12,6 +12,7 @@ from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
 from ..atomic import atomic_path
+from ..checkpoint import upgrade_state_keys
 from ..model import LLHANet
 
 
@@ -32,7 +33,9 @@ def load_training_state(model: LLHANet, optimizer: torch.optim.Adam, path: Path)
     with safe_open(str(path), framework="pt") as f:
         meta = f.metadata()
     tensors = load_file(str(path))
-    model.load_state_dict({k[len("model/") :]: v for k, v in tensors.items() if k.startswith("model/")})
+    model.load_state_dict(
+        upgrade_state_keys({k[len("model/") :]: v for k, v in tensors.items() if k.startswith("model/")})
+    )
     params = [p for g in optimizer.param_groups for p in g["params"]]
     state: dict = {}
     for key, v in tensors.items():
