@@ -59,7 +59,7 @@ def threshold_for_negatives(conf_neg: np.ndarray, reject: float) -> float:
     """The smallest confidence threshold that rejects at least ``reject`` of the negatives."""
     s = np.sort(conf_neg)
     k = int(np.ceil(reject * len(s))) - 1
-    return float(min(max(s[k] + 1e-6, 0.5), 0.999)) if len(s) else 0.5
+    return float(min(max(s[k] + 1e-6, 0.05), 0.999)) if len(s) else 0.5
 
 
 def signals(r) -> dict:
@@ -83,7 +83,13 @@ def main() -> None:
     ap.add_argument("--out", type=Path, help="JSONL of every pair's signals")
     ap.add_argument("--rows", type=Path, help="read the signals from this JSONL (an earlier --out) instead")
     ap.add_argument("--fit", type=Path, help="fit the verification model on every pair and write it here")
-    ap.add_argument("--reject", type=float, default=0.99, help="--fit: share of the negatives to reject")
+    ap.add_argument("--reject", type=float, default=0.99, help="the per-fold threshold: share of negatives to reject")
+    ap.add_argument(
+        "--threshold",
+        type=float,
+        default=0.2,
+        help="--fit: the shipped model's confidence threshold (0.2: chosen by the held-out folds)",
+    )
     args = ap.parse_args()
     if args.rows:
         rows = [json.loads(line) for line in args.rows.read_text().splitlines()]
@@ -174,6 +180,12 @@ def report(rows: list[dict], args) -> None:
         f"{100 * held_out['negatives_rejected']:.1f}%, correct positives kept "
         f"{100 * held_out['correct_positives_kept']:.1f}% (thresholds {ths[0]:.2f} / {ths[1]:.2f})"
     )
+    for fixed in (0.1, 0.2, 0.3, 0.4, 0.5):
+        acc = conf >= fixed
+        print(
+            f"  held out at confidence >= {fixed:.1f}: negatives rejected {100 * (~acc[neg]).mean():.1f}%, "
+            f"correct positives kept {100 * acc[label].mean():.1f}%"
+        )
     bins = np.linspace(0, 1, 6)
     for lo, hi in zip(bins[:-1], bins[1:]):
         m = (conf >= lo) & (conf < hi if hi < 1 else conf <= hi)
@@ -182,11 +194,16 @@ def report(rows: list[dict], args) -> None:
     if args.fit:
         w, b, mu, sd = fit_logistic(X, label.astype(float))
         conf_all = 1 / (1 + np.exp(-(((X - mu) / sd) @ w + b)))
-        th = threshold_for_negatives(conf_all[neg], args.reject)
+        th = args.threshold
+        fit_rates = {"negatives_rejected": float((conf_all[neg] < th).mean()),
+                     "correct_positives_kept": float((conf_all[label] >= th).mean())}  # fmt: skip
         fit = {"command": "python benchmarks/bench_verification.py --per-set {} --negatives {} --fit {}".format(
                    args.per_set, args.negatives, args.fit),
+               "held_out_sweep": {f"{t:.1f}": [float((conf[neg] < t).mean()), float((conf[label] >= t).mean())]
+                                  for t in (0.1, 0.2, 0.3, 0.4, 0.5)},
                "positives": int((~neg).sum()), "correct_positives": int(label.sum()), "negatives": int(neg.sum()),
-               "held_out": held_out, "reject": args.reject}  # fmt: skip
+               "held_out": held_out, "threshold_rule": "fixed by the held-out folds' sweep",
+               "on_the_fit_data": fit_rates}  # fmt: skip
         model = VerificationModel(tuple(map(float, w)), b, tuple(map(float, mu)), tuple(map(float, sd)), th, fit)
         args.fit.write_text(json.dumps(model.to_dict(), indent=1) + "\n")
         print(f"wrote {args.fit}: threshold {th:.3f}")
