@@ -160,6 +160,11 @@ class PairResult:
     def verified(self) -> bool:
         raise NotImplementedError
 
+    @property
+    def confidence(self) -> float | None:
+        """The learned verdict's confidence (0-1) that the result is right; None without one."""
+        return None
+
     def counts(self) -> dict:
         return match_counts(self)
 
@@ -187,6 +192,7 @@ class PairResult:
             "settings": self.settings,
             **self.payload(),
             "verified": self.verified,
+            "confidence": self.confidence,
             "warnings": list(self.warnings),
             "timings": dict(self.timings),
         }

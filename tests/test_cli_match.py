@@ -21,6 +21,7 @@ TOP_KEYS = {
     "counts",
     "pose",
     "verified",
+    "confidence",
     "warnings",
     "timings",
     "geometry",

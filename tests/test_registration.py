@@ -140,6 +140,7 @@ def test_match_and_register_documents_share_one_header(example_dir):
     match_doc = m.match(a, b, example_dir / "K.txt").to_dict(arrays=False)
     reg_doc = m.register(a, b).to_dict(arrays=False)
     header = {
+        "confidence",
         "llha_version",
         "kind",
         "image1",
