@@ -9,6 +9,10 @@ from typing import Literal
 
 from .validation import check_literal_fields
 
+BN_EPS = 1e-5  # torch's BatchNorm2d default
+IN_EPS = 1e-5  # the PCN / PIHA instance norms
+CLUSTER_IN_EPS = 1e-3  # the instance norms of DiffPool / DiffUnpool / OAFilter (OANet's)
+
 SIDE_INFO_CHANNELS = {"none": 0, "ratio": 1, "ratio+mutual": 2}
 
 

@@ -15,14 +15,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from .config import PROFILES, SIDE_INFO_CHANNELS, LLHAConfig, resolve_config
+from .config import CLUSTER_IN_EPS, IN_EPS, PROFILES, SIDE_INFO_CHANNELS, LLHAConfig, resolve_config
 from .geometry_torch import symmetric_epipolar_distance_torch, weighted_eight_point
 from .threads import single_threaded
 
 __all__ = ["PROFILES", "SIDE_INFO_CHANNELS", "LLHAConfig", "LLHANet", "build_model", "resolve_config"]
 
 
-def _inorm(c: int, eps: float = 1e-5) -> nn.InstanceNorm2d:
+def _inorm(c: int, eps: float = IN_EPS) -> nn.InstanceNorm2d:
     # No affine, no running stats: context normalisation over the N matches of a pair.
     return nn.InstanceNorm2d(c, eps=eps)
 
@@ -55,7 +55,7 @@ class NormConv(nn.Module):
 
     def __init__(self, cin: int, cout: int, instance_norm: bool = True):
         super().__init__()
-        self.norm = _inorm(cin, 1e-3) if instance_norm else nn.Identity()
+        self.norm = _inorm(cin, CLUSTER_IN_EPS) if instance_norm else nn.Identity()
         self.bn = nn.BatchNorm2d(cin)
         self.conv = nn.Conv2d(cin, cout, 1)
 

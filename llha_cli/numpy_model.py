@@ -17,13 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .config import LLHAConfig
+from .config import BN_EPS, CLUSTER_IN_EPS, IN_EPS, LLHAConfig
 from .geometry import eight_point_rows, symmetric_epipolar_distance
 from .threads import single_threaded
-
-BN_EPS = 1e-5  # torch's BatchNorm2d default
-IN_EPS = 1e-5  # the PCN / PIHA instance norms
-CLUSTER_IN_EPS = 1e-3  # the instance norms of DiffPool / DiffUnpool / OAFilter (OANet's)
 
 
 def _relu(x: np.ndarray) -> np.ndarray:

@@ -134,8 +134,8 @@ def estimate_pair_pose(
                 if est is not None:
                     intr1, intr2, method = u1, u2, f"poselib {model}"
             if est is None:
-                # PROSAC by logit: AUC@10 mean 55.8 against 54.1 with uniform sampling
-                # (benchmarks/bench_postprocess.py)
+                # PROSAC by logit: above uniform sampling of the same matches
+                # (benchmarks/bench_postprocess.py, the "uniform sampling" variant)
                 est = estimate_pose(
                     estimator,
                     corr[kept],

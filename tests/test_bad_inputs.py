@@ -182,3 +182,12 @@ def test_torch_backend_without_torch_names_the_extra(leuven):
         timeout=120,
     )
     _one_line_error(proc, "--backend torch", "llha[train]")
+
+
+def test_old_option_names_work_for_one_release_with_a_deprecation_line(run_cli, leuven):
+    a, b, K = leuven
+    new = run_cli("register", a, b, "--transform-threshold", "3", "--keep-logit", "0", "--json", "-q")
+    old = run_cli("register", a, b, "--threshold-px", "3", "--threshold", "0", "--json")
+    assert new.returncode == old.returncode == 0, old.stderr
+    assert "--transform-threshold" in old.stderr and "--keep-logit" in old.stderr and "deprecated" in old.stderr
+    assert json.loads(new.stdout)["transform"] == json.loads(old.stdout)["transform"]

@@ -107,9 +107,8 @@ def batch(
         "--register",
         help="Register each pair with a homography or an affine transform instead (as llha register).",
     ),
-    register_threshold: float = typer.Option(
-        DEFAULT_REGISTER_THRESHOLD_PX, "--register-threshold", help="--register: inlier threshold, pixels."
-    ),
+    transform_threshold: o.TransformThreshold = DEFAULT_REGISTER_THRESHOLD_PX,
+    register_threshold: o.DeprecatedTransformThreshold = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or summary on stderr.")] = False,
 ):
     """Match many pairs (a folder or a pairs file), SIFT once per image; exit 1 if any pair failed."""
@@ -137,7 +136,8 @@ def batch(
         common.fail(f"--register {register!r}: choose from {', '.join(REGISTRATION_MODELS)}")
     if register is not None and colmap_db is not None:
         common.fail("--colmap-db takes relative poses: not with --register")
-    common.check_positive("--register-threshold", register_threshold)
+    register_threshold = o.transform_threshold_of(transform_threshold, register_threshold)
+    common.check_positive("--transform-threshold", register_threshold)
     if engine not in ENGINES:
         common.fail(f"--engine {engine!r}: choose from {', '.join(ENGINES)}")
     if address is not None and engine != "ray":

@@ -42,6 +42,13 @@ DeprecatedThreshold = Annotated[
 RansacThreshold = Annotated[
     float, typer.Option("--ransac-threshold", help="Robust estimator inlier threshold, pixels.")
 ]
+TransformThreshold = Annotated[
+    float, typer.Option("--transform-threshold", help="Inlier threshold of the 2D transform fit (register), pixels.")
+]
+DeprecatedTransformThreshold = Annotated[
+    Optional[float], typer.Option("--threshold-px", "--register-threshold", hidden=True,
+                                  help="Deprecated: --transform-threshold.")
+]  # fmt: skip
 Seed = Annotated[int, typer.Option("--seed", help="Robust estimator seed (0 to 2147483647).")]
 AsJson = Annotated[bool, typer.Option("--json", help="Print the result as one JSON document on stdout.")]
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No human summary on stderr.")]
@@ -64,6 +71,15 @@ def keep_logit_of(keep_logit: float, threshold: Optional[float]) -> float:
         return keep_logit
     warn("--threshold is deprecated and will be removed in 0.5: use --keep-logit")
     return threshold
+
+
+def transform_threshold_of(value: float, deprecated: Optional[float]) -> float:
+    """``--transform-threshold``, or a 0.3 spelling (``--threshold-px`` of register,
+    ``--register-threshold`` of batch) with a deprecation line."""
+    if deprecated is None:
+        return value
+    warn("--threshold-px / --register-threshold are deprecated and will be removed in 0.5: use --transform-threshold")
+    return deprecated
 
 
 def matcher_config(

@@ -30,9 +30,8 @@ def register(
     source: Path = typer.Argument(..., help="The image to align."),
     target: Path = typer.Argument(..., help="The image it is aligned onto."),
     model: str = typer.Option("homography", "--model", help="Transform: homography or affine."),
-    threshold_px: float = typer.Option(
-        DEFAULT_REGISTER_THRESHOLD_PX, "--threshold-px", help="Inlier threshold of the fit, pixels."
-    ),
+    transform_threshold: o.TransformThreshold = DEFAULT_REGISTER_THRESHOLD_PX,
+    threshold_px: o.DeprecatedTransformThreshold = None,
     weights: o.Weights = None,
     device: o.Device = "cpu",
     backend: o.Backend = "auto",
@@ -64,7 +63,8 @@ def register(
 
     if model not in REGISTRATION_MODELS:
         fail(f"--model {model!r}: choose from {', '.join(REGISTRATION_MODELS)}")
-    check_positive("--threshold-px", threshold_px)
+    threshold_px = o.transform_threshold_of(transform_threshold, threshold_px)
+    check_positive("--transform-threshold", threshold_px)
     # registration uses the network's scores, not a pose: the robust settings stay at their defaults
     config = o.matcher_config(
         weights,
