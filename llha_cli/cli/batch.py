@@ -9,10 +9,7 @@ import typer
 from rich.markup import escape
 
 from ..defaults import (
-    DEFAULT_MAX_KEYPOINTS,
-    DEFAULT_RANSAC_THRESHOLD_PX,
     DEFAULT_REGISTER_THRESHOLD_PX,
-    DEFAULT_ROBUST,
     ENGINES,
     REGISTRATION_MODELS,
 )
@@ -51,6 +48,7 @@ def _pairs(
         common.fail(str(e))
 
 
+@o.with_matcher_options()
 def batch(
     folder: Optional[Path] = typer.Argument(
         None, help="A folder of images (default pairs: consecutive by sorted name)."
@@ -90,17 +88,6 @@ def batch(
     K2: o.K2Option = None,
     camera_id: o.CameraId = None,
     camera_id2: o.CameraId2 = None,
-    weights: o.Weights = None,
-    device: o.Device = "cpu",
-    backend: o.Backend = "auto",
-    uncalibrated: o.Uncalibrated = "auto",
-    max_keypoints: o.MaxKeypoints = DEFAULT_MAX_KEYPOINTS,
-    max_size: o.MaxSize = None,
-    robust: o.Robust = DEFAULT_ROBUST,
-    keep_logit: o.KeepLogit = 0.0,
-    threshold: o.DeprecatedThreshold = None,
-    ransac_threshold: o.RansacThreshold = DEFAULT_RANSAC_THRESHOLD_PX,
-    seed: o.Seed = 0,
     colmap_db: Optional[Path] = typer.Option(None, "--colmap-db", help="Add every ok pair to a COLMAP database."),
     register: Optional[str] = typer.Option(
         None,
@@ -110,6 +97,7 @@ def batch(
     transform_threshold: o.TransformThreshold = DEFAULT_REGISTER_THRESHOLD_PX,
     register_threshold: o.DeprecatedTransformThreshold = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or summary on stderr.")] = False,
+    config=None,
 ):
     """Match many pairs (a folder or a pairs file), SIFT once per image; exit 1 if any pair failed."""
     from rich.progress import TextColumn
@@ -117,19 +105,6 @@ def batch(
     from ..batch import EngineError, run_batch
     from ..io.results import check_directory_writable, check_writable
 
-    config = o.matcher_config(
-        weights,
-        device,
-        backend,
-        max_keypoints,
-        max_size,
-        robust,
-        o.keep_logit_of(keep_logit, threshold),
-        ransac_threshold,
-        seed,
-        uncalibrated,
-    )
-    common.check_weights_file(weights)
     common.check_at_least("--window", window, 1)
     common.check_at_least("--workers", workers, 1)
     if register is not None and register not in REGISTRATION_MODELS:

@@ -9,13 +9,12 @@ from typing import Optional
 import typer
 from rich.markup import escape
 
-from ..defaults import DEFAULT_MAX_KEYPOINTS, DEFAULT_MAX_LINES, DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_ROBUST
+from ..defaults import DEFAULT_MAX_LINES
 from . import options as o
 from .common import (
     check_at_least,
     check_input_image,
     check_not_an_input,
-    check_weights_file,
     err,
     fail,
     intrinsics_options,
@@ -80,6 +79,7 @@ def colmap_names(image1: Path, image2: Path) -> tuple[str, str]:
     return image1.as_posix(), image2.as_posix()
 
 
+@o.with_matcher_options()
 def match(
     image1: Path = typer.Argument(..., help="First image."),
     image2: Path = typer.Argument(..., help="Second image."),
@@ -87,17 +87,6 @@ def match(
     K2: o.K2Option = None,
     camera_id: o.CameraId = None,
     camera_id2: o.CameraId2 = None,
-    weights: o.Weights = None,
-    device: o.Device = "cpu",
-    backend: o.Backend = "auto",
-    uncalibrated: o.Uncalibrated = "auto",
-    max_keypoints: o.MaxKeypoints = DEFAULT_MAX_KEYPOINTS,
-    max_size: o.MaxSize = None,
-    robust: o.Robust = DEFAULT_ROBUST,
-    keep_logit: o.KeepLogit = 0.0,
-    threshold: o.DeprecatedThreshold = None,
-    ransac_threshold: o.RansacThreshold = DEFAULT_RANSAC_THRESHOLD_PX,
-    seed: o.Seed = 0,
     as_json: o.AsJson = False,
     out: Optional[Path] = typer.Option(None, "--out", help="Write the result to FILE.json or FILE.npz."),
     draw: Optional[Path] = typer.Option(None, "--draw", help="Write the match figure (PNG or JPEG by the suffix)."),
@@ -112,6 +101,7 @@ def match(
         None, "--colmap-db", help="Add keypoints, matches and geometry to a COLMAP database."
     ),
     quiet: o.Quiet = False,
+    config=None,
 ):
     """Match two photos: SIFT, LLHA-Net scores, relative pose (E, F, R, t)."""
     import cv2
@@ -124,19 +114,6 @@ def match(
     from ..io.results import RESULT_SUFFIXES, check_writable, write_result
     from ..pipeline import PipelineError, extract_pair_async
 
-    config = o.matcher_config(
-        weights,
-        device,
-        backend,
-        max_keypoints,
-        max_size,
-        robust,
-        o.keep_logit_of(keep_logit, threshold),
-        ransac_threshold,
-        seed,
-        uncalibrated,
-    )
-    check_weights_file(weights)
     check_not_an_input((out, draw, colmap_db), (image1, image2))
     if out is not None and out.suffix.lower() not in RESULT_SUFFIXES:
         fail(f"{out}: unsupported output type {out.suffix or '(none)'} (use .json or .npz)")
@@ -161,7 +138,7 @@ def match(
         fail(str(e))
     # Both images are decoded and SIFTed on background threads; the numpy network loads
     # meanwhile. The torch backend waits for them: bad inputs fail without importing torch.
-    pending = extract_pair_async(image1, image2, max_keypoints, max_size, (str(image1), str(image2)))
+    pending = extract_pair_async(image1, image2, config.max_keypoints, config.max_size, (str(image1), str(image2)))
     matcher = None
     if numpy_backend:
         matcher = load_matcher(config)

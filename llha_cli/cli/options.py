@@ -8,6 +8,9 @@ for this release, with a deprecation line.
 
 from __future__ import annotations
 
+import functools
+import inspect
+import typing
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -15,7 +18,7 @@ import typer
 
 from ..defaults import DEFAULT_MAX_KEYPOINTS, DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_ROBUST
 from ..errors import ConfigError
-from .common import BACKEND_HELP, K_HELP, ROBUST_HELP, UNCALIBRATED_HELP, WEIGHTS_HELP, fail, warn
+from .common import BACKEND_HELP, K_HELP, ROBUST_HELP, UNCALIBRATED_HELP, WEIGHTS_HELP, check_weights_file, fail, warn
 
 KOption = Annotated[Optional[str], typer.Option("--K", help=K_HELP)]
 K2Option = Annotated[
@@ -53,17 +56,6 @@ Seed = Annotated[int, typer.Option("--seed", help="Robust estimator seed (0 to 2
 AsJson = Annotated[bool, typer.Option("--json", help="Print the result as one JSON document on stdout.")]
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No human summary on stderr.")]
 
-DEFAULTS = {
-    "device": "cpu",
-    "backend": "auto",
-    "uncalibrated": "auto",
-    "max_keypoints": DEFAULT_MAX_KEYPOINTS,
-    "robust": DEFAULT_ROBUST,
-    "keep_logit": 0.0,
-    "ransac_threshold": DEFAULT_RANSAC_THRESHOLD_PX,
-    "seed": 0,
-}
-
 
 def keep_logit_of(keep_logit: float, threshold: Optional[float]) -> float:
     """``--keep-logit``, or the deprecated ``--threshold`` with a deprecation line."""
@@ -82,35 +74,79 @@ def transform_threshold_of(value: float, deprecated: Optional[float]) -> float:
     return deprecated
 
 
+# The MatcherConfig options, declared once: (name, annotation, default); POSE_OPTIONS only
+# where a relative pose is estimated (match, batch), not for register.
+MATCHER_OPTIONS = (
+    ("weights", Weights, None),
+    ("device", Device, "cpu"),
+    ("backend", Backend, "auto"),
+    ("uncalibrated", Uncalibrated, "auto"),
+    ("max_keypoints", MaxKeypoints, DEFAULT_MAX_KEYPOINTS),
+    ("max_size", MaxSize, None),
+    ("robust", Robust, DEFAULT_ROBUST),
+    ("keep_logit", KeepLogit, 0.0),
+    ("threshold", DeprecatedThreshold, None),
+    ("ransac_threshold", RansacThreshold, DEFAULT_RANSAC_THRESHOLD_PX),
+    ("seed", Seed, 0),
+)
+POSE_OPTIONS = ("uncalibrated", "robust", "ransac_threshold")
+
+
+def with_matcher_options(pose: bool = True):
+    """Decorator for a command taking ``config``: adds the :data:`MATCHER_OPTIONS` (without
+    :data:`POSE_OPTIONS` unless ``pose``) to its options and calls it with the checked
+    :class:`~llha_cli.matcher_config.MatcherConfig` (a bad value is a one-line failure
+    before the command body runs)."""
+    added = [
+        inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation)
+        for name, annotation, default in MATCHER_OPTIONS
+        if pose or name not in POSE_OPTIONS
+    ]
+    names = {p.name for p in added}
+
+    def decorate(command):
+        signature = inspect.signature(command)
+        hints = typing.get_type_hints(command, include_extras=True)  # the command's string annotations, resolved
+        own = [p.replace(annotation=hints.get(p.name, p.annotation)) for p in signature.parameters.values()
+               if p.name != "config"]  # fmt: skip
+
+        @functools.wraps(command)
+        def wrapper(**kwargs):
+            options = {name: kwargs.pop(name) for name in list(kwargs) if name in names}
+            return command(config=matcher_config(**options), **kwargs)
+
+        wrapper.__signature__ = signature.replace(parameters=own + added)
+        return wrapper
+
+    return decorate
+
+
 def matcher_config(
-    weights: Optional[Path],
-    device: str,
-    backend: str,
-    max_keypoints: int,
-    max_size: Optional[int],
-    robust: str,
-    keep_logit: float,
-    ransac_threshold: float,
-    seed: int,
-    uncalibrated: str,
+    weights: Optional[Path] = None,
+    device: str = "cpu",
+    backend: str = "auto",
+    uncalibrated: str = "auto",
+    max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
+    max_size: Optional[int] = None,
+    robust: str = DEFAULT_ROBUST,
+    keep_logit: float = 0.0,
+    threshold: Optional[float] = None,
+    ransac_threshold: float = DEFAULT_RANSAC_THRESHOLD_PX,
+    seed: int = 0,
 ):
-    """The command's :class:`~llha_cli.matcher_config.MatcherConfig`, or a one-line failure
-    naming the option (before any image is read or the network loaded)."""
+    """The command's :class:`~llha_cli.matcher_config.MatcherConfig` from its options, or a
+    one-line failure naming the option (before any image is read or the network loaded)."""
     from ..matcher_config import MatcherConfig
 
+    if weights is not None:
+        check_weights_file(weights)
     try:
         return MatcherConfig(
-            weights=None if weights is None else str(weights),
-            device=device,
-            backend=backend,
-            max_keypoints=max_keypoints,
-            max_size=max_size,
-            robust=robust,
-            keep_logit=keep_logit,
-            ransac_threshold_px=ransac_threshold,
-            seed=seed,
+            weights=None if weights is None else str(weights), device=device, backend=backend,
+            max_keypoints=max_keypoints, max_size=max_size, robust=robust,
+            keep_logit=keep_logit_of(keep_logit, threshold), ransac_threshold_px=ransac_threshold, seed=seed,
             uncalibrated=uncalibrated,
-        )
+        )  # fmt: skip
     except ConfigError as e:
         fail(_as_option(str(e)))
 

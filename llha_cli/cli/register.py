@@ -10,14 +10,13 @@ from typing import Optional
 import typer
 from rich.markup import escape
 
-from ..defaults import DEFAULT_MAX_KEYPOINTS, DEFAULT_REGISTER_THRESHOLD_PX, REGISTRATION_MODELS
+from ..defaults import DEFAULT_REGISTER_THRESHOLD_PX, REGISTRATION_MODELS
 from . import options as o
 from .common import (
     check_at_least,
     check_input_image,
     check_not_an_input,
     check_positive,
-    check_weights_file,
     err,
     fail,
     load_matcher,
@@ -26,20 +25,13 @@ from .common import (
 )
 
 
+@o.with_matcher_options(pose=False)
 def register(
     source: Path = typer.Argument(..., help="The image to align."),
     target: Path = typer.Argument(..., help="The image it is aligned onto."),
     model: str = typer.Option("homography", "--model", help="Transform: homography or affine."),
     transform_threshold: o.TransformThreshold = DEFAULT_REGISTER_THRESHOLD_PX,
     threshold_px: o.DeprecatedTransformThreshold = None,
-    weights: o.Weights = None,
-    device: o.Device = "cpu",
-    backend: o.Backend = "auto",
-    max_keypoints: o.MaxKeypoints = DEFAULT_MAX_KEYPOINTS,
-    max_size: o.MaxSize = None,
-    keep_logit: o.KeepLogit = 0.0,
-    threshold: o.DeprecatedThreshold = None,
-    seed: o.Seed = 0,
     as_json: o.AsJson = False,
     out: Optional[Path] = typer.Option(None, "--out", help="Write the result to FILE.json."),
     warp: Optional[Path] = typer.Option(None, "--warp", help="Write the source warped onto the target (PNG / JPEG)."),
@@ -48,6 +40,7 @@ def register(
     ),
     tile: int = typer.Option(64, "--tile", help="Checkerboard square size, pixels of the target."),
     quiet: o.Quiet = False,
+    config=None,
 ):
     """Register two photos (aerial, satellite, documents, planar scenes): SIFT, LLHA-Net
     scores, a robust affine or homography fit."""
@@ -65,25 +58,11 @@ def register(
         fail(f"--model {model!r}: choose from {', '.join(REGISTRATION_MODELS)}")
     threshold_px = o.transform_threshold_of(transform_threshold, threshold_px)
     check_positive("--transform-threshold", threshold_px)
-    # registration uses the network's scores, not a pose: the robust settings stay at their defaults
-    config = o.matcher_config(
-        weights,
-        device,
-        backend,
-        max_keypoints,
-        max_size,
-        o.DEFAULTS["robust"],
-        o.keep_logit_of(keep_logit, threshold),
-        o.DEFAULTS["ransac_threshold"],
-        seed,
-        "auto",
-    )
     check_at_least("--tile", tile, 2)
     try:
         resolve_backend(config.backend, config.device)
     except ValueError as e:
         fail(str(e))
-    check_weights_file(weights)
     check_not_an_input((out, warp, checkerboard), (source, target))
     if out is not None and out.suffix.lower() != ".json":
         fail(f"{out}: --out writes JSON, name it .json")
@@ -99,7 +78,7 @@ def register(
     for path in (source, target):
         check_input_image(path)
     try:  # before the network: bad images fail fast
-        f1, f2 = extract_pair(source, target, max_keypoints, max_size, (str(source), str(target)))
+        f1, f2 = extract_pair(source, target, config.max_keypoints, config.max_size, (str(source), str(target)))
     except (ImageError, PipelineError, OSError) as e:
         fail(str(e))
     except cv2.error as e:
