@@ -63,7 +63,7 @@ def llha(matcher: Matcher, pair):
     """``llha match``'s path (both images extracted on two threads): (pose error, seconds)."""
     t0 = time.perf_counter()
     try:
-        f1, f2 = extract_pair(pair.image1, pair.image2, matcher.max_keypoints, None, keep_image=False)
+        f1, f2 = extract_pair(pair.image1, pair.image2, max_keypoints=matcher.max_keypoints, keep_image=False)
         r = matcher.match_features(f1, f2, pair.K1, pair.K2)
     except LlhaError:
         return FAIL, time.perf_counter() - t0

@@ -25,7 +25,7 @@ from .atomic import exclusive_lock
 from .camera import Intrinsics, load_intrinsics
 from .defaults import DEFAULT_REGISTER_THRESHOLD_PX
 from .engines import get_engine
-from .engines.base import PAIR_ERRORS, EngineError, PairOutcome, PairSpec, PairTask
+from .engines.base import PAIR_ERRORS, EngineError, EngineJob, PairOutcome, PairSpec, PairTask
 from .errors import first_line
 from .images import IMAGE_SUFFIXES
 from .io.results import write_json
@@ -312,7 +312,7 @@ def run_batch(
 def _run_locked(
     matcher, pairs, names, done, todo, task, report, out_dir, workers, colmap_db, on_pair, run_engine, address, t_start
 ) -> BatchReport:
-    outcomes = run_engine(matcher, pairs, todo, task, workers, colmap_db is not None, address)
+    outcomes = run_engine(EngineJob(matcher, pairs, todo, task, workers, colmap_db is not None, address))
     try:
         with open(report.summary_path, "w", encoding="utf-8") as summary:
             for i, (pair, name) in enumerate(zip(pairs, names)):

@@ -69,35 +69,19 @@ class LLHAConfig:
         return cls(**d)
 
 
+# the depth of both CPU-sized profiles: one PIHA around the pooling, two stages, one integrating PIHA
+_SHALLOW = {"piha_before_pool": 1, "piha_after_pool": 1, "stages": 2, "integration_piha": 1}
+
 PROFILES: dict[str, LLHAConfig] = {
     # The paper's network: 3.94 M parameters.
     "paper": LLHAConfig(),
     # Same code, sized for training and inference on 2 CPU cores (see README for the
     # measurement that chose it).
     "cpu": LLHAConfig(
-        channels=64,
-        bottleneck=32,
-        clusters=64,
-        piha_before_pool=1,
-        piha_after_pool=1,
-        oa_filters=2,
-        stages=2,
-        integration_piha=1,
-        ha_squeeze=8,
-        side_info="ratio+mutual",
-    ),
+        **_SHALLOW, channels=64, bottleneck=32, clusters=64, oa_filters=2, ha_squeeze=8, side_info="ratio+mutual"
+    ),  # fmt: skip
     # A very small variant for tests and quick experiments.
-    "tiny": LLHAConfig(
-        channels=32,
-        bottleneck=16,
-        clusters=16,
-        piha_before_pool=1,
-        piha_after_pool=1,
-        oa_filters=1,
-        stages=2,
-        integration_piha=1,
-        ha_squeeze=4,
-    ),
+    "tiny": LLHAConfig(**_SHALLOW, channels=32, bottleneck=16, clusters=16, oa_filters=1, ha_squeeze=4),
 }
 
 

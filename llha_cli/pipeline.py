@@ -197,16 +197,11 @@ def extract_pair_async(
     return PendingPair(futures)
 
 
-def extract_pair(
-    img1: "ImageInput | LoadedImage",
-    img2: "ImageInput | LoadedImage",
-    max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
-    max_size: int | None = None,
-    names: tuple[str | None, str | None] = (None, None),
-    keep_image: bool = True,
-) -> tuple[ImageFeatures, ImageFeatures]:
-    """:func:`extract_features` of two images on two threads (see :func:`extract_pair_async`)."""
-    return extract_pair_async(img1, img2, max_keypoints, max_size, names, keep_image).result()
+def extract_pair(img1: "ImageInput | LoadedImage", img2: "ImageInput | LoadedImage",
+                 **options) -> tuple[ImageFeatures, ImageFeatures]:  # fmt: skip
+    """:func:`extract_features` of two images on two threads; ``options``: those of
+    :func:`extract_pair_async` (``max_keypoints``, ``max_size``, ``names``, ``keep_image``)."""
+    return extract_pair_async(img1, img2, **options).result()
 
 
 class Matcher:
@@ -340,27 +335,17 @@ class Matcher:
         return ScoredMatches(nn, pts1, pts2, corr, logits, E_net, t_match, time.perf_counter() - t0)
 
     @single_threaded
-    def register_features(
-        self,
-        f1: ImageFeatures,
-        f2: ImageFeatures,
-        model: str = "homography",
-        threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX,
-    ) -> RegistrationResult:
+    def register_features(self, f1: ImageFeatures, f2: ImageFeatures, model: str = "homography",
+                          threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX) -> RegistrationResult:  # fmt: skip
         """Register image 1 onto image 2 with a 2D transform (``affine`` or ``homography``,
         :data:`llha_cli.registration.TRANSFORMS`) fitted to the network-kept matches."""
         scored = self.score_matches(f1, f2, *self._intrinsics(f1, f2, None, None))
         return register_scored(f1, f2, scored, model, threshold_px, self.config.keep_logit, self.provenance)
 
-    def register(
-        self,
-        img1: ImageInput,
-        img2: ImageInput,
-        model: str = "homography",
-        threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX,
-    ) -> RegistrationResult:
+    def register(self, img1: ImageInput, img2: ImageInput, model: str = "homography",
+                 threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX) -> RegistrationResult:  # fmt: skip
         """Extract both images and register image 1 onto image 2 (see :meth:`register_features`)."""
-        f1, f2 = extract_pair(img1, img2, self.max_keypoints, self.max_size)
+        f1, f2 = extract_pair(img1, img2, max_keypoints=self.max_keypoints, max_size=self.max_size)
         return self.register_features(f1, f2, model, threshold_px)
 
     @single_threaded
@@ -419,7 +404,7 @@ class Matcher:
         self, img1: ImageInput, img2: ImageInput, K1: IntrinsicsInput = None, K2: IntrinsicsInput = None
     ) -> MatchResult:
         """Extract both images (concurrently) and match them (see :meth:`match_features`)."""
-        f1, f2 = extract_pair(img1, img2, self.max_keypoints, self.max_size)
+        f1, f2 = extract_pair(img1, img2, max_keypoints=self.max_keypoints, max_size=self.max_size)
         return self.match_features(f1, f2, K1, K2)
 
 

@@ -120,6 +120,9 @@ class PairResult:
     """
 
     kind: ClassVar[str] = "pair"  # "match" or "register": the document's ``kind``
+    # the keys every document has, whatever its kind
+    HEADER_KEYS: ClassVar[tuple[str, ...]] = ("llha_version", "kind", "image1", "image2", "weights", "settings",
+                                              "counts", "verified", "confidence", "warnings", "timings")  # fmt: skip
 
     name1: str
     name2: str

@@ -9,29 +9,9 @@ import pytest
 
 from llha_cli.checkpoint import default_weights_path
 from llha_cli.geometry import rotation_error_deg
+from llha_cli.scoring import MATCH_ARRAYS, PairResult
 
-TOP_KEYS = {
-    "llha_version",
-    "kind",
-    "image1",
-    "image2",
-    "weights",
-    "settings",
-    "intrinsics",
-    "counts",
-    "pose",
-    "verified",
-    "confidence",
-    "warnings",
-    "timings",
-    "geometry",
-    "keypoints1",
-    "keypoints2",
-    "matches",
-    "scores",
-    "network_inliers",
-    "inliers",
-}
+TOP_KEYS = {*PairResult.HEADER_KEYS, "intrinsics", "pose", "geometry", *MATCH_ARRAYS}  # a match document
 
 
 def _without_timings(doc: dict) -> dict:
@@ -144,20 +124,8 @@ def batch_folder(tmp_path, corner_pair):
 
 def test_batch_with_corrupt_image_and_resume(run_cli, batch_folder, test_weights, tmp_path):
     out = tmp_path / "out"
-    args = [
-        "batch",
-        batch_folder,
-        "--out-dir",
-        out,
-        "--weights",
-        test_weights,
-        "--max-keypoints",
-        300,
-        "--threshold",
-        "-1e9",
-        "--workers",
-        2,
-    ]
+    args = ["batch", batch_folder, "--out-dir", out, "--weights", test_weights]
+    args += "--max-keypoints 300 --threshold -1e9 --workers 2".split()
     proc = run_cli(*args)
     assert proc.returncode == 1, proc.stderr
     assert "Traceback" not in proc.stderr
@@ -192,22 +160,9 @@ def test_batch_pairs_file_with_K_and_colmap(run_cli, corner_pair, test_weights, 
     K = " ".join(f"{v:g}" for v in corner_pair["K"].ravel())
     pairs.write_text(f"# img1 img2 [K1 K2]\na.png b.png {K} {K}\nb.png a.png\n")
     out = tmp_path / "out"
-    proc = run_cli(
-        "batch",
-        "--pairs",
-        pairs,
-        "--out-dir",
-        out,
-        "--weights",
-        test_weights,
-        "--max-keypoints",
-        300,
-        "--keep-logit",
-        "-1e9",
-        "--colmap-db",
-        tmp_path / "db.db",
-        "-q",
-    )
+    options = "--max-keypoints 300 --keep-logit -1e9 -q".split()
+    proc = run_cli("batch", "--pairs", pairs, "--out-dir", out, "--weights", test_weights, "--colmap-db",
+                   tmp_path / "db.db", *options)  # fmt: skip
     # the second pair has no K: its geometry would disagree with the cameras the first pair stored
     assert proc.returncode == 1, proc.stderr
     lines = [json.loads(line) for line in (out / "summary.jsonl").read_text().splitlines()]

@@ -9,7 +9,7 @@ from llha_cli.pipeline import Matcher, extract_pair
 
 @pytest.fixture(scope="module")
 def example_match(example_dir):
-    f1, f2 = extract_pair(example_dir / "leuvenA.jpg", example_dir / "leuvenB.jpg", 800)
+    f1, f2 = extract_pair(example_dir / "leuvenA.jpg", example_dir / "leuvenB.jpg", max_keypoints=800)
     return Matcher(max_keypoints=800).match_features(f1, f2, example_dir / "K.txt"), f1.image, f2.image
 
 

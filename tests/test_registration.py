@@ -139,19 +139,9 @@ def test_match_and_register_documents_share_one_header(example_dir):
     a, b = example_dir / "leuvenA.jpg", example_dir / "leuvenB.jpg"
     match_doc = m.match(a, b, example_dir / "K.txt").to_dict(arrays=False)
     reg_doc = m.register(a, b).to_dict(arrays=False)
-    header = {
-        "confidence",
-        "llha_version",
-        "kind",
-        "image1",
-        "image2",
-        "weights",
-        "settings",
-        "counts",
-        "verified",
-        "warnings",
-        "timings",
-    }
+    from llha_cli.scoring import PairResult
+
+    header = set(PairResult.HEADER_KEYS)
     assert header <= set(match_doc) and header <= set(reg_doc)
     assert (match_doc["kind"], reg_doc["kind"]) == ("match", "register")
     for key in ("llha_version", "weights"):

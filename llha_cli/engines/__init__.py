@@ -1,8 +1,9 @@
 """Batch engines: where the pairs of ``llha batch`` run. Each engine is a function
 
-    engine(matcher, pairs, indices, task, workers, want_descriptors, address) -> Iterator[PairOutcome]
+    engine(job: EngineJob) -> Iterator[PairOutcome]
 
-that yields one :class:`~llha_cli.engines.base.PairOutcome` per index, in order; the
+that yields one :class:`~llha_cli.engines.base.PairOutcome` per index of the
+:class:`~llha_cli.engines.base.EngineJob`, in order; the
 caller (:func:`llha_cli.batch.run_batch`) writes every file. Engines are found by name
 in :data:`ENGINES`; the Ray engine's module is imported only when it is asked for.
 """

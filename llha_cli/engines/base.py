@@ -69,6 +69,26 @@ class PairOutcome:
     descriptors: tuple[np.ndarray, np.ndarray] | None = None
 
 
+@dataclass
+class EngineJob:
+    """What an engine is asked to run: ``pairs[i]`` for every ``i`` of ``indices`` (in
+    order) with ``matcher`` and ``task``; ``workers``: SIFT threads (local) or matcher
+    actors (Ray), None for the engine's default; ``want_descriptors``: return the images'
+    descriptors too (for a COLMAP database); ``address``: the Ray cluster, None for a local one."""
+
+    matcher: Matcher
+    pairs: list[PairSpec]
+    indices: list[int]
+    task: PairTask
+    workers: int | None = None
+    want_descriptors: bool = False
+    address: str | None = None
+
+    @property
+    def todo(self) -> list[PairSpec]:
+        return [self.pairs[i] for i in self.indices]
+
+
 def run_pair(
     matcher: Matcher, task: PairTask, index: int, pair: PairSpec, f1, f2, want_descriptors: bool
 ) -> PairOutcome:

@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 
 from ..pipeline import Matcher
-from .base import PAIR_ERRORS, ImageUses, PairOutcome, PairSpec, PairTask, first_line, run_pair
+from .base import PAIR_ERRORS, EngineJob, ImageUses, PairOutcome, PairSpec, first_line, run_pair
 
 
 class FeatureStore:
@@ -48,38 +48,30 @@ class FeatureStore:
         self.pool.shutdown(wait=True, cancel_futures=True)
 
 
-def local_engine(
-    matcher: Matcher,
-    pairs: list[PairSpec],
-    indices: list[int],
-    task: PairTask,
-    workers: int | None,
-    want_descriptors: bool,
-    address: str | None = None,
-) -> Iterator[PairOutcome]:
+def local_engine(job: EngineJob) -> Iterator[PairOutcome]:
     """The pairs ``indices`` (in order) on this machine: SIFT on ``workers`` threads (default
     2) a few pairs ahead (:class:`FeatureStore`), matching on the calling thread, outcomes in
-    order. ``address`` is the Ray engine's and is ignored here.
+    order (``job.address`` is the Ray engine's and is ignored here).
 
     Every stage runs single-threaded meanwhile (OpenCV, the NN search): the pairs
     themselves keep the cores busy, and nested thread pools only fought over them
     (50 KITTI pairs on 2 cores: 6.8 against 6.4 pairs/s)."""
-    workers = workers or 2
-    todo = [pairs[i] for i in indices]
+    matcher, task, workers = job.matcher, job.task, job.workers or 2
+    todo = job.todo
     store = FeatureStore(matcher, todo, workers, lookahead=2 * workers + 2)
     cv_threads, match_threads = cv2.getNumThreads(), matcher.match_threads
     if workers > 1:
         cv2.setNumThreads(1)
         matcher.match_threads = 1
     try:
-        for k, (i, pair) in enumerate(zip(indices, todo)):
+        for k, (i, pair) in enumerate(zip(job.indices, todo)):
             store.prefetch(k)
             try:
                 f1, f2 = store.get(pair.path1), store.get(pair.path2)
             except PAIR_ERRORS as e:
                 outcome = PairOutcome(i, reason=first_line(e))
             else:
-                outcome = run_pair(matcher, task, i, pair, f1, f2, want_descriptors)
+                outcome = run_pair(matcher, task, i, pair, f1, f2, job.want_descriptors)
             finally:
                 store.release(pair)
             yield outcome

@@ -25,7 +25,7 @@ from pathlib import Path
 from ..errors import first_line
 from ..matcher_config import MatcherConfig
 from ..pipeline import Matcher, extract_features
-from .base import PAIR_ERRORS, EngineError, ImageUses, PairOutcome, PairSpec, PairTask, run_pair
+from .base import PAIR_ERRORS, EngineError, EngineJob, ImageUses, PairOutcome, PairSpec, PairTask, run_pair
 
 try:
     import ray
@@ -125,20 +125,13 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
         raise EngineError(f"cannot reach the Ray cluster at {address}: {e.strerror or e}") from None
 
 
-def ray_engine(
-    matcher: Matcher,
-    pairs: list[PairSpec],
-    indices: list[int],
-    task: PairTask,
-    workers: int | None,
-    want_descriptors: bool,
-    address: str | None = None,
-) -> Iterator[PairOutcome]:
-    """The pairs ``indices`` on Ray, outcomes in pair order (see the module doc).
-    ``workers``: matcher actors (default: half the cluster's CPUs, the other half runs
+def ray_engine(job: EngineJob) -> Iterator[PairOutcome]:
+    """The job's pairs on Ray, outcomes in pair order (see the module doc).
+    ``job.workers``: matcher actors (default: half the cluster's CPUs, the other half runs
     SIFT tasks). Connects and starts the actors before returning, so a cluster that
     cannot be used fails here (:class:`EngineError`), before any output is written."""
-    resources = connect(address)
+    matcher, workers = job.matcher, job.workers
+    resources = connect(job.address)
     cpus = int(resources.get("CPU", 0))
     if cpus < 2:
         raise EngineError(
@@ -159,12 +152,13 @@ def ray_engine(
         worker_cls.remote(matcher.config.to_dict(), str(matcher.weights), file_sha256(matcher.weights), [weights_ref])
         for _ in range(n_actors)
     ]
-    return _outcomes(matcher, pairs, indices, task, want_descriptors, actors, extract)
+    return _outcomes(job, actors, extract)
 
 
-def _outcomes(matcher, pairs, indices, task, want_descriptors, actors, extract) -> Iterator[PairOutcome]:
+def _outcomes(job: EngineJob, actors, extract) -> Iterator[PairOutcome]:
+    matcher, indices, task, want_descriptors = job.matcher, job.indices, job.task, job.want_descriptors
     n_actors = len(actors)
-    todo = [pairs[i] for i in indices]
+    todo = job.todo
     uses = ImageUses(todo)
     features: dict[str, object] = {}
     in_flight: dict[int, object] = {}

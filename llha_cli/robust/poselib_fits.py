@@ -113,15 +113,8 @@ def _ransac_options(threshold_px: float, seed: int, progressive: bool) -> dict:
     return {"max_epipolar_error": float(threshold_px), "seed": int(seed), "progressive_sampling": bool(progressive)}
 
 
-def shared_focal_pose(
-    pts1: np.ndarray,
-    pts2: np.ndarray,
-    K1: np.ndarray,
-    K2: np.ndarray,
-    threshold_px: float,
-    seed: int = 0,
-    scores: np.ndarray | None = None,
-) -> PoseEstimate | None:
+def shared_focal_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshold_px: float,
+                      seed: int = 0, scores: np.ndarray | None = None) -> PoseEstimate | None:  # fmt: skip
     """PoseLib's relative pose with one unknown focal length shared by both images
     (principal points from the prior K's); sets ``focal_px``. PROSAC order by ``scores``."""
     import poselib
@@ -146,15 +139,8 @@ def shared_focal_pose(
     return PoseEstimate(essential_from_pose(R, t), R, t, _in_caller_order(order, inl), f)
 
 
-def fundamental_pose(
-    pts1: np.ndarray,
-    pts2: np.ndarray,
-    K1: np.ndarray,
-    K2: np.ndarray,
-    threshold_px: float,
-    seed: int = 0,
-    scores: np.ndarray | None = None,
-) -> PoseEstimate | None:
+def fundamental_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshold_px: float,
+                     seed: int = 0, scores: np.ndarray | None = None) -> PoseEstimate | None:  # fmt: skip
     """PoseLib's fundamental matrix (no intrinsics used), then ``E = K2^T F K1`` with the
     prior K's and the cheirality test for R, t. PROSAC order by ``scores``."""
     import poselib
