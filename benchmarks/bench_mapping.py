@@ -1,0 +1,119 @@
+"""Can COLMAP map a scene from llha's database? ``llha batch --colmap-db`` against
+COLMAP's own pipeline, on the scenes of ``../shared/data/scenes`` with ground-truth cameras.
+
+    python benchmarks/bench_mapping.py [--scenes llff_fern ...] [--max-images 20] [--llha-args "..."]
+
+Per scene, on the same images (evenly spaced, ``--max-images``) and the same focal prior
+(``meta/intrinsics_prior.json``):
+
+- **COLMAP**: pycolmap SIFT (4096 features), exhaustive matching and its geometric
+  verification, incremental mapping (``llha_cli.data.sfm.reconstruct_scene``);
+- **llha**: ``llha batch FOLDER --exhaustive --K f,f,cx,cy --colmap-db DB`` (plus
+  ``--llha-args``), then the same incremental mapping on that database alone.
+
+Prints registered images, 3-D points, the median relative-rotation error of the registered
+cameras against ``meta/gt_cameras.json``, and wall seconds (both on this machine's cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2] / "shared" / "data" / "scenes"
+
+
+def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], threads: int) -> dict:
+    from llha_cli.data.sfm import (
+        SfmConfig,
+        _incremental_mapping,
+        _principal_point,
+        _pycolmap,
+        check_against_gt,
+        focal_prior,
+        load_scene,
+    )
+
+    images = work / "images"
+    images.mkdir(parents=True)
+    for n in names:
+        (images / n).symlink_to((scene_dir / "images" / n).resolve())
+    db = work / "database.db"
+    cmd = [sys.executable, "-m", "llha_cli", "batch", str(images), "--exhaustive", "--out-dir", str(work / "pairs"),
+           "--colmap-db", str(db), "-q", *extra]  # fmt: skip
+    prior = focal_prior(scene_dir)
+    if prior:
+        cx, cy = _principal_point(prior, images / names[0])
+        cmd += ["--K", f"{prior['f']},{prior['f']},{cx},{cy}"]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    batch_s = time.perf_counter() - t0
+    if proc.returncode not in (0, 1):  # 1: some pairs failed, the rest are in the database
+        raise SystemExit(f"llha batch failed: {proc.stderr.strip().splitlines()[-1:]}")
+    pycolmap = _pycolmap()
+    pycolmap.logging.minloglevel = 2
+    t0 = time.perf_counter()
+    models = _incremental_mapping(pycolmap, db, images, work / "sparse", SfmConfig(threads=threads), len(names),
+                                  relaxed=False, refine_focal=True)  # fmt: skip
+    map_s = time.perf_counter() - t0
+    out = {"n_input": len(names), "n_registered": 0, "points": 0, "batch_s": batch_s, "map_s": map_s}
+    if models:
+        rec = max(models.values(), key=lambda r: r.num_reg_images())
+        (work / "model").mkdir()
+        rec.write(work / "model")
+        summary = {"n_registered": rec.num_reg_images()}
+        (work / "summary.json").write_text(json.dumps(summary))
+        scene = load_scene(scene_dir, work, summary)
+        out.update(n_registered=rec.num_reg_images(), points=rec.num_points3D(),
+                   gt=check_against_gt(scene, scene_dir / "meta" / "gt_cameras.json"))  # fmt: skip
+    return out
+
+
+def run_colmap(scene_dir: Path, max_images: int, work: Path, threads: int) -> dict:
+    from llha_cli.data.sfm import SfmConfig, reconstruct_scene
+
+    t0 = time.perf_counter()
+    scene = reconstruct_scene(scene_dir, work, SfmConfig(max_images=max_images, threads=threads), log=lambda _: None)
+    s = scene.summary
+    return {"n_input": s.get("n_input"), "n_registered": s.get("n_registered", 0), "points": s.get("n_points3D", 0),
+            "gt": s.get("gt_check"), "wall_s": time.perf_counter() - t0}  # fmt: skip
+
+
+def main() -> None:
+    from llha_cli.data.sfm import list_scenes, scene_images
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", nargs="+", help="scene folder names (default: every scene with GT cameras)")
+    ap.add_argument("--max-images", type=int, default=0, help="images per scene, evenly spaced; 0 = all")
+    ap.add_argument("--llha-args", default="", help="more llha batch options, e.g. '--max-keypoints 8000'")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args()
+    scenes = [p for p in list_scenes(ROOT) if (p / "meta" / "gt_cameras.json").is_file()]
+    if args.scenes:
+        scenes = [p for p in scenes if p.name in args.scenes]
+    rows = []
+    for scene_dir in scenes:
+        names = scene_images(scene_dir, args.max_images)
+        with tempfile.TemporaryDirectory() as tmp:
+            colmap = run_colmap(scene_dir, args.max_images, Path(tmp) / "colmap", args.threads)
+            llha = run_llha(scene_dir, names, Path(tmp) / "llha", shlex.split(args.llha_args), args.threads)
+        rows.append({"scene": scene_dir.name, "colmap": colmap, "llha": llha})
+        for who, r in (("COLMAP", colmap), ("llha", llha)):
+            gt = r.get("gt") or {}
+            secs = r.get("wall_s") or (r["batch_s"] + r["map_s"])
+            print(f"{scene_dir.name:32s} {who:6s} registered {r['n_registered']}/{r['n_input']}, {r['points']} points,"
+                  f" rotation error vs GT median {gt.get('rot_err_median_deg', float('nan')):.3f} deg, {secs:.0f} s",
+                  flush=True)  # fmt: skip
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1, default=float) + "\n")
+
+
+if __name__ == "__main__":
+    main()
