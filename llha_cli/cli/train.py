@@ -6,7 +6,6 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.progress import TextColumn
 
 from .common import check_at_least, err, fail, progress_bar
 
@@ -90,6 +89,8 @@ def train(
         f"training on {len(records)} pairs from {', '.join(map(str, data))}; recipe {cfg.recipe}; mix {mix}",
         highlight=False,
     )
+    from rich.progress import TextColumn  # here: every other command starts without rich.progress
+
     with progress_bar("train", TextColumn("loss {task.fields[loss]:.3f}")) as prog:
         task = prog.add_task("train", total=cfg.iterations, loss=float("nan"))
         try:
