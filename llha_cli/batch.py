@@ -185,16 +185,13 @@ def load_existing_result(path: Path, kind: str = "match") -> dict | None:
 LOCK_NAME = ".llha-batch.lock"
 
 
-def _json_normal(value):
-    return json.loads(json.dumps(value))
-
-
-def result_matches_run(doc: dict, matcher: Matcher, task: "PairTask", pair: PairSpec) -> bool:
-    """Whether a result file was made by this run's options: the same settings, weights
-    and, where this run gives intrinsics (``--K`` or the pairs file), the same K's."""
-    if doc.get("settings") != _json_normal(task.settings(matcher)):
+def result_matches_run(doc: dict, settings: dict, weights_sha256: str, task: "PairTask", pair: PairSpec) -> bool:
+    """Whether a result file was made by this run's options: the same ``settings`` (as
+    JSON stores them), weights and, where this run gives intrinsics (``--K`` or the pairs
+    file), the same K's."""
+    if doc.get("settings") != settings:
         return False
-    if (doc.get("weights") or {}).get("sha256", matcher.weights_sha256) != matcher.weights_sha256:
+    if (doc.get("weights") or {}).get("sha256", weights_sha256) != weights_sha256:
         return False
     if task.kind != "match":
         return True
@@ -275,65 +272,52 @@ def run_batch(
     )
     run_engine = get_engine(engine)
     names = unique_result_names(pairs)
-    done = {}
     report = BatchReport(len(pairs), summary_path=out_dir / "summary.jsonl", engine=engine)
-    if resume:
-        for i, n in enumerate(names):
-            doc = load_existing_result(out_dir / n, task.kind)
-            if doc is None:
-                continue
-            if not result_matches_run(doc, matcher, task, pairs[i]):
-                report.recomputed += 1  # made with other options, weights or intrinsics
-            elif colmap_db is not None and not colmap_db.has_pair(pairs[i].name1, pairs[i].name2):
-                report.readded += 1  # the database lacks it (a new database, or a run cut short)
-            else:
-                done[i] = doc
-    todo = [i for i in range(len(pairs)) if i not in done]
-    t_start = time.perf_counter()
+    # the lock before the resume scan: another run must not write what this one decides on
     with exclusive_lock(out_dir / LOCK_NAME, f"{out_dir} (an llha batch output folder)"):
-        return _run_locked(
-            matcher,
-            pairs,
-            names,
-            done,
-            todo,
-            task,
-            report,
-            out_dir,
-            workers,
-            colmap_db,
-            on_pair,
-            run_engine,
-            address,
-            t_start,
-        )
-
-
-def _run_locked(
-    matcher, pairs, names, done, todo, task, report, out_dir, workers, colmap_db, on_pair, run_engine, address, t_start
-) -> BatchReport:
-    outcomes = run_engine(EngineJob(matcher, pairs, todo, task, workers, colmap_db is not None, address))
-    try:
-        with open(report.summary_path, "w", encoding="utf-8") as summary:
-            for i, (pair, name) in enumerate(zip(pairs, names)):
-                if i in done:
-                    line = summary_line(pair, name, done[i], resumed=True)
-                    report.resumed += 1
-                    report.ok += 1
-                    if not line["verified"]:
+        done = _reusable_results(matcher, pairs, names, task, out_dir, colmap_db, report) if resume else {}
+        todo = [i for i in range(len(pairs)) if i not in done]
+        t_start = time.perf_counter()
+        outcomes = run_engine(EngineJob(matcher, pairs, todo, task, workers, colmap_db is not None, address))
+        try:
+            with open(report.summary_path, "w", encoding="utf-8") as summary:
+                for i, (pair, name) in enumerate(zip(pairs, names)):
+                    if i in done:
+                        line = summary_line(pair, name, done[i], resumed=True)
+                        report.resumed += 1
+                        report.ok += 1
+                    else:
+                        outcome = next(outcomes)
+                        assert outcome.index == i, "engines return outcomes in pair order"
+                        line = _record(outcome, pair, name, out_dir, colmap_db, report)
+                    if line["status"] == "ok" and not line["verified"]:
                         report.unverified.append(f"{pair.name1} / {pair.name2}")
-                else:
-                    outcome = next(outcomes)
-                    assert outcome.index == i, "engines return outcomes in pair order"
-                    line = _record(outcome, pair, name, out_dir, colmap_db, report)
-                summary.write(json.dumps(line) + "\n")
-                summary.flush()
-                report.seconds = time.perf_counter() - t_start
-                if on_pair:
-                    on_pair(report)
-    finally:
-        outcomes.close()
+                    summary.write(json.dumps(line) + "\n")
+                    summary.flush()
+                    report.seconds = time.perf_counter() - t_start
+                    if on_pair:
+                        on_pair(report)
+        finally:
+            outcomes.close()
     return report
+
+
+def _reusable_results(matcher, pairs, names, task, out_dir: Path, colmap_db, report: BatchReport) -> dict[int, dict]:
+    """``--resume``: the result documents (by pair index) that this run can keep; counts
+    in ``report`` those made with other options and those the COLMAP database lacks."""
+    settings = json.loads(json.dumps(task.settings(matcher)))  # as the documents store them
+    done = {}
+    for i, n in enumerate(names):
+        doc = load_existing_result(out_dir / n, task.kind)
+        if doc is None:
+            continue
+        if not result_matches_run(doc, settings, matcher.weights_sha256, task, pairs[i]):
+            report.recomputed += 1  # made with other options, weights or intrinsics
+        elif colmap_db is not None and not colmap_db.has_pair(pairs[i].name1, pairs[i].name2):
+            report.readded += 1  # the database lacks it (a new database, or a run cut short)
+        else:
+            done[i] = doc
+    return done
 
 
 def _record(outcome: PairOutcome, pair: PairSpec, name: str, out_dir: Path, colmap_db, report: BatchReport) -> dict:
@@ -346,8 +330,6 @@ def _record(outcome: PairOutcome, pair: PairSpec, name: str, out_dir: Path, colm
                 colmap_db.add_result(outcome.result, pair.name1, pair.name2, *outcome.descriptors)
             write_json(out_dir / name, doc)
             report.ok += 1
-            if not doc.get("verified", True):
-                report.unverified.append(f"{pair.name1} / {pair.name2}")
             return summary_line(pair, name, doc)
         except PAIR_ERRORS as e:
             reason = first_line(e)

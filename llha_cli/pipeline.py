@@ -227,20 +227,16 @@ class Matcher:
     def __init__(self, config: MatcherConfig | str | Path | None = None, **options):
         from . import __version__
         from .checkpoint import default_weights_path, file_sha256, load_network, resolve_backend
-        from .robust import resolve_robust
 
         if isinstance(config, (str, Path)):  # Matcher("w.safetensors", ...): 0.3's first argument, the weights
             config, options = None, {"weights": config, **options}
         if "threshold" in options:  # the 0.3 name of keep_logit
             options["keep_logit"] = options.pop("threshold")
-        if "weights" in options and options["weights"] is not None:
-            options["weights"] = str(options["weights"])
         try:
-            config = (config or MatcherConfig()).replace(**options) if options else (config or MatcherConfig())
+            config = (config or MatcherConfig()).replace(**options)
         except TypeError as e:  # an unknown keyword
             raise ConfigError(f"Matcher: {e}") from None
         self.config = config
-        estimator = resolve_robust(config.robust)
         self.weights = Path(config.weights) if config.weights is not None else default_weights_path()
         try:
             self.backend = resolve_backend(config.backend, config.device)
@@ -256,11 +252,10 @@ class Matcher:
         self.weights_sha256 = file_sha256(self.weights)
         self.version = __version__
         self.robust = reported_method(config)  # as reported in settings
-        self.estimator = estimator
         self.match_threads = MATCH_THREADS  # threads of the nearest-neighbour search (same result with any)
         self.warnings: list[str] = []
         self.verification = load_verification_model()
-        if config.robust == "auto" and estimator != "poselib":
+        if config.robust == "auto" and self.robust != "poselib":
             self.warnings.append(
                 "--robust auto fell back to OpenCV MAGSAC: PoseLib is not installed "
                 "(pip install poselib), and the pose is less accurate without it"
@@ -361,8 +356,8 @@ class Matcher:
         t_match, t_net = scored.matching_s, scored.network_s
 
         t0 = time.perf_counter()
-        network_inliers = logits > self.config.keep_logit
         pose = estimate_pair_pose(corr, logits, E_net, intr1, intr2, self.config, pair)
+        network_inliers = pose.network_inliers
         est, inliers, method, fallback = pose.estimate, pose.inliers, pose.method, pose.fallback
         intr1, intr2 = pose.intrinsics1, pose.intrinsics2
         E = np.asarray(est.E, np.float64)
@@ -373,10 +368,11 @@ class Matcher:
         inliers = np.asarray(inliers, bool)
         m = scored.matches
         features = verification_features(logits, m.ratio, m.mutual, network_inliers, inliers)
-        confidence = self.verification.confidence(features) if self.verification is not None else None
-        min_confidence = self.verification.threshold if self.verification is not None else 0.5
-        geometry = classify_pair(pts1, pts2, inliers, intr1.K, intr2.K, R, t, confidence=confidence,
-                                 min_confidence=min_confidence)  # fmt: skip
+        verdict = {}
+        if self.verification is not None:
+            verdict = {"confidence": self.verification.confidence(features),
+                       "min_confidence": self.verification.threshold}  # fmt: skip
+        geometry = classify_pair(pts1, pts2, inliers, intr1.K, intr2.K, R, t, **verdict)
         geometry.verification_features = dict(zip(VERIFICATION_FEATURES, map(float, features)))
         t_pose = time.perf_counter() - t0
         warnings = list(self.warnings) + list(intr1.notes) + [n for n in intr2.notes if n not in intr1.notes]

@@ -37,12 +37,14 @@ MIN_KEPT_FOR_RANSAC = 5  # the five-point minimum
 class PairPose:
     """The policy's answer. ``estimate``: E, R, t (``inliers`` over the estimator's input);
     ``inliers``: M bool over every match, within the network-kept set except for the
-    pure-rotation fallback on too few kept matches; ``method``: the estimator that gave it;
+    pure-rotation fallback on too few kept matches; ``network_inliers``: M bool, logit >
+    ``keep_logit``; ``method``: the estimator that gave it;
     ``fallback``: why the configured one was not used, or None; ``intrinsics1/2``: as
     given, or as estimated (shared focal length)."""
 
     estimate: PoseEstimate
     inliers: np.ndarray
+    network_inliers: np.ndarray
     method: str
     fallback: str | None
     intrinsics1: Intrinsics
@@ -174,4 +176,4 @@ def estimate_pair_pose(
             )
     if est is None:
         raise PipelineError(f"{pair}: degenerate geometry, no pose could be estimated from {n} matches")
-    return PairPose(est, np.asarray(inliers, bool), method, fallback, intr1, intr2)
+    return PairPose(est, np.asarray(inliers, bool), network_inliers, method, fallback, intr1, intr2)

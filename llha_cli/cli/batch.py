@@ -111,7 +111,7 @@ def batch(
         common.fail(f"--register {register!r}: choose from {', '.join(REGISTRATION_MODELS)}")
     if register is not None and colmap_db is not None:
         common.fail("--colmap-db takes relative poses: not with --register")
-    register_threshold = o.transform_threshold_of(transform_threshold, register_threshold)
+    register_threshold = o.transform_threshold(transform_threshold, register_threshold)
     common.check_positive("--transform-threshold", register_threshold)
     if engine not in ENGINES:
         common.fail(f"--engine {engine!r}: choose from {', '.join(ENGINES)}")

@@ -1,9 +1,9 @@
 """Every option shared by ``match``, ``register`` and ``batch``, declared once.
 
-One name per quantity: ``--keep-logit`` is the network's cutoff (a logit), thresholds in
-pixels end in ``-px`` where they are new and keep their 0.3 names otherwise
-(``--ransac-threshold``). ``--threshold`` (0.3's name of ``--keep-logit``) still works
-for this release, with a deprecation line.
+One name per quantity: ``--keep-logit`` is the network's cutoff (a logit),
+``--ransac-threshold`` the pose estimator's inlier threshold and ``--transform-threshold``
+the 2D transform fit's (both pixels). 0.3's names (``--threshold``, ``--threshold-px``,
+``--register-threshold``) still work for this release, with a deprecation line.
 """
 
 from __future__ import annotations
@@ -57,21 +57,18 @@ AsJson = Annotated[bool, typer.Option("--json", help="Print the result as one JS
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No human summary on stderr.")]
 
 
-def keep_logit_of(keep_logit: float, threshold: Optional[float]) -> float:
-    """``--keep-logit``, or the deprecated ``--threshold`` with a deprecation line."""
-    if threshold is None:
-        return keep_logit
-    warn("--threshold is deprecated and will be removed in 0.5: use --keep-logit")
-    return threshold
-
-
-def transform_threshold_of(value: float, deprecated: Optional[float]) -> float:
-    """``--transform-threshold``, or a 0.3 spelling (``--threshold-px`` of register,
-    ``--register-threshold`` of batch) with a deprecation line."""
-    if deprecated is None:
+def renamed(value: float, old_value: Optional[float], old_names: str, new_name: str) -> float:
+    """The option's value, or the value given under its 0.3 name (``old_value``, not None),
+    with a deprecation line."""
+    if old_value is None:
         return value
-    warn("--threshold-px / --register-threshold are deprecated and will be removed in 0.5: use --transform-threshold")
-    return deprecated
+    warn(f"{old_names} deprecated and will be removed in 0.5: use {new_name}")
+    return old_value
+
+
+def transform_threshold(value: float, old_value: Optional[float]) -> float:
+    """``--transform-threshold`` of register and batch (see :func:`renamed`)."""
+    return renamed(value, old_value, "--threshold-px / --register-threshold are", "--transform-threshold")
 
 
 # The MatcherConfig options, declared once: (name, annotation, default); POSE_OPTIONS only
@@ -141,10 +138,10 @@ def matcher_config(
     if weights is not None:
         check_weights_file(weights)
     try:
+        keep = renamed(keep_logit, threshold, "--threshold is", "--keep-logit")
         return MatcherConfig(
-            weights=None if weights is None else str(weights), device=device, backend=backend,
-            max_keypoints=max_keypoints, max_size=max_size, robust=robust,
-            keep_logit=keep_logit_of(keep_logit, threshold), ransac_threshold_px=ransac_threshold, seed=seed,
+            weights=weights, device=device, backend=backend, max_keypoints=max_keypoints, max_size=max_size,
+            robust=robust, keep_logit=keep, ransac_threshold_px=ransac_threshold, seed=seed,
             uncalibrated=uncalibrated,
         )  # fmt: skip
     except ConfigError as e:

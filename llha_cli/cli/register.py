@@ -56,7 +56,7 @@ def register(
 
     if model not in REGISTRATION_MODELS:
         fail(f"--model {model!r}: choose from {', '.join(REGISTRATION_MODELS)}")
-    threshold_px = o.transform_threshold_of(transform_threshold, threshold_px)
+    threshold_px = o.transform_threshold(transform_threshold, threshold_px)
     check_positive("--transform-threshold", threshold_px)
     check_at_least("--tile", tile, 2)
     try:

@@ -34,10 +34,9 @@ except ImportError:  # the optional extra; ray_engine() says so in one line
 
 
 def worker_env() -> dict:
-    """One BLAS thread per task / actor, unless the driver uses another count: OpenBLAS's
-    products (so the logits, in the last bits) depend on it, and the engines must agree.
-    ``llha batch`` sets 1 (see :mod:`llha_cli.cli`)."""
-    return {"OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "1"), "OMP_NUM_THREADS": "1"}
+    """One BLAS / OpenMP thread per task and actor: each holds one Ray CPU. (Results do not
+    depend on it: llha's kernels run on one thread anyway, :mod:`llha_cli.threads`.)"""
+    return {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 
 
 IN_FLIGHT_PER_ACTOR = 4  # pairs queued on each actor: keeps them busy, bounds object-store use

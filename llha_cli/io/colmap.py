@@ -140,11 +140,9 @@ class ColmapDatabase:
     def camera_id(self, intr: Intrinsics, width: int, height: int) -> int:
         """An existing camera with the same model, size and parameters, or a new one."""
         model, params = colmap_camera_params(intr)
-        for cid, m, w, h, blob in self.db.execute("SELECT camera_id, model, width, height, params FROM cameras"):
-            if m == model and (w, h) == (width, height) and blob is not None:
-                old = np.frombuffer(blob, np.float64)
-                if old.shape == params.shape and np.allclose(old, params, rtol=1e-9, atol=1e-9):
-                    return int(cid)
+        for cid, *row in self.db.execute("SELECT camera_id, model, width, height, params FROM cameras"):
+            if _same_camera(row, model, width, height, params):
+                return int(cid)
         prior = 1 if intr.source in ("file", "inline", "exif") else 0
         cur = self.db.execute(
             "INSERT INTO cameras (model, width, height, params, prior_focal_length) VALUES (?, ?, ?, ?, ?)",
@@ -187,13 +185,9 @@ class ColmapDatabase:
         ).fetchone()
         if row is None:
             return
-        old = np.frombuffer(row[3], np.float64) if row[3] else np.zeros(0)
-        if (
-            (row[0], row[1], row[2]) == (model, width, height)
-            and old.shape == params.shape
-            and np.allclose(old, params, rtol=1e-9, atol=1e-9)
-        ):
+        if _same_camera(row, model, width, height, params):
             return
+        old = np.frombuffer(row[3], np.float64) if row[3] else np.zeros(0)
         raise ColmapDatabaseError(
             f"{self.path}: image {name!r} is stored with camera {camera_id} (params {np.round(old, 3).tolist()}), "
             f"this result used other intrinsics ({np.round(params, 3).tolist()}); use a new database or the same K"
@@ -333,6 +327,15 @@ class ColmapDatabase:
             self.db.rollback()
             raise
         return id1, id2
+
+
+def _same_camera(row, model: int, width: int, height: int, params: np.ndarray) -> bool:
+    """Whether a ``cameras`` row (model, width, height, params blob) is this camera."""
+    m, w, h, blob = row
+    if (m, w, h) != (model, width, height) or blob is None:
+        return False
+    old = np.frombuffer(blob, np.float64)
+    return old.shape == params.shape and bool(np.allclose(old, params, rtol=1e-9, atol=1e-9))
 
 
 def colmap_fundamental(E: np.ndarray, K1: np.ndarray, K2: np.ndarray) -> np.ndarray:
