@@ -102,3 +102,29 @@ def test_roll_augmentation_keeps_matches_on_the_true_geometry():
     E_new = essential_from_pose(rz(a2) @ rec.R @ rz(a1).T, rz(a2) @ rec.t)
     np.testing.assert_allclose(symmetric_epipolar_distance(c.astype(np.float64), E_new), rec.epi, rtol=1e-2, atol=1e-7)
     assert np.median(symmetric_epipolar_distance(v.astype(np.float64), E_new)) < 1e-8
+
+
+def test_ranking_loss_rewards_positives_on_top_and_pushes_the_top_negative_hardest():
+    from llha_cli.training.losses import ranking_loss
+
+    labels = torch.tensor([[1.0, 1.0, 0.0, 0.0]])
+    good = ranking_loss(torch.tensor([[9.0, 9.0, -9.0, -9.0]]), labels)
+    bad = ranking_loss(torch.tensor([[-9.0, -9.0, 9.0, 9.0]]), labels)
+    assert 0.0 <= good.item() < 1e-6 < bad.item()
+    logits = torch.tensor([[1.0, 1.0, 2.0, -1.0]], requires_grad=True)
+    ranking_loss(logits, labels).backward()
+    g = logits.grad[0]
+    assert g[2] > g[3] > 0 and g[0] < 0  # the higher-ranked negative gets the larger push
+    # a pair without positives is left out; none at all gives 0, not NaN
+    mixed = ranking_loss(torch.tensor([[9.0, 9.0, -9.0, -9.0], [0.0, 1.0, 2.0, 3.0]]), torch.cat([labels, 0 * labels]))
+    assert mixed.item() == __import__("pytest").approx(good.item(), abs=1e-6)
+    assert ranking_loss(torch.zeros(1, 4), torch.zeros(1, 4)).item() == 0.0
+
+
+def test_total_loss_adds_the_ranking_term_only_when_weighted():
+    logits, labels = torch.randn(2, 10), (torch.rand(2, 10) > 0.5).float()
+    E, v = torch.eye(3).expand(2, 3, 3), torch.rand(2, 400, 4)
+    base, parts0 = total_loss([(logits, E)], labels, v, 0.0)
+    ranked, parts = total_loss([(logits, E)], labels, v, 0.0, rank_weight=0.5)
+    assert parts0["rank"] == 0.0 and parts["rank"] > 0
+    assert torch.allclose(ranked, base + 0.5 * parts["rank"])

@@ -28,6 +28,9 @@ def train(
     validate_every: Optional[int] = typer.Option(None),
     essential_start: Optional[int] = typer.Option(None, help="Iteration at which the essential loss starts."),
     essential_weight: Optional[float] = typer.Option(None, help="Weight of the essential loss (alpha)."),
+    rank_weight: Optional[float] = typer.Option(
+        None, help="Weight of the listwise loss on the top of the ranking (0: the spec's losses only)."
+    ),
     lr: Optional[float] = typer.Option(None, help="Adam learning rate."),
     lr_decay_at: Optional[float] = typer.Option(
         None, help="Fraction of the iterations after which lr drops 10x (1 = never)."
@@ -64,6 +67,7 @@ def train(
             validate_every=validate_every,
             essential_start=essential_start,
             essential_weight=essential_weight,
+            rank_weight=rank_weight,
             lr=lr,
             lr_decay_at=lr_decay_at,
             seed=seed,

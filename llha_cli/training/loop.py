@@ -45,6 +45,7 @@ class TrainConfig:
     lr_decay_at: float = 0.75  # fraction of iterations after which lr is divided by 10
     essential_start: int = 3000  # alpha = 0 before, essential_weight after
     essential_weight: float = 0.1
+    rank_weight: float = 0.0  # weight of the top-of-ranking loss (0: the spec's losses only)
     label_rule: Literal["spec", "pixel", "both"] = "both"  # see PairRecord.labels
     pixel_threshold: float = PIXEL_LABEL_THRESHOLD_PX
     rotate_in_plane: bool = True  # augment: roll both cameras by random angles
@@ -67,8 +68,8 @@ class TrainConfig:
         )
         if not 0 < self.lr_decay_at <= 1:
             raise ValueError(f"lr_decay_at={self.lr_decay_at!r}: a fraction in (0, 1] (1 = never)")
-        if self.essential_start < 0 or self.essential_weight < 0:
-            raise ValueError("essential_start and essential_weight must be >= 0")
+        if self.essential_start < 0 or self.essential_weight < 0 or self.rank_weight < 0:
+            raise ValueError("essential_start, essential_weight and rank_weight must be >= 0")
         resolve_config(self.profile, **dict(self.model_overrides))  # bad overrides fail here, not at step 0
 
     @classmethod
@@ -184,12 +185,14 @@ def side_input(model: LLHANet, side: torch.Tensor) -> torch.Tensor | None:
     return side[..., :s] if s else None
 
 
-def train_step(model: LLHANet, optimizer: torch.optim.Optimizer, batch: dict, alpha: float) -> dict:
+def train_step(
+    model: LLHANet, optimizer: torch.optim.Optimizer, batch: dict, alpha: float, rank_weight: float = 0.0
+) -> dict:
     """One Adam step; skipped (and reported) when the loss or a gradient is not finite,
     which happens when eigh's eigenvalues nearly coincide."""
     model.train()
     out = model(batch["corr"], side_input(model, batch["side"]))
-    loss, parts = total_loss(out["outputs"], batch["labels"], batch["virtual"], alpha)
+    loss, parts = total_loss(out["outputs"], batch["labels"], batch["virtual"], alpha, rank_weight)
     optimizer.zero_grad(set_to_none=True)
     if not torch.isfinite(loss):
         return {"loss": float("nan"), "skipped": True, **parts}
@@ -266,7 +269,7 @@ def train(
         for g in optimizer.param_groups:
             g["lr"] = lr
         alpha = essential_weight(it, cfg.essential_start, cfg.essential_weight)
-        stats = train_step(model, optimizer, batch, alpha)
+        stats = train_step(model, optimizer, batch, alpha, cfg.rank_weight)
         loop["iteration"] = it + 1
         loop["skipped"] += int(stats["skipped"])
         loop["wall_s"] = wall0 + time.time() - t0

@@ -1,4 +1,5 @@
-"""Training losses (spec section 5): class-balanced classification + essential loss."""
+"""Training losses (spec section 5): class-balanced classification + essential loss,
+and an optional ranking loss on the top of the ranking (not in the spec; weight 0 by default)."""
 
 from __future__ import annotations
 
@@ -18,6 +19,23 @@ def classification_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Ten
     return (0.5 * loss_pos + 0.5 * loss_neg).mean()
 
 
+def ranking_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    """Listwise loss on the top of the ranking: the cross-entropy between the softmax of
+    ``logits`` over a pair's matches and the uniform distribution on its positives, minus
+    its floor ``log(#positives)`` (so a perfect ranking with a wide margin scores ~0).
+    Its gradient on a negative is its softmax weight, so the negatives ranked highest,
+    the ones PROSAC samples first, are pushed down hardest. ``logits``, ``labels`` (0/1):
+    B x N -> scalar (mean over the pairs that have a positive; 0 when none has)."""
+    labels = labels.to(logits.dtype)
+    n_pos = labels.sum(1)
+    has_pos = n_pos > 0
+    if not bool(has_pos.any()):
+        return logits.sum() * 0.0
+    log_p = torch.log_softmax(logits, dim=1)
+    per_pair = -(log_p * labels).sum(1) / n_pos.clamp_min(1.0) - torch.log(n_pos.clamp_min(1.0))
+    return per_pair[has_pos].mean()
+
+
 def essential_loss(E: torch.Tensor, virtual: torch.Tensor, clamp: float = 0.1) -> torch.Tensor:
     """Mean clamped symmetric epipolar distance of the virtual correspondences
     (``virtual``: B x 400 x 4, on the true geometry) under the predicted ``E``: B x 3 x 3."""
@@ -35,14 +53,20 @@ def total_loss(
     labels: torch.Tensor,
     virtual: torch.Tensor,
     alpha: float,
+    rank_weight: float = 0.0,
 ) -> tuple[torch.Tensor, dict]:
-    """Sum of ``L_cls + alpha * L_ess`` over every (logits, E) output, equal weights."""
+    """Sum of ``L_cls + alpha * L_ess + rank_weight * L_rank`` over every (logits, E)
+    output, equal weights."""
     total = torch.zeros((), dtype=outputs[-1][0].dtype, device=labels.device)
-    parts = {"cls": 0.0, "ess": 0.0}
+    parts = {"cls": 0.0, "ess": 0.0, "rank": 0.0}
     for logits, E in outputs:
         lc = classification_loss(logits, labels)
         total = total + lc
         parts["cls"] += float(lc.detach())
+        if rank_weight > 0:
+            lr = ranking_loss(logits, labels)
+            total = total + rank_weight * lr
+            parts["rank"] += float(lr.detach())
         if alpha > 0:
             le = essential_loss(E, virtual)
             total = total + alpha * le.to(total.dtype)
