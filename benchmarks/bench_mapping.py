@@ -6,7 +6,7 @@ COLMAP's own pipeline, on the scenes of ``../shared/data/scenes`` with ground-tr
 Per scene, on the same images (evenly spaced, ``--max-images``) and the same focal prior
 (``meta/intrinsics_prior.json``):
 
-- **COLMAP**: pycolmap SIFT (4096 features), exhaustive matching and its geometric
+- **COLMAP**: pycolmap SIFT (``--colmap-features``, default 8192: COLMAP's own default), exhaustive matching and its geometric
   verification, incremental mapping (``llha_cli.data.sfm.reconstruct_scene``);
 - **llha**: ``llha batch FOLDER --exhaustive --K f,f,cx,cy --colmap-db DB`` (plus
   ``--llha-args``), then the same incremental mapping on that database alone.
@@ -75,11 +75,11 @@ def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], th
     return out
 
 
-def run_colmap(scene_dir: Path, max_images: int, work: Path, threads: int) -> dict:
+def run_colmap(scene_dir: Path, max_images: int, work: Path, threads: int, features: int) -> dict:
     from llha_cli.data.sfm import SfmConfig, reconstruct_scene
 
     t0 = time.perf_counter()
-    scene = reconstruct_scene(scene_dir, work, SfmConfig(max_images=max_images, threads=threads), log=lambda _: None)
+    scene = reconstruct_scene(scene_dir, work, SfmConfig(max_images=max_images, threads=threads, max_features=features), log=lambda _: None)
     s = scene.summary
     return {"n_input": s.get("n_input"), "n_registered": s.get("n_registered", 0), "points": s.get("n_points3D", 0),
             "gt": s.get("gt_check"), "wall_s": time.perf_counter() - t0}  # fmt: skip
@@ -93,6 +93,7 @@ def main() -> None:
     ap.add_argument("--max-images", type=int, default=0, help="images per scene, evenly spaced; 0 = all")
     ap.add_argument("--llha-args", default="", help="more llha batch options, e.g. '--max-keypoints 8000'")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--colmap-features", type=int, default=8192, help="pycolmap SIFT features per image")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     scenes = [p for p in list_scenes(ROOT) if (p / "meta" / "gt_cameras.json").is_file()]
@@ -102,7 +103,7 @@ def main() -> None:
     for scene_dir in scenes:
         names = scene_images(scene_dir, args.max_images)
         with tempfile.TemporaryDirectory() as tmp:
-            colmap = run_colmap(scene_dir, args.max_images, Path(tmp) / "colmap", args.threads)
+            colmap = run_colmap(scene_dir, args.max_images, Path(tmp) / "colmap", args.threads, args.colmap_features)
             llha = run_llha(scene_dir, names, Path(tmp) / "llha", shlex.split(args.llha_args), args.threads)
         rows.append({"scene": scene_dir.name, "colmap": colmap, "llha": llha})
         for who, r in (("COLMAP", colmap), ("llha", llha)):
