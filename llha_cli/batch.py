@@ -23,13 +23,14 @@ import numpy as np
 
 from .atomic import exclusive_lock
 from .camera import Intrinsics, load_intrinsics
-from .defaults import DEFAULT_REGISTER_THRESHOLD_PX
+from .defaults import DEFAULT_REGISTER_THRESHOLD_PX, MAPPING_EXHAUSTIVE_MAX_IMAGES, MAPPING_WINDOW
 from .engines import get_engine
 from .engines.base import PAIR_ERRORS, EngineError, EngineJob, PairOutcome, PairSpec, PairTask
 from .errors import first_line
 from .images import IMAGE_SUFFIXES
 from .io.results import write_json
 from .pipeline import Matcher
+from .scene_graph import SceneGraph, mapping_link, scene_graph
 
 __all__ = [
     "PAIR_ERRORS",
@@ -38,14 +39,16 @@ __all__ = [
     "PairOutcome",
     "PairSpec",
     "PairTask",
+    "folder_images",
     "folder_pairs",
+    "mapping_pairs",
     "read_pairs_file",
     "run_batch",
 ]
 
 
-def folder_pairs(folder: Path, exhaustive: bool = False, window: int | None = None) -> list[PairSpec]:
-    """Pairs of the images in ``folder`` sorted by name: consecutive, within ``window``, or all."""
+def folder_images(folder: Path) -> list[Path]:
+    """The images of ``folder`` (by suffix, no hidden files), sorted by name; at least two."""
     images = sorted(
         p
         for p in folder.iterdir()
@@ -53,6 +56,12 @@ def folder_pairs(folder: Path, exhaustive: bool = False, window: int | None = No
     )
     if len(images) < 2:
         raise ValueError(f"{folder}: fewer than 2 images ({', '.join(IMAGE_SUFFIXES)})")
+    return images
+
+
+def folder_pairs(folder: Path, exhaustive: bool = False, window: int | None = None) -> list[PairSpec]:
+    """Pairs of the images in ``folder`` sorted by name: consecutive, within ``window``, or all."""
+    images = folder_images(folder)
     n = len(images)
     reach = n if exhaustive else (window or 1)
     return [
@@ -60,6 +69,16 @@ def folder_pairs(folder: Path, exhaustive: bool = False, window: int | None = No
         for i in range(n)
         for j in range(i + 1, min(n, i + reach + 1))
     ]
+
+
+def mapping_pairs(folder: Path) -> list[PairSpec]:
+    """The pairs ``--colmap-db`` matches by default: all of them up to
+    :data:`MAPPING_EXHAUSTIVE_MAX_IMAGES` images, beyond that each image with the next
+    :data:`MAPPING_WINDOW` by name."""
+    n = len(folder_images(folder))
+    if n <= MAPPING_EXHAUSTIVE_MAX_IMAGES:
+        return folder_pairs(folder, exhaustive=True)
+    return folder_pairs(folder, window=MAPPING_WINDOW)
 
 
 def read_pairs_file(path: Path, image_dir: Path | None = None) -> list[PairSpec]:
@@ -226,6 +245,7 @@ class BatchReport:
     seconds: float = 0.0
     summary_path: Path | None = None
     engine: str = "local"
+    graph: SceneGraph | None = None  # match batches: the images linked by verified pairs (scene_graph)
 
     @property
     def pairs_per_s(self) -> float:
@@ -278,6 +298,7 @@ def run_batch(
         done = _reusable_results(matcher, pairs, names, task, out_dir, colmap_db, report) if resume else {}
         todo = [i for i in range(len(pairs)) if i not in done]
         t_start = time.perf_counter()
+        links = []
         outcomes = run_engine(EngineJob(matcher, pairs, todo, task, workers, colmap_db is not None, address))
         try:
             with open(report.summary_path, "w", encoding="utf-8") as summary:
@@ -292,6 +313,8 @@ def run_batch(
                         line = _record(outcome, pair, name, out_dir, colmap_db, report)
                     if line["status"] == "ok" and not line["verified"]:
                         report.unverified.append(f"{pair.name1} / {pair.name2}")
+                    if mapping_link(line):
+                        links.append((pair.name1, pair.name2))
                     summary.write(json.dumps(line) + "\n")
                     summary.flush()
                     report.seconds = time.perf_counter() - t_start
@@ -299,6 +322,8 @@ def run_batch(
                         on_pair(report)
         finally:
             outcomes.close()
+    if task.kind == "match":
+        report.graph = scene_graph([n for p in pairs for n in (p.name1, p.name2)], links)
     return report
 
 

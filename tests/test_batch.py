@@ -54,14 +54,14 @@ def _db_counts(db):
 
 def test_resume_readds_pairs_missing_from_the_database(run_cli, five_pairs, tmp_path, test_weights):
     out, db = tmp_path / "out", tmp_path / "db.db"
-    assert _batch(run_cli, five_pairs, out, test_weights, "--colmap-db", db).returncode == 0
+    assert _batch(run_cli, five_pairs, out, test_weights, "--window", 1, "--colmap-db", db).returncode == 0
     assert _db_counts(db) == [6, 5]
     con = sqlite3.connect(db)  # a run cut short (disk full): three geometries and an image lost
     con.execute("DELETE FROM two_view_geometries WHERE rowid IN (SELECT rowid FROM two_view_geometries LIMIT 3)")
     con.execute("DELETE FROM keypoints WHERE image_id = (SELECT MAX(image_id) FROM images)")
     con.commit()
     con.close()
-    proc = _batch(run_cli, five_pairs, out, test_weights, "--colmap-db", db, "--resume")
+    proc = _batch(run_cli, five_pairs, out, test_weights, "--window", 1, "--colmap-db", db, "--resume")
     assert proc.returncode == 0, proc.stderr
     assert _db_counts(db)[1] == 5
     lines = [json.loads(x) for x in (out / "summary.jsonl").read_text().splitlines()]
@@ -72,7 +72,7 @@ def test_resume_into_a_new_database_fills_it(run_cli, five_pairs, tmp_path, test
     out = tmp_path / "out"
     assert _batch(run_cli, five_pairs, out, test_weights).returncode == 0
     db = tmp_path / "new.db"
-    proc = _batch(run_cli, five_pairs, out, test_weights, "--colmap-db", db, "--resume")
+    proc = _batch(run_cli, five_pairs, out, test_weights, "--window", 1, "--colmap-db", db, "--resume")
     assert proc.returncode == 0, proc.stderr
     assert _db_counts(db) == [6, 5]
 
@@ -147,3 +147,26 @@ def test_a_non_utf8_pairs_file_is_named(tmp_path):
     p.write_bytes(b"a.png b.png\n\xff\xfe\n")
     with pytest.raises(ValueError, match=f"{p}: not UTF-8"):
         read_pairs_file(p)
+
+
+def test_colmap_db_maps_by_default_and_reports_a_graph_that_falls_apart(run_cli, five_pairs, tmp_path, test_weights):
+    from conftest import random_texture
+
+    folder = tmp_path / "seven"
+    folder.mkdir()
+    for p in five_pairs.iterdir():
+        (folder / p.name).symlink_to(p)
+    cv2.imwrite(str(folder / "99_unrelated.png"), random_texture(240, 320, seed=77))
+    out, db = tmp_path / "out", tmp_path / "db.db"
+    proc = run_cli("batch", folder, "--out-dir", out, "--weights", test_weights, "--colmap-db", db)
+    lines = [json.loads(x) for x in (out / "summary.jsonl").read_text().splitlines()]
+    assert len(lines) == 21  # all pairs of 7 images, not the 6 consecutive ones
+    doc = json.loads((out / lines[0]["result"]).read_text())
+    assert doc["settings"]["max_keypoints"] == 8000  # the mapping budget without --max-keypoints
+    assert "99_unrelated.png" in proc.stderr and "parts" in proc.stderr, proc.stderr
+    # pair results alone keep the fast defaults
+    out2 = tmp_path / "out2"
+    assert run_cli("batch", folder, "--out-dir", out2, "--weights", test_weights, "-q").returncode in (0, 1)
+    lines2 = [json.loads(x) for x in (out2 / "summary.jsonl").read_text().splitlines()]
+    assert len(lines2) == 6
+    assert json.loads((out2 / lines2[0]["result"]).read_text())["settings"]["max_keypoints"] == 2000

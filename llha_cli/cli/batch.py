@@ -11,6 +11,8 @@ from rich.markup import escape
 from ..defaults import (
     DEFAULT_REGISTER_THRESHOLD_PX,
     ENGINES,
+    MAPPING_EXHAUSTIVE_MAX_IMAGES,
+    MAPPING_WINDOW,
     REGISTRATION_MODELS,
 )
 from . import common
@@ -23,8 +25,9 @@ def _pairs(
     image_dir: Optional[Path],
     exhaustive: bool,
     window: Optional[int],
+    mapping: bool = False,
 ):
-    from ..batch import folder_pairs, read_pairs_file
+    from ..batch import folder_pairs, mapping_pairs, read_pairs_file
 
     if (folder is None) == (pairs_file is None):
         common.fail("give either a folder of images or --pairs FILE")
@@ -38,6 +41,8 @@ def _pairs(
                 common.fail(f"{folder}: folder not found")
             if not folder.is_dir():
                 common.fail(f"{folder}: not a folder (for a pairs file use --pairs)")
+            if mapping and not exhaustive and window is None:
+                return mapping_pairs(folder)
             return folder_pairs(folder, exhaustive, window)
         if exhaustive or window is not None:
             common.fail("--exhaustive / --window apply to a folder, not to --pairs")
@@ -51,7 +56,9 @@ def _pairs(
 @o.with_matcher_options()
 def batch(
     folder: Optional[Path] = typer.Argument(
-        None, help="A folder of images (default pairs: consecutive by sorted name)."
+        None,
+        help="A folder of images (default pairs: consecutive by sorted name; with --colmap-db all pairs up to "
+        f"{MAPPING_EXHAUSTIVE_MAX_IMAGES} images, else each with the next {MAPPING_WINDOW}).",
     ),
     pairs_file: Optional[Path] = typer.Option(
         None, "--pairs", help="Pairs file: 'img1 img2 [K1 (9 numbers) K2 (9 numbers)]' per line."
@@ -88,7 +95,11 @@ def batch(
     K2: o.K2Option = None,
     camera_id: o.CameraId = None,
     camera_id2: o.CameraId2 = None,
-    colmap_db: Optional[Path] = typer.Option(None, "--colmap-db", help="Add every ok pair to a COLMAP database."),
+    colmap_db: Optional[Path] = typer.Option(
+        None,
+        "--colmap-db",
+        help="Add every ok pair to a COLMAP database (for mapping: raises the default keypoints and pairs).",
+    ),
     register: Optional[str] = typer.Option(
         None,
         "--register",
@@ -123,7 +134,7 @@ def batch(
         if importlib.util.find_spec("ray") is None:
             common.fail("--engine ray needs the optional extra: pip install 'llha[ray]'")
     intr1, intr2 = common.intrinsics_options(K, K2, camera_id, camera_id2)
-    pairs = _pairs(folder, pairs_file, image_dir, exhaustive, window)
+    pairs = _pairs(folder, pairs_file, image_dir, exhaustive, window, mapping=colmap_db is not None)
     try:
         check_directory_writable(out_dir)
         if colmap_db is not None:
@@ -199,6 +210,7 @@ def batch(
                 f"{len(report.unverified)} pair(s) not verified (too few inliers; 'verified': false in "
                 f"summary.jsonl, no inlier matches in --colmap-db): {shown}"
             )
+        _report_graph(report.graph, colmap_db)
         for f in report.failures[:20]:
             common.err.print(f"[red]failed:[/] {escape(f)}", highlight=False, soft_wrap=True)
         if len(report.failures) > 20:
@@ -218,3 +230,17 @@ def batch(
         )
     if report.failed:
         raise typer.Exit(1)
+
+
+def _report_graph(graph, colmap_db: Optional[Path]) -> None:
+    """Warn when the verified pairs do not link every image: a map from them leaves images out."""
+    if graph is None or graph.connected or colmap_db is None:  # pair results need not link every image
+        return
+    isolated = graph.isolated
+    shown = ", ".join(isolated[:10]) + (" ..." if len(isolated) > 10 else "")
+    common.warn(
+        f"the verified pairs split the {graph.images} images into {len(graph.components)} parts (the largest "
+        f"has {len(graph.largest)}): a map from {colmap_db} cannot hold them all"
+        + (f"; {len(isolated)} image(s) have no verified pair: {shown}" if isolated else "")
+        + "; match more pairs (--exhaustive, a larger --window) or more keypoints (--max-keypoints)"
+    )

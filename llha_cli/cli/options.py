@@ -16,7 +16,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from ..defaults import DEFAULT_MAX_KEYPOINTS, DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_ROBUST
+from ..defaults import DEFAULT_MAX_KEYPOINTS, DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_ROBUST, MAPPING_MAX_KEYPOINTS
 from ..errors import ConfigError
 from .common import BACKEND_HELP, K_HELP, ROBUST_HELP, UNCALIBRATED_HELP, WEIGHTS_HELP, check_weights_file, fail, warn
 
@@ -30,7 +30,14 @@ Weights = Annotated[Optional[Path], typer.Option("--weights", help=WEIGHTS_HELP)
 Device = Annotated[str, typer.Option("--device", help="Device for the network (cpu, cuda, cuda:0, mps).")]
 Backend = Annotated[str, typer.Option("--backend", help=BACKEND_HELP)]
 Uncalibrated = Annotated[str, typer.Option("--uncalibrated", help=UNCALIBRATED_HELP)]
-MaxKeypoints = Annotated[int, typer.Option("--max-keypoints", help="SIFT keypoints per image.")]
+MaxKeypoints = Annotated[
+    Optional[int],
+    typer.Option(
+        "--max-keypoints",
+        help=f"SIFT keypoints per image (default {DEFAULT_MAX_KEYPOINTS}; {MAPPING_MAX_KEYPOINTS} with --colmap-db).",
+        show_default=False,
+    ),
+]
 MaxSize = Annotated[
     Optional[int],
     typer.Option("--max-size", help="Downscale images whose long side is larger (results stay in original pixels)."),
@@ -78,7 +85,7 @@ MATCHER_OPTIONS = (
     ("device", Device, "cpu"),
     ("backend", Backend, "auto"),
     ("uncalibrated", Uncalibrated, "auto"),
-    ("max_keypoints", MaxKeypoints, DEFAULT_MAX_KEYPOINTS),
+    ("max_keypoints", MaxKeypoints, None),
     ("max_size", MaxSize, None),
     ("robust", Robust, DEFAULT_ROBUST),
     ("keep_logit", KeepLogit, 0.0),
@@ -93,7 +100,9 @@ def with_matcher_options(pose: bool = True):
     """Decorator for a command taking ``config``: adds the :data:`MATCHER_OPTIONS` (without
     :data:`POSE_OPTIONS` unless ``pose``) to its options and calls it with the checked
     :class:`~llha_cli.matcher_config.MatcherConfig` (a bad value is a one-line failure
-    before the command body runs)."""
+    before the command body runs). Without ``--max-keypoints``, a command that writes
+    ``--colmap-db`` (a map is wanted) takes :data:`MAPPING_MAX_KEYPOINTS`, every other one
+    :data:`DEFAULT_MAX_KEYPOINTS`."""
     added = [
         inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation)
         for name, annotation, default in MATCHER_OPTIONS
@@ -110,6 +119,8 @@ def with_matcher_options(pose: bool = True):
         @functools.wraps(command)
         def wrapper(**kwargs):
             options = {name: kwargs.pop(name) for name in list(kwargs) if name in names}
+            if options.get("max_keypoints") is None:
+                options["max_keypoints"] = MAPPING_MAX_KEYPOINTS if kwargs.get("colmap_db") else DEFAULT_MAX_KEYPOINTS
             return command(config=matcher_config(**options), **kwargs)
 
         wrapper.__signature__ = signature.replace(parameters=own + added)
