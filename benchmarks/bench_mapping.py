@@ -6,7 +6,7 @@ COLMAP's own pipeline, on the scenes of ``../shared/data/scenes`` with ground-tr
 Per scene, on the same images (evenly spaced, ``--max-images``) and the same focal prior
 (``meta/intrinsics_prior.json``):
 
-- **COLMAP**: pycolmap SIFT (``--colmap-features``, default 8192: COLMAP's own default), exhaustive matching and its geometric
+- **COLMAP**: pycolmap SIFT (``--colmap-features``, default 8192: COLMAP's own), exhaustive matching and its geometric
   verification, incremental mapping (``llha_cli.data.sfm.reconstruct_scene``);
 - **llha**: ``llha batch FOLDER --exhaustive --K f,f,cx,cy --colmap-db DB`` (plus
   ``--llha-args``), then the same incremental mapping on that database alone.
@@ -79,7 +79,9 @@ def run_colmap(scene_dir: Path, max_images: int, work: Path, threads: int, featu
     from llha_cli.data.sfm import SfmConfig, reconstruct_scene
 
     t0 = time.perf_counter()
-    scene = reconstruct_scene(scene_dir, work, SfmConfig(max_images=max_images, threads=threads, max_features=features), log=lambda _: None)
+    scene = reconstruct_scene(
+        scene_dir, work, SfmConfig(max_images=max_images, threads=threads, max_features=features), log=lambda _: None
+    )
     s = scene.summary
     return {"n_input": s.get("n_input"), "n_registered": s.get("n_registered", 0), "points": s.get("n_points3D", 0),
             "gt": s.get("gt_check"), "wall_s": time.perf_counter() - t0}  # fmt: skip
