@@ -59,3 +59,25 @@ def render_orbit(
         images.append(np.clip(img, 0, 255).astype(np.uint8))
         poses.append((R, t))
     return images, poses
+
+
+def batch_documents(out) -> dict:
+    """A batch output folder's result documents by file name, without their timings."""
+    import json
+
+    docs = {}
+    for p in sorted(out.glob("*__*.json")):
+        d = json.loads(p.read_text())
+        d.pop("timings")
+        docs[p.name] = d
+    return docs
+
+
+def batch_summary(out) -> list[dict]:
+    """A batch output folder's summary lines, in order, without their timings."""
+    import json
+
+    lines = [json.loads(x) for x in (out / "summary.jsonl").read_text().splitlines()]
+    for s in lines:
+        s.pop("timing", None)
+    return lines

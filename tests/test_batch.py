@@ -170,3 +170,19 @@ def test_colmap_db_maps_by_default_and_reports_a_graph_that_falls_apart(run_cli,
     lines2 = [json.loads(x) for x in (out2 / "summary.jsonl").read_text().splitlines()]
     assert len(lines2) == 6
     assert json.loads((out2 / lines2[0]["result"]).read_text())["settings"]["max_keypoints"] == 2000
+
+
+def test_pairs_on_several_threads_give_what_one_thread_gives(five_pairs, tmp_path, test_weights):
+    from helpers import batch_documents, batch_summary
+
+    from llha_cli import Matcher
+    from llha_cli.batch import folder_pairs, run_batch
+
+    matcher = Matcher(weights=test_weights, max_keypoints=300)
+    pairs = folder_pairs(five_pairs, exhaustive=True)
+    for workers in (1, 3):
+        (tmp_path / str(workers)).mkdir()
+        report = run_batch(matcher, pairs, tmp_path / str(workers), workers=workers)
+        assert report.ok + report.failed == 15
+    assert batch_documents(tmp_path / "1") == batch_documents(tmp_path / "3")
+    assert batch_summary(tmp_path / "1") == batch_summary(tmp_path / "3")  # in pair order

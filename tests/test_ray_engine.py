@@ -1,7 +1,6 @@
 """``llha batch --engine ray``: the same outputs as the local engine, on a local Ray
 cluster of 2 CPUs, and a worker killed mid-run costs nothing."""
 
-import json
 import os
 import signal
 import subprocess
@@ -9,6 +8,7 @@ import subprocess
 import cv2
 import pytest
 from conftest import render_corner_pair
+from helpers import batch_documents, batch_summary
 
 ray = pytest.importorskip("ray")
 
@@ -37,22 +37,6 @@ def frames(tmp_path_factory):
     return folder, load_intrinsics(K)
 
 
-def _docs(out):
-    docs = {}
-    for p in sorted(out.glob("*__*.json")):
-        d = json.loads(p.read_text())
-        d.pop("timings")
-        docs[p.name] = d
-    return docs
-
-
-def _summary(out):
-    lines = [json.loads(x) for x in (out / "summary.jsonl").read_text().splitlines()]
-    for s in lines:
-        s.pop("timing", None)
-    return lines
-
-
 def test_ray_engine_writes_what_the_local_engine_writes(local_ray, frames, tmp_path):
     folder, K = frames
     pairs = folder_pairs(folder)
@@ -63,8 +47,8 @@ def test_ray_engine_writes_what_the_local_engine_writes(local_ray, frames, tmp_p
     remote = run_batch(matcher, pairs, tmp_path / "ray", K, engine="ray")
     assert (local.ok, local.failed) == (remote.ok, remote.failed) == (6, 1)
     assert remote.engine == "ray" and "07.png" in remote.failures[0]
-    assert _docs(tmp_path / "local") == _docs(tmp_path / "ray")  # matches, scores, inliers, E, R, t...
-    assert _summary(tmp_path / "local") == _summary(tmp_path / "ray")
+    assert batch_documents(tmp_path / "local") == batch_documents(tmp_path / "ray")  # matches, scores, E, R, t...
+    assert batch_summary(tmp_path / "local") == batch_summary(tmp_path / "ray")
 
 
 def test_ray_resume_recomputes_only_the_missing_pair(local_ray, frames, tmp_path):
@@ -81,7 +65,7 @@ def test_ray_resume_recomputes_only_the_missing_pair(local_ray, frames, tmp_path
     assert (report.ok, report.resumed) == (4, 3)
     after = {p.name: p.stat().st_mtime_ns for p in out.glob("*__*.json")}
     assert {k for k in after if after[k] != before.get(k)} == {first.name}
-    assert len(_summary(out)) == 4
+    assert len(batch_summary(out)) == 4
 
 
 def _descends_from(pid: int, ancestor: int) -> bool:
@@ -120,7 +104,7 @@ def test_killed_worker_loses_nothing(local_ray, frames, tmp_path):
 
     report = run_batch(Matcher(max_keypoints=500), pairs, out, K, engine="ray", on_pair=kill_a_worker)
     assert killed
-    lines = _summary(out)
+    lines = batch_summary(out)
     assert report.ok == len(pairs) == len(lines), report.failures
     assert len({(s["image1"], s["image2"]) for s in lines}) == len(pairs)  # no duplicate line
     assert len(list(out.glob("*__*.json"))) == len(pairs)
@@ -143,7 +127,7 @@ def test_cli_ray_engine_and_its_errors(run_cli, frames, tmp_path):
         timeout=300,
     )
     assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr  # 1: the corrupt image
-    assert "engine ray" in proc.stderr and len(_summary(out)) == 7
+    assert "engine ray" in proc.stderr and len(batch_summary(out)) == 7
     bad = run_cli(
         "batch", folder, "--out-dir", tmp_path / "o2", "--engine", "ray", "--address", "127.0.0.1:9", timeout=300
     )
