@@ -9,10 +9,12 @@ DEFAULT_MAX_KEYPOINTS = 2000
 # --colmap-db (mapping): COLMAP's own budget (8192) and all pairs up to this many images
 # (benchmarks/bench_mapping.py: at 2000 keypoints and a window, COLMAP leaves images out)
 MAPPING_MAX_KEYPOINTS = 8000
+MAPPING_NN_SEARCH = "approximate"
 MAPPING_EXHAUSTIVE_MAX_IMAGES = 100
 MAPPING_WINDOW = 20  # above that: each image with the next 20 by name
 MIN_MAPPING_INLIERS = 15  # a verified pair links two images of the scene graph (COLMAP's min_num_inliers)
 MIN_MATCHES = 8
+NN_SEARCHES = ("exact", "approximate")  # llha_cli.features / llha_cli.nn_index
 PROFILE_NAMES = ("paper", "cpu", "tiny")  # llha_cli.model.PROFILES, by name
 DEFAULT_MAX_LINES = 500  # match lines in a drawing (llha match --draw-max-lines)
 UNCALIBRATED_MODELS = ("auto", "prior", "shared-focal", "fundamental")  # Matcher(uncalibrated=...)

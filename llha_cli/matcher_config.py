@@ -19,6 +19,7 @@ from .defaults import (
     DEFAULT_RANSAC_THRESHOLD_PX,
     DEFAULT_ROBUST,
     MIN_MATCHES,
+    NN_SEARCHES,
     ROBUST_METHODS,
     UNCALIBRATED_MODELS,
 )
@@ -43,7 +44,9 @@ class MatcherConfig:
     ``keep_logit``: the network keeps a match when its logit is above it;
     ``ransac_threshold_px``: the robust estimator's inlier threshold in pixels;
     ``robust``: one of :data:`~llha_cli.defaults.ROBUST_METHODS`; ``uncalibrated``: the
-    model for pairs without intrinsics (:data:`~llha_cli.defaults.UNCALIBRATED_MODELS`).
+    model for pairs without intrinsics (:data:`~llha_cli.defaults.UNCALIBRATED_MODELS`);
+    ``nn_search``: ``exact`` (brute force) or ``approximate`` (k-means cells,
+    :mod:`llha_cli.nn_index`: several times faster at thousands of keypoints).
     """
 
     weights: str | None = None
@@ -56,6 +59,7 @@ class MatcherConfig:
     ransac_threshold_px: float = DEFAULT_RANSAC_THRESHOLD_PX
     seed: int = 0
     uncalibrated: str = "auto"
+    nn_search: str = "exact"
 
     def __post_init__(self):
         if self.weights is not None:
@@ -66,6 +70,8 @@ class MatcherConfig:
             raise ConfigError(f"backend {self.backend!r}: choose from {', '.join(BACKENDS)}")
         if self.uncalibrated not in UNCALIBRATED_MODELS:
             raise ConfigError(f"uncalibrated model {self.uncalibrated!r}: choose from {', '.join(UNCALIBRATED_MODELS)}")
+        if self.nn_search not in NN_SEARCHES:
+            raise ConfigError(f"nn_search {self.nn_search!r}: choose from {', '.join(NN_SEARCHES)}")
         check_device_name(self.device)
         _check_int("max_keypoints", self.max_keypoints, MIN_MATCHES)
         if self.max_size is not None:

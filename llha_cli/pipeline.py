@@ -32,10 +32,11 @@ from .defaults import (
     MIN_MATCHES,
 )
 from .errors import ConfigError, LlhaError, PipelineError
-from .features import MATCH_THREADS, detect_sift, match_nearest_neighbour
+from .features import MATCH_THREADS, Matches, detect_sift, match_nearest_neighbour
 from .geometry import fundamental_from_essential, normalize_keypoints, rotation_angle_deg
 from .images import LoadedImage, image_from_array, load_image
 from .matcher_config import MatcherConfig
+from .nn_index import build_cell_index, match_nearest_neighbour_cells
 from .pose_policy import estimate_pair_pose, reported_method
 from .registration import RegistrationResult, register_scored
 from .scoring import ImageFeatures, PairResult, ScoredMatches, pair_fields, stage_timings
@@ -291,6 +292,7 @@ class Matcher:
             "device": str(self.device),
             "backend": self.backend,
             "uncalibrated": self.uncalibrated,
+            "nn_search": self.config.nn_search,
             "min_matches": MIN_MATCHES,
             "model": self.model.config.to_dict(),
         }
@@ -309,6 +311,14 @@ class Matcher:
             intr2 = intr1 if K1 is not None else f2.default_intrinsics
         return intr1.for_image_size(*f1.original_size), intr2.for_image_size(*f2.original_size)
 
+    def _nearest_neighbours(self, f1: ImageFeatures, f2: ImageFeatures) -> Matches:
+        """Every image-1 descriptor's nearest neighbour in image 2, by the config's ``nn_search``."""
+        if self.config.nn_search == "exact":
+            return match_nearest_neighbour(f1.descriptors, f2.descriptors, self.match_threads)
+        if f2.cell_index is None:  # once per image; two threads racing build the same index
+            f2.cell_index = build_cell_index(f2.descriptors)
+        return match_nearest_neighbour_cells(f1.descriptors, f2.cell_index)
+
     def score_matches(
         self, f1: ImageFeatures, f2: ImageFeatures, intr1: Intrinsics, intr2: Intrinsics
     ) -> ScoredMatches:
@@ -316,7 +326,7 @@ class Matcher:
         shared first half of :meth:`match_features` and :meth:`register_features`)."""
         pair = f"{f1.name} / {f2.name}"
         t0 = time.perf_counter()
-        nn = match_nearest_neighbour(f1.descriptors, f2.descriptors, self.match_threads)
+        nn = self._nearest_neighbours(f1, f2)
         t_match = time.perf_counter() - t0
         if len(nn) < MIN_MATCHES:
             raise PipelineError(f"{pair}: only {len(nn)} matches (need at least {MIN_MATCHES})")

@@ -12,6 +12,7 @@ import numpy as np
 from .camera import Intrinsics
 from .features import Matches
 from .images import LoadedImage
+from .nn_index import CellIndex
 
 
 @dataclass
@@ -34,6 +35,7 @@ class ImageFeatures:
     load_s: float
     sift_s: float
     image: LoadedImage | None = None
+    cell_index: CellIndex | None = None  # approximate NN search: built on first use (Matcher)
 
     def __len__(self) -> int:
         return len(self.keypoints)

@@ -107,6 +107,22 @@ def test_match_example_with_bundled_weights(run_cli, example_dir):
     assert doc["counts"]["inliers"] >= 8 and doc["pose"]["fallback"] is None
 
 
+def test_approximate_nn_search_finds_the_same_pose(run_cli, example_dir):
+    args = ("match", example_dir / "leuvenA.jpg", example_dir / "leuvenB.jpg", "--K", example_dir / "K.txt", "--json")
+    docs = {}
+    for mode in ("exact", "approximate"):
+        proc = run_cli(*args, "-q", "--max-keypoints", 8000, "--nn-search", mode)
+        assert proc.returncode == 0, proc.stderr
+        docs[mode] = json.loads(proc.stdout)
+    assert docs["approximate"]["settings"]["nn_search"] == "approximate"
+    n_exact, n_approx = (docs[m]["counts"]["inliers"] for m in ("exact", "approximate"))
+    assert abs(n_exact - n_approx) <= 0.05 * n_exact
+    R1, R2 = (np.array(docs[m]["pose"]["R"]) for m in ("exact", "approximate"))
+    assert np.degrees(np.arccos(np.clip((np.trace(R1.T @ R2) - 1) / 2, -1, 1))) < 0.5
+    bad = run_cli(*args, "--nn-search", "fast")
+    assert bad.returncode != 0 and "--nn-search 'fast'" in bad.stderr and "Traceback" not in bad.stderr
+
+
 # ------------------------------------------------------------------- batch ---
 
 

@@ -27,6 +27,7 @@ from llha_cli.matcher_config import MatcherConfig
         ("device", "cuda:x", "device 'cuda:x'"),
         ("uncalibrated", "guess", "uncalibrated model 'guess'"),
         ("backend", "jax", "backend 'jax'"),
+        ("nn_search", "fast", "nn_search 'fast'"),
     ],
 )
 def test_bad_values_fail_at_construction(field, value, needle):

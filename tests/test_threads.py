@@ -24,13 +24,13 @@ if backend == "torch":
     import torch
     torch.set_num_threads(int(sys.argv[4]))
 out = {}
-for robust in ("auto", "none", "magsac"):
-    m = Matcher(weights=weights, robust=robust, backend=backend)
+for robust, nn in (("auto", "exact"), ("none", "exact"), ("magsac", "exact"), ("auto", "approximate")):
+    m = Matcher(weights=weights, robust=robust, backend=backend, nn_search=nn, max_keypoints=4000)
     r = m.match(f"{example}/leuvenA.jpg", f"{example}/leuvenB.jpg", K1=f"{example}/K.txt")
     h = hashlib.sha256()
     for a in (r.scores, r.network_inliers, r.inliers, r.E, r.R, r.t):
         h.update(np.ascontiguousarray(a).tobytes())
-    out[robust] = h.hexdigest()
+    out[robust + "/" + nn] = h.hexdigest()
 print(json.dumps(out))
 """
 

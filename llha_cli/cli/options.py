@@ -16,7 +16,14 @@ from typing import Annotated, Optional
 
 import typer
 
-from ..defaults import DEFAULT_MAX_KEYPOINTS, DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_ROBUST, MAPPING_MAX_KEYPOINTS
+from ..defaults import (
+    DEFAULT_MAX_KEYPOINTS,
+    DEFAULT_RANSAC_THRESHOLD_PX,
+    DEFAULT_ROBUST,
+    MAPPING_MAX_KEYPOINTS,
+    MAPPING_NN_SEARCH,
+    NN_SEARCHES,
+)
 from ..errors import ConfigError
 from .common import BACKEND_HELP, K_HELP, ROBUST_HELP, UNCALIBRATED_HELP, WEIGHTS_HELP, check_weights_file, fail, warn
 
@@ -35,6 +42,15 @@ MaxKeypoints = Annotated[
     typer.Option(
         "--max-keypoints",
         help=f"SIFT keypoints per image (default {DEFAULT_MAX_KEYPOINTS}; {MAPPING_MAX_KEYPOINTS} with --colmap-db).",
+        show_default=False,
+    ),
+]
+NnSearch = Annotated[
+    Optional[str],
+    typer.Option(
+        "--nn-search",
+        help=f"Nearest-neighbour search: {' or '.join(NN_SEARCHES)} (k-means cells, several times faster at "
+        f"thousands of keypoints). Default exact; {MAPPING_NN_SEARCH} with --colmap-db.",
         show_default=False,
     ),
 ]
@@ -87,6 +103,7 @@ MATCHER_OPTIONS = (
     ("uncalibrated", Uncalibrated, "auto"),
     ("max_keypoints", MaxKeypoints, None),
     ("max_size", MaxSize, None),
+    ("nn_search", NnSearch, None),
     ("robust", Robust, DEFAULT_ROBUST),
     ("keep_logit", KeepLogit, 0.0),
     ("threshold", DeprecatedThreshold, None),
@@ -100,9 +117,9 @@ def with_matcher_options(pose: bool = True):
     """Decorator for a command taking ``config``: adds the :data:`MATCHER_OPTIONS` (without
     :data:`POSE_OPTIONS` unless ``pose``) to its options and calls it with the checked
     :class:`~llha_cli.matcher_config.MatcherConfig` (a bad value is a one-line failure
-    before the command body runs). Without ``--max-keypoints``, a command that writes
-    ``--colmap-db`` (a map is wanted) takes :data:`MAPPING_MAX_KEYPOINTS`, every other one
-    :data:`DEFAULT_MAX_KEYPOINTS`."""
+    before the command body runs). A command that writes ``--colmap-db`` (a map is
+    wanted) takes the mapping defaults for the options not given: :data:`MAPPING_MAX_KEYPOINTS`
+    and :data:`MAPPING_NN_SEARCH` (else :data:`DEFAULT_MAX_KEYPOINTS`, exact)."""
     added = [
         inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation)
         for name, annotation, default in MATCHER_OPTIONS
@@ -119,8 +136,11 @@ def with_matcher_options(pose: bool = True):
         @functools.wraps(command)
         def wrapper(**kwargs):
             options = {name: kwargs.pop(name) for name in list(kwargs) if name in names}
+            mapping = bool(kwargs.get("colmap_db"))
             if options.get("max_keypoints") is None:
-                options["max_keypoints"] = MAPPING_MAX_KEYPOINTS if kwargs.get("colmap_db") else DEFAULT_MAX_KEYPOINTS
+                options["max_keypoints"] = MAPPING_MAX_KEYPOINTS if mapping else DEFAULT_MAX_KEYPOINTS
+            if options.get("nn_search") is None:
+                options["nn_search"] = MAPPING_NN_SEARCH if mapping else "exact"
             return command(config=matcher_config(**options), **kwargs)
 
         wrapper.__signature__ = signature.replace(parameters=own + added)
@@ -136,6 +156,7 @@ def matcher_config(
     uncalibrated: str = "auto",
     max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     max_size: Optional[int] = None,
+    nn_search: str = "exact",
     robust: str = DEFAULT_ROBUST,
     keep_logit: float = 0.0,
     threshold: Optional[float] = None,
@@ -152,7 +173,7 @@ def matcher_config(
         keep = renamed(keep_logit, threshold, "--threshold is", "--keep-logit")
         return MatcherConfig(
             weights=weights, device=device, backend=backend, max_keypoints=max_keypoints, max_size=max_size,
-            robust=robust, keep_logit=keep, ransac_threshold_px=ransac_threshold, seed=seed,
+            nn_search=nn_search, robust=robust, keep_logit=keep, ransac_threshold_px=ransac_threshold, seed=seed,
             uncalibrated=uncalibrated,
         )  # fmt: skip
     except ConfigError as e:
@@ -162,6 +183,7 @@ def matcher_config(
 _OPTION_NAMES = {
     "max_keypoints": "--max-keypoints",
     "max_size": "--max-size",
+    "nn_search": "--nn-search",
     "keep_logit": "--keep-logit",
     "ransac_threshold_px": "--ransac-threshold",
     "robust method": "--robust",

@@ -1,0 +1,89 @@
+"""Exact against approximate nearest-neighbour search (``--nn-search``), on the same
+features in one process: how often the approximate search finds the exact nearest
+neighbour, its time, and what it does to the pose (``Matcher.match_features``, GT K).
+
+    python benchmarks/bench_nn_search.py [--per-set 20] [--keypoints 8000]
+
+Pairs: evenly spaced from each development set of ``../shared/data/realpairs``. Recall:
+of all nearest neighbours, and of the distinctive ones (mutual, ratio < 0.8: the matches
+a ratio test keeps). Time: the search alone (the approximate one's per-image index apart,
+built once per image in a batch). AUC@10 of the pose error, RANSAC seed 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from llha_cli import Matcher
+from llha_cli.data.realpairs import read_pairs_jsonl
+from llha_cli.errors import LlhaError
+from llha_cli.evaluation.metrics import pose_summary
+from llha_cli.features import RATIO_TEST_THRESHOLD, match_nearest_neighbour
+from llha_cli.geometry import rotation_error_deg, translation_error_deg
+from llha_cli.nn_index import build_cell_index, match_nearest_neighbour_cells
+from llha_cli.pipeline import extract_pair
+
+SETS = ("kitti", "middlebury_mview", "scannet_samples", "sevenscenes_kitchen", "lund_door")
+ROOT = Path(__file__).resolve().parents[2] / "shared" / "data" / "realpairs"
+FAIL = (180.0, 90.0)
+
+
+def pose_error(matcher: Matcher, f1, f2, pair) -> tuple[float, float]:
+    try:
+        r = matcher.match_features(f1, f2, pair.K1, pair.K2)
+    except LlhaError:
+        return FAIL
+    return rotation_error_deg(r.R, pair.R), translation_error_deg(r.t, pair.t)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--per-set", type=int, default=20)
+    ap.add_argument("--keypoints", type=int, default=8000)
+    args = ap.parse_args()
+    sets = {s: read_pairs_jsonl(ROOT / s / "pairs.jsonl") for s in SETS if (ROOT / s / "pairs.jsonl").is_file()}
+    if not sets:
+        raise SystemExit(f"no development sets under {ROOT}")
+    matchers = {mode: Matcher(max_keypoints=args.keypoints, nn_search=mode) for mode in ("exact", "approximate")}
+    rows = []
+    for name, pairs in sets.items():
+        idx = np.linspace(0, len(pairs) - 1, min(args.per_set, len(pairs))).round().astype(int)
+        errs = {m: [] for m in matchers}
+        recall, recall_distinct, t_exact, t_approx = [], [], [], []
+        for i in idx:
+            pair = pairs[i]
+            f1, f2 = extract_pair(pair.image1, pair.image2, max_keypoints=args.keypoints, keep_image=False)
+            t0 = time.perf_counter()
+            exact = match_nearest_neighbour(f1.descriptors, f2.descriptors, 1)
+            t_exact.append(time.perf_counter() - t0)
+            index = build_cell_index(f2.descriptors)
+            t0 = time.perf_counter()
+            approx = match_nearest_neighbour_cells(f1.descriptors, index)
+            t_approx.append(time.perf_counter() - t0)
+            same = approx.idx2 == exact.idx2
+            distinct = exact.mutual & (exact.ratio < RATIO_TEST_THRESHOLD)
+            recall.append(same.mean())
+            recall_distinct.append(same[distinct].mean() if distinct.any() else 1.0)
+            for mode, m in matchers.items():
+                errs[mode].append(pose_error(m, f1, f2, pair))
+        auc = {m: pose_summary(*np.array(e).T)["AUC@10"] for m, e in errs.items()}
+        row = (name, len(idx), auc["exact"], auc["approximate"], 100 * np.mean(recall),
+               100 * np.mean(recall_distinct), 1000 * np.median(t_exact), 1000 * np.median(t_approx))  # fmt: skip
+        rows.append(row)
+        print(" ".join(str(round(v, 2)) if isinstance(v, float) else str(v) for v in row), flush=True)
+    print(f"\n{args.keypoints} keypoints per image; AUC@10 (%) of llha's default pose\n")
+    print("| set | pairs | AUC@10 exact | AUC@10 approximate | NN recall % | distinctive NN recall % "
+          "| exact ms | approximate ms |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.1f} | {r[4]:.1f} | {r[5]:.2f} | {r[6]:.0f} | {r[7]:.0f} |")
+    m = np.array([r[2:] for r in rows], float).mean(0)
+    print(f"| mean | | {m[0]:.1f} | {m[1]:.1f} | {m[2]:.1f} | {m[3]:.2f} | {m[4]:.0f} | {m[5]:.0f} |")
+
+
+if __name__ == "__main__":
+    main()
