@@ -8,11 +8,13 @@ Per scene, on the same images (evenly spaced, ``--max-images``) and the same foc
 
 - **COLMAP**: pycolmap SIFT (``--colmap-features``, default 8192: COLMAP's own), exhaustive matching and its geometric
   verification, incremental mapping (``llha_cli.data.sfm.reconstruct_scene``);
-- **llha**: ``llha batch FOLDER --exhaustive --K f,f,cx,cy --colmap-db DB`` (plus
-  ``--llha-args``), then the same incremental mapping on that database alone.
+- **llha**: ``llha batch FOLDER --K f,f,cx,cy --colmap-db DB`` (its mapping defaults:
+  every pair up to 100 images, 8000 keypoints, approximate NN search; ``--llha-args`` adds
+  options), then the same incremental mapping on that database alone.
 
 Prints registered images, 3-D points, the median relative-rotation error of the registered
-cameras against ``meta/gt_cameras.json``, and wall seconds (both on this machine's cores).
+cameras against ``meta/gt_cameras.json``, and wall seconds on this machine's cores: to the
+database (COLMAP: extraction + matching + verification; llha: the whole batch) and in all.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], th
     for n in names:
         (images / n).symlink_to((scene_dir / "images" / n).resolve())
     db = work / "database.db"
-    cmd = [sys.executable, "-m", "llha_cli", "batch", str(images), "--exhaustive", "--out-dir", str(work / "pairs"),
+    cmd = [sys.executable, "-m", "llha_cli", "batch", str(images), "--out-dir", str(work / "pairs"),
            "--colmap-db", str(db), "-q", *extra]  # fmt: skip
     prior = focal_prior(scene_dir)
     if prior:
@@ -62,7 +64,8 @@ def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], th
     models = _incremental_mapping(pycolmap, db, images, work / "sparse", SfmConfig(threads=threads), len(names),
                                   relaxed=False, refine_focal=True)  # fmt: skip
     map_s = time.perf_counter() - t0
-    out = {"n_input": len(names), "n_registered": 0, "points": 0, "batch_s": batch_s, "map_s": map_s}
+    out = {"n_input": len(names), "n_registered": 0, "points": 0, "batch_s": batch_s, "map_s": map_s,
+           "database_s": batch_s, "wall_s": batch_s + map_s}  # fmt: skip
     if models:
         rec = max(models.values(), key=lambda r: r.num_reg_images())
         (work / "model").mkdir()
@@ -83,8 +86,10 @@ def run_colmap(scene_dir: Path, max_images: int, work: Path, threads: int, featu
         scene_dir, work, SfmConfig(max_images=max_images, threads=threads, max_features=features), log=lambda _: None
     )
     s = scene.summary
+    times = s.get("times", {})
     return {"n_input": s.get("n_input"), "n_registered": s.get("n_registered", 0), "points": s.get("n_points3D", 0),
-            "gt": s.get("gt_check"), "wall_s": time.perf_counter() - t0}  # fmt: skip
+            "gt": s.get("gt_check"), "wall_s": time.perf_counter() - t0,
+            "database_s": times.get("extract_s", 0.0) + times.get("match_s", 0.0)}  # fmt: skip
 
 
 def main() -> None:
@@ -110,12 +115,11 @@ def main() -> None:
         rows.append({"scene": scene_dir.name, "colmap": colmap, "llha": llha})
         for who, r in (("COLMAP", colmap), ("llha", llha)):
             gt = r.get("gt") or {}
-            secs = r.get("wall_s") or (r["batch_s"] + r["map_s"])
             print(f"{scene_dir.name:32s} {who:6s} registered {r['n_registered']}/{r['n_input']}, {r['points']} points,"
-                  f" rotation error vs GT median {gt.get('rot_err_median_deg', float('nan')):.3f} deg, {secs:.0f} s",
-                  flush=True)  # fmt: skip
-    if args.json:
-        args.json.write_text(json.dumps(rows, indent=1, default=float) + "\n")
+                  f" rotation error vs GT median {gt.get('rot_err_median_deg', float('nan')):.3f} deg,"
+                  f" database {r['database_s']:.0f} s, total {r['wall_s']:.0f} s", flush=True)  # fmt: skip
+        if args.json:  # after every scene: a run cut short keeps what it measured
+            args.json.write_text(json.dumps(rows, indent=1, default=float) + "\n")
 
 
 if __name__ == "__main__":
