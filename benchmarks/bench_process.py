@@ -8,13 +8,15 @@ written to a temp folder), alternating, --runs times each after one warm-up each
 find files and libraries in the page cache). Prints each median and the ratio of medians;
 also times `llha --help` and `llha --version`. `benchmarks/opencv_match.py` is the
 script: SIFT 2000 (the same detector settings as llha) + ratio test + USAC_MAGSAC +
-recoverPose.
+recoverPose. Peak memory: the largest resident set of each command over its runs (never below this
+script's own, which the child has before it execs).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import statistics
 import subprocess
@@ -29,10 +31,20 @@ ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "examples" / "leuven"
 
 
-def wall(cmd: list[str]) -> float:
+PEAK_RSS: dict[str, list[int]] = {}  # command name -> peak resident memory of each run, KiB
+
+
+def wall(cmd: list[str], name: str = "") -> float:
+    """Wall seconds of one run of ``cmd``; its peak resident memory goes to :data:`PEAK_RSS`."""
     t = time.perf_counter()
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - t
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _, status, usage = os.wait4(proc.pid, 0)
+    elapsed = time.perf_counter() - t
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise subprocess.CalledProcessError(proc.returncode, cmd)
+    PEAK_RSS.setdefault(name, []).append(usage.ru_maxrss)
+    return elapsed
 
 
 def make_pair(folder: Path, size: int) -> tuple[Path, Path, Path]:
@@ -86,7 +98,7 @@ def main() -> None:
             wall(cmd)  # warm-up
         for _ in range(args.runs):
             for name, cmd in cmds.items():
-                times[name].append(wall(cmd))
+                times[name].append(wall(cmd, name))
         doc = json.loads((tmp / "llha.json").read_text())
         cv_doc = json.loads((tmp / "cv.json").read_text())
     med = {k: statistics.median(v) for k, v in times.items()}
@@ -94,16 +106,27 @@ def main() -> None:
     s = args.size / max(h, w)
     print(f"pair: Leuven resized to {round(w * s)} x {round(h * s)}; {args.runs} alternating runs, medians")
     for k, v in med.items():
-        print(f"  {k:16s} {1000 * v:7.0f} ms   (min {1000 * min(times[k]):.0f}, max {1000 * max(times[k]):.0f})")
+        print(f"  {k:16s} {1000 * v:7.0f} ms   (min {1000 * min(times[k]):.0f}, max {1000 * max(times[k]):.0f})"
+              f"   peak memory {max(PEAK_RSS[k]) / 1024:.0f} MiB")  # fmt: skip
     ratio = med["llha match"] / med["opencv script"]
+    memory_ratio = max(PEAK_RSS["llha match"]) / max(PEAK_RSS["opencv script"])
     print(
         f"llha match / opencv script: {ratio:.2f}x  (llha: {doc['counts']['inliers']} inliers, "
         f"backend {doc['settings']['backend']}, pose {doc['pose']['method']}; opencv: {cv_doc['inliers']} inliers)"
     )
+    print(f"peak memory llha match / opencv script: {memory_ratio:.2f}x")
     if args.json:
         args.json.write_text(
             json.dumps(
-                {"medians_s": med, "ratio": ratio, "runs": args.runs, "size": args.size, "extra_args": args.extra_args},
+                {
+                    "medians_s": med,
+                    "ratio": ratio,
+                    "memory_ratio": memory_ratio,
+                    "peak_rss_kib": {k: max(v) for k, v in PEAK_RSS.items() if k},
+                    "runs": args.runs,
+                    "size": args.size,
+                    "extra_args": args.extra_args,
+                },
                 indent=1,
             )
             + "\n"

@@ -16,8 +16,9 @@ relate undistorted points.
 
 from __future__ import annotations
 
+import threading
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar, Union
@@ -40,6 +41,7 @@ from .nn_index import build_cell_index, match_nearest_neighbour_cells
 from .pose_policy import estimate_pair_pose, reported_method
 from .registration import RegistrationResult, register_scored
 from .scoring import ImageFeatures, PairResult, ScoredMatches, pair_fields, stage_timings
+from .sift_gate import SIFT_GATE, SIFT_PIXEL_BUDGET
 from .threads import single_threaded
 from .two_view import PairGeometry, classify_pair
 from .verification import FEATURES as VERIFICATION_FEATURES
@@ -124,6 +126,62 @@ def _to_original_pixels(kpts: np.ndarray, processed: tuple[int, int], original: 
     return out
 
 
+def load_input(img: "ImageInput | LoadedImage", max_size: int | None = None, name: str | None = None) -> "LoadedInput":
+    """Decode one input (a path, an array or a :class:`LoadedImage`); raises ImageError."""
+    t0 = time.perf_counter()
+    path = None
+    if isinstance(img, LoadedImage):
+        loaded = img
+    elif isinstance(img, (str, Path)):
+        path = str(img)
+        loaded = load_image(img, max_size)
+    else:
+        loaded = image_from_array(img, name or "<array>", max_size)
+    return LoadedInput(loaded, path, name or loaded.source, time.perf_counter() - t0)
+
+
+@dataclass
+class LoadedInput:
+    """A decoded input before SIFT: the image, its file (None for arrays), name, decode seconds."""
+
+    image: LoadedImage
+    path: str | None
+    name: str
+    load_s: float
+
+    @property
+    def pixels(self) -> int:
+        return int(self.image.gray.size)
+
+
+def detect_features(
+    inp: LoadedInput, max_keypoints: int = DEFAULT_MAX_KEYPOINTS, keep_image: bool = True
+) -> ImageFeatures:
+    """SIFT of a decoded input, keypoints mapped back to original pixels; raises
+    PipelineError when there are none."""
+    loaded = inp.image
+    t1 = time.perf_counter()
+    with SIFT_GATE.admit(loaded.gray.size):  # large images one at a time: bounded peak memory
+        feats = detect_sift(loaded.gray, max_keypoints)
+    sift_s = time.perf_counter() - t1
+    if len(feats) == 0:
+        raise PipelineError(f"{inp.name}: no keypoints found (blank or textureless image)")
+    kpts = _to_original_pixels(feats.keypoints, loaded.size, loaded.original_size)
+    intr = default_intrinsics(inp.path, *loaded.original_size)
+    return ImageFeatures(
+        inp.name,
+        inp.path,
+        kpts.astype(np.float32),
+        feats.descriptors,
+        loaded.original_size,
+        loaded.size,
+        intr,
+        inp.load_s,
+        sift_s,
+        loaded if keep_image else None,
+    )
+
+
 def extract_features(
     img: "ImageInput | LoadedImage",
     max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
@@ -134,35 +192,7 @@ def extract_features(
     """Load one image (a path, an array or a :class:`LoadedImage`) and detect SIFT, keypoints
     mapped back to original pixels. Raises ImageError (unusable image) or PipelineError
     (no keypoints)."""
-    t0 = time.perf_counter()
-    path = None
-    if isinstance(img, LoadedImage):
-        loaded = img
-    elif isinstance(img, (str, Path)):
-        path = str(img)
-        loaded = load_image(img, max_size)
-    else:
-        loaded = image_from_array(img, name or "<array>", max_size)
-    name = name or loaded.source
-    t1 = time.perf_counter()
-    feats = detect_sift(loaded.gray, max_keypoints)
-    sift_s = time.perf_counter() - t1
-    if len(feats) == 0:
-        raise PipelineError(f"{name}: no keypoints found (blank or textureless image)")
-    kpts = _to_original_pixels(feats.keypoints, loaded.size, loaded.original_size)
-    intr = default_intrinsics(path, *loaded.original_size)
-    return ImageFeatures(
-        name,
-        path,
-        kpts.astype(np.float32),
-        feats.descriptors,
-        loaded.original_size,
-        loaded.size,
-        intr,
-        t1 - t0,
-        sift_s,
-        loaded if keep_image else None,
-    )
+    return detect_features(load_input(img, max_size, name), max_keypoints, keep_image)
 
 
 @dataclass
@@ -176,6 +206,14 @@ class PendingPair:
         return self.futures[0].result(), self.futures[1].result()
 
 
+def _run_into(future: Future, fn, *args) -> None:
+    """Run ``fn(*args)`` and set its result or exception on ``future``."""
+    try:
+        future.set_result(fn(*args))
+    except Exception as e:  # handed to the caller through the future
+        future.set_exception(e)
+
+
 def extract_pair_async(
     img1: "ImageInput | LoadedImage",
     img2: "ImageInput | LoadedImage",
@@ -184,17 +222,37 @@ def extract_pair_async(
     names: tuple[str | None, str | None] = (None, None),
     keep_image: bool = True,
 ) -> PendingPair:
-    """Start :func:`extract_features` of both images, one thread each, and return at once.
+    """Start :func:`extract_features` of both images in the background and return at once
+    (the caller can load the network meanwhile).
 
-    OpenCV's SIFT releases the GIL and does not keep 2 cores busy on its own: two 1536 px
-    images took 767 ms this way against 895 ms one after the other (2 cores), with the
-    same keypoints. The caller can do other work (load the network) meanwhile."""
-    pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="llha-extract")
-    futures = tuple(
-        pool.submit(extract_features, img, max_keypoints, max_size, name, keep_image)
-        for img, name in ((img1, names[0]), (img2, names[1]))
-    )
-    pool.shutdown(wait=False)
+    Both are decoded first; when their pixels fit :data:`~llha_cli.sift_gate.SIFT_PIXEL_BUDGET`
+    their SIFT runs on two threads (OpenCV's SIFT does not keep 2 cores busy on its own:
+    two 1536 px images took 767 ms this way against 895 ms one after the other), else one
+    after the other on one thread: the second then reuses the memory the first freed
+    (on two threads glibc keeps it in the first thread's arena, and the peak doubles)."""
+    futures = (Future(), Future())
+
+    def work():
+        inputs = []
+        for img, name in ((img1, names[0]), (img2, names[1])):
+            try:
+                inputs.append(load_input(img, max_size, name))
+            except Exception as e:
+                inputs.append(e)
+        failed = next((e for e in inputs if isinstance(e, Exception)), None)
+        if failed is not None:  # the pair cannot be matched: no SIFT, the first error for both
+            for inp, f in zip(inputs, futures):
+                f.set_exception(inp if isinstance(inp, Exception) else failed)
+            return
+        todo = list(zip(inputs, futures))
+        if sum(inp.pixels for inp in inputs) <= SIFT_PIXEL_BUDGET:
+            inp, f = todo.pop()
+            threading.Thread(target=_run_into, args=(f, detect_features, inp, max_keypoints, keep_image),
+                             name="llha-extract").start()  # fmt: skip
+        for inp, f in todo:
+            _run_into(f, detect_features, inp, max_keypoints, keep_image)
+
+    threading.Thread(target=work, name="llha-extract").start()
     return PendingPair(futures)
 
 

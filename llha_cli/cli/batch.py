@@ -53,7 +53,7 @@ def _pairs(
         common.fail(str(e))
 
 
-@o.with_matcher_options()
+@o.with_matcher_options(mapping=True)
 def batch(
     folder: Optional[Path] = typer.Argument(
         None,

@@ -50,7 +50,7 @@ NnSearch = Annotated[
     typer.Option(
         "--nn-search",
         help=f"Nearest-neighbour search: {' or '.join(NN_SEARCHES)} (k-means cells, several times faster at "
-        f"thousands of keypoints). Default exact; {MAPPING_NN_SEARCH} with --colmap-db.",
+        f"thousands of keypoints). Default exact; {MAPPING_NN_SEARCH} for batch --colmap-db.",
         show_default=False,
     ),
 ]
@@ -113,13 +113,15 @@ MATCHER_OPTIONS = (
 POSE_OPTIONS = ("uncalibrated", "robust", "ransac_threshold")
 
 
-def with_matcher_options(pose: bool = True):
+def with_matcher_options(pose: bool = True, mapping: bool = False):
     """Decorator for a command taking ``config``: adds the :data:`MATCHER_OPTIONS` (without
     :data:`POSE_OPTIONS` unless ``pose``) to its options and calls it with the checked
     :class:`~llha_cli.matcher_config.MatcherConfig` (a bad value is a one-line failure
-    before the command body runs). A command that writes ``--colmap-db`` (a map is
-    wanted) takes the mapping defaults for the options not given: :data:`MAPPING_MAX_KEYPOINTS`
-    and :data:`MAPPING_NN_SEARCH` (else :data:`DEFAULT_MAX_KEYPOINTS`, exact)."""
+    before the command body runs). With ``mapping`` (``llha batch``), a run that writes
+    ``--colmap-db`` (a map is wanted) takes the mapping defaults for the options not given:
+    :data:`MAPPING_MAX_KEYPOINTS` and :data:`MAPPING_NN_SEARCH`; every other run
+    :data:`DEFAULT_MAX_KEYPOINTS` and the exact search (so ``llha match --colmap-db`` gives
+    the same pair result as without it)."""
     added = [
         inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation)
         for name, annotation, default in MATCHER_OPTIONS
@@ -136,11 +138,11 @@ def with_matcher_options(pose: bool = True):
         @functools.wraps(command)
         def wrapper(**kwargs):
             options = {name: kwargs.pop(name) for name in list(kwargs) if name in names}
-            mapping = bool(kwargs.get("colmap_db"))
+            maps = mapping and bool(kwargs.get("colmap_db"))
             if options.get("max_keypoints") is None:
-                options["max_keypoints"] = MAPPING_MAX_KEYPOINTS if mapping else DEFAULT_MAX_KEYPOINTS
+                options["max_keypoints"] = MAPPING_MAX_KEYPOINTS if maps else DEFAULT_MAX_KEYPOINTS
             if options.get("nn_search") is None:
-                options["nn_search"] = MAPPING_NN_SEARCH if mapping else "exact"
+                options["nn_search"] = MAPPING_NN_SEARCH if maps else "exact"
             return command(config=matcher_config(**options), **kwargs)
 
         wrapper.__signature__ = signature.replace(parameters=own + added)
