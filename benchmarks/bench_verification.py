@@ -4,11 +4,14 @@ on negatives built from them.
 Positives: pairs of ``../shared/data/realpairs`` (the pose is correct when both the
 rotation and the translation-direction error are under 10 deg). Negatives: image 1 of a
 pair of one set with image 2 of a pair of another set (different scenes), each with its
-own K. Every pair goes through ``Matcher.match`` (the user path, default settings).
+own K; and (``--scene-negatives``) pairs of one scene of ``../shared/data/scenes`` that
+share no view: ground-truth cameras whose optical axes are more than 120 deg apart
+(opposite sides of an object, opposite walls of a hall), GT K's. Every pair goes through
+``Matcher.match`` (the user path, default settings).
 Prints, per signal, ROC-AUC for "a correct pose" over positives + negatives, and for
 thresholds on it the share of negatives rejected and of correct positives kept.
 
-    python benchmarks/bench_verification.py [--per-set 40] [--negatives 200] [--out FILE.jsonl]
+    python benchmarks/bench_verification.py [--per-set 40] [--negatives 200] [--scene-negatives 150] [--out FILE.jsonl]
 """
 
 from __future__ import annotations
@@ -26,6 +29,36 @@ from llha_cli.geometry import rotation_error_deg, translation_error_deg
 
 SETS = ("kitti", "middlebury_mview", "scannet_samples", "sevenscenes_kitchen", "lund_door")
 ROOT = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "realpairs"
+SCENES = ROOT.parent / "scenes"
+NO_SHARED_VIEW_DEG = 120.0  # optical axes further apart than this: the two views share nothing
+
+
+def scene_negatives(count: int, seed: int) -> list[tuple[str, Path, Path, np.ndarray, np.ndarray]]:
+    """``count`` pairs (scene, image 1, image 2, K1, K2) of images of one scene whose GT
+    cameras look more than :data:`NO_SHARED_VIEW_DEG` apart, drawn evenly over the scenes
+    that have such pairs (seeded)."""
+    per_scene = {}
+    for gt_path in sorted(SCENES.glob("*/meta/gt_cameras.json")):
+        if gt_path.parents[1].name == "desk_gum":  # its GT cameras do not match its images (model card)
+            continue
+        cams = json.loads(gt_path.read_text())["images"]
+        names = sorted(cams)
+        axes = np.array([np.asarray(cams[n]["R"])[2] for n in names])  # optical axes in world coordinates
+        angle = np.degrees(np.arccos(np.clip(axes @ axes.T, -1, 1)))
+        i, j = np.nonzero(np.triu(angle > NO_SHARED_VIEW_DEG, 1))
+        if len(i):
+            scene = gt_path.parents[1]
+            per_scene[scene] = [(names[a], names[b]) for a, b in zip(i, j)], cams
+    rng = np.random.default_rng(seed)
+    out = []
+    scenes = list(per_scene)
+    for k in range(count if scenes else 0):
+        scene = scenes[k % len(scenes)]
+        pairs, cams = per_scene[scene]
+        a, b = pairs[rng.integers(len(pairs))]
+        out.append((scene.name, scene / "images" / a, scene / "images" / b,
+                    np.asarray(cams[a]["K"]), np.asarray(cams[b]["K"])))  # fmt: skip
+    return out
 
 
 def roc_auc(score: np.ndarray, label: np.ndarray) -> float:
@@ -78,10 +111,11 @@ def signals(r) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--per-set", type=int, default=40, help="positives per set (evenly spaced)")
-    ap.add_argument("--negatives", type=int, default=200)
+    ap.add_argument("--negatives", type=int, default=200, help="pairs of images of different scenes")
+    ap.add_argument("--scene-negatives", type=int, default=0, help="pairs of one scene that share no view")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, help="JSONL of every pair's signals")
-    ap.add_argument("--rows", type=Path, help="read the signals from this JSONL (an earlier --out) instead")
+    ap.add_argument("--rows", type=Path, nargs="+", help="read the signals from these JSONL (earlier --out) instead")
     ap.add_argument("--fit", type=Path, help="fit the verification model on every pair and write it here")
     ap.add_argument("--reject", type=float, default=0.99, help="the per-fold threshold: share of negatives to reject")
     ap.add_argument(
@@ -92,11 +126,11 @@ def main() -> None:
     )
     args = ap.parse_args()
     if args.rows:
-        rows = [json.loads(line) for line in args.rows.read_text().splitlines()]
+        rows = [json.loads(line) for path in args.rows for line in path.read_text().splitlines()]
         report(rows, args)
         return
     sets = {s: read_pairs_jsonl(ROOT / s / "pairs.jsonl") for s in SETS if (ROOT / s / "pairs.jsonl").is_file()}
-    if len(sets) < 2:
+    if len(sets) < 2 and args.negatives:
         raise SystemExit(f"needs at least two sets under {ROOT}")
     matcher = Matcher()
     rows = []
@@ -122,6 +156,13 @@ def main() -> None:
             rows.append({"kind": "negative", "set": f"{names[a]}+{names[b]}", "correct": False, "failed": True})
             continue
         rows.append({"kind": "negative", "set": f"{names[a]}+{names[b]}", "correct": False, **signals(r)})
+    for scene, image1, image2, K1, K2 in scene_negatives(args.scene_negatives, args.seed):
+        try:
+            r = matcher.match(image1, image2, K1=K1, K2=K2)
+        except LlhaError:
+            rows.append({"kind": "negative", "set": f"scene:{scene}", "correct": False, "failed": True})
+            continue
+        rows.append({"kind": "negative", "set": f"scene:{scene}", "correct": False, **signals(r)})
     if args.out:
         args.out.write_text("".join(json.dumps(r) + "\n" for r in rows))
     report(rows, args)
@@ -152,6 +193,12 @@ def report(rows: list[dict], args) -> None:
         f"verified (this llha's verdict): negatives rejected {100 * (~v[neg]).mean():.1f}%, correct positives "
         f"kept {100 * v[label].mean():.1f}%"
     )
+    same_scene = np.array([r["set"].startswith("scene:") for r in ok])
+    for name, m in (("different scenes", neg & ~same_scene), ("same scene, no shared view", neg & same_scene)):
+        if m.any():
+            print(f"  negatives from {name}: {int(m.sum())}, rejected by the verdict {100 * (~v[m]).mean():.1f}%,"
+                  f" by inliers >= 15 {100 * (s[m] < 15).mean():.1f}%,"
+                  f" by inliers >= 50 {100 * (s[m] < 50).mean():.1f}%")  # fmt: skip
     X = np.array([[r["features"][f] for f in FEATURES] for r in ok])
     # held out: two folds by pair order within each kind, fitted on one, measured on the other
     order = np.zeros(len(ok), int)
