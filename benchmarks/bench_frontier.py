@@ -28,17 +28,12 @@ from llha_cli.features import RATIO_TEST_THRESHOLD, detect_sift
 from llha_cli.geometry import normalize_keypoints, rotation_error_deg, translation_error_deg
 from llha_cli.images import load_image
 from llha_cli.pipeline import extract_pair
+from llha_cli.retrieval import root_sift
 from llha_cli.robust import estimate_pose
 
 SETS = ("kitti", "middlebury_mview", "scannet_samples", "sevenscenes_kitchen", "lund_door")
 ROOT = Path(__file__).resolve().parents[2] / "shared" / "data" / "realpairs"
 FAIL = (180.0, 90.0)
-
-
-def root_sift(desc: np.ndarray) -> np.ndarray:
-    """RootSIFT (Arandjelovic & Zisserman): L1-normalise, then the square root."""
-    d = desc / np.maximum(np.abs(desc).sum(1, keepdims=True), 1e-12)
-    return np.sqrt(d).astype(np.float32)
 
 
 def classical(pair, budget: int, rootsift: bool, seed: int):

@@ -23,7 +23,7 @@ import numpy as np
 
 from .atomic import exclusive_lock
 from .camera import Intrinsics, load_intrinsics
-from .defaults import DEFAULT_REGISTER_THRESHOLD_PX, MAPPING_EXHAUSTIVE_MAX_IMAGES, MAPPING_WINDOW
+from .defaults import DEFAULT_REGISTER_THRESHOLD_PX, MAPPING_EXHAUSTIVE_MAX_IMAGES, MAPPING_RETRIEVAL, MAPPING_WINDOW
 from .engines import get_engine
 from .engines.base import PAIR_ERRORS, EngineError, EngineJob, PairOutcome, PairSpec, PairTask
 from .errors import first_line
@@ -59,26 +59,31 @@ def folder_images(folder: Path) -> list[Path]:
     return images
 
 
-def folder_pairs(folder: Path, exhaustive: bool = False, window: int | None = None) -> list[PairSpec]:
-    """Pairs of the images in ``folder`` sorted by name: consecutive, within ``window``, or all."""
+def folder_pairs(
+    folder: Path, exhaustive: bool = False, window: int | None = None, retrieval: int | None = None, workers: int = 2
+) -> list[PairSpec]:
+    """Pairs of the images in ``folder`` sorted by name: consecutive, within ``window``, or
+    all; with ``retrieval`` also each image with its ``retrieval`` most similar images
+    (:mod:`llha_cli.retrieval`, small SIFT on ``workers`` threads). In name order."""
     images = folder_images(folder)
     n = len(images)
-    reach = n if exhaustive else (window or 1)
-    return [
-        PairSpec(images[i].name, images[j].name, images[i], images[j])
-        for i in range(n)
-        for j in range(i + 1, min(n, i + reach + 1))
-    ]
+    reach = n if exhaustive else (window if window is not None else (0 if retrieval else 1))
+    pairs = {(i, j) for i in range(n) for j in range(i + 1, min(n, i + reach + 1))}
+    if retrieval and not exhaustive:
+        from .retrieval import global_descriptors, retrieval_neighbours
+
+        pairs.update(retrieval_neighbours(global_descriptors(images, workers), retrieval))
+    return [PairSpec(images[i].name, images[j].name, images[i], images[j]) for i, j in sorted(pairs)]
 
 
 def mapping_pairs(folder: Path) -> list[PairSpec]:
     """The pairs ``--colmap-db`` matches by default: all of them up to
     :data:`MAPPING_EXHAUSTIVE_MAX_IMAGES` images, beyond that each image with the next
-    :data:`MAPPING_WINDOW` by name."""
+    :data:`MAPPING_WINDOW` by name and its :data:`MAPPING_RETRIEVAL` most similar images."""
     n = len(folder_images(folder))
     if n <= MAPPING_EXHAUSTIVE_MAX_IMAGES:
         return folder_pairs(folder, exhaustive=True)
-    return folder_pairs(folder, window=MAPPING_WINDOW)
+    return folder_pairs(folder, window=MAPPING_WINDOW, retrieval=MAPPING_RETRIEVAL)
 
 
 def read_pairs_file(path: Path, image_dir: Path | None = None) -> list[PairSpec]:

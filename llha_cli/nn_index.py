@@ -46,17 +46,12 @@ def _squared_distances(a: np.ndarray, b: np.ndarray, sq_a: np.ndarray, sq_b: np.
     return d
 
 
-@single_threaded
-def build_cell_index(descriptors: np.ndarray, iterations: int = KMEANS_ITERATIONS) -> CellIndex:
-    """k-means cells of ``descriptors`` (N x D): ``N / 128`` cells (at least 4, at most N),
-    started from descriptors at evenly spaced ranks, ``iterations`` Lloyd steps; an empty
-    cell keeps its centroid."""
-    d = np.ascontiguousarray(descriptors, np.float32)
+def kmeans(descriptors: np.ndarray, cells: int, iterations: int = KMEANS_ITERATIONS) -> np.ndarray:
+    """``cells`` k-means centroids (cells x D float32) of ``descriptors`` (N x D float32,
+    N >= cells), started from the descriptors at evenly spaced ranks, ``iterations`` Lloyd
+    steps; an empty cell keeps its centroid. Deterministic for a fixed BLAS thread count."""
+    d = descriptors
     n = len(d)
-    cells = int(min(n, max(MIN_CELLS, round(n * CELLS_PER_DESCRIPTOR)))) if n else 0
-    if cells == 0:
-        e = np.zeros(0, np.int64)
-        return CellIndex(np.zeros((0, d.shape[1]), np.float32), e, np.zeros(1, np.int64), d, np.zeros(0, np.float32))
     sq = (d * d).sum(1)
     centroids = d[np.linspace(0, n - 1, cells).round().astype(np.int64)].copy()
     members = np.zeros((cells, n), np.float32)
@@ -65,13 +60,33 @@ def build_cell_index(descriptors: np.ndarray, iterations: int = KMEANS_ITERATION
         counts = np.bincount(assign, minlength=cells)
         members[:] = 0
         members[assign, np.arange(n)] = 1
-        sums = members @ d  # the cells' sums as one product (SIFT's integer values: exact in float32)
+        sums = members @ d  # the cells' sums as one product
         filled = counts > 0
         centroids[filled] = sums[filled] / counts[filled, None].astype(np.float32)
-    assign = _squared_distances(d, centroids, sq, (centroids * centroids).sum(1)).argmin(1)
+    return centroids
+
+
+def nearest_centroid(descriptors: np.ndarray, centroids: np.ndarray) -> np.ndarray:
+    """Index of the nearest centroid of every descriptor: N."""
+    sq = (descriptors * descriptors).sum(1)
+    return _squared_distances(descriptors, centroids, sq, (centroids * centroids).sum(1)).argmin(1)
+
+
+@single_threaded
+def build_cell_index(descriptors: np.ndarray, iterations: int = KMEANS_ITERATIONS) -> CellIndex:
+    """k-means cells (:func:`kmeans`) of ``descriptors`` (N x D): ``N / 128`` cells (at
+    least 4, at most N)."""
+    d = np.ascontiguousarray(descriptors, np.float32)
+    n = len(d)
+    cells = int(min(n, max(MIN_CELLS, round(n * CELLS_PER_DESCRIPTOR)))) if n else 0
+    if cells == 0:
+        e = np.zeros(0, np.int64)
+        return CellIndex(np.zeros((0, d.shape[1]), np.float32), e, np.zeros(1, np.int64), d, np.zeros(0, np.float32))
+    centroids = kmeans(d, cells, iterations)
+    assign = nearest_centroid(d, centroids)
     order = np.argsort(assign, kind="stable")
     starts = np.concatenate([[0], np.cumsum(np.bincount(assign, minlength=cells))]).astype(np.int64)
-    return CellIndex(centroids, order, starts, d[order], sq[order])
+    return CellIndex(centroids, order, starts, d[order], (d * d).sum(1)[order])
 
 
 @single_threaded

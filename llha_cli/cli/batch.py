@@ -12,6 +12,7 @@ from ..defaults import (
     DEFAULT_REGISTER_THRESHOLD_PX,
     ENGINES,
     MAPPING_EXHAUSTIVE_MAX_IMAGES,
+    MAPPING_RETRIEVAL,
     MAPPING_WINDOW,
     REGISTRATION_MODELS,
 )
@@ -25,6 +26,7 @@ def _pairs(
     image_dir: Optional[Path],
     exhaustive: bool,
     window: Optional[int],
+    retrieval: Optional[int] = None,
     mapping: bool = False,
 ):
     from ..batch import folder_pairs, mapping_pairs, read_pairs_file
@@ -33,19 +35,19 @@ def _pairs(
         common.fail("give either a folder of images or --pairs FILE")
     if image_dir is not None and pairs_file is None:
         common.fail("--image-dir applies to --pairs only")
-    if exhaustive and window is not None:
-        common.fail("--exhaustive and --window exclude each other")
+    if exhaustive and (window is not None or retrieval is not None):
+        common.fail("--exhaustive excludes --window and --retrieval")
     try:
         if folder is not None:
             if not folder.exists():
                 common.fail(f"{folder}: folder not found")
             if not folder.is_dir():
                 common.fail(f"{folder}: not a folder (for a pairs file use --pairs)")
-            if mapping and not exhaustive and window is None:
+            if mapping and not exhaustive and window is None and retrieval is None:
                 return mapping_pairs(folder)
-            return folder_pairs(folder, exhaustive, window)
-        if exhaustive or window is not None:
-            common.fail("--exhaustive / --window apply to a folder, not to --pairs")
+            return folder_pairs(folder, exhaustive, window, retrieval)
+        if exhaustive or window is not None or retrieval is not None:
+            common.fail("--exhaustive / --window / --retrieval apply to a folder, not to --pairs")
         if image_dir is not None and not image_dir.is_dir():
             common.fail(f"{image_dir}: image folder not found")
         return read_pairs_file(pairs_file, image_dir)
@@ -58,7 +60,8 @@ def batch(
     folder: Optional[Path] = typer.Argument(
         None,
         help="A folder of images (default pairs: consecutive by sorted name; with --colmap-db all pairs up to "
-        f"{MAPPING_EXHAUSTIVE_MAX_IMAGES} images, else each with the next {MAPPING_WINDOW}).",
+        f"{MAPPING_EXHAUSTIVE_MAX_IMAGES} images, else each with the next {MAPPING_WINDOW} and its "
+        f"{MAPPING_RETRIEVAL} most similar).",
     ),
     pairs_file: Optional[Path] = typer.Option(
         None, "--pairs", help="Pairs file: 'img1 img2 [K1 (9 numbers) K2 (9 numbers)]' per line."
@@ -68,6 +71,12 @@ def batch(
     ),
     exhaustive: bool = typer.Option(False, "--exhaustive", help="All pairs of the folder's images."),
     window: Optional[int] = typer.Option(None, "--window", help="Pair each image with the next W images by name."),
+    retrieval: Optional[int] = typer.Option(
+        None,
+        "--retrieval",
+        help="Also pair each image with its R most similar images (retrieval on aggregated SIFT; with no "
+        "--window, retrieval pairs only).",
+    ),
     out_dir: Path = typer.Option(..., "--out-dir", help="Folder for one result JSON per pair and summary.jsonl."),
     resume: bool = typer.Option(
         False,
@@ -117,6 +126,7 @@ def batch(
     from ..io.results import check_directory_writable, check_writable
 
     common.check_at_least("--window", window, 1)
+    common.check_at_least("--retrieval", retrieval, 1)
     common.check_at_least("--workers", workers, 1)
     if register is not None and register not in REGISTRATION_MODELS:
         common.fail(f"--register {register!r}: choose from {', '.join(REGISTRATION_MODELS)}")
@@ -134,7 +144,7 @@ def batch(
         if importlib.util.find_spec("ray") is None:
             common.fail("--engine ray needs the optional extra: pip install 'llha[ray]'")
     intr1, intr2 = common.intrinsics_options(K, K2, camera_id, camera_id2)
-    pairs = _pairs(folder, pairs_file, image_dir, exhaustive, window, mapping=colmap_db is not None)
+    pairs = _pairs(folder, pairs_file, image_dir, exhaustive, window, retrieval, mapping=colmap_db is not None)
     try:
         check_directory_writable(out_dir)
         if colmap_db is not None:
