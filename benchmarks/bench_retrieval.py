@@ -95,8 +95,9 @@ def main() -> None:
         in_sub = {(s, a, b) for s, a, b in gt_all if any(s == q[0] and a == q[1].name for q in sub)
                   and any(s == q[0] and b == q[1].name for q in sub)}  # fmt: skip
         recall = len(set(same) & in_sub) / max(1, len(in_sub))
-        print(f"  {n:4d} images: {len(pairs)} pairs (all pairs: {n * (n - 1) // 2}), {100 * len(same) / max(1, len(pairs)):.0f}%"
-              f" within a scene, recall of the co-visible pairs {100 * recall:.1f}%;"
+        within = 100 * len(same) / max(1, len(pairs))
+        print(f"  {n:4d} images: {len(pairs)} pairs (all pairs: {n * (n - 1) // 2}), {within:.0f}% within a scene,"
+              f" recall of the co-visible pairs {100 * recall:.1f}%;"
               f" descriptors {t1 - t0:.1f} s, neighbours {t2 - t1:.2f} s", flush=True)  # fmt: skip
 
 
