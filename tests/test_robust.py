@@ -212,3 +212,18 @@ def test_pure_rotation_is_recovered_where_no_essential_matrix_fits():
     est = estimate_pose("rotation", corr, K, K, 1.0)
     assert rotation_error_deg(est.R, R) < 0.01
     assert est.inliers[30:].all() and est.inliers[:30].mean() < 0.1
+
+
+def test_distinct_points_are_counted_without_numpy_ma():
+    import subprocess
+    import sys
+
+    from llha_cli.robust.registry import enough_distinct_points
+
+    a = np.random.default_rng(0).normal(size=(10, 4))
+    assert enough_distinct_points(a) and enough_distinct_points(np.repeat(a[:5], 3, 0))
+    assert not enough_distinct_points(np.repeat(a[:4], 3, 0)) and not enough_distinct_points(a[:4])
+    assert not enough_distinct_points(a[:1] + 1e-12 * np.arange(6)[:, None])  # equal at 1e-9: one point
+    probe = "import sys, numpy as np; from llha_cli.robust.registry import enough_distinct_points as e; "
+    probe += "e(np.eye(6, 4)); print('numpy.ma' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True).stdout.strip() == "False"

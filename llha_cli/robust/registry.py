@@ -105,4 +105,7 @@ def enough_distinct_points(corr: np.ndarray, minimum: int = 5) -> bool:
     pose, and OpenCV returns a meaningless E for coincident points instead of failing."""
     if len(corr) < minimum:
         return False
-    return len(np.unique(np.round(np.asarray(corr).reshape(-1, 4), 9), axis=0)) >= minimum
+    rows = np.round(np.asarray(corr, np.float64).reshape(-1, 4), 9)
+    rows = rows[np.lexsort(rows.T[::-1])]
+    # distinct rows counted on the sorted rows: np.unique(axis=0) would import numpy.ma (12 ms a process)
+    return 1 + int(np.count_nonzero(np.any(rows[1:] != rows[:-1], axis=1))) >= minimum
