@@ -37,3 +37,17 @@ def test_folder_pairs_add_retrieval_pairs_to_the_window(tmp_path):
     only = {(p.name1, p.name2) for p in folder_pairs(tmp_path, retrieval=2)}
     assert window < both and only <= both and len(only) >= 5 and window | only == both
     assert vlad_vectors([np.zeros((0, 128), np.float32)]).shape == (1, 0)
+
+
+def test_mapping_pairs_switch_from_all_pairs_to_window_and_retrieval(tmp_path, monkeypatch):
+    import llha_cli.batch as batch
+
+    for i in range(6):
+        cv2.imwrite(str(tmp_path / f"{i}.png"), random_texture(120, 160, seed=i))
+    assert len(batch.mapping_pairs(tmp_path)) == 15  # up to MAPPING_EXHAUSTIVE_MAX_IMAGES: all pairs
+    monkeypatch.setattr(batch, "MAPPING_EXHAUSTIVE_MAX_IMAGES", 5)
+    monkeypatch.setattr(batch, "MAPPING_WINDOW", 1)
+    monkeypatch.setattr(batch, "MAPPING_RETRIEVAL", 2)
+    got = {(p.name1, p.name2) for p in batch.mapping_pairs(tmp_path)}
+    want = {(p.name1, p.name2) for p in folder_pairs(tmp_path, window=1, retrieval=2)}
+    assert got == want and len(got) < 15
