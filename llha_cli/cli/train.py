@@ -25,6 +25,9 @@ def train(
     side_info: Optional[str] = typer.Option(None, help="Override: none, ratio, ratio+mutual."),
     att_sigmoid: Optional[bool] = typer.Option(None, help="Override the HA sigmoid decision."),
     label_rule: Optional[str] = typer.Option(None, help="Override: spec, pixel, both."),
+    label_threshold_px: Optional[float] = typer.Option(
+        None, help="Sampson distance (pixels) below which the pixel rule labels a match an inlier (default 3)."
+    ),
     validate_every: Optional[int] = typer.Option(None),
     essential_start: Optional[int] = typer.Option(None, help="Iteration at which the essential loss starts."),
     essential_weight: Optional[float] = typer.Option(None, help="Weight of the essential loss (alpha)."),
@@ -64,6 +67,7 @@ def train(
             side_info=side_info,
             att_sigmoid=att_sigmoid,
             label_rule=label_rule,
+            pixel_threshold=label_threshold_px,
             validate_every=validate_every,
             essential_start=essential_start,
             essential_weight=essential_weight,
