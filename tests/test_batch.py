@@ -164,6 +164,7 @@ def test_colmap_db_maps_by_default_and_reports_a_graph_that_falls_apart(run_cli,
     doc = json.loads((out / lines[0]["result"]).read_text())
     assert doc["settings"]["max_keypoints"] == 8000  # the mapping budget without --max-keypoints
     assert "99_unrelated.png" in proc.stderr and "parts" in proc.stderr, proc.stderr
+    assert "21 pairs of 7 images, 8000 keypoints, approximate nearest-neighbour search" in proc.stderr
     # pair results alone keep the fast defaults
     out2 = tmp_path / "out2"
     assert run_cli("batch", folder, "--out-dir", out2, "--weights", test_weights, "-q").returncode in (0, 1)

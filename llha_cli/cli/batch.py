@@ -164,6 +164,16 @@ def batch(
                 escape(f"ray: {'local cluster' if address is None else address}, {cpus} CPUs"), highlight=False
             )
     db = common.open_colmap(colmap_db)
+    if colmap_db is not None and not quiet:
+        n_images = len({p.path1 for p in pairs} | {p.path2 for p in pairs})
+        common.err.print(
+            escape(
+                f"{colmap_db}: {len(pairs)} pairs of {n_images} images, {config.max_keypoints} keypoints, "
+                f"{config.nn_search} nearest-neighbour search"
+            ),
+            highlight=False,
+            soft_wrap=True,
+        )
     progress = common.progress_bar("batch", TextColumn("{task.fields[status]}"), disable=quiet)
     try:
         with progress:
