@@ -213,7 +213,10 @@ def result_matches_run(doc: dict, settings: dict, weights_sha256: str, task: "Pa
     """Whether a result file was made by this run's options: the same ``settings`` (as
     JSON stores them), weights and, where this run gives intrinsics (``--K`` or the pairs
     file), the same K's."""
-    if doc.get("settings") != settings:
+    stored = doc.get("settings")
+    if isinstance(stored, dict) and "nn_search" not in stored:  # 0.4's results: the exact search
+        stored = {**stored, "nn_search": "exact"}
+    if stored != settings:
         return False
     if (doc.get("weights") or {}).get("sha256", weights_sha256) != weights_sha256:
         return False

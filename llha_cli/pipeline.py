@@ -41,7 +41,6 @@ from .nn_index import build_cell_index, match_nearest_neighbour_cells
 from .pose_policy import estimate_pair_pose, reported_method
 from .registration import RegistrationResult, register_scored
 from .scoring import ImageFeatures, PairResult, ScoredMatches, pair_fields, stage_timings
-from .sift_gate import SIFT_GATE, SIFT_PIXEL_BUDGET
 from .threads import single_threaded
 from .two_view import PairGeometry, classify_pair
 from .verification import FEATURES as VERIFICATION_FEATURES
@@ -161,8 +160,7 @@ def detect_features(
     PipelineError when there are none."""
     loaded = inp.image
     t1 = time.perf_counter()
-    with SIFT_GATE.admit(loaded.gray.size):  # large images one at a time: bounded peak memory
-        feats = detect_sift(loaded.gray, max_keypoints)
+    feats = detect_sift(loaded.gray, max_keypoints)
     sift_s = time.perf_counter() - t1
     if len(feats) == 0:
         raise PipelineError(f"{inp.name}: no keypoints found (blank or textureless image)")
@@ -206,6 +204,11 @@ class PendingPair:
         return self.futures[0].result(), self.futures[1].result()
 
 
+# OpenCV's SIFT holds a float pyramid of the image doubled in size, about 250 bytes per
+# input pixel: above this many pixels together a pair's two SIFTs run one after the other
+PAIR_SIFT_PIXEL_BUDGET = 2_100_000  # two images of up to ~1 MP (e.g. 1280 x 800) side by side
+
+
 def _run_into(future: Future, fn, *args) -> None:
     """Run ``fn(*args)`` and set its result or exception on ``future``."""
     try:
@@ -225,14 +228,23 @@ def extract_pair_async(
     """Start :func:`extract_features` of both images in the background and return at once
     (the caller can load the network meanwhile).
 
-    Both are decoded first; when their pixels fit :data:`~llha_cli.sift_gate.SIFT_PIXEL_BUDGET`
-    their SIFT runs on two threads (OpenCV's SIFT does not keep 2 cores busy on its own:
-    two 1536 px images took 767 ms this way against 895 ms one after the other), else one
-    after the other on one thread: the second then reuses the memory the first freed
-    (on two threads glibc keeps it in the first thread's arena, and the peak doubles)."""
+    Both are decoded first; when their pixels fit :data:`PAIR_SIFT_PIXEL_BUDGET` their SIFT
+    runs on two threads (OpenCV's SIFT does not keep 2 cores busy on its own: two 1536 px
+    images took 767 ms this way against 895 ms one after the other), else one after the
+    other on one thread: the second then reuses the memory the first freed
+    (on two threads glibc keeps it in the first thread's arena, and the peak doubles: two
+    1.5-megapixel images peaked at 893 MiB against 480 MiB, ``bench_process.py``)."""
     futures = (Future(), Future())
 
     def work():
+        try:
+            extract_both()
+        except BaseException as e:  # e.g. no thread to start: never leave the caller waiting
+            for f in futures:
+                if not f.done():
+                    f.set_exception(e)
+
+    def extract_both():
         inputs = []
         for img, name in ((img1, names[0]), (img2, names[1])):
             try:
@@ -245,7 +257,7 @@ def extract_pair_async(
                 f.set_exception(inp if isinstance(inp, Exception) else failed)
             return
         todo = list(zip(inputs, futures))
-        if sum(inp.pixels for inp in inputs) <= SIFT_PIXEL_BUDGET:
+        if sum(inp.pixels for inp in inputs) <= PAIR_SIFT_PIXEL_BUDGET:
             inp, f = todo.pop()
             threading.Thread(target=_run_into, args=(f, detect_features, inp, max_keypoints, keep_image),
                              name="llha-extract").start()  # fmt: skip
@@ -258,7 +270,7 @@ def extract_pair_async(
 
 def extract_pair(img1: "ImageInput | LoadedImage", img2: "ImageInput | LoadedImage",
                  **options) -> tuple[ImageFeatures, ImageFeatures]:  # fmt: skip
-    """:func:`extract_features` of two images on two threads; ``options``: those of
+    """:func:`extract_features` of two images (:func:`extract_pair_async`); ``options``: those of
     :func:`extract_pair_async` (``max_keypoints``, ``max_size``, ``names``, ``keep_image``)."""
     return extract_pair_async(img1, img2, **options).result()
 

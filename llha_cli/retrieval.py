@@ -40,7 +40,7 @@ def retrieval_descriptors(path: str | Path) -> np.ndarray:
     none for an unreadable image (its pairs fail later, with the reason, in the batch)."""
     try:
         gray = load_image(path, RETRIEVAL_MAX_SIZE).gray
-    except ImageError:
+    except (ImageError, OSError, cv2.error):
         return np.zeros((0, 128), np.float32)
     return root_sift(detect_sift(gray, RETRIEVAL_MAX_KEYPOINTS).descriptors)
 

@@ -187,3 +187,18 @@ def test_pairs_on_several_threads_give_what_one_thread_gives(five_pairs, tmp_pat
         assert report.ok + report.failed == 15
     assert batch_documents(tmp_path / "1") == batch_documents(tmp_path / "3")
     assert batch_summary(tmp_path / "1") == batch_summary(tmp_path / "3")  # in pair order
+
+
+def test_resume_keeps_0_4_results_made_with_the_exact_search(run_cli, five_pairs, tmp_path, test_weights):
+    out = tmp_path / "out"
+    assert _batch(run_cli, five_pairs, out, test_weights).returncode == 0
+    for p in out.glob("*__*.json"):  # as llha 0.4 wrote them: no nn_search in the settings
+        doc = json.loads(p.read_text())
+        del doc["settings"]["nn_search"]
+        p.write_text(json.dumps(doc))
+    assert _batch(run_cli, five_pairs, out, test_weights, "--resume").returncode == 0
+    lines = [json.loads(x) for x in (out / "summary.jsonl").read_text().splitlines()]
+    assert all(x["resumed"] for x in lines)
+    proc = _batch(run_cli, five_pairs, out, test_weights, "--resume", "--nn-search", "approximate")
+    assert proc.returncode == 0
+    assert not any(json.loads(x)["resumed"] for x in (out / "summary.jsonl").read_text().splitlines())

@@ -41,7 +41,8 @@ MaxKeypoints = Annotated[
     Optional[int],
     typer.Option(
         "--max-keypoints",
-        help=f"SIFT keypoints per image (default {DEFAULT_MAX_KEYPOINTS}; {MAPPING_MAX_KEYPOINTS} with --colmap-db).",
+        help=f"SIFT keypoints per image (default {DEFAULT_MAX_KEYPOINTS}; {MAPPING_MAX_KEYPOINTS} for batch "
+        "--colmap-db).",
         show_default=False,
     ),
 ]
