@@ -116,13 +116,17 @@ def test_a_second_batch_on_the_same_folder_is_refused(run_cli, five_pairs, tmp_p
 
 
 def test_ctrl_c_says_how_to_resume(five_pairs, tmp_path, test_weights):
-    out = tmp_path / "out"
+    out, many = tmp_path / "out", tmp_path / "many"
+    many.mkdir()
+    for k in range(4):  # 24 images, 276 pairs: far more than run before the interrupt arrives
+        for p in five_pairs.iterdir():
+            (many / f"{k}_{p.name}").symlink_to(p)
     cmd = [
         sys.executable,
         "-m",
         "llha_cli",
         "batch",
-        str(five_pairs),
+        str(many),
         "--out-dir",
         str(out),
         "--weights",
