@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
 import numpy as np
+from bench_frontier import FAIL, ROOT, SETS  # the same development sets and failure error
 
 from llha_cli import Matcher
 from llha_cli.data.realpairs import read_pairs_jsonl
@@ -26,10 +26,6 @@ from llha_cli.features import RATIO_TEST_THRESHOLD, match_nearest_neighbour
 from llha_cli.geometry import rotation_error_deg, translation_error_deg
 from llha_cli.nn_index import build_cell_index, match_nearest_neighbour_cells
 from llha_cli.pipeline import extract_pair
-
-SETS = ("kitti", "middlebury_mview", "scannet_samples", "sevenscenes_kitchen", "lund_door")
-ROOT = Path(__file__).resolve().parents[2] / "shared" / "data" / "realpairs"
-FAIL = (180.0, 90.0)
 
 
 def pose_error(matcher: Matcher, f1, f2, pair) -> tuple[float, float]:

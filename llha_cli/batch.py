@@ -65,7 +65,12 @@ def folder_pairs(
     """Pairs of the images in ``folder`` sorted by name: consecutive, within ``window``, or
     all; with ``retrieval`` also each image with its ``retrieval`` most similar images
     (:mod:`llha_cli.retrieval`, small SIFT on ``workers`` threads). In name order."""
-    images = folder_images(folder)
+    return _image_pairs(folder_images(folder), exhaustive, window, retrieval, workers)
+
+
+def _image_pairs(images: list[Path], exhaustive: bool = False, window: int | None = None,
+                 retrieval: int | None = None, workers: int = 2) -> list[PairSpec]:  # fmt: skip
+    """:func:`folder_pairs` of a listed folder."""
     n = len(images)
     reach = n if exhaustive else (window if window is not None else (0 if retrieval else 1))
     pairs = {(i, j) for i in range(n) for j in range(i + 1, min(n, i + reach + 1))}
@@ -80,10 +85,10 @@ def mapping_pairs(folder: Path) -> list[PairSpec]:
     """The pairs ``--colmap-db`` matches by default: all of them up to
     :data:`MAPPING_EXHAUSTIVE_MAX_IMAGES` images, beyond that each image with the next
     :data:`MAPPING_WINDOW` by name and its :data:`MAPPING_RETRIEVAL` most similar images."""
-    n = len(folder_images(folder))
-    if n <= MAPPING_EXHAUSTIVE_MAX_IMAGES:
-        return folder_pairs(folder, exhaustive=True)
-    return folder_pairs(folder, window=MAPPING_WINDOW, retrieval=MAPPING_RETRIEVAL)
+    images = folder_images(folder)
+    if len(images) <= MAPPING_EXHAUSTIVE_MAX_IMAGES:
+        return _image_pairs(images, exhaustive=True)
+    return _image_pairs(images, window=MAPPING_WINDOW, retrieval=MAPPING_RETRIEVAL)
 
 
 def read_pairs_file(path: Path, image_dir: Path | None = None) -> list[PairSpec]:

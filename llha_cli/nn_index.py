@@ -46,6 +46,14 @@ def _squared_distances(a: np.ndarray, b: np.ndarray, sq_a: np.ndarray, sq_b: np.
     return d
 
 
+def cell_sums(descriptors: np.ndarray, assign: np.ndarray, cells: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per cell, the sum of its descriptors (cells x D, one matrix product) and their count
+    (cells). ``descriptors``: N x D float32; ``assign``: N cell indices."""
+    members = np.zeros((cells, len(descriptors)), np.float32)
+    members[assign, np.arange(len(descriptors))] = 1
+    return members @ descriptors, np.bincount(assign, minlength=cells)
+
+
 def kmeans(descriptors: np.ndarray, cells: int, iterations: int = KMEANS_ITERATIONS) -> np.ndarray:
     """``cells`` k-means centroids (cells x D float32) of ``descriptors`` (N x D float32,
     N >= cells), started from the descriptors at evenly spaced ranks, ``iterations`` Lloyd
@@ -54,13 +62,9 @@ def kmeans(descriptors: np.ndarray, cells: int, iterations: int = KMEANS_ITERATI
     n = len(d)
     sq = (d * d).sum(1)
     centroids = d[np.linspace(0, n - 1, cells).round().astype(np.int64)].copy()
-    members = np.zeros((cells, n), np.float32)
     for _ in range(iterations):
         assign = _squared_distances(d, centroids, sq, (centroids * centroids).sum(1)).argmin(1)
-        counts = np.bincount(assign, minlength=cells)
-        members[:] = 0
-        members[assign, np.arange(n)] = 1
-        sums = members @ d  # the cells' sums as one product
+        sums, counts = cell_sums(d, assign, cells)
         filled = counts > 0
         centroids[filled] = sums[filled] / counts[filled, None].astype(np.float32)
     return centroids

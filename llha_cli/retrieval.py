@@ -20,7 +20,7 @@ import numpy as np
 
 from .features import detect_sift
 from .images import ImageError, load_image
-from .nn_index import kmeans, nearest_centroid
+from .nn_index import cell_sums, kmeans, nearest_centroid
 from .threads import single_threaded
 
 RETRIEVAL_MAX_KEYPOINTS = 1000
@@ -59,11 +59,8 @@ def vlad_vectors(per_image: Sequence[np.ndarray], vocabulary_size: int = VOCABUL
     for i, d in enumerate(per_image):
         if not len(d):
             continue
-        assign = nearest_centroid(d, vocabulary)
-        members = np.zeros((k, len(d)), np.float32)
-        members[assign, np.arange(len(d))] = 1
-        counts = members.sum(1, keepdims=True)
-        residual = members @ d - counts * vocabulary  # sum over each word of (descriptor - centroid)
+        sums, counts = cell_sums(d, nearest_centroid(d, vocabulary), k)
+        residual = sums - counts[:, None].astype(np.float32) * vocabulary  # per word: sum of (descriptor - centroid)
         residual /= np.maximum(np.linalg.norm(residual, axis=1, keepdims=True), 1e-12)  # intra-normalisation
         v = residual.ravel()
         v = np.sign(v) * np.sqrt(np.abs(v))
