@@ -12,6 +12,17 @@ import cv2
 import numpy as np
 
 
+def median(values: np.ndarray) -> float:
+    """The median of any number of values, NaN when one is NaN or there are none, as
+    ``np.median`` gives it; without numpy.ma, which ``np.median`` imports on its first call
+    (about 25 ms of every ``llha match``)."""
+    v = np.sort(np.asarray(values).ravel())
+    n = len(v)
+    if n == 0 or np.isnan(v[-1]):
+        return float("nan")
+    return float(v[n // 2]) if n % 2 else float((v[n // 2 - 1] + v[n // 2]) / 2)
+
+
 def normalize_keypoints(kpts: np.ndarray, K: np.ndarray) -> np.ndarray:
     """Pixels to normalised camera coordinates. ``kpts``: N x 2, ``K``: 3 x 3 -> N x 2."""
     kpts = np.asarray(kpts, dtype=np.float64).reshape(-1, 2)

@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass
 import cv2
 import numpy as np
 
-from .geometry import homogeneous, normalize_keypoints
+from .geometry import homogeneous, median, normalize_keypoints
 
 # Below it a pair is not verified: 2000 raw matches always leave COLMAP's 15 "inliers" by chance.
 # benchmarks/bench_verification.py (135 realpairs positives, 100 pairs of images of two
@@ -148,7 +148,7 @@ def classify_pair(
     if n_e:
         p1 = normalize_keypoints(pts1_px[inliers], K1)
         p2 = normalize_keypoints(pts2_px[inliers], K2)
-        angle = float(np.median(triangulation_angles_deg(p1, p2, R, t)))
+        angle = median(triangulation_angles_deg(p1, p2, R, t))
     else:
         angle = 0.0
     parallax = angle >= MIN_TRIANGULATION_ANGLE_DEG

@@ -113,3 +113,21 @@ def test_match_and_info_on_the_cpu_never_import_torch(probe, example_dir, tmp_pa
     assert report == {"code": 0, "torch": False}, out.stderr
     report, out = probe("match", a, b, "--K", K, "--backend", "numpy", "--device", "cuda")
     assert report == {"code": 2, "torch": False} and "CPU only" in out.stderr, out.stderr
+
+
+def test_match_start_up_skips_modules_it_does_not_need(example_dir, tmp_path):
+    """numpy.ma (np.median's first call) and rich.table (a summary table) cost about 50 ms of
+    a small pair's whole ``llha match``, the run printing its summary included."""
+    import subprocess
+
+    from conftest import REPO, _cli_env
+
+    a, b, K = example_dir / "leuvenA.jpg", example_dir / "leuvenB.jpg", example_dir / "K.txt"
+    probe = _PROBE.replace('"torch" in sys.modules', '[m for m in ("numpy.ma", "rich.table") if m in sys.modules]')
+    out = subprocess.run(
+        [sys.executable, "-c", probe, json.dumps(["match", str(a), str(b), "--K", str(K)])],
+        capture_output=True, text=True, timeout=120, env=_cli_env(), cwd=REPO,
+    )  # fmt: skip
+    report = json.loads(out.stderr.strip().splitlines()[-1])
+    assert report == {"code": 0, "torch": []}, out.stderr
+    assert "kept by the network" in out.stderr and "median triangulation angle" in out.stderr

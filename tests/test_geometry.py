@@ -101,3 +101,14 @@ def test_mean_focal():
     K1 = np.diag([500.0, 510.0, 1.0])
     K2 = np.diag([700.0, 690.0, 1.0])
     assert mean_focal(K1, K2) == pytest.approx(600.0)
+
+
+def test_median_is_numpys_median():
+    from llha_cli.geometry import median
+
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 3, 10, 11, 1000):
+        v = rng.normal(size=n).astype(np.float32)
+        assert median(v) == float(np.median(v))
+    assert np.isnan(median(np.array([1.0, np.nan, 2.0])))
+    assert np.isnan(median(np.zeros(0)))

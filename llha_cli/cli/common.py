@@ -42,6 +42,21 @@ def warn(message: str) -> None:
     err.print(f"[yellow]warning:[/] {escape(message)}", highlight=False, soft_wrap=True)
 
 
+def print_fields(rows: list[tuple[str, str]]) -> None:
+    """``name  value`` lines on stderr, the names bold and aligned, the values literal
+    (file names may contain rich markup). Plain lines, not a rich Table: its import costs
+    about 25 ms, a tenth of a small pair's whole ``llha match``."""
+    import textwrap
+
+    width = max(len(name) for name, _ in rows)
+    indent = " " * (width + 2)
+    for name, value in rows:
+        lines = textwrap.wrap(value, max(20, err.width - len(indent))) or [""]
+        err.print(f"[bold]{name:<{width}}[/]  {escape(lines[0])}", highlight=False, soft_wrap=True)
+        for line in lines[1:]:
+            err.print(indent + escape(line), highlight=False, soft_wrap=True)
+
+
 def check_at_least(option: str, value: Optional[float], minimum: float) -> None:
     """Fail unless ``value`` (when given) is at least ``minimum``."""
     if value is not None and value < minimum:

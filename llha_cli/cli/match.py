@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.markup import escape
 
 from ..defaults import DEFAULT_MAX_LINES
 from . import options as o
@@ -15,11 +14,11 @@ from .common import (
     check_at_least,
     check_input_image,
     check_not_an_input,
-    err,
     fail,
     intrinsics_options,
     load_matcher,
     open_colmap,
+    print_fields,
     warn,
     write_stdout,
 )
@@ -27,49 +26,30 @@ from .common import (
 
 def print_summary(result, image1: Path, image2: Path) -> None:
     """The human summary of a :class:`~llha_cli.pipeline.MatchResult` on stderr."""
-    from rich.table import Table
-
     for w in result.warnings:
         warn(w)
     c = result.counts()
-    table = Table(show_header=False, box=None, pad_edge=False)
-    table.add_column(style="bold")
-    table.add_column()
-    table.add_row(
-        "images",
-        escape(
-            f"{image1.name} ({result.image_size1[0]}x{result.image_size1[1]}) -> "
-            f"{image2.name} ({result.image_size2[0]}x{result.image_size2[1]})"
-        ),
-    )
     i1, i2 = result.intrinsics1, result.intrinsics2
-    table.add_row(
-        "intrinsics", escape(f"{i1.source} ({i1.origin})" + ("" if i2 is i1 else f" / {i2.source} ({i2.origin})"))
-    )
-    table.add_row("keypoints", f"{c['keypoints1']} / {c['keypoints2']}")
-    table.add_row(
-        "matches",
-        f"{c['matches']} nearest-neighbour, {c['network_inliers']} kept by the network, "
-        f"{c['inliers']} inliers ({100 * c['inlier_ratio']:.1f}%)",
-    )
     fallback = f" (fallback: {result.pose_fallback})" if result.pose_fallback else ""
-    table.add_row("pose", escape(result.pose_method + fallback))
-    ax = result.rotation_axis
-    table.add_row("rotation", f"{result.rotation_angle_deg:.2f} deg about ({ax[0]:+.3f}, {ax[1]:+.3f}, {ax[2]:+.3f})")
-    t = result.t
-    g = result.geometry
-    undetermined = "" if g is None or g.translation_determined else " [yellow](undetermined)[/]"
-    table.add_row("translation", f"({t[0]:+.3f}, {t[1]:+.3f}, {t[2]:+.3f}) (unit length){undetermined}")
+    ax, t, g, tm = result.rotation_axis, result.t, result.geometry, result.timings
+    undetermined = "" if g is None or g.translation_determined else " (undetermined)"
+    rows = [
+        ("images", f"{image1.name} ({result.image_size1[0]}x{result.image_size1[1]}) -> "
+                   f"{image2.name} ({result.image_size2[0]}x{result.image_size2[1]})"),
+        ("intrinsics", f"{i1.source} ({i1.origin})" + ("" if i2 is i1 else f" / {i2.source} ({i2.origin})")),
+        ("keypoints", f"{c['keypoints1']} / {c['keypoints2']}"),
+        ("matches", f"{c['matches']} nearest-neighbour, {c['network_inliers']} kept by the network, "
+                    f"{c['inliers']} inliers ({100 * c['inlier_ratio']:.1f}%)"),
+        ("pose", result.pose_method + fallback),
+        ("rotation", f"{result.rotation_angle_deg:.2f} deg about ({ax[0]:+.3f}, {ax[1]:+.3f}, {ax[2]:+.3f})"),
+        ("translation", f"({t[0]:+.3f}, {t[1]:+.3f}, {t[2]:+.3f}) (unit length){undetermined}"),
+    ]  # fmt: skip
     if g is not None:
-        table.add_row(
-            "geometry",
-            f"{g.config}: median triangulation angle {g.median_triangulation_angle_deg:.2f} deg, "
-            f"homography explains {g.num_H_inliers} / {g.num_E_inliers} inliers",
-        )
-    tm = result.timings
+        rows.append(("geometry", f"{g.config}: median triangulation angle {g.median_triangulation_angle_deg:.2f} deg, "
+                                 f"homography explains {g.num_H_inliers} / {g.num_E_inliers} inliers"))  # fmt: skip
     stages = ("load", "sift", "matching", "network", "pose", "total")
-    table.add_row("timings", ", ".join(f"{k} {1000 * tm[k]:.0f} ms" for k in stages))
-    err.print(table)
+    rows.append(("timings", ", ".join(f"{k} {1000 * tm[k]:.0f} ms" for k in stages)))
+    print_fields(rows)
 
 
 def colmap_names(image1: Path, image2: Path) -> tuple[str, str]:

@@ -7,6 +7,7 @@ from typing import Optional
 
 import typer
 
+from ..defaults import DEFAULT_MAX_KEYPOINTS
 from .common import check_at_least, err, fail, progress_bar
 
 
@@ -45,9 +46,13 @@ def train(
         "proportional", help="proportional: every pair equally likely; equal: every --data folder equally likely."
     ),
     feature_cache: Optional[Path] = typer.Option(None, help="Folder to cache SIFT features of validation images."),
+    val_max_keypoints: int = typer.Option(
+        DEFAULT_MAX_KEYPOINTS, help="SIFT keypoints per validation image (validate at the N the model will run)."
+    ),
 ):
     """Train LLHA-Net (resumes from OUT/state.safetensors when present)."""
     check_at_least("--val-max-pairs", val_max_pairs, 1)
+    check_at_least("--val-max-keypoints", val_max_keypoints, 8)
     if mix not in ("proportional", "equal"):
         fail(f"unknown --mix {mix!r} (proportional, equal)")
     for p in [*data, *([val_data] if val_data else []), *val_pairs]:
@@ -86,8 +91,9 @@ def train(
     try:
         per_folder = [load_cache(d) for d in data]
         val_syn = load_cache(val_data, 300) if val_data else []
+        val_cache = FeatureCache(feature_cache, val_max_keypoints)
         val_real = load_validation_pairs(
-            val_pairs, val_max_pairs, FeatureCache(feature_cache), log=lambda line: err.print(line, highlight=False)
+            val_pairs, val_max_pairs, val_cache, log=lambda line: err.print(line, highlight=False)
         )
     except (FileNotFoundError, ValueError, OSError) as e:
         fail(str(e))
