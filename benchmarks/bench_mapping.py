@@ -4,7 +4,8 @@ COLMAP's own pipeline, on the scenes of ``../shared/data/scenes`` with ground-tr
     python benchmarks/bench_mapping.py [--scenes llff_fern ...] [--max-images 20] [--llha-args "..."]
 
 Per scene, on the same images (evenly spaced, ``--max-images``) and the same focal prior
-(``meta/intrinsics_prior.json``):
+(``meta/intrinsics_prior.json``; ``--no-prior``: none on either side, llha without ``--K`` and
+COLMAP with its own guess, as a new user runs them):
 
 - **COLMAP**: pycolmap SIFT (``--colmap-features``, default 8192: COLMAP's own), exhaustive matching and its geometric
   verification, incremental mapping (``llha_cli.data.sfm.reconstruct_scene``);
@@ -31,7 +32,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2] / "shared" / "data" / "scenes"
 
 
-def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], threads: int) -> dict:
+def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], threads: int, prior: bool = True) -> dict:
     from llha_cli.data.sfm import (
         SfmConfig,
         _incremental_mapping,
@@ -49,7 +50,7 @@ def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], th
     db = work / "database.db"
     cmd = [sys.executable, "-m", "llha_cli", "batch", str(images), "--out-dir", str(work / "pairs"),
            "--colmap-db", str(db), "-q", *extra]  # fmt: skip
-    prior = focal_prior(scene_dir)
+    prior = focal_prior(scene_dir) if prior else None
     if prior:
         cx, cy = _principal_point(prior, images / names[0])
         cmd += ["--K", f"{prior['f']},{prior['f']},{cx},{cy}"]
@@ -78,12 +79,15 @@ def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], th
     return out
 
 
-def run_colmap(scene_dir: Path, max_images: int, work: Path, threads: int, features: int) -> dict:
+def run_colmap(scene_dir: Path, max_images: int, work: Path, threads: int, features: int, prior: bool = True) -> dict:
     from llha_cli.data.sfm import SfmConfig, reconstruct_scene
 
     t0 = time.perf_counter()
     scene = reconstruct_scene(
-        scene_dir, work, SfmConfig(max_images=max_images, threads=threads, max_features=features), log=lambda _: None
+        scene_dir,
+        work,
+        SfmConfig(max_images=max_images, threads=threads, max_features=features, use_focal_prior=prior),
+        log=lambda _: None,
     )
     s = scene.summary
     times = s.get("times", {})
@@ -101,6 +105,7 @@ def main() -> None:
     ap.add_argument("--llha-args", default="", help="more llha batch options, e.g. '--max-keypoints 8000'")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--colmap-features", type=int, default=8192, help="pycolmap SIFT features per image")
+    ap.add_argument("--no-prior", action="store_true", help="no focal prior on either side: a new user's run")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     scenes = [p for p in list_scenes(ROOT) if (p / "meta" / "gt_cameras.json").is_file()]
@@ -110,8 +115,12 @@ def main() -> None:
     for scene_dir in scenes:
         names = scene_images(scene_dir, args.max_images)
         with tempfile.TemporaryDirectory() as tmp:
-            colmap = run_colmap(scene_dir, args.max_images, Path(tmp) / "colmap", args.threads, args.colmap_features)
-            llha = run_llha(scene_dir, names, Path(tmp) / "llha", shlex.split(args.llha_args), args.threads)
+            colmap = run_colmap(
+                scene_dir, args.max_images, Path(tmp) / "colmap", args.threads, args.colmap_features, not args.no_prior
+            )
+            llha = run_llha(
+                scene_dir, names, Path(tmp) / "llha", shlex.split(args.llha_args), args.threads, not args.no_prior
+            )
         rows.append({"scene": scene_dir.name, "colmap": colmap, "llha": llha})
         for who, r in (("COLMAP", colmap), ("llha", llha)):
             gt = r.get("gt") or {}

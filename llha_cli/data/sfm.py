@@ -48,6 +48,7 @@ class SfmConfig:
     max_images: int = 0  # per scene, evenly spaced in name order; 0 = every image (matching is quadratic)
     max_features: int = 4096  # pycolmap SIFT features per image, for the reconstruction only
     refine_focal: bool = True  # let bundle adjustment refine the prior focal length
+    use_focal_prior: bool = True  # meta/intrinsics_prior.json's focal; False: COLMAP's own guess, as for a new user
     init_min_tri_angle: float = 16.0  # COLMAP's default for the initial pair, degrees
     min_registered_fraction: float = 0.5  # scenes registering fewer images are skipped
     max_reprojection_px: float = 1.5  # scenes with a worse mean reprojection error are skipped
@@ -142,7 +143,7 @@ def reconstruct_scene(
         shutil.rmtree(work_dir)
     work_dir.mkdir(parents=True)
     names = scene_images(scene_dir, cfg.max_images)
-    prior = focal_prior(scene_dir)
+    prior = focal_prior(scene_dir) if cfg.use_focal_prior else None
     if len(names) < 2:  # nothing to reconstruct (and pycolmap reads every image when given none)
         summary = {"scene": scene_dir.name, "n_input": len(names), "n_registered": 0, "config": asdict(cfg)}
         atomic_write_text(summary_path, json.dumps(summary, indent=1))
