@@ -10,6 +10,9 @@ DEFAULT_MAX_KEYPOINTS = 2000
 # (benchmarks/bench_mapping.py: at 2000 keypoints and a window, COLMAP leaves images out)
 MAPPING_MAX_KEYPOINTS = 8000
 MAPPING_NN_SEARCH = "approximate"
+# Images without intrinsics: one fundamental matrix per pair and the prior focal length, so every
+# pair of an image writes the same camera (a per-pair shared-focal fit gives each pair its own)
+MAPPING_UNCALIBRATED = "fundamental"
 MAPPING_EXHAUSTIVE_MAX_IMAGES = 100
 MAPPING_WINDOW = 10  # above that: each image with the next 10 by name
 MAPPING_RETRIEVAL = 20  # and with its 20 most similar images (llha_cli.retrieval)

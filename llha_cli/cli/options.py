@@ -22,6 +22,7 @@ from ..defaults import (
     DEFAULT_ROBUST,
     MAPPING_MAX_KEYPOINTS,
     MAPPING_NN_SEARCH,
+    MAPPING_UNCALIBRATED,
     NN_SEARCHES,
 )
 from ..errors import ConfigError
@@ -36,7 +37,12 @@ CameraId2 = Annotated[Optional[int], typer.Option("--camera-id2", help="COLMAP c
 Weights = Annotated[Optional[Path], typer.Option("--weights", help=WEIGHTS_HELP)]
 Device = Annotated[str, typer.Option("--device", help="Device for the network (cpu, cuda, cuda:0, mps).")]
 Backend = Annotated[str, typer.Option("--backend", help=BACKEND_HELP)]
-Uncalibrated = Annotated[str, typer.Option("--uncalibrated", help=UNCALIBRATED_HELP)]
+Uncalibrated = Annotated[
+    Optional[str],
+    typer.Option(
+        "--uncalibrated", help=f"{UNCALIBRATED_HELP} Default auto; {MAPPING_UNCALIBRATED} for batch --colmap-db."
+    ),
+]
 MaxKeypoints = Annotated[
     Optional[int],
     typer.Option(
@@ -101,7 +107,7 @@ MATCHER_OPTIONS = (
     ("weights", Weights, None),
     ("device", Device, "cpu"),
     ("backend", Backend, "auto"),
-    ("uncalibrated", Uncalibrated, "auto"),
+    ("uncalibrated", Uncalibrated, None),
     ("max_keypoints", MaxKeypoints, None),
     ("max_size", MaxSize, None),
     ("nn_search", NnSearch, None),
@@ -120,8 +126,8 @@ def with_matcher_options(pose: bool = True, mapping: bool = False):
     :class:`~llha_cli.matcher_config.MatcherConfig` (a bad value is a one-line failure
     before the command body runs). With ``mapping`` (``llha batch``), a run that writes
     ``--colmap-db`` (a map is wanted) takes the mapping defaults for the options not given:
-    :data:`MAPPING_MAX_KEYPOINTS` and :data:`MAPPING_NN_SEARCH`; every other run
-    :data:`DEFAULT_MAX_KEYPOINTS` and the exact search (so ``llha match --colmap-db`` gives
+    :data:`MAPPING_MAX_KEYPOINTS`, :data:`MAPPING_NN_SEARCH` and :data:`MAPPING_UNCALIBRATED`;
+    every other run :data:`DEFAULT_MAX_KEYPOINTS`, the exact search and ``auto`` (so ``llha match --colmap-db`` gives
     the same pair result as without it)."""
     added = [
         inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation)
@@ -144,6 +150,8 @@ def with_matcher_options(pose: bool = True, mapping: bool = False):
                 options["max_keypoints"] = MAPPING_MAX_KEYPOINTS if maps else DEFAULT_MAX_KEYPOINTS
             if options.get("nn_search") is None:
                 options["nn_search"] = MAPPING_NN_SEARCH if maps else "exact"
+            if options.get("uncalibrated") is None and "uncalibrated" in names:
+                options["uncalibrated"] = MAPPING_UNCALIBRATED if maps else "auto"
             return command(config=matcher_config(**options), **kwargs)
 
         wrapper.__signature__ = signature.replace(parameters=own + added)
