@@ -69,6 +69,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--per-set", type=int, default=40)
     ap.add_argument("--budgets", type=int, nargs="+", default=[2000, 4000, 8000])
+    ap.add_argument("--weights", type=Path, default=None, help="llha's checkpoint (default: the bundled one)")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--plot", type=Path, help="PNG of AUC@10 against time per pair (needs matplotlib)")
     args = ap.parse_args()
@@ -77,7 +78,7 @@ def main() -> None:
         raise SystemExit(f"no development sets under {ROOT}")
     rows = []
     for budget in args.budgets:
-        base = Matcher(max_keypoints=budget)
+        base = Matcher(max_keypoints=budget, weights=args.weights)
         methods = {"llha (default)": None, "PoseLib, ratio test, SIFT": False, "PoseLib, ratio test, RootSIFT": True}
         for name, rootsift in methods.items():
             per_set, times = {}, []

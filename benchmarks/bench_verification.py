@@ -114,6 +114,7 @@ def main() -> None:
     ap.add_argument("--negatives", type=int, default=200, help="pairs of images of different scenes")
     ap.add_argument("--scene-negatives", type=int, default=0, help="pairs of one scene that share no view")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--weights", type=Path, default=None, help="checkpoint (default: the bundled one)")
     ap.add_argument("--out", type=Path, help="JSONL of every pair's signals")
     ap.add_argument("--rows", type=Path, nargs="+", help="read the signals from these JSONL (earlier --out) instead")
     ap.add_argument("--fit", type=Path, help="fit the verification model on every pair and write it here")
@@ -132,7 +133,7 @@ def main() -> None:
     sets = {s: read_pairs_jsonl(ROOT / s / "pairs.jsonl") for s in SETS if (ROOT / s / "pairs.jsonl").is_file()}
     if len(sets) < 2 and args.negatives:
         raise SystemExit(f"needs at least two sets under {ROOT}")
-    matcher = Matcher()
+    matcher = Matcher(weights=args.weights)
     rows = []
     for name, pairs in sets.items():
         for i in np.linspace(0, len(pairs) - 1, min(args.per_set, len(pairs))).round().astype(int):
