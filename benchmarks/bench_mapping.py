@@ -106,6 +106,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--colmap-features", type=int, default=8192, help="pycolmap SIFT features per image")
     ap.add_argument("--no-prior", action="store_true", help="no focal prior on either side: a new user's run")
+    ap.add_argument("--no-colmap", action="store_true", help="llha only (COLMAP's side measured in another run)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     scenes = [p for p in list_scenes(ROOT) if (p / "meta" / "gt_cameras.json").is_file()]
@@ -115,14 +116,14 @@ def main() -> None:
     for scene_dir in scenes:
         names = scene_images(scene_dir, args.max_images)
         with tempfile.TemporaryDirectory() as tmp:
-            colmap = run_colmap(
+            colmap = None if args.no_colmap else run_colmap(
                 scene_dir, args.max_images, Path(tmp) / "colmap", args.threads, args.colmap_features, not args.no_prior
-            )
+            )  # fmt: skip
             llha = run_llha(
                 scene_dir, names, Path(tmp) / "llha", shlex.split(args.llha_args), args.threads, not args.no_prior
             )
         rows.append({"scene": scene_dir.name, "colmap": colmap, "llha": llha})
-        for who, r in (("COLMAP", colmap), ("llha", llha)):
+        for who, r in (("COLMAP", colmap), ("llha", llha)) if colmap else (("llha", llha),):
             gt = r.get("gt") or {}
             print(f"{scene_dir.name:32s} {who:6s} registered {r['n_registered']}/{r['n_input']}, {r['points']} points,"
                   f" rotation error vs GT median {gt.get('rot_err_median_deg', float('nan')):.3f} deg,"

@@ -13,6 +13,9 @@ MAPPING_NN_SEARCH = "approximate"
 # Images without intrinsics: one fundamental matrix per pair and the prior focal length, so every
 # pair of an image writes the same camera (a per-pair shared-focal fit gives each pair its own)
 MAPPING_UNCALIBRATED = "fundamental"
+# PoseLib's iteration cap per pair (20,000 otherwise): at 8000 keypoints most pairs of a scene
+# ran to the cap, and 2000 verified as many pairs in a sixth of the time (README, mapping)
+MAPPING_RANSAC_ITERATIONS = 2000
 MAPPING_EXHAUSTIVE_MAX_IMAGES = 100
 MAPPING_WINDOW = 10  # above that: each image with the next 10 by name
 MAPPING_RETRIEVAL = 20  # and with its 20 most similar images (llha_cli.retrieval)

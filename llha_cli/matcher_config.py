@@ -46,7 +46,9 @@ class MatcherConfig:
     ``robust``: one of :data:`~llha_cli.defaults.ROBUST_METHODS`; ``uncalibrated``: the
     model for pairs without intrinsics (:data:`~llha_cli.defaults.UNCALIBRATED_MODELS`);
     ``nn_search``: ``exact`` (brute force) or ``approximate`` (k-means cells,
-    :mod:`llha_cli.nn_index`: several times faster at thousands of keypoints).
+    :mod:`llha_cli.nn_index`: several times faster at thousands of keypoints);
+    ``ransac_iterations``: the robust estimator's iteration cap, None for its own (PoseLib
+    sampling best first: 20,000; OpenCV: 1,000).
     """
 
     weights: str | None = None
@@ -60,6 +62,7 @@ class MatcherConfig:
     seed: int = 0
     uncalibrated: str = "auto"
     nn_search: str = "exact"
+    ransac_iterations: int | None = None
 
     def __post_init__(self):
         if self.weights is not None:
@@ -76,6 +79,8 @@ class MatcherConfig:
         _check_int("max_keypoints", self.max_keypoints, MIN_MATCHES)
         if self.max_size is not None:
             _check_int("max_size", self.max_size, 16)
+        if self.ransac_iterations is not None:
+            _check_int("ransac_iterations", self.ransac_iterations, 1)
         _check_int("seed", self.seed, 0, MAX_SEED)
         if not (isinstance(self.keep_logit, (int, float)) and math.isfinite(self.keep_logit)):
             raise ConfigError(f"keep_logit {self.keep_logit!r}: must be a finite number (a logit)")

@@ -363,6 +363,7 @@ class Matcher:
             "backend": self.backend,
             "uncalibrated": self.uncalibrated,
             "nn_search": self.config.nn_search,
+            "ransac_iterations": self.config.ransac_iterations,
             "min_matches": MIN_MATCHES,
             "model": self.model.config.to_dict(),
         }

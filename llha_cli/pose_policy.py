@@ -90,7 +90,8 @@ def uncalibrated_pose(
     """(estimate, intrinsics 1, intrinsics 2) of ``model`` (an estimator of the one
     registry) on matches normalised with the prior K's: the shared-focal fit reports the
     focal length it found as the intrinsics."""
-    est = estimate_pose(model, corr, intr1.K, intr2.K, config.ransac_threshold_px, config.seed, scores=scores)
+    est = estimate_pose(model, corr, intr1.K, intr2.K, config.ransac_threshold_px, config.seed, scores=scores,
+                        max_iterations=config.ransac_iterations)  # fmt: skip
     if model == "fundamental" or est is None:
         return est, intr1, intr2
     out = []
@@ -146,6 +147,7 @@ def estimate_pair_pose(
                     config.ransac_threshold_px,
                     config.seed,
                     scores=logits[kept],
+                    max_iterations=config.ransac_iterations,
                 )
         if est is not None:
             inliers = np.zeros(n, bool)

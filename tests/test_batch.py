@@ -170,6 +170,7 @@ def test_colmap_db_maps_by_default_and_reports_a_graph_that_falls_apart(run_cli,
     # images without intrinsics: one F per pair with the prior focal, so each image keeps one camera
     # (a per-pair focal fit gave an image a new focal in each pair, and the database refused them)
     assert doc["settings"]["uncalibrated"] == "fundamental"
+    assert doc["settings"]["ransac_iterations"] == 2000  # MAPPING_RANSAC_ITERATIONS
     assert [x for x in lines if x["status"] != "ok"] == [], proc.stderr
     assert "99_unrelated.png" in proc.stderr and "parts" in proc.stderr, proc.stderr
     assert "21 pairs of 7 images, 8000 keypoints, approximate nearest-neighbour search" in proc.stderr
@@ -178,7 +179,8 @@ def test_colmap_db_maps_by_default_and_reports_a_graph_that_falls_apart(run_cli,
     assert run_cli("batch", folder, "--out-dir", out2, "--weights", test_weights, "-q").returncode in (0, 1)
     lines2 = [json.loads(x) for x in (out2 / "summary.jsonl").read_text().splitlines()]
     assert len(lines2) == 6
-    assert json.loads((out2 / lines2[0]["result"]).read_text())["settings"]["max_keypoints"] == 2000
+    settings2 = json.loads((out2 / lines2[0]["result"]).read_text())["settings"]
+    assert settings2["max_keypoints"] == 2000 and settings2["ransac_iterations"] is None
 
 
 def test_pairs_on_several_threads_give_what_one_thread_gives(five_pairs, tmp_path, test_weights):

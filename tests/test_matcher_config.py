@@ -28,6 +28,8 @@ from llha_cli.matcher_config import MatcherConfig
         ("uncalibrated", "guess", "uncalibrated model 'guess'"),
         ("backend", "jax", "backend 'jax'"),
         ("nn_search", "fast", "nn_search 'fast'"),
+        ("ransac_iterations", 0, "ransac_iterations 0"),
+        ("ransac_iterations", 2.5, "ransac_iterations 2.5"),
     ],
 )
 def test_bad_values_fail_at_construction(field, value, needle):

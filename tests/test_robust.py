@@ -58,6 +58,31 @@ def test_registry_has_one_entry_per_estimator():
     assert {"network", "irls", "refine", "ranked", "rotation", "ransac", "magsac", "poselib"} <= set(ESTIMATORS)
 
 
+def test_every_estimator_takes_an_iteration_cap():
+    import inspect
+
+    for name, estimator in ESTIMATORS.items():
+        assert "max_iterations" in inspect.signature(estimator).parameters, name
+
+
+@pytest.mark.parametrize("method", ["ransac"] + (["poselib"] if poselib_available() else []))
+def test_iteration_cap_bounds_the_search(method):
+    corr, R, t, K, true = scene(3, outlier_fraction=0.6)
+    found = estimate_pose(method, corr, K, K, 1.0, seed=0)
+    assert (found.inliers == true).mean() > 0.95
+    capped = estimate_pose(method, corr, K, K, 1.0, seed=0, max_iterations=2)  # a clean sample: 1% a draw
+    assert capped is None or (capped.inliers == true).mean() < 0.9
+
+
+@pytest.mark.skipif(not poselib_available(), reason="poselib not installed")
+def test_prosac_options_keep_the_minimum_below_the_cap():
+    from llha_cli.robust.poselib_fits import PROSAC_OPTIONS, prosac_options
+
+    assert prosac_options() == PROSAC_OPTIONS and prosac_options() is not PROSAC_OPTIONS
+    assert prosac_options(2000) == {"min_iterations": 100, "max_iterations": 2000}
+    assert prosac_options(10) == {"min_iterations": 10, "max_iterations": 10}
+
+
 @pytest.mark.parametrize("method", ["ransac", "magsac"] + (["poselib"] if poselib_available() else []))
 def test_thresholds_are_pixels_at_any_focal_length(method):
     counts = []

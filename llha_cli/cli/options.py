@@ -22,6 +22,7 @@ from ..defaults import (
     DEFAULT_ROBUST,
     MAPPING_MAX_KEYPOINTS,
     MAPPING_NN_SEARCH,
+    MAPPING_RANSAC_ITERATIONS,
     MAPPING_UNCALIBRATED,
     NN_SEARCHES,
 )
@@ -75,6 +76,14 @@ DeprecatedThreshold = Annotated[
 RansacThreshold = Annotated[
     float, typer.Option("--ransac-threshold", help="Robust estimator inlier threshold, pixels.")
 ]
+RansacIterations = Annotated[
+    Optional[int],
+    typer.Option(
+        "--ransac-iterations",
+        help="Most RANSAC iterations per pair (default: the estimator's own, 20000 for PoseLib; "
+        f"{MAPPING_RANSAC_ITERATIONS} for batch --colmap-db).",
+    ),
+]
 TransformThreshold = Annotated[
     float, typer.Option("--transform-threshold", help="Inlier threshold of the 2D transform fit (register), pixels.")
 ]
@@ -115,9 +124,10 @@ MATCHER_OPTIONS = (
     ("keep_logit", KeepLogit, 0.0),
     ("threshold", DeprecatedThreshold, None),
     ("ransac_threshold", RansacThreshold, DEFAULT_RANSAC_THRESHOLD_PX),
+    ("ransac_iterations", RansacIterations, None),
     ("seed", Seed, 0),
 )
-POSE_OPTIONS = ("uncalibrated", "robust", "ransac_threshold")
+POSE_OPTIONS = ("uncalibrated", "robust", "ransac_threshold", "ransac_iterations")
 
 
 def with_matcher_options(pose: bool = True, mapping: bool = False):
@@ -126,8 +136,9 @@ def with_matcher_options(pose: bool = True, mapping: bool = False):
     :class:`~llha_cli.matcher_config.MatcherConfig` (a bad value is a one-line failure
     before the command body runs). With ``mapping`` (``llha batch``), a run that writes
     ``--colmap-db`` (a map is wanted) takes the mapping defaults for the options not given:
-    :data:`MAPPING_MAX_KEYPOINTS`, :data:`MAPPING_NN_SEARCH` and :data:`MAPPING_UNCALIBRATED`;
-    every other run :data:`DEFAULT_MAX_KEYPOINTS`, the exact search and ``auto`` (so ``llha match --colmap-db`` gives
+    :data:`MAPPING_MAX_KEYPOINTS`, :data:`MAPPING_NN_SEARCH`, :data:`MAPPING_UNCALIBRATED` and
+    :data:`MAPPING_RANSAC_ITERATIONS`; every other run :data:`DEFAULT_MAX_KEYPOINTS`, the exact
+    search, ``auto`` and the estimator's own iterations (so ``llha match --colmap-db`` gives
     the same pair result as without it)."""
     added = [
         inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation)
@@ -152,6 +163,8 @@ def with_matcher_options(pose: bool = True, mapping: bool = False):
                 options["nn_search"] = MAPPING_NN_SEARCH if maps else "exact"
             if options.get("uncalibrated") is None and "uncalibrated" in names:
                 options["uncalibrated"] = MAPPING_UNCALIBRATED if maps else "auto"
+            if options.get("ransac_iterations") is None and maps:
+                options["ransac_iterations"] = MAPPING_RANSAC_ITERATIONS
             return command(config=matcher_config(**options), **kwargs)
 
         wrapper.__signature__ = signature.replace(parameters=own + added)
@@ -172,6 +185,7 @@ def matcher_config(
     keep_logit: float = 0.0,
     threshold: Optional[float] = None,
     ransac_threshold: float = DEFAULT_RANSAC_THRESHOLD_PX,
+    ransac_iterations: Optional[int] = None,
     seed: int = 0,
 ):
     """The command's :class:`~llha_cli.matcher_config.MatcherConfig` from its options, or a
@@ -185,6 +199,7 @@ def matcher_config(
         return MatcherConfig(
             weights=weights, device=device, backend=backend, max_keypoints=max_keypoints, max_size=max_size,
             nn_search=nn_search, robust=robust, keep_logit=keep, ransac_threshold_px=ransac_threshold, seed=seed,
+            ransac_iterations=ransac_iterations,
             uncalibrated=uncalibrated,
         )  # fmt: skip
     except ConfigError as e:
@@ -197,6 +212,7 @@ _OPTION_NAMES = {
     "nn_search": "--nn-search",
     "keep_logit": "--keep-logit",
     "ransac_threshold_px": "--ransac-threshold",
+    "ransac_iterations": "--ransac-iterations",
     "robust method": "--robust",
     "backend": "--backend",
     "device": "--device",

@@ -67,13 +67,23 @@ def poselib_essential(
 PROSAC_OPTIONS: dict = {"min_iterations": 100, "max_iterations": 20000}
 
 
+def prosac_options(max_iterations: int | None = None) -> dict:
+    """:data:`PROSAC_OPTIONS`, the iteration cap replaced by ``max_iterations`` when given."""
+    if max_iterations is None:
+        return dict(PROSAC_OPTIONS)
+    n = int(max_iterations)
+    return {"min_iterations": min(PROSAC_OPTIONS["min_iterations"], n), "max_iterations": n}
+
+
 @register_estimator("poselib")
-def _poselib_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None):
+def _poselib_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None):
     """PoseLib LO-RANSAC; with ``scores``, PROSAC: the matches are sampled best first
     (inliers are reported in the caller's order)."""
     if scores is None:
-        return poselib_essential(corr, K1, K2, threshold_px, seed)
-    return poselib_prosac(corr, K1, K2, threshold_px, seed, scores, PROSAC_OPTIONS)
+        n = max_iterations
+        cap = None if n is None else {"min_iterations": min(1000, int(n)), "max_iterations": int(n)}  # PoseLib's min
+        return poselib_essential(corr, K1, K2, threshold_px, seed, options=cap)
+    return poselib_prosac(corr, K1, K2, threshold_px, seed, scores, prosac_options(max_iterations))
 
 
 def poselib_prosac(
@@ -114,7 +124,8 @@ def _ransac_options(threshold_px: float, seed: int, progressive: bool) -> dict:
 
 
 def shared_focal_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshold_px: float,
-                      seed: int = 0, scores: np.ndarray | None = None) -> PoseEstimate | None:  # fmt: skip
+                      seed: int = 0, scores: np.ndarray | None = None,
+                      max_iterations: int | None = None) -> PoseEstimate | None:  # fmt: skip
     """PoseLib's relative pose with one unknown focal length shared by both images
     (principal points from the prior K's); sets ``focal_px``. PROSAC order by ``scores``."""
     import poselib
@@ -126,7 +137,11 @@ def shared_focal_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np
     x2 = np.asarray(pts2, np.float64)[order] - K2[:2, 2]
     try:
         pair, info = poselib.estimate_shared_focal_relative_pose(
-            x1, x2, np.zeros(2), {**_ransac_options(threshold_px, seed, scores is not None), **PROSAC_OPTIONS}, {}
+            x1,
+            x2,
+            np.zeros(2),
+            {**_ransac_options(threshold_px, seed, scores is not None), **prosac_options(max_iterations)},
+            {},
         )
     except Exception:  # poselib raises plain RuntimeError / ValueError on degenerate input
         return None
@@ -140,7 +155,8 @@ def shared_focal_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np
 
 
 def fundamental_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshold_px: float,
-                     seed: int = 0, scores: np.ndarray | None = None) -> PoseEstimate | None:  # fmt: skip
+                     seed: int = 0, scores: np.ndarray | None = None,
+                     max_iterations: int | None = None) -> PoseEstimate | None:  # fmt: skip
     """PoseLib's fundamental matrix (no intrinsics used), then ``E = K2^T F K1`` with the
     prior K's and the cheirality test for R, t. PROSAC order by ``scores``."""
     import poselib
@@ -151,7 +167,7 @@ def fundamental_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.
     x1, x2 = np.asarray(pts1, np.float64)[order], np.asarray(pts2, np.float64)[order]
     try:
         F, info = poselib.estimate_fundamental(
-            x1, x2, {**_ransac_options(threshold_px, seed, scores is not None), **PROSAC_OPTIONS}, {}
+            x1, x2, {**_ransac_options(threshold_px, seed, scores is not None), **prosac_options(max_iterations)}, {}
         )
     except Exception:
         return None
@@ -170,15 +186,15 @@ def fundamental_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.
 
 
 @register_estimator("shared-focal")
-def _shared_focal_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None):
+def _shared_focal_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None):
     """:func:`shared_focal_pose` under the common signature: ``corr`` normalised with the
     prior ``K1`` / ``K2`` (their principal points are kept, the focal length is found)."""
     pts1, pts2 = denormalize_keypoints(corr[:, :2], K1), denormalize_keypoints(corr[:, 2:], K2)
-    return shared_focal_pose(pts1, pts2, K1, K2, threshold_px, seed, scores)
+    return shared_focal_pose(pts1, pts2, K1, K2, threshold_px, seed, scores, max_iterations)
 
 
 @register_estimator("fundamental")
-def _fundamental_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None):
+def _fundamental_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None):
     """:func:`fundamental_pose` under the common signature (F on pixels, then E with K1 / K2)."""
     pts1, pts2 = denormalize_keypoints(corr[:, :2], K1), denormalize_keypoints(corr[:, 2:], K2)
-    return fundamental_pose(pts1, pts2, K1, K2, threshold_px, seed, scores)
+    return fundamental_pose(pts1, pts2, K1, K2, threshold_px, seed, scores, max_iterations)

@@ -2,11 +2,13 @@
 
 Every estimator is a function
 
-    estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None) -> PoseEstimate | None
+    estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None)
+        -> PoseEstimate | None
 
 over normalised correspondences ``corr`` (N x 4), the two 3 x 3 intrinsics, an inlier
 threshold in **pixels**, a seed, and optionally the network's per-match ``scores``
-(logits, higher = more likely an inlier) and its own essential matrix ``E_net``. It returns
+(logits, higher = more likely an inlier), its own essential matrix ``E_net`` and a cap on
+the RANSAC iterations (``max_iterations``; None: the estimator's own, unused without RANSAC). It returns
 None on failure (too few points, degenerate sample, no solution). Estimators are found by
 name in :data:`ESTIMATORS` (:func:`estimate_pose` looks them up).
 
@@ -82,6 +84,7 @@ def estimate_pose(
     seed: int = 0,
     scores: np.ndarray | None = None,
     E_net: np.ndarray | None = None,
+    max_iterations: int | None = None,
 ) -> PoseEstimate | None:
     """Run the estimator registered as ``name`` (see the module docstring)."""
     if name not in ESTIMATORS:
@@ -97,6 +100,7 @@ def estimate_pose(
         seed=int(seed),
         scores=scores,
         E_net=E_net,
+        max_iterations=max_iterations,
     )
 
 
