@@ -245,8 +245,8 @@ def report(rows: list[dict], args) -> None:
         th = args.threshold
         fit_rates = {"negatives_rejected": float((conf_all[neg] < th).mean()),
                      "correct_positives_kept": float((conf_all[label] >= th).mean())}  # fmt: skip
-        fit = {"command": "python benchmarks/bench_verification.py --per-set {} --negatives {} --fit {}".format(
-                   args.per_set, args.negatives, args.fit),
+        fit = {"command": f"python benchmarks/bench_verification.py --per-set {args.per_set} --negatives "
+                          f"{args.negatives} --scene-negatives {args.scene_negatives} --fit {args.fit}",
                "held_out_sweep": {f"{t:.1f}": [float((conf[neg] < t).mean()), float((conf[label] >= t).mean())]
                                   for t in (0.1, 0.2, 0.3, 0.4, 0.5)},
                "positives": int((~neg).sum()), "correct_positives": int(label.sum()), "negatives": int(neg.sum()),

@@ -10,9 +10,10 @@ DEFAULT_MAX_KEYPOINTS = 2000
 # (benchmarks/bench_mapping.py: at 2000 keypoints and a window, COLMAP leaves images out)
 MAPPING_MAX_KEYPOINTS = 8000
 MAPPING_NN_SEARCH = "approximate"
-# Images without intrinsics: one fundamental matrix per pair and the prior focal length, so every
-# pair of an image writes the same camera (a per-pair shared-focal fit gives each pair its own)
-MAPPING_UNCALIBRATED = "fundamental"
+# Images without intrinsics: E with the prior focal length, so every pair of an image writes the same
+# camera (a per-pair shared-focal fit gave each pair its own, and the database refused them); COLMAP
+# refines the focal length. "prior" over "fundamental" by bench_mapping.py --no-prior (README, mapping)
+MAPPING_UNCALIBRATED = "prior"
 # PoseLib's iteration cap per pair (20,000 otherwise): at 8000 keypoints most pairs of a scene
 # ran to the cap, and 2000 verified as many pairs in a sixth of the time (README, mapping)
 MAPPING_RANSAC_ITERATIONS = 2000

@@ -167,9 +167,9 @@ def test_colmap_db_maps_by_default_and_reports_a_graph_that_falls_apart(run_cli,
     assert len(lines) == 21  # all pairs of 7 images, not the 6 consecutive ones
     doc = json.loads((out / lines[0]["result"]).read_text())
     assert doc["settings"]["max_keypoints"] == 8000  # the mapping budget without --max-keypoints
-    # images without intrinsics: one F per pair with the prior focal, so each image keeps one camera
+    # images without intrinsics: the prior focal in every pair, so each image keeps one camera
     # (a per-pair focal fit gave an image a new focal in each pair, and the database refused them)
-    assert doc["settings"]["uncalibrated"] == "fundamental"
+    assert doc["settings"]["uncalibrated"] == "prior"
     assert doc["settings"]["ransac_iterations"] == 2000  # MAPPING_RANSAC_ITERATIONS
     assert [x for x in lines if x["status"] != "ok"] == [], proc.stderr
     assert "99_unrelated.png" in proc.stderr and "parts" in proc.stderr, proc.stderr
