@@ -88,7 +88,9 @@ def test_bundled_checkpoint_same_logits_and_E_as_torch():
         l64, E64 = _torch64_outputs(model, corr, side)[-1]
         ln, En = net.score(corr, side)
         assert ln.dtype == np.float64 and En.shape == (3, 3)
-        np.testing.assert_allclose(ln, l64, atol=1e-4)
+        # the float32 forward against a float64 reference: rounding, amplified by the stages
+        # (checkpoint v4: 2.1e-4 at worst over 3 x 1000 logits; v3: under 1e-4)
+        np.testing.assert_allclose(ln, l64, atol=5e-4)
         assert _same_E(E64, En, 1e-5)
         lt, Et = model.score(corr, side)  # the float32 torch forward: rounding apart, the same
         np.testing.assert_allclose(ln, lt, atol=1e-3)
