@@ -13,6 +13,7 @@ the pose error, RANSAC seed 0 (the default) everywhere.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -54,11 +55,14 @@ def classical(pair, budget: int, rootsift: bool, seed: int):
     return err, dt
 
 
-def llha(matcher: Matcher, pair):
-    """``llha match``'s path (both images extracted on two threads): (pose error, seconds)."""
+def llha(matcher: Matcher, pair, rootsift: bool = False):
+    """``llha match``'s path (both images extracted on two threads): (pose error, seconds).
+    ``rootsift``: the nearest neighbours (and the network's ratio scores) from RootSIFT."""
     t0 = time.perf_counter()
     try:
         f1, f2 = extract_pair(pair.image1, pair.image2, max_keypoints=matcher.max_keypoints, keep_image=False)
+        if rootsift:
+            f1, f2 = (dataclasses.replace(f, descriptors=root_sift(f.descriptors)) for f in (f1, f2))
         r = matcher.match_features(f1, f2, pair.K1, pair.K2)
     except LlhaError:
         return FAIL, time.perf_counter() - t0
@@ -70,6 +74,7 @@ def main() -> None:
     ap.add_argument("--per-set", type=int, default=40)
     ap.add_argument("--budgets", type=int, nargs="+", default=[2000, 4000, 8000])
     ap.add_argument("--weights", type=Path, default=None, help="llha's checkpoint (default: the bundled one)")
+    ap.add_argument("--llha-rootsift", action="store_true", help="also llha on RootSIFT nearest neighbours")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--plot", type=Path, help="PNG of AUC@10 against time per pair (needs matplotlib)")
     args = ap.parse_args()
@@ -80,14 +85,17 @@ def main() -> None:
     for budget in args.budgets:
         base = Matcher(max_keypoints=budget, weights=args.weights)
         methods = {"llha (default)": None, "PoseLib, ratio test, SIFT": False, "PoseLib, ratio test, RootSIFT": True}
+        if args.llha_rootsift:
+            methods = {"llha (default)": None, "llha, RootSIFT nearest neighbours": "llha-rootsift",
+                       **{k: v for k, v in methods.items() if v is not None}}  # fmt: skip
         for name, rootsift in methods.items():
             per_set, times = {}, []
             for set_name, pairs in sets.items():
                 idx = np.linspace(0, len(pairs) - 1, min(args.per_set, len(pairs))).round().astype(int)
                 errs = []
                 for i in idx:  # seed 0 for every estimator: what a user gets by default
-                    if rootsift is None:
-                        e, dt = llha(base, pairs[i])
+                    if rootsift is None or rootsift == "llha-rootsift":
+                        e, dt = llha(base, pairs[i], rootsift is not None)
                     else:
                         e, dt = classical(pairs[i], budget, rootsift, 0)
                     errs.append(e)
