@@ -8,8 +8,9 @@ written to a temp folder), alternating, --runs times each after one warm-up each
 find files and libraries in the page cache). Prints each median and the ratio of medians;
 also times `llha --help` and `llha --version`. `benchmarks/opencv_match.py` is the
 script: SIFT 2000 (the same detector settings as llha) + ratio test + USAC_MAGSAC +
-recoverPose. Peak memory: the largest resident set of each command over its runs (never below this
-script's own, which the child has before it execs).
+recoverPose. llha's modules are byte-compiled first, as an installed package's are. Peak
+memory: the largest resident set of each command over its runs (never below this script's
+own, which the child has before it execs).
 """
 
 from __future__ import annotations
@@ -72,6 +73,12 @@ def main() -> None:
     ap.add_argument("--extra-args", default="", help="more llha match options, e.g. '--robust magsac'")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
+    # Byte-compile both sides first, as `pip install` does: with PYTHONDONTWRITEBYTECODE set (as on
+    # this machine), an editable checkout otherwise recompiles llha's 43 modules in every run (40 ms)
+    import compileall
+
+    compileall.compile_dir(ROOT / "llha_cli", quiet=1)
+    compileall.compile_dir(ROOT / "weights", quiet=1)
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
