@@ -159,3 +159,14 @@ def test_cli_reports_bad_scene_folders_in_one_line(tmp_path, run_cli):
     for extra, needle in (([], "needs --scenes"), (["--scenes", tmp_path / "empty"], "no scene folders")):
         out = run_cli("data", "build", tmp_path / "d", "--source", "sfm", *extra)
         assert out.returncode == 2 and needle in out.stderr and "Traceback" not in out.stderr
+
+
+def test_a_cached_reconstruction_is_reused_only_with_its_focal_prior_setting():
+    from dataclasses import asdict
+
+    from llha_cli.data.sfm import SfmConfig, _reconstruction_settings
+
+    old = {k: v for k, v in asdict(SfmConfig()).items() if k != "use_focal_prior"}  # a cache from before the field
+    assert _reconstruction_settings(old) == _reconstruction_settings(asdict(SfmConfig()))
+    assert _reconstruction_settings(old) != _reconstruction_settings(asdict(SfmConfig(use_focal_prior=False)))
+    assert _reconstruction_settings(asdict(SfmConfig(max_keypoints=8000))) == _reconstruction_settings(old)

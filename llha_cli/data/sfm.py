@@ -244,7 +244,15 @@ def reconstruct_scene(
 def _reconstruction_settings(cfg: dict) -> dict:
     """The config fields a cached reconstruction depends on (missing = the default,
     which older caches used)."""
-    keys = ("max_images", "max_features", "refine_focal", "init_min_tri_angle", "min_registered_fraction", "seed")
+    keys = (
+        "max_images",
+        "max_features",
+        "refine_focal",
+        "use_focal_prior",
+        "init_min_tri_angle",
+        "min_registered_fraction",
+        "seed",
+    )
     default = asdict(SfmConfig())
     return {k: cfg.get(k, default[k]) for k in keys}
 
