@@ -16,7 +16,8 @@ def median(values: np.ndarray) -> float:
     """The median of any number of values, NaN when one is NaN or there are none, as
     ``np.median`` gives it; without numpy.ma, which ``np.median`` imports on its first call
     (about 25 ms of every ``llha match``)."""
-    v = np.sort(np.asarray(values).ravel())
+    v = np.asarray(values).ravel()
+    v = np.sort(v.astype(np.float64) if v.dtype.kind in "biu" else v)  # integers: np.median's float64 mean
     n = len(v)
     if n == 0 or np.isnan(v[-1]):
         return float("nan")

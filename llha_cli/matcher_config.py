@@ -80,7 +80,7 @@ class MatcherConfig:
         if self.max_size is not None:
             _check_int("max_size", self.max_size, 16)
         if self.ransac_iterations is not None:
-            _check_int("ransac_iterations", self.ransac_iterations, 1)
+            _check_int("ransac_iterations", self.ransac_iterations, 1, MAX_SEED)  # a C int in OpenCV and PoseLib
         _check_int("seed", self.seed, 0, MAX_SEED)
         if not (isinstance(self.keep_logit, (int, float)) and math.isfinite(self.keep_logit)):
             raise ConfigError(f"keep_logit {self.keep_logit!r}: must be a finite number (a logit)")

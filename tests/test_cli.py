@@ -132,3 +132,20 @@ def test_match_start_up_skips_modules_it_does_not_need(example_dir, tmp_path):
     report = json.loads(out.stderr.strip().splitlines()[-1])
     assert report == {"code": 0, "torch": []}, out.stderr
     assert "kept by the network" in out.stderr and "median triangulation angle" in out.stderr
+
+
+def test_summary_lines_wrap_under_their_value_and_keep_names_literal(monkeypatch):
+    import io
+
+    from rich.console import Console
+
+    from llha_cli.cli import common
+
+    out = io.StringIO()
+    monkeypatch.setattr(common, "err", Console(file=out, width=40, no_color=True))
+    common.print_fields([("images", "[bold]a-very-long-name.png -> another-long-name.png (751x563)"), ("pose", "x")])
+    lines = out.getvalue().splitlines()
+    assert lines[0].startswith("images  [bold]a-very-long-name.png")  # markup in a name is text
+    assert all(line.startswith(" " * 8) for line in lines[1:-1]) and len(lines) >= 3  # hanging indent
+    assert lines[-1] == "pose    x"
+    assert "another-long-name.png" in out.getvalue()  # not broken at its hyphens

@@ -112,3 +112,10 @@ def test_median_is_numpys_median():
         assert median(v) == float(np.median(v))
     assert np.isnan(median(np.array([1.0, np.nan, 2.0])))
     assert np.isnan(median(np.zeros(0)))
+
+
+def test_median_of_integers_is_a_float_mean():
+    from llha_cli.geometry import median
+
+    v = np.array([60, 120, 180, 240], np.uint8)  # the middle two would overflow uint8
+    assert median(v) == float(np.median(v)) == 150.0

@@ -74,13 +74,33 @@ def test_iteration_cap_bounds_the_search(method):
     assert capped is None or (capped.inliers == true).mean() < 0.9
 
 
-@pytest.mark.skipif(not poselib_available(), reason="poselib not installed")
 def test_prosac_options_keep_the_minimum_below_the_cap():
     from llha_cli.robust.poselib_fits import PROSAC_OPTIONS, prosac_options
 
     assert prosac_options() == PROSAC_OPTIONS and prosac_options() is not PROSAC_OPTIONS
     assert prosac_options(2000) == {"min_iterations": 100, "max_iterations": 2000}
     assert prosac_options(10) == {"min_iterations": 10, "max_iterations": 10}
+
+
+@pytest.mark.skipif(not poselib_available(), reason="poselib not installed")
+@pytest.mark.parametrize("name", ["poselib", "shared-focal", "fundamental"])
+def test_poselib_estimators_pass_the_cap_on(monkeypatch, name):
+    import poselib
+
+    seen = []
+    for fn in ("estimate_relative_pose", "estimate_shared_focal_relative_pose", "estimate_fundamental"):
+        real = getattr(poselib, fn)
+
+        def spy(*args, _real=real):
+            seen.append(next(a for a in args if isinstance(a, dict) and "max_iterations" in a))
+            return _real(*args)
+
+        monkeypatch.setattr(poselib, fn, spy)
+    corr, R, t, K, true = scene(4, outlier_fraction=0.3)
+    scores = np.where(true, 1.0, -1.0)
+    for cap, expected in ((None, 20000), (300, 300)):
+        estimate_pose(name, corr, K, K, 1.0, seed=0, scores=scores, max_iterations=cap)
+        assert seen[-1]["max_iterations"] == expected and seen[-1]["min_iterations"] <= expected, name
 
 
 @pytest.mark.parametrize("method", ["ransac", "magsac"] + (["poselib"] if poselib_available() else []))

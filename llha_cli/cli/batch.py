@@ -107,7 +107,9 @@ def batch(
     colmap_db: Optional[Path] = typer.Option(
         None,
         "--colmap-db",
-        help="Add every ok pair to a COLMAP database (for mapping: raises the default keypoints and pairs).",
+        help="Add every ok pair to a COLMAP database. For mapping, the options not given take the mapping "
+        "defaults: 8000 keypoints, approximate NN search, every pair up to 100 images, at most 2000 PoseLib "
+        "iterations, --uncalibrated prior.",
     ),
     register: Optional[str] = typer.Option(
         None,

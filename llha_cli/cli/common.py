@@ -48,10 +48,10 @@ def print_fields(rows: list[tuple[str, str]]) -> None:
     about 25 ms, a tenth of a small pair's whole ``llha match``."""
     import textwrap
 
-    width = max(len(name) for name, _ in rows)
+    width = max((len(name) for name, _ in rows), default=0)
     indent = " " * (width + 2)
     for name, value in rows:
-        lines = textwrap.wrap(value, max(20, err.width - len(indent))) or [""]
+        lines = textwrap.wrap(value, max(20, err.width - len(indent)), break_on_hyphens=False) or [""]
         err.print(f"[bold]{name:<{width}}[/]  {escape(lines[0])}", highlight=False, soft_wrap=True)
         for line in lines[1:]:
             err.print(indent + escape(line), highlight=False, soft_wrap=True)

@@ -80,8 +80,8 @@ RansacIterations = Annotated[
     Optional[int],
     typer.Option(
         "--ransac-iterations",
-        help="Most RANSAC iterations per pair (default: the estimator's own, 20000 for PoseLib; "
-        f"{MAPPING_RANSAC_ITERATIONS} for batch --colmap-db).",
+        help="Most RANSAC iterations per pair (default: the estimator's own, 20000 for PoseLib, 1000 for "
+        f"OpenCV; {MAPPING_RANSAC_ITERATIONS} for PoseLib in batch --colmap-db).",
     ),
 ]
 TransformThreshold = Annotated[
@@ -163,8 +163,8 @@ def with_matcher_options(pose: bool = True, mapping: bool = False):
                 options["nn_search"] = MAPPING_NN_SEARCH if maps else "exact"
             if options.get("uncalibrated") is None and "uncalibrated" in names:
                 options["uncalibrated"] = MAPPING_UNCALIBRATED if maps else "auto"
-            if options.get("ransac_iterations") is None and maps:
-                options["ransac_iterations"] = MAPPING_RANSAC_ITERATIONS
+            if options.get("ransac_iterations") is None and maps and options.get("robust") in ("auto", "poselib"):
+                options["ransac_iterations"] = MAPPING_RANSAC_ITERATIONS  # PoseLib's cap; OpenCV keeps its 1000
             return command(config=matcher_config(**options), **kwargs)
 
         wrapper.__signature__ = signature.replace(parameters=own + added)

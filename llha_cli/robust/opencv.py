@@ -50,10 +50,15 @@ def opencv_essential(
 @register_estimator("ransac")
 def _ransac_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None):
     """OpenCV RANSAC (uniform sampling; ``scores`` unused)."""
-    return opencv_essential(corr, K1, K2, "ransac", threshold_px, seed, max_iters=max_iterations or 1000)
+    return opencv_essential(corr, K1, K2, "ransac", threshold_px, seed, max_iters=_iterations(max_iterations))
 
 
 @register_estimator("magsac")
 def _magsac_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None):
     """OpenCV USAC_MAGSAC (``scores`` unused)."""
-    return opencv_essential(corr, K1, K2, "magsac", threshold_px, seed, max_iters=max_iterations or 1000)
+    return opencv_essential(corr, K1, K2, "magsac", threshold_px, seed, max_iters=_iterations(max_iterations))
+
+
+def _iterations(max_iterations: int | None) -> int:
+    """OpenCV's iteration cap: its own 1000 unless one is given."""
+    return 1000 if max_iterations is None else int(max_iterations)

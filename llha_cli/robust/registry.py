@@ -8,7 +8,8 @@ Every estimator is a function
 over normalised correspondences ``corr`` (N x 4), the two 3 x 3 intrinsics, an inlier
 threshold in **pixels**, a seed, and optionally the network's per-match ``scores``
 (logits, higher = more likely an inlier), its own essential matrix ``E_net`` and a cap on
-the RANSAC iterations (``max_iterations``; None: the estimator's own, unused without RANSAC). It returns
+the RANSAC iterations (``max_iterations``; None: the estimator's own; unused without RANSAC and
+by the pure-rotation fallback, which keeps its own bound). It returns
 None on failure (too few points, degenerate sample, no solution). Estimators are found by
 name in :data:`ESTIMATORS` (:func:`estimate_pose` looks them up).
 
