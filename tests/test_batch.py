@@ -173,7 +173,10 @@ def test_colmap_db_maps_by_default_and_reports_a_graph_that_falls_apart(run_cli,
     assert doc["settings"]["ransac_iterations"] == 2000  # MAPPING_RANSAC_ITERATIONS
     assert [x for x in lines if x["status"] != "ok"] == [], proc.stderr
     assert "99_unrelated.png" in proc.stderr and "parts" in proc.stderr, proc.stderr
-    assert "21 pairs of 7 images, 8000 keypoints, approximate nearest-neighbour search" in proc.stderr
+    assert (
+        "21 pairs of 7 images, 8000 keypoints, approximate nearest-neighbour search, at most 2000 RANSAC "
+        "iterations, without intrinsics: prior"
+    ) in proc.stderr
     # pair results alone keep the fast defaults
     out2 = tmp_path / "out2"
     assert run_cli("batch", folder, "--out-dir", out2, "--weights", test_weights, "-q").returncode in (0, 1)
@@ -181,6 +184,12 @@ def test_colmap_db_maps_by_default_and_reports_a_graph_that_falls_apart(run_cli,
     assert len(lines2) == 6
     settings2 = json.loads((out2 / lines2[0]["result"]).read_text())["settings"]
     assert settings2["max_keypoints"] == 2000 and settings2["ransac_iterations"] is None
+    # the mapping iteration cap is PoseLib's: OpenCV's estimators keep their own
+    out3 = tmp_path / "out3"
+    run_cli("batch", five_pairs, "--out-dir", out3, "--weights", test_weights, "--colmap-db", tmp_path / "db3.db",
+            "--window", "1", "--robust", "magsac", "-q")  # fmt: skip
+    lines3 = [json.loads(x) for x in (out3 / "summary.jsonl").read_text().splitlines()]
+    assert json.loads((out3 / lines3[0]["result"]).read_text())["settings"]["ransac_iterations"] is None
 
 
 def test_pairs_on_several_threads_give_what_one_thread_gives(five_pairs, tmp_path, test_weights):

@@ -172,6 +172,8 @@ def batch(
             escape(
                 f"{colmap_db}: {len(pairs)} pairs of {n_images} images, {config.max_keypoints} keypoints, "
                 f"{config.nn_search} nearest-neighbour search"
+                + (f", at most {config.ransac_iterations} RANSAC iterations" if config.ransac_iterations else "")
+                + f", without intrinsics: {config.uncalibrated}"
             ),
             highlight=False,
             soft_wrap=True,
