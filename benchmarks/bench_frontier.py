@@ -37,6 +37,12 @@ ROOT = Path(__file__).resolve().parents[2] / "shared" / "data" / "realpairs"
 FAIL = (180.0, 90.0)
 
 
+def evenly_spaced(pairs: list, per_set: int) -> list:
+    """At most ``per_set`` of a set's pairs, evenly spaced (the selection every benchmark here uses)."""
+    idx = np.linspace(0, len(pairs) - 1, min(per_set, len(pairs))).round().astype(int)
+    return [pairs[i] for i in idx]
+
+
 def classical(pair, budget: int, rootsift: bool, seed: int):
     """PoseLib on ratio-test matches: (pose error, seconds)."""
     t0 = time.perf_counter()
@@ -84,20 +90,18 @@ def main() -> None:
     rows = []
     for budget in args.budgets:
         base = Matcher(max_keypoints=budget, weights=args.weights)
-        methods = {"llha (default)": None, "PoseLib, ratio test, SIFT": False, "PoseLib, ratio test, RootSIFT": True}
+        # each method: pair -> (pose error, seconds); seed 0 for every estimator, what a user gets by default
+        methods = {"llha (default)": lambda p, m=base: llha(m, p)}
         if args.llha_rootsift:
-            methods = {"llha (default)": None, "llha, RootSIFT nearest neighbours": "llha-rootsift",
-                       **{k: v for k, v in methods.items() if v is not None}}  # fmt: skip
-        for name, rootsift in methods.items():
+            methods["llha, RootSIFT nearest neighbours"] = lambda p, m=base: llha(m, p, rootsift=True)
+        methods["PoseLib, ratio test, SIFT"] = lambda p, b=budget: classical(p, b, False, 0)
+        methods["PoseLib, ratio test, RootSIFT"] = lambda p, b=budget: classical(p, b, True, 0)
+        for name, run in methods.items():
             per_set, times = {}, []
             for set_name, pairs in sets.items():
-                idx = np.linspace(0, len(pairs) - 1, min(args.per_set, len(pairs))).round().astype(int)
                 errs = []
-                for i in idx:  # seed 0 for every estimator: what a user gets by default
-                    if rootsift is None or rootsift == "llha-rootsift":
-                        e, dt = llha(base, pairs[i], rootsift is not None)
-                    else:
-                        e, dt = classical(pairs[i], budget, rootsift, 0)
+                for pair in evenly_spaced(pairs, args.per_set):
+                    e, dt = run(pair)
                     errs.append(e)
                     times.append(dt)
                 e = np.array(errs)

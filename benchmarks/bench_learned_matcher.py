@@ -22,15 +22,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bench_frontier import FAIL, ROOT, SETS, evenly_spaced  # the same pairs and failure error
 
 from llha_cli.data.realpairs import read_pairs_jsonl
 from llha_cli.evaluation.metrics import pose_summary
 from llha_cli.geometry import normalize_keypoints, rotation_error_deg, translation_error_deg
 from llha_cli.robust import estimate_pose
-
-SETS = ("kitti", "middlebury_mview", "scannet_samples", "sevenscenes_kitchen", "lund_door")
-ROOT = Path(__file__).resolve().parents[2] / "shared" / "data" / "realpairs"
-FAIL = (180.0, 90.0)
 
 
 def main() -> None:
@@ -56,10 +53,9 @@ def main() -> None:
         raise SystemExit(f"no development sets under {ROOT}")
     per_set, times = {}, []
     for name, pairs in sets.items():
-        idx = np.linspace(0, len(pairs) - 1, min(args.per_set, len(pairs))).round().astype(int)
+        chosen = evenly_spaced(pairs, args.per_set)
         errs = []
-        for i in idx:
-            p = pairs[i]
+        for p in chosen:
             t0 = time.perf_counter()
             with torch.inference_mode():
                 f0 = extractor.extract(load_image(p.image1))
@@ -77,7 +73,7 @@ def main() -> None:
             errs.append(FAIL if est is None else (rotation_error_deg(est.R, p.R), translation_error_deg(est.t, p.t)))
         e = np.array(errs)
         per_set[name] = pose_summary(e[:, 0], e[:, 1])["AUC@10"]
-        print(f"{name}: AUC@10 {per_set[name]:.1f} ({len(idx)} pairs)", flush=True)
+        print(f"{name}: AUC@10 {per_set[name]:.1f} ({len(chosen)} pairs)", flush=True)
     mean = float(np.mean(list(per_set.values())))
     label = f"{'ALIKED' if args.features == 'aliked' else 'DISK'} + LightGlue + PoseLib"
     print(f"\n| method | {' | '.join(sets)} | mean | ms per pair |")

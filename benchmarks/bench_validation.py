@@ -13,13 +13,12 @@ import argparse
 import json
 from pathlib import Path
 
+from bench_frontier import ROOT, SETS  # the development sets
+
 from llha_cli.checkpoint import load_model
 from llha_cli.defaults import DEFAULT_MAX_KEYPOINTS
 from llha_cli.feature_cache import FeatureCache
 from llha_cli.training import load_validation_pairs, validation_metrics
-
-SETS = ("kitti", "middlebury_mview", "scannet_samples", "sevenscenes_kitchen", "lund_door")
-ROOT = Path(__file__).resolve().parents[2] / "shared" / "data" / "realpairs"
 
 
 def main() -> None:

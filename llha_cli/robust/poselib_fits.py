@@ -67,12 +67,21 @@ def poselib_essential(
 PROSAC_OPTIONS: dict = {"min_iterations": 100, "max_iterations": 20000}
 
 
+POSELIB_ITERATIONS: dict = {"min_iterations": 1000, "max_iterations": 100000}  # PoseLib's own defaults
+
+
+def capped_iterations(options: dict, max_iterations: int | None) -> dict:
+    """``options`` (min / max iterations) with the cap replaced by ``max_iterations`` when
+    given, the minimum lowered to it where it was above."""
+    if max_iterations is None:
+        return dict(options)
+    n = int(max_iterations)
+    return {"min_iterations": min(options["min_iterations"], n), "max_iterations": n}
+
+
 def prosac_options(max_iterations: int | None = None) -> dict:
     """:data:`PROSAC_OPTIONS`, the iteration cap replaced by ``max_iterations`` when given."""
-    if max_iterations is None:
-        return dict(PROSAC_OPTIONS)
-    n = int(max_iterations)
-    return {"min_iterations": min(PROSAC_OPTIONS["min_iterations"], n), "max_iterations": n}
+    return capped_iterations(PROSAC_OPTIONS, max_iterations)
 
 
 @register_estimator("poselib")
@@ -80,8 +89,7 @@ def _poselib_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=No
     """PoseLib LO-RANSAC; with ``scores``, PROSAC: the matches are sampled best first
     (inliers are reported in the caller's order)."""
     if scores is None:
-        n = max_iterations
-        cap = None if n is None else {"min_iterations": min(1000, int(n)), "max_iterations": int(n)}  # PoseLib's min
+        cap = None if max_iterations is None else capped_iterations(POSELIB_ITERATIONS, max_iterations)
         return poselib_essential(corr, K1, K2, threshold_px, seed, options=cap)
     return poselib_prosac(corr, K1, K2, threshold_px, seed, scores, prosac_options(max_iterations))
 
