@@ -21,6 +21,12 @@ MAPPING_EXHAUSTIVE_MAX_IMAGES = 100
 MAPPING_WINDOW = 10  # above that: each image with the next 10 by name
 MAPPING_RETRIEVAL = 20  # and with its 20 most similar images (llha_cli.retrieval)
 MIN_MAPPING_INLIERS = 15  # a verified pair links two images of the scene graph (COLMAP's min_num_inliers)
+# How --colmap-db writes a camera given without lens distortion (inline K, 3x3 K, EXIF or the prior):
+# "radial" as COLMAP's own extractor does, SIMPLE_RADIAL with k1 = 0 that its bundle adjustment refines
+# (fern's median rotation error vs GT 0.136 -> 0.058 deg, COLMAP's own 0.056: README, mapping);
+# "as-given" writes PINHOLE. A camera read from a COLMAP file or with distortion is written as given.
+COLMAP_CAMERA_MODELS = ("radial", "as-given")
+DEFAULT_COLMAP_CAMERA_MODEL = "radial"
 MIN_MATCHES = 8
 NN_SEARCHES = ("exact", "approximate")  # llha_cli.features / llha_cli.nn_index
 PROFILE_NAMES = ("paper", "cpu", "tiny")  # llha_cli.model.PROFILES, by name

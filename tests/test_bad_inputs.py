@@ -139,6 +139,19 @@ def test_nan_weights_are_named_as_corrupt(run_cli, leuven, tmp_path, test_weight
     _one_line_error(run_cli("match", a, b, "--K", K, "--weights", bad), str(bad), "NaN")
 
 
+def test_colmap_camera_setting(run_cli, leuven, tmp_path):
+    a, b, K = leuven
+    db = tmp_path / "m.db"
+    _one_line_error(
+        run_cli("match", a, b, "--K", K, "--colmap-db", db, "--colmap-camera", "fisheye"), "--colmap-camera"
+    )
+    assert not db.exists()
+    assert run_cli("match", a, b, "--K", K, "--colmap-db", db, "--colmap-camera", "as-given", "-q").returncode == 0
+    con = sqlite3.connect(db)
+    assert con.execute("SELECT model FROM cameras").fetchone()[0] == 1  # PINHOLE, as given
+    con.close()
+
+
 def test_a_non_sqlite_colmap_db_is_not_replaced(run_cli, leuven, tmp_path):
     a, b, K = leuven
     db = tmp_path / "x.db"

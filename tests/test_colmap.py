@@ -7,7 +7,14 @@ import numpy as np
 import pytest
 
 from llha_cli import Matcher, MatchResult
-from llha_cli.io.colmap import COLMAP_PAIR_ID_FACTOR, ColmapDatabase, ColmapDatabaseError, colmap_pair_id
+from llha_cli.camera import Intrinsics
+from llha_cli.io.colmap import (
+    COLMAP_PAIR_ID_FACTOR,
+    ColmapDatabase,
+    ColmapDatabaseError,
+    colmap_camera_params,
+    colmap_pair_id,
+)
 
 pytestmark = pytest.mark.usefixtures("single_thread_torch")
 
@@ -49,8 +56,9 @@ def test_colmap_database(corner_result, tmp_path):
     Fx1 = x1 @ F.T
     assert np.median(np.abs((x2 * Fx1).sum(1)) / np.hypot(Fx1[:, 0], Fx1[:, 1])) < 1.0
     cams = con.execute("SELECT model, width, height, params FROM cameras").fetchall()
-    assert len(cams) == 1 and cams[0][:3] == (1, 480, 360)
-    np.testing.assert_allclose(np.frombuffer(cams[0][3]), [400, 400, 240, 180])
+    # K without distortion: SIMPLE_RADIAL (model 2) with k1 = 0, for COLMAP's bundle adjustment to refine
+    assert len(cams) == 1 and cams[0][:3] == (2, 480, 360)
+    np.testing.assert_allclose(np.frombuffer(cams[0][3]), [400, 240, 180, 0])
     assert con.execute("SELECT COUNT(*) FROM frame_data").fetchone()[0] == 2
     con.close()
     # a second write with the same keypoints keeps everything; images are reused by name
@@ -108,3 +116,31 @@ def test_a_file_that_is_not_sqlite_is_refused_untouched(tmp_path):
     with pytest.raises(ColmapDatabaseError, match="not an SQLite database"):
         ColmapDatabase(path)
     assert path.read_bytes() == b"my notes"
+
+
+def test_camera_models_written():
+    K = np.array([[400.0, 0, 239.5], [0, 400, 179.5], [0, 0, 1]])
+    given = Intrinsics(K, "inline", "--K")
+    model, params = colmap_camera_params(given)
+    assert model == 2 and params.tolist() == [400, 240, 180, 0]  # SIMPLE_RADIAL, k1 = 0
+    model, params = colmap_camera_params(given, "as-given")
+    assert model == 1 and params.tolist() == [400, 400, 240, 180]  # PINHOLE
+    K2 = K.copy()
+    K2[1, 1] = 410
+    assert colmap_camera_params(Intrinsics(K2, "inline", "--K"))[0] == 1  # two focal lengths: PINHOLE
+    from_colmap = Intrinsics(K, "file", "cameras.txt", model="PINHOLE", camera_id=1)
+    assert colmap_camera_params(from_colmap)[0] == 1  # a COLMAP camera keeps its model
+    radial = Intrinsics(K, "file", "calib.yaml", np.array([0.1, 0, 0, 0, 0]), "OPENCV")
+    model, params = colmap_camera_params(radial)
+    assert model == 4 and params[4] == 0.1  # distortion given: written with it
+    with pytest.raises(ValueError, match="choose from"):
+        colmap_camera_params(given, "fisheye")
+
+
+def test_a_database_written_with_another_camera_setting_is_refused(corner_result, tmp_path):
+    path = tmp_path / "db.db"
+    with ColmapDatabase(path, "as-given") as db:
+        db.add_result(corner_result, "a.png", "b.png")
+    with ColmapDatabase(path) as db:
+        with pytest.raises(ColmapDatabaseError, match=r"camera 1 \(PINHOLE .*other intrinsics \(SIMPLE_RADIAL"):
+            db.add_result(corner_result, "a.png", "b.png")

@@ -9,6 +9,7 @@ import typer
 from rich.markup import escape
 
 from ..defaults import (
+    DEFAULT_COLMAP_CAMERA_MODEL,
     DEFAULT_REGISTER_THRESHOLD_PX,
     ENGINES,
     MAPPING_EXHAUSTIVE_MAX_IMAGES,
@@ -111,6 +112,7 @@ def batch(
         "defaults: 8000 keypoints, approximate NN search, every pair up to 100 images, at most 2000 PoseLib "
         "iterations, --uncalibrated prior.",
     ),
+    colmap_camera: o.ColmapCamera = DEFAULT_COLMAP_CAMERA_MODEL,
     register: Optional[str] = typer.Option(
         None,
         "--register",
@@ -135,6 +137,7 @@ def batch(
     if register is not None and colmap_db is not None:
         common.fail("--colmap-db takes relative poses: not with --register")
     register_threshold = o.transform_threshold(transform_threshold, register_threshold)
+    o.check_colmap_camera(colmap_camera)
     common.check_positive("--transform-threshold", register_threshold)
     if engine not in ENGINES:
         common.fail(f"--engine {engine!r}: choose from {', '.join(ENGINES)}")
@@ -165,7 +168,7 @@ def batch(
             common.err.print(
                 escape(f"ray: {'local cluster' if address is None else address}, {cpus} CPUs"), highlight=False
             )
-    db = common.open_colmap(colmap_db)
+    db = common.open_colmap(colmap_db, colmap_camera)
     if colmap_db is not None and not quiet:
         n_images = len({p.path1 for p in pairs} | {p.path2 for p in pairs})
         common.err.print(
@@ -173,7 +176,7 @@ def batch(
                 f"{colmap_db}: {len(pairs)} pairs of {n_images} images, {config.max_keypoints} keypoints, "
                 f"{config.nn_search} nearest-neighbour search"
                 + (f", at most {config.ransac_iterations} RANSAC iterations" if config.ransac_iterations else "")
-                + f", without intrinsics: {config.uncalibrated}"
+                + f", without intrinsics: {config.uncalibrated}, cameras without distortion: {colmap_camera}"
             ),
             highlight=False,
             soft_wrap=True,

@@ -11,6 +11,8 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
+from ..defaults import DEFAULT_COLMAP_CAMERA_MODEL
+
 err = Console(stderr=True)
 
 K_HELP = (
@@ -150,13 +152,13 @@ def write_stdout(text: str) -> None:
         fail(f"cannot write the result to stdout: {e.strerror or e}", code=1)
 
 
-def open_colmap(path: Optional[Path]):
+def open_colmap(path: Optional[Path], camera_model: str = DEFAULT_COLMAP_CAMERA_MODEL):
     if path is None:
         return None
     from ..io.colmap import ColmapDatabase
 
     try:
-        return ColmapDatabase(path)
+        return ColmapDatabase(path, camera_model)
     except OSError as e:
         fail(str(e))
 

@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from ..defaults import DEFAULT_MAX_LINES
+from ..defaults import DEFAULT_COLMAP_CAMERA_MODEL, DEFAULT_MAX_LINES
 from . import options as o
 from .common import (
     check_at_least,
@@ -80,6 +80,7 @@ def match(
     colmap_db: Optional[Path] = typer.Option(
         None, "--colmap-db", help="Add keypoints, matches and geometry to a COLMAP database."
     ),
+    colmap_camera: o.ColmapCamera = DEFAULT_COLMAP_CAMERA_MODEL,
     quiet: o.Quiet = False,
     config=None,
 ):
@@ -95,6 +96,7 @@ def match(
     from ..pipeline import PipelineError, extract_pair_async
 
     check_not_an_input((out, draw, colmap_db), (image1, image2))
+    o.check_colmap_camera(colmap_camera)
     if out is not None and out.suffix.lower() not in RESULT_SUFFIXES:
         fail(f"{out}: unsupported output type {out.suffix or '(none)'} (use .json or .npz)")
     if draw is not None and draw.suffix.lower() not in FIGURE_SUFFIXES:
@@ -142,7 +144,7 @@ def match(
             write_result(out, result)
         if draw is not None:
             write_image(draw, draw_result(result, f1.image, f2.image, draw_rejected, draw_max_lines, draw_epipolar))
-        db = open_colmap(colmap_db)
+        db = open_colmap(colmap_db, colmap_camera)
         if db is not None:
             db.add_result(result, *colmap_names(image1, image2), f1.descriptors, f2.descriptors)
             db.close()

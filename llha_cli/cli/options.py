@@ -17,6 +17,7 @@ from typing import Annotated, Optional
 import typer
 
 from ..defaults import (
+    COLMAP_CAMERA_MODELS,
     DEFAULT_MAX_KEYPOINTS,
     DEFAULT_RANSAC_THRESHOLD_PX,
     DEFAULT_ROBUST,
@@ -36,6 +37,23 @@ K2Option = Annotated[
 CameraId = Annotated[Optional[int], typer.Option("--camera-id", help="COLMAP camera id in --K (default: the first).")]
 CameraId2 = Annotated[Optional[int], typer.Option("--camera-id2", help="COLMAP camera id of the second image(s).")]
 Weights = Annotated[Optional[Path], typer.Option("--weights", help=WEIGHTS_HELP)]
+ColmapCamera = Annotated[
+    str,
+    typer.Option(
+        "--colmap-camera",
+        help="--colmap-db: how a camera given without distortion is written: radial (SIMPLE_RADIAL, k1 = 0, "
+        "refined by COLMAP's bundle adjustment, as COLMAP's own extractor writes it) or as-given (PINHOLE). "
+        "Cameras from a COLMAP file or with distortion are written as given.",
+    ),
+]
+
+
+def check_colmap_camera(value: str) -> str:
+    if value not in COLMAP_CAMERA_MODELS:
+        fail(f"--colmap-camera {value!r}: choose from {', '.join(COLMAP_CAMERA_MODELS)}")
+    return value
+
+
 Device = Annotated[str, typer.Option("--device", help="Device for the network (cpu, cuda, cuda:0, mps).")]
 Backend = Annotated[str, typer.Option("--backend", help=BACKEND_HELP)]
 Uncalibrated = Annotated[

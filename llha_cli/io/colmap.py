@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..camera import COLMAP_MODELS, Intrinsics
+from ..defaults import COLMAP_CAMERA_MODELS, DEFAULT_COLMAP_CAMERA_MODEL
 from ..errors import LlhaError
 from ..geometry import fundamental_from_essential
 
@@ -62,13 +63,22 @@ def colmap_pair_id(image_id1: int, image_id2: int) -> int:
     return a * COLMAP_PAIR_ID_FACTOR + b
 
 
-def colmap_camera_params(intr: Intrinsics) -> tuple[int, np.ndarray]:
+def colmap_camera_params(intr: Intrinsics, camera_model: str = DEFAULT_COLMAP_CAMERA_MODEL) -> tuple[int, np.ndarray]:
     """(COLMAP model id, float64 params) of intrinsics, principal point in COLMAP's
-    convention (+0.5). Intrinsics not from a COLMAP model are written as PINHOLE."""
+    convention (+0.5). ``camera_model`` (:data:`~llha_cli.defaults.COLMAP_CAMERA_MODELS`):
+    ``radial`` writes a camera given without distortion and with one focal length (inline or
+    3 x 3 K, EXIF, the prior) as SIMPLE_RADIAL with k1 = 0, so COLMAP's bundle adjustment
+    can estimate the lens's radial distortion; ``as-given`` writes it as PINHOLE. A camera
+    read from a COLMAP file keeps its model; one with distortion is written with it."""
+    if camera_model not in COLMAP_CAMERA_MODELS:
+        raise ValueError(f"COLMAP camera model {camera_model!r}: choose from {', '.join(COLMAP_CAMERA_MODELS)}")
     K = intr.K
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5
     d = np.zeros(4) if intr.distortion is None else np.r_[np.ravel(intr.distortion), np.zeros(4)][:4]
     model = intr.model if intr.model in COLMAP_MODELS else "PINHOLE"
+    undistorted_pinhole = intr.camera_id is None and intr.distortion is None and model == "PINHOLE"
+    if camera_model == "radial" and undistorted_pinhole and abs(fx - fy) <= 1e-9 * fx:
+        model = "SIMPLE_RADIAL"
     if model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL") and abs(fx - fy) > 1e-9 * fx:
         model = "OPENCV"
     if intr.distortion is not None and np.ravel(intr.distortion)[4:].any():
@@ -105,8 +115,11 @@ class ColmapDatabase:
     reads them as doubles).
     """
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, camera_model: str = DEFAULT_COLMAP_CAMERA_MODEL):
+        if camera_model not in COLMAP_CAMERA_MODELS:
+            raise ValueError(f"COLMAP camera model {camera_model!r}: choose from {', '.join(COLMAP_CAMERA_MODELS)}")
         self.path = Path(path)
+        self.camera_model = camera_model
         if self.path.is_file() and self.path.stat().st_size > 0:
             with open(self.path, "rb") as f:
                 if f.read(16) != SQLITE_HEADER:
@@ -139,7 +152,7 @@ class ColmapDatabase:
 
     def camera_id(self, intr: Intrinsics, width: int, height: int) -> int:
         """An existing camera with the same model, size and parameters, or a new one."""
-        model, params = colmap_camera_params(intr)
+        model, params = colmap_camera_params(intr, self.camera_model)
         for cid, *row in self.db.execute("SELECT camera_id, model, width, height, params FROM cameras"):
             if _same_camera(row, model, width, height, params):
                 return int(cid)
@@ -179,7 +192,7 @@ class ColmapDatabase:
     def _check_camera(self, name: str, camera_id: int, intr: Intrinsics, width: int, height: int) -> None:
         """The image's camera must be the one this result was computed with: otherwise the
         stored two-view geometries and the camera would disagree."""
-        model, params = colmap_camera_params(intr)
+        model, params = colmap_camera_params(intr, self.camera_model)
         row = self.db.execute(
             "SELECT model, width, height, params FROM cameras WHERE camera_id = ?", (camera_id,)
         ).fetchone()
@@ -188,9 +201,12 @@ class ColmapDatabase:
         if _same_camera(row, model, width, height, params):
             return
         old = np.frombuffer(row[3], np.float64) if row[3] else np.zeros(0)
+        names = {v[0]: k for k, v in COLMAP_MODELS.items()}
         raise ColmapDatabaseError(
-            f"{self.path}: image {name!r} is stored with camera {camera_id} (params {np.round(old, 3).tolist()}), "
-            f"this result used other intrinsics ({np.round(params, 3).tolist()}); use a new database or the same K"
+            f"{self.path}: image {name!r} is stored with camera {camera_id} ({names.get(int(row[0]), row[0])} "
+            f"{np.round(old, 3).tolist()}), this result used other intrinsics ({names[model]} "
+            f"{np.round(params, 3).tolist()}, --colmap-camera {self.camera_model}); use a new database or the same "
+            "K and --colmap-camera"
         )
 
     def has_pair(self, name1: str, name2: str) -> bool:
