@@ -84,8 +84,16 @@ def homogeneous(pts: np.ndarray) -> np.ndarray:
 
 def sampson_distance(pts1: np.ndarray, pts2: np.ndarray, M: np.ndarray) -> np.ndarray:
     """First-order geometric (Sampson) distance of ``pts2^T M pts1 = 0``, in the units of the
-    points: pixels with F, normalised coordinates with E. ``pts1``, ``pts2``: N x 2 -> N."""
+    points: pixels with F, normalised coordinates with E. ``pts1``, ``pts2``: N x 2;
+    ``M``: 3 x 3 -> N, or H x 3 x 3 (H hypotheses at once) -> H x N."""
     p1, p2 = homogeneous(pts1), homogeneous(pts2)
+    if M.ndim == 3:  # one product per side for all hypotheses: N x 3H, viewed as N x H x 3
+        n, h = len(p1), len(M)
+        Mp1 = (p1 @ M.reshape(3 * h, 3).T).reshape(n, h, 3)
+        Mtp2 = (p2 @ M.transpose(1, 0, 2).reshape(3, 3 * h)).reshape(n, h, 3)
+        num = np.einsum("nhi,ni->nh", Mp1, p2) ** 2
+        den = Mp1[..., 0] ** 2 + Mp1[..., 1] ** 2 + Mtp2[..., 0] ** 2 + Mtp2[..., 1] ** 2
+        return np.ascontiguousarray(np.sqrt(num / np.maximum(den, 1e-30)).T)
     Mp1, Mtp2 = p1 @ M.T, p2 @ M
     num = np.sum(p2 * Mp1, 1) ** 2
     den = Mp1[:, 0] ** 2 + Mp1[:, 1] ** 2 + Mtp2[:, 0] ** 2 + Mtp2[:, 1] ** 2

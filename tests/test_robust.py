@@ -1,7 +1,7 @@
 import cv2
 import numpy as np
 import pytest
-from helpers import random_rotation
+from helpers import random_rotation, synthetic_scene
 
 from llha_cli.geometry import rotation_error_deg, translation_error_deg
 from llha_cli.robust import ESTIMATORS, estimate_pose, opencv_essential, pose_from_network, poselib_available
@@ -272,3 +272,38 @@ def test_distinct_points_are_counted_without_numpy_ma():
     probe = "import sys, numpy as np; from llha_cli.robust.registry import enough_distinct_points as e; "
     probe += "e(np.eye(6, 4)); print('numpy.ma' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True).stdout.strip() == "False"
+
+
+def test_batched_sampson_distance_matches_one_hypothesis_at_a_time():
+    from llha_cli.geometry import essential_from_pose, sampson_distance
+
+    corr, R, t, _, _ = synthetic_scene(5, n=50, outliers=30)
+    rng = np.random.default_rng(0)
+    Es = np.stack([essential_from_pose(random_rotation(rng, 30), rng.normal(size=3)) for _ in range(7)])
+    batched = sampson_distance(corr[:, :2], corr[:, 2:4], Es)
+    assert batched.shape == (7, 80)
+    for E, row in zip(Es, batched):
+        np.testing.assert_allclose(row, sampson_distance(corr[:, :2], corr[:, 2:4], E), rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.skipif(not poselib_available(), reason="the five-point start uses PoseLib's solver")
+def test_ranked_no_ransac_pose_survives_planar_scenes_through_its_five_point_start():
+    from llha_cli.robust import pose_from_network_ranked
+
+    # a plane fills the view: the eight-point starts are degenerate, a five-point solution is not
+    K = np.array([[800.0, 0, 320], [0, 800, 240], [0, 0, 1]])
+    good = {8: 0, 0: 0}
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        R, t = random_rotation(rng, 10), np.array([1.0, 0.1, 0.05]) / np.linalg.norm([1.0, 0.1, 0.05])
+        X = np.c_[rng.uniform(-2, 2, 400), rng.uniform(-2, 2, 400), np.full(400, 6.0)]
+        X2 = X @ R.T + t
+        corr = np.c_[X[:, :2] / X[:, 2:], X2[:, :2] / X2[:, 2:]] + rng.normal(0, 0.3 / 800, (400, 4))
+        corr = np.r_[corr, rng.uniform(-0.4, 0.4, (600, 4))]
+        logits = np.r_[rng.normal(3, 0.5, 400), rng.normal(-1, 1.0, 600)]  # inliers ranked first
+        for minimal_top in good:
+            est = pose_from_network_ranked(corr, logits, K, K, minimal_top=minimal_top)
+            good[minimal_top] += max(rotation_error_deg(est.R, R), translation_error_deg(est.t, t)) < 5
+        again = pose_from_network_ranked(corr, logits, K, K)
+        assert np.array_equal(again.R, pose_from_network_ranked(corr, logits, K, K).R)  # deterministic
+    assert good[8] >= 7 and good[8] >= good[0] + 4, good  # measured: 8 of 10 against 2

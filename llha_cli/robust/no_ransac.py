@@ -3,6 +3,7 @@ none`` is ``ranked``; ``network`` is the spec's weighted eight-point E)."""
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 
 import numpy as np
@@ -10,6 +11,7 @@ import numpy as np
 from ..geometry import (
     denormalize_keypoints,
     essential_from_pose,
+    homogeneous,
     mean_focal,
     pose_from_essential,
     sampson_distance,
@@ -125,6 +127,35 @@ def pose_from_network_refined(
 
 
 RANKED_TOP_K = (8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256)
+# Five-point starts: every 5-subset of this many best-ranked matches (56 at 8). The eight-point
+# starts fail on near-degenerate pairs (small objects, short baselines) where a minimal solver
+# does not: Middlebury's no-RANSAC AUC@10 8.8 -> 55 (benchmarks/no_ransac.txt)
+RANKED_MINIMAL_TOP = 8
+
+
+def five_point_hypotheses(corr: np.ndarray, subset_of: np.ndarray) -> np.ndarray:
+    """Essential matrices of PoseLib's five-point solver on every 5-subset of the matches
+    ``subset_of`` (indices, in a fixed order: the hypotheses are deterministic).
+    ``corr``: N x 4 normalised -> H x 3 x 3 (H = 0 when the solver finds nothing)."""
+    import poselib
+
+    x1 = homogeneous(corr[:, :2])
+    x2 = homogeneous(corr[:, 2:4])
+    x1 /= np.linalg.norm(x1, axis=1, keepdims=True)
+    x2 /= np.linalg.norm(x2, axis=1, keepdims=True)
+    Es = []
+    for sub in itertools.combinations(subset_of.tolist(), 5):
+        for pose in poselib.relpose_5pt(list(x1[list(sub)]), list(x2[list(sub)])):
+            t = np.asarray(pose.t, np.float64).reshape(3)
+            n = np.linalg.norm(t)
+            if np.isfinite(n) and n > 0:
+                Es.append(essential_from_pose(np.asarray(pose.R, np.float64), t / n))
+    return np.array(Es, np.float64).reshape(-1, 3, 3)
+
+
+def _truncated_cost(r_px: np.ndarray, w: np.ndarray, sigma_px: float) -> np.ndarray:
+    """The starts' MSAC cost: ``sum w min(r, sigma)^2`` over the last axis of ``r_px``."""
+    return np.sum(w * np.minimum(r_px, sigma_px) ** 2, -1)
 
 
 def pose_from_network_ranked(
@@ -135,43 +166,38 @@ def pose_from_network_ranked(
     sigma_px: float = 2.0,
     top_k: tuple[int, ...] = RANKED_TOP_K,
     refine: bool = True,
+    minimal_top: int = RANKED_MINIMAL_TOP,
 ) -> PoseEstimate | None:
     """No-RANSAC pose, deterministic: several starts, no random sampling. For each ``k``
     of ``top_k``, the weighted eight-point on the ``k`` best matches by logit, then a few
     refits on its inliers (network-weighted matches within a threshold shrinking to
-    ``sigma_px``) and, with the poselib extra, PoseLib's refinement of it; the start with
-    the lowest truncated (MSAC) cost over the network-weighted matches wins, then the
-    cheirality test and (``refine``, with the poselib extra) PoseLib's Cauchy
-    refinement. A network whose best-ranked matches are
-    right but whose weights still admit many outliers gets a usable pose this way where
-    one global weighted fit (:func:`pose_from_network_irls`) does not."""
+    ``sigma_px``) and PoseLib's refinement of it; and one five-point start: of PoseLib's
+    five-point solutions on every 5-subset of the ``minimal_top`` best-ranked matches
+    (:func:`five_point_hypotheses`; 0 turns it off), the one of lowest cost, refined on its
+    inliers. The start with the lowest truncated (MSAC) cost over the network-weighted
+    matches wins, then the cheirality test and (``refine``) PoseLib's Cauchy refinement.
+    A network whose best-ranked matches are right but whose weights still admit many
+    outliers gets a usable pose this way where one global weighted fit
+    (:func:`pose_from_network_irls`) does not."""
     focal = mean_focal(K1, K2)
     w = _network_weights(logits)
     order = np.argsort(-np.asarray(logits), kind="stable")
     n_weighted = int(np.count_nonzero(w > 0))
     best_E, best_cost = None, np.inf
-    for k in sorted({min(k, n_weighted) for k in top_k}):
-        if k < 8:
-            continue
-        start = np.zeros(len(corr))
-        start[order[:k]] = np.maximum(w[order[:k]], 1e-6)
-        E = weighted_eight_point_normalized(corr, start)
-        for thr in np.geomspace(4 * sigma_px, sigma_px, 4):
-            if E is None:
-                break
-            inl = (_sampson_px(corr, E, focal) < thr) & (w > 0)
-            E_new = weighted_eight_point_normalized(corr, w * inl) if inl.sum() >= 8 else None
-            if E_new is None:
-                break
-            E = E_new
+    starts: list[tuple[str, int | np.ndarray]] = [("eight", k) for k in sorted({min(k, n_weighted) for k in top_k})]
+    if minimal_top >= 5 and poselib_available():
+        hyps = five_point_hypotheses(corr, order[: min(minimal_top, len(corr))])
+        if len(hyps):
+            costs = _truncated_cost(focal * sampson_distance(corr[:, :2], corr[:, 2:4], hyps), w, sigma_px)
+            starts.append(("five", hyps[int(np.argmin(costs))]))
+    for kind, start_with in starts:
+        if kind == "five":
+            E = _refit_minimal_start(corr, w, K1, K2, start_with, sigma_px)
+        else:
+            E = _refit_eight_point_start(corr, w, order, start_with, K1, K2, sigma_px)
         if E is None:
             continue
-        if poselib_available():
-            res = pose_from_essential(E, corr[inl, :2], corr[inl, 2:4]) if inl.sum() >= 8 else None
-            if res is not None:
-                E = _poselib_refine(corr, inl, K1, K2, PoseEstimate(*res[:3], inl), sigma_px).E
-        r_px = _sampson_px(corr, E, focal)
-        cost = float(np.sum(w * np.minimum(r_px, sigma_px) ** 2))
+        cost = float(_truncated_cost(_sampson_px(corr, E, focal), w, sigma_px))
         if cost < best_cost:
             best_E, best_cost = E, cost
     if best_E is None:
@@ -188,6 +214,51 @@ def pose_from_network_ranked(
     if refine and poselib_available():
         est = _poselib_refine(corr, inl, K1, K2, est, sigma_px)
     return est
+
+
+def _refit_eight_point_start(
+    corr: np.ndarray, w: np.ndarray, order: np.ndarray, k: int, K1: np.ndarray, K2: np.ndarray, sigma_px: float
+) -> np.ndarray | None:
+    """An eight-point start of :func:`pose_from_network_ranked`: the weighted eight-point on
+    the ``k`` best-ranked matches, refits on its inliers within a threshold shrinking to
+    ``sigma_px``, then PoseLib's refinement."""
+    if k < 8:
+        return None
+    focal = mean_focal(K1, K2)
+    start = np.zeros(len(corr))
+    start[order[:k]] = np.maximum(w[order[:k]], 1e-6)
+    E = weighted_eight_point_normalized(corr, start)
+    for thr in np.geomspace(4 * sigma_px, sigma_px, 4):
+        if E is None:
+            break
+        inl = (_sampson_px(corr, E, focal) < thr) & (w > 0)
+        E_new = weighted_eight_point_normalized(corr, w * inl) if inl.sum() >= 8 else None
+        if E_new is None:
+            break
+        E = E_new
+    if E is None:
+        return None
+    if poselib_available():
+        res = pose_from_essential(E, corr[inl, :2], corr[inl, 2:4]) if inl.sum() >= 8 else None
+        if res is not None:
+            E = _poselib_refine(corr, inl, K1, K2, PoseEstimate(*res[:3], inl), sigma_px).E
+    return E
+
+
+def _refit_minimal_start(
+    corr: np.ndarray, w: np.ndarray, K1: np.ndarray, K2: np.ndarray, E: np.ndarray, sigma_px: float
+) -> np.ndarray:
+    """A five-point start of :func:`pose_from_network_ranked`: PoseLib's refinement on its
+    network-weighted inliers within a threshold shrinking to ``sigma_px`` (no eight-point
+    refit: on the pairs where this start wins the eight-point is what fails)."""
+    focal = mean_focal(K1, K2)
+    for thr in np.geomspace(4 * sigma_px, sigma_px, 4):
+        inl = (_sampson_px(corr, E, focal) < thr) & (w > 0)
+        res = pose_from_essential(E, corr[inl, :2], corr[inl, 2:4]) if inl.sum() >= 8 else None
+        if res is None:
+            break
+        E = _poselib_refine(corr, inl, K1, K2, PoseEstimate(*res[:3], inl), thr).E
+    return E
 
 
 def _poselib_refine(
