@@ -379,15 +379,21 @@ def load_intrinsics(
 # ------------------------------------------------------------------- prior ---
 
 
-def prior_intrinsics(width: int, height: int, origin: str = "image size") -> Intrinsics:
-    """``f = 1.2 max(w, h)``, principal point at the image centre."""
-    f = PRIOR_FOCAL_FACTOR * max(width, height)
+def prior_intrinsics(
+    width: int, height: int, origin: str = "image size", focal_factor: float = PRIOR_FOCAL_FACTOR
+) -> Intrinsics:
+    """``f = focal_factor max(w, h)`` (1.2 unless a folder's self-calibration measured
+    another, :mod:`llha_cli.self_calibration`), principal point at the image centre."""
+    f = focal_factor * max(width, height)
     K = np.array([[f, 0, (width - 1) / 2.0], [0, f, (height - 1) / 2.0], [0, 0, 1.0]])
     return Intrinsics(K, "prior", origin, size=(width, height))
 
 
-def default_intrinsics(path: str | Path | None, width: int, height: int) -> Intrinsics:
-    """EXIF focal length when the file has a plausible one, else the prior."""
+def default_intrinsics(
+    path: str | Path | None, width: int, height: int, focal_factor: float = PRIOR_FOCAL_FACTOR
+) -> Intrinsics:
+    """EXIF focal length when the file has a plausible one, else the prior
+    (``focal_factor`` x max(w, h))."""
     name = str(path) if path is not None else "<array>"
     if path is not None:
         exif = read_exif_focal(path)
@@ -403,12 +409,17 @@ def default_intrinsics(path: str | Path | None, width: int, height: int) -> Intr
                     f"{name}: no intrinsics given, focal length {f:.1f} px from EXIF, principal point at the centre",
                 ),
             )
-    intr = prior_intrinsics(width, height, f"prior for {name}")
+    return noted_prior_intrinsics(name, width, height, focal_factor)
+
+
+def noted_prior_intrinsics(name: str, width: int, height: int, focal_factor: float = PRIOR_FOCAL_FACTOR) -> Intrinsics:
+    """:func:`prior_intrinsics` of the image ``name``, with the note that says so."""
+    intr = prior_intrinsics(width, height, f"prior for {name}", focal_factor)
     return replace(
         intr,
         notes=(
             f"{name}: no intrinsics given (and no EXIF focal length): assuming f = "
-            f"{PRIOR_FOCAL_FACTOR} x max(w, h) = {intr.K[0, 0]:.0f} px, principal point at "
+            f"{focal_factor:g} x max(w, h) = {intr.K[0, 0]:.0f} px, principal point at "
             "the centre; pass --K for an accurate pose",
         ),
     )

@@ -27,6 +27,9 @@ MIN_MAPPING_INLIERS = 15  # a verified pair links two images of the scene graph 
 # "as-given" writes PINHOLE. A camera read from a COLMAP file or with distortion is written as given.
 COLMAP_CAMERA_MODELS = ("radial", "as-given")
 DEFAULT_COLMAP_CAMERA_MODEL = "radial"
+# --colmap-db on photos without intrinsics: the folder's focal length from shared-focal fits of this many
+# pairs (llha_cli.self_calibration)
+SELF_CALIBRATION_PAIRS = 8
 MIN_MATCHES = 8
 NN_SEARCHES = ("exact", "approximate")  # llha_cli.features / llha_cli.nn_index
 PROFILE_NAMES = ("paper", "cpu", "tiny")  # llha_cli.model.PROFILES, by name

@@ -28,6 +28,7 @@ from .errors import ConfigError
 BACKENDS = ("auto", "numpy", "torch")
 MAX_SEED = 2**31 - 1  # OpenCV's and PoseLib's generators take a 32-bit seed
 DEVICE_KINDS = ("cpu", "cuda", "mps")
+MIN_FOCAL_FACTOR, MAX_FOCAL_FACTOR = 0.1, 20.0  # the plausible range EXIF focal lengths are held to
 
 
 def check_device_name(device: str) -> None:
@@ -48,7 +49,9 @@ class MatcherConfig:
     ``nn_search``: ``exact`` (brute force) or ``approximate`` (k-means cells,
     :mod:`llha_cli.nn_index`: several times faster at thousands of keypoints);
     ``ransac_iterations``: the robust estimator's iteration cap, None for its own (PoseLib
-    sampling best first: 20,000; OpenCV: 1,000).
+    sampling best first: 20,000; OpenCV: 1,000); ``prior_focal_factor``: the focal length,
+    as a multiple of the long side, assumed for images without intrinsics or EXIF (None:
+    1.2; ``llha batch --colmap-db`` measures it per folder, :mod:`llha_cli.self_calibration`).
     """
 
     weights: str | None = None
@@ -63,6 +66,7 @@ class MatcherConfig:
     uncalibrated: str = "auto"
     nn_search: str = "exact"
     ransac_iterations: int | None = None
+    prior_focal_factor: float | None = None
 
     def __post_init__(self):
         if self.weights is not None:
@@ -82,6 +86,15 @@ class MatcherConfig:
         if self.ransac_iterations is not None:
             _check_int("ransac_iterations", self.ransac_iterations, 1, MAX_SEED)  # a C int in OpenCV and PoseLib
         _check_int("seed", self.seed, 0, MAX_SEED)
+        if self.prior_focal_factor is not None and not (
+            isinstance(self.prior_focal_factor, (int, float))
+            and math.isfinite(self.prior_focal_factor)
+            and MIN_FOCAL_FACTOR <= self.prior_focal_factor <= MAX_FOCAL_FACTOR
+        ):
+            raise ConfigError(
+                f"prior_focal_factor {self.prior_focal_factor!r}: must be a number between {MIN_FOCAL_FACTOR} and "
+                f"{MAX_FOCAL_FACTOR} (the focal length over the image's long side)"
+            )
         if not (isinstance(self.keep_logit, (int, float)) and math.isfinite(self.keep_logit)):
             raise ConfigError(f"keep_logit {self.keep_logit!r}: must be a finite number (a logit)")
         if not (

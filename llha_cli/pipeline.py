@@ -26,7 +26,7 @@ from typing import ClassVar, Union
 import cv2
 import numpy as np
 
-from .camera import Intrinsics, default_intrinsics, load_intrinsics
+from .camera import Intrinsics, default_intrinsics, load_intrinsics, noted_prior_intrinsics
 from .defaults import (
     DEFAULT_MAX_KEYPOINTS,
     DEFAULT_REGISTER_THRESHOLD_PX,
@@ -364,6 +364,7 @@ class Matcher:
             "uncalibrated": self.uncalibrated,
             "nn_search": self.config.nn_search,
             "ransac_iterations": self.config.ransac_iterations,
+            "prior_focal_factor": self.config.prior_focal_factor,
             "min_matches": MIN_MATCHES,
             "model": self.model.config.to_dict(),
         }
@@ -372,14 +373,21 @@ class Matcher:
         """:func:`extract_features` with this matcher's SIFT and downscale settings."""
         return extract_features(img, self.max_keypoints, self.max_size, name, keep_image)
 
+    def _default_intrinsics(self, f: ImageFeatures) -> Intrinsics:
+        """The image's EXIF or prior intrinsics, the prior with this matcher's focal factor."""
+        factor = self.config.prior_focal_factor
+        if factor is None or f.default_intrinsics.source != "prior":
+            return f.default_intrinsics
+        return noted_prior_intrinsics(f.path or f.name, *f.original_size, factor)
+
     def _intrinsics(
         self, f1: ImageFeatures, f2: ImageFeatures, K1: IntrinsicsInput, K2: IntrinsicsInput
     ) -> tuple[Intrinsics, Intrinsics]:
-        intr1 = load_intrinsics(K1, what="--K") if K1 is not None else f1.default_intrinsics
+        intr1 = load_intrinsics(K1, what="--K") if K1 is not None else self._default_intrinsics(f1)
         if K2 is not None:
             intr2 = load_intrinsics(K2, what="--K2")
         else:  # one K given: the same camera took both photos
-            intr2 = intr1 if K1 is not None else f2.default_intrinsics
+            intr2 = intr1 if K1 is not None else self._default_intrinsics(f2)
         return intr1.for_image_size(*f1.original_size), intr2.for_image_size(*f2.original_size)
 
     def _nearest_neighbours(self, f1: ImageFeatures, f2: ImageFeatures) -> Matches:

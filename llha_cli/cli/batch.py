@@ -16,6 +16,7 @@ from ..defaults import (
     MAPPING_RETRIEVAL,
     MAPPING_WINDOW,
     REGISTRATION_MODELS,
+    SELF_CALIBRATION_PAIRS,
 )
 from . import common
 from . import options as o
@@ -113,6 +114,12 @@ def batch(
         "iterations, --uncalibrated prior.",
     ),
     colmap_camera: o.ColmapCamera = DEFAULT_COLMAP_CAMERA_MODEL,
+    self_calibrate: bool = typer.Option(
+        True,
+        "--self-calibrate/--no-self-calibrate",
+        help=f"--colmap-db on photos without --K or EXIF focal length: measure one focal length for the folder "
+        f"(shared-focal fits of {SELF_CALIBRATION_PAIRS} of its pairs) instead of assuming 1.2 x the long side.",
+    ),
     register: Optional[str] = typer.Option(
         None,
         "--register",
@@ -156,6 +163,8 @@ def batch(
             check_writable(colmap_db, "COLMAP database")
     except OSError as e:
         common.fail(str(e))
+    if self_calibrate and colmap_db is not None and intr1 is None and intr2 is None:
+        config = _self_calibrated(config, pairs, quiet)
     matcher = common.load_matcher(config)
     if engine == "ray":  # join (or start) the cluster before any output: an unreachable one is one line
         from ..engines.ray_cluster import connect
@@ -257,6 +266,46 @@ def batch(
         )
     if report.failed:
         raise typer.Exit(1)
+
+
+def _self_calibrated(config, pairs, quiet: bool):
+    """``config`` with the folder's measured focal factor (:mod:`llha_cli.self_calibration`)
+    when its photos have no EXIF focal length and every pair uses one prior camera."""
+    from ..errors import LlhaError
+    from ..exif import read_exif_focal
+    from ..self_calibration import MIN_FOCAL_ESTIMATES, estimate_focal_factor, spread_pairs
+
+    if config.prior_focal_factor is not None or config.uncalibrated not in ("prior", "fundamental"):
+        return config
+    chosen = spread_pairs(pairs)
+    if not chosen or any(read_exif_focal(p) for pair in chosen for p in (pair.path1, pair.path2)):
+        return config  # EXIF focal lengths: each image keeps its own
+    progress = common.progress_bar("self-calibration", disable=quiet, transient=True)
+    with progress:
+        task = progress.add_task("self-calibration", total=len(chosen))
+        try:
+            est = estimate_focal_factor(config, chosen, len(chosen), lambda k: progress.update(task, completed=k))
+        except LlhaError as e:
+            common.fail(str(e))
+    if est.factor is None:
+        why = (
+            f"only {len(est.estimates)} of {est.tried} pairs determined a focal length"
+            if len(est.estimates) < MIN_FOCAL_ESTIMATES
+            else f"the {len(est.estimates)} pairs' focal lengths disagree (spread {100 * est.spread:.0f}%; cameras "
+            "orbiting one point do not determine it)"
+        )
+        common.warn(f"self-calibration: {why}; assuming 1.2 x the long side (pass --K for an accurate map)")
+        return config
+    if not quiet:
+        common.err.print(
+            escape(
+                f"self-calibration: focal length {est.factor:.3f} x the long side (median of {len(est.estimates)} "
+                f"of {est.tried} pairs, spread {100 * est.spread:.0f}%) for the photos without intrinsics"
+            ),
+            highlight=False,
+            soft_wrap=True,
+        )
+    return config.replace(prior_focal_factor=round(est.factor, 6))
 
 
 def _report_graph(graph, colmap_db: Optional[Path]) -> None:

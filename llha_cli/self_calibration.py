@@ -1,0 +1,106 @@
+"""One focal length for a folder of photos without intrinsics, measured on a few of its pairs.
+
+Without ``--K`` or EXIF, every pair is fitted with the prior focal length (1.2 x the long
+side, :data:`~llha_cli.camera.PRIOR_FOCAL_FACTOR`) so that all pairs of an image write one
+camera to a COLMAP database. When the true focal length is far from it (a video frame at
+0.6 x the long side), the essential matrices fitted with the wrong focal length keep a
+biased set of inliers, and COLMAP's map from them is less accurate than its own
+(``benchmarks/bench_mapping.py --no-prior``). So ``llha batch --colmap-db`` first fits the
+shared-focal model (:mod:`llha_cli.robust`, PoseLib's 6-point solver) on a few pairs
+spread over the pair list and takes the median focal length of those that verify and
+rotate enough to determine it, as a multiple of the long side; every pair then uses it
+(:attr:`~llha_cli.matcher_config.MatcherConfig.prior_focal_factor`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .defaults import SELF_CALIBRATION_PAIRS, SHARED_FOCAL_MIN_ROTATION_DEG
+from .errors import LlhaError
+from .matcher_config import MAX_FOCAL_FACTOR, MIN_FOCAL_FACTOR, MatcherConfig
+
+SELF_CALIBRATION_KEYPOINTS = 2000  # enough matches for a focal length, at a quarter of the mapping SIFT
+MIN_FOCAL_ESTIMATES = 3  # fewer pairs that determine a focal length: keep the prior
+# The estimates must agree: when cameras orbit one point (their optical axes meet) the focal length
+# is not determined by two views (Bougnoux's critical configuration) and the fits scatter (a rendered
+# orbit: 0.29-2.6 x the long side, spread 25%; 30 video frames of a lounge: 0.52-0.61, spread 4%)
+MAX_FOCAL_SPREAD = 0.15
+
+
+@dataclass(frozen=True)
+class FocalEstimate:
+    """``factor``: the median focal length over the long side (None: too few estimates, or
+    estimates that disagree by more than :data:`MAX_FOCAL_SPREAD`); ``estimates``: each
+    determined pair's factor; ``tried``: pairs matched."""
+
+    factor: float | None
+    estimates: tuple[float, ...]
+    tried: int
+
+    @property
+    def spread(self) -> float:
+        """Median absolute deviation of the estimates over their median (0 when fewer than 2)."""
+        if len(self.estimates) < 2:
+            return 0.0
+        median = float(np.median(self.estimates))
+        return float(np.median(np.abs(np.asarray(self.estimates) - median)) / median)
+
+
+def spread_pairs(pairs: Sequence, n: int = SELF_CALIBRATION_PAIRS) -> list:
+    """At most ``n`` pairs, evenly spaced over ``pairs`` (the first and last included)."""
+    if len(pairs) <= n:
+        return list(pairs)
+    idx = np.unique(np.linspace(0, len(pairs) - 1, n).round().astype(int))
+    return [pairs[i] for i in idx]
+
+
+def estimate_focal_factor(
+    config: MatcherConfig,
+    pairs: Sequence,
+    n_pairs: int = SELF_CALIBRATION_PAIRS,
+    on_pair: Callable[[int], None] | None = None,
+) -> FocalEstimate:
+    """The folder's focal length over the long side, from the shared-focal fit of up to
+    ``n_pairs`` of ``pairs`` (objects with ``path1`` and ``path2``, e.g.
+    :class:`~llha_cli.batch.PairSpec`). ``config``: the batch's matcher settings (weights,
+    backend, seed); the fit itself runs at :data:`SELF_CALIBRATION_KEYPOINTS`, exact NN
+    search, PoseLib's default iterations. A pair counts when it is verified, its fit
+    reports an estimated focal length and it rotates at least
+    :data:`~llha_cli.defaults.SHARED_FOCAL_MIN_ROTATION_DEG`; a pair that fails is skipped.
+    The estimate is refused (``factor`` None) below :data:`MIN_FOCAL_ESTIMATES` pairs or
+    above :data:`MAX_FOCAL_SPREAD`."""
+    from .pipeline import Matcher
+
+    matcher = Matcher(
+        config.replace(
+            uncalibrated="shared-focal",
+            max_keypoints=min(config.max_keypoints, SELF_CALIBRATION_KEYPOINTS),
+            nn_search="exact",
+            ransac_iterations=None,
+            prior_focal_factor=None,
+        )
+    )
+    chosen = spread_pairs(pairs, n_pairs)
+    factors = []
+    for i, pair in enumerate(chosen):
+        try:
+            r = matcher.match(pair.path1, pair.path2)
+        except (LlhaError, ValueError):  # an unreadable image or a pair without a pose: the batch reports it
+            r = None
+        if r is not None and r.verified and r.intrinsics1.source == "estimated":
+            if r.rotation_angle_deg >= SHARED_FOCAL_MIN_ROTATION_DEG:
+                factor = float(r.intrinsics1.K[0, 0]) / max(r.image_size1)
+                if MIN_FOCAL_FACTOR <= factor <= MAX_FOCAL_FACTOR:
+                    factors.append(factor)
+        if on_pair is not None:
+            on_pair(i + 1)
+    if len(factors) < MIN_FOCAL_ESTIMATES:
+        return FocalEstimate(None, tuple(factors), len(chosen))
+    est = FocalEstimate(float(np.median(factors)), tuple(factors), len(chosen))
+    if est.spread > MAX_FOCAL_SPREAD:
+        return FocalEstimate(None, tuple(factors), len(chosen))
+    return est

@@ -1,0 +1,83 @@
+"""llha_cli.self_calibration: one focal length for a folder of photos without intrinsics,
+as ``llha batch --colmap-db`` measures it and writes it to the database."""
+
+import sqlite3
+
+import cv2
+import numpy as np
+import pytest
+from conftest import EXAMPLE_DIR
+from helpers import render_orbit
+
+from llha_cli.batch import mapping_pairs
+from llha_cli.matcher_config import MatcherConfig
+from llha_cli.self_calibration import estimate_focal_factor, spread_pairs
+
+FOCAL, SIZE = 500.0, (640, 480)  # a factor of 0.78 of the long side, where the prior assumes 1.2
+
+
+def _render_folder(folder, general_motion: bool):
+    """Six renderings of one textured scene with f = FOCAL: cameras on an arc all looking at
+    its centre (their optical axes meet: the focal length is not determined), or moved and
+    aimed off-centre at random (general motion)."""
+    from llha_cli.data.rendered import RenderConfig, TextureBank, _pose, _scene_boxes, _View
+
+    K = np.array([[FOCAL, 0, 319.5], [0, FOCAL, 239.5], [0, 0, 1]])
+    if not general_motion:
+        images, _ = render_orbit(np.random.default_rng(0), TextureBank(EXAMPLE_DIR), 6, K, SIZE)
+    else:
+        rng = np.random.default_rng(0)
+        quads, _, _ = _scene_boxes(rng, TextureBank(EXAMPLE_DIR), RenderConfig())
+        images = []
+        for i in range(6):
+            a = np.radians(10 * i)
+            C = np.array([7 * np.sin(a), -1.5, -7 * np.cos(a)]) + rng.uniform(-1, 1, 3)
+            R, t = _pose(C, np.array([0.0, -0.5, 0.0]) + rng.uniform(-1.5, 1.5, 3), np.radians(rng.uniform(-10, 10)))
+            images.append(np.clip(_View(quads, R, t, K, *SIZE).render(quads, rng), 0, 255).astype(np.uint8))
+    for i, img in enumerate(images):
+        cv2.imwrite(str(folder / f"{i:02d}.png"), img)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def orbit_folder(tmp_path_factory):
+    return _render_folder(tmp_path_factory.mktemp("general"), general_motion=True)
+
+
+def test_spread_pairs_keeps_the_ends_and_the_order():
+    assert spread_pairs(list(range(100)), 5) == [0, 25, 50, 74, 99]
+    assert spread_pairs([1, 2], 8) == [1, 2]
+
+
+def test_the_folder_focal_length_is_measured(orbit_folder):
+    est = estimate_focal_factor(MatcherConfig(uncalibrated="prior"), mapping_pairs(orbit_folder))
+    assert est.factor is not None and len(est.estimates) >= 3 and est.tried == 8
+    assert abs(est.factor * max(SIZE) - FOCAL) / FOCAL < 0.1, est
+    again = estimate_focal_factor(MatcherConfig(uncalibrated="prior"), mapping_pairs(orbit_folder))
+    assert again == est  # deterministic
+
+
+def test_an_orbit_that_does_not_determine_the_focal_length_keeps_the_prior(tmp_path):
+    folder = _render_folder(tmp_path, general_motion=False)
+    est = estimate_focal_factor(MatcherConfig(uncalibrated="prior"), mapping_pairs(folder))
+    assert est.factor is None and est.spread > 0.15, est
+
+
+def _db_focal(db) -> list[float]:
+    con = sqlite3.connect(db)
+    rows = con.execute("SELECT params FROM cameras").fetchall()
+    con.close()
+    return [float(np.frombuffer(r[0], np.float64)[0]) for r in rows]
+
+
+def test_batch_colmap_db_writes_the_measured_focal_length(run_cli, orbit_folder, tmp_path):
+    proc = run_cli("batch", orbit_folder, "--out-dir", tmp_path / "a", "--colmap-db", tmp_path / "a.db")
+    assert proc.returncode == 0, proc.stderr
+    assert "self-calibration: focal length" in proc.stderr
+    focals = _db_focal(tmp_path / "a.db")
+    assert len(focals) == 1 and abs(focals[0] - FOCAL) / FOCAL < 0.1, focals  # one camera for the folder
+    off = run_cli(
+        "batch", orbit_folder, "--out-dir", tmp_path / "b", "--colmap-db", tmp_path / "b.db", "--no-self-calibrate"
+    )
+    assert off.returncode == 0 and "self-calibration" not in off.stderr
+    assert _db_focal(tmp_path / "b.db") == [pytest.approx(1.2 * max(SIZE))]
