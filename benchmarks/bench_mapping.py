@@ -67,6 +67,10 @@ def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], th
     map_s = time.perf_counter() - t0
     out = {"n_input": len(names), "n_registered": 0, "points": 0, "batch_s": batch_s, "map_s": map_s,
            "database_s": batch_s, "wall_s": batch_s + map_s}  # fmt: skip
+    results = sorted((work / "pairs").glob("*__*.json"))
+    if results:  # the focal factor the batch used for images without intrinsics (None: the prior's 1.2)
+        settings = json.loads(results[0].read_text()).get("settings", {})
+        out["prior_focal_factor"] = settings.get("prior_focal_factor")
     if models:
         rec = max(models.values(), key=lambda r: r.num_reg_images())
         (work / "model").mkdir()
@@ -128,6 +132,9 @@ def main() -> None:
             print(f"{scene_dir.name:32s} {who:6s} registered {r['n_registered']}/{r['n_input']}, {r['points']} points,"
                   f" rotation error vs GT median {gt.get('rot_err_median_deg', float('nan')):.3f} deg,"
                   f" database {r['database_s']:.0f} s, total {r['wall_s']:.0f} s", flush=True)  # fmt: skip
+            if r.get("prior_focal_factor"):
+                print(f"{'':32s} {who:6s} self-calibrated focal length {r['prior_focal_factor']:.3f} x the long side",
+                      flush=True)  # fmt: skip
         if args.json:  # after every scene: a run cut short keeps what it measured
             args.json.write_text(json.dumps(rows, indent=1, default=float) + "\n")
 
