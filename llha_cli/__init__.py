@@ -1,6 +1,6 @@
 """llha: learned two-view correspondence filtering (LLHA-Net) and relative pose."""
 
-__version__ = "0.6.0"
+__version__ = "0.7.0"
 
 # Public names, imported on first use (PEP 562): ``import llha_cli.cli`` stays torch-free,
 # so the command line starts fast and reports bad inputs quickly.
@@ -18,6 +18,7 @@ _EXPORTS = {
     "MatcherConfig": "matcher_config",
     "LlhaError": "errors",
     "ConfigError": "errors",
+    "estimate_focal_factor": "self_calibration",
 }
 
 __all__ = [
@@ -35,6 +36,7 @@ __all__ = [
     "MatcherConfig",
     "LlhaError",
     "ConfigError",
+    "estimate_focal_factor",
 ]
 
 
