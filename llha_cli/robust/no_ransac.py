@@ -187,8 +187,10 @@ def pose_from_network_ranked(
     starts: list[tuple[str, int | np.ndarray]] = [("eight", k) for k in sorted({min(k, n_weighted) for k in top_k})]
     if minimal_top >= 5 and poselib_available():
         hyps = five_point_hypotheses(corr, order[: min(minimal_top, len(corr))])
-        if len(hyps):
-            costs = _truncated_cost(focal * sampson_distance(corr[:, :2], corr[:, 2:4], hyps), w, sigma_px)
+        weighted = w > 0  # the cost of a match of weight 0 is 0: score the hypotheses on the rest
+        if len(hyps) and weighted.any():
+            c = corr[weighted]
+            costs = _truncated_cost(focal * sampson_distance(c[:, :2], c[:, 2:4], hyps), w[weighted], sigma_px)
             starts.append(("five", hyps[int(np.argmin(costs))]))
     for kind, start_with in starts:
         if kind == "five":
