@@ -219,8 +219,9 @@ def result_matches_run(doc: dict, settings: dict, weights_sha256: str, task: "Pa
     JSON stores them), weights and, where this run gives intrinsics (``--K`` or the pairs
     file), the same K's."""
     stored = doc.get("settings")
-    if isinstance(stored, dict):  # 0.4's results: the exact search; before 0.6 the estimator's own iterations
-        stored = {"nn_search": "exact", "ransac_iterations": None, **stored}
+    if isinstance(stored, dict):  # 0.4's results: the exact search; before 0.6 the estimator's own iterations;
+        # before 0.7 the prior focal factor 1.2 (None)
+        stored = {"nn_search": "exact", "ransac_iterations": None, "prior_focal_factor": None, **stored}
     if stored != settings:
         return False
     if (doc.get("weights") or {}).get("sha256", weights_sha256) != weights_sha256:

@@ -389,11 +389,8 @@ def prior_intrinsics(
     return Intrinsics(K, "prior", origin, size=(width, height))
 
 
-def default_intrinsics(
-    path: str | Path | None, width: int, height: int, focal_factor: float = PRIOR_FOCAL_FACTOR
-) -> Intrinsics:
-    """EXIF focal length when the file has a plausible one, else the prior
-    (``focal_factor`` x max(w, h))."""
+def default_intrinsics(path: str | Path | None, width: int, height: int) -> Intrinsics:
+    """EXIF focal length when the file has a plausible one, else the prior."""
     name = str(path) if path is not None else "<array>"
     if path is not None:
         exif = read_exif_focal(path)
@@ -409,7 +406,7 @@ def default_intrinsics(
                     f"{name}: no intrinsics given, focal length {f:.1f} px from EXIF, principal point at the centre",
                 ),
             )
-    return noted_prior_intrinsics(name, width, height, focal_factor)
+    return noted_prior_intrinsics(name, width, height)
 
 
 def noted_prior_intrinsics(name: str, width: int, height: int, focal_factor: float = PRIOR_FOCAL_FACTOR) -> Intrinsics:

@@ -9,6 +9,7 @@ import sqlite3
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import cv2
 import pytest
@@ -221,3 +222,17 @@ def test_resume_keeps_0_4_results_made_with_the_exact_search(run_cli, five_pairs
     proc = _batch(run_cli, five_pairs, out, test_weights, "--resume", "--nn-search", "approximate")
     assert proc.returncode == 0
     assert not any(json.loads(x)["resumed"] for x in (out / "summary.jsonl").read_text().splitlines())
+
+
+def test_results_from_before_a_setting_existed_resume_with_its_default():
+    from llha_cli.batch import result_matches_run
+    from llha_cli.engines.base import PairSpec, PairTask
+
+    now = {"max_keypoints": 2000, "nn_search": "exact", "ransac_iterations": None, "prior_focal_factor": None}
+    pair = PairSpec("a.jpg", "b.jpg", Path("a.jpg"), Path("b.jpg"))
+    doc_06 = {"settings": {"max_keypoints": 2000, "nn_search": "exact", "ransac_iterations": None}}
+    doc_04 = {"settings": {"max_keypoints": 2000}}
+    for doc in (doc_06, doc_04):
+        assert result_matches_run(doc, now, "sha", PairTask("register"), pair)
+    self_calibrated = {**now, "prior_focal_factor": 0.58}
+    assert not result_matches_run(doc_06, self_calibrated, "sha", PairTask("register"), pair)
