@@ -22,6 +22,13 @@ class ExifFocal:
     focal_plane_unit_mm: float | None = None
     pixel_size: tuple[int, int] | None = None  # PixelX/YDimension
 
+    @property
+    def has_focal(self) -> bool:
+        """Whether these facts give a focal length (an EXIF block may hold none)."""
+        return bool(self.focal_35mm and self.focal_35mm > 0) or bool(
+            self.focal_mm and self.focal_plane_x_resolution and self.focal_plane_unit_mm
+        )
+
     def focal_pixels(self, width: int, height: int) -> float | None:
         """The focal length in pixels of the (orientation-applied) ``width`` x ``height`` image."""
         if self.focal_35mm and self.focal_35mm > 0:

@@ -88,6 +88,7 @@ class MatcherConfig:
         _check_int("seed", self.seed, 0, MAX_SEED)
         if self.prior_focal_factor is not None and not (
             isinstance(self.prior_focal_factor, (int, float))
+            and not isinstance(self.prior_focal_factor, bool)
             and math.isfinite(self.prior_focal_factor)
             and MIN_FOCAL_FACTOR <= self.prior_focal_factor <= MAX_FOCAL_FACTOR
         ):

@@ -14,13 +14,14 @@ rotate enough to determine it, as a multiple of the long side; every pair then u
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 
 from .defaults import SELF_CALIBRATION_PAIRS, SHARED_FOCAL_MIN_ROTATION_DEG
-from .errors import LlhaError
 from .matcher_config import MAX_FOCAL_FACTOR, MIN_FOCAL_FACTOR, MatcherConfig
 
 SELF_CALIBRATION_KEYPOINTS = 2000  # enough matches for a focal length, at a quarter of the mapping SIFT
@@ -29,6 +30,9 @@ MIN_FOCAL_ESTIMATES = 3  # fewer pairs that determine a focal length: keep the p
 # is not determined by two views (Bougnoux's critical configuration) and the fits scatter (a rendered
 # orbit: 0.29-2.6 x the long side, spread 25%; 30 video frames of a lounge: 0.52-0.61, spread 4%)
 MAX_FOCAL_SPREAD = 0.15
+# Kept beside a batch's results: a rerun or --resume into the folder reuses the focal length (a new
+# estimate from other pairs would give the images another camera than the database already holds)
+SELF_CALIBRATION_FILE = "self_calibration.json"
 
 
 @dataclass(frozen=True)
@@ -58,6 +62,41 @@ def spread_pairs(pairs: Sequence, n: int = SELF_CALIBRATION_PAIRS) -> list:
     return [pairs[i] for i in idx]
 
 
+def calibration_pairs(pairs: Sequence, n: int = SELF_CALIBRATION_PAIRS) -> list:
+    """The pairs self-calibration would fit: of those without intrinsics of their own (a
+    pairs file's K) and whose images carry no EXIF focal length, ``n`` spread over the list;
+    empty when any chosen image has an EXIF focal length (each image keeps its own then)."""
+    from .exif import read_exif_focal
+
+    chosen = spread_pairs([p for p in pairs if getattr(p, "K1", None) is None and getattr(p, "K2", None) is None], n)
+    for pair in chosen:
+        for path in (pair.path1, pair.path2):
+            exif = read_exif_focal(path)
+            if exif is not None and exif.has_focal:
+                return []
+    return chosen
+
+
+def save_focal_estimate(folder: str | Path, est: FocalEstimate) -> Path:
+    """Write ``est`` to :data:`SELF_CALIBRATION_FILE` in ``folder`` (atomically)."""
+    from .atomic import atomic_write_text
+
+    return atomic_write_text(Path(folder) / SELF_CALIBRATION_FILE, json.dumps(asdict(est), indent=1) + "\n")
+
+
+def load_focal_estimate(folder: str | Path) -> FocalEstimate | None:
+    """The estimate a previous batch saved in ``folder``, or None (absent or unreadable)."""
+    try:
+        d = json.loads((Path(folder) / SELF_CALIBRATION_FILE).read_text())
+        factor = d["factor"]
+        if factor is not None and not (MIN_FOCAL_FACTOR <= float(factor) <= MAX_FOCAL_FACTOR):
+            return None
+        estimates = tuple(map(float, d["estimates"]))
+        return FocalEstimate(None if factor is None else float(factor), estimates, int(d["tried"]))
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
 def estimate_focal_factor(
     config: MatcherConfig,
     pairs: Sequence,
@@ -73,10 +112,12 @@ def estimate_focal_factor(
     :data:`~llha_cli.defaults.SHARED_FOCAL_MIN_ROTATION_DEG`; a pair that fails is skipped.
     The estimate is refused (``factor`` None) below :data:`MIN_FOCAL_ESTIMATES` pairs or
     above :data:`MAX_FOCAL_SPREAD`."""
+    from .engines.base import PAIR_ERRORS
     from .pipeline import Matcher
 
     matcher = Matcher(
         config.replace(
+            robust="poselib",  # the shared-focal fit is PoseLib's, whatever the batch's estimator
             uncalibrated="shared-focal",
             max_keypoints=min(config.max_keypoints, SELF_CALIBRATION_KEYPOINTS),
             nn_search="exact",
@@ -89,7 +130,7 @@ def estimate_focal_factor(
     for i, pair in enumerate(chosen):
         try:
             r = matcher.match(pair.path1, pair.path2)
-        except (LlhaError, ValueError):  # an unreadable image or a pair without a pose: the batch reports it
+        except (*PAIR_ERRORS, ValueError):  # an unreadable image or a pair without a pose: the batch reports it
             r = None
         if r is not None and r.verified and r.intrinsics1.source == "estimated":
             if r.rotation_angle_deg >= SHARED_FOCAL_MIN_ROTATION_DEG:

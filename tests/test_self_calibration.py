@@ -7,11 +7,11 @@ import cv2
 import numpy as np
 import pytest
 from conftest import EXAMPLE_DIR
-from helpers import render_orbit
+from helpers import batch_summary, render_orbit
 
 from llha_cli.batch import mapping_pairs
 from llha_cli.matcher_config import MatcherConfig
-from llha_cli.self_calibration import estimate_focal_factor, spread_pairs
+from llha_cli.self_calibration import calibration_pairs, estimate_focal_factor, spread_pairs
 
 FOCAL, SIZE = 500.0, (640, 480)  # a factor of 0.78 of the long side, where the prior assumes 1.2
 
@@ -40,7 +40,7 @@ def _render_folder(folder, general_motion: bool):
 
 
 @pytest.fixture(scope="module")
-def orbit_folder(tmp_path_factory):
+def general_folder(tmp_path_factory):
     return _render_folder(tmp_path_factory.mktemp("general"), general_motion=True)
 
 
@@ -49,11 +49,24 @@ def test_spread_pairs_keeps_the_ends_and_the_order():
     assert spread_pairs([1, 2], 8) == [1, 2]
 
 
-def test_the_folder_focal_length_is_measured(orbit_folder):
-    est = estimate_focal_factor(MatcherConfig(uncalibrated="prior"), mapping_pairs(orbit_folder))
+def test_calibration_pairs_leave_out_pairs_with_their_own_K(general_folder):
+    from dataclasses import replace
+
+    from llha_cli.camera import prior_intrinsics
+    from llha_cli.exif import ExifFocal
+
+    pairs = mapping_pairs(general_folder)
+    assert len(calibration_pairs(pairs)) == 8
+    with_K = [replace(p, K1=prior_intrinsics(*SIZE)) for p in pairs]
+    assert calibration_pairs(with_K) == []
+    assert not ExifFocal().has_focal and ExifFocal(focal_35mm=28.0).has_focal  # an EXIF block without a focal
+
+
+def test_the_folder_focal_length_is_measured(general_folder):
+    est = estimate_focal_factor(MatcherConfig(uncalibrated="prior"), mapping_pairs(general_folder))
     assert est.factor is not None and len(est.estimates) >= 3 and est.tried == 8
     assert abs(est.factor * max(SIZE) - FOCAL) / FOCAL < 0.1, est
-    again = estimate_focal_factor(MatcherConfig(uncalibrated="prior"), mapping_pairs(orbit_folder))
+    again = estimate_focal_factor(MatcherConfig(uncalibrated="prior"), mapping_pairs(general_folder))
     assert again == est  # deterministic
 
 
@@ -70,14 +83,18 @@ def _db_focal(db) -> list[float]:
     return [float(np.frombuffer(r[0], np.float64)[0]) for r in rows]
 
 
-def test_batch_colmap_db_writes_the_measured_focal_length(run_cli, orbit_folder, tmp_path):
-    proc = run_cli("batch", orbit_folder, "--out-dir", tmp_path / "a", "--colmap-db", tmp_path / "a.db")
+def test_batch_colmap_db_writes_the_measured_focal_length(run_cli, general_folder, tmp_path):
+    proc = run_cli("batch", general_folder, "--out-dir", tmp_path / "a", "--colmap-db", tmp_path / "a.db")
     assert proc.returncode == 0, proc.stderr
     assert "self-calibration: focal length" in proc.stderr
     focals = _db_focal(tmp_path / "a.db")
     assert len(focals) == 1 and abs(focals[0] - FOCAL) / FOCAL < 0.1, focals  # one camera for the folder
+    # a rerun into the folder reuses the estimate: every pair resumes and the database keeps its camera
+    again = run_cli("batch", general_folder, "--out-dir", tmp_path / "a", "--colmap-db", tmp_path / "a.db", "--resume")
+    assert again.returncode == 0 and "reused from" in again.stderr, again.stderr
+    assert all(line["resumed"] for line in batch_summary(tmp_path / "a")) and _db_focal(tmp_path / "a.db") == focals
     off = run_cli(
-        "batch", orbit_folder, "--out-dir", tmp_path / "b", "--colmap-db", tmp_path / "b.db", "--no-self-calibrate"
+        "batch", general_folder, "--out-dir", tmp_path / "b", "--colmap-db", tmp_path / "b.db", "--no-self-calibrate"
     )
     assert off.returncode == 0 and "self-calibration" not in off.stderr
     assert _db_focal(tmp_path / "b.db") == [pytest.approx(1.2 * max(SIZE))]

@@ -164,7 +164,7 @@ def batch(
     except OSError as e:
         common.fail(str(e))
     if self_calibrate and colmap_db is not None and intr1 is None and intr2 is None:
-        config = _self_calibrated(config, pairs, quiet)
+        config = _self_calibrated(config, pairs, out_dir, quiet)
     matcher = common.load_matcher(config)
     if engine == "ray":  # join (or start) the cluster before any output: an unreachable one is one line
         from ..engines.ray_cluster import connect
@@ -268,25 +268,39 @@ def batch(
         raise typer.Exit(1)
 
 
-def _self_calibrated(config, pairs, quiet: bool):
+def _self_calibrated(config, pairs, out_dir: Path, quiet: bool):
     """``config`` with the folder's measured focal factor (:mod:`llha_cli.self_calibration`)
-    when its photos have no EXIF focal length and every pair uses one prior camera."""
+    when its photos have no EXIF focal length and every pair uses one prior camera; the
+    estimate is kept in ``out_dir`` and reused by a rerun into it."""
     from ..errors import LlhaError
-    from ..exif import read_exif_focal
-    from ..self_calibration import MIN_FOCAL_ESTIMATES, estimate_focal_factor, spread_pairs
+    from ..self_calibration import (
+        MIN_FOCAL_ESTIMATES,
+        SELF_CALIBRATION_FILE,
+        calibration_pairs,
+        estimate_focal_factor,
+        load_focal_estimate,
+        save_focal_estimate,
+    )
 
     if config.prior_focal_factor is not None or config.uncalibrated not in ("prior", "fundamental"):
         return config
-    chosen = spread_pairs(pairs)
-    if not chosen or any(read_exif_focal(p) for pair in chosen for p in (pair.path1, pair.path2)):
-        return config  # EXIF focal lengths: each image keeps its own
-    progress = common.progress_bar("self-calibration", disable=quiet, transient=True)
-    with progress:
-        task = progress.add_task("self-calibration", total=len(chosen))
+    est = load_focal_estimate(out_dir)
+    reused = est is not None
+    if est is None:
+        chosen = calibration_pairs(pairs)
+        if not chosen:
+            return config  # EXIF focal lengths or K's of their own: each image keeps its own
+        progress = common.progress_bar("self-calibration", disable=quiet, transient=True)
+        with progress:
+            task = progress.add_task("self-calibration", total=len(chosen))
+            try:
+                est = estimate_focal_factor(config, chosen, len(chosen), lambda k: progress.update(task, completed=k))
+            except LlhaError as e:
+                common.fail(str(e))
         try:
-            est = estimate_focal_factor(config, chosen, len(chosen), lambda k: progress.update(task, completed=k))
-        except LlhaError as e:
-            common.fail(str(e))
+            save_focal_estimate(out_dir, est)
+        except OSError as e:
+            common.fail(f"{out_dir / SELF_CALIBRATION_FILE}: {e.strerror or e}")
     if est.factor is None:
         why = (
             f"only {len(est.estimates)} of {est.tried} pairs determined a focal length"
@@ -301,6 +315,7 @@ def _self_calibrated(config, pairs, quiet: bool):
             escape(
                 f"self-calibration: focal length {est.factor:.3f} x the long side (median of {len(est.estimates)} "
                 f"of {est.tried} pairs, spread {100 * est.spread:.0f}%) for the photos without intrinsics"
+                + (f", reused from {out_dir / SELF_CALIBRATION_FILE}" if reused else "")
             ),
             highlight=False,
             soft_wrap=True,

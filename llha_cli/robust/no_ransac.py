@@ -190,7 +190,10 @@ def pose_from_network_ranked(
         weighted = w > 0  # the cost of a match of weight 0 is 0: score the hypotheses on the rest
         if len(hyps) and weighted.any():
             c = corr[weighted]
-            costs = _truncated_cost(focal * sampson_distance(c[:, :2], c[:, 2:4], hyps), w[weighted], sigma_px)
+            costs = np.concatenate([  # in chunks: H x N temporaries stay small at thousands of matches
+                _truncated_cost(focal * sampson_distance(c[:, :2], c[:, 2:4], hyps[i : i + 64]), w[weighted], sigma_px)
+                for i in range(0, len(hyps), 64)
+            ])  # fmt: skip
             starts.append(("five", hyps[int(np.argmin(costs))]))
     for kind, start_with in starts:
         if kind == "five":
@@ -251,8 +254,9 @@ def _refit_minimal_start(
     corr: np.ndarray, w: np.ndarray, K1: np.ndarray, K2: np.ndarray, E: np.ndarray, sigma_px: float
 ) -> np.ndarray:
     """A five-point start of :func:`pose_from_network_ranked`: PoseLib's refinement on its
-    network-weighted inliers within a threshold shrinking to ``sigma_px`` (no eight-point
-    refit: on the pairs where this start wins the eight-point is what fails)."""
+    network-weighted inliers within a threshold shrinking to ``sigma_px``, each refinement
+    with that threshold as its Cauchy scale (no eight-point refit: on the pairs where this
+    start wins the eight-point is what fails)."""
     focal = mean_focal(K1, K2)
     for thr in np.geomspace(4 * sigma_px, sigma_px, 4):
         inl = (_sampson_px(corr, E, focal) < thr) & (w > 0)
