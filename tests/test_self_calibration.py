@@ -98,3 +98,11 @@ def test_batch_colmap_db_writes_the_measured_focal_length(run_cli, general_folde
     )
     assert off.returncode == 0 and "self-calibration" not in off.stderr
     assert _db_focal(tmp_path / "b.db") == [pytest.approx(1.2 * max(SIZE))]
+
+
+def test_a_non_sqlite_database_is_refused_before_the_self_calibration(run_cli, general_folder, tmp_path):
+    db = tmp_path / "notes.db"
+    db.write_text("my notes")
+    proc = run_cli("batch", general_folder, "--out-dir", tmp_path / "out", "--colmap-db", db)
+    assert proc.returncode != 0 and "not an SQLite database" in proc.stderr and "Traceback" not in proc.stderr
+    assert "self-calibration" not in proc.stderr and db.read_text() == "my notes"

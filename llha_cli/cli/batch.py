@@ -134,6 +134,7 @@ def batch(
     from rich.progress import TextColumn
 
     from ..batch import EngineError, run_batch
+    from ..io.colmap import check_sqlite_file
     from ..io.results import check_directory_writable, check_writable
 
     common.check_at_least("--window", window, 1)
@@ -161,6 +162,7 @@ def batch(
         check_directory_writable(out_dir)
         if colmap_db is not None:
             check_writable(colmap_db, "COLMAP database")
+            check_sqlite_file(colmap_db)  # before the self-calibration's work
     except OSError as e:
         common.fail(str(e))
     if self_calibrate and colmap_db is not None and intr1 is None and intr2 is None:

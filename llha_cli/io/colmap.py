@@ -106,6 +106,19 @@ def _quaternion_wxyz(R: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
+def check_sqlite_file(path: str | Path) -> None:
+    """Raise :class:`ColmapDatabaseError` when ``path`` is a non-empty file that is not an
+    SQLite database (a new or empty file is fine: the schema is created)."""
+    path = Path(path)
+    if path.is_file() and path.stat().st_size > 0:
+        with open(path, "rb") as f:
+            if f.read(16) != SQLITE_HEADER:
+                raise ColmapDatabaseError(
+                    f"{path}: not an SQLite database (refusing to overwrite it); "
+                    "give a new file name or an existing COLMAP database"
+                )
+
+
 class ColmapDatabase:
     """A COLMAP database opened for adding llha results (created with COLMAP's schema
     when the file is new; existing tables and images are reused).
@@ -120,13 +133,7 @@ class ColmapDatabase:
             raise ValueError(f"COLMAP camera model {camera_model!r}: choose from {', '.join(COLMAP_CAMERA_MODELS)}")
         self.path = Path(path)
         self.camera_model = camera_model
-        if self.path.is_file() and self.path.stat().st_size > 0:
-            with open(self.path, "rb") as f:
-                if f.read(16) != SQLITE_HEADER:
-                    raise ColmapDatabaseError(
-                        f"{self.path}: not an SQLite database (refusing to overwrite it); "
-                        "give a new file name or an existing COLMAP database"
-                    )
+        check_sqlite_file(self.path)
         try:
             self.db = sqlite3.connect(str(self.path))
             for stmt in COLMAP_SCHEMA:
