@@ -145,3 +145,25 @@ def estimate_focal_factor(
     if est.spread > MAX_FOCAL_SPREAD:
         return FocalEstimate(None, tuple(factors), len(chosen))
     return est
+
+
+def folder_focal_estimate(
+    config: MatcherConfig,
+    pairs: Sequence,
+    out_dir: str | Path,
+    on_pair: Callable[[int, int], None] | None = None,
+) -> tuple[FocalEstimate | None, bool]:
+    """A batch's focal estimate: the one saved in ``out_dir`` by an earlier run into it
+    (``reused`` True), else :func:`estimate_focal_factor` on :func:`calibration_pairs`,
+    saved there. ``(None, False)`` when no pair qualifies (EXIF focal lengths or K's of
+    their own). ``on_pair(done, total)`` reports progress."""
+    est = load_focal_estimate(out_dir)
+    if est is not None:
+        return est, True
+    chosen = calibration_pairs(pairs)
+    if not chosen:
+        return None, False
+    report = None if on_pair is None else (lambda k: on_pair(k, len(chosen)))
+    est = estimate_focal_factor(config, chosen, len(chosen), report)
+    save_focal_estimate(out_dir, est)
+    return est, False

@@ -275,34 +275,23 @@ def _self_calibrated(config, pairs, out_dir: Path, quiet: bool):
     when its photos have no EXIF focal length and every pair uses one prior camera; the
     estimate is kept in ``out_dir`` and reused by a rerun into it."""
     from ..errors import LlhaError
-    from ..self_calibration import (
-        MIN_FOCAL_ESTIMATES,
-        SELF_CALIBRATION_FILE,
-        calibration_pairs,
-        estimate_focal_factor,
-        load_focal_estimate,
-        save_focal_estimate,
-    )
+    from ..self_calibration import MIN_FOCAL_ESTIMATES, SELF_CALIBRATION_FILE, folder_focal_estimate
 
     if config.prior_focal_factor is not None or config.uncalibrated not in ("prior", "fundamental"):
         return config
-    est = load_focal_estimate(out_dir)
-    reused = est is not None
-    if est is None:
-        chosen = calibration_pairs(pairs)
-        if not chosen:
-            return config  # EXIF focal lengths or K's of their own: each image keeps its own
-        progress = common.progress_bar("self-calibration", disable=quiet, transient=True)
-        with progress:
-            task = progress.add_task("self-calibration", total=len(chosen))
-            try:
-                est = estimate_focal_factor(config, chosen, len(chosen), lambda k: progress.update(task, completed=k))
-            except LlhaError as e:
-                common.fail(str(e))
+    progress = common.progress_bar("self-calibration", disable=quiet, transient=True)
+    with progress:
+        task = progress.add_task("self-calibration", total=None)
         try:
-            save_focal_estimate(out_dir, est)
+            est, reused = folder_focal_estimate(
+                config, pairs, out_dir, lambda k, n: progress.update(task, completed=k, total=n)
+            )
+        except LlhaError as e:
+            common.fail(str(e))
         except OSError as e:
             common.fail(f"{out_dir / SELF_CALIBRATION_FILE}: {e.strerror or e}")
+    if est is None:
+        return config  # EXIF focal lengths or K's of their own: each image keeps its own
     if est.factor is None:
         why = (
             f"only {len(est.estimates)} of {est.tried} pairs determined a focal length"

@@ -63,6 +63,12 @@ def colmap_pair_id(image_id1: int, image_id2: int) -> int:
     return a * COLMAP_PAIR_ID_FACTOR + b
 
 
+def check_camera_model(camera_model: str) -> None:
+    """ValueError unless ``camera_model`` is one of :data:`~llha_cli.defaults.COLMAP_CAMERA_MODELS`."""
+    if camera_model not in COLMAP_CAMERA_MODELS:
+        raise ValueError(f"COLMAP camera model {camera_model!r}: choose from {', '.join(COLMAP_CAMERA_MODELS)}")
+
+
 def colmap_camera_params(intr: Intrinsics, camera_model: str = DEFAULT_COLMAP_CAMERA_MODEL) -> tuple[int, np.ndarray]:
     """(COLMAP model id, float64 params) of intrinsics, principal point in COLMAP's
     convention (+0.5). ``camera_model`` (:data:`~llha_cli.defaults.COLMAP_CAMERA_MODELS`):
@@ -70,8 +76,7 @@ def colmap_camera_params(intr: Intrinsics, camera_model: str = DEFAULT_COLMAP_CA
     3 x 3 K, EXIF, the prior) as SIMPLE_RADIAL with k1 = 0, so COLMAP's bundle adjustment
     can estimate the lens's radial distortion; ``as-given`` writes it as PINHOLE. A camera
     read from a COLMAP file keeps its model; one with distortion is written with it."""
-    if camera_model not in COLMAP_CAMERA_MODELS:
-        raise ValueError(f"COLMAP camera model {camera_model!r}: choose from {', '.join(COLMAP_CAMERA_MODELS)}")
+    check_camera_model(camera_model)
     K = intr.K
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5
     d = np.zeros(4) if intr.distortion is None else np.r_[np.ravel(intr.distortion), np.zeros(4)][:4]
@@ -129,8 +134,7 @@ class ColmapDatabase:
     """
 
     def __init__(self, path: str | Path, camera_model: str = DEFAULT_COLMAP_CAMERA_MODEL):
-        if camera_model not in COLMAP_CAMERA_MODELS:
-            raise ValueError(f"COLMAP camera model {camera_model!r}: choose from {', '.join(COLMAP_CAMERA_MODELS)}")
+        check_camera_model(camera_model)
         self.path = Path(path)
         self.camera_model = camera_model
         check_sqlite_file(self.path)

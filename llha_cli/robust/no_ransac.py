@@ -183,23 +183,16 @@ def pose_from_network_ranked(
     w = _network_weights(logits)
     order = np.argsort(-np.asarray(logits), kind="stable")
     n_weighted = int(np.count_nonzero(w > 0))
-    best_E, best_cost = None, np.inf
-    starts: list[tuple[str, int | np.ndarray]] = [("eight", k) for k in sorted({min(k, n_weighted) for k in top_k})]
+    starts = [
+        _refit_eight_point_start(corr, w, order, k, K1, K2, sigma_px)
+        for k in sorted({min(k, n_weighted) for k in top_k})
+    ]
     if minimal_top >= 5 and poselib_available():
-        hyps = five_point_hypotheses(corr, order[: min(minimal_top, len(corr))])
-        weighted = w > 0  # the cost of a match of weight 0 is 0: score the hypotheses on the rest
-        if len(hyps) and weighted.any():
-            c = corr[weighted]
-            costs = np.concatenate([  # in chunks: H x N temporaries stay small at thousands of matches
-                _truncated_cost(focal * sampson_distance(c[:, :2], c[:, 2:4], hyps[i : i + 64]), w[weighted], sigma_px)
-                for i in range(0, len(hyps), 64)
-            ])  # fmt: skip
-            starts.append(("five", hyps[int(np.argmin(costs))]))
-    for kind, start_with in starts:
-        if kind == "five":
-            E = _refit_minimal_start(corr, w, K1, K2, start_with, sigma_px)
-        else:
-            E = _refit_eight_point_start(corr, w, order, start_with, K1, K2, sigma_px)
+        E5 = _best_five_point_hypothesis(corr, w, order[: min(minimal_top, len(corr))], focal, sigma_px)
+        if E5 is not None:
+            starts.append(_refit_minimal_start(corr, w, K1, K2, E5, sigma_px))
+    best_E, best_cost = None, np.inf
+    for E in starts:
         if E is None:
             continue
         cost = float(_truncated_cost(_sampson_px(corr, E, focal), w, sigma_px))
@@ -219,6 +212,24 @@ def pose_from_network_ranked(
     if refine and poselib_available():
         est = _poselib_refine(corr, inl, K1, K2, est, sigma_px)
     return est
+
+
+def _best_five_point_hypothesis(
+    corr: np.ndarray, w: np.ndarray, subset_of: np.ndarray, focal: float, sigma_px: float
+) -> np.ndarray | None:
+    """Of :func:`five_point_hypotheses` on ``subset_of``, the one of lowest truncated cost
+    over the network-weighted matches (a match of weight 0 costs 0: scored on the rest, in
+    chunks so the H x N temporaries stay small at thousands of matches); None without any."""
+    hyps = five_point_hypotheses(corr, subset_of)
+    weighted = w > 0
+    if not len(hyps) or not weighted.any():
+        return None
+    c = corr[weighted]
+    costs = np.concatenate([
+        _truncated_cost(focal * sampson_distance(c[:, :2], c[:, 2:4], hyps[i : i + 64]), w[weighted], sigma_px)
+        for i in range(0, len(hyps), 64)
+    ])  # fmt: skip
+    return hyps[int(np.argmin(costs))]
 
 
 def _refit_eight_point_start(
