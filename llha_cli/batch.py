@@ -23,7 +23,13 @@ import numpy as np
 
 from .atomic import exclusive_lock
 from .camera import Intrinsics, load_intrinsics
-from .defaults import DEFAULT_REGISTER_THRESHOLD_PX, MAPPING_EXHAUSTIVE_MAX_IMAGES, MAPPING_RETRIEVAL, MAPPING_WINDOW
+from .defaults import (
+    DEFAULT_REGISTER_THRESHOLD_PX,
+    DEFAULT_SIFT_CONTRAST,
+    MAPPING_EXHAUSTIVE_MAX_IMAGES,
+    MAPPING_RETRIEVAL,
+    MAPPING_WINDOW,
+)
 from .engines import get_engine
 from .engines.base import PAIR_ERRORS, EngineError, EngineJob, PairOutcome, PairSpec, PairTask
 from .errors import first_line
@@ -220,8 +226,9 @@ def result_matches_run(doc: dict, settings: dict, weights_sha256: str, task: "Pa
     file), the same K's."""
     stored = doc.get("settings")
     if isinstance(stored, dict):  # 0.4's results: the exact search; before 0.6 the estimator's own iterations;
-        # before 0.7 the prior focal factor 1.2 (None)
-        stored = {"nn_search": "exact", "ransac_iterations": None, "prior_focal_factor": None, **stored}
+        # before 0.7 the prior focal factor 1.2 (None); before 0.8 every SIFT at the default contrast threshold
+        stored = {"nn_search": "exact", "ransac_iterations": None, "prior_focal_factor": None,
+                  "sift_contrast": DEFAULT_SIFT_CONTRAST, **stored}  # fmt: skip
     if stored != settings:
         return False
     if (doc.get("weights") or {}).get("sha256", weights_sha256) != weights_sha256:

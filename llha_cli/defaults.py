@@ -6,6 +6,10 @@ DEFAULT_ROBUST = "auto"  # PoseLib when installed, else MAGSAC (robust.resolve_r
 DEFAULT_RANSAC_THRESHOLD_PX = 1.0
 NO_RANSAC_SCALE_PX = 2.0  # the Cauchy / truncation scale of the no-RANSAC poses (--robust none)
 DEFAULT_MAX_KEYPOINTS = 2000
+# OpenCV SIFT's contrastThreshold: near zero, every image fills its keypoint budget (the strongest kept).
+# Mapping keeps it too: 0.01 (COLMAP-like, texture-poor images keep fewer keypoints) halved buddha's
+# database time but tripled to sextupled the lounge's pose error (bench_mapping.py, benchmarks/mapping_0.8.txt)
+DEFAULT_SIFT_CONTRAST = 1e-5
 # --colmap-db (mapping): COLMAP's own budget (8192) and all pairs up to this many images
 # (benchmarks/bench_mapping.py: at 2000 keypoints and a window, COLMAP leaves images out)
 MAPPING_MAX_KEYPOINTS = 8000

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .defaults import DEFAULT_MAX_KEYPOINTS
+from .defaults import DEFAULT_MAX_KEYPOINTS, DEFAULT_SIFT_CONTRAST
 from .threads import single_threaded
 
 
@@ -47,9 +47,10 @@ class Matches:
 
 
 def detect_sift(
-    gray: np.ndarray, max_keypoints: int = DEFAULT_MAX_KEYPOINTS, contrast_threshold: float = 1e-5
+    gray: np.ndarray, max_keypoints: int = DEFAULT_MAX_KEYPOINTS, contrast_threshold: float = DEFAULT_SIFT_CONTRAST
 ) -> Features:
-    """OpenCV SIFT on an 8-bit grey image, strongest ``max_keypoints`` kept.
+    """OpenCV SIFT on an 8-bit grey image, strongest ``max_keypoints`` kept; keypoints
+    below ``contrast_threshold`` (OpenCV's ``contrastThreshold``) are not detected.
 
     Deterministic: keypoints are sorted by response (ties by position)."""
     if gray.ndim != 2 or gray.dtype != np.uint8:

@@ -18,6 +18,7 @@ from .defaults import (
     DEFAULT_MAX_KEYPOINTS,
     DEFAULT_RANSAC_THRESHOLD_PX,
     DEFAULT_ROBUST,
+    DEFAULT_SIFT_CONTRAST,
     MIN_MATCHES,
     NN_SEARCHES,
     ROBUST_METHODS,
@@ -51,7 +52,9 @@ class MatcherConfig:
     ``ransac_iterations``: the robust estimator's iteration cap, None for its own (PoseLib
     sampling best first: 20,000; OpenCV: 1,000); ``prior_focal_factor``: the focal length,
     as a multiple of the long side, assumed for images without intrinsics or EXIF (None:
-    1.2; ``llha batch --colmap-db`` measures it per folder, :mod:`llha_cli.self_calibration`).
+    1.2; ``llha batch --colmap-db`` measures it per folder, :mod:`llha_cli.self_calibration`);
+    ``sift_contrast``: OpenCV SIFT's contrast threshold (the default, near 0, fills the
+    keypoint budget on every image; ``llha batch --colmap-db`` leaves weak keypoints out).
     """
 
     weights: str | None = None
@@ -67,6 +70,7 @@ class MatcherConfig:
     nn_search: str = "exact"
     ransac_iterations: int | None = None
     prior_focal_factor: float | None = None
+    sift_contrast: float = DEFAULT_SIFT_CONTRAST
 
     def __post_init__(self):
         if self.weights is not None:
@@ -96,6 +100,12 @@ class MatcherConfig:
                 f"prior_focal_factor {self.prior_focal_factor!r}: must be a number between {MIN_FOCAL_FACTOR} and "
                 f"{MAX_FOCAL_FACTOR} (the focal length over the image's long side)"
             )
+        if not (
+            isinstance(self.sift_contrast, (int, float))
+            and not isinstance(self.sift_contrast, bool)
+            and 0 < self.sift_contrast < 1
+        ):
+            raise ConfigError(f"sift_contrast {self.sift_contrast!r}: must be a number between 0 and 1 (exclusive)")
         if not (isinstance(self.keep_logit, (int, float)) and math.isfinite(self.keep_logit)):
             raise ConfigError(f"keep_logit {self.keep_logit!r}: must be a finite number (a logit)")
         if not (
@@ -109,6 +119,16 @@ class MatcherConfig:
 
             if not poselib_available():
                 raise ConfigError("robust method 'poselib' needs PoseLib, which is not installed: pip install poselib")
+
+    @property
+    def extraction(self) -> dict[str, Any]:
+        """The SIFT settings as keyword arguments of :func:`~llha_cli.pipeline.extract_features`
+        and :func:`~llha_cli.pipeline.extract_pair`."""
+        return {
+            "max_keypoints": self.max_keypoints,
+            "max_size": self.max_size,
+            "contrast_threshold": self.sift_contrast,
+        }
 
     def replace(self, **changes) -> "MatcherConfig":
         return dataclasses.replace(self, **changes)

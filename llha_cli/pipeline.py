@@ -30,6 +30,7 @@ from .camera import Intrinsics, default_intrinsics, load_intrinsics, noted_prior
 from .defaults import (
     DEFAULT_MAX_KEYPOINTS,
     DEFAULT_REGISTER_THRESHOLD_PX,
+    DEFAULT_SIFT_CONTRAST,
     MIN_MATCHES,
 )
 from .errors import ConfigError, LlhaError, PipelineError
@@ -154,13 +155,16 @@ class LoadedInput:
 
 
 def detect_features(
-    inp: LoadedInput, max_keypoints: int = DEFAULT_MAX_KEYPOINTS, keep_image: bool = True
+    inp: LoadedInput,
+    max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
+    keep_image: bool = True,
+    contrast_threshold: float = DEFAULT_SIFT_CONTRAST,
 ) -> ImageFeatures:
     """SIFT of a decoded input, keypoints mapped back to original pixels; raises
     PipelineError when there are none."""
     loaded = inp.image
     t1 = time.perf_counter()
-    feats = detect_sift(loaded.gray, max_keypoints)
+    feats = detect_sift(loaded.gray, max_keypoints, contrast_threshold)
     sift_s = time.perf_counter() - t1
     if len(feats) == 0:
         raise PipelineError(f"{inp.name}: no keypoints found (blank or textureless image)")
@@ -186,11 +190,13 @@ def extract_features(
     max_size: int | None = None,
     name: str | None = None,
     keep_image: bool = True,
+    contrast_threshold: float = DEFAULT_SIFT_CONTRAST,
 ) -> ImageFeatures:
     """Load one image (a path, an array or a :class:`LoadedImage`) and detect SIFT, keypoints
-    mapped back to original pixels. Raises ImageError (unusable image) or PipelineError
-    (no keypoints)."""
-    return detect_features(load_input(img, max_size, name), max_keypoints, keep_image)
+    mapped back to original pixels (``contrast_threshold``: OpenCV SIFT's, see
+    :func:`~llha_cli.features.detect_sift`). Raises ImageError (unusable image) or
+    PipelineError (no keypoints)."""
+    return detect_features(load_input(img, max_size, name), max_keypoints, keep_image, contrast_threshold)
 
 
 @dataclass
@@ -224,6 +230,7 @@ def extract_pair_async(
     max_size: int | None = None,
     names: tuple[str | None, str | None] = (None, None),
     keep_image: bool = True,
+    contrast_threshold: float = DEFAULT_SIFT_CONTRAST,
 ) -> PendingPair:
     """Start :func:`extract_features` of both images in the background and return at once
     (the caller can load the network meanwhile).
@@ -259,10 +266,10 @@ def extract_pair_async(
         todo = list(zip(inputs, futures))
         if sum(inp.pixels for inp in inputs) <= PAIR_SIFT_PIXEL_BUDGET:
             inp, f = todo.pop()
-            threading.Thread(target=_run_into, args=(f, detect_features, inp, max_keypoints, keep_image),
-                             name="llha-extract").start()  # fmt: skip
+            threading.Thread(target=_run_into, args=(f, detect_features, inp, max_keypoints, keep_image,
+                                                     contrast_threshold), name="llha-extract").start()  # fmt: skip
         for inp, f in todo:
-            _run_into(f, detect_features, inp, max_keypoints, keep_image)
+            _run_into(f, detect_features, inp, max_keypoints, keep_image, contrast_threshold)
 
     threading.Thread(target=work, name="llha-extract").start()
     return PendingPair(futures)
@@ -271,7 +278,8 @@ def extract_pair_async(
 def extract_pair(img1: "ImageInput | LoadedImage", img2: "ImageInput | LoadedImage",
                  **options) -> tuple[ImageFeatures, ImageFeatures]:  # fmt: skip
     """:func:`extract_features` of two images (:func:`extract_pair_async`); ``options``: those of
-    :func:`extract_pair_async` (``max_keypoints``, ``max_size``, ``names``, ``keep_image``)."""
+    :func:`extract_pair_async` (``max_keypoints``, ``max_size``, ``names``, ``keep_image``,
+    ``contrast_threshold``)."""
     return extract_pair_async(img1, img2, **options).result()
 
 
@@ -355,6 +363,7 @@ class Matcher:
         return {
             "max_keypoints": self.max_keypoints,
             "max_size": self.max_size,
+            "sift_contrast": self.config.sift_contrast,
             "robust": self.robust,
             "threshold": self.threshold,
             "ransac_threshold_px": self.ransac_threshold_px,
@@ -371,7 +380,7 @@ class Matcher:
 
     def extract(self, img: ImageInput | LoadedImage, name: str | None = None, keep_image: bool = True) -> ImageFeatures:
         """:func:`extract_features` with this matcher's SIFT and downscale settings."""
-        return extract_features(img, self.max_keypoints, self.max_size, name, keep_image)
+        return extract_features(img, name=name, keep_image=keep_image, **self.config.extraction)
 
     def _default_intrinsics(self, f: ImageFeatures) -> Intrinsics:
         """The image's EXIF or prior intrinsics, the prior with this matcher's focal factor."""
@@ -429,7 +438,7 @@ class Matcher:
     def register(self, img1: ImageInput, img2: ImageInput, model: str = "homography",
                  threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX) -> RegistrationResult:  # fmt: skip
         """Extract both images and register image 1 onto image 2 (see :meth:`register_features`)."""
-        f1, f2 = extract_pair(img1, img2, max_keypoints=self.max_keypoints, max_size=self.max_size)
+        f1, f2 = extract_pair(img1, img2, **self.config.extraction)
         return self.register_features(f1, f2, model, threshold_px)
 
     @single_threaded
@@ -489,7 +498,7 @@ class Matcher:
         self, img1: ImageInput, img2: ImageInput, K1: IntrinsicsInput = None, K2: IntrinsicsInput = None
     ) -> MatchResult:
         """Extract both images (concurrently) and match them (see :meth:`match_features`)."""
-        f1, f2 = extract_pair(img1, img2, max_keypoints=self.max_keypoints, max_size=self.max_size)
+        f1, f2 = extract_pair(img1, img2, **self.config.extraction)
         return self.match_features(f1, f2, K1, K2)
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .defaults import SELF_CALIBRATION_PAIRS, SHARED_FOCAL_MIN_ROTATION_DEG
+from .defaults import DEFAULT_SIFT_CONTRAST, SELF_CALIBRATION_PAIRS, SHARED_FOCAL_MIN_ROTATION_DEG
 from .matcher_config import MAX_FOCAL_FACTOR, MIN_FOCAL_FACTOR, MatcherConfig
 
 SELF_CALIBRATION_KEYPOINTS = 2000  # enough matches for a focal length, at a quarter of the mapping SIFT
@@ -30,6 +30,10 @@ MIN_FOCAL_ESTIMATES = 3  # fewer pairs that determine a focal length: keep the p
 # is not determined by two views (Bougnoux's critical configuration) and the fits scatter (a rendered
 # orbit: 0.29-2.6 x the long side, spread 25%; 30 video frames of a lounge: 0.52-0.61, spread 4%)
 MAX_FOCAL_SPREAD = 0.15
+# A pair's estimate outside this range (focal length over the long side: a 110-degree to a 11-degree
+# field of view) is taken as undetermined: on an orbit the fits can also agree on a degenerate short
+# focal length (a fox-head orbit, 30 frames, at SIFT contrast 0.01: 0.15 against the GT's 0.72)
+SELF_CALIBRATION_FACTOR_RANGE = (0.35, 5.0)
 # Kept beside a batch's results: a rerun or --resume into the folder reuses the focal length (a new
 # estimate from other pairs would give the images another camera than the database already holds)
 SELF_CALIBRATION_FILE = "self_calibration.json"
@@ -106,9 +110,10 @@ def estimate_focal_factor(
     """The folder's focal length over the long side, from the shared-focal fit of up to
     ``n_pairs`` of ``pairs`` (objects with ``path1`` and ``path2``, e.g.
     :class:`~llha_cli.batch.PairSpec`). ``config``: the batch's matcher settings (weights,
-    backend, seed); the fit itself runs at :data:`SELF_CALIBRATION_KEYPOINTS`, exact NN
-    search, PoseLib's default iterations. A pair counts when it is verified, its fit
-    reports an estimated focal length and it rotates at least
+    backend, seed); the fit itself runs at :data:`SELF_CALIBRATION_KEYPOINTS`, the default
+    SIFT contrast threshold, exact NN search, PoseLib's default iterations. A pair counts
+    when it is verified, its fit reports an estimated focal length within
+    :data:`SELF_CALIBRATION_FACTOR_RANGE` and it rotates at least
     :data:`~llha_cli.defaults.SHARED_FOCAL_MIN_ROTATION_DEG`; a pair that fails is skipped.
     The estimate is refused (``factor`` None) below :data:`MIN_FOCAL_ESTIMATES` pairs or
     above :data:`MAX_FOCAL_SPREAD`."""
@@ -120,6 +125,7 @@ def estimate_focal_factor(
             robust="poselib",  # the shared-focal fit is PoseLib's, whatever the batch's estimator
             uncalibrated="shared-focal",
             max_keypoints=min(config.max_keypoints, SELF_CALIBRATION_KEYPOINTS),
+            sift_contrast=DEFAULT_SIFT_CONTRAST,  # what the estimates above were measured with
             nn_search="exact",
             ransac_iterations=None,
             prior_focal_factor=None,
@@ -135,7 +141,7 @@ def estimate_focal_factor(
         if r is not None and r.verified and r.intrinsics1.source == "estimated":
             if r.rotation_angle_deg >= SHARED_FOCAL_MIN_ROTATION_DEG:
                 factor = float(r.intrinsics1.K[0, 0]) / max(r.image_size1)
-                if MIN_FOCAL_FACTOR <= factor <= MAX_FOCAL_FACTOR:
+                if SELF_CALIBRATION_FACTOR_RANGE[0] <= factor <= SELF_CALIBRATION_FACTOR_RANGE[1]:
                     factors.append(factor)
         if on_pair is not None:
             on_pair(i + 1)

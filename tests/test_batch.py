@@ -172,6 +172,7 @@ def test_colmap_db_maps_by_default_and_reports_a_graph_that_falls_apart(run_cli,
     # (a per-pair focal fit gave an image a new focal in each pair, and the database refused them)
     assert doc["settings"]["uncalibrated"] == "prior"
     assert doc["settings"]["ransac_iterations"] == 2000  # MAPPING_RANSAC_ITERATIONS
+    assert doc["settings"]["sift_contrast"] == 1e-5  # weak keypoints kept: they map better (bench_mapping.py)
     assert [x for x in lines if x["status"] != "ok"] == [], proc.stderr
     assert "99_unrelated.png" in proc.stderr and "parts" in proc.stderr, proc.stderr
     assert (
@@ -185,6 +186,7 @@ def test_colmap_db_maps_by_default_and_reports_a_graph_that_falls_apart(run_cli,
     assert len(lines2) == 6
     settings2 = json.loads((out2 / lines2[0]["result"]).read_text())["settings"]
     assert settings2["max_keypoints"] == 2000 and settings2["ransac_iterations"] is None
+    assert settings2["sift_contrast"] == 1e-5
     # the mapping iteration cap is PoseLib's: OpenCV's estimators keep their own
     out3 = tmp_path / "out3"
     run_cli("batch", five_pairs, "--out-dir", out3, "--weights", test_weights, "--colmap-db", tmp_path / "db3.db",
@@ -228,7 +230,8 @@ def test_results_from_before_a_setting_existed_resume_with_its_default():
     from llha_cli.batch import result_matches_run
     from llha_cli.engines.base import PairSpec, PairTask
 
-    now = {"max_keypoints": 2000, "nn_search": "exact", "ransac_iterations": None, "prior_focal_factor": None}
+    now = {"max_keypoints": 2000, "nn_search": "exact", "ransac_iterations": None, "prior_focal_factor": None,
+           "sift_contrast": 1e-5}  # fmt: skip
     pair = PairSpec("a.jpg", "b.jpg", Path("a.jpg"), Path("b.jpg"))
     doc_06 = {"settings": {"max_keypoints": 2000, "nn_search": "exact", "ransac_iterations": None}}
     doc_04 = {"settings": {"max_keypoints": 2000}}
@@ -236,3 +239,7 @@ def test_results_from_before_a_setting_existed_resume_with_its_default():
         assert result_matches_run(doc, now, "sha", PairTask("register"), pair)
     self_calibrated = {**now, "prior_focal_factor": 0.58}
     assert not result_matches_run(doc_06, self_calibrated, "sha", PairTask("register"), pair)
+    doc_07 = {"settings": {**now}}
+    del doc_07["settings"]["sift_contrast"]  # 0.7 detected every keypoint at the default threshold
+    assert result_matches_run(doc_07, now, "sha", PairTask("register"), pair)
+    assert not result_matches_run(doc_07, {**now, "sift_contrast": 0.01}, "sha", PairTask("register"), pair)

@@ -36,3 +36,16 @@ def test_sift_is_deterministic_and_capped():
     assert 0 < len(a) <= 300 and a.descriptors.shape == (len(a), 128)
     np.testing.assert_array_equal(a.keypoints, b.keypoints)
     assert detect_sift(np.zeros((100, 100), np.uint8)).keypoints.shape == (0, 2)
+
+
+def test_a_contrast_threshold_leaves_weak_keypoints_out():
+    # a textured half and a faint half: at the default threshold the budget fills from both,
+    # at a higher one the faint half gives (almost) none
+    rng = np.random.default_rng(2)
+    tex = cv2.GaussianBlur((rng.random((240, 320)) * 255).astype(np.uint8), (0, 0), 1.5)
+    img = tex.copy()
+    img[:, 160:] = 128 + (tex[:, 160:].astype(np.int16) - 128) // 32
+    weak_allowed = detect_sift(img, 4000)
+    strong_only = detect_sift(img, 4000, contrast_threshold=0.04)
+    assert len(strong_only) < len(weak_allowed)
+    assert np.mean(strong_only.keypoints[:, 0] > 170) < 0.5 * np.mean(weak_allowed.keypoints[:, 0] > 170)

@@ -30,6 +30,10 @@ from llha_cli.matcher_config import MatcherConfig
         ("nn_search", "fast", "nn_search 'fast'"),
         ("ransac_iterations", 0, "ransac_iterations 0"),
         ("ransac_iterations", 2.5, "ransac_iterations 2.5"),
+        ("sift_contrast", 0.0, "sift_contrast 0.0"),
+        ("sift_contrast", 1.0, "sift_contrast 1.0"),
+        ("sift_contrast", float("nan"), "sift_contrast nan"),
+        ("sift_contrast", True, "sift_contrast True"),
     ],
 )
 def test_bad_values_fail_at_construction(field, value, needle):

@@ -2,6 +2,7 @@
 as ``llha batch --colmap-db`` measures it and writes it to the database."""
 
 import sqlite3
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -73,7 +74,33 @@ def test_the_folder_focal_length_is_measured(general_folder):
 def test_an_orbit_that_does_not_determine_the_focal_length_keeps_the_prior(tmp_path):
     folder = _render_folder(tmp_path, general_motion=False)
     est = estimate_focal_factor(MatcherConfig(uncalibrated="prior"), mapping_pairs(folder))
-    assert est.factor is None and est.spread > 0.15, est
+    assert est.factor is None and (est.spread > 0.15 or len(est.estimates) < 3), est
+
+
+def test_estimates_outside_the_plausible_range_do_not_count(monkeypatch):
+    # fits that agree on a degenerate focal length (an orbit can) are not a calibration
+    import llha_cli.pipeline
+    from llha_cli.self_calibration import SELF_CALIBRATION_FACTOR_RANGE
+
+    class FakeMatcher:
+        factor = 0.15
+
+        def __init__(self, config):
+            assert config.sift_contrast == 1e-5  # the fit keeps the threshold it was measured with
+
+        def match(self, a, b):
+            K = np.diag([self.factor * 100.0, self.factor * 100.0, 1.0])
+            return SimpleNamespace(verified=True, intrinsics1=SimpleNamespace(source="estimated", K=K),
+                                   image_size1=(100, 80), rotation_angle_deg=10.0)  # fmt: skip
+
+    monkeypatch.setattr(llha_cli.pipeline, "Matcher", FakeMatcher)
+    pairs = [SimpleNamespace(path1=f"{i}.png", path2=f"{i + 1}.png") for i in range(8)]
+    config = MatcherConfig(uncalibrated="prior", sift_contrast=0.01)
+    assert FakeMatcher.factor < SELF_CALIBRATION_FACTOR_RANGE[0]
+    est = estimate_focal_factor(config, pairs)
+    assert est.factor is None and est.estimates == () and est.tried == 8
+    FakeMatcher.factor = 0.6
+    assert estimate_focal_factor(config, pairs).factor == pytest.approx(0.6)
 
 
 def _db_focal(db) -> list[float]:

@@ -110,8 +110,9 @@ def batch(
         None,
         "--colmap-db",
         help="Add every ok pair to a COLMAP database. For mapping, the options not given take the mapping "
-        "defaults: 8000 keypoints, approximate NN search, every pair up to 100 images, at most 2000 PoseLib "
-        "iterations, --uncalibrated prior with a self-calibrated focal length, SIMPLE_RADIAL cameras.",
+        "defaults: 8000 keypoints, approximate NN search, every pair up to 100 images, "
+        "at most 2000 PoseLib iterations, --uncalibrated prior with a self-calibrated focal length, "
+        "SIMPLE_RADIAL cameras.",
     ),
     colmap_camera: o.ColmapCamera = DEFAULT_COLMAP_CAMERA_MODEL,
     self_calibrate: bool = typer.Option(

@@ -120,7 +120,7 @@ def match(
         fail(str(e))
     # Both images are decoded and SIFTed on background threads; the numpy network loads
     # meanwhile. The torch backend waits for them: bad inputs fail without importing torch.
-    pending = extract_pair_async(image1, image2, config.max_keypoints, config.max_size, (str(image1), str(image2)))
+    pending = extract_pair_async(image1, image2, names=(str(image1), str(image2)), **config.extraction)
     matcher = None
     if numpy_backend:
         matcher = load_matcher(config)

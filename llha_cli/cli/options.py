@@ -21,6 +21,7 @@ from ..defaults import (
     DEFAULT_MAX_KEYPOINTS,
     DEFAULT_RANSAC_THRESHOLD_PX,
     DEFAULT_ROBUST,
+    DEFAULT_SIFT_CONTRAST,
     MAPPING_MAX_KEYPOINTS,
     MAPPING_NN_SEARCH,
     MAPPING_RANSAC_ITERATIONS,
@@ -68,6 +69,15 @@ MaxKeypoints = Annotated[
         "--max-keypoints",
         help=f"SIFT keypoints per image (default {DEFAULT_MAX_KEYPOINTS}; {MAPPING_MAX_KEYPOINTS} for batch "
         "--colmap-db).",
+        show_default=False,
+    ),
+]
+SiftContrast = Annotated[
+    Optional[float],
+    typer.Option(
+        "--sift-contrast",
+        help="SIFT contrast threshold: weaker keypoints are not detected (default "
+        f"{DEFAULT_SIFT_CONTRAST:g}: every image fills --max-keypoints; higher is faster on texture-poor photos).",
         show_default=False,
     ),
 ]
@@ -137,6 +147,7 @@ MATCHER_OPTIONS = (
     ("uncalibrated", Uncalibrated, None),
     ("max_keypoints", MaxKeypoints, None),
     ("max_size", MaxSize, None),
+    ("sift_contrast", SiftContrast, None),
     ("nn_search", NnSearch, None),
     ("robust", Robust, DEFAULT_ROBUST),
     ("keep_logit", KeepLogit, 0.0),
@@ -156,8 +167,8 @@ def with_matcher_options(pose: bool = True, mapping: bool = False):
     ``--colmap-db`` (a map is wanted) takes the mapping defaults for the options not given:
     :data:`MAPPING_MAX_KEYPOINTS`, :data:`MAPPING_NN_SEARCH`, :data:`MAPPING_UNCALIBRATED` and
     :data:`MAPPING_RANSAC_ITERATIONS`; every other run :data:`DEFAULT_MAX_KEYPOINTS`, the exact
-    search, ``auto`` and the estimator's own iterations (so ``llha match --colmap-db`` gives
-    the same pair result as without it)."""
+    search, ``auto`` and the estimator's own iterations (so ``llha match --colmap-db`` gives the same pair result as
+    without it)."""
     added = [
         inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation)
         for name, annotation, default in MATCHER_OPTIONS
@@ -177,6 +188,8 @@ def with_matcher_options(pose: bool = True, mapping: bool = False):
             maps = mapping and bool(kwargs.get("colmap_db"))
             if options.get("max_keypoints") is None:
                 options["max_keypoints"] = MAPPING_MAX_KEYPOINTS if maps else DEFAULT_MAX_KEYPOINTS
+            if options.get("sift_contrast") is None:
+                options["sift_contrast"] = DEFAULT_SIFT_CONTRAST
             if options.get("nn_search") is None:
                 options["nn_search"] = MAPPING_NN_SEARCH if maps else "exact"
             if options.get("uncalibrated") is None and "uncalibrated" in names:
@@ -198,6 +211,7 @@ def matcher_config(
     uncalibrated: str = "auto",
     max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     max_size: Optional[int] = None,
+    sift_contrast: float = DEFAULT_SIFT_CONTRAST,
     nn_search: str = "exact",
     robust: str = DEFAULT_ROBUST,
     keep_logit: float = 0.0,
@@ -217,8 +231,7 @@ def matcher_config(
         return MatcherConfig(
             weights=weights, device=device, backend=backend, max_keypoints=max_keypoints, max_size=max_size,
             nn_search=nn_search, robust=robust, keep_logit=keep, ransac_threshold_px=ransac_threshold, seed=seed,
-            ransac_iterations=ransac_iterations,
-            uncalibrated=uncalibrated,
+            ransac_iterations=ransac_iterations, uncalibrated=uncalibrated, sift_contrast=sift_contrast,
         )  # fmt: skip
     except ConfigError as e:
         fail(_as_option(str(e)))
@@ -227,6 +240,7 @@ def matcher_config(
 _OPTION_NAMES = {
     "max_keypoints": "--max-keypoints",
     "max_size": "--max-size",
+    "sift_contrast": "--sift-contrast",
     "nn_search": "--nn-search",
     "keep_logit": "--keep-logit",
     "ransac_threshold_px": "--ransac-threshold",

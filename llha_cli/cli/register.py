@@ -78,13 +78,7 @@ def register(
     for path in (source, target):
         check_input_image(path)
     try:  # before the network: bad images fail fast
-        f1, f2 = extract_pair(
-            source,
-            target,
-            max_keypoints=config.max_keypoints,
-            max_size=config.max_size,
-            names=(str(source), str(target)),
-        )
+        f1, f2 = extract_pair(source, target, names=(str(source), str(target)), **config.extraction)
     except (ImageError, PipelineError, OSError) as e:
         fail(str(e))
     except cv2.error as e:

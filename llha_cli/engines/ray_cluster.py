@@ -50,12 +50,12 @@ class _Failed:
     reason: str
 
 
-def _extract(path: str, name: str, max_keypoints: int, max_size: int | None):
+def _extract(path: str, name: str, extraction: dict):
     import cv2
 
     cv2.setNumThreads(1)
     try:
-        return extract_features(Path(path), max_keypoints, max_size, name, keep_image=False)
+        return extract_features(Path(path), name=name, keep_image=False, **extraction)
     except PAIR_ERRORS as e:
         return _Failed(first_line(e))
 
@@ -166,7 +166,7 @@ def _outcomes(job: EngineJob, actors, extract) -> Iterator[PairOutcome]:
     def features_of(path: Path):
         key = str(path)
         if key not in features:
-            features[key] = extract.remote(key, uses.names[key], matcher.max_keypoints, matcher.max_size)
+            features[key] = extract.remote(key, uses.names[key], matcher.config.extraction)
         return features[key]
 
     def submit(k: int) -> None:
