@@ -1,7 +1,7 @@
 """Pair selection that scales: how many of the co-visible pairs each pairing finds, and at
 what cost, per scene and on all scenes pooled into one folder.
 
-    python benchmarks/bench_retrieval.py --models DATA/sfm [--window 10] [--retrieval 20]
+    python benchmarks/bench_retrieval.py --models DATA/sfm [--window 10] [--retrieval 20] [--pool-all]
 
 ``--models``: the ``sfm`` folder of ``llha data build DATA --source sfm`` (one COLMAP model
 per scene of ``../shared/data/scenes``). Ground truth: the registered images of each model,
@@ -9,7 +9,10 @@ a pair co-visible when the images share at least 50 of its 3-D points. Pairings:
 by name, retrieval alone (``--retrieval``, :mod:`llha_cli.retrieval`), both (llha batch
 ``--colmap-db``'s default above 100 images), against all pairs. Pooled: every scene's
 images in one folder, retrieval over all of them (cross-scene pairs are wasted work);
-the cost of the retrieval step at 50, 200 and all images.
+the cost of the retrieval step at 50, 200 and all images. ``--pool-all``: the pooled
+folder holds every image of the scene folders, not only the modelled ones (the others
+count for "within a scene" and cost, the recall stays over the modelled pairs), at 50,
+200, 1000 and all images.
 """
 
 from __future__ import annotations
@@ -46,11 +49,20 @@ def window_pairs(n: int, w: int) -> set[tuple[int, int]]:
     return {(i, j) for i in range(n) for j in range(i + 1, min(n, i + w + 1))}
 
 
+def pooled_scores(chosen, images: list, covisible: set) -> tuple[float, float]:
+    """(recall of the ``covisible`` (scene, name, name) pairs, % of the pairs within one scene)
+    of index pairs ``chosen`` into ``images`` ((scene, path) tuples)."""
+    same = [(images[i][0], *sorted((images[i][1].name, images[j][1].name)))
+            for i, j in chosen if images[i][0] == images[j][0]]  # fmt: skip
+    return len(set(same) & covisible) / max(1, len(covisible)), 100 * len(same) / max(1, len(chosen))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--models", type=Path, required=True, help="the sfm/ folder of an `llha data build --source sfm`")
     ap.add_argument("--window", type=int, default=10)
     ap.add_argument("--retrieval", type=int, default=20)
+    ap.add_argument("--pool-all", action="store_true", help="pool every image of the scene folders (up to 1000+)")
     args = ap.parse_args()
     scenes = []
     for model in sorted(args.models.glob("*/model")):
@@ -79,10 +91,15 @@ def main() -> None:
     print("| all scenes | | {} | ".format(n_gt)
           + " | ".join(f"{100 * f / n_gt:.1f}% of {int(p)}" for f, p in totals) + " |")  # fmt: skip
 
-    pooled = [(scene, p) for scene, paths, _ in scenes for p in paths]
+    if args.pool_all:
+        from llha_cli.batch import folder_images
+
+        pooled = [(scene, p) for scene, *_ in scenes for p in folder_images(SCENES / scene / "images")]
+    else:
+        pooled = [(scene, p) for scene, paths, _ in scenes for p in paths]
     gt_all = {(scene, a, b) for scene, _, gt in scenes for a, b in gt}
     print(f"\npooled: {len(pooled)} images of {len(scenes)} scenes in one folder, retrieval {args.retrieval}")
-    for n in sorted({50, 200, len(pooled)}):
+    for n in sorted({50, 200, len(pooled)} | ({1000} if args.pool_all else set())):
         if n > len(pooled):
             continue
         sub = [pooled[i] for i in np.linspace(0, len(pooled) - 1, n).round().astype(int)]
@@ -91,14 +108,15 @@ def main() -> None:
         t1 = time.perf_counter()
         pairs = retrieval_neighbours(v, args.retrieval)
         t2 = time.perf_counter()
-        same = [(sub[i][0], *sorted((sub[i][1].name, sub[j][1].name))) for i, j in pairs if sub[i][0] == sub[j][0]]
         in_sub = {(s, a, b) for s, a, b in gt_all if any(s == q[0] and a == q[1].name for q in sub)
                   and any(s == q[0] and b == q[1].name for q in sub)}  # fmt: skip
-        recall = len(set(same) & in_sub) / max(1, len(in_sub))
-        within = 100 * len(same) / max(1, len(pairs))
+        recall, within = pooled_scores(pairs, sub, in_sub)
+        both = set(pairs) | window_pairs(n, args.window)  # the folder sorted by name: scene by scene here
+        recall_both, _ = pooled_scores(both, sub, in_sub)
         print(f"  {n:4d} images: {len(pairs)} pairs (all pairs: {n * (n - 1) // 2}), {within:.0f}% within a scene,"
-              f" recall of the co-visible pairs {100 * recall:.1f}%;"
-              f" descriptors {t1 - t0:.1f} s, neighbours {t2 - t1:.2f} s", flush=True)  # fmt: skip
+              f" recall of the co-visible pairs {100 * recall:.1f}%; with a window of {args.window}: {len(both)}"
+              f" pairs, recall {100 * recall_both:.1f}%; descriptors {t1 - t0:.1f} s, neighbours {t2 - t1:.2f} s",
+              flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":
