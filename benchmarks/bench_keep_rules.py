@@ -17,7 +17,7 @@ Every variant is PoseLib at 1 px (llha's ``ransac_threshold_px``), seeded with e
 - ``logit > T``: other keep thresholds (PROSAC by logit);
 - ``logit > 0 and ratio``: both rules; ``ratio, PROSAC by logit``: the ratio test's matches
   sampled in the network's order;
-- ``best of A | B by C``: the poses of candidate sets A and B, the one scoring higher on
+- ``best of A vs B by C``: the poses of candidate sets A and B, the one scoring higher on
   criterion C over all NN matches: ``count`` (matches within 1 px Sampson) or ``weighted``
   (the same count weighted by ``relu(tanh(logit))``).
 """
@@ -87,10 +87,10 @@ def candidate_poses(rec, logits, E, rs_corr, seed: int) -> dict:
 
 
 COMPETITIONS = {
-    "llha default | ratio test, RootSIFT": ("llha default", "ratio test, RootSIFT"),
-    "llha default | ratio test, SIFT": ("llha default", "ratio test, SIFT"),
-    "llha default | logit > 1": ("llha default", "logit > 1"),
-    "llha default | logit > 0 and ratio": ("llha default", "logit > 0 and ratio"),
+    "llha default vs ratio test, RootSIFT": ("llha default", "ratio test, RootSIFT"),
+    "llha default vs ratio test, SIFT": ("llha default", "ratio test, SIFT"),
+    "llha default vs logit > 1": ("llha default", "logit > 1"),
+    "llha default vs logit > 0 and ratio": ("llha default", "logit > 0 and ratio"),
 }
 
 
