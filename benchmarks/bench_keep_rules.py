@@ -36,9 +36,8 @@ from llha_cli.data.realpairs import read_pairs_jsonl, record_from_gt_pair
 from llha_cli.evaluation.methods import pose_error, run_method
 from llha_cli.evaluation.metrics import pose_auc
 from llha_cli.feature_cache import FeatureCache
-from llha_cli.features import RATIO_TEST_THRESHOLD
+from llha_cli.features import RATIO_TEST_THRESHOLD, root_sift
 from llha_cli.geometry import essential_from_pose, mean_focal, normalize_keypoints, sampson_distance
-from llha_cli.retrieval import root_sift
 from llha_cli.robust import estimate_pose
 
 FAIL_DEG = 180.0

@@ -5,7 +5,7 @@ different subsets / orderings of the NN matches, over several RANSAC seeds (Midd
 is seed-noisy), next to PoseLib on ratio-test matches, the strongest classical baseline.
 Prints AUC@10 per set and the mean over sets.
 
-    python benchmarks/bench_postprocess.py [--weights W] [--seeds 3] [--feature-cache DIR]
+    python benchmarks/bench_postprocess.py [--weights W] [--seeds 3] [--feature-cache DIR] [--descriptors rootsift]
 
 Needs ``../shared/data/realpairs`` and the poselib extra.
 """
@@ -24,7 +24,7 @@ from llha_cli.data.realpairs import read_pairs_jsonl, record_from_gt_pair
 from llha_cli.evaluation.methods import PIXEL_THRESHOLD, pose_error, run_method
 from llha_cli.evaluation.metrics import pose_summary
 from llha_cli.feature_cache import FeatureCache
-from llha_cli.features import ratio_test
+from llha_cli.features import DESCRIPTOR_KINDS, ratio_test
 from llha_cli.robust import estimate_pose, poselib_prosac
 
 SETS = ("kitti", "middlebury_mview", "scannet_samples", "sevenscenes_kitchen", "lund_door")
@@ -68,13 +68,15 @@ def main():
     ap.add_argument("--realpairs", type=Path, default=Path(__file__).resolve().parents[2] / "shared/data/realpairs")
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--feature-cache", type=Path, default=None)
+    ap.add_argument("--descriptors", choices=DESCRIPTOR_KINDS, default="sift",
+                    help="nearest neighbours (and the ratio test) on SIFT or RootSIFT")  # fmt: skip
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--sets", nargs="+", default=list(SETS), help="realpairs folders to use")
     ap.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per set")
     ap.add_argument("--only", nargs="+", default=None, help="run only the variants whose name contains one of these")
     args = ap.parse_args()
     model = load_network(args.weights or default_weights_path())
-    cache = FeatureCache(args.feature_cache)
+    cache = FeatureCache(args.feature_cache, descriptors=args.descriptors)
     table: dict[str, dict[str, float]] = {}
     times: dict[str, list[float]] = {}  # seconds per estimator call, every set and seed
     for name in args.sets:

@@ -1,6 +1,8 @@
 """SIFT features per image file, memoised in memory and optionally on disk (one ``.npz``
 per image, keyed by path, size, modification time and keypoint budget): what evaluation,
-training and the data engine use to run SIFT once per image across runs."""
+training and the data engine use to run SIFT once per image across runs. The disk keeps
+SIFT; ``descriptors="rootsift"`` hands out RootSIFT, so the records built from the cache
+(training data, validation, ``llha eval``) take RootSIFT nearest neighbours."""
 
 from __future__ import annotations
 
@@ -12,16 +14,20 @@ import numpy as np
 
 from .atomic import atomic_path
 from .defaults import DEFAULT_MAX_KEYPOINTS
-from .features import Features, detect_sift
+from .features import Features, describe, detect_sift
 from .images import load_image
 
 
 class FeatureCache:
     """SIFT features per image path, memoised in memory and optionally on disk."""
 
-    def __init__(self, folder: str | Path | None = None, max_keypoints: int = DEFAULT_MAX_KEYPOINTS):
+    def __init__(
+        self, folder: str | Path | None = None, max_keypoints: int = DEFAULT_MAX_KEYPOINTS, descriptors: str = "sift"
+    ):
+        describe(np.zeros((0, 128), np.float32), descriptors)  # an unknown kind fails here
         self.folder = Path(folder) if folder else None
         self.max_keypoints = max_keypoints
+        self.descriptors = descriptors
         self._mem: dict[str, Features] = {}
         self.sift_seconds: dict[str, float] = {}  # per image path, when computed in this process
         if self.folder:
@@ -55,5 +61,8 @@ class FeatureCache:
                         scores=feats.scores,
                         size=np.array(feats.image_size),
                     )
+        if self.descriptors != "sift":
+            feats = Features(feats.keypoints, describe(feats.descriptors, self.descriptors), feats.scores,
+                             feats.image_size)  # fmt: skip
         self._mem[key] = feats
         return feats

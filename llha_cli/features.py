@@ -46,6 +46,24 @@ class Matches:
         return np.stack([self.ratio, self.mutual.astype(np.float32)], 1).astype(np.float32)
 
 
+DESCRIPTOR_KINDS = ("sift", "rootsift")  # what nearest neighbours are searched on (FeatureCache)
+
+
+def root_sift(descriptors: np.ndarray) -> np.ndarray:
+    """RootSIFT (Arandjelovic & Zisserman 2012): L1-normalise, then the square root. N x 128."""
+    d = descriptors / np.maximum(np.abs(descriptors).sum(1, keepdims=True), 1e-12)
+    return np.sqrt(d).astype(np.float32)
+
+
+def describe(descriptors: np.ndarray, kind: str = "sift") -> np.ndarray:
+    """SIFT descriptors (N x 128) as ``kind`` (:data:`DESCRIPTOR_KINDS`) describes them."""
+    if kind == "sift":
+        return descriptors
+    if kind == "rootsift":
+        return root_sift(descriptors)
+    raise ValueError(f"descriptors {kind!r}: choose from {', '.join(DESCRIPTOR_KINDS)}")
+
+
 def detect_sift(
     gray: np.ndarray, max_keypoints: int = DEFAULT_MAX_KEYPOINTS, contrast_threshold: float = DEFAULT_SIFT_CONTRAST
 ) -> Features:

@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .features import detect_sift
+from .features import detect_sift, root_sift
 from .images import ImageError, load_image
 from .nn_index import cell_sums, kmeans, nearest_centroid
 from .threads import single_threaded
@@ -27,12 +27,6 @@ RETRIEVAL_MAX_KEYPOINTS = 1000
 RETRIEVAL_MAX_SIZE = 640
 VOCABULARY_SIZE = 64
 VOCABULARY_SAMPLE_PER_IMAGE = 100  # descriptors per image the vocabulary is learned from
-
-
-def root_sift(descriptors: np.ndarray) -> np.ndarray:
-    """RootSIFT (Arandjelovic & Zisserman 2012): L1-normalise, then the square root. N x 128."""
-    d = descriptors / np.maximum(np.abs(descriptors).sum(1, keepdims=True), 1e-12)
-    return np.sqrt(d).astype(np.float32)
 
 
 def retrieval_descriptors(path: str | Path) -> np.ndarray:

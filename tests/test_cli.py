@@ -91,6 +91,8 @@ def test_bad_inputs_fail_without_importing_torch(probe, bad_inputs, example_dir,
         ["info", "--weights", tmp_path / "none.safetensors"],
         ["info", "--profile", "huge"],
         ["data", "build", tmp_path / "d", "--source", "nope"],
+        ["data", "build", tmp_path / "d", "--source", "sfm", "--scenes", tmp_path, "--descriptors", "orb"],
+        ["train", "--data", tmp_path, "--out", tmp_path / "run", "--val-descriptors", "orb"],
         ["train", "--data", tmp_path / "nothing", "--out", tmp_path / "run"],
     ]
     for args in cases:

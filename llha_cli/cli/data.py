@@ -36,6 +36,9 @@ def data_build(
     max_keypoints: int = typer.Option(
         DEFAULT_MAX_KEYPOINTS, help="sfm: SIFT keypoints per image of the records (llha's budget)."
     ),
+    descriptors: str = typer.Option(
+        "sift", help="sfm: nearest neighbours of the records on sift or rootsift descriptors."
+    ),
     seed: int = typer.Option(0),
 ):
     """Generate and cache a dataset (resumable: finished shards are kept; seeded)."""
@@ -52,6 +55,8 @@ def data_build(
         check_at_least("--pairs-per-scene", pairs_per_scene, 1)
         check_at_least("--threads", threads, 1)
         check_at_least("--max-keypoints", max_keypoints, 8)
+        if descriptors not in ("sift", "rootsift"):  # features.DESCRIPTOR_KINDS, without importing numpy
+            fail(f"--descriptors {descriptors!r}: choose from sift, rootsift")
         if scenes is None or not scenes.is_dir():
             fail(
                 f"--scenes {scenes}: the sfm source needs a folder of scenes"
@@ -79,6 +84,7 @@ def data_build(
                     pairs_per_scene=pairs_per_scene,
                     threads=threads,
                     max_keypoints=max_keypoints,
+                    descriptors=descriptors,
                     seed=seed,
                 )
                 build_sfm(

@@ -49,10 +49,15 @@ def train(
     val_max_keypoints: int = typer.Option(
         DEFAULT_MAX_KEYPOINTS, help="SIFT keypoints per validation image (validate at the N the model will run)."
     ),
+    val_descriptors: str = typer.Option(
+        "sift", help="Validation nearest neighbours on sift or rootsift (as the --data was built)."
+    ),
 ):
     """Train LLHA-Net (resumes from OUT/state.safetensors when present)."""
     check_at_least("--val-max-pairs", val_max_pairs, 1)
     check_at_least("--val-max-keypoints", val_max_keypoints, 8)
+    if val_descriptors not in ("sift", "rootsift"):  # features.DESCRIPTOR_KINDS, without importing numpy
+        fail(f"--val-descriptors {val_descriptors!r}: choose from sift, rootsift")
     if mix not in ("proportional", "equal"):
         fail(f"unknown --mix {mix!r} (proportional, equal)")
     for p in [*data, *([val_data] if val_data else []), *val_pairs]:
@@ -91,7 +96,7 @@ def train(
     try:
         per_folder = [load_cache(d) for d in data]
         val_syn = load_cache(val_data, 300) if val_data else []
-        val_cache = FeatureCache(feature_cache, val_max_keypoints)
+        val_cache = FeatureCache(feature_cache, val_max_keypoints, val_descriptors)
         val_real = load_validation_pairs(
             val_pairs, val_max_pairs, val_cache, log=lambda line: err.print(line, highlight=False)
         )
@@ -116,7 +121,9 @@ def train(
                 progress=lambda it, stats: prog.update(task, completed=it, loss=stats["loss"]),
                 init=init,
                 sample_weights=weights,
-                data_note=", ".join(str(Path(d).name) for d in data) + f" (mix {mix})",
+                data_note=", ".join(str(Path(d).name) for d in data)
+                + f" (mix {mix})"
+                + ("" if val_descriptors == "sift" else f"; validated on {val_descriptors} nearest neighbours"),
             )
         except ValueError as e:  # e.g. --init with another model config
             fail(str(e))

@@ -57,6 +57,7 @@ class SfmConfig:
     min_triangulation_deg: float = 2.0  # median angle between the two rays of shared points
     pairs_per_scene: int = 1000  # at most this many pairs per scene (random, seeded)
     max_keypoints: int = DEFAULT_MAX_KEYPOINTS  # our protocol's SIFT budget per image
+    descriptors: str = "sift"  # the records' nearest neighbours on SIFT or RootSIFT (features.DESCRIPTOR_KINDS)
     threads: int = 2
     seed: int = 0
 
