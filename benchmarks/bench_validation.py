@@ -1,7 +1,8 @@
 """A checkpoint's training-validation numbers (``select`` and the per-set table that
 ``llha train`` logs) without training: the baseline row of a fine-tune's curve.
 
-    python benchmarks/bench_validation.py [--weights W] [--max-keypoints 4000] [--feature-cache DIR] [--descriptors rootsift]
+    python benchmarks/bench_validation.py [--weights W] [--max-keypoints 4000] [--feature-cache DIR]
+        [--descriptors rootsift]
 
 The same development pairs as the model card's runs (``--val-max-pairs 60`` of each of the
 five sets of ``../shared/data/realpairs``) and the same code (``llha_cli.training``).
