@@ -8,7 +8,7 @@ NO_RANSAC_SCALE_PX = 2.0  # the Cauchy / truncation scale of the no-RANSAC poses
 DEFAULT_MAX_KEYPOINTS = 2000
 # OpenCV SIFT's contrastThreshold: near zero, every image fills its keypoint budget (the strongest kept).
 # Mapping keeps it too: 0.01 (COLMAP-like, texture-poor images keep fewer keypoints) halved buddha's
-# database time but tripled to sextupled the lounge's pose error (bench_mapping.py, benchmarks/mapping_0.8.txt)
+# database time but multiplied the lounge's pose error by 6 (bench_mapping.py, benchmarks/mapping_0.8.txt)
 DEFAULT_SIFT_CONTRAST = 1e-5
 # --colmap-db (mapping): COLMAP's own budget (8192) and all pairs up to this many images
 # (benchmarks/bench_mapping.py: at 2000 keypoints and a window, COLMAP leaves images out)

@@ -54,7 +54,8 @@ class MatcherConfig:
     as a multiple of the long side, assumed for images without intrinsics or EXIF (None:
     1.2; ``llha batch --colmap-db`` measures it per folder, :mod:`llha_cli.self_calibration`);
     ``sift_contrast``: OpenCV SIFT's contrast threshold (the default, near 0, fills the
-    keypoint budget on every image; ``llha batch --colmap-db`` leaves weak keypoints out).
+    keypoint budget on every image; higher leaves weak keypoints out: faster on texture-poor
+    photos, less accurate on others, see :data:`~llha_cli.defaults.DEFAULT_SIFT_CONTRAST`).
     """
 
     weights: str | None = None
