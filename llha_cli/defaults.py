@@ -14,6 +14,13 @@ DEFAULT_SIFT_CONTRAST = 1e-5
 # (benchmarks/bench_mapping.py: at 2000 keypoints and a window, COLMAP leaves images out)
 MAPPING_MAX_KEYPOINTS = 8000
 MAPPING_NN_SEARCH = "approximate"
+# Which nearest-neighbour matches the network scores: "all", or "mutual-or-ratio" (mutual nearest
+# neighbours and those with ratio < CANDIDATE_RATIO; at 8000 keypoints about half of them, holding
+# 80-97% of the true matches). Mapping scores the latter: the database in about 0.7x the time with
+# maps as accurate (bench_mapping.py, README mapping)
+CANDIDATE_RULES = ("all", "mutual-or-ratio")
+CANDIDATE_RATIO = 0.9
+MAPPING_CANDIDATES = "mutual-or-ratio"
 # Images without intrinsics: E with the prior focal length, so every pair of an image writes the same
 # camera (a per-pair shared-focal fit gave each pair its own, and the database refused them); COLMAP
 # refines the focal length. "prior" over "fundamental" by bench_mapping.py --no-prior (README, mapping)

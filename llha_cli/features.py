@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .defaults import DEFAULT_MAX_KEYPOINTS, DEFAULT_SIFT_CONTRAST
+from .defaults import CANDIDATE_RATIO, CANDIDATE_RULES, DEFAULT_MAX_KEYPOINTS, DEFAULT_SIFT_CONTRAST
 from .threads import single_threaded
 
 
@@ -44,6 +44,21 @@ class Matches:
     def side_info(self) -> np.ndarray:
         """M x 2 float32: (ratio, mutual) as the network's side channels."""
         return np.stack([self.ratio, self.mutual.astype(np.float32)], 1).astype(np.float32)
+
+    def subset(self, keep: np.ndarray) -> "Matches":
+        """The matches where ``keep`` (M bool) is set, in order."""
+        return Matches(self.idx1[keep], self.idx2[keep], self.ratio[keep], self.mutual[keep])
+
+
+def candidate_mask(matches: Matches, rule: str = "all") -> np.ndarray:
+    """M bool: the matches ``rule`` (:data:`~llha_cli.defaults.CANDIDATE_RULES`) hands to the
+    network: ``all``, or ``mutual-or-ratio`` (mutual nearest neighbours, and those with a ratio
+    below :data:`~llha_cli.defaults.CANDIDATE_RATIO`)."""
+    if rule == "all":
+        return np.ones(len(matches), bool)
+    if rule == "mutual-or-ratio":
+        return np.asarray(matches.mutual, bool) | (np.asarray(matches.ratio) < CANDIDATE_RATIO)
+    raise ValueError(f"candidate rule {rule!r}: choose from {', '.join(CANDIDATE_RULES)}")
 
 
 DESCRIPTOR_KINDS = ("sift", "rootsift")  # what nearest neighbours are searched on (FeatureCache)

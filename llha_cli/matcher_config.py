@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .defaults import (
+    CANDIDATE_RULES,
     DEFAULT_MAX_KEYPOINTS,
     DEFAULT_RANSAC_THRESHOLD_PX,
     DEFAULT_ROBUST,
@@ -55,7 +56,9 @@ class MatcherConfig:
     1.2; ``llha batch --colmap-db`` measures it per folder, :mod:`llha_cli.self_calibration`);
     ``sift_contrast``: OpenCV SIFT's contrast threshold (the default, near 0, fills the
     keypoint budget on every image; higher leaves weak keypoints out: faster on texture-poor
-    photos, less accurate on others, see :data:`~llha_cli.defaults.DEFAULT_SIFT_CONTRAST`).
+    photos, less accurate on others, see :data:`~llha_cli.defaults.DEFAULT_SIFT_CONTRAST`);
+    ``candidates``: which nearest-neighbour matches the network scores
+    (:func:`~llha_cli.features.candidate_mask`; ``llha batch --colmap-db``: ``mutual-or-ratio``).
     """
 
     weights: str | None = None
@@ -72,6 +75,7 @@ class MatcherConfig:
     ransac_iterations: int | None = None
     prior_focal_factor: float | None = None
     sift_contrast: float = DEFAULT_SIFT_CONTRAST
+    candidates: str = "all"
 
     def __post_init__(self):
         if self.weights is not None:
@@ -82,6 +86,8 @@ class MatcherConfig:
             raise ConfigError(f"backend {self.backend!r}: choose from {', '.join(BACKENDS)}")
         if self.uncalibrated not in UNCALIBRATED_MODELS:
             raise ConfigError(f"uncalibrated model {self.uncalibrated!r}: choose from {', '.join(UNCALIBRATED_MODELS)}")
+        if self.candidates not in CANDIDATE_RULES:
+            raise ConfigError(f"candidates {self.candidates!r}: choose from {', '.join(CANDIDATE_RULES)}")
         if self.nn_search not in NN_SEARCHES:
             raise ConfigError(f"nn_search {self.nn_search!r}: choose from {', '.join(NN_SEARCHES)}")
         check_device_name(self.device)

@@ -34,7 +34,7 @@ from .defaults import (
     MIN_MATCHES,
 )
 from .errors import ConfigError, LlhaError, PipelineError
-from .features import MATCH_THREADS, Matches, detect_sift, match_nearest_neighbour
+from .features import MATCH_THREADS, Matches, candidate_mask, detect_sift, match_nearest_neighbour
 from .geometry import fundamental_from_essential, normalize_keypoints, rotation_angle_deg
 from .images import LoadedImage, image_from_array, load_image
 from .matcher_config import MatcherConfig
@@ -364,6 +364,7 @@ class Matcher:
             "max_keypoints": self.max_keypoints,
             "max_size": self.max_size,
             "sift_contrast": self.config.sift_contrast,
+            "candidates": self.config.candidates,
             "robust": self.robust,
             "threshold": self.threshold,
             "ransac_threshold_px": self.ransac_threshold_px,
@@ -415,6 +416,8 @@ class Matcher:
         pair = f"{f1.name} / {f2.name}"
         t0 = time.perf_counter()
         nn = self._nearest_neighbours(f1, f2)
+        if self.config.candidates != "all":
+            nn = nn.subset(candidate_mask(nn, self.config.candidates))
         t_match = time.perf_counter() - t0
         if len(nn) < MIN_MATCHES:
             raise PipelineError(f"{pair}: only {len(nn)} matches (need at least {MIN_MATCHES})")

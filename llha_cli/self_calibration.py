@@ -111,7 +111,7 @@ def estimate_focal_factor(
     ``n_pairs`` of ``pairs`` (objects with ``path1`` and ``path2``, e.g.
     :class:`~llha_cli.batch.PairSpec`). ``config``: the batch's matcher settings (weights,
     backend, seed); the fit itself runs at :data:`SELF_CALIBRATION_KEYPOINTS`, the default
-    SIFT contrast threshold, exact NN search, PoseLib's default iterations. A pair counts
+    SIFT contrast threshold, every candidate, exact NN search, PoseLib's default iterations. A pair counts
     when it is verified, its fit reports an estimated focal length within
     :data:`SELF_CALIBRATION_FACTOR_RANGE` and it rotates at least
     :data:`~llha_cli.defaults.SHARED_FOCAL_MIN_ROTATION_DEG`; a pair that fails is skipped.
@@ -126,6 +126,7 @@ def estimate_focal_factor(
             uncalibrated="shared-focal",
             max_keypoints=min(config.max_keypoints, SELF_CALIBRATION_KEYPOINTS),
             sift_contrast=DEFAULT_SIFT_CONTRAST,  # what the estimates above were measured with
+            candidates="all",
             nn_search="exact",
             ransac_iterations=None,
             prior_focal_factor=None,

@@ -173,6 +173,8 @@ def test_colmap_db_maps_by_default_and_reports_a_graph_that_falls_apart(run_cli,
     assert doc["settings"]["uncalibrated"] == "prior"
     assert doc["settings"]["ransac_iterations"] == 2000  # MAPPING_RANSAC_ITERATIONS
     assert doc["settings"]["sift_contrast"] == 1e-5  # weak keypoints kept: they map better (bench_mapping.py)
+    assert doc["settings"]["candidates"] == "mutual-or-ratio"  # MAPPING_CANDIDATES
+    assert doc["counts"]["matches"] < doc["counts"]["keypoints1"]  # not every NN match was scored
     assert [x for x in lines if x["status"] != "ok"] == [], proc.stderr
     assert "99_unrelated.png" in proc.stderr and "parts" in proc.stderr, proc.stderr
     assert (
@@ -186,7 +188,7 @@ def test_colmap_db_maps_by_default_and_reports_a_graph_that_falls_apart(run_cli,
     assert len(lines2) == 6
     settings2 = json.loads((out2 / lines2[0]["result"]).read_text())["settings"]
     assert settings2["max_keypoints"] == 2000 and settings2["ransac_iterations"] is None
-    assert settings2["sift_contrast"] == 1e-5
+    assert settings2["sift_contrast"] == 1e-5 and settings2["candidates"] == "all"
     # the mapping iteration cap is PoseLib's: OpenCV's estimators keep their own
     out3 = tmp_path / "out3"
     run_cli("batch", five_pairs, "--out-dir", out3, "--weights", test_weights, "--colmap-db", tmp_path / "db3.db",
@@ -231,7 +233,7 @@ def test_results_from_before_a_setting_existed_resume_with_its_default():
     from llha_cli.engines.base import PairSpec, PairTask
 
     now = {"max_keypoints": 2000, "nn_search": "exact", "ransac_iterations": None, "prior_focal_factor": None,
-           "sift_contrast": 1e-5}  # fmt: skip
+           "sift_contrast": 1e-5, "candidates": "all"}  # fmt: skip
     pair = PairSpec("a.jpg", "b.jpg", Path("a.jpg"), Path("b.jpg"))
     doc_06 = {"settings": {"max_keypoints": 2000, "nn_search": "exact", "ransac_iterations": None}}
     doc_04 = {"settings": {"max_keypoints": 2000}}
@@ -241,5 +243,6 @@ def test_results_from_before_a_setting_existed_resume_with_its_default():
     assert not result_matches_run(doc_06, self_calibrated, "sha", PairTask("register"), pair)
     doc_07 = {"settings": {**now}}
     del doc_07["settings"]["sift_contrast"]  # 0.7 detected every keypoint at the default threshold
+    del doc_07["settings"]["candidates"]  # and scored every candidate
     assert result_matches_run(doc_07, now, "sha", PairTask("register"), pair)
     assert not result_matches_run(doc_07, {**now, "sift_contrast": 0.01}, "sha", PairTask("register"), pair)

@@ -1,5 +1,6 @@
 import cv2
 import numpy as np
+import pytest
 
 from llha_cli.features import detect_sift, match_nearest_neighbour, ratio_test
 
@@ -49,3 +50,18 @@ def test_a_contrast_threshold_leaves_weak_keypoints_out():
     strong_only = detect_sift(img, 4000, contrast_threshold=0.04)
     assert len(strong_only) < len(weak_allowed)
     assert np.mean(strong_only.keypoints[:, 0] > 170) < 0.5 * np.mean(weak_allowed.keypoints[:, 0] > 170)
+
+
+def test_candidates_mutual_or_distinctive():
+    from llha_cli.defaults import CANDIDATE_RATIO
+    from llha_cli.features import Matches, candidate_mask
+
+    m = Matches(np.arange(4), np.array([3, 2, 1, 0]), np.array([0.5, 0.95, 0.95, CANDIDATE_RATIO], np.float32),
+                np.array([False, True, False, False]))  # fmt: skip
+    assert candidate_mask(m).tolist() == [True] * 4
+    keep = candidate_mask(m, "mutual-or-ratio")
+    assert keep.tolist() == [True, True, False, False]  # distinctive, mutual, neither, at the threshold
+    sub = m.subset(keep)
+    assert sub.idx1.tolist() == [0, 1] and sub.idx2.tolist() == [3, 2] and sub.mutual.tolist() == [False, True]
+    with pytest.raises(ValueError, match="candidate rule 'some'"):
+        candidate_mask(m, "some")

@@ -87,6 +87,7 @@ def test_estimates_outside_the_plausible_range_do_not_count(monkeypatch):
 
         def __init__(self, config):
             assert config.sift_contrast == 1e-5  # the fit keeps the threshold it was measured with
+            assert config.candidates == "all"  # and every candidate
 
         def match(self, a, b):
             K = np.diag([self.factor * 100.0, self.factor * 100.0, 1.0])
@@ -95,7 +96,7 @@ def test_estimates_outside_the_plausible_range_do_not_count(monkeypatch):
 
     monkeypatch.setattr(llha_cli.pipeline, "Matcher", FakeMatcher)
     pairs = [SimpleNamespace(path1=f"{i}.png", path2=f"{i + 1}.png") for i in range(8)]
-    config = MatcherConfig(uncalibrated="prior", sift_contrast=0.01)
+    config = MatcherConfig(uncalibrated="prior", sift_contrast=0.01, candidates="mutual-or-ratio")
     assert FakeMatcher.factor < SELF_CALIBRATION_FACTOR_RANGE[0]
     est = estimate_focal_factor(config, pairs)
     assert est.factor is None and est.estimates == () and est.tried == 8

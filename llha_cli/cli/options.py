@@ -22,6 +22,7 @@ from ..defaults import (
     DEFAULT_RANSAC_THRESHOLD_PX,
     DEFAULT_ROBUST,
     DEFAULT_SIFT_CONTRAST,
+    MAPPING_CANDIDATES,
     MAPPING_MAX_KEYPOINTS,
     MAPPING_NN_SEARCH,
     MAPPING_RANSAC_ITERATIONS,
@@ -78,6 +79,16 @@ SiftContrast = Annotated[
         "--sift-contrast",
         help="SIFT contrast threshold: weaker keypoints are not detected (default "
         f"{DEFAULT_SIFT_CONTRAST:g}: every image fills --max-keypoints; higher is faster on texture-poor photos).",
+        show_default=False,
+    ),
+]
+Candidates = Annotated[
+    Optional[str],
+    typer.Option(
+        "--candidates",
+        help="Which nearest-neighbour matches the network scores: all, or mutual-or-ratio (mutual ones and "
+        f"those with ratio < 0.9: about half at 8000 keypoints). Default all; {MAPPING_CANDIDATES} for batch "
+        "--colmap-db.",
         show_default=False,
     ),
 ]
@@ -149,6 +160,7 @@ MATCHER_OPTIONS = (
     ("max_size", MaxSize, None),
     ("sift_contrast", SiftContrast, None),
     ("nn_search", NnSearch, None),
+    ("candidates", Candidates, None),
     ("robust", Robust, DEFAULT_ROBUST),
     ("keep_logit", KeepLogit, 0.0),
     ("threshold", DeprecatedThreshold, None),
@@ -165,9 +177,10 @@ def with_matcher_options(pose: bool = True, mapping: bool = False):
     :class:`~llha_cli.matcher_config.MatcherConfig` (a bad value is a one-line failure
     before the command body runs). With ``mapping`` (``llha batch``), a run that writes
     ``--colmap-db`` (a map is wanted) takes the mapping defaults for the options not given:
-    :data:`MAPPING_MAX_KEYPOINTS`, :data:`MAPPING_NN_SEARCH`, :data:`MAPPING_UNCALIBRATED` and
-    :data:`MAPPING_RANSAC_ITERATIONS`; every other run :data:`DEFAULT_MAX_KEYPOINTS`, the exact
-    search, ``auto`` and the estimator's own iterations (so ``llha match --colmap-db`` gives the same pair result as
+    :data:`MAPPING_MAX_KEYPOINTS`, :data:`MAPPING_NN_SEARCH`, :data:`MAPPING_CANDIDATES`,
+    :data:`MAPPING_UNCALIBRATED` and :data:`MAPPING_RANSAC_ITERATIONS`; every other run
+    :data:`DEFAULT_MAX_KEYPOINTS`, the exact search, every candidate, ``auto`` and the
+    estimator's own iterations (so ``llha match --colmap-db`` gives the same pair result as
     without it)."""
     added = [
         inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation)
@@ -190,6 +203,8 @@ def with_matcher_options(pose: bool = True, mapping: bool = False):
                 options["max_keypoints"] = MAPPING_MAX_KEYPOINTS if maps else DEFAULT_MAX_KEYPOINTS
             if options.get("sift_contrast") is None:
                 options["sift_contrast"] = DEFAULT_SIFT_CONTRAST
+            if options.get("candidates") is None:
+                options["candidates"] = MAPPING_CANDIDATES if maps else "all"
             if options.get("nn_search") is None:
                 options["nn_search"] = MAPPING_NN_SEARCH if maps else "exact"
             if options.get("uncalibrated") is None and "uncalibrated" in names:
@@ -213,6 +228,7 @@ def matcher_config(
     max_size: Optional[int] = None,
     sift_contrast: float = DEFAULT_SIFT_CONTRAST,
     nn_search: str = "exact",
+    candidates: str = "all",
     robust: str = DEFAULT_ROBUST,
     keep_logit: float = 0.0,
     threshold: Optional[float] = None,
@@ -232,6 +248,7 @@ def matcher_config(
             weights=weights, device=device, backend=backend, max_keypoints=max_keypoints, max_size=max_size,
             nn_search=nn_search, robust=robust, keep_logit=keep, ransac_threshold_px=ransac_threshold, seed=seed,
             ransac_iterations=ransac_iterations, uncalibrated=uncalibrated, sift_contrast=sift_contrast,
+            candidates=candidates,
         )  # fmt: skip
     except ConfigError as e:
         fail(_as_option(str(e)))
@@ -242,6 +259,7 @@ _OPTION_NAMES = {
     "max_size": "--max-size",
     "sift_contrast": "--sift-contrast",
     "nn_search": "--nn-search",
+    "candidates": "--candidates",
     "keep_logit": "--keep-logit",
     "ransac_threshold_px": "--ransac-threshold",
     "ransac_iterations": "--ransac-iterations",
