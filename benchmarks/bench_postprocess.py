@@ -21,10 +21,11 @@ import numpy as np
 
 from llha_cli.checkpoint import default_weights_path, load_network
 from llha_cli.data.realpairs import read_pairs_jsonl, record_from_gt_pair
+from llha_cli.defaults import DESCRIPTOR_KINDS
 from llha_cli.evaluation.methods import PIXEL_THRESHOLD, pose_error, run_method
 from llha_cli.evaluation.metrics import pose_summary
 from llha_cli.feature_cache import FeatureCache
-from llha_cli.features import DESCRIPTOR_KINDS, ratio_test
+from llha_cli.features import ratio_test
 from llha_cli.robust import estimate_pose, poselib_prosac
 
 SETS = ("kitti", "middlebury_mview", "scannet_samples", "sevenscenes_kitchen", "lund_door")

@@ -17,9 +17,8 @@ from pathlib import Path
 from bench_frontier import ROOT, SETS  # the development sets
 
 from llha_cli.checkpoint import load_model
-from llha_cli.defaults import DEFAULT_MAX_KEYPOINTS
+from llha_cli.defaults import DEFAULT_MAX_KEYPOINTS, DESCRIPTOR_KINDS
 from llha_cli.feature_cache import FeatureCache
-from llha_cli.features import DESCRIPTOR_KINDS
 from llha_cli.training import load_validation_pairs, validation_metrics
 
 

@@ -10,6 +10,7 @@ DEFAULT_MAX_KEYPOINTS = 2000
 # Mapping keeps it too: 0.01 (COLMAP-like, texture-poor images keep fewer keypoints) halved buddha's
 # database time but multiplied the lounge's pose error by 6 (bench_mapping.py, benchmarks/mapping_0.8.txt)
 DEFAULT_SIFT_CONTRAST = 1e-5
+DESCRIPTOR_KINDS = ("sift", "rootsift")  # what the records' nearest neighbours are searched on (FeatureCache)
 # --colmap-db (mapping): COLMAP's own budget (8192) and all pairs up to this many images
 # (benchmarks/bench_mapping.py: at 2000 keypoints and a window, COLMAP leaves images out)
 MAPPING_MAX_KEYPOINTS = 8000

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_path
-from .defaults import DEFAULT_MAX_KEYPOINTS
+from .defaults import DEFAULT_MAX_KEYPOINTS, DESCRIPTOR_KINDS
 from .features import Features, describe, detect_sift
 from .images import load_image
 
@@ -24,7 +24,8 @@ class FeatureCache:
     def __init__(
         self, folder: str | Path | None = None, max_keypoints: int = DEFAULT_MAX_KEYPOINTS, descriptors: str = "sift"
     ):
-        describe(np.zeros((0, 128), np.float32), descriptors)  # an unknown kind fails here
+        if descriptors not in DESCRIPTOR_KINDS:
+            raise ValueError(f"descriptors {descriptors!r}: choose from {', '.join(DESCRIPTOR_KINDS)}")
         self.folder = Path(folder) if folder else None
         self.max_keypoints = max_keypoints
         self.descriptors = descriptors

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .defaults import CANDIDATE_RATIO, CANDIDATE_RULES, DEFAULT_MAX_KEYPOINTS, DEFAULT_SIFT_CONTRAST
+from .defaults import CANDIDATE_RATIO, CANDIDATE_RULES, DEFAULT_MAX_KEYPOINTS, DEFAULT_SIFT_CONTRAST, DESCRIPTOR_KINDS
 from .threads import single_threaded
 
 
@@ -61,9 +61,6 @@ def candidate_mask(matches: Matches, rule: str = "all") -> np.ndarray:
     raise ValueError(f"candidate rule {rule!r}: choose from {', '.join(CANDIDATE_RULES)}")
 
 
-DESCRIPTOR_KINDS = ("sift", "rootsift")  # what nearest neighbours are searched on (FeatureCache)
-
-
 def root_sift(descriptors: np.ndarray) -> np.ndarray:
     """RootSIFT (Arandjelovic & Zisserman 2012): L1-normalise, then the square root. N x 128."""
     d = descriptors / np.maximum(np.abs(descriptors).sum(1, keepdims=True), 1e-12)
@@ -71,7 +68,8 @@ def root_sift(descriptors: np.ndarray) -> np.ndarray:
 
 
 def describe(descriptors: np.ndarray, kind: str = "sift") -> np.ndarray:
-    """SIFT descriptors (N x 128) as ``kind`` (:data:`DESCRIPTOR_KINDS`) describes them."""
+    """SIFT descriptors (N x 128) as ``kind`` (:data:`~llha_cli.defaults.DESCRIPTOR_KINDS`)
+    describes them."""
     if kind == "sift":
         return descriptors
     if kind == "rootsift":

@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from ..defaults import DEFAULT_MAX_KEYPOINTS
+from ..defaults import DEFAULT_MAX_KEYPOINTS, DESCRIPTOR_KINDS
 from .common import check_at_least, fail, progress_bar
 
 data_app = typer.Typer(no_args_is_help=True, help="Build and inspect training datasets.")
@@ -55,8 +55,8 @@ def data_build(
         check_at_least("--pairs-per-scene", pairs_per_scene, 1)
         check_at_least("--threads", threads, 1)
         check_at_least("--max-keypoints", max_keypoints, 8)
-        if descriptors not in ("sift", "rootsift"):  # features.DESCRIPTOR_KINDS, without importing numpy
-            fail(f"--descriptors {descriptors!r}: choose from sift, rootsift")
+        if descriptors not in DESCRIPTOR_KINDS:
+            fail(f"--descriptors {descriptors!r}: choose from {', '.join(DESCRIPTOR_KINDS)}")
         if scenes is None or not scenes.is_dir():
             fail(
                 f"--scenes {scenes}: the sfm source needs a folder of scenes"

@@ -74,7 +74,7 @@ MaxKeypoints = Annotated[
     ),
 ]
 SiftContrast = Annotated[
-    Optional[float],
+    float,
     typer.Option(
         "--sift-contrast",
         help="SIFT contrast threshold: weaker keypoints are not detected (default "
@@ -158,7 +158,7 @@ MATCHER_OPTIONS = (
     ("uncalibrated", Uncalibrated, None),
     ("max_keypoints", MaxKeypoints, None),
     ("max_size", MaxSize, None),
-    ("sift_contrast", SiftContrast, None),
+    ("sift_contrast", SiftContrast, DEFAULT_SIFT_CONTRAST),
     ("nn_search", NnSearch, None),
     ("candidates", Candidates, None),
     ("robust", Robust, DEFAULT_ROBUST),
@@ -201,8 +201,6 @@ def with_matcher_options(pose: bool = True, mapping: bool = False):
             maps = mapping and bool(kwargs.get("colmap_db"))
             if options.get("max_keypoints") is None:
                 options["max_keypoints"] = MAPPING_MAX_KEYPOINTS if maps else DEFAULT_MAX_KEYPOINTS
-            if options.get("sift_contrast") is None:
-                options["sift_contrast"] = DEFAULT_SIFT_CONTRAST
             if options.get("candidates") is None:
                 options["candidates"] = MAPPING_CANDIDATES if maps else "all"
             if options.get("nn_search") is None:

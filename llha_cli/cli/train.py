@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from ..defaults import DEFAULT_MAX_KEYPOINTS
+from ..defaults import DEFAULT_MAX_KEYPOINTS, DESCRIPTOR_KINDS
 from .common import check_at_least, err, fail, progress_bar
 
 
@@ -56,8 +56,8 @@ def train(
     """Train LLHA-Net (resumes from OUT/state.safetensors when present)."""
     check_at_least("--val-max-pairs", val_max_pairs, 1)
     check_at_least("--val-max-keypoints", val_max_keypoints, 8)
-    if val_descriptors not in ("sift", "rootsift"):  # features.DESCRIPTOR_KINDS, without importing numpy
-        fail(f"--val-descriptors {val_descriptors!r}: choose from sift, rootsift")
+    if val_descriptors not in DESCRIPTOR_KINDS:
+        fail(f"--val-descriptors {val_descriptors!r}: choose from {', '.join(DESCRIPTOR_KINDS)}")
     if mix not in ("proportional", "equal"):
         fail(f"unknown --mix {mix!r} (proportional, equal)")
     for p in [*data, *([val_data] if val_data else []), *val_pairs]:
