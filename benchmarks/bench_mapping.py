@@ -1,7 +1,7 @@
 """Can COLMAP map a scene from llha's database? ``llha batch --colmap-db`` against
 COLMAP's own pipeline, on the scenes of ``../shared/data/scenes`` with ground-truth cameras.
 
-    python benchmarks/bench_mapping.py [--scenes llff_fern ...] [--max-images 20] [--llha-args "..."]
+    python benchmarks/bench_mapping.py [--scenes llff_fern ...] [--max-images 20] [--llha-args "..." ...]
 
 Per scene, on the same images (evenly spaced, ``--max-images``) and the same focal prior
 (``meta/intrinsics_prior.json``; ``--no-prior``: none on either side, llha without ``--K`` and
@@ -106,7 +106,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", nargs="+", help="scene folder names (default: every scene with GT cameras)")
     ap.add_argument("--max-images", type=int, default=0, help="images per scene, evenly spaced; 0 = all")
-    ap.add_argument("--llha-args", default="", help="more llha batch options, e.g. '--max-keypoints 8000'")
+    ap.add_argument("--llha-args", action="append", default=None,
+                    help="more llha batch options, e.g. '--max-keypoints 4000'; repeat it to compare several "
+                    "configurations scene by scene in one run (printed as llha[1], llha[2], ...)")  # fmt: skip
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--colmap-features", type=int, default=8192, help="pycolmap SIFT features per image")
     ap.add_argument("--no-prior", action="store_true", help="no focal prior on either side: a new user's run")
@@ -116,6 +118,11 @@ def main() -> None:
     scenes = [p for p in list_scenes(ROOT) if (p / "meta" / "gt_cameras.json").is_file()]
     if args.scenes:
         scenes = [p for p in scenes if p.name in args.scenes]
+    configs = args.llha_args or [""]
+    labels = ["llha"] if len(configs) == 1 else [f"llha[{i + 1}]" for i in range(len(configs))]
+    if len(configs) > 1:
+        for label, extra in zip(labels, configs):
+            print(f"{label}: llha batch --colmap-db {extra or '(the mapping defaults)'}", flush=True)
     rows = []
     for scene_dir in scenes:
         names = scene_images(scene_dir, args.max_images)
@@ -123,11 +130,13 @@ def main() -> None:
             colmap = None if args.no_colmap else run_colmap(
                 scene_dir, args.max_images, Path(tmp) / "colmap", args.threads, args.colmap_features, not args.no_prior
             )  # fmt: skip
-            llha = run_llha(
-                scene_dir, names, Path(tmp) / "llha", shlex.split(args.llha_args), args.threads, not args.no_prior
-            )
-        rows.append({"scene": scene_dir.name, "colmap": colmap, "llha": llha})
-        for who, r in (("COLMAP", colmap), ("llha", llha)) if colmap else (("llha", llha),):
+            runs = [
+                run_llha(scene_dir, names, Path(tmp) / f"llha{i}", shlex.split(extra), args.threads, not args.no_prior)
+                for i, extra in enumerate(configs)
+            ]
+        rows.append({"scene": scene_dir.name, "colmap": colmap, "llha": runs[0],
+                     "llha_runs": [{"llha_args": extra, **r} for extra, r in zip(configs, runs)]})  # fmt: skip
+        for who, r in ([("COLMAP", colmap)] if colmap else []) + list(zip(labels, runs)):
             gt = r.get("gt") or {}
             print(f"{scene_dir.name:32s} {who:6s} registered {r['n_registered']}/{r['n_input']}, {r['points']} points,"
                   f" rotation error vs GT median {gt.get('rot_err_median_deg', float('nan')):.3f} deg,"
