@@ -78,8 +78,9 @@ def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], th
         summary = {"n_registered": rec.num_reg_images()}
         (work / "summary.json").write_text(json.dumps(summary))
         scene = load_scene(scene_dir, work, summary)
+        gt_file = scene_dir / "meta" / "gt_cameras.json"
         out.update(n_registered=rec.num_reg_images(), points=rec.num_points3D(),
-                   gt=check_against_gt(scene, scene_dir / "meta" / "gt_cameras.json"))  # fmt: skip
+                   gt=check_against_gt(scene, gt_file) if gt_file.is_file() else None)  # fmt: skip
     return out
 
 
@@ -104,7 +105,8 @@ def main() -> None:
     from llha_cli.data.sfm import list_scenes, scene_images
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenes", nargs="+", help="scene folder names (default: every scene with GT cameras)")
+    ap.add_argument("--scenes", nargs="+",
+                    help="scene folder names (default: every scene with GT cameras; none: no error)")  # fmt: skip
     ap.add_argument("--max-images", type=int, default=0, help="images per scene, evenly spaced; 0 = all")
     ap.add_argument("--llha-args", action="append", default=None,
                     help="more llha batch options, e.g. '--max-keypoints 4000'; repeat it to compare several "
@@ -116,8 +118,8 @@ def main() -> None:
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     scenes = [p for p in list_scenes(ROOT) if (p / "meta" / "gt_cameras.json").is_file()]
-    if args.scenes:
-        scenes = [p for p in scenes if p.name in args.scenes]
+    if args.scenes:  # named scenes may lack GT cameras: registered images and points only
+        scenes = [p for p in list_scenes(ROOT) if p.name in args.scenes]
     configs = args.llha_args or [""]
     labels = ["llha"] if len(configs) == 1 else [f"llha[{i + 1}]" for i in range(len(configs))]
     if len(configs) > 1:
@@ -138,8 +140,9 @@ def main() -> None:
                      "llha_runs": [{"llha_args": extra, **r} for extra, r in zip(configs, runs)]})  # fmt: skip
         for who, r in ([("COLMAP", colmap)] if colmap else []) + list(zip(labels, runs)):
             gt = r.get("gt") or {}
+            error = f"{gt['rot_err_median_deg']:.3f} deg" if "rot_err_median_deg" in gt else "- (no GT cameras)"
             print(f"{scene_dir.name:32s} {who:6s} registered {r['n_registered']}/{r['n_input']}, {r['points']} points,"
-                  f" rotation error vs GT median {gt.get('rot_err_median_deg', float('nan')):.3f} deg,"
+                  f" rotation error vs GT median {error},"
                   f" database {r['database_s']:.0f} s, total {r['wall_s']:.0f} s", flush=True)  # fmt: skip
             if r.get("prior_focal_factor"):
                 print(f"{'':32s} {who:6s} self-calibrated focal length {r['prior_focal_factor']:.3f} x the long side",

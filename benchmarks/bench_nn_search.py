@@ -2,12 +2,14 @@
 features in one process: how often the approximate search finds the exact nearest
 neighbour, its time, and what it does to the pose (``Matcher.match_features``, GT K).
 
-    python benchmarks/bench_nn_search.py [--per-set 20] [--keypoints 8000]
+    python benchmarks/bench_nn_search.py [--per-set 20] [--keypoints 8000] [--probes 2 4 6 8]
 
 Pairs: evenly spaced from each development set of ``../shared/data/realpairs``. Recall:
 of all nearest neighbours, and of the distinctive ones (mutual, ratio < 0.8: the matches
 a ratio test keeps). Time: the search alone (the approximate one's per-image index apart,
-built once per image in a batch). AUC@10 of the pose error, RANSAC seed 0.
+built once per image in a batch). AUC@10 of the pose error, RANSAC seed 0. ``--probes``: a
+second table, the approximate search's recall and time at other numbers of probed cells
+(:data:`~llha_cli.nn_index.DEFAULT_PROBES` is what llha runs).
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from llha_cli.errors import LlhaError
 from llha_cli.evaluation.metrics import pose_summary
 from llha_cli.features import RATIO_TEST_THRESHOLD, match_nearest_neighbour
 from llha_cli.geometry import rotation_error_deg, translation_error_deg
-from llha_cli.nn_index import build_cell_index, match_nearest_neighbour_cells
+from llha_cli.nn_index import DEFAULT_PROBES, build_cell_index, match_nearest_neighbour_cells
 from llha_cli.pipeline import extract_pair
 
 
@@ -40,7 +42,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--per-set", type=int, default=20)
     ap.add_argument("--keypoints", type=int, default=8000)
+    ap.add_argument("--probes", type=int, nargs="*", default=[], help="also sweep these numbers of probed cells")
     args = ap.parse_args()
+    sweep: dict[int, list[tuple[float, float, float]]] = {p: [] for p in args.probes}
     sets = {s: read_pairs_jsonl(ROOT / s / "pairs.jsonl") for s in SETS if (ROOT / s / "pairs.jsonl").is_file()}
     if not sets:
         raise SystemExit(f"no development sets under {ROOT}")
@@ -64,6 +68,12 @@ def main() -> None:
             distinct = exact.mutual & (exact.ratio < RATIO_TEST_THRESHOLD)
             recall.append(same.mean())
             recall_distinct.append(same[distinct].mean() if distinct.any() else 1.0)
+            for p in sweep:
+                t0 = time.perf_counter()
+                m = match_nearest_neighbour_cells(f1.descriptors, index, probes=p)
+                dt = time.perf_counter() - t0
+                ok = m.idx2 == exact.idx2
+                sweep[p].append((ok.mean(), ok[distinct].mean() if distinct.any() else 1.0, dt))
             for mode, m in matchers.items():
                 errs[mode].append(pose_error(m, f1, f2, pair))
         auc = {m: pose_summary(*np.array(e).T)["AUC@10"] for m, e in errs.items()}
@@ -79,6 +89,14 @@ def main() -> None:
         print(f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.1f} | {r[4]:.1f} | {r[5]:.2f} | {r[6]:.0f} | {r[7]:.0f} |")
     m = np.array([r[2:] for r in rows], float).mean(0)
     print(f"| mean | | {m[0]:.1f} | {m[1]:.1f} | {m[2]:.1f} | {m[3]:.2f} | {m[4]:.0f} | {m[5]:.0f} |")
+    if sweep:
+        print(f"\nprobed cells (llha: {DEFAULT_PROBES}), all pairs above\n")
+        print("| probes | NN recall % | distinctive NN recall % | approximate ms (median) |")
+        print("|---|---|---|---|")
+        for p, v in sweep.items():
+            a = np.array(v)
+            ms = 1000 * np.median(a[:, 2])
+            print(f"| {p} | {100 * a[:, 0].mean():.1f} | {100 * a[:, 1].mean():.2f} | {ms:.0f} |")
 
 
 if __name__ == "__main__":

@@ -18,6 +18,10 @@ features, seeded with each of ``--seeds``; the table is the mean over seeds of A
 - ``ensemble``: the mean logit of ``--weights`` and every ``--extra-weights`` on the default
   candidates (only with ``--extra-weights``);
 - ``poselib ratio``: the classical pipeline (Lowe 0.8), for reference.
+
+A second table: per set, the median number of matches the default keeps (logit > 0) and the
+ratio test keeps, and the median share of them within :data:`TRUE_PX` px (Sampson, true
+pose) of the true epipolar geometry.
 """
 
 from __future__ import annotations
@@ -35,8 +39,10 @@ from llha_cli.data.records import make_record
 from llha_cli.evaluation.methods import pose_error, run_method
 from llha_cli.evaluation.metrics import pose_auc
 from llha_cli.feature_cache import FeatureCache
-from llha_cli.features import match_nearest_neighbour
+from llha_cli.features import match_nearest_neighbour, ratio_test
 from llha_cli.geometry import normalize_keypoints
+
+TRUE_PX = 1.5  # the training labels' threshold (model card, run 6)
 
 
 def logits_of(model, corr: np.ndarray, side: np.ndarray) -> np.ndarray:
@@ -93,6 +99,7 @@ def main() -> None:
           f"seeds {args.seeds}; AUC@10 (%), mean over seeds", flush=True)  # fmt: skip
     t0 = time.perf_counter()
     table: dict[str, dict[str, float]] = {}
+    kept: dict[str, np.ndarray] = {}
     for s in args.sets:
         path = ROOT / s / "pairs.jsonl"
         if not path.is_file():
@@ -101,9 +108,14 @@ def main() -> None:
         if args.max_pairs:
             gt = gt[:: max(1, len(gt) // args.max_pairs)][: args.max_pairs]
         errors: dict[str, dict[int, list[float]]] = {}
+        kept_rows = []
         for pair in gt:
             variants, E = pair_variants(pair, cache, models)
             rec = variants["default"][0]
+            true = rec.sampson_px < TRUE_PX
+            keep, ratio_ok = variants["default"][1] > 0, ratio_test(rec.side[:, 0])
+            kept_rows.append([keep.sum(), true[keep].mean() if keep.any() else 0.0,
+                              ratio_ok.sum(), true[ratio_ok].mean() if ratio_ok.any() else 0.0])  # fmt: skip
             for seed in args.seeds:
                 for name, (r, logits) in variants.items():
                     est = run_method("llha:auto", r, logits, E, seed=seed)[0]
@@ -111,6 +123,7 @@ def main() -> None:
                 est = run_method("poselib", rec, None, None, seed=seed)[0]
                 errors.setdefault("poselib ratio", {}).setdefault(seed, []).append(max(pose_error(est, rec)[:2]))
         table[s] = {n: float(np.mean([100 * pose_auc(np.array(v), 10) for v in d.values()])) for n, d in errors.items()}
+        kept[s] = np.median(np.array(kept_rows, float), 0)
         print(f"{s}: {len(gt)} pairs, {time.perf_counter() - t0:.0f} s", flush=True)
     sets = list(table)
     print("\n| variant | " + " | ".join(sets) + " | mean |")
@@ -118,6 +131,10 @@ def main() -> None:
     for n in table[sets[0]]:
         vals = [table[s][n] for s in sets]
         print(f"| {n} | " + " | ".join(f"{v:.1f}" for v in vals) + f" | {np.mean(vals):.1f} |")
+    print(f"\n| set | kept by logit > 0 | of them within {TRUE_PX} px | kept by the ratio test | of them |")
+    print("|---|---|---|---|---|")
+    for s, (n_keep, p_keep, n_ratio, p_ratio) in kept.items():
+        print(f"| {s} | {n_keep:.0f} | {100 * p_keep:.0f}% | {n_ratio:.0f} | {100 * p_ratio:.0f}% |")
 
 
 if __name__ == "__main__":

@@ -12,7 +12,9 @@ DEFAULT_MAX_KEYPOINTS = 2000
 DEFAULT_SIFT_CONTRAST = 1e-5
 DESCRIPTOR_KINDS = ("sift", "rootsift")  # what the records' nearest neighbours are searched on (FeatureCache)
 # --colmap-db (mapping): COLMAP's own budget (8192) and all pairs up to this many images
-# (benchmarks/bench_mapping.py: at 2000 keypoints and a window, COLMAP leaves images out)
+# (benchmarks/bench_mapping.py: at 2000 keypoints and a window, COLMAP leaves images out; 4000 maps
+# the seven GT sequences as well in 0.6x the time, but registered 7 of 25 wide-baseline
+# south_building images where 8000 registered 14: benchmarks/mapping_0.9.txt)
 MAPPING_MAX_KEYPOINTS = 8000
 MAPPING_NN_SEARCH = "approximate"
 # Which nearest-neighbour matches the network scores: "all", or "mutual-or-ratio" (mutual nearest

@@ -13,6 +13,7 @@ from ..defaults import (
     DEFAULT_REGISTER_THRESHOLD_PX,
     ENGINES,
     MAPPING_EXHAUSTIVE_MAX_IMAGES,
+    MAPPING_MAX_KEYPOINTS,
     MAPPING_RETRIEVAL,
     MAPPING_WINDOW,
     REGISTRATION_MODELS,
@@ -110,7 +111,8 @@ def batch(
         None,
         "--colmap-db",
         help="Add every ok pair to a COLMAP database. For mapping, the options not given take the mapping "
-        "defaults: 8000 keypoints, approximate NN search, every pair up to 100 images, "
+        f"defaults: {MAPPING_MAX_KEYPOINTS} keypoints, approximate NN search, every pair up to "
+        f"{MAPPING_EXHAUSTIVE_MAX_IMAGES} images, "
         "at most 2000 PoseLib iterations, --uncalibrated prior with a self-calibrated focal length, "
         "SIMPLE_RADIAL cameras.",
     ),
