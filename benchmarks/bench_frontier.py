@@ -24,7 +24,7 @@ import numpy as np
 from llha_cli import Matcher
 from llha_cli.data.realpairs import read_pairs_jsonl
 from llha_cli.errors import LlhaError
-from llha_cli.evaluation.metrics import pose_summary
+from llha_cli.evaluation.metrics import pose_auc, pose_summary
 from llha_cli.features import RATIO_TEST_THRESHOLD, detect_sift, root_sift
 from llha_cli.geometry import normalize_keypoints, rotation_error_deg, translation_error_deg
 from llha_cli.images import load_image
@@ -40,6 +40,21 @@ def evenly_spaced(pairs: list, per_set: int) -> list:
     """At most ``per_set`` of a set's pairs, evenly spaced (the selection every benchmark here uses)."""
     idx = np.linspace(0, len(pairs) - 1, min(per_set, len(pairs))).round().astype(int)
     return [pairs[i] for i in idx]
+
+
+def seed_mean_auc(errors: dict[str, dict[int, list[float]]]) -> dict[str, float]:
+    """Per variant, the mean over RANSAC seeds of AUC@10 (%) of its pose errors (deg)."""
+    return {n: float(np.mean([100 * pose_auc(np.array(v), 10) for v in d.values()])) for n, d in errors.items()}
+
+
+def print_variant_table(table: dict[str, dict[str, float]]) -> None:
+    """A markdown table of ``table[set][variant]`` AUC@10, the variants as rows, and the mean over sets."""
+    sets = list(table)
+    print("\n| variant | " + " | ".join(sets) + " | mean |")
+    print("|---|" + "---|" * (len(sets) + 1))
+    for n in table[sets[0]]:
+        vals = [table[s][n] for s in sets]
+        print(f"| {n} | " + " | ".join(f"{v:.1f}" for v in vals) + f" | {np.mean(vals):.1f} |")
 
 
 def classical(pair, budget: int, rootsift: bool, seed: int):

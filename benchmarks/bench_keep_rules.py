@@ -29,12 +29,11 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from bench_frontier import ROOT, SETS
+from bench_frontier import ROOT, SETS, print_variant_table, seed_mean_auc
 
 from llha_cli.checkpoint import default_weights_path, load_network
 from llha_cli.data.realpairs import read_pairs_jsonl, record_from_gt_pair
 from llha_cli.evaluation.methods import pose_error, run_method
-from llha_cli.evaluation.metrics import pose_auc
 from llha_cli.feature_cache import FeatureCache
 from llha_cli.features import RATIO_TEST_THRESHOLD, root_sift
 from llha_cli.geometry import essential_from_pose, mean_focal, normalize_keypoints, sampson_distance
@@ -131,14 +130,9 @@ def main() -> None:
                         err[f"best of {name} by {crit}"] = err[best]
                 for n, e in err.items():
                     errors.setdefault(n, {}).setdefault(seed, []).append(e)
-        table[s] = {n: float(np.mean([100 * pose_auc(np.array(v), 10) for v in d.values()])) for n, d in errors.items()}
+        table[s] = seed_mean_auc(errors)
         print(f"{s}: {len(gt)} pairs", flush=True)
-    sets = list(table)
-    print("\n| variant | " + " | ".join(sets) + " | mean |")
-    print("|---|" + "---|" * (len(sets) + 1))
-    for n in table[sets[0]]:
-        vals = [table[s][n] for s in sets]
-        print(f"| {n} | " + " | ".join(f"{v:.1f}" for v in vals) + f" | {np.mean(vals):.1f} |")
+    print_variant_table(table)
 
 
 if __name__ == "__main__":

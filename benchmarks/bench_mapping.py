@@ -117,9 +117,10 @@ def main() -> None:
     ap.add_argument("--no-colmap", action="store_true", help="llha only (COLMAP's side measured in another run)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
-    scenes = [p for p in list_scenes(ROOT) if (p / "meta" / "gt_cameras.json").is_file()]
     if args.scenes:  # named scenes may lack GT cameras: registered images and points only
         scenes = [p for p in list_scenes(ROOT) if p.name in args.scenes]
+    else:
+        scenes = [p for p in list_scenes(ROOT) if (p / "meta" / "gt_cameras.json").is_file()]
     configs = args.llha_args or [""]
     labels = ["llha"] if len(configs) == 1 else [f"llha[{i + 1}]" for i in range(len(configs))]
     if len(configs) > 1:

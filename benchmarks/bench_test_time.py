@@ -31,13 +31,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_frontier import ROOT, SETS
+from bench_frontier import ROOT, SETS, evenly_spaced, print_variant_table, seed_mean_auc
 
 from llha_cli.checkpoint import default_weights_path, load_network
 from llha_cli.data.realpairs import read_pairs_jsonl
 from llha_cli.data.records import make_record
 from llha_cli.evaluation.methods import pose_error, run_method
-from llha_cli.evaluation.metrics import pose_auc
 from llha_cli.feature_cache import FeatureCache
 from llha_cli.features import match_nearest_neighbour, ratio_test
 from llha_cli.geometry import normalize_keypoints
@@ -106,7 +105,7 @@ def main() -> None:
             continue
         gt = read_pairs_jsonl(path)
         if args.max_pairs:
-            gt = gt[:: max(1, len(gt) // args.max_pairs)][: args.max_pairs]
+            gt = evenly_spaced(gt, args.max_pairs)
         errors: dict[str, dict[int, list[float]]] = {}
         kept_rows = []
         for pair in gt:
@@ -122,15 +121,10 @@ def main() -> None:
                     errors.setdefault(name, {}).setdefault(seed, []).append(max(pose_error(est, r)[:2]))
                 est = run_method("poselib", rec, None, None, seed=seed)[0]
                 errors.setdefault("poselib ratio", {}).setdefault(seed, []).append(max(pose_error(est, rec)[:2]))
-        table[s] = {n: float(np.mean([100 * pose_auc(np.array(v), 10) for v in d.values()])) for n, d in errors.items()}
+        table[s] = seed_mean_auc(errors)
         kept[s] = np.median(np.array(kept_rows, float), 0)
         print(f"{s}: {len(gt)} pairs, {time.perf_counter() - t0:.0f} s", flush=True)
-    sets = list(table)
-    print("\n| variant | " + " | ".join(sets) + " | mean |")
-    print("|---|" + "---|" * (len(sets) + 1))
-    for n in table[sets[0]]:
-        vals = [table[s][n] for s in sets]
-        print(f"| {n} | " + " | ".join(f"{v:.1f}" for v in vals) + f" | {np.mean(vals):.1f} |")
+    print_variant_table(table)
     print(f"\n| set | kept by logit > 0 | of them within {TRUE_PX} px | kept by the ratio test | of them |")
     print("|---|---|---|---|---|")
     for s, (n_keep, p_keep, n_ratio, p_ratio) in kept.items():
