@@ -11,6 +11,7 @@ DEFAULT_MAX_KEYPOINTS = 2000
 # database time but multiplied the lounge's pose error by 6 (bench_mapping.py, benchmarks/mapping_0.8.txt)
 DEFAULT_SIFT_CONTRAST = 1e-5
 DESCRIPTOR_KINDS = ("sift", "rootsift")  # what the records' nearest neighbours are searched on (FeatureCache)
+DEGRADATIONS = ("none", "handheld")  # the sfm data source's image degradations (data.degrade)
 # --colmap-db (mapping): COLMAP's own budget (8192) and all pairs up to this many images
 # (benchmarks/bench_mapping.py: at 2000 keypoints and a window, COLMAP leaves images out; 4000 maps
 # the seven GT sequences as well in 0.6x the time, but registered 7 of 25 wide-baseline

@@ -2,7 +2,10 @@
 per image, keyed by path, size, modification time and keypoint budget): what evaluation,
 training and the data engine use to run SIFT once per image across runs. The disk keeps
 SIFT; ``descriptors="rootsift"`` hands out RootSIFT, so the records built from the cache
-(training data, validation, ``llha eval``) take RootSIFT nearest neighbours."""
+(training data, validation, ``llha eval``) take RootSIFT nearest neighbours.
+``degrade="handheld"`` runs SIFT on a degraded copy of each image
+(:mod:`llha_cli.data.degrade`, the data engine's option): its keypoints and ``image_size``
+are at the degraded resolution."""
 
 from __future__ import annotations
 
@@ -13,7 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_path
-from .defaults import DEFAULT_MAX_KEYPOINTS, DESCRIPTOR_KINDS
+from .data.degrade import degrade_handheld
+from .defaults import DEFAULT_MAX_KEYPOINTS, DEGRADATIONS, DESCRIPTOR_KINDS
 from .features import Features, describe, detect_sift
 from .images import load_image
 
@@ -22,10 +26,17 @@ class FeatureCache:
     """SIFT features per image path, memoised in memory and optionally on disk."""
 
     def __init__(
-        self, folder: str | Path | None = None, max_keypoints: int = DEFAULT_MAX_KEYPOINTS, descriptors: str = "sift"
+        self,
+        folder: str | Path | None = None,
+        max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
+        descriptors: str = "sift",
+        degrade: str = "none",
     ):
         if descriptors not in DESCRIPTOR_KINDS:
             raise ValueError(f"descriptors {descriptors!r}: choose from {', '.join(DESCRIPTOR_KINDS)}")
+        if degrade not in DEGRADATIONS:
+            raise ValueError(f"degrade {degrade!r}: choose from {', '.join(DEGRADATIONS)}")
+        self.degrade = degrade
         self.folder = Path(folder) if folder else None
         self.max_keypoints = max_keypoints
         self.descriptors = descriptors
@@ -36,7 +47,10 @@ class FeatureCache:
 
     def _key(self, path: Path) -> str:
         st = path.stat()
-        h = hashlib.sha1(f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{self.max_keypoints}".encode()).hexdigest()
+        key = f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{self.max_keypoints}"
+        if self.degrade != "none":  # keys of undegraded features predate the option
+            key += f"|{self.degrade}"
+        h = hashlib.sha1(key.encode()).hexdigest()
         return h[:20]
 
     def get(self, path: str | Path) -> Features:
@@ -50,6 +64,8 @@ class FeatureCache:
                 feats = Features(z["kp"], z["desc"], z["scores"], tuple(int(v) for v in z["size"]))
         else:
             gray = load_image(path).gray
+            if self.degrade == "handheld":
+                gray = degrade_handheld(gray, path)
             t0 = time.perf_counter()
             feats = detect_sift(gray, self.max_keypoints)
             self.sift_seconds[str(path)] = time.perf_counter() - t0

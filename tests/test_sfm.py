@@ -8,7 +8,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from llha_cli.data.sfm import SceneCameras, SfmConfig, check_against_gt, relative_pose, scene_images, scene_usable
+from llha_cli.data.sfm import (
+    SceneCameras,
+    SfmConfig,
+    check_against_gt,
+    image_scale,
+    relative_pose,
+    scene_images,
+    scene_usable,
+)
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "leuven"
 
@@ -152,6 +160,29 @@ def test_build_on_a_rendered_multiview_scene(tmp_path):
     # other reconstruction settings are never mixed with the cached ones
     with pytest.raises(ValueError, match="other settings"):
         build_sfm(tmp_path / "out", tmp_path / "scenes", SfmConfig(threads=1, max_features=1024), log=lines.append)
+
+    # hand-held degraded copies: the same pairs and poses, pixel labels at the copies' resolution
+    hh = build_sfm(
+        tmp_path / "hh", tmp_path / "scenes", SfmConfig(threads=1, degrade="handheld"), tmp_path / "out" / "sfm",
+        log=lines.append,
+    )  # fmt: skip
+    assert hh["pairs"] == info["pairs"] and hh["settings"]["degrade"] == "handheld"
+    assert "degrade" not in info["settings"]  # folders built before the option keep their settings
+    degraded = load_cache(tmp_path / "hh")
+    scales = {round(r.K1[0, 0] / c.K1[0, 0], 6) for r, c in zip(degraded, recs)}
+    assert max(scales) <= 1.0 and min(scales) < 1.0  # some copies were downscaled (640 px -> 480-640)
+    for rec, clean in zip(degraded, recs):
+        np.testing.assert_allclose(rec.R, clean.R)
+        # the keypoints map back through the full-size camera (unscaled, a 0.8 copy's would miss by tens of px)
+        assert rec.labels("both", 3.0).sum() >= 20
+
+
+def test_image_scale_of_a_degraded_copy():
+    assert image_scale((640, 480), (640, 480), allow_downscale=False) == 1.0
+    assert image_scale((320, 240), (640, 480), allow_downscale=False) is None  # a plain build refuses it
+    assert image_scale((320, 240), (640, 480), allow_downscale=True) == 0.5
+    assert image_scale((480, 640), (640, 480), allow_downscale=True) is None  # rotated, not scaled
+    assert image_scale((700, 525), (640, 480), allow_downscale=True) is None  # never upscaled
 
 
 def test_cli_reports_bad_scene_folders_in_one_line(tmp_path, run_cli):

@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from ..defaults import DEFAULT_MAX_KEYPOINTS, DESCRIPTOR_KINDS
+from ..defaults import DEFAULT_MAX_KEYPOINTS, DEGRADATIONS, DESCRIPTOR_KINDS
 from .common import check_at_least, fail, progress_bar
 
 data_app = typer.Typer(no_args_is_help=True, help="Build and inspect training datasets.")
@@ -39,6 +39,11 @@ def data_build(
     descriptors: str = typer.Option(
         "sift", help="sfm: nearest neighbours of the records on sift or rootsift descriptors."
     ),
+    degrade: str = typer.Option(
+        "none",
+        help="sfm: none, or handheld (SIFT on downscaled, motion-blurred, noisy copies of the photos, "
+        "one per image; the SfM poses label them).",
+    ),
     seed: int = typer.Option(0),
 ):
     """Generate and cache a dataset (resumable: finished shards are kept; seeded)."""
@@ -57,6 +62,8 @@ def data_build(
         check_at_least("--max-keypoints", max_keypoints, 8)
         if descriptors not in DESCRIPTOR_KINDS:
             fail(f"--descriptors {descriptors!r}: choose from {', '.join(DESCRIPTOR_KINDS)}")
+        if degrade not in DEGRADATIONS:
+            fail(f"--degrade {degrade!r}: choose from {', '.join(DEGRADATIONS)}")
         if scenes is None or not scenes.is_dir():
             fail(
                 f"--scenes {scenes}: the sfm source needs a folder of scenes"
@@ -85,6 +92,7 @@ def data_build(
                     threads=threads,
                     max_keypoints=max_keypoints,
                     descriptors=descriptors,
+                    degrade=degrade,
                     seed=seed,
                 )
                 build_sfm(

@@ -146,7 +146,11 @@ def build_sfm(
     folder = Path(folder)
     work_dir = Path(work_dir) if work_dir else folder / "sfm"
     # folders from before the descriptor option were SIFT and keep matching their settings
-    settings = {k: v for k, v in cfg.__dict__.items() if k != "threads" and (k, v) != ("descriptors", "sift")}
+    settings = {
+        k: v
+        for k, v in cfg.__dict__.items()
+        if k != "threads" and (k, v) not in (("descriptors", "sift"), ("degrade", "none"))
+    }
     fixed = {
         "source": "sfm",
         "seed": cfg.seed,
@@ -175,7 +179,7 @@ def build_sfm(
         raise ValueError(f"{scenes_root}: no scene gave usable pairs")
     if set_total:
         set_total(len(jobs))
-    cache = FeatureCache(work_dir / ".features", cfg.max_keypoints, cfg.descriptors)  # no scene can be named so
+    cache = FeatureCache(work_dir / ".features", cfg.max_keypoints, cfg.descriptors, cfg.degrade)  # no scene named so
     cameras = {}
 
     def make_pair(_rng, index):

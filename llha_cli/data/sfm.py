@@ -58,6 +58,7 @@ class SfmConfig:
     pairs_per_scene: int = 1000  # at most this many pairs per scene (random, seeded)
     max_keypoints: int = DEFAULT_MAX_KEYPOINTS  # our protocol's SIFT budget per image
     descriptors: str = "sift"  # the records' nearest neighbours on SIFT or RootSIFT (features.DESCRIPTOR_KINDS)
+    degrade: str = "none"  # "handheld": SIFT on downscaled, blurred, noisy copies of the photos (data.degrade)
     threads: int = 2
     seed: int = 0
 
@@ -438,26 +439,41 @@ def record_from_sfm_pair(
 ) -> PairRecord:
     """Our SIFT + NN protocol on one pair, labelled with the SfM relative pose.
     ``cameras`` maps image name to its pycolmap camera; ``cache`` is a
-    :class:`~llha_cli.feature_cache.FeatureCache`."""
+    :class:`~llha_cli.feature_cache.FeatureCache`. Features of a downscaled copy of an
+    image (a cache with ``degrade``) are mapped back through the full-size camera, and the
+    record's ``K`` is scaled to the copy, so pixel labels are at the resolution SIFT saw."""
     f1, f2 = cache.get(scene.images_dir / name1), cache.get(scene.images_dir / name2)
-    for f, name in ((f1, name1), (f2, name2)):
+    normalised, Ks = [], []
+    m = match_nearest_neighbour(f1.descriptors, f2.descriptors)
+    for f, name, idx in ((f1, name1, m.idx1), (f2, name2, m.idx2)):
         cam = cameras[name]
-        if tuple(f.image_size) != (cam.width, cam.height):
+        s = image_scale(f.image_size, (cam.width, cam.height), allow_downscale=cache.degrade != "none")
+        if s is None:
             raise ValueError(
                 f"{scene.images_dir / name}: read as {f.image_size[0]}x{f.image_size[1]} but pycolmap "
                 f"saw {cam.width}x{cam.height} (EXIF rotation?); store the pixels upright"
             )
-    m = match_nearest_neighbour(f1.descriptors, f2.descriptors)
-    corr = np.concatenate(
-        [
-            normalize_with_camera(cameras[name1], f1.keypoints[m.idx1]),
-            normalize_with_camera(cameras[name2], f2.keypoints[m.idx2]),
-        ],
-        1,
-    ).reshape(-1, 4)
+        kp = f.keypoints[idx] if s == 1.0 else (f.keypoints[idx] + 0.5) / s - 0.5  # OpenCV's centres on both grids
+        normalised.append(normalize_with_camera(cam, kp))
+        Ks.append(np.diag([s, s, 1.0]) @ scene.K[name])
+    corr = np.concatenate(normalised, 1).reshape(-1, 4)
     R, t = relative_pose(scene.R[name1], scene.t[name1], scene.R[name2], scene.t[name2])
     meta = {"scene": scene.scene, "image1": name1, "image2": name2, **(meta or {})}
-    return make_record(corr, m.side_info(), R, t, scene.K[name1], scene.K[name2], source="sfm", meta=meta)
+    return make_record(corr, m.side_info(), R, t, Ks[0], Ks[1], source="sfm", meta=meta)
+
+
+def image_scale(read_size: tuple[int, int], camera_size: tuple[int, int], allow_downscale: bool) -> float | None:
+    """Scale from the camera's pixels to the pixels features were found on: 1.0 when the
+    sizes agree, the (common) downscale factor of a degraded copy when allowed, else None."""
+    if tuple(read_size) == tuple(camera_size):
+        return 1.0
+    if not allow_downscale:
+        return None
+    sx, sy = read_size[0] / camera_size[0], read_size[1] / camera_size[1]
+    # rounding to whole pixels moves each factor by at most half a pixel of the copy
+    if sx >= 1.0 or abs(sx - sy) * min(read_size) > 1.0:
+        return None
+    return 0.5 * (sx + sy)
 
 
 def scene_cameras_by_name(scene: SceneCameras) -> dict:

@@ -1,0 +1,77 @@
+"""Hand-held camera degradations of real photos, for the sfm data source (``llha data build
+--source sfm --degrade handheld``).
+
+The development kitchen (hand-held Kinect frames, 640 x 480, motion blur, noise) is where
+the network loses to the ratio test, and the photo collections it trains on are mostly
+sharp, large stills. Each image is degraded once, the same way in every pair it is in (one
+frame, one blur), seeded by its file name: downscaled to a long side of 480-800 px, motion
+blur along a random direction, an exposure error, sensor noise and JPEG re-encoding. The
+SfM poses label the pairs unchanged; the records' pixel thresholds are at the degraded
+resolution (see :func:`~llha_cli.data.sfm.record_from_sfm_pair`)."""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..defaults import DEGRADATIONS  # noqa: F401  (re-exported: the names degrade= accepts)
+
+
+@dataclass(frozen=True)
+class HandheldDegradation:
+    """Ranges the degradation draws from, uniformly unless noted."""
+
+    long_side: tuple[int, int] = (480, 800)  # px after downscaling (never upscaled)
+    motion_blur_prob: float = 0.5
+    motion_blur_px: tuple[float, float] = (2.0, 6.0)  # length of the blur streak at the output size
+    defocus_sigma: tuple[float, float] = (0.3, 0.8)  # px, always (optics, the downscale's softness)
+    exposure: tuple[float, float] = (0.6, 1.5)  # gain, log-uniform
+    noise_sigma: tuple[float, float] = (1.0, 5.0)  # grey levels
+    jpeg_quality: tuple[int, int] = (50, 92)
+    seed: int = 0
+
+
+def image_rng(path: str | Path, seed: int) -> np.random.Generator:
+    """A generator that depends only on the image's file name and ``seed`` (not on the
+    folder it was read from or on the order images are visited)."""
+    digest = hashlib.sha1(f"{Path(path).name}|{seed}".encode()).digest()
+    return np.random.default_rng(int.from_bytes(digest[:8], "little"))
+
+
+def motion_blur_kernel(length_px: float, angle_rad: float) -> np.ndarray:
+    """A normalised line kernel (odd K x K, K >= 3) of the given length and direction."""
+    k = max(3, int(np.ceil(length_px)) | 1)
+    kernel = np.zeros((k, k), np.float32)
+    c = (k - 1) / 2
+    dx, dy = np.cos(angle_rad) * (length_px - 1) / 2, np.sin(angle_rad) * (length_px - 1) / 2
+    cv2.line(kernel, (round(c - dx), round(c - dy)), (round(c + dx), round(c + dy)), 1.0, 1, cv2.LINE_AA)
+    return kernel / max(float(kernel.sum()), 1e-6)
+
+
+def degrade_handheld(
+    gray: np.ndarray, path: str | Path, cfg: HandheldDegradation = HandheldDegradation()
+) -> np.ndarray:
+    """(H, W) uint8 -> (h, w) uint8 with ``h / H == w / W`` up to rounding; deterministic
+    for a file name and ``cfg.seed``."""
+    rng = image_rng(path, cfg.seed)
+    h, w = gray.shape
+    target = rng.uniform(*cfg.long_side)
+    s = min(1.0, target / max(h, w))
+    img = gray
+    if s < 1.0:
+        img = cv2.resize(gray, (max(8, round(w * s)), max(8, round(h * s))), interpolation=cv2.INTER_AREA)
+    x = img.astype(np.float32)
+    if rng.random() < cfg.motion_blur_prob:
+        kernel = motion_blur_kernel(rng.uniform(*cfg.motion_blur_px), rng.uniform(0, np.pi))
+        x = cv2.filter2D(x, -1, kernel, borderType=cv2.BORDER_REFLECT)
+    x = cv2.GaussianBlur(x, (0, 0), rng.uniform(*cfg.defocus_sigma))
+    x = x * np.float32(np.exp(rng.uniform(*np.log(cfg.exposure))))
+    x = x + rng.standard_normal(x.shape, dtype=np.float32) * np.float32(rng.uniform(*cfg.noise_sigma))
+    out = np.clip(x + 0.5, 0, 255).astype(np.uint8)
+    q = int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1))
+    ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, q])
+    return cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if ok else out
