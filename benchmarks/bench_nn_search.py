@@ -9,7 +9,10 @@ of all nearest neighbours, and of the distinctive ones (mutual, ratio < 0.8: the
 a ratio test keeps). Time: the search alone (the approximate one's per-image index apart,
 built once per image in a batch). AUC@10 of the pose error, RANSAC seed 0. ``--probes``: a
 second table, the approximate search's recall and time at other numbers of probed cells
-(:data:`~llha_cli.nn_index.DEFAULT_PROBES` is what llha runs).
+(:data:`~llha_cli.nn_index.DEFAULT_PROBES` is what llha runs). ``--faiss``: a third table,
+FAISS (``pip install faiss-cpu``, a benchmark-only extra) on the same descriptors, one
+thread like each of llha's workers: its exact search, its inverted file with as many
+cells and probes as llha's, and HNSW; the index build apart, as above.
 """
 
 from __future__ import annotations
@@ -43,8 +46,14 @@ def main() -> None:
     ap.add_argument("--per-set", type=int, default=20)
     ap.add_argument("--keypoints", type=int, default=8000)
     ap.add_argument("--probes", type=int, nargs="*", default=[], help="also sweep these numbers of probed cells")
+    ap.add_argument("--faiss", action="store_true", help="also time FAISS's searches (needs faiss-cpu)")
     args = ap.parse_args()
     sweep: dict[int, list[tuple[float, float, float]]] = {p: [] for p in args.probes}
+    faiss_rows: dict[str, list[tuple[float, float, float]]] = {}
+    if args.faiss:
+        import faiss
+
+        faiss.omp_set_num_threads(1)
     sets = {s: read_pairs_jsonl(ROOT / s / "pairs.jsonl") for s in SETS if (ROOT / s / "pairs.jsonl").is_file()}
     if not sets:
         raise SystemExit(f"no development sets under {ROOT}")
@@ -71,9 +80,10 @@ def main() -> None:
             for p in sweep:
                 t0 = time.perf_counter()
                 m = match_nearest_neighbour_cells(f1.descriptors, index, probes=p)
-                dt = time.perf_counter() - t0
-                ok = m.idx2 == exact.idx2
-                sweep[p].append((ok.mean(), ok[distinct].mean() if distinct.any() else 1.0, dt))
+                sweep[p].append(recall_and_time(m.idx2, exact.idx2, distinct, time.perf_counter() - t0))
+            if args.faiss:
+                for label, found, dt in faiss_searches(f1.descriptors, f2.descriptors, len(index.centroids)):
+                    faiss_rows.setdefault(label, []).append(recall_and_time(found, exact.idx2, distinct, dt))
             for mode, m in matchers.items():
                 errs[mode].append(pose_error(m, f1, f2, pair))
         auc = {m: pose_summary(*np.array(e).T)["AUC@10"] for m, e in errs.items()}
@@ -91,12 +101,45 @@ def main() -> None:
     print(f"| mean | | {m[0]:.1f} | {m[1]:.1f} | {m[2]:.1f} | {m[3]:.2f} | {m[4]:.0f} | {m[5]:.0f} |")
     if sweep:
         print(f"\nprobed cells (llha: {DEFAULT_PROBES}), all pairs above\n")
-        print("| probes | NN recall % | distinctive NN recall % | approximate ms (median) |")
-        print("|---|---|---|---|")
-        for p, v in sweep.items():
-            a = np.array(v)
-            ms = 1000 * np.median(a[:, 2])
-            print(f"| {p} | {100 * a[:, 0].mean():.1f} | {100 * a[:, 1].mean():.2f} | {ms:.0f} |")
+        print_recall_table("probes", sweep)
+    if faiss_rows:
+        print("\nFAISS on the same descriptors, one thread, all pairs above (llha's searches: the first table)\n")
+        print_recall_table("FAISS search", faiss_rows)
+
+
+def recall_and_time(found: np.ndarray, exact: np.ndarray, distinct: np.ndarray, seconds: float):
+    """(share of the exact nearest neighbours found, the same among the distinctive ones, seconds)."""
+    ok = found == exact
+    return ok.mean(), ok[distinct].mean() if distinct.any() else 1.0, seconds
+
+
+def print_recall_table(first_column: str, rows: dict) -> None:
+    """One markdown row per key of ``rows``: the means of its :func:`recall_and_time` tuples."""
+    print(f"| {first_column} | NN recall % | distinctive NN recall % | ms (median) |")
+    print("|---|---|---|---|")
+    for key, v in rows.items():
+        a = np.array(v)
+        print(f"| {key} | {100 * a[:, 0].mean():.1f} | {100 * a[:, 1].mean():.2f} | {1000 * np.median(a[:, 2]):.0f} |")
+
+
+def faiss_searches(desc1: np.ndarray, desc2: np.ndarray, cells: int):
+    """(label, nearest neighbour in image 2 of every image-1 descriptor, search seconds) for
+    FAISS's exact search, its inverted file (``cells`` cells, llha's probes) and HNSW."""
+    import faiss
+
+    d1, d2 = np.ascontiguousarray(desc1, np.float32), np.ascontiguousarray(desc2, np.float32)
+    flat = faiss.IndexFlatL2(d2.shape[1])
+    ivf = faiss.IndexIVFFlat(faiss.IndexFlatL2(d2.shape[1]), d2.shape[1], cells)
+    ivf.train(d2)
+    ivf.nprobe = DEFAULT_PROBES
+    hnsw = faiss.IndexHNSWFlat(d2.shape[1], 32)
+    hnsw.hnsw.efSearch = 64
+    for label, index in (("exact (IndexFlatL2)", flat), (f"inverted file, llha's cells, {DEFAULT_PROBES} probes", ivf),
+                         ("HNSW, M 32, efSearch 64", hnsw)):  # fmt: skip
+        index.add(d2)
+        t0 = time.perf_counter()
+        _, nn = index.search(d1, 2)  # two neighbours, as the ratio test needs
+        yield label, nn[:, 0], time.perf_counter() - t0
 
 
 if __name__ == "__main__":
