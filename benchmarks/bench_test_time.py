@@ -17,7 +17,10 @@ features, seeded with each of ``--seeds``; the table is the mean over seeds of A
 - ``union, both directions``: the union, mutual matches with the mean of both passes;
 - ``ensemble``: the mean logit of ``--weights`` and every ``--extra-weights`` on the default
   candidates (only with ``--extra-weights``);
-- ``poselib ratio``: the classical pipeline (Lowe 0.8), for reference.
+- ``candidates mutual-or-ratio``: the network scores only the mutual or ratio < 0.9 nearest
+  neighbours (``--candidates mutual-or-ratio``, the mapping default), one pass on that subset;
+- ``poselib ratio``: the classical pipeline (Lowe 0.8), for reference; ``poselib ratio,
+  RootSIFT``: the same on RootSIFT's own nearest neighbours (``bench_keep_rules.py``'s).
 
 A second table: per set, the median number of matches the default keeps (logit > 0) and the
 ratio test keeps, and the median share of them within :data:`TRUE_PX` px (Sampson, true
@@ -32,13 +35,14 @@ from pathlib import Path
 
 import numpy as np
 from bench_frontier import ROOT, SETS, evenly_spaced, print_variant_table, seed_mean_auc
+from bench_keep_rules import FAIL_DEG, poselib, rootsift_ratio_corr
 
 from llha_cli.checkpoint import default_weights_path, load_network
 from llha_cli.data.realpairs import read_pairs_jsonl
 from llha_cli.data.records import make_record
 from llha_cli.evaluation.methods import pose_error, run_method
 from llha_cli.feature_cache import FeatureCache
-from llha_cli.features import match_nearest_neighbour, ratio_test
+from llha_cli.features import candidate_mask, match_nearest_neighbour, ratio_test
 from llha_cli.geometry import normalize_keypoints
 
 TRUE_PX = 1.5  # the training labels' threshold (model card, run 6)
@@ -48,8 +52,8 @@ def logits_of(model, corr: np.ndarray, side: np.ndarray) -> np.ndarray:
     return np.asarray(model.score(corr, side)[0], np.float64)
 
 
-def pair_variants(pair, cache: FeatureCache, models: list) -> tuple[dict, np.ndarray]:
-    """name -> (record, logits) for one GT pair, and the default pass's E."""
+def pair_variants(pair, cache: FeatureCache, models: list) -> dict:
+    """name -> (record, logits, the network's E) for one GT pair."""
     f1, f2 = cache.get(pair.image1), cache.get(pair.image2)
     m12 = match_nearest_neighbour(f1.descriptors, f2.descriptors)
     m21 = match_nearest_neighbour(f2.descriptors, f1.descriptors)
@@ -70,15 +74,20 @@ def pair_variants(pair, cache: FeatureCache, models: list) -> tuple[dict, np.nda
     added = ~m21.mutual
     cu = np.r_[c12, np.c_[c21[added, 2:], c21[added, :2]]]
     rec_u = make_record(cu, np.r_[m12.side_info(), m21.side_info()[added]], pair.R, pair.t, pair.K1, pair.K2)
+    E = np.asarray(E, np.float64)
     out = {
-        "default": (rec, l12),
-        "both directions": (rec, both),
-        "union": (rec_u, np.r_[l12, l21[added]]),
-        "union, both directions": (rec_u, np.r_[both, l21[added]]),
+        "default": (rec, l12, E),
+        "both directions": (rec, both, E),
+        "union": (rec_u, np.r_[l12, l21[added]], E),
+        "union, both directions": (rec_u, np.r_[both, l21[added]], E),
     }
     if len(models) > 1:
-        out["ensemble"] = (rec, np.mean([l12] + [logits_of(m, c12, m12.side_info()) for m in models[1:]], 0))
-    return out, np.asarray(E, np.float64)
+        out["ensemble"] = (rec, np.mean([l12] + [logits_of(m, c12, m12.side_info()) for m in models[1:]], 0), E)
+    sub = candidate_mask(m12, "mutual-or-ratio")
+    rec_c = make_record(c12[sub], m12.side_info()[sub], pair.R, pair.t, pair.K1, pair.K2)
+    raw_c, E_c = main.score(rec_c.corr, rec_c.side)
+    out["candidates mutual-or-ratio"] = (rec_c, np.asarray(raw_c, np.float64), np.asarray(E_c, np.float64))
+    return out
 
 
 def main() -> None:
@@ -109,18 +118,22 @@ def main() -> None:
         errors: dict[str, dict[int, list[float]]] = {}
         kept_rows = []
         for pair in gt:
-            variants, E = pair_variants(pair, cache, models)
+            variants = pair_variants(pair, cache, models)
             rec = variants["default"][0]
             true = rec.sampson_px < TRUE_PX
             keep, ratio_ok = variants["default"][1] > 0, ratio_test(rec.side[:, 0])
+            rs_corr = rootsift_ratio_corr(cache.get(pair.image1), cache.get(pair.image2), pair.K1, pair.K2)
             kept_rows.append([keep.sum(), true[keep].mean() if keep.any() else 0.0,
                               ratio_ok.sum(), true[ratio_ok].mean() if ratio_ok.any() else 0.0])  # fmt: skip
             for seed in args.seeds:
-                for name, (r, logits) in variants.items():
+                for name, (r, logits, E) in variants.items():
                     est = run_method("llha:auto", r, logits, E, seed=seed)[0]
                     errors.setdefault(name, {}).setdefault(seed, []).append(max(pose_error(est, r)[:2]))
                 est = run_method("poselib", rec, None, None, seed=seed)[0]
                 errors.setdefault("poselib ratio", {}).setdefault(seed, []).append(max(pose_error(est, rec)[:2]))
+                est = poselib(rs_corr, pair.K1, pair.K2, seed)
+                err = FAIL_DEG if est is None else max(pose_error(est, rec)[:2])
+                errors.setdefault("poselib ratio, RootSIFT", {}).setdefault(seed, []).append(err)
         table[s] = seed_mean_auc(errors)
         kept[s] = np.median(np.array(kept_rows, float), 0)
         print(f"{s}: {len(gt)} pairs, {time.perf_counter() - t0:.0f} s", flush=True)
