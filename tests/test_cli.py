@@ -138,6 +138,21 @@ def test_match_start_up_skips_modules_it_does_not_need(example_dir, tmp_path):
     assert "kept by the network" in out.stderr and "median triangulation angle" in out.stderr
 
 
+def test_a_quiet_match_never_imports_rich(example_dir, tmp_path):
+    """rich (the summary, warnings, errors) costs about 30 ms of start-up; ``-q`` prints nothing."""
+    import subprocess
+
+    from conftest import REPO, _cli_env
+
+    a, b, K = example_dir / "leuvenA.jpg", example_dir / "leuvenB.jpg", example_dir / "K.txt"
+    probe = _PROBE.replace('"torch" in sys.modules', '[m for m in sys.modules if m.split(".")[0] == "rich"]')
+    args = ["match", str(a), str(b), "--K", str(K), "-q", "--out", str(tmp_path / "r.json")]
+    out = subprocess.run([sys.executable, "-c", probe, json.dumps(args)],
+                         capture_output=True, text=True, timeout=120, env=_cli_env(), cwd=REPO)  # fmt: skip
+    assert json.loads(out.stderr.strip().splitlines()[-1]) == {"code": 0, "torch": []}, out.stderr
+    assert json.loads((tmp_path / "r.json").read_text())["counts"]["inliers"] > 0
+
+
 def test_summary_lines_wrap_under_their_value_and_keep_names_literal(monkeypatch):
     import io
 
@@ -146,7 +161,8 @@ def test_summary_lines_wrap_under_their_value_and_keep_names_literal(monkeypatch
     from llha_cli.cli import common
 
     out = io.StringIO()
-    monkeypatch.setattr(common, "err", Console(file=out, width=40, no_color=True))
+    console = Console(file=out, width=40, no_color=True)
+    monkeypatch.setattr(common, "err", lambda: console)
     common.print_fields([("images", "[bold]a-very-long-name.png -> another-long-name.png (751x563)"), ("pose", "x")])
     lines = out.getvalue().splitlines()
     assert lines[0].startswith("images  [bold]a-very-long-name.png")  # markup in a name is text

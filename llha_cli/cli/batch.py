@@ -6,7 +6,6 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
-from rich.markup import escape
 
 from ..defaults import (
     DEFAULT_COLMAP_CAMERA_MODEL,
@@ -21,6 +20,7 @@ from ..defaults import (
 )
 from . import common
 from . import options as o
+from .common import escape
 
 
 def _pairs(
@@ -179,13 +179,13 @@ def batch(
         except EngineError as e:
             common.fail(str(e))
         if not quiet:
-            common.err.print(
+            common.err().print(
                 escape(f"ray: {'local cluster' if address is None else address}, {cpus} CPUs"), highlight=False
             )
     db = common.open_colmap(colmap_db, colmap_camera)
     if colmap_db is not None and not quiet:
         n_images = len({p.path1 for p in pairs} | {p.path2 for p in pairs})
-        common.err.print(
+        common.err().print(
             escape(
                 f"{colmap_db}: {len(pairs)} pairs of {n_images} images, {config.max_keypoints} keypoints, "
                 f"{config.nn_search} nearest-neighbour search"
@@ -223,7 +223,7 @@ def batch(
     except OSError as e:
         common.fail(str(e) if str(out_dir) in str(e) else f"{out_dir / 'summary.jsonl'}: {e.strerror or e}")
     except KeyboardInterrupt:
-        common.err.print(
+        common.err().print(
             escape(
                 f"interrupted: every finished pair is saved in {out_dir}; rerun the same command "
                 "with --resume to continue"
@@ -253,13 +253,13 @@ def batch(
             )
         _report_graph(report.graph, colmap_db)
         for f in report.failures[:20]:
-            common.err.print(f"[red]failed:[/] {escape(f)}", highlight=False, soft_wrap=True)
+            common.err().print(f"[red]failed:[/] {escape(f)}", highlight=False, soft_wrap=True)
         if len(report.failures) > 20:
-            common.err.print(
+            common.err().print(
                 escape(f"... and {len(report.failures) - 20} more failures (see {report.summary_path})"),
                 highlight=False,
             )
-        common.err.print(
+        common.err().print(
             escape(
                 f"{report.pairs} pairs: {report.ok} ok ({report.resumed} resumed), "
                 f"{report.failed} failed in {report.seconds:.1f} s ({report.pairs_per_s:.2f} "
@@ -305,7 +305,7 @@ def _self_calibrated(config, pairs, out_dir: Path, quiet: bool):
         common.warn(f"self-calibration: {why}; assuming 1.2 x the long side (pass --K for an accurate map)")
         return config
     if not quiet:
-        common.err.print(
+        common.err().print(
             escape(
                 f"self-calibration: focal length {est.factor:.3f} x the long side (median of {len(est.estimates)} "
                 f"of {est.tried} pairs, spread {100 * est.spread:.0f}%) for the photos without intrinsics"

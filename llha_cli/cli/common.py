@@ -4,16 +4,33 @@ options or inputs never loads the network."""
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
-from typing import NoReturn, Optional
+from typing import TYPE_CHECKING, NoReturn, Optional
 
 import typer
-from rich.console import Console
-from rich.markup import escape
 
 from ..defaults import DEFAULT_COLMAP_CAMERA_MODEL
 
-err = Console(stderr=True)
+if TYPE_CHECKING:
+    from rich.console import Console
+
+
+@functools.cache
+def err() -> Console:
+    """The stderr console, made on first use: a quiet run that prints nothing (``llha match -q``)
+    never imports rich (about 30 ms of a small pair's whole process, ``benchmarks/bench_process.py``)."""
+    from rich.console import Console
+
+    return Console(stderr=True)
+
+
+def escape(text: str) -> str:
+    """``text`` with rich markup escaped (file names may contain ``[x]``)."""
+    from rich.markup import escape as rich_escape
+
+    return rich_escape(text)
+
 
 K_HELP = (
     "Intrinsics of both images: a file (3x3 text matrix, 9 numbers, OpenCV YAML/XML with camera_matrix, "
@@ -36,12 +53,12 @@ WEIGHTS_HELP = "Checkpoint (default: $LLHA_WEIGHTS or the bundled one)."
 def fail(message: str, code: int = 2) -> NoReturn:
     """Print ``error: message`` (taken literally: file names may contain rich markup such
     as ``[x]``) on stderr and exit with ``code``."""
-    err.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
+    err().print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
 
 def warn(message: str) -> None:
-    err.print(f"[yellow]warning:[/] {escape(message)}", highlight=False, soft_wrap=True)
+    err().print(f"[yellow]warning:[/] {escape(message)}", highlight=False, soft_wrap=True)
 
 
 def print_fields(rows: list[tuple[str, str]]) -> None:
@@ -53,10 +70,10 @@ def print_fields(rows: list[tuple[str, str]]) -> None:
     width = max((len(name) for name, _ in rows), default=0)
     indent = " " * (width + 2)
     for name, value in rows:
-        lines = textwrap.wrap(value, max(20, err.width - len(indent)), break_on_hyphens=False) or [""]
-        err.print(f"[bold]{name:<{width}}[/]  {escape(lines[0])}", highlight=False, soft_wrap=True)
+        lines = textwrap.wrap(value, max(20, err().width - len(indent)), break_on_hyphens=False) or [""]
+        err().print(f"[bold]{name:<{width}}[/]  {escape(lines[0])}", highlight=False, soft_wrap=True)
         for line in lines[1:]:
-            err.print(indent + escape(line), highlight=False, soft_wrap=True)
+            err().print(indent + escape(line), highlight=False, soft_wrap=True)
 
 
 def check_at_least(option: str, value: Optional[float], minimum: float) -> None:
@@ -181,7 +198,7 @@ def progress_bar(label: str, *columns, disable: bool = False, transient: bool = 
         *columns,
         TimeElapsedColumn(),
         TimeRemainingColumn(),
-        console=err,
+        console=err(),
         disable=disable,
         transient=transient,
     )

@@ -99,7 +99,7 @@ def evaluate(
     results: dict[str, dict] = {}
     errors: dict[str, dict] = {}
     rows: list[dict] = []
-    with Progress(console=err, transient=True) as prog:
+    with Progress(console=err(), transient=True) as prog:
         for s in sets:
             name = set_name(s)
             task = prog.add_task(f"{name}: features", total=None)

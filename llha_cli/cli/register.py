@@ -8,7 +8,6 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.markup import escape
 
 from ..defaults import DEFAULT_REGISTER_THRESHOLD_PX, REGISTRATION_MODELS
 from . import options as o
@@ -18,6 +17,7 @@ from .common import (
     check_not_an_input,
     check_positive,
     err,
+    escape,
     fail,
     load_matcher,
     warn,
@@ -105,7 +105,7 @@ def register(
         for w in result.warnings:
             warn(w)
         c = result.counts()
-        err.print(
+        err().print(
             escape(
                 f"{source.name} -> {target.name}: {result.model}, {c['matches']} matches, "
                 f"{c['network_inliers']} kept by the network, {c['inliers']} inliers"
@@ -113,6 +113,6 @@ def register(
             highlight=False,
         )
         H = result.H
-        err.print("\n".join("  [" + "  ".join(f"{v:+.6g}" for v in row) + "]" for row in H), highlight=False)
+        err().print("\n".join("  [" + "  ".join(f"{v:+.6g}" for v in row) + "]" for row in H), highlight=False)
     if as_json:
         write_stdout(json.dumps(result.to_dict()) + "\n")

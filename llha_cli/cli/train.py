@@ -98,13 +98,13 @@ def train(
         val_syn = load_cache(val_data, 300) if val_data else []
         val_cache = FeatureCache(feature_cache, val_max_keypoints, val_descriptors)
         val_real = load_validation_pairs(
-            val_pairs, val_max_pairs, val_cache, log=lambda line: err.print(line, highlight=False)
+            val_pairs, val_max_pairs, val_cache, log=lambda line: err().print(line, highlight=False)
         )
     except (FileNotFoundError, ValueError, OSError) as e:
         fail(str(e))
     records = [r for recs in per_folder for r in recs]
     weights = mix_weights([len(r) for r in per_folder], mix)
-    err.print(
+    err().print(
         f"training on {len(records)} pairs from {', '.join(map(str, data))}; recipe {cfg.recipe}; mix {mix}",
         highlight=False,
     )
@@ -127,4 +127,4 @@ def train(
             )
         except ValueError as e:  # e.g. --init with another model config
             fail(str(e))
-    err.print(f"best checkpoint: {best}", highlight=False)
+    err().print(f"best checkpoint: {best}", highlight=False)
