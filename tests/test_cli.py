@@ -138,14 +138,17 @@ def test_match_start_up_skips_modules_it_does_not_need(example_dir, tmp_path):
     assert "kept by the network" in out.stderr and "median triangulation angle" in out.stderr
 
 
-def test_a_quiet_match_never_imports_rich(example_dir, tmp_path):
-    """rich (the summary, warnings, errors) costs about 30 ms of start-up; ``-q`` prints nothing."""
+def test_a_quiet_match_imports_neither_rich_nor_the_other_commands(example_dir, tmp_path):
+    """rich (the summary, warnings, errors) costs about 30 ms of start-up and ``-q`` prints
+    nothing; the other commands' modules another 20 ms."""
     import subprocess
 
     from conftest import REPO, _cli_env
 
     a, b, K = example_dir / "leuvenA.jpg", example_dir / "leuvenB.jpg", example_dir / "K.txt"
-    probe = _PROBE.replace('"torch" in sys.modules', '[m for m in sys.modules if m.split(".")[0] == "rich"]')
+    others = '("llha_cli.cli.batch", "llha_cli.cli.data")'
+    unneeded = f'[m for m in sys.modules if m.split(".")[0] == "rich" or m in {others}]'
+    probe = _PROBE.replace('"torch" in sys.modules', unneeded)
     args = ["match", str(a), str(b), "--K", str(K), "-q", "--out", str(tmp_path / "r.json")]
     out = subprocess.run([sys.executable, "-c", probe, json.dumps(args)],
                          capture_output=True, text=True, timeout=120, env=_cli_env(), cwd=REPO)  # fmt: skip

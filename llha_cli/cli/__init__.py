@@ -13,24 +13,24 @@ import os
 # network's products are too small to gain from them. A value the user set wins.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+import importlib  # noqa: E402
+import sys  # noqa: E402
 from typing import Optional  # noqa: E402
 
 import typer  # noqa: E402
 
-from .batch import batch
-from .data import data_app
-from .eval import evaluate
-from .info import info
-from .match import match
-from .register import register
-from .train import train
-
-app = typer.Typer(
-    add_completion=False,
-    no_args_is_help=True,
-    pretty_exceptions_enable=False,
-    help="llha: learned two-view correspondence filtering and relative pose (LLHA-Net).",
-)
+# name -> (module of this package, its command function or sub-app); a run imports only the
+# module of the command it runs (``llha match`` skips the other six: about 20 ms of start-up)
+COMMANDS = {
+    "match": ("match", "match"),
+    "batch": ("batch", "batch"),
+    "register": ("register", "register"),
+    "eval": ("eval", "evaluate"),
+    "train": ("train", "train"),
+    "info": ("info", "info"),
+    "data": ("data", "data_app"),
+}
+HELP = "llha: learned two-view correspondence filtering and relative pose (LLHA-Net)."
 
 
 def _version(value: bool) -> None:
@@ -41,7 +41,6 @@ def _version(value: bool) -> None:
         raise typer.Exit()
 
 
-@app.callback()
 def _main(
     version: Optional[bool] = typer.Option(
         None, "--version", callback=_version, is_eager=True, help="Print the version and exit."
@@ -50,14 +49,26 @@ def _main(
     pass
 
 
-app.command()(match)
-app.command()(batch)
-app.command()(register)
-app.command("eval")(evaluate)
-app.command()(train)
-app.command()(info)
-app.add_typer(data_app, name="data")
+def build_app(names: list[str] | None = None) -> typer.Typer:
+    """The ``llha`` app with the commands ``names`` (default: every one, in :data:`COMMANDS` order)."""
+    app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, help=HELP)
+    app.callback()(_main)
+    for name in names or COMMANDS:
+        module, attr = COMMANDS[name]
+        obj = getattr(importlib.import_module(f".{module}", __name__), attr)
+        if isinstance(obj, typer.Typer):
+            app.add_typer(obj, name=name)
+        else:
+            app.command(name)(obj)
+    return app
+
+
+def __getattr__(name: str):
+    if name == "app":  # the whole app, for callers that import it
+        return build_app()
+    raise AttributeError(name)
 
 
 def main():  # console-script entry point
-    app()
+    args = sys.argv[1:]
+    build_app([args[0]] if args and args[0] in COMMANDS else None)()
