@@ -50,10 +50,10 @@ def _main(
 
 
 def build_app(names: list[str] | None = None) -> typer.Typer:
-    """The ``llha`` app with the commands ``names`` (default: every one, in :data:`COMMANDS` order)."""
+    """The ``llha`` app with the commands ``names`` (None: every one, in :data:`COMMANDS` order)."""
     app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, help=HELP)
     app.callback()(_main)
-    for name in names or COMMANDS:
+    for name in COMMANDS if names is None else names:
         module, attr = COMMANDS[name]
         obj = getattr(importlib.import_module(f".{module}", __name__), attr)
         if isinstance(obj, typer.Typer):
@@ -71,4 +71,10 @@ def __getattr__(name: str):
 
 def main():  # console-script entry point
     args = sys.argv[1:]
-    build_app([args[0]] if args and args[0] in COMMANDS else None)()
+    if args and args[0] in COMMANDS:
+        names = [args[0]]
+    elif args == ["--version"]:
+        names = []
+    else:  # --help, no arguments, an unknown command: every command, to list them
+        names = None
+    build_app(names)()
