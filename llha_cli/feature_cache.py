@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_path
-from .data.degrade import degrade_handheld
+from .data.degrade import DEGRADE_IMAGE
 from .defaults import DEFAULT_MAX_KEYPOINTS, DEGRADATIONS, DESCRIPTOR_KINDS
 from .features import Features, describe, detect_sift
 from .images import load_image
@@ -64,8 +64,8 @@ class FeatureCache:
                 feats = Features(z["kp"], z["desc"], z["scores"], tuple(int(v) for v in z["size"]))
         else:
             gray = load_image(path).gray
-            if self.degrade == "handheld":
-                gray = degrade_handheld(gray, path)
+            if self.degrade != "none":
+                gray = DEGRADE_IMAGE[self.degrade](gray, path)
             t0 = time.perf_counter()
             feats = detect_sift(gray, self.max_keypoints)
             self.sift_seconds[str(path)] = time.perf_counter() - t0

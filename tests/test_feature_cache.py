@@ -31,3 +31,17 @@ def test_the_disk_keeps_sift_and_each_cache_hands_out_its_kind(tmp_path):
     np.testing.assert_array_equal(again.descriptors, sift.descriptors)  # the file was not overwritten
     with pytest.raises(ValueError, match="descriptors 'orb'"):
         FeatureCache(folder, 500, "orb")
+
+
+def test_a_degrading_cache_keeps_its_own_files_at_the_copies_size(tmp_path):
+    img = tmp_path / "frame.png"
+    cv2.imwrite(str(img), random_texture(900, 1200, seed=4))
+    folder = tmp_path / "cache"
+    plain = FeatureCache(folder, 500).get(img)
+    degraded = FeatureCache(folder, 500, degrade="handheld").get(img)
+    assert plain.image_size == (1200, 900) and max(degraded.image_size) <= 800
+    assert len(list(folder.glob("*.npz"))) == 2  # neither overwrote the other
+    again = FeatureCache(folder, 500, degrade="handheld").get(img)
+    np.testing.assert_array_equal(again.keypoints, degraded.keypoints)
+    with pytest.raises(ValueError, match="degrade 'blur'"):
+        FeatureCache(folder, 500, degrade="blur")

@@ -18,8 +18,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..defaults import DEGRADATIONS  # noqa: F401  (re-exported: the names degrade= accepts)
-
 
 @dataclass(frozen=True)
 class HandheldDegradation:
@@ -75,3 +73,6 @@ def degrade_handheld(
     q = int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1))
     ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, q])
     return cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if ok else out
+
+
+DEGRADE_IMAGE = {"handheld": degrade_handheld}  # defaults.DEGRADATIONS other than "none": (gray, path) -> gray
