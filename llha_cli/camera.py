@@ -28,6 +28,7 @@ import numpy as np
 
 from .errors import LlhaError, first_line
 from .exif import read_exif_focal
+from .geometry import camera_matrix_to_size
 
 PRIOR_FOCAL_FACTOR = 1.2
 # COLMAP models supported: name -> (model id, parameter names). Distortion parameters map
@@ -105,11 +106,7 @@ class Intrinsics:
         if abs(sx / sy - 1) > 0.01:
             note = f"{self.origin}: calibrated for {cw}x{ch}, image is {width}x{height} (aspect differs; K used as is)"
             return replace(self, notes=self.notes + (note,))
-        S = np.diag([sx, sy, 1.0])
-        K = S @ self.K
-        # pixel centres: x' + 0.5 = s (x + 0.5)
-        K[0, 2] = sx * (self.K[0, 2] + 0.5) - 0.5
-        K[1, 2] = sy * (self.K[1, 2] + 0.5) - 0.5
+        K = camera_matrix_to_size(self.K, (cw, ch), (width, height))
         note = f"{self.origin}: calibrated for {cw}x{ch}, scaled to the {width}x{height} image"
         return replace(self, K=K, size=(width, height), notes=self.notes + (note,))
 

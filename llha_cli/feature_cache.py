@@ -3,7 +3,7 @@ per image, keyed by path, size, modification time and keypoint budget): what eva
 training and the data engine use to run SIFT once per image across runs. The disk keeps
 SIFT; ``descriptors="rootsift"`` hands out RootSIFT, so the records built from the cache
 (training data, validation, ``llha eval``) take RootSIFT nearest neighbours.
-``degrade="handheld"`` runs SIFT on a degraded copy of each image
+``degrade="handheld"`` (with ``degrade_seed``) runs SIFT on a degraded copy of each image
 (:mod:`llha_cli.data.degrade`, the data engine's option): its keypoints and ``image_size``
 are at the degraded resolution."""
 
@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_path
-from .data.degrade import DEGRADE_IMAGE
+from .data.degrade import DEGRADE_IMAGE, degradation_id
 from .defaults import DEFAULT_MAX_KEYPOINTS, DEGRADATIONS, DESCRIPTOR_KINDS
 from .features import Features, describe, detect_sift
 from .images import load_image
@@ -31,12 +31,14 @@ class FeatureCache:
         max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
         descriptors: str = "sift",
         degrade: str = "none",
+        degrade_seed: int = 0,
     ):
         if descriptors not in DESCRIPTOR_KINDS:
             raise ValueError(f"descriptors {descriptors!r}: choose from {', '.join(DESCRIPTOR_KINDS)}")
         if degrade not in DEGRADATIONS:
             raise ValueError(f"degrade {degrade!r}: choose from {', '.join(DEGRADATIONS)}")
         self.degrade = degrade
+        self.degrade_seed = degrade_seed
         self.folder = Path(folder) if folder else None
         self.max_keypoints = max_keypoints
         self.descriptors = descriptors
@@ -49,7 +51,7 @@ class FeatureCache:
         st = path.stat()
         key = f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{self.max_keypoints}"
         if self.degrade != "none":  # keys of undegraded features predate the option
-            key += f"|{self.degrade}"
+            key += f"|{degradation_id(self.degrade, self.degrade_seed)}"
         h = hashlib.sha1(key.encode()).hexdigest()
         return h[:20]
 
@@ -65,7 +67,8 @@ class FeatureCache:
         else:
             gray = load_image(path).gray
             if self.degrade != "none":
-                gray = DEGRADE_IMAGE[self.degrade](gray, path)
+                degrade, cfg = DEGRADE_IMAGE[self.degrade]
+                gray = degrade(gray, path, self.degrade_seed, cfg)
             t0 = time.perf_counter()
             feats = detect_sift(gray, self.max_keypoints)
             self.sift_seconds[str(path)] = time.perf_counter() - t0

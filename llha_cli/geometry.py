@@ -41,6 +41,32 @@ def denormalize_keypoints(pts: np.ndarray, K: np.ndarray) -> np.ndarray:
     return h[:, :2] / h[:, 2:]
 
 
+def keypoints_to_size(kpts: np.ndarray, size: tuple[int, int], new_size: tuple[int, int]) -> np.ndarray:
+    """Pixel keypoints (N x 2) of an image of ``size`` (w, h) on the same image resized to
+    ``new_size``: ``x + 0.5`` scales per axis (OpenCV's pixel centres). The input itself when
+    the sizes agree."""
+    if tuple(size) == tuple(new_size):
+        return kpts
+    sx, sy = new_size[0] / size[0], new_size[1] / size[1]
+    out = np.empty_like(kpts)
+    out[:, 0] = (kpts[:, 0] + 0.5) * sx - 0.5
+    out[:, 1] = (kpts[:, 1] + 0.5) * sy - 0.5
+    return out
+
+
+def camera_matrix_to_size(K: np.ndarray, size: tuple[int, int], new_size: tuple[int, int]) -> np.ndarray:
+    """The 3 x 3 ``K`` of an image of ``size`` (w, h) for the image resized to ``new_size``
+    (focal lengths scale per axis, the principal point as :func:`keypoints_to_size` moves
+    pixels). ``K`` itself when the sizes agree."""
+    if tuple(size) == tuple(new_size):
+        return K
+    sx, sy = new_size[0] / size[0], new_size[1] / size[1]
+    out = np.diag([sx, sy, 1.0]) @ np.asarray(K, np.float64)
+    out[0, 2] = sx * (K[0, 2] + 0.5) - 0.5
+    out[1, 2] = sy * (K[1, 2] + 0.5) - 0.5
+    return out
+
+
 def skew(t: np.ndarray) -> np.ndarray:
     """The 3 x 3 cross-product matrix ``[t]_x``."""
     t = np.asarray(t, dtype=np.float64).reshape(3)

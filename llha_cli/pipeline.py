@@ -35,7 +35,7 @@ from .defaults import (
 )
 from .errors import ConfigError, LlhaError, PipelineError
 from .features import MATCH_THREADS, Matches, candidate_mask, detect_sift, match_nearest_neighbour
-from .geometry import fundamental_from_essential, normalize_keypoints, rotation_angle_deg
+from .geometry import fundamental_from_essential, keypoints_to_size, normalize_keypoints, rotation_angle_deg
 from .images import LoadedImage, image_from_array, load_image
 from .matcher_config import MatcherConfig
 from .nn_index import build_cell_index, match_nearest_neighbour_cells
@@ -115,17 +115,6 @@ class MatchResult(PairResult):
         }
 
 
-def _to_original_pixels(kpts: np.ndarray, processed: tuple[int, int], original: tuple[int, int]) -> np.ndarray:
-    """Keypoints of a resized image back to the original: ``x + 0.5`` scales (pixel centres)."""
-    if processed == original:
-        return kpts
-    sx, sy = original[0] / processed[0], original[1] / processed[1]
-    out = np.empty_like(kpts)
-    out[:, 0] = (kpts[:, 0] + 0.5) * sx - 0.5
-    out[:, 1] = (kpts[:, 1] + 0.5) * sy - 0.5
-    return out
-
-
 def load_input(img: "ImageInput | LoadedImage", max_size: int | None = None, name: str | None = None) -> "LoadedInput":
     """Decode one input (a path, an array or a :class:`LoadedImage`); raises ImageError."""
     t0 = time.perf_counter()
@@ -168,7 +157,7 @@ def detect_features(
     sift_s = time.perf_counter() - t1
     if len(feats) == 0:
         raise PipelineError(f"{inp.name}: no keypoints found (blank or textureless image)")
-    kpts = _to_original_pixels(feats.keypoints, loaded.size, loaded.original_size)
+    kpts = keypoints_to_size(feats.keypoints, loaded.size, loaded.original_size)
     intr = default_intrinsics(inp.path, *loaded.original_size)
     return ImageFeatures(
         inp.name,

@@ -3,28 +3,37 @@
 import numpy as np
 from conftest import random_texture
 
-from llha_cli.data.degrade import HandheldDegradation, degrade_handheld, motion_blur_kernel
+from llha_cli.data.degrade import DEGRADE_IMAGE, HandheldDegradation, degrade_handheld, motion_blur_kernel
+from llha_cli.defaults import DEGRADATIONS
 
 
-def test_one_degradation_per_file_name_whatever_the_folder():
+def _differ(a, b) -> bool:
+    return a.shape != b.shape or not np.array_equal(a, b)
+
+
+def test_one_degradation_per_scene_image_and_seed_wherever_the_scenes_are():
     img = random_texture(600, 900, seed=1)
-    a = degrade_handheld(img, "/x/frame_01.jpg")
-    b = degrade_handheld(img, "/elsewhere/frame_01.jpg")
-    c = degrade_handheld(img, "/x/frame_02.jpg")
-    np.testing.assert_array_equal(a, b)
-    assert a.shape != c.shape or not np.array_equal(a, c)
+    a = degrade_handheld(img, "/x/kitchen/images/0001.jpg")
     assert a.dtype == np.uint8
+    np.testing.assert_array_equal(a, degrade_handheld(img, "/elsewhere/kitchen/images/0001.jpg"))
+    assert _differ(a, degrade_handheld(img, "/x/kitchen/images/0002.jpg"))  # another frame
+    assert _differ(a, degrade_handheld(img, "/x/office/images/0001.jpg"))  # the same name in another scene
+    assert _differ(a, degrade_handheld(img, "/x/kitchen/images/0001.jpg", seed=1))  # another build seed
+
+
+def test_every_named_degradation_has_a_function():
+    assert set(DEGRADE_IMAGE) == set(DEGRADATIONS) - {"none"}
 
 
 def test_downscaled_to_the_long_side_range_keeping_the_aspect_and_never_upscaled():
     cfg = HandheldDegradation()
     big = random_texture(900, 1200, seed=2)
     for i in range(8):
-        out = degrade_handheld(big, f"im{i}.png", cfg)
+        out = degrade_handheld(big, f"im{i}.png", cfg=cfg)
         assert cfg.long_side[0] - 1 <= max(out.shape) <= cfg.long_side[1] + 1
         assert abs(out.shape[0] / out.shape[1] - 0.75) * min(out.shape) <= 1.0
     small = random_texture(240, 320, seed=3)
-    assert degrade_handheld(small, "a.png", cfg).shape == small.shape
+    assert degrade_handheld(small, "a.png", cfg=cfg).shape == small.shape
 
 
 def test_motion_blur_kernel_is_a_normalised_streak_of_the_asked_length():

@@ -119,3 +119,17 @@ def test_median_of_integers_is_a_float_mean():
 
     v = np.array([60, 120, 180, 240], np.uint8)  # the middle two would overflow uint8
     assert median(v) == float(np.median(v)) == 150.0
+
+
+def test_resizing_moves_keypoints_and_the_camera_alike():
+    from llha_cli.geometry import camera_matrix_to_size, keypoints_to_size, normalize_keypoints
+
+    K = np.array([[800.0, 0, 511.5], [0, 790.0, 383.5], [0, 0, 1]])
+    full, copy = (1024, 768), (519, 389)
+    kp = np.array([[0.0, 0.0], [1023.0, 767.0], [300.25, 611.5]])
+    small = keypoints_to_size(kp, full, copy)
+    np.testing.assert_allclose(keypoints_to_size(small, copy, full), kp, atol=1e-9)
+    # the same ray whether seen in the full image with K or in the copy with the copy's K
+    np.testing.assert_allclose(normalize_keypoints(small, camera_matrix_to_size(K, full, copy)),
+                               normalize_keypoints(kp, K), atol=1e-12)  # fmt: skip
+    assert keypoints_to_size(kp, full, full) is kp and camera_matrix_to_size(K, full, full) is K

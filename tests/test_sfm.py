@@ -12,7 +12,7 @@ from llha_cli.data.sfm import (
     SceneCameras,
     SfmConfig,
     check_against_gt,
-    image_scale,
+    is_downscaled_copy,
     relative_pose,
     scene_images,
     scene_usable,
@@ -177,12 +177,12 @@ def test_build_on_a_rendered_multiview_scene(tmp_path):
         assert rec.labels("both", 3.0).sum() >= 20
 
 
-def test_image_scale_of_a_degraded_copy():
-    assert image_scale((640, 480), (640, 480), allow_downscale=False) == 1.0
-    assert image_scale((320, 240), (640, 480), allow_downscale=False) is None  # a plain build refuses it
-    assert image_scale((320, 240), (640, 480), allow_downscale=True) == 0.5
-    assert image_scale((480, 640), (640, 480), allow_downscale=True) is None  # rotated, not scaled
-    assert image_scale((700, 525), (640, 480), allow_downscale=True) is None  # never upscaled
+def test_which_sizes_are_downscaled_copies():
+    assert is_downscaled_copy((320, 240), (640, 480))
+    assert is_downscaled_copy((525, 699), (525, 700))  # a portrait photo just above the target: one axis rounds back
+    assert not is_downscaled_copy((480, 640), (640, 480))  # rotated, not scaled
+    assert not is_downscaled_copy((700, 525), (640, 480))  # never upscaled
+    assert not is_downscaled_copy((320, 200), (640, 480))  # another aspect
 
 
 def test_cli_reports_bad_scene_folders_in_one_line(tmp_path, run_cli):

@@ -179,7 +179,8 @@ def build_sfm(
         raise ValueError(f"{scenes_root}: no scene gave usable pairs")
     if set_total:
         set_total(len(jobs))
-    cache = FeatureCache(work_dir / ".features", cfg.max_keypoints, cfg.descriptors, cfg.degrade)  # no scene named so
+    # work_dir / ".features": no scene can be named so
+    cache = FeatureCache(work_dir / ".features", cfg.max_keypoints, cfg.descriptors, cfg.degrade, cfg.seed)
     cameras = {}
 
     def make_pair(_rng, index):

@@ -4,10 +4,10 @@
 The development kitchen (hand-held Kinect frames, 640 x 480, motion blur, noise) is where
 the network loses to the ratio test, and the photo collections it trains on are mostly
 sharp, large stills. Each image is degraded once, the same way in every pair it is in (one
-frame, one blur), seeded by its file name: downscaled to a long side of 480-800 px, motion
-blur along a random direction, an exposure error, sensor noise and JPEG re-encoding. The
-SfM poses label the pairs unchanged; the records' pixel thresholds are at the degraded
-resolution (see :func:`~llha_cli.data.sfm.record_from_sfm_pair`)."""
+frame, one blur), seeded by its scene, its file name and the build's seed: downscaled to a
+long side of 480-800 px, motion blur along a random direction, an exposure error, sensor
+noise and JPEG re-encoding. The SfM poses label the pairs unchanged; the records' pixel
+thresholds are at the degraded resolution (see :func:`~llha_cli.data.sfm.record_from_sfm_pair`)."""
 
 from __future__ import annotations
 
@@ -30,13 +30,14 @@ class HandheldDegradation:
     exposure: tuple[float, float] = (0.6, 1.5)  # gain, log-uniform
     noise_sigma: tuple[float, float] = (1.0, 5.0)  # grey levels
     jpeg_quality: tuple[int, int] = (50, 92)
-    seed: int = 0
 
 
 def image_rng(path: str | Path, seed: int) -> np.random.Generator:
-    """A generator that depends only on the image's file name and ``seed`` (not on the
-    folder it was read from or on the order images are visited)."""
-    digest = hashlib.sha1(f"{Path(path).name}|{seed}".encode()).digest()
+    """A generator that depends only on the image's file name, the name of the scene folder
+    above its ``images/`` folder, and ``seed`` (not on where the scenes are, nor on the order
+    images are visited)."""
+    p = Path(path)
+    digest = hashlib.sha1(f"{p.parent.parent.name}/{p.name}|{seed}".encode()).digest()
     return np.random.default_rng(int.from_bytes(digest[:8], "little"))
 
 
@@ -51,11 +52,11 @@ def motion_blur_kernel(length_px: float, angle_rad: float) -> np.ndarray:
 
 
 def degrade_handheld(
-    gray: np.ndarray, path: str | Path, cfg: HandheldDegradation = HandheldDegradation()
+    gray: np.ndarray, path: str | Path, seed: int = 0, cfg: HandheldDegradation = HandheldDegradation()
 ) -> np.ndarray:
     """(H, W) uint8 -> (h, w) uint8 with ``h / H == w / W`` up to rounding; deterministic
-    for a file name and ``cfg.seed``."""
-    rng = image_rng(path, cfg.seed)
+    for an image (:func:`image_rng`) and ``seed``."""
+    rng = image_rng(path, seed)
     h, w = gray.shape
     target = rng.uniform(*cfg.long_side)
     s = min(1.0, target / max(h, w))
@@ -75,4 +76,12 @@ def degrade_handheld(
     return cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if ok else out
 
 
-DEGRADE_IMAGE = {"handheld": degrade_handheld}  # defaults.DEGRADATIONS other than "none": (gray, path) -> gray
+# defaults.DEGRADATIONS other than "none": (gray, path, seed) -> gray, and the ranges it draws from
+DEGRADE_IMAGE = {"handheld": (degrade_handheld, HandheldDegradation())}
+
+
+def degradation_id(name: str, seed: int) -> str:
+    """What a degraded copy depends on besides its image (for cache keys): the degradation,
+    its ranges and the seed."""
+    _, cfg = DEGRADE_IMAGE[name]
+    return f"{name}:{seed}:{hashlib.sha1(repr(cfg).encode()).hexdigest()[:12]}"

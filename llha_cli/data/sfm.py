@@ -37,6 +37,7 @@ import numpy as np
 from ..atomic import atomic_write_text
 from ..defaults import DEFAULT_MAX_KEYPOINTS
 from ..features import match_nearest_neighbour
+from ..geometry import camera_matrix_to_size, keypoints_to_size
 from ..images import IMAGE_SUFFIXES
 from .records import PairRecord, make_record
 
@@ -441,39 +442,33 @@ def record_from_sfm_pair(
     ``cameras`` maps image name to its pycolmap camera; ``cache`` is a
     :class:`~llha_cli.feature_cache.FeatureCache`. Features of a downscaled copy of an
     image (a cache with ``degrade``) are mapped back through the full-size camera, and the
-    record's ``K`` is scaled to the copy, so pixel labels are at the resolution SIFT saw."""
+    record's ``K`` is the copy's, so pixel labels are at the resolution SIFT saw."""
     f1, f2 = cache.get(scene.images_dir / name1), cache.get(scene.images_dir / name2)
-    normalised, Ks = [], []
     m = match_nearest_neighbour(f1.descriptors, f2.descriptors)
+    normalised, Ks = [], []
     for f, name, idx in ((f1, name1, m.idx1), (f2, name2, m.idx2)):
         cam = cameras[name]
-        s = image_scale(f.image_size, (cam.width, cam.height), allow_downscale=cache.degrade != "none")
-        if s is None:
+        full = (cam.width, cam.height)
+        if tuple(f.image_size) != full and not (cache.degrade != "none" and is_downscaled_copy(f.image_size, full)):
             raise ValueError(
                 f"{scene.images_dir / name}: read as {f.image_size[0]}x{f.image_size[1]} but pycolmap "
                 f"saw {cam.width}x{cam.height} (EXIF rotation?); store the pixels upright"
             )
-        kp = f.keypoints[idx] if s == 1.0 else (f.keypoints[idx] + 0.5) / s - 0.5  # OpenCV's centres on both grids
-        normalised.append(normalize_with_camera(cam, kp))
-        Ks.append(np.diag([s, s, 1.0]) @ scene.K[name])
+        normalised.append(normalize_with_camera(cam, keypoints_to_size(f.keypoints[idx], f.image_size, full)))
+        Ks.append(camera_matrix_to_size(scene.K[name], full, f.image_size))
     corr = np.concatenate(normalised, 1).reshape(-1, 4)
     R, t = relative_pose(scene.R[name1], scene.t[name1], scene.R[name2], scene.t[name2])
     meta = {"scene": scene.scene, "image1": name1, "image2": name2, **(meta or {})}
     return make_record(corr, m.side_info(), R, t, Ks[0], Ks[1], source="sfm", meta=meta)
 
 
-def image_scale(read_size: tuple[int, int], camera_size: tuple[int, int], allow_downscale: bool) -> float | None:
-    """Scale from the camera's pixels to the pixels features were found on: 1.0 when the
-    sizes agree, the (common) downscale factor of a degraded copy when allowed, else None."""
-    if tuple(read_size) == tuple(camera_size):
-        return 1.0
-    if not allow_downscale:
-        return None
-    sx, sy = read_size[0] / camera_size[0], read_size[1] / camera_size[1]
-    # rounding to whole pixels moves each factor by at most half a pixel of the copy
-    if sx >= 1.0 or abs(sx - sy) * min(read_size) > 1.0:
-        return None
-    return 0.5 * (sx + sy)
+def is_downscaled_copy(size: tuple[int, int], full_size: tuple[int, int]) -> bool:
+    """Whether an image of ``size`` (w, h) is a downscaled copy of one of ``full_size``: no
+    axis larger, and both axes scaled alike to within a pixel of the copy (rounding)."""
+    (w, h), (fw, fh) = size, full_size
+    if w > fw or h > fh:
+        return False
+    return abs(w / fw - h / fh) * min(w, h) <= 1.0
 
 
 def scene_cameras_by_name(scene: SceneCameras) -> dict:
