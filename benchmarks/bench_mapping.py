@@ -32,6 +32,15 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2] / "shared" / "data" / "scenes"
 
 
+def link_images(scene_dir: Path, names: list[str], work: Path) -> Path:
+    """``work/images`` with a link to each of the scene's images ``names`` (what ``llha batch`` reads)."""
+    images = work / "images"
+    images.mkdir(parents=True)
+    for n in names:
+        (images / n).symlink_to((scene_dir / "images" / n).resolve())
+    return images
+
+
 def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], threads: int, prior: bool = True) -> dict:
     from llha_cli.data.sfm import (
         SfmConfig,
@@ -43,10 +52,7 @@ def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], th
         load_scene,
     )
 
-    images = work / "images"
-    images.mkdir(parents=True)
-    for n in names:
-        (images / n).symlink_to((scene_dir / "images" / n).resolve())
+    images = link_images(scene_dir, names, work)
     db = work / "database.db"
     cmd = [sys.executable, "-m", "llha_cli", "batch", str(images), "--out-dir", str(work / "pairs"),
            "--colmap-db", str(db), "-q", *extra]  # fmt: skip

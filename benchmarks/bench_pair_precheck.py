@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_mapping import ROOT
+from bench_mapping import ROOT, link_images
 
 from llha_cli.data.sfm import scene_images
 from llha_cli.defaults import MAPPING_MAX_KEYPOINTS
@@ -37,10 +37,7 @@ from llha_cli.features import RATIO_TEST_THRESHOLD, describe, match_nearest_neig
 def batch_results(scene_dir: Path, names: list[str], work: Path) -> list[dict]:
     """The mapping-default batch over ``names``: per pair, the two names, verified, the
     inlier count and the seconds of search + network + pose."""
-    images = work / "images"
-    images.mkdir(parents=True)
-    for n in names:
-        (images / n).symlink_to((scene_dir / "images" / n).resolve())
+    images = link_images(scene_dir, names, work)
     cmd = [sys.executable, "-m", "llha_cli", "batch", str(images), "--out-dir", str(work / "pairs"),
            "--colmap-db", str(work / "db.db"), "-q"]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True)

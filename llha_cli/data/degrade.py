@@ -71,9 +71,13 @@ def degrade_handheld(
     x = x * np.float32(np.exp(rng.uniform(*np.log(cfg.exposure))))
     x = x + rng.standard_normal(x.shape, dtype=np.float32) * np.float32(rng.uniform(*cfg.noise_sigma))
     out = np.clip(x + 0.5, 0, 255).astype(np.uint8)
-    q = int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1))
-    ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, q])
-    return cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if ok else out
+    return reencode_jpeg(out, int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1)))
+
+
+def reencode_jpeg(gray: np.ndarray, quality: int) -> np.ndarray:
+    """A uint8 grey image through JPEG at ``quality`` and back (the input if encoding fails)."""
+    ok, buf = cv2.imencode(".jpg", gray, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    return cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if ok else gray
 
 
 # defaults.DEGRADATIONS other than "none": (gray, path, seed) -> gray, and the ranges it draws from

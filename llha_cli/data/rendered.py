@@ -30,6 +30,7 @@ from ..defaults import DEFAULT_MAX_KEYPOINTS
 from ..features import detect_sift, match_nearest_neighbour
 from ..geometry import normalize_keypoints
 from .cameras import look_at_rotation, random_intrinsics, roll_rotation
+from .degrade import reencode_jpeg
 from .records import PairRecord, make_record
 
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png")
@@ -469,9 +470,7 @@ def _photometric(img: np.ndarray, rng, cfg: RenderConfig) -> np.ndarray:
     out = np.clip(x + 0.5, 0, 255).astype(np.uint8)
     if rng.random() < cfg.jpeg_prob:
         q = int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1))
-        ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, q])
-        if ok:
-            out = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+        out = reencode_jpeg(out, q)
     return out
 
 
