@@ -80,6 +80,11 @@ PROFILES: dict[str, LLHAConfig] = {
     "cpu": LLHAConfig(
         **_SHALLOW, channels=64, bottleneck=32, clusters=64, oa_filters=2, ha_squeeze=8, side_info="ratio+mutual"
     ),  # fmt: skip
+    # Half the cpu profile's width (about 2x faster at 4000 matches): for the many pairs of a
+    # mapping batch; trained by distilling a cpu checkpoint (``llha train --teacher``).
+    "fast": LLHAConfig(
+        **_SHALLOW, channels=32, bottleneck=16, clusters=64, oa_filters=2, ha_squeeze=4, side_info="ratio+mutual"
+    ),  # fmt: skip
     # A very small variant for tests and quick experiments.
     "tiny": LLHAConfig(**_SHALLOW, channels=32, bottleneck=16, clusters=16, oa_filters=1, ha_squeeze=4),
 }

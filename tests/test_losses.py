@@ -128,3 +128,62 @@ def test_total_loss_adds_the_ranking_term_only_when_weighted():
     ranked, parts = total_loss([(logits, E)], labels, v, 0.0, rank_weight=0.5)
     assert parts0["rank"] == 0.0 and parts["rank"] > 0
     assert torch.allclose(ranked, base + 0.5 * parts["rank"])
+
+
+def test_distillation_loss_is_the_classification_loss_on_hard_teacher_scores():
+    from llha_cli.training.losses import distillation_loss
+
+    logits, labels = torch.randn(2, 12), (torch.rand(2, 12) > 0.6).float()
+    hard_teacher = 40.0 * (2 * labels - 1)  # sigmoid = 0/1 to float precision
+    assert distillation_loss(logits, hard_teacher).item() == __import__("pytest").approx(
+        classification_loss(logits, labels).item(), rel=1e-5
+    )
+    teacher = torch.randn(2, 12)
+    near, far = distillation_loss(teacher, teacher), distillation_loss(-teacher, teacher)
+    assert near < far
+
+
+def test_a_student_learns_its_teachers_scores():
+    """Two copies of one student, trained on the same batch with and without the teacher:
+    the distilled one ends nearer the teacher's scores."""
+    import copy
+
+    from llha_cli.training.loop import teacher_logits
+    from llha_cli.training.losses import distillation_loss
+
+    torch.manual_seed(0)
+    recs = [generate_pair(np.random.default_rng(i)) for i in range(2)]
+    batch = make_batch(recs, np.arange(2), TrainConfig(batch_size=2, max_matches=128), np.random.default_rng(1))
+    teacher = build_model("tiny", side_info="ratio+mutual")
+    target = teacher_logits(teacher, batch)
+    students = {w: build_model("tiny", side_info="ratio+mutual") for w in (0.0, 5.0)}
+    students[5.0].load_state_dict(copy.deepcopy(students[0.0].state_dict()))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    gap = {}
+    try:
+        for w, student in students.items():
+            opt = torch.optim.Adam(student.parameters(), lr=1e-2)
+            for _ in range(40):
+                stats = train_step(student, opt, batch, 0.0, teacher=teacher if w else None, distill_weight=w)
+                assert math.isfinite(stats["loss"]) and (("distill" in stats) == bool(w))
+            student.eval()
+            with torch.no_grad():
+                gap[w] = float(distillation_loss(student(batch["corr"], batch["side"])["outputs"][-1][0], target))
+    finally:
+        torch.set_num_threads(threads)
+    floor = float(distillation_loss(target, target))
+    assert gap[5.0] - floor < 0.5 * (gap[0.0] - floor)
+    assert torch.equal(target, teacher_logits(teacher, batch))  # the teacher itself is not trained
+
+
+def test_train_refuses_a_teacher_without_a_weight(tmp_path):
+    import pytest
+
+    from llha_cli.training import train
+
+    rec = generate_pair(np.random.default_rng(0))
+    with pytest.raises(ValueError, match="teacher"):
+        train(TrainConfig(iterations=1), [rec], tmp_path, teacher=tmp_path / "t.safetensors")
+    with pytest.raises(ValueError, match="teacher"):
+        train(TrainConfig(iterations=1, distill_weight=1.0), [rec], tmp_path)

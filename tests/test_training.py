@@ -82,7 +82,19 @@ def test_cli_rejects_bad_training_options_in_one_line(run_cli, tmp_path):
         (["--label-rule", "x"], "label_rule='x'"),
         (["--mix", "x"], "--mix"),
         (["--iterations", "0"], "iterations=0"),
+        (["--profile", "x"], "--profile"),
+        (["--teacher", str(tmp_path / "none.safetensors"), "--distill-weight", "1"], "--teacher"),
+        (["--distill-weight", "1"], "--teacher and --distill-weight"),
     ):
         out = run_cli("train", "--data", tmp_path, "--out", tmp_path / "run", *extra)
         assert out.returncode == 2 and needle in out.stderr and "Traceback" not in out.stderr, out.stderr
         assert len(out.stderr.strip().splitlines()) == 1
+
+
+def test_a_distilled_run_records_its_teacher(records, tmp_path):
+    teacher = train(cfg(2), records, tmp_path / "teacher")
+    student_cfg = TrainConfig(**{**cfg(2).__dict__, "distill_weight": 1.0})
+    best = train(student_cfg, records, tmp_path / "student", teacher=teacher)
+    meta = read_metadata(best)
+    assert str(teacher) in meta["teacher"] and "sha256" in meta["teacher"]
+    assert json.loads(meta["train_config"])["distill_weight"] == 1.0

@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from ..defaults import DEFAULT_MAX_KEYPOINTS, DESCRIPTOR_KINDS
+from ..defaults import DEFAULT_MAX_KEYPOINTS, DESCRIPTOR_KINDS, PROFILE_NAMES
 from .common import check_at_least, err, fail, progress_bar
 
 
@@ -19,6 +19,13 @@ def train(
     val_max_pairs: int = typer.Option(60, help="At most this many pairs per validation file."),
     recipe: str = typer.Option("cpu", help="cpu (2-core recipe) or paper (the paper's hyper-parameters)."),
     recipe_id: Optional[str] = typer.Option(None, help="Name stored as the checkpoint's recipe id."),
+    profile: Optional[str] = typer.Option(
+        None, help=f"Network size: {', '.join(PROFILE_NAMES)} (default: the recipe's)."
+    ),
+    teacher: Optional[Path] = typer.Option(
+        None, help="Checkpoint whose scores the network also learns (distillation; needs --distill-weight)."
+    ),
+    distill_weight: Optional[float] = typer.Option(None, help="Weight of the loss against --teacher's scores."),
     iterations: Optional[int] = typer.Option(None),
     max_matches: Optional[int] = typer.Option(
         None, help="Matches per training pair (a batch is subsampled to the smallest pair, at most this many)."
@@ -65,6 +72,12 @@ def train(
             fail(f"{p}: not found")
     if init is not None and not init.is_file():
         fail(f"--init {init}: weights file not found")
+    if teacher is not None and not teacher.is_file():
+        fail(f"--teacher {teacher}: weights file not found")
+    if (teacher is None) != (distill_weight is None):
+        fail("--teacher and --distill-weight go together")
+    if profile is not None and profile not in PROFILE_NAMES:
+        fail(f"unknown --profile {profile!r} (choose from {', '.join(PROFILE_NAMES)})")
 
     from ..training import load_validation_pairs, mix_weights, recipe_config, validation_metrics
     from ..training import train as run_train
@@ -82,6 +95,8 @@ def train(
             essential_start=essential_start,
             essential_weight=essential_weight,
             rank_weight=rank_weight,
+            distill_weight=distill_weight,
+            profile=profile,
             lr=lr,
             lr_decay_at=lr_decay_at,
             seed=seed,
@@ -120,6 +135,7 @@ def train(
                 validate=lambda model: validation_metrics(model, val_syn, val_real),
                 progress=lambda it, stats: prog.update(task, completed=it, loss=stats["loss"]),
                 init=init,
+                teacher=teacher,
                 sample_weights=weights,
                 data_note=", ".join(str(Path(d).name) for d in data)
                 + f" (mix {mix})"

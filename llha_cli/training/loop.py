@@ -46,6 +46,7 @@ class TrainConfig:
     essential_start: int = 3000  # alpha = 0 before, essential_weight after
     essential_weight: float = 0.1
     rank_weight: float = 0.0  # weight of the top-of-ranking loss (0: the spec's losses only)
+    distill_weight: float = 0.0  # weight of the loss against a teacher's scores (needs train(teacher=...))
     label_rule: Literal["spec", "pixel", "both"] = "both"  # see PairRecord.labels
     pixel_threshold: float = PIXEL_LABEL_THRESHOLD_PX
     rotate_in_plane: bool = True  # augment: roll both cameras by random angles
@@ -68,8 +69,8 @@ class TrainConfig:
         )
         if not 0 < self.lr_decay_at <= 1:
             raise ValueError(f"lr_decay_at={self.lr_decay_at!r}: a fraction in (0, 1] (1 = never)")
-        if self.essential_start < 0 or self.essential_weight < 0 or self.rank_weight < 0:
-            raise ValueError("essential_start, essential_weight and rank_weight must be >= 0")
+        if min(self.essential_start, self.essential_weight, self.rank_weight, self.distill_weight) < 0:
+            raise ValueError("essential_start, essential_weight, rank_weight and distill_weight must be >= 0")
         resolve_config(self.profile, **dict(self.model_overrides))  # bad overrides fail here, not at step 0
 
     @classmethod
@@ -185,14 +186,31 @@ def side_input(model: LLHANet, side: torch.Tensor) -> torch.Tensor | None:
     return side[..., :s] if s else None
 
 
+def teacher_logits(teacher: LLHANet, batch: dict) -> torch.Tensor:
+    """The teacher's final logits on ``batch`` (B x N), in eval mode and without gradients."""
+    teacher.eval()
+    with torch.no_grad():
+        return teacher(batch["corr"], side_input(teacher, batch["side"]))["outputs"][-1][0]
+
+
 def train_step(
-    model: LLHANet, optimizer: torch.optim.Optimizer, batch: dict, alpha: float, rank_weight: float = 0.0
+    model: LLHANet,
+    optimizer: torch.optim.Optimizer,
+    batch: dict,
+    alpha: float,
+    rank_weight: float = 0.0,
+    teacher: LLHANet | None = None,
+    distill_weight: float = 0.0,
 ) -> dict:
     """One Adam step; skipped (and reported) when the loss or a gradient is not finite,
-    which happens when eigh's eigenvalues nearly coincide."""
+    which happens when eigh's eigenvalues nearly coincide. With a ``teacher`` and a
+    positive ``distill_weight`` every output is also pulled toward the teacher's scores."""
+    distill = teacher is not None and distill_weight > 0
+    target = teacher_logits(teacher, batch) if distill else None
     model.train()
     out = model(batch["corr"], side_input(model, batch["side"]))
-    loss, parts = total_loss(out["outputs"], batch["labels"], batch["virtual"], alpha, rank_weight)
+    loss, parts = total_loss(out["outputs"], batch["labels"], batch["virtual"], alpha, rank_weight,
+                             target, distill_weight)  # fmt: skip
     optimizer.zero_grad(set_to_none=True)
     if not torch.isfinite(loss):
         return {"loss": float("nan"), "skipped": True, **parts}
@@ -216,13 +234,18 @@ def train(
     data_note: str = "",
     init: str | Path | None = None,
     sample_weights: np.ndarray | None = None,
+    teacher: str | Path | None = None,
 ) -> Path:
     """Train and return the path of the best checkpoint.
 
     ``sample_weights`` (one per record, summing to 1) sets how often each record is
     drawn; uniform when None. ``validate(model) -> dict`` is called every ``cfg.validate_every`` iterations and at
     the end; the checkpoint with the highest ``metrics[select_key]`` becomes
-    ``best.safetensors``."""
+    ``best.safetensors``. ``teacher``: a checkpoint whose scores the model learns with
+    weight ``cfg.distill_weight`` (knowledge distillation; any profile with the same side
+    information)."""
+    if (teacher is None) != (cfg.distill_weight == 0):
+        raise ValueError("distillation needs both a teacher checkpoint and distill_weight > 0")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads)
@@ -237,6 +260,14 @@ def train(
         meta_init = f"{init} (sha256 {file_sha256(init)})"
     else:
         meta_init = ""
+    teacher_model, meta_teacher = None, ""
+    if teacher is not None:
+        teacher_model = load_model(teacher)
+        if teacher_model.config.side_info != model.config.side_info:
+            raise ValueError(f"{teacher}: its side information differs from the recipe's model")
+        for p in teacher_model.parameters():
+            p.requires_grad_(False)
+        meta_teacher = f"{teacher} (sha256 {file_sha256(teacher)})"
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     loop = {"iteration": 0, "best": -math.inf, "best_iteration": -1, "skipped": 0, "wall_s": 0.0}
     last, state_path = out / "last.safetensors", out / "state.safetensors"
@@ -245,6 +276,8 @@ def train(
     atomic_write_text(out / "train_config.json", json.dumps(dataclasses.asdict(cfg), indent=1))
     log = open(out / "log.jsonl", "a")
     meta = {"data": data_note, "train_config": dataclasses.asdict(cfg), "init": meta_init}
+    if meta_teacher:
+        meta["teacher"] = meta_teacher
 
     def checkpoint(path: Path, metrics: dict | None = None):
         save_model(
@@ -269,7 +302,7 @@ def train(
         for g in optimizer.param_groups:
             g["lr"] = lr
         alpha = essential_weight(it, cfg.essential_start, cfg.essential_weight)
-        stats = train_step(model, optimizer, batch, alpha, cfg.rank_weight)
+        stats = train_step(model, optimizer, batch, alpha, cfg.rank_weight, teacher_model, cfg.distill_weight)
         loop["iteration"] = it + 1
         loop["skipped"] += int(stats["skipped"])
         loop["wall_s"] = wall0 + time.time() - t0

@@ -36,6 +36,18 @@ def ranking_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
     return per_pair[has_pos].mean()
 
 
+def distillation_loss(logits: torch.Tensor, teacher_logits: torch.Tensor) -> torch.Tensor:
+    """Class-balanced BCE against a teacher's probabilities: :func:`classification_loss`
+    with the 0/1 labels replaced by ``sigmoid(teacher_logits)``, so the positive and the
+    negative side each weigh half whatever the inlier ratio. ``logits``,
+    ``teacher_logits``: B x N -> scalar (batch mean)."""
+    pos = torch.sigmoid(teacher_logits.to(logits.dtype))
+    neg = 1.0 - pos
+    loss_pos = (F.softplus(-logits) * pos).sum(1) / pos.sum(1).clamp_min(1e-6)
+    loss_neg = (F.softplus(logits) * neg).sum(1) / neg.sum(1).clamp_min(1e-6)
+    return (0.5 * loss_pos + 0.5 * loss_neg).mean()
+
+
 def essential_loss(E: torch.Tensor, virtual: torch.Tensor, clamp: float = 0.1) -> torch.Tensor:
     """Mean clamped symmetric epipolar distance of the virtual correspondences
     (``virtual``: B x 400 x 4, on the true geometry) under the predicted ``E``: B x 3 x 3."""
@@ -54,11 +66,16 @@ def total_loss(
     virtual: torch.Tensor,
     alpha: float,
     rank_weight: float = 0.0,
+    teacher_logits: torch.Tensor | None = None,
+    distill_weight: float = 0.0,
 ) -> tuple[torch.Tensor, dict]:
-    """Sum of ``L_cls + alpha * L_ess + rank_weight * L_rank`` over every (logits, E)
-    output, equal weights."""
+    """Sum of ``L_cls + alpha * L_ess + rank_weight * L_rank + distill_weight * L_distill``
+    over every (logits, E) output, equal weights; ``L_distill`` (:func:`distillation_loss`)
+    compares each output with the teacher's final ``teacher_logits`` (B x N)."""
     total = torch.zeros((), dtype=outputs[-1][0].dtype, device=labels.device)
     parts = {"cls": 0.0, "ess": 0.0, "rank": 0.0}
+    if teacher_logits is not None and distill_weight > 0:
+        parts["distill"] = 0.0
     for logits, E in outputs:
         lc = classification_loss(logits, labels)
         total = total + lc
@@ -67,6 +84,10 @@ def total_loss(
             lr = ranking_loss(logits, labels)
             total = total + rank_weight * lr
             parts["rank"] += float(lr.detach())
+        if "distill" in parts:
+            ld = distillation_loss(logits, teacher_logits)
+            total = total + distill_weight * ld
+            parts["distill"] += float(ld.detach())
         if alpha > 0:
             le = essential_loss(E, virtual)
             total = total + alpha * le.to(total.dtype)
