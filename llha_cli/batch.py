@@ -286,6 +286,7 @@ def run_batch(
     on_pair: Callable[[BatchReport], None] | None = None,
     engine: str = "local",
     address: str | None = None,
+    processes: bool | None = None,
     register: str | None = None,
     register_threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX,
 ) -> BatchReport:
@@ -297,7 +298,8 @@ def run_batch(
     :class:`~llha_cli.io.colmap.ColmapDatabase` that receives every ok pair.
     ``on_pair(report)`` is called after each pair.
 
-    ``engine``: ``local`` (this process: ``workers`` SIFT threads) or ``ray``
+    ``engine``: ``local`` (this machine: ``workers`` SIFT threads, and the pairs in ``workers``
+    processes, or on threads for fewer than 16 pairs or with ``processes=False``) or ``ray``
     (:mod:`llha_cli.engines.ray_cluster`: SIFT tasks and ``workers`` matcher actors on the Ray
     cluster at ``address``, a local one when None). Either way this process writes every
     file, so the outputs are the same. Raises ``OSError`` when the summary cannot be
@@ -321,7 +323,7 @@ def run_batch(
         todo = [i for i in range(len(pairs)) if i not in done]
         t_start = time.perf_counter()
         links = []
-        outcomes = run_engine(EngineJob(matcher, pairs, todo, task, workers, colmap_db is not None, address))
+        outcomes = run_engine(EngineJob(matcher, pairs, todo, task, workers, colmap_db is not None, address, processes))
         try:
             with open(report.summary_path, "w", encoding="utf-8") as summary:
                 for i, (pair, name) in enumerate(zip(pairs, names)):

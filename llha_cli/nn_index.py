@@ -110,9 +110,17 @@ def match_nearest_neighbour_cells(desc1: np.ndarray, index2: CellIndex, probes: 
     probes = min(max(1, int(probes)), cells)
     cen = index2.centroids
     coarse = _squared_distances(d1, cen, sq1, (cen * cen).sum(1))
-    probe = np.argsort(coarse, axis=1, kind="stable")[:, :probes]
-    by_cell = np.argsort(probe.ravel(), kind="stable")  # (query, slot) entries grouped by cell
-    queries_of = np.split(by_cell // probes, np.cumsum(np.bincount(probe.ravel(), minlength=cells))[:-1])
+    # only the set of probed cells matters (cells are visited in index order), so a partial
+    # sort; then the (query, slot) entries grouped by cell with a stable radix sort on int16
+    probe = (
+        np.argpartition(coarse, probes - 1, axis=1)[:, :probes]
+        if probes < cells
+        else np.tile(np.arange(cells), (n1, 1))
+    )
+    flat = probe.ravel().astype(np.int16 if cells < 2**15 else np.int64)
+    bounds = np.concatenate([[0], np.cumsum(np.bincount(flat, minlength=cells))])
+    queries = np.argsort(flat, kind="stable") // probes
+    neg2 = index2.descriptors * np.float32(-2.0)  # once, not per cell
     best = np.full(n1, np.inf, np.float32)
     second = np.full(n1, np.inf, np.float32)
     nn = np.zeros(n1, np.int64)
@@ -120,10 +128,12 @@ def match_nearest_neighbour_cells(desc1: np.ndarray, index2: CellIndex, probes: 
     col_arg = np.zeros(n2, np.int64)
     for c in range(cells):
         s, e = index2.starts[c], index2.starts[c + 1]
-        q = queries_of[c]
+        q = queries[bounds[c] : bounds[c + 1]]
         if e == s or len(q) == 0:
             continue
-        dist = _squared_distances(d1[q], index2.descriptors[s:e], sq1[q], index2.sq_norms[s:e])
+        dist = d1[q] @ neg2[s:e].T  # as _squared_distances, with the factor -2 applied once
+        dist += sq1[q][:, None]
+        dist += index2.sq_norms[s:e][None]
         ca = dist.argmin(0)
         cb = dist[ca, np.arange(e - s)]
         better = cb < col_best[s:e]

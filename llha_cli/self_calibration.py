@@ -106,6 +106,7 @@ def estimate_focal_factor(
     pairs: Sequence,
     n_pairs: int = SELF_CALIBRATION_PAIRS,
     on_pair: Callable[[int], None] | None = None,
+    workers: int = 2,
 ) -> FocalEstimate:
     """The folder's focal length over the long side, from the shared-focal fit of up to
     ``n_pairs`` of ``pairs`` (objects with ``path1`` and ``path2``, e.g.
@@ -116,7 +117,9 @@ def estimate_focal_factor(
     :data:`SELF_CALIBRATION_FACTOR_RANGE` and it rotates at least
     :data:`~llha_cli.defaults.SHARED_FOCAL_MIN_ROTATION_DEG`; a pair that fails is skipped.
     The estimate is refused (``factor`` None) below :data:`MIN_FOCAL_ESTIMATES` pairs or
-    above :data:`MAX_FOCAL_SPREAD`."""
+    above :data:`MAX_FOCAL_SPREAD`. The pairs run on ``workers`` threads."""
+    from concurrent.futures import ThreadPoolExecutor, as_completed
+
     from .engines.base import PAIR_ERRORS
     from .pipeline import Matcher
 
@@ -133,19 +136,27 @@ def estimate_focal_factor(
         )
     )
     chosen = spread_pairs(pairs, n_pairs)
-    factors = []
-    for i, pair in enumerate(chosen):
+
+    def factor_of(pair) -> float | None:
         try:
             r = matcher.match(pair.path1, pair.path2)
         except (*PAIR_ERRORS, ValueError):  # an unreadable image or a pair without a pose: the batch reports it
-            r = None
-        if r is not None and r.verified and r.intrinsics1.source == "estimated":
-            if r.rotation_angle_deg >= SHARED_FOCAL_MIN_ROTATION_DEG:
-                factor = float(r.intrinsics1.K[0, 0]) / max(r.image_size1)
-                if SELF_CALIBRATION_FACTOR_RANGE[0] <= factor <= SELF_CALIBRATION_FACTOR_RANGE[1]:
-                    factors.append(factor)
-        if on_pair is not None:
-            on_pair(i + 1)
+            return None
+        if not (r.verified and r.intrinsics1.source == "estimated"):
+            return None
+        if r.rotation_angle_deg < SHARED_FOCAL_MIN_ROTATION_DEG:
+            return None
+        factor = float(r.intrinsics1.K[0, 0]) / max(r.image_size1)
+        return factor if SELF_CALIBRATION_FACTOR_RANGE[0] <= factor <= SELF_CALIBRATION_FACTOR_RANGE[1] else None
+
+    # the pairs on `workers` threads (SIFT and the fit release the GIL for most of a pair);
+    # each pair's factor depends only on its images, and they are kept in pair order
+    with ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="llha-self-calibration") as pool:
+        futures = [pool.submit(factor_of, pair) for pair in chosen]
+        for i, _ in enumerate(as_completed(futures)):
+            if on_pair is not None:
+                on_pair(i + 1)
+    factors = [f for f in (fut.result() for fut in futures) if f is not None]
     if len(factors) < MIN_FOCAL_ESTIMATES:
         return FocalEstimate(None, tuple(factors), len(chosen))
     est = FocalEstimate(float(np.median(factors)), tuple(factors), len(chosen))

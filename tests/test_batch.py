@@ -213,6 +213,42 @@ def test_pairs_on_several_threads_give_what_one_thread_gives(five_pairs, tmp_pat
     assert batch_summary(tmp_path / "1") == batch_summary(tmp_path / "3")  # in pair order
 
 
+def test_pairs_in_worker_processes_give_what_one_thread_gives(five_pairs, tmp_path, test_weights, monkeypatch):
+    """The local engine's process mode: the same documents and summary as one thread, a
+    broken image recorded on its pairs while the rest go on, descriptors attached for COLMAP."""
+    import shutil
+
+    import numpy as np
+    from helpers import batch_documents, batch_summary
+
+    from llha_cli import Matcher
+    from llha_cli.batch import folder_pairs, run_batch
+    from llha_cli.engines import local
+    from llha_cli.engines.base import EngineJob, PairTask
+
+    folder = tmp_path / "images"
+    shutil.copytree(five_pairs, folder)
+    (folder / "03.png").write_bytes(b"not an image")
+    matcher = Matcher(weights=test_weights, max_keypoints=300, nn_search="approximate")
+    pairs = folder_pairs(folder, exhaustive=True)
+    monkeypatch.setattr(local, "PROCESS_MIN_PAIRS", 1)
+    for workers in (1, 2):
+        (tmp_path / str(workers)).mkdir()
+        report = run_batch(matcher, pairs, tmp_path / str(workers), workers=workers)
+        assert report.ok + report.failed == 15 and report.failed >= 5  # the five pairs of 03.png
+    assert batch_documents(tmp_path / "1") == batch_documents(tmp_path / "2")
+    assert batch_summary(tmp_path / "1") == batch_summary(tmp_path / "2")
+    job = EngineJob(matcher, pairs, list(range(len(pairs))), PairTask(), 2, want_descriptors=True)
+    by_processes, by_thread = list(local.process_outcomes(job, 2)), list(local.thread_outcomes(job))
+    assert [o.index for o in by_processes] == list(range(15))
+    for a, b in zip(by_processes, by_thread):
+        assert a.reason == b.reason and (a.result is None) == (b.result is None)
+        if a.result is not None:
+            assert all(np.array_equal(x, y) for x, y in zip(a.descriptors, b.descriptors))
+            assert np.array_equal(a.result.inliers, b.result.inliers)
+    assert "03.png" in by_processes[2].reason  # (00, 03): one line naming the file
+
+
 def test_resume_keeps_0_4_results_made_with_the_exact_search(run_cli, five_pairs, tmp_path, test_weights):
     out = tmp_path / "out"
     assert _batch(run_cli, five_pairs, out, test_weights).returncode == 0

@@ -74,7 +74,9 @@ class EngineJob:
     """What an engine is asked to run: ``pairs[i]`` for every ``i`` of ``indices`` (in
     order) with ``matcher`` and ``task``; ``workers``: SIFT threads (local) or matcher
     actors (Ray), None for the engine's default; ``want_descriptors``: return the images'
-    descriptors too (for a COLMAP database); ``address``: the Ray cluster, None for a local one."""
+    descriptors too (for a COLMAP database); ``address``: the Ray cluster, None for a local one;
+    ``processes``: the local engine matches pairs in worker processes (True), on threads
+    (False) or decides by the batch's size (None)."""
 
     matcher: Matcher
     pairs: list[PairSpec]
@@ -83,6 +85,7 @@ class EngineJob:
     workers: int | None = None
     want_descriptors: bool = False
     address: str | None = None
+    processes: bool | None = None
 
     @property
     def todo(self) -> list[PairSpec]:

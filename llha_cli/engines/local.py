@@ -1,18 +1,37 @@
-"""``llha batch --engine local``: this process, SIFT on threads a few pairs ahead, pairs
-matched on as many threads."""
+"""``llha batch --engine local``: this machine. SIFT on threads of this process a few pairs
+ahead; the pairs matched in ``workers`` worker processes (or, for a handful of pairs, on
+threads of this process).
+
+Why processes: the per-pair work (the cell search, the numpy network, the pose) is many
+small array operations between which Python holds the GIL, so pairs on two threads ran
+slower than on one (0.11, 8000 keypoints, approximate search: 200-230 ms per pair on two
+threads, 124-133 on one, 76 in two processes; ``benchmarks/bench_batch_engine.py``).
+OpenCV's SIFT releases the GIL, so it stays on threads here, and each image's features go
+to the workers once, through a scratch file (its cell index built before it is written).
+"""
 
 from __future__ import annotations
 
+import multiprocessing
+import pickle
+import shutil
+import tempfile
 import threading
-from collections import deque
+from collections import OrderedDict, deque
 from collections.abc import Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 import cv2
 
+from ..matcher_config import MatcherConfig
+from ..nn_index import build_cell_index
 from ..pipeline import Matcher
-from .base import PAIR_ERRORS, EngineJob, ImageUses, PairOutcome, PairSpec, first_line, run_pair
+from .base import PAIR_ERRORS, EngineJob, ImageUses, PairOutcome, PairSpec, PairTask, first_line, run_pair
+
+PROCESS_MIN_PAIRS = 16  # fewer pairs than this run on threads: starting workers (~1 s) would cost more
+WORKER_FEATURE_CACHE = 16  # images a worker keeps loaded (an exhaustive batch reuses image 1 for a run of pairs)
 
 
 class FeatureStore:
@@ -52,14 +71,34 @@ class FeatureStore:
             for key in self.uses.done_with(pair):
                 self.futures.pop(key, None)
 
+    def drop(self, key: str) -> None:
+        """Forget an image's features (its last pair is done; :class:`FeatureFiles` counts)."""
+        with self.lock:
+            self.futures.pop(key, None)
+
     def close(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)
 
 
 def local_engine(job: EngineJob) -> Iterator[PairOutcome]:
     """The pairs ``indices`` (in order) on this machine: SIFT on ``workers`` threads (default
-    2) a few pairs ahead (:class:`FeatureStore`), pairs matched on ``workers`` threads too,
-    outcomes in pair order (``job.address`` is the Ray engine's and is ignored here).
+    2) a few pairs ahead (:class:`FeatureStore`), pairs matched in ``workers`` processes
+    (:func:`process_outcomes`) when ``job.processes`` says so or, when it is None, there are
+    at least :data:`PROCESS_MIN_PAIRS` and the matcher runs on the CPU, else on ``workers``
+    threads (:func:`thread_outcomes`); outcomes
+    in pair order (``job.address`` is the Ray engine's and is ignored here). Each pair's
+    result depends only on its two images and the settings, not on where it ran."""
+    workers = job.workers or 2
+    processes = job.processes
+    if processes is None:
+        processes = workers > 1 and len(job.indices) >= PROCESS_MIN_PAIRS and str(job.matcher.device) == "cpu"
+    if processes:
+        return process_outcomes(job, workers)
+    return thread_outcomes(job)
+
+
+def thread_outcomes(job: EngineJob) -> Iterator[PairOutcome]:
+    """:func:`local_engine` with the pairs on ``workers`` threads of this process.
 
     Every stage runs single-threaded meanwhile (OpenCV, the NN search, BLAS): the pairs
     themselves keep the cores busy, and nested thread pools only fought over them
@@ -99,3 +138,125 @@ def local_engine(job: EngineJob) -> Iterator[PairOutcome]:
         store.close()
         cv2.setNumThreads(cv_threads)
         matcher.match_threads = match_threads
+
+
+# -- pairs in worker processes ---------------------------------------------------------
+_WORKER: dict = {}  # in a worker process: its Matcher and its loaded features
+
+
+def _init_worker(options: dict) -> None:
+    cv2.setNumThreads(1)
+    matcher = Matcher(MatcherConfig.from_dict(options))
+    matcher.match_threads = 1
+    _WORKER.update(matcher=matcher, features=OrderedDict())
+
+
+def _worker_features(path: str):
+    cache = _WORKER["features"]
+    if path in cache:
+        cache.move_to_end(path)
+        return cache[path]
+    with open(path, "rb") as f:
+        features = pickle.load(f)
+    cache[path] = features
+    while len(cache) > WORKER_FEATURE_CACHE:
+        cache.popitem(last=False)
+    return features
+
+
+def _worker_pair(index: int, pair: PairSpec, file1: str, file2: str, task: PairTask) -> PairOutcome:
+    matcher = _WORKER["matcher"]
+    return run_pair(matcher, task, index, pair, _worker_features(file1), _worker_features(file2), False)
+
+
+class FeatureFiles:
+    """Each image's features (:class:`FeatureStore`) pickled once into a scratch folder for
+    the worker processes, with their cell index when the search is approximate; a file is
+    removed after the image's last pair."""
+
+    def __init__(self, store: FeatureStore, approximate: bool):
+        self.store = store
+        self.approximate = approximate
+        self.dir = Path(tempfile.mkdtemp(prefix="llha-features-"))
+        self.files: dict[str, Future] = {}
+        self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="llha-feature-file")
+        self.lock = threading.Lock()
+
+    def _write(self, key: str, number: int) -> str:
+        features = self.store.get(Path(key))  # raises the image's error, recorded by the pair
+        if self.approximate and features.cell_index is None:
+            features.cell_index = build_cell_index(features.descriptors)
+        path = self.dir / f"{number}.pkl"
+        with open(path, "wb") as f:
+            pickle.dump(features, f, protocol=pickle.HIGHEST_PROTOCOL)
+        return str(path)
+
+    def file_of(self, path: Path) -> Future:
+        key = str(path)
+        with self.lock:
+            if key not in self.files:
+                self.files[key] = self.pool.submit(self._write, key, len(self.files))
+            return self.files[key]
+
+    def release(self, pair: PairSpec) -> None:
+        for key in self.store.uses.done_with(pair):
+            with self.lock:
+                done = self.files.pop(key, None)
+            self.store.drop(key)
+            if done is not None and done.done() and done.exception() is None:
+                Path(done.result()).unlink(missing_ok=True)
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def _pair_future(pool: ProcessPoolExecutor, files: FeatureFiles, index: int, pair: PairSpec, task: PairTask):
+    """Once both images' feature files are written, the pair submitted to a worker (its
+    future); the pair's outcome at once when an image failed."""
+    try:
+        file1, file2 = files.file_of(pair.path1).result(), files.file_of(pair.path2).result()
+    except PAIR_ERRORS as e:
+        return PairOutcome(index, reason=first_line(e))
+    return pool.submit(_worker_pair, index, pair, file1, file2, task)
+
+
+def _outcome_of(submitted: Future, index: int) -> PairOutcome:
+    try:
+        inner = submitted.result()
+        return inner if isinstance(inner, PairOutcome) else inner.result()
+    except BrokenProcessPool as e:  # a worker was killed (out of memory, a signal): the rest fail too
+        return PairOutcome(index, reason=f"worker process died: {first_line(e)}")
+
+
+def process_outcomes(job: EngineJob, workers: int) -> Iterator[PairOutcome]:
+    """:func:`local_engine` with the pairs in ``workers`` processes (spawned: this process
+    runs threads), each holding a :class:`~llha_cli.pipeline.Matcher` built from the job's
+    config; the descriptors a COLMAP database wants are attached here, not sent back."""
+    matcher, task, todo = job.matcher, job.task, job.todo
+    store = FeatureStore(matcher, todo, workers, lookahead=2 * workers + 2)
+    files = FeatureFiles(store, matcher.config.nn_search == "approximate")
+    options = {**matcher.config.to_dict(), "weights": str(matcher.weights)}
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_init_worker, initargs=(options,))  # fmt: skip
+    submitter = ThreadPoolExecutor(max_workers=1, thread_name_prefix="llha-submit")  # waits for SIFT, in order
+    window = 4 * workers  # pairs submitted ahead: keeps the workers busy, bounds the feature files
+    in_flight: dict[int, Future] = {}
+    try:
+        submitted = 0
+        for k, pair in enumerate(todo):
+            store.prefetch(k)
+            while submitted < min(len(todo), k + window):
+                in_flight[submitted] = submitter.submit(_pair_future, pool, files, job.indices[submitted],
+                                                        todo[submitted], task)  # fmt: skip
+                submitted += 1
+            outcome = _outcome_of(in_flight.pop(k), job.indices[k])
+            if job.want_descriptors and outcome.result is not None:
+                outcome.descriptors = (store.get(pair.path1).descriptors, store.get(pair.path2).descriptors)
+            files.release(pair)
+            yield outcome
+    finally:
+        submitter.shutdown(wait=True, cancel_futures=True)
+        pool.shutdown(wait=True, cancel_futures=True)
+        files.close()
+        store.close()

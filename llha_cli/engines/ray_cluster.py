@@ -24,6 +24,7 @@ from pathlib import Path
 
 from ..errors import first_line
 from ..matcher_config import MatcherConfig
+from ..nn_index import build_cell_index
 from ..pipeline import Matcher, extract_features
 from .base import PAIR_ERRORS, EngineError, EngineJob, ImageUses, PairOutcome, PairSpec, PairTask, run_pair
 
@@ -50,14 +51,19 @@ class _Failed:
     reason: str
 
 
-def _extract(path: str, name: str, extraction: dict):
+def _extract(path: str, name: str, extraction: dict, approximate: bool = False):
+    """One image's features, with their cell index when the search is approximate (built
+    here once, not in every pair's actor call)."""
     import cv2
 
     cv2.setNumThreads(1)
     try:
-        return extract_features(Path(path), name=name, keep_image=False, **extraction)
+        features = extract_features(Path(path), name=name, keep_image=False, **extraction)
     except PAIR_ERRORS as e:
         return _Failed(first_line(e))
+    if approximate:
+        features.cell_index = build_cell_index(features.descriptors)
+    return features
 
 
 class _PairWorker:
@@ -156,6 +162,7 @@ def ray_engine(job: EngineJob) -> Iterator[PairOutcome]:
 
 def _outcomes(job: EngineJob, actors, extract) -> Iterator[PairOutcome]:
     matcher, indices, task, want_descriptors = job.matcher, job.indices, job.task, job.want_descriptors
+    approximate = matcher.config.nn_search == "approximate"
     n_actors = len(actors)
     todo = job.todo
     uses = ImageUses(todo)
@@ -166,7 +173,7 @@ def _outcomes(job: EngineJob, actors, extract) -> Iterator[PairOutcome]:
     def features_of(path: Path):
         key = str(path)
         if key not in features:
-            features[key] = extract.remote(key, uses.names[key], matcher.config.extraction)
+            features[key] = extract.remote(key, uses.names[key], matcher.config.extraction, approximate)
         return features[key]
 
     def submit(k: int) -> None:
