@@ -1,7 +1,7 @@
 """`llha batch` throughput: the engine behind the command on 50 consecutive pairs.
 
     python benchmarks/bench_batch.py [--workers 1 2 3] [--repeats 2] [--engines local ray]
-        [--local-modes threads processes] [--mapping [--images 16]]
+        [--local-modes threads processes] [--mapping [--images 16] [--folder DIR --K fx,fy,cx,cy]]
 
 51 frames of ../shared/data KITTI_sequence_1 when present (1226 x 370), else 51 warps of
 the example; consecutive pairs, so each pair brings one new image (SIFT once per image,
@@ -75,6 +75,8 @@ def main() -> None:
     ap.add_argument("--local-modes", nargs="+", default=["threads", "processes"], choices=["threads", "processes"])
     ap.add_argument("--mapping", action="store_true", help="the mapping settings, every pair of --images frames")
     ap.add_argument("--images", type=int, default=16, help="frames for --mapping (all pairs among them)")
+    ap.add_argument("--folder", type=Path, default=None, help="images to use instead of the KITTI frames")
+    ap.add_argument("--K", default=None, help="their intrinsics, fx,fy,cx,cy (with --folder)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
 
@@ -85,7 +87,14 @@ def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        paths, K, source = frames(tmp)
+        if args.folder is not None:
+            from llha_cli.batch import folder_images
+
+            if args.K is None:
+                ap.error("--folder needs --K")
+            paths, K, source = folder_images(args.folder), args.K, str(args.folder)
+        else:
+            paths, K, source = frames(tmp)
         if args.mapping:
             from itertools import combinations
 

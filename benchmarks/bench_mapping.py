@@ -2,6 +2,7 @@
 COLMAP's own pipeline, on the scenes of ``../shared/data/scenes`` with ground-truth cameras.
 
     python benchmarks/bench_mapping.py [--scenes llff_fern ...] [--max-images 20] [--llha-args "..." ...]
+    python benchmarks/bench_mapping.py --pooled 1000      # one folder of 1000 images of every scene, llha only
 
 Per scene, on the same images (evenly spaced, ``--max-images``) and the same focal prior
 (``meta/intrinsics_prior.json``; ``--no-prior``: none on either side, llha without ``--K`` and
@@ -16,6 +17,15 @@ COLMAP with its own guess, as a new user runs them):
 Prints registered images, 3-D points, the median relative-rotation error of the registered
 cameras against ``meta/gt_cameras.json``, and wall seconds on this machine's cores: to the
 database (COLMAP: extraction + matching + verification; llha: the whole batch) and in all.
+
+``--pooled N``: N images spread evenly over every image of every scene folder (each scene's
+in name order), linked into one folder as ``SCENE__NAME``, as a user with a large mixed
+collection would run it: ``llha batch FOLDER --colmap-db DB`` with the mapping defaults
+(above 100 images each image with the next 10 by name and its 20 most similar), then the
+incremental mapper, which builds one model per connected part. Prints the batch's time and
+pairs, the mapping time, and per scene the images pooled, the images of its largest model
+and the models holding images of more than one scene (a false link). No COLMAP side:
+exhaustive matching of N images is N (N - 1) / 2 pairs.
 """
 
 from __future__ import annotations
@@ -107,6 +117,52 @@ def run_colmap(scene_dir: Path, max_images: int, work: Path, threads: int, featu
             "database_s": times.get("extract_s", 0.0) + times.get("match_s", 0.0)}  # fmt: skip
 
 
+def run_pooled(n: int, work: Path, threads: int, extra: list[str]) -> dict:
+    """``--pooled``: llha batch on ``n`` images of every scene in one folder, then the mapper."""
+    from collections import Counter
+
+    import numpy as np
+
+    from llha_cli.batch import folder_images
+    from llha_cli.data.sfm import SfmConfig, _incremental_mapping, _pycolmap, list_scenes
+
+    every = [(scene.name, p) for scene in list_scenes(ROOT) for p in folder_images(scene / "images")]
+    chosen = [every[i] for i in np.unique(np.linspace(0, len(every) - 1, min(n, len(every))).round().astype(int))]
+    images = work / "images"
+    images.mkdir(parents=True)
+    for scene, p in chosen:
+        (images / f"{scene}__{p.name}").symlink_to(p.resolve())
+    db = work / "database.db"
+    cmd = [sys.executable, "-m", "llha_cli", "batch", str(images), "--out-dir", str(work / "pairs"),
+           "--colmap-db", str(db), "-q", *extra]  # fmt: skip
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    batch_s = time.perf_counter() - t0
+    if proc.returncode not in (0, 1):
+        raise SystemExit(f"llha batch failed: {proc.stderr.strip().splitlines()[-1:]}")
+    summary = [json.loads(x) for x in (work / "pairs" / "summary.jsonl").read_text().splitlines()]
+    pycolmap = _pycolmap()
+    pycolmap.logging.minloglevel = 2
+    t0 = time.perf_counter()
+    models = _incremental_mapping(pycolmap, db, images, work / "sparse", SfmConfig(threads=threads), 3,
+                                  relaxed=False, refine_focal=True)  # fmt: skip
+    map_s = time.perf_counter() - t0
+    pooled = Counter(scene for scene, _ in chosen)
+    best: Counter = Counter()
+    mixed = 0
+    for rec in models.values():
+        scenes = Counter(im.name.split("__")[0] for im in rec.images.values() if im.has_pose)
+        if len(scenes) > 1:
+            mixed += 1
+        for scene, k in scenes.items():
+            best[scene] = max(best[scene], k)
+    ok = sum(1 for x in summary if x.get("status") == "ok")
+    return {"n_images": len(chosen), "pairs": len(summary), "pairs_ok": ok,
+            "verified": sum(1 for x in summary if x.get("verified")), "batch_s": batch_s, "map_s": map_s,
+            "models": len(models), "mixed_models": mixed,
+            "scenes": {s: {"pooled": pooled[s], "largest_model": best[s]} for s in sorted(pooled)}}  # fmt: skip
+
+
 def main() -> None:
     from llha_cli.data.sfm import list_scenes, scene_images
 
@@ -121,8 +177,21 @@ def main() -> None:
     ap.add_argument("--colmap-features", type=int, default=8192, help="pycolmap SIFT features per image")
     ap.add_argument("--no-prior", action="store_true", help="no focal prior on either side: a new user's run")
     ap.add_argument("--no-colmap", action="store_true", help="llha only (COLMAP's side measured in another run)")
+    ap.add_argument("--pooled", type=int, default=0, help="N images of every scene in one folder (llha only)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
+    if args.pooled:
+        with tempfile.TemporaryDirectory(dir="/var/tmp") as tmp:
+            extra = shlex.split((args.llha_args or [""])[0])
+            r = run_pooled(args.pooled, Path(tmp), args.threads, extra)
+        print(f"pooled {r['n_images']} images: llha batch --colmap-db {r['pairs']} pairs ({r['verified']} verified) "
+              f"in {r['batch_s']:.0f} s, mapping {r['map_s']:.0f} s, {r['models']} models, "
+              f"{r['mixed_models']} with images of more than one scene")  # fmt: skip
+        for scene, c in r["scenes"].items():
+            print(f"  {scene:32s} pooled {c['pooled']:4d}, in its largest model {c['largest_model']:4d}")
+        if args.json:
+            args.json.write_text(json.dumps(r, indent=1, default=float) + "\n")
+        return
     if args.scenes:  # named scenes may lack GT cameras: registered images and points only
         scenes = [p for p in list_scenes(ROOT) if p.name in args.scenes]
     else:

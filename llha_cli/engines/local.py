@@ -3,11 +3,14 @@ ahead; the pairs matched in ``workers`` worker processes (or, for a handful of p
 threads of this process).
 
 Why processes: the per-pair work (the cell search, the numpy network, the pose) is many
-small array operations between which Python holds the GIL, so pairs on two threads ran
-slower than on one (0.11, 8000 keypoints, approximate search: 200-230 ms per pair on two
-threads, 124-133 on one, 76 in two processes; ``benchmarks/bench_batch_engine.py``).
-OpenCV's SIFT releases the GIL, so it stays on threads here, and each image's features go
-to the workers once, through a scratch file (its cell index built before it is written).
+small array operations between which Python holds the GIL, so two pair threads do not
+keep two cores busy. Measured in 0.11 with the mapping settings on 2 cores
+(``benchmarks/RESULTS.md``): 30 images of scodive_lounge, all 435 pairs, ``llha batch
+--colmap-db`` 46.7 s on threads against 40.2 s in processes (the search 101 -> 71 ms per
+pair); ``python benchmarks/bench_batch.py --mapping`` (KITTI, 120 pairs) 95 -> 92 ms per
+pair. OpenCV's SIFT releases the GIL, so it stays on threads here, and each image's
+features go to the workers once, through a scratch file (its cell index built before it
+is written).
 """
 
 from __future__ import annotations
@@ -72,7 +75,7 @@ class FeatureStore:
                 self.futures.pop(key, None)
 
     def drop(self, key: str) -> None:
-        """Forget an image's features (its last pair is done; :class:`FeatureFiles` counts)."""
+        """Forget an image's features (its last pair is done, or :class:`FeatureFiles` wrote them out)."""
         with self.lock:
             self.futures.pop(key, None)
 
@@ -171,12 +174,15 @@ def _worker_pair(index: int, pair: PairSpec, file1: str, file2: str, task: PairT
 
 class FeatureFiles:
     """Each image's features (:class:`FeatureStore`) pickled once into a scratch folder for
-    the worker processes, with their cell index when the search is approximate; a file is
-    removed after the image's last pair."""
+    the worker processes (under ``$TMPDIR``; about 4 MB an image at 8000 keypoints), with
+    their cell index when the search is approximate; a file is removed after the image's
+    last pair. Unless ``keep`` (a COLMAP database wants the descriptors), this process then
+    drops its copy."""
 
-    def __init__(self, store: FeatureStore, approximate: bool):
+    def __init__(self, store: FeatureStore, approximate: bool, keep: bool):
         self.store = store
         self.approximate = approximate
+        self.keep = keep
         self.dir = Path(tempfile.mkdtemp(prefix="llha-features-"))
         self.files: dict[str, Future] = {}
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="llha-feature-file")
@@ -189,6 +195,8 @@ class FeatureFiles:
         path = self.dir / f"{number}.pkl"
         with open(path, "wb") as f:
             pickle.dump(features, f, protocol=pickle.HIGHEST_PROTOCOL)
+        if not self.keep:
+            self.store.drop(key)
         return str(path)
 
     def file_of(self, path: Path) -> Future:
@@ -235,7 +243,7 @@ def process_outcomes(job: EngineJob, workers: int) -> Iterator[PairOutcome]:
     config; the descriptors a COLMAP database wants are attached here, not sent back."""
     matcher, task, todo = job.matcher, job.task, job.todo
     store = FeatureStore(matcher, todo, workers, lookahead=2 * workers + 2)
-    files = FeatureFiles(store, matcher.config.nn_search == "approximate")
+    files = FeatureFiles(store, matcher.config.nn_search == "approximate", job.want_descriptors)
     options = {**matcher.config.to_dict(), "weights": str(matcher.weights)}
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
                                initializer=_init_worker, initargs=(options,))  # fmt: skip
