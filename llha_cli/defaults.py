@@ -36,6 +36,10 @@ MAPPING_EXHAUSTIVE_MAX_IMAGES = 100
 MAPPING_WINDOW = 10  # above that: each image with the next 10 by name
 MAPPING_RETRIEVAL = 20  # and with its 20 most similar images (llha_cli.retrieval)
 MIN_MAPPING_INLIERS = 15  # a verified pair links two images of the scene graph (COLMAP's min_num_inliers)
+# The two-view inliers --colmap-db writes: the pose inliers whose network logit is above this (all of a
+# pair's when fewer than MIN_MAPPING_INLIERS are), so the mapper triangulates the surest matches
+# (io.colmap.database_inliers; measured with several mapper seeds: README, mapping, 0.11)
+MAPPING_INLIER_LOGIT = 2.0
 # How --colmap-db writes a camera given without lens distortion (inline K, 3x3 K, EXIF or the prior):
 # "radial" as COLMAP's own extractor does, SIMPLE_RADIAL with k1 = 0 that its bundle adjustment refines
 # (fern's median rotation error vs GT 0.136 -> 0.058 deg, COLMAP's own 0.056: README, mapping);

@@ -14,6 +14,7 @@ from llha_cli.io.colmap import (
     ColmapDatabaseError,
     colmap_camera_params,
     colmap_pair_id,
+    database_inliers,
 )
 
 pytestmark = pytest.mark.usefixtures("single_thread_torch")
@@ -64,6 +65,28 @@ def test_colmap_database(corner_result, tmp_path):
     # a second write with the same keypoints keeps everything; images are reused by name
     with ColmapDatabase(path) as db:
         assert db.add_result(corner_result, "a.png", "b.png") == (2, 1) and not db.notes
+
+
+def test_database_inliers_keep_the_surest_unless_too_few_remain():
+    inliers = np.r_[np.ones(30, bool), np.zeros(10, bool)]
+    logits = np.r_[np.linspace(0, 5, 30), np.full(10, 9.0)]
+    strong = database_inliers(inliers, logits, 2.0)
+    assert strong.sum() == np.sum(logits[:30] > 2) >= 15 and not strong[30:].any()  # never an outlier
+    assert np.array_equal(database_inliers(inliers, logits, None), inliers)
+    assert np.array_equal(database_inliers(inliers, logits, float("-inf")), inliers)
+    assert np.array_equal(database_inliers(inliers, logits, 4.5), inliers)  # 5 left: the pair keeps them all
+
+
+def test_the_database_gets_the_strong_inliers_and_every_match(corner_result, tmp_path):
+    t = float(np.median(corner_result.scores[corner_result.inliers]))
+    want = database_inliers(corner_result.inliers, corner_result.scores, t)
+    assert 15 <= want.sum() < corner_result.num_inliers
+    with ColmapDatabase(tmp_path / "db.db", inlier_min_logit=t) as db:
+        db.add_result(corner_result, "a.png", "b.png")
+    con = sqlite3.connect(tmp_path / "db.db")
+    assert con.execute("SELECT rows FROM two_view_geometries").fetchone()[0] == want.sum()
+    assert con.execute("SELECT rows FROM matches").fetchone()[0] == corner_result.num_matches
+    con.close()
 
 
 def test_colmap_database_reads_in_pycolmap(corner_result, tmp_path):

@@ -12,9 +12,11 @@ from ..defaults import (
     DEFAULT_REGISTER_THRESHOLD_PX,
     ENGINES,
     MAPPING_EXHAUSTIVE_MAX_IMAGES,
+    MAPPING_INLIER_LOGIT,
     MAPPING_MAX_KEYPOINTS,
     MAPPING_RETRIEVAL,
     MAPPING_WINDOW,
+    MIN_MAPPING_INLIERS,
     REGISTRATION_MODELS,
     SELF_CALIBRATION_PAIRS,
 )
@@ -91,10 +93,11 @@ def batch(
     workers: Optional[int] = typer.Option(
         None,
         "--workers",
-        help="local: threads for SIFT (default 2); ray: matcher actors (default: half the cluster's CPUs).",
+        help="local: SIFT threads and pair-matching processes (default 2; pairs on threads below 16 pairs); "
+        "ray: matcher actors (default: half the cluster's CPUs).",
     ),
     engine: str = typer.Option(
-        "local", "--engine", help="local (this process) or ray (a Ray cluster; the optional extra llha\\[ray])."
+        "local", "--engine", help="local (this machine) or ray (a Ray cluster; the optional extra llha\\[ray])."
     ),
     address: Optional[str] = typer.Option(
         None,
@@ -117,6 +120,12 @@ def batch(
         "SIMPLE_RADIAL cameras.",
     ),
     colmap_camera: o.ColmapCamera = DEFAULT_COLMAP_CAMERA_MODEL,
+    colmap_inlier_logit: float = typer.Option(
+        MAPPING_INLIER_LOGIT,
+        "--colmap-inlier-logit",
+        help="--colmap-db: the two-view inliers written are the pose inliers whose network logit is above this "
+        f"(all of a pair's when fewer than {MIN_MAPPING_INLIERS} are; -inf: every inlier). Result files keep all.",
+    ),
     self_calibrate: bool = typer.Option(
         True,
         "--self-calibrate/--no-self-calibrate",
@@ -149,6 +158,8 @@ def batch(
         common.fail("--colmap-db takes relative poses: not with --register")
     register_threshold = o.transform_threshold(transform_threshold, register_threshold)
     o.check_colmap_camera(colmap_camera)
+    if colmap_inlier_logit != colmap_inlier_logit:  # NaN
+        common.fail("--colmap-inlier-logit nan: give a number (-inf: every inlier)")
     common.check_positive("--transform-threshold", register_threshold)
     if engine not in ENGINES:
         common.fail(f"--engine {engine!r}: choose from {', '.join(ENGINES)}")
@@ -182,7 +193,7 @@ def batch(
             common.err().print(
                 escape(f"ray: {'local cluster' if address is None else address}, {cpus} CPUs"), highlight=False
             )
-    db = common.open_colmap(colmap_db, colmap_camera)
+    db = common.open_colmap(colmap_db, colmap_camera, colmap_inlier_logit)
     if colmap_db is not None and not quiet:
         n_images = len({p.path1 for p in pairs} | {p.path2 for p in pairs})
         common.err().print(
@@ -191,6 +202,7 @@ def batch(
                 f"{config.nn_search} nearest-neighbour search"
                 + (f", at most {config.ransac_iterations} RANSAC iterations" if config.ransac_iterations else "")
                 + f", without intrinsics: {config.uncalibrated}, cameras without distortion: {colmap_camera}"
+                + f", inliers written above logit {colmap_inlier_logit:g}"
             ),
             highlight=False,
             soft_wrap=True,

@@ -169,13 +169,15 @@ def write_stdout(text: str) -> None:
         fail(f"cannot write the result to stdout: {e.strerror or e}", code=1)
 
 
-def open_colmap(path: Optional[Path], camera_model: str = DEFAULT_COLMAP_CAMERA_MODEL):
+def open_colmap(
+    path: Optional[Path], camera_model: str = DEFAULT_COLMAP_CAMERA_MODEL, inlier_min_logit: Optional[float] = None
+):
     if path is None:
         return None
     from ..io.colmap import ColmapDatabase
 
     try:
-        return ColmapDatabase(path, camera_model)
+        return ColmapDatabase(path, camera_model, inlier_min_logit)
     except OSError as e:
         fail(str(e))
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..camera import COLMAP_MODELS, Intrinsics
-from ..defaults import COLMAP_CAMERA_MODELS, DEFAULT_COLMAP_CAMERA_MODEL
+from ..defaults import COLMAP_CAMERA_MODELS, DEFAULT_COLMAP_CAMERA_MODEL, MIN_MAPPING_INLIERS
 from ..errors import LlhaError
 from ..geometry import fundamental_from_essential
 
@@ -133,10 +133,13 @@ class ColmapDatabase:
     reads them as doubles).
     """
 
-    def __init__(self, path: str | Path, camera_model: str = DEFAULT_COLMAP_CAMERA_MODEL):
+    def __init__(
+        self, path: str | Path, camera_model: str = DEFAULT_COLMAP_CAMERA_MODEL, inlier_min_logit: float | None = None
+    ):
         check_camera_model(camera_model)
         self.path = Path(path)
         self.camera_model = camera_model
+        self.inlier_min_logit = inlier_min_logit  # database_inliers: which pose inliers the mapper gets
         check_sqlite_file(self.path)
         try:
             self.db = sqlite3.connect(str(self.path))
@@ -344,7 +347,10 @@ class ColmapDatabase:
             config = result.geometry.colmap_config if result.geometry is not None else COLMAP_CONFIG_CALIBRATED
             # an unverified pair keeps its raw matches but no inlier matches, as COLMAP stores a pair
             # that fails its own verification: the mapper does not build on it
-            inliers = result.inliers if getattr(result, "verified", True) else np.zeros(len(result.matches), bool)
+            if getattr(result, "verified", True):
+                inliers = database_inliers(result.inliers, result.scores, self.inlier_min_logit)
+            else:
+                inliers = np.zeros(len(result.matches), bool)
             self.add_pair(id1, id2, result.matches, inliers, result.E, F, result.R, result.t, config)
             self.db.commit()
         except sqlite3.DatabaseError as e:
@@ -363,6 +369,18 @@ def _same_camera(row, model: int, width: int, height: int, params: np.ndarray) -
         return False
     old = np.frombuffer(blob, np.float64)
     return old.shape == params.shape and bool(np.allclose(old, params, rtol=1e-9, atol=1e-9))
+
+
+def database_inliers(inliers: np.ndarray, logits: np.ndarray, min_logit: float | None) -> np.ndarray:
+    """The inlier matches a COLMAP database gets for a pair: the pose's ``inliers`` (M bool)
+    whose network ``logits`` (M) are above ``min_logit``, or all of them when None or when
+    fewer than :data:`~llha_cli.defaults.MIN_MAPPING_INLIERS` are (so no pair loses its
+    link). The pose itself, and the result files, keep every inlier."""
+    inliers = np.asarray(inliers, bool)
+    if min_logit is None:
+        return inliers
+    strong = inliers & (np.asarray(logits, np.float64) > float(min_logit))
+    return strong if int(strong.sum()) >= MIN_MAPPING_INLIERS else inliers
 
 
 def colmap_fundamental(E: np.ndarray, K1: np.ndarray, K2: np.ndarray) -> np.ndarray:
