@@ -51,7 +51,37 @@ def link_images(scene_dir: Path, names: list[str], work: Path) -> Path:
     return images
 
 
-def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], threads: int, prior: bool = True) -> dict:
+def seed_errors(scene_dir: Path, db: Path, images: Path, work: Path, threads: int, n: int, seeds: list[int]) -> list:
+    """``--mapper-seeds``: the database mapped again with each seed; per seed [registered,
+    points, median rotation error vs GT or None]."""
+    from llha_cli.data.sfm import SfmConfig, _incremental_mapping, _pycolmap, check_against_gt, load_scene
+
+    pycolmap = _pycolmap()
+    gt_file = scene_dir / "meta" / "gt_cameras.json"
+    out = []
+    for seed in seeds:
+        run = work / f"seed{seed}"
+        models = _incremental_mapping(pycolmap, db, images, run / "sparse", SfmConfig(threads=threads, seed=seed), n,
+                                      relaxed=False, refine_focal=True)  # fmt: skip
+        if not models:
+            out.append([0, 0, None])
+            continue
+        rec = max(models.values(), key=lambda r: r.num_reg_images())
+        (run / "model").mkdir()
+        rec.write(run / "model")
+        summary = {"n_registered": rec.num_reg_images()}
+        (run / "summary.json").write_text(json.dumps(summary))
+        err = (
+            check_against_gt(load_scene(scene_dir, run, summary), gt_file)["rot_err_median_deg"]
+            if gt_file.is_file()
+            else None
+        )
+        out.append([rec.num_reg_images(), rec.num_points3D(), err])
+    return out
+
+
+def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], threads: int, prior: bool = True,
+             seeds: list[int] = ()) -> dict:  # fmt: skip
     from llha_cli.data.sfm import (
         SfmConfig,
         _incremental_mapping,
@@ -97,10 +127,13 @@ def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], th
         gt_file = scene_dir / "meta" / "gt_cameras.json"
         out.update(n_registered=rec.num_reg_images(), points=rec.num_points3D(),
                    gt=check_against_gt(scene, gt_file) if gt_file.is_file() else None)  # fmt: skip
+    if seeds:
+        out["seeds"] = seed_errors(scene_dir, db, images, work, threads, len(names), list(seeds))
     return out
 
 
-def run_colmap(scene_dir: Path, max_images: int, work: Path, threads: int, features: int, prior: bool = True) -> dict:
+def run_colmap(scene_dir: Path, max_images: int, work: Path, threads: int, features: int, prior: bool = True,
+               seeds: list[int] = ()) -> dict:  # fmt: skip
     from llha_cli.data.sfm import SfmConfig, reconstruct_scene
 
     t0 = time.perf_counter()
@@ -112,9 +145,13 @@ def run_colmap(scene_dir: Path, max_images: int, work: Path, threads: int, featu
     )
     s = scene.summary
     times = s.get("times", {})
-    return {"n_input": s.get("n_input"), "n_registered": s.get("n_registered", 0), "points": s.get("n_points3D", 0),
-            "gt": s.get("gt_check"), "wall_s": time.perf_counter() - t0,
-            "database_s": times.get("extract_s", 0.0) + times.get("match_s", 0.0)}  # fmt: skip
+    out = {"n_input": s.get("n_input"), "n_registered": s.get("n_registered", 0), "points": s.get("n_points3D", 0),
+           "gt": s.get("gt_check"), "wall_s": time.perf_counter() - t0,
+           "database_s": times.get("extract_s", 0.0) + times.get("match_s", 0.0)}  # fmt: skip
+    if seeds:
+        out["seeds"] = seed_errors(scene_dir, work / "database.db", scene_dir / "images", work, threads,
+                                   s.get("n_input", 0), list(seeds))  # fmt: skip
+    return out
 
 
 def run_pooled(n: int, work: Path, threads: int, extra: list[str]) -> dict:
@@ -177,6 +214,8 @@ def main() -> None:
     ap.add_argument("--colmap-features", type=int, default=8192, help="pycolmap SIFT features per image")
     ap.add_argument("--no-prior", action="store_true", help="no focal prior on either side: a new user's run")
     ap.add_argument("--no-colmap", action="store_true", help="llha only (COLMAP's side measured in another run)")
+    ap.add_argument("--mapper-seeds", type=int, nargs="+", default=[],
+                    help="also map every database with these seeds (mapper options as above)")  # fmt: skip
     ap.add_argument("--pooled", type=int, default=0, help="N images of every scene in one folder (llha only)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
@@ -206,10 +245,19 @@ def main() -> None:
         names = scene_images(scene_dir, args.max_images)
         with tempfile.TemporaryDirectory() as tmp:
             colmap = None if args.no_colmap else run_colmap(
-                scene_dir, args.max_images, Path(tmp) / "colmap", args.threads, args.colmap_features, not args.no_prior
+                scene_dir, args.max_images, Path(tmp) / "colmap", args.threads, args.colmap_features, not args.no_prior,
+                args.mapper_seeds,
             )  # fmt: skip
             runs = [
-                run_llha(scene_dir, names, Path(tmp) / f"llha{i}", shlex.split(extra), args.threads, not args.no_prior)
+                run_llha(
+                    scene_dir,
+                    names,
+                    Path(tmp) / f"llha{i}",
+                    shlex.split(extra),
+                    args.threads,
+                    not args.no_prior,
+                    args.mapper_seeds,
+                )  # fmt: skip
                 for i, extra in enumerate(configs)
             ]
         rows.append({"scene": scene_dir.name, "colmap": colmap, "llha": runs[0],
@@ -220,6 +268,11 @@ def main() -> None:
             print(f"{scene_dir.name:32s} {who:6s} registered {r['n_registered']}/{r['n_input']}, {r['points']} points,"
                   f" rotation error vs GT median {error},"
                   f" database {r['database_s']:.0f} s, total {r['wall_s']:.0f} s", flush=True)  # fmt: skip
+            if r.get("seeds"):
+                errs = [e for *_, e in r["seeds"] if e is not None]
+                print(f"{'':32s} {who:6s} mapper seeds {args.mapper_seeds}: registered {[x[0] for x in r['seeds']]}, "
+                      f"errors {' '.join(f'{e:.3f}' for e in errs)} deg"
+                      + (f", median {sorted(errs)[len(errs) // 2]:.3f}" if errs else ""), flush=True)  # fmt: skip
             if r.get("prior_focal_factor"):
                 print(f"{'':32s} {who:6s} self-calibrated focal length {r['prior_focal_factor']:.3f} x the long side",
                       flush=True)  # fmt: skip
