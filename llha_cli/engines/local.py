@@ -248,6 +248,8 @@ def process_outcomes(job: EngineJob, workers: int) -> Iterator[PairOutcome]:
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
                                initializer=_init_worker, initargs=(options,))  # fmt: skip
     submitter = ThreadPoolExecutor(max_workers=1, thread_name_prefix="llha-submit")  # waits for SIFT, in order
+    cv_threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # SIFT on `workers` threads here, beside the worker processes
     window = 4 * workers  # pairs submitted ahead: keeps the workers busy, bounds the feature files
     in_flight: dict[int, Future] = {}
     try:
@@ -268,3 +270,4 @@ def process_outcomes(job: EngineJob, workers: int) -> Iterator[PairOutcome]:
         pool.shutdown(wait=True, cancel_futures=True)
         files.close()
         store.close()
+        cv2.setNumThreads(cv_threads)
