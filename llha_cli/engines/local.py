@@ -5,12 +5,12 @@ threads of this process).
 Why processes: the per-pair work (the cell search, the numpy network, the pose) is many
 small array operations between which Python holds the GIL, so two pair threads do not
 keep two cores busy. Measured in 0.11 with the mapping settings on 2 cores
-(``benchmarks/RESULTS.md``): 30 images of scodive_lounge, all 435 pairs, ``llha batch
---colmap-db`` 46.7 s on threads against 40.2 s in processes (the search 101 -> 71 ms per
-pair); ``python benchmarks/bench_batch.py --mapping`` (KITTI, 120 pairs) 95 -> 92 ms per
-pair. OpenCV's SIFT releases the GIL, so it stays on threads here, and each image's
-features go to the workers once, through a scratch file (its cell index built before it
-is written).
+(``benchmarks/batch_lounge_0.11.txt``, ``python benchmarks/bench_batch.py --mapping --folder
+... --local-modes threads processes``): 435 pairs of 30 lounge images, 148 ms a pair on two
+threads against 101 ms in two processes, identical results; on KITTI frames, whose pairs
+hold fewer matches, 95 against 92 ms (``batch_mapping_0.11.txt``). OpenCV's SIFT releases
+the GIL, so it stays on threads here, and each image's features go to the workers once,
+through a scratch file (its cell index built before it is written).
 """
 
 from __future__ import annotations
