@@ -299,7 +299,9 @@ def run_batch(
     ``on_pair(report)`` is called after each pair.
 
     ``engine``: ``local`` (this machine: ``workers`` SIFT threads, and the pairs in ``workers``
-    processes, or on threads for fewer than 16 pairs or with ``processes=False``) or ``ray``
+    processes, or on threads for fewer than 16 pairs or with ``processes=False``; the workers
+    are spawned, so a script calling this needs the usual ``if __name__ == "__main__":``
+    guard) or ``ray``
     (:mod:`llha_cli.engines.ray_cluster`: SIFT tasks and ``workers`` matcher actors on the Ray
     cluster at ``address``, a local one when None). Either way this process writes every
     file, so the outputs are the same. Raises ``OSError`` when the summary cannot be
