@@ -282,3 +282,38 @@ def test_results_from_before_a_setting_existed_resume_with_its_default():
     del doc_07["settings"]["candidates"]  # and scored every candidate
     assert result_matches_run(doc_07, now, "sha", PairTask("register"), pair)
     assert not result_matches_run(doc_07, {**now, "sift_contrast": 0.01}, "sha", PairTask("register"), pair)
+
+
+def test_image_features_files_round_trip_without_pickle(five_pairs, tmp_path):
+    """The process engine's scratch files: every field back, with and without a cell index
+    and lens distortion (np.load refuses pickled objects here)."""
+    import dataclasses
+
+    import numpy as np
+
+    from llha_cli.camera import Intrinsics
+    from llha_cli.nn_index import build_cell_index
+    from llha_cli.pipeline import extract_features
+    from llha_cli.scoring import load_image_features, save_image_features
+
+    f = extract_features(sorted(five_pairs.iterdir())[0], max_keypoints=300, keep_image=False)
+    K = np.array([[300.0, 0, 160], [0, 300, 120], [0, 0, 1]])
+    distorted = Intrinsics(K, "file", "calib.txt", np.array([0.1, -0.01, 0, 0]), "OPENCV", (320, 240), 7, ("a note",))
+    for g in (f, dataclasses.replace(f, cell_index=build_cell_index(f.descriptors), default_intrinsics=distorted)):
+        save_image_features(tmp_path / "f.npy", g)
+        back = load_image_features(tmp_path / "f.npy")
+        for field in dataclasses.fields(g):
+            a, b = getattr(g, field.name), getattr(back, field.name)
+            if field.name == "default_intrinsics":
+                assert all(np.array_equal(getattr(a, k), getattr(b, k)) if isinstance(getattr(a, k), np.ndarray)
+                           else getattr(a, k) == getattr(b, k) for k in ("K", "source", "origin", "distortion", "model",
+                                                                         "size", "camera_id", "notes"))  # fmt: skip
+            elif field.name == "cell_index":
+                assert (a is None) == (b is None)
+                if a is not None:
+                    cells = ("centroids", "order", "starts", "descriptors", "sq_norms")
+                    assert all(np.array_equal(getattr(a, k), getattr(b, k)) for k in cells)
+            elif isinstance(a, np.ndarray):
+                assert np.array_equal(a, b) and a.dtype == b.dtype
+            else:
+                assert a == b, field.name

@@ -16,7 +16,6 @@ through a scratch file (its cell index built before it is written).
 from __future__ import annotations
 
 import multiprocessing
-import pickle
 import shutil
 import tempfile
 import threading
@@ -31,6 +30,7 @@ import cv2
 from ..matcher_config import MatcherConfig
 from ..nn_index import build_cell_index
 from ..pipeline import Matcher
+from ..scoring import load_image_features, save_image_features
 from .base import PAIR_ERRORS, EngineJob, ImageUses, PairOutcome, PairSpec, PairTask, first_line, run_pair
 
 PROCESS_MIN_PAIRS = 16  # fewer pairs than this run on threads: starting workers (~1 s) would cost more
@@ -69,13 +69,16 @@ class FeatureStore:
             future = self.futures[key]
         return future.result()
 
-    def release(self, pair: PairSpec) -> None:
+    def release(self, pair: PairSpec) -> list[str]:
+        """Count ``pair`` as done; the images (path keys) it was the last pair of are dropped and returned."""
         with self.lock:
-            for key in self.uses.done_with(pair):
+            keys = self.uses.done_with(pair)
+            for key in keys:
                 self.futures.pop(key, None)
+        return keys
 
     def drop(self, key: str) -> None:
-        """Forget an image's features (its last pair is done, or :class:`FeatureFiles` wrote them out)."""
+        """Forget an image's features (:class:`FeatureFiles` wrote them out)."""
         with self.lock:
             self.futures.pop(key, None)
 
@@ -159,8 +162,7 @@ def _worker_features(path: str):
     if path in cache:
         cache.move_to_end(path)
         return cache[path]
-    with open(path, "rb") as f:
-        features = pickle.load(f)
+    features = load_image_features(path)
     cache[path] = features
     while len(cache) > WORKER_FEATURE_CACHE:
         cache.popitem(last=False)
@@ -173,8 +175,8 @@ def _worker_pair(index: int, pair: PairSpec, file1: str, file2: str, task: PairT
 
 
 class FeatureFiles:
-    """Each image's features (:class:`FeatureStore`) pickled once into a scratch folder for
-    the worker processes (under ``$TMPDIR``; about 4 MB an image at 8000 keypoints), with
+    """Each image's features (:class:`FeatureStore`) written once into a scratch folder for
+    the worker processes (under ``$TMPDIR``; about 8 MB an image at 8000 keypoints), with
     their cell index when the search is approximate; a file is removed after the image's
     last pair. Unless ``keep`` (a COLMAP database wants the descriptors), this process then
     drops its copy."""
@@ -192,9 +194,8 @@ class FeatureFiles:
         features = self.store.get(Path(key))  # raises the image's error, recorded by the pair
         if self.approximate and features.cell_index is None:
             features.cell_index = build_cell_index(features.descriptors)
-        path = self.dir / f"{number}.pkl"
-        with open(path, "wb") as f:
-            pickle.dump(features, f, protocol=pickle.HIGHEST_PROTOCOL)
+        path = self.dir / f"{number}.npy"
+        save_image_features(path, features)
         if not self.keep:
             self.store.drop(key)
         return str(path)
@@ -207,10 +208,9 @@ class FeatureFiles:
             return self.files[key]
 
     def release(self, pair: PairSpec) -> None:
-        for key in self.store.uses.done_with(pair):
+        for key in self.store.release(pair):
             with self.lock:
                 done = self.files.pop(key, None)
-            self.store.drop(key)
             if done is not None and done.done() and done.exception() is None:
                 Path(done.result()).unlink(missing_ok=True)
 

@@ -9,14 +9,18 @@ import torch.nn.functional as F
 from ..geometry_torch import symmetric_epipolar_distance_torch
 
 
+def _balanced_bce(logits: torch.Tensor, pos: torch.Tensor, min_weight: float) -> torch.Tensor:
+    """BCE whose positive and negative sides (weights ``pos`` and ``1 - pos``, in [0, 1])
+    each weigh half, each side's total weight clamped at ``min_weight``: B x N -> scalar."""
+    neg = 1.0 - pos
+    loss_pos = (F.softplus(-logits) * pos).sum(1) / pos.sum(1).clamp_min(min_weight)
+    loss_neg = (F.softplus(logits) * neg).sum(1) / neg.sum(1).clamp_min(min_weight)
+    return (0.5 * loss_pos + 0.5 * loss_neg).mean()
+
+
 def classification_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
     """Class-balanced BCE. ``logits``, ``labels`` (0/1): B x N -> scalar (batch mean)."""
-    labels = labels.to(logits.dtype)
-    pos = labels
-    neg = 1.0 - labels
-    loss_pos = (F.softplus(-logits) * pos).sum(1) / pos.sum(1).clamp_min(1.0)
-    loss_neg = (F.softplus(logits) * neg).sum(1) / neg.sum(1).clamp_min(1.0)
-    return (0.5 * loss_pos + 0.5 * loss_neg).mean()
+    return _balanced_bce(logits, labels.to(logits.dtype), 1.0)
 
 
 def ranking_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
@@ -41,11 +45,7 @@ def distillation_loss(logits: torch.Tensor, teacher_logits: torch.Tensor) -> tor
     with the 0/1 labels replaced by ``sigmoid(teacher_logits)``, so the positive and the
     negative side each weigh half whatever the inlier ratio. ``logits``,
     ``teacher_logits``: B x N -> scalar (batch mean)."""
-    pos = torch.sigmoid(teacher_logits.to(logits.dtype))
-    neg = 1.0 - pos
-    loss_pos = (F.softplus(-logits) * pos).sum(1) / pos.sum(1).clamp_min(1e-6)
-    loss_neg = (F.softplus(logits) * neg).sum(1) / neg.sum(1).clamp_min(1e-6)
-    return (0.5 * loss_pos + 0.5 * loss_neg).mean()
+    return _balanced_bce(logits, torch.sigmoid(teacher_logits.to(logits.dtype)), 1e-6)
 
 
 def essential_loss(E: torch.Tensor, virtual: torch.Tensor, clamp: float = 0.1) -> torch.Tensor:
