@@ -10,7 +10,10 @@ images and pairs instead, where the split cannot change a result.
 
 The limit is process-wide (BLAS has one setting), so it is reference-counted: the first
 caller sets it, the last one restores the user's setting, and concurrent callers (the
-batch engine's threads) never see it lifted under them.
+batch engine's threads) never see it lifted under them. threadpoolctl 3.8 lets only the
+first Python thread that set an OpenBLAS limit change it again and silently ignores the
+others; the first and the last caller here can be any of the engine's threads, so each
+takes that role explicitly (:func:`_take_blas_control`) while it holds the lock.
 """
 
 from __future__ import annotations
@@ -37,6 +40,17 @@ def _blas_controller():
     return _controller
 
 
+def _take_blas_control() -> None:
+    """Make the calling thread the one whose OpenBLAS limits count (threadpoolctl >= 3.8
+    ignores the limits set by any other thread than the first; before 3.8 there is no such
+    rule). Called under ``_lock``, so no other llha caller is changing the limit."""
+    import threadpoolctl
+
+    controller = getattr(threadpoolctl, "OpenBLASController", None)
+    if controller is not None and hasattr(controller, "clear_controlling_thread"):
+        controller.clear_controlling_thread(force=True)
+
+
 @contextmanager
 def single_threaded_kernels() -> Iterator[None]:
     """Run the body with BLAS, and torch's intra-op pool when torch is imported, on one
@@ -44,6 +58,7 @@ def single_threaded_kernels() -> Iterator[None]:
     global _depth
     with _lock:
         if _depth == 0:
+            _take_blas_control()
             limiter = _blas_controller().limit(limits=1)
             torch = sys.modules.get("torch")
             torch_threads = None
@@ -59,6 +74,7 @@ def single_threaded_kernels() -> Iterator[None]:
             _depth -= 1
             if _depth == 0:
                 limiter, torch_threads = _restore
+                _take_blas_control()
                 limiter.restore_original_limits()
                 if torch_threads is not None:
                     sys.modules["torch"].set_num_threads(torch_threads)

@@ -82,3 +82,32 @@ def test_products_inside_the_limit_do_not_depend_on_the_callers_threads():
             with single_threaded_kernels():
                 digests.add(hashlib.sha256((a @ b).tobytes()).hexdigest())
     assert len(digests) == 1
+
+
+def test_the_kernels_run_on_one_blas_thread_in_any_python_thread():
+    """The batch engine's threads enter the kernels too. threadpoolctl 3.8 ignores an
+    OpenBLAS limit set by another Python thread than the first that set one (here the main
+    thread), which left the engine's threads on every BLAS thread: a pair's scores then
+    depended on the thread it ran in."""
+    import threading
+
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    def blas_threads() -> list[int]:
+        return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+    with threadpool_limits(limits=2, user_api="blas"):  # the main thread now controls OpenBLAS
+        with single_threaded_kernels():
+            assert set(blas_threads()) == {1}
+        seen: list[list[int]] = []
+
+        def in_a_thread():
+            with single_threaded_kernels():
+                seen.append(blas_threads())
+            seen.append(blas_threads())
+
+        t = threading.Thread(target=in_a_thread)
+        t.start()
+        t.join()
+        assert set(seen[0]) == {1}
+        assert seen[1] == blas_threads()  # the user's setting back afterwards
