@@ -249,6 +249,45 @@ def test_pairs_in_worker_processes_give_what_one_thread_gives(five_pairs, tmp_pa
     assert "03.png" in by_processes[2].reason  # (00, 03): one line naming the file
 
 
+def test_worker_processes_on_a_long_sequence_match_the_right_images(tmp_path, test_weights):
+    """Consecutive pairs of 14 images: images are released while later ones are still
+    being written for the workers, and each pair must still see its own two images (0.11.0
+    reused a released image's scratch file name, so later pairs matched the wrong images)."""
+    from helpers import batch_documents, batch_summary
+
+    from llha_cli import Matcher
+    from llha_cli.batch import folder_pairs, run_batch
+
+    folder = tmp_path / "images"
+    folder.mkdir()
+    for i in range(14):
+        a, b, *_ = render_corner_pair(seed=i, angle_deg=1.0 + 0.2 * i, centre2=(0.05 * i, 0.02, 0.03))
+        cv2.imwrite(str(folder / f"{i:02d}.png"), a if i % 2 == 0 else b)
+    matcher = Matcher(weights=test_weights, max_keypoints=300, nn_search="approximate")
+    pairs = folder_pairs(folder)
+    assert len(pairs) == 13
+    for mode, processes in (("processes", True), ("thread", False)):
+        (tmp_path / mode).mkdir()
+        report = run_batch(matcher, pairs, tmp_path / mode, workers=2 if processes else 1, processes=processes)
+        assert report.ok == 13
+    assert batch_documents(tmp_path / "processes") == batch_documents(tmp_path / "thread")
+    assert batch_summary(tmp_path / "processes") == batch_summary(tmp_path / "thread")
+
+
+def test_a_worker_without_its_scratch_file_fails_only_that_pair(tmp_path, test_weights, monkeypatch):
+    from llha_cli import Matcher
+    from llha_cli.engines import local
+    from llha_cli.engines.base import PairSpec, PairTask
+
+    matcher = Matcher(weights=test_weights, max_keypoints=300)
+    monkeypatch.setattr(local, "_WORKER", {})
+    local._init_worker({**matcher.config.to_dict(), "weights": str(matcher.weights)})
+    pair = PairSpec("a.png", "b.png", tmp_path / "a.png", tmp_path / "b.png")
+    outcome = local._worker_pair(7, pair, str(tmp_path / "0.npy"), str(tmp_path / "1.npy"), PairTask())
+    assert outcome.index == 7 and outcome.result is None
+    assert outcome.reason.startswith("a.png / b.png: scratch features unreadable") and "\n" not in outcome.reason
+
+
 def test_resume_keeps_0_4_results_made_with_the_exact_search(run_cli, five_pairs, tmp_path, test_weights):
     out = tmp_path / "out"
     assert _batch(run_cli, five_pairs, out, test_weights).returncode == 0

@@ -233,7 +233,10 @@ def batch(
     except BlockingIOError as e:  # another batch holds the folder's lock
         common.fail(str(e))
     except OSError as e:
-        common.fail(str(e) if str(out_dir) in str(e) else f"{out_dir / 'summary.jsonl'}: {e.strerror or e}")
+        if str(out_dir) in str(e):
+            common.fail(str(e))
+        # name the file the error is about (not always the summary: a scratch file, a database)
+        common.fail(f"{e.filename if e.filename else out_dir / 'summary.jsonl'}: {e.strerror or e}")
     except KeyboardInterrupt:
         common.err().print(
             escape(

@@ -15,6 +15,7 @@ through a scratch file (its cell index built before it is written).
 
 from __future__ import annotations
 
+import itertools
 import multiprocessing
 import shutil
 import tempfile
@@ -171,7 +172,11 @@ def _worker_features(path: str):
 
 def _worker_pair(index: int, pair: PairSpec, file1: str, file2: str, task: PairTask) -> PairOutcome:
     matcher = _WORKER["matcher"]
-    return run_pair(matcher, task, index, pair, _worker_features(file1), _worker_features(file2), False)
+    try:
+        features1, features2 = _worker_features(file1), _worker_features(file2)
+    except (OSError, ValueError) as e:  # a scratch file gone or damaged (a full or cleaned $TMPDIR): this pair fails
+        return PairOutcome(index, reason=f"{pair.name1} / {pair.name2}: scratch features unreadable: {first_line(e)}")
+    return run_pair(matcher, task, index, pair, features1, features2, False)
 
 
 class FeatureFiles:
@@ -187,6 +192,9 @@ class FeatureFiles:
         self.keep = keep
         self.dir = Path(tempfile.mkdtemp(prefix="llha-features-"))
         self.files: dict[str, Future] = {}
+        # file names never reused: a worker caches features by file name, and an image released
+        # while later ones are still being written must not hand its name to a new image
+        self.numbers = itertools.count()
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="llha-feature-file")
         self.lock = threading.Lock()
 
@@ -204,7 +212,7 @@ class FeatureFiles:
         key = str(path)
         with self.lock:
             if key not in self.files:
-                self.files[key] = self.pool.submit(self._write, key, len(self.files))
+                self.files[key] = self.pool.submit(self._write, key, next(self.numbers))
             return self.files[key]
 
     def release(self, pair: PairSpec) -> None:
