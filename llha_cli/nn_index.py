@@ -143,7 +143,7 @@ def match_nearest_neighbour_cells(desc1: np.ndarray, index2: CellIndex, probes: 
         b1 = dist[rows, a]
         if e - s >= 2:
             dist[rows, a] = np.inf
-            b2 = dist.min(1)
+            b2 = dist[rows, dist.argmin(1)]  # the row minimum: numpy's argmin over short rows beats its min
         else:
             b2 = np.full(len(q), np.inf, np.float32)
         cur_b, cur_s = best[q], second[q]
