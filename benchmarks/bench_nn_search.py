@@ -12,7 +12,11 @@ second table, the approximate search's recall and time at other numbers of probe
 (:data:`~llha_cli.nn_index.DEFAULT_PROBES` is what llha runs). ``--faiss``: a third table,
 FAISS (``pip install faiss-cpu``, a benchmark-only extra) on the same descriptors, one
 thread like each of llha's workers: its exact search, its inverted file with as many
-cells and probes as llha's, and HNSW; the index build apart, as above.
+cells and probes as llha's, and HNSW; the index build apart, as above. ``--reduced-dims K
+...``: a fourth table, llha's cell search on descriptors reduced once per image to K
+dimensions (image 2's own principal axes; the cells built on the reduced descriptors, apart;
+image 1 projected onto them inside the timed search), the lever issue 19 names for the
+search's cost.
 """
 
 from __future__ import annotations
@@ -47,9 +51,12 @@ def main() -> None:
     ap.add_argument("--keypoints", type=int, default=8000)
     ap.add_argument("--probes", type=int, nargs="*", default=[], help="also sweep these numbers of probed cells")
     ap.add_argument("--faiss", action="store_true", help="also time FAISS's searches (needs faiss-cpu)")
+    ap.add_argument("--reduced-dims", type=int, nargs="*", default=[],
+                    help="also the cell search on descriptors reduced to these dimensions per image")  # fmt: skip
     args = ap.parse_args()
     sweep: dict[int, list[tuple[float, float, float]]] = {p: [] for p in args.probes}
     faiss_rows: dict[str, list[tuple[float, float, float]]] = {}
+    reduced: dict[int, list[tuple[float, float, float]]] = {k: [] for k in args.reduced_dims}
     if args.faiss:
         import faiss
 
@@ -81,6 +88,12 @@ def main() -> None:
                 t0 = time.perf_counter()
                 m = match_nearest_neighbour_cells(f1.descriptors, index, probes=p)
                 sweep[p].append(recall_and_time(m.idx2, exact.idx2, distinct, time.perf_counter() - t0))
+            for k in reduced:
+                basis = principal_axes(f2.descriptors, k)
+                reduced_index = build_cell_index(f2.descriptors @ basis)
+                t0 = time.perf_counter()
+                m = match_nearest_neighbour_cells(f1.descriptors @ basis, reduced_index)
+                reduced[k].append(recall_and_time(m.idx2, exact.idx2, distinct, time.perf_counter() - t0))
             if args.faiss:
                 for label, found, dt in faiss_searches(f1.descriptors, f2.descriptors, len(index.centroids)):
                     faiss_rows.setdefault(label, []).append(recall_and_time(found, exact.idx2, distinct, dt))
@@ -102,6 +115,9 @@ def main() -> None:
     if sweep:
         print(f"\nprobed cells (llha: {DEFAULT_PROBES}), all pairs above\n")
         print_recall_table("probes", sweep)
+    if reduced:
+        print(f"\nthe cell search ({DEFAULT_PROBES} probes) on descriptors reduced per image, all pairs above\n")
+        print_recall_table("dimensions", reduced)
     if faiss_rows:
         print("\nFAISS on the same descriptors, one thread, all pairs above (llha's searches: the first table)\n")
         print_recall_table("FAISS search", faiss_rows)
@@ -120,6 +136,14 @@ def print_recall_table(first_column: str, rows: dict) -> None:
     for key, v in rows.items():
         a = np.array(v)
         print(f"| {key} | {100 * a[:, 0].mean():.1f} | {100 * a[:, 1].mean():.2f} | {1000 * np.median(a[:, 2]):.0f} |")
+
+
+def principal_axes(descriptors: np.ndarray, k: int) -> np.ndarray:
+    """The ``k`` principal axes of an image's descriptors (N x D): D x k float32."""
+    x = descriptors.astype(np.float64)
+    x -= x.mean(0)
+    _, vectors = np.linalg.eigh(x.T @ x)
+    return np.ascontiguousarray(vectors[:, ::-1][:, :k], np.float32)
 
 
 def faiss_searches(desc1: np.ndarray, desc2: np.ndarray, cells: int):

@@ -34,7 +34,7 @@ from .engines import get_engine
 from .engines.base import PAIR_ERRORS, EngineError, EngineJob, PairOutcome, PairSpec, PairTask
 from .errors import first_line
 from .images import IMAGE_SUFFIXES
-from .io.results import write_json
+from .io.results import dumps_json, result_document, write_json
 from .pipeline import Matcher
 from .scene_graph import SceneGraph, mapping_link, scene_graph
 
@@ -341,7 +341,7 @@ def run_batch(
                         report.unverified.append(f"{pair.name1} / {pair.name2}")
                     if mapping_link(line):
                         links.append((pair.name1, pair.name2))
-                    summary.write(json.dumps(line) + "\n")
+                    summary.write(dumps_json(line) + "\n")
                     summary.flush()
                     report.seconds = time.perf_counter() - t_start
                     if on_pair:
@@ -356,7 +356,7 @@ def run_batch(
 def _reusable_results(matcher, pairs, names, task, out_dir: Path, colmap_db, report: BatchReport) -> dict[int, dict]:
     """``--resume``: the result documents (by pair index) that this run can keep; counts
     in ``report`` those made with other options and those the COLMAP database lacks."""
-    settings = json.loads(json.dumps(task.settings(matcher)))  # as the documents store them
+    settings = json.loads(dumps_json(task.settings(matcher)))  # as the documents store them
     done = {}
     for i, n in enumerate(names):
         doc = load_existing_result(out_dir / n, task.kind)
@@ -376,7 +376,7 @@ def _record(outcome: PairOutcome, pair: PairSpec, name: str, out_dir: Path, colm
     reason = outcome.reason
     if outcome.result is not None:
         try:
-            doc = outcome.result.to_dict()
+            doc = result_document(outcome.result)
             if colmap_db is not None:  # first: a pair the database refuses leaves no result file to resume from
                 colmap_db.add_result(outcome.result, pair.name1, pair.name2, *outcome.descriptors)
             write_json(out_dir / name, doc)

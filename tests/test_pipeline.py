@@ -157,6 +157,25 @@ def test_npz_without_pickle(corner_result, tmp_path):
     assert not list(tmp_path.glob("*.tmp"))
 
 
+def test_json_document_reads_back_to_the_results_arrays(corner_result, tmp_path):
+    """The float32 arrays in float32's shortest form: read back as float32 they are the
+    result's own bits; the rest of the document is what ``to_dict`` gives."""
+    from llha_cli.io.results import dumps_json, result_document
+
+    write_result(tmp_path / "r.json", corner_result)
+    doc = json.loads((tmp_path / "r.json").read_text())
+    for name in ("keypoints1", "keypoints2", "scores"):
+        assert np.array_equal(np.asarray(doc[name], np.float32), getattr(corner_result, name))
+    for name in ("matches", "network_inliers", "inliers"):
+        assert np.array_equal(np.asarray(doc[name]), getattr(corner_result, name))
+    lists = corner_result.to_dict()
+    assert {k: v for k, v in doc.items() if k not in ("keypoints1", "keypoints2", "scores")} == {
+        k: v for k, v in json.loads(json.dumps(lists)).items() if k not in ("keypoints1", "keypoints2", "scores")
+    }
+    assert dumps_json(result_document(corner_result)) == dumps_json(result_document(corner_result))
+    assert json.loads(dumps_json({"x": float("nan"), "y": np.float32(np.inf)})) == {"x": None, "y": None}
+
+
 def test_pairs_of_intrinsics_parse_once():
     K = load_intrinsics("400,400,239.5,179.5")
     assert load_intrinsics(K) is K

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Optional
 
@@ -92,7 +91,7 @@ def match(
     from ..errors import first_line
     from ..images import ImageError
     from ..io.drawing import FIGURE_SUFFIXES, draw_result, write_image
-    from ..io.results import RESULT_SUFFIXES, check_writable, write_result
+    from ..io.results import RESULT_SUFFIXES, check_writable, dumps_json, result_document, write_result
     from ..pipeline import PipelineError, extract_pair_async
 
     check_not_an_input((out, draw, colmap_db), (image1, image2))
@@ -155,4 +154,4 @@ def match(
         for note in db.notes if db is not None else ():
             warn(note)
     if as_json:
-        write_stdout(json.dumps(result.to_dict()) + "\n")
+        write_stdout(dumps_json(result_document(result)) + "\n")

@@ -3,7 +3,6 @@ a thin layer over :meth:`llha_cli.pipeline.Matcher.register`."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Optional
 
@@ -50,7 +49,7 @@ def register(
     from ..errors import first_line
     from ..images import ImageError
     from ..io.drawing import FIGURE_SUFFIXES, write_image
-    from ..io.results import check_writable, write_json
+    from ..io.results import check_writable, dumps_json, result_document, write_json
     from ..pipeline import PipelineError, extract_pair
     from ..registration import render_overlays
 
@@ -90,7 +89,7 @@ def register(
         fail(first_line(e))
     try:
         if out is not None:
-            write_json(out, result.to_dict())
+            write_json(out, result_document(result))
         if warp is not None or checkerboard is not None:
             warped, board = render_overlays(result, source, target, tile)
             if warp is not None:
@@ -115,4 +114,4 @@ def register(
         H = result.H
         err().print("\n".join("  [" + "  ".join(f"{v:+.6g}" for v in row) + "]" for row in H), highlight=False)
     if as_json:
-        write_stdout(json.dumps(result.to_dict()) + "\n")
+        write_stdout(dumps_json(result_document(result)) + "\n")
