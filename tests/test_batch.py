@@ -4,6 +4,7 @@ holds every finished pair, one run per output folder, and Ctrl-C that says how t
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sqlite3
 import subprocess
@@ -147,6 +148,53 @@ def test_ctrl_c_says_how_to_resume(five_pairs, tmp_path, test_weights):
     assert proc.returncode == 130 and "--resume" in stderr and "Traceback" not in stderr
 
 
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (Linux's /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux's /proc")
+def test_workers_exit_when_the_batch_is_killed(five_pairs, tmp_path, test_weights):
+    """SIGKILL reaches no shutdown code: the worker processes must notice on their own
+    (0.11 left them idle for good, each holding a matcher)."""
+    out, many = tmp_path / "out", tmp_path / "many"
+    many.mkdir()
+    for k in range(4):
+        for p in five_pairs.iterdir():
+            (many / f"{k}_{p.name}").symlink_to(p)
+    cmd = [sys.executable, "-m", "llha_cli", "batch", str(many), "--out-dir", str(out), "--weights", str(test_weights),
+           "--max-keypoints", "300", "--exhaustive", "-q"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=_cli_env(), cwd=REPO)
+    deadline = time.time() + 60
+    workers: list[int] = []
+    while time.time() < deadline and proc.poll() is None and len(workers) < 2:
+        time.sleep(0.1)
+        workers = [c for c in _children(proc.pid) if b"spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes()]
+    if proc.poll() is not None:
+        pytest.skip("the batch finished before its workers were seen")
+    proc.kill()
+    proc.wait()
+
+    def running(pid: int) -> bool:  # an exited worker nobody reaps stays a zombie ("Z")
+        try:
+            return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+        except OSError:
+            return False
+
+    deadline = time.time() + 15
+    while time.time() < deadline and any(running(w) for w in workers):
+        time.sleep(0.2)
+    assert not [w for w in workers if running(w)]
+
+
 def test_a_non_utf8_pairs_file_is_named(tmp_path):
     p = tmp_path / "pairs.txt"
     p.write_bytes(b"a.png b.png\n\xff\xfe\n")
@@ -281,7 +329,8 @@ def test_a_worker_without_its_scratch_file_fails_only_that_pair(tmp_path, test_w
 
     matcher = Matcher(weights=test_weights, max_keypoints=300)
     monkeypatch.setattr(local, "_WORKER", {})
-    local._init_worker({**matcher.config.to_dict(), "weights": str(matcher.weights)})
+    monkeypatch.setattr(local, "_exit_with_parent", lambda parent: None)  # not this test process's watch
+    local._init_worker({**matcher.config.to_dict(), "weights": str(matcher.weights)}, os.getpid())
     pair = PairSpec("a.png", "b.png", tmp_path / "a.png", tmp_path / "b.png")
     outcome = local._worker_pair(7, pair, str(tmp_path / "0.npy"), str(tmp_path / "1.npy"), PairTask())
     assert outcome.index == 7 and outcome.result is None

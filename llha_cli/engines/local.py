@@ -17,9 +17,11 @@ from __future__ import annotations
 
 import itertools
 import multiprocessing
+import os
 import shutil
 import tempfile
 import threading
+import time
 from collections import OrderedDict, deque
 from collections.abc import Iterator
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
@@ -151,7 +153,21 @@ def thread_outcomes(job: EngineJob) -> Iterator[PairOutcome]:
 _WORKER: dict = {}  # in a worker process: its Matcher and its loaded features
 
 
-def _init_worker(options: dict) -> None:
+PARENT_CHECK_S = 1.0  # how often a worker looks whether the batch that started it still runs
+
+
+def _exit_with_parent(parent: int) -> None:
+    """A worker's watch: when the batch process is gone (killed: no shutdown reached the
+    pool), exit instead of idling on, holding a matcher's memory."""
+    while os.getppid() == parent:
+        time.sleep(PARENT_CHECK_S)
+    os._exit(1)
+
+
+def _init_worker(options: dict, parent: int) -> None:
+    """A worker's start: ``parent`` is the batch process's id, passed in (a worker that
+    starts after the batch was killed already has another parent)."""
+    threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True, name="llha-parent-watch").start()
     cv2.setNumThreads(1)
     matcher = Matcher(MatcherConfig.from_dict(options))
     matcher.match_threads = 1
@@ -254,7 +270,7 @@ def process_outcomes(job: EngineJob, workers: int) -> Iterator[PairOutcome]:
     files = FeatureFiles(store, matcher.config.nn_search == "approximate", job.want_descriptors)
     options = {**matcher.config.to_dict(), "weights": str(matcher.weights)}
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_init_worker, initargs=(options,))  # fmt: skip
+                               initializer=_init_worker, initargs=(options, os.getpid()))  # fmt: skip
     submitter = ThreadPoolExecutor(max_workers=1, thread_name_prefix="llha-submit")  # waits for SIFT, in order
     cv_threads = cv2.getNumThreads()
     cv2.setNumThreads(1)  # SIFT on `workers` threads here, beside the worker processes
