@@ -23,8 +23,9 @@ RESULT_SUFFIXES = (".json", ".npz")
 def dumps_json(obj) -> str:
     """The one JSON encoder of llha's documents and lines (orjson): numpy arrays and scalars
     written as they are, a float32 array in float32's shortest form (it reads back to the
-    same float32 values), NaN and infinity as null. 60x faster than ``json.dumps`` over
-    ``tolist()`` on an 8000-keypoint result, whose encoding bounded ``llha batch``."""
+    same float32 values), NaN and infinity as null. Tens of times faster than ``json.dumps``
+    over ``tolist()`` on an 8000-keypoint result, whose encoding bounded ``llha batch``
+    (``benchmarks/bench_documents.py``)."""
     return orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY).decode()
 
 
