@@ -2,7 +2,7 @@
 COLMAP's own pipeline, on the scenes of ``../shared/data/scenes`` with ground-truth cameras.
 
     python benchmarks/bench_mapping.py [--scenes llff_fern ...] [--max-images 20] [--llha-args "..." ...]
-    python benchmarks/bench_mapping.py --pooled 1000      # one folder of 1000 images of every scene, llha only
+    python benchmarks/bench_mapping.py --pooled 1000 [--keep DIR]  # 1000 images of every scene in one folder, llha only
 
 Per scene, on the same images (evenly spaced, ``--max-images``) and the same focal prior
 (``meta/intrinsics_prior.json``; ``--no-prior``: none on either side, llha without ``--K`` and
@@ -217,12 +217,15 @@ def main() -> None:
     ap.add_argument("--mapper-seeds", type=int, nargs="+", default=[],
                     help="also map every database with these seeds (mapper options as above)")  # fmt: skip
     ap.add_argument("--pooled", type=int, default=0, help="N images of every scene in one folder (llha only)")
+    ap.add_argument("--keep", type=Path, default=None,
+                    help="--pooled: work in this new folder, kept (for bench_mapping_verdict.py)")  # fmt: skip
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     if args.pooled:
         with tempfile.TemporaryDirectory(dir="/var/tmp") as tmp:
             extra = shlex.split((args.llha_args or [""])[0])
-            r = run_pooled(args.pooled, Path(tmp), args.threads, extra)
+            work = args.keep if args.keep is not None else Path(tmp)
+            r = run_pooled(args.pooled, work, args.threads, extra)
         print(f"pooled {r['n_images']} images: llha batch --colmap-db {r['pairs']} pairs ({r['verified']} verified) "
               f"in {r['batch_s']:.0f} s, mapping {r['map_s']:.0f} s, {r['models']} models, "
               f"{r['mixed_models']} with images of more than one scene")  # fmt: skip
