@@ -26,7 +26,12 @@ def dumps_json(obj) -> str:
     same float32 values), NaN and infinity as null. Tens of times faster than ``json.dumps``
     over ``tolist()`` on an 8000-keypoint result, whose encoding bounded ``llha batch``
     (``benchmarks/bench_documents.py``)."""
-    return orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY).decode()
+    return _json_bytes(obj).decode()
+
+
+def _json_bytes(obj, newline: bool = False) -> bytes:
+    """:func:`dumps_json`'s bytes (UTF-8, as orjson makes them), a newline appended if asked."""
+    return orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY | (orjson.OPT_APPEND_NEWLINE if newline else 0))
 
 
 def result_document(result) -> dict:
@@ -38,7 +43,7 @@ def result_document(result) -> dict:
 
 
 def write_json(path: str | Path, doc: dict) -> Path:
-    return atomic_write_bytes(path, (dumps_json(doc) + "\n").encode())
+    return atomic_write_bytes(path, _json_bytes(doc, newline=True))  # no str round trip: documents run to 1 MB
 
 
 def write_npz(path: str | Path, result) -> Path:
