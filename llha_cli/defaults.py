@@ -40,6 +40,11 @@ MIN_MAPPING_INLIERS = 15  # a verified pair links two images of the scene graph 
 # pair's when fewer than MIN_MAPPING_INLIERS are), so the mapper triangulates the surest matches
 # (io.colmap.database_inliers; measured with several mapper seeds: README, mapping, 0.11)
 MAPPING_INLIER_LOGIT = 2.0
+# --colmap-db verifies a pair only with at least this many pose inliers, on top of the learned verdict:
+# at 8000 keypoints the verdict (fitted at 2000) verified 10.4% of a pooled run's cross-scene pairs, 30
+# inliers with it 0.00% (98.2% of the correct pairs kept: benchmarks/mapping_verdict_0.12.txt); the GT
+# maps with it: README, mapping (0.13)
+MAPPING_MIN_VERIFIED_INLIERS = 30
 # How --colmap-db writes a camera given without lens distortion (inline K, 3x3 K, EXIF or the prior):
 # "radial" as COLMAP's own extractor does, SIMPLE_RADIAL with k1 = 0 that its bundle adjustment refines
 # (fern's median rotation error vs GT 0.136 -> 0.058 deg, COLMAP's own 0.056: README, mapping);

@@ -58,7 +58,10 @@ class MatcherConfig:
     keypoint budget on every image; higher leaves weak keypoints out: faster on texture-poor
     photos, less accurate on others, see :data:`~llha_cli.defaults.DEFAULT_SIFT_CONTRAST`);
     ``candidates``: which nearest-neighbour matches the network scores
-    (:func:`~llha_cli.features.candidate_mask`; ``llha batch --colmap-db``: ``mutual-or-ratio``).
+    (:func:`~llha_cli.features.candidate_mask`; ``llha batch --colmap-db``: ``mutual-or-ratio``);
+    ``min_verified_inliers``: a pair with fewer pose inliers is not verified, whatever its
+    confidence (None: 15, COLMAP's floor, under the learned verdict, 50 without it;
+    ``llha batch --colmap-db``: :data:`~llha_cli.defaults.MAPPING_MIN_VERIFIED_INLIERS`).
     """
 
     weights: str | None = None
@@ -76,6 +79,7 @@ class MatcherConfig:
     prior_focal_factor: float | None = None
     sift_contrast: float = DEFAULT_SIFT_CONTRAST
     candidates: str = "all"
+    min_verified_inliers: int | None = None
 
     def __post_init__(self):
         if self.weights is not None:
@@ -97,6 +101,8 @@ class MatcherConfig:
         if self.ransac_iterations is not None:
             _check_int("ransac_iterations", self.ransac_iterations, 1, MAX_SEED)  # a C int in OpenCV and PoseLib
         _check_int("seed", self.seed, 0, MAX_SEED)
+        if self.min_verified_inliers is not None:
+            _check_int("min_verified_inliers", self.min_verified_inliers, 0)
         if self.prior_focal_factor is not None and not (
             isinstance(self.prior_focal_factor, (int, float))
             and not isinstance(self.prior_focal_factor, bool)

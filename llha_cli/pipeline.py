@@ -363,6 +363,7 @@ class Matcher:
             "uncalibrated": self.uncalibrated,
             "nn_search": self.config.nn_search,
             "ransac_iterations": self.config.ransac_iterations,
+            "min_verified_inliers": self.config.min_verified_inliers,
             "prior_focal_factor": self.config.prior_focal_factor,
             "min_matches": MIN_MATCHES,
             "model": self.model.config.to_dict(),
@@ -458,10 +459,11 @@ class Matcher:
         inliers = np.asarray(inliers, bool)
         m = scored.matches
         features = verification_features(logits, m.ratio, m.mutual, network_inliers, inliers)
-        verdict = {}
+        verdict = {"min_verified_inliers": self.config.min_verified_inliers}
         if self.verification is not None:
-            verdict = {"confidence": self.verification.confidence(features),
-                       "min_confidence": self.verification.threshold}  # fmt: skip
+            verdict.update(
+                confidence=self.verification.confidence(features), min_confidence=self.verification.threshold
+            )
         geometry = classify_pair(pts1, pts2, inliers, intr1.K, intr2.K, R, t, **verdict)
         geometry.verification_features = dict(zip(VERIFICATION_FEATURES, map(float, features)))
         t_pose = time.perf_counter() - t0

@@ -129,7 +129,7 @@ def classify_pair(
     R: np.ndarray,
     t: np.ndarray,
     threshold_px: float = 4.0,
-    min_verified_inliers: int = MIN_VERIFIED_INLIERS,
+    min_verified_inliers: int | None = None,
     confidence: float | None = None,
     min_confidence: float = 0.5,
 ) -> PairGeometry:
@@ -138,7 +138,8 @@ def classify_pair(
     ``pts1_px``, ``pts2_px``: M x 2 matched keypoints (undistorted pixels); ``inliers``:
     M bool, the E inliers; ``threshold_px``: the homography's inlier threshold (COLMAP's
     default 4 px); ``R``, ``t``: the pose. The pair is not verified (``degenerate``) when
-    it has fewer than ``min_verified_inliers`` inliers or, with a learned ``confidence``
+    it has fewer than ``min_verified_inliers`` inliers (None: :data:`MIN_VERIFIED_INLIERS`,
+    or :data:`COLMAP_MIN_INLIERS` under a learned verdict) or, with a learned ``confidence``
     (:mod:`llha_cli.verification`), when that is below ``min_confidence``."""
     inliers = np.asarray(inliers, bool)
     n_e = int(inliers.sum())
@@ -152,11 +153,13 @@ def classify_pair(
     else:
         angle = 0.0
     parallax = angle >= MIN_TRIANGULATION_ANGLE_DEG
-    if confidence is not None and (confidence < min_confidence or n_e < COLMAP_MIN_INLIERS):
+    if min_verified_inliers is None:
+        min_verified_inliers = MIN_VERIFIED_INLIERS if confidence is None else COLMAP_MIN_INLIERS
+    if confidence is not None and (confidence < min_confidence or n_e < min_verified_inliers):
         config = "degenerate"
         warning = (
-            f"not verified: confidence {confidence:.2f} (at least {min_confidence:.2f} needed; {n_e} inliers); the "
-            "images may not show the same scene and the pose is unreliable"
+            f"not verified: confidence {confidence:.2f} (at least {min_confidence:.2f} needed), {n_e} inliers (at "
+            f"least {min_verified_inliers} needed); the images may not show the same scene and the pose is unreliable"
         )
     elif confidence is None and n_e < min_verified_inliers:
         config = "degenerate"

@@ -222,12 +222,13 @@ def test_colmap_db_maps_by_default_and_reports_a_graph_that_falls_apart(run_cli,
     assert doc["settings"]["ransac_iterations"] == 2000  # MAPPING_RANSAC_ITERATIONS
     assert doc["settings"]["sift_contrast"] == 1e-5  # weak keypoints kept: they map better (bench_mapping.py)
     assert doc["settings"]["candidates"] == "mutual-or-ratio"  # MAPPING_CANDIDATES
+    assert doc["settings"]["min_verified_inliers"] == 30  # MAPPING_MIN_VERIFIED_INLIERS
     assert doc["counts"]["matches"] < doc["counts"]["keypoints1"]  # not every NN match was scored
     assert [x for x in lines if x["status"] != "ok"] == [], proc.stderr
     assert "99_unrelated.png" in proc.stderr and "parts" in proc.stderr, proc.stderr
     assert (
         "21 pairs of 7 images, 8000 keypoints, approximate nearest-neighbour search, at most 2000 RANSAC "
-        "iterations, without intrinsics: prior"
+        "iterations, verified from 30 inliers, without intrinsics: prior"
     ) in proc.stderr
     # pair results alone keep the fast defaults
     out2 = tmp_path / "out2"
@@ -237,6 +238,7 @@ def test_colmap_db_maps_by_default_and_reports_a_graph_that_falls_apart(run_cli,
     settings2 = json.loads((out2 / lines2[0]["result"]).read_text())["settings"]
     assert settings2["max_keypoints"] == 2000 and settings2["ransac_iterations"] is None
     assert settings2["sift_contrast"] == 1e-5 and settings2["candidates"] == "all"
+    assert settings2["min_verified_inliers"] is None  # the verdict's own floor
     # the mapping iteration cap is PoseLib's: OpenCV's estimators keep their own
     out3 = tmp_path / "out3"
     run_cli("batch", five_pairs, "--out-dir", out3, "--weights", test_weights, "--colmap-db", tmp_path / "db3.db",

@@ -67,6 +67,19 @@ def test_few_inliers_is_degenerate():
     assert g.config == "degenerate" and g.colmap_config == 1 and "10 inliers" in g.warning
 
 
+def test_a_confident_pair_with_fewer_inliers_than_the_floor_is_not_verified():
+    rng = np.random.default_rng(4)
+    R, t = random_rotation(rng, 10), np.array([1.0, 0.0, 0.0])
+    p1, p2 = _project(_scene(rng, 40), R, t)
+    inl = np.zeros(40, bool)
+    inl[:20] = True
+    verdict = {"confidence": 0.9, "min_confidence": 0.2}
+    assert classify_pair(p1, p2, inl, K, K, R, t, **verdict).verified  # COLMAP's floor of 15 under the verdict
+    g = classify_pair(p1, p2, inl, K, K, R, t, min_verified_inliers=30, **verdict)
+    assert not g.verified and g.config == "degenerate" and "20 inliers (at least 30 needed)" in g.warning
+    assert not classify_pair(p1, p2, inl, K, K, R, t).verified  # no verdict: 50 inliers needed
+
+
 def test_an_image_matched_with_itself_warns_that_t_is_undetermined(example_dir):
     from llha_cli.pipeline import Matcher
 

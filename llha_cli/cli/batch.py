@@ -201,6 +201,7 @@ def batch(
                 f"{colmap_db}: {len(pairs)} pairs of {n_images} images, {config.max_keypoints} keypoints, "
                 f"{config.nn_search} nearest-neighbour search"
                 + (f", at most {config.ransac_iterations} RANSAC iterations" if config.ransac_iterations else "")
+                + (f", verified from {config.min_verified_inliers} inliers" if config.min_verified_inliers else "")
                 + f", without intrinsics: {config.uncalibrated}, cameras without distortion: {colmap_camera}"
                 + f", inliers written above logit {colmap_inlier_logit:g}"
             ),

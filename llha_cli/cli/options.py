@@ -24,6 +24,7 @@ from ..defaults import (
     DEFAULT_SIFT_CONTRAST,
     MAPPING_CANDIDATES,
     MAPPING_MAX_KEYPOINTS,
+    MAPPING_MIN_VERIFIED_INLIERS,
     MAPPING_NN_SEARCH,
     MAPPING_RANSAC_ITERATIONS,
     MAPPING_UNCALIBRATED,
@@ -123,6 +124,15 @@ RansacIterations = Annotated[
         f"OpenCV; {MAPPING_RANSAC_ITERATIONS} for PoseLib in batch --colmap-db).",
     ),
 ]
+MinVerifiedInliers = Annotated[
+    Optional[int],
+    typer.Option(
+        "--min-verified-inliers",
+        help="A pair with fewer pose inliers is not verified, whatever its confidence (default 15, COLMAP's floor; "
+        f"{MAPPING_MIN_VERIFIED_INLIERS} for batch --colmap-db, where 8000 keypoints leave more chance inliers).",
+        show_default=False,
+    ),
+]
 TransformThreshold = Annotated[
     float, typer.Option("--transform-threshold", help="Inlier threshold of the 2D transform fit (register), pixels.")
 ]
@@ -166,9 +176,10 @@ MATCHER_OPTIONS = (
     ("threshold", DeprecatedThreshold, None),
     ("ransac_threshold", RansacThreshold, DEFAULT_RANSAC_THRESHOLD_PX),
     ("ransac_iterations", RansacIterations, None),
+    ("min_verified_inliers", MinVerifiedInliers, None),
     ("seed", Seed, 0),
 )
-POSE_OPTIONS = ("uncalibrated", "robust", "ransac_threshold", "ransac_iterations")
+POSE_OPTIONS = ("uncalibrated", "robust", "ransac_threshold", "ransac_iterations", "min_verified_inliers")
 
 
 def with_matcher_options(pose: bool = True, mapping: bool = False):
@@ -178,9 +189,10 @@ def with_matcher_options(pose: bool = True, mapping: bool = False):
     before the command body runs). With ``mapping`` (``llha batch``), a run that writes
     ``--colmap-db`` (a map is wanted) takes the mapping defaults for the options not given:
     :data:`MAPPING_MAX_KEYPOINTS`, :data:`MAPPING_NN_SEARCH`, :data:`MAPPING_CANDIDATES`,
-    :data:`MAPPING_UNCALIBRATED` and :data:`MAPPING_RANSAC_ITERATIONS`; every other run
-    :data:`DEFAULT_MAX_KEYPOINTS`, the exact search, every candidate, ``auto`` and the
-    estimator's own iterations (so ``llha match --colmap-db`` gives the same pair result as
+    :data:`MAPPING_UNCALIBRATED`, :data:`MAPPING_RANSAC_ITERATIONS` and
+    :data:`MAPPING_MIN_VERIFIED_INLIERS`; every other run :data:`DEFAULT_MAX_KEYPOINTS`, the
+    exact search, every candidate, ``auto``, the estimator's own iterations and the verdict's
+    own inlier floor (so ``llha match --colmap-db`` gives the same pair result as
     without it)."""
     added = [
         inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation)
@@ -209,6 +221,8 @@ def with_matcher_options(pose: bool = True, mapping: bool = False):
                 options["uncalibrated"] = MAPPING_UNCALIBRATED if maps else "auto"
             if options.get("ransac_iterations") is None and maps and options.get("robust") in ("auto", "poselib"):
                 options["ransac_iterations"] = MAPPING_RANSAC_ITERATIONS  # PoseLib's cap; OpenCV keeps its 1000
+            if options.get("min_verified_inliers") is None and maps:
+                options["min_verified_inliers"] = MAPPING_MIN_VERIFIED_INLIERS
             return command(config=matcher_config(**options), **kwargs)
 
         wrapper.__signature__ = signature.replace(parameters=own + added)
@@ -232,6 +246,7 @@ def matcher_config(
     threshold: Optional[float] = None,
     ransac_threshold: float = DEFAULT_RANSAC_THRESHOLD_PX,
     ransac_iterations: Optional[int] = None,
+    min_verified_inliers: Optional[int] = None,
     seed: int = 0,
 ):
     """The command's :class:`~llha_cli.matcher_config.MatcherConfig` from its options, or a
@@ -246,7 +261,7 @@ def matcher_config(
             weights=weights, device=device, backend=backend, max_keypoints=max_keypoints, max_size=max_size,
             nn_search=nn_search, robust=robust, keep_logit=keep, ransac_threshold_px=ransac_threshold, seed=seed,
             ransac_iterations=ransac_iterations, uncalibrated=uncalibrated, sift_contrast=sift_contrast,
-            candidates=candidates,
+            candidates=candidates, min_verified_inliers=min_verified_inliers,
         )  # fmt: skip
     except ConfigError as e:
         fail(_as_option(str(e)))
@@ -261,6 +276,7 @@ _OPTION_NAMES = {
     "keep_logit": "--keep-logit",
     "ransac_threshold_px": "--ransac-threshold",
     "ransac_iterations": "--ransac-iterations",
+    "min_verified_inliers": "--min-verified-inliers",
     "robust method": "--robust",
     "backend": "--backend",
     "device": "--device",
