@@ -12,6 +12,11 @@ Prints, per signal, ROC-AUC for "a correct pose" over positives + negatives, and
 thresholds on it the share of negatives rejected and of correct positives kept.
 
     python benchmarks/bench_verification.py [--per-set 40] [--negatives 200] [--scene-negatives 150] [--out FILE.jsonl]
+        [--max-keypoints 8000 --candidates mutual-or-ratio --nn-search approximate --ransac-iterations 2000]
+
+Rows of several runs (``--out``, one per keypoint budget) are read back together with
+``--rows A.jsonl B.jsonl ...``: the held-out folds keep a pair in one fold at every budget,
+and the rates are printed per budget too; ``--fit FILE`` writes the model fitted on all rows.
 """
 
 from __future__ import annotations
@@ -98,6 +103,7 @@ def threshold_for_negatives(conf_neg: np.ndarray, reject: float) -> float:
 def signals(r) -> dict:
     top = np.sort(r.scores)[::-1]
     return {
+        "matches": int(len(r.scores)),
         "inliers": r.num_inliers,
         "network_inliers": r.num_network_inliers,
         "top50_logit": float(top[:50].mean()) if len(top) else -1e9,
@@ -115,6 +121,10 @@ def main() -> None:
     ap.add_argument("--scene-negatives", type=int, default=0, help="pairs of one scene that share no view")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--weights", type=Path, default=None, help="checkpoint (default: the bundled one)")
+    ap.add_argument("--max-keypoints", type=int, default=2000)
+    ap.add_argument("--candidates", default="all", help="all or mutual-or-ratio (batch --colmap-db)")
+    ap.add_argument("--nn-search", default="exact", help="exact or approximate (batch --colmap-db)")
+    ap.add_argument("--ransac-iterations", type=int, default=None)
     ap.add_argument("--out", type=Path, help="JSONL of every pair's signals")
     ap.add_argument("--rows", type=Path, nargs="+", help="read the signals from these JSONL (earlier --out) instead")
     ap.add_argument("--fit", type=Path, help="fit the verification model on every pair and write it here")
@@ -133,7 +143,9 @@ def main() -> None:
     sets = {s: read_pairs_jsonl(ROOT / s / "pairs.jsonl") for s in SETS if (ROOT / s / "pairs.jsonl").is_file()}
     if len(sets) < 2 and args.negatives:
         raise SystemExit(f"needs at least two sets under {ROOT}")
-    matcher = Matcher(weights=args.weights)
+    matcher = Matcher(weights=args.weights, max_keypoints=args.max_keypoints, candidates=args.candidates,
+                      nn_search=args.nn_search, ransac_iterations=args.ransac_iterations)  # fmt: skip
+    budget = f"{args.max_keypoints} keypoints, {args.candidates}, {args.nn_search}"
     rows = []
     for name, pairs in sets.items():
         for i in np.linspace(0, len(pairs) - 1, min(args.per_set, len(pairs))).round().astype(int):
@@ -145,6 +157,7 @@ def main() -> None:
                 continue
             err = max(rotation_error_deg(r.R, p.R), translation_error_deg(r.t, p.t))
             rows.append({"kind": "positive", "set": name, "correct": bool(err < 10), "err": err, **signals(r)})
+    n_positives = len(rows)
     rng = np.random.default_rng(args.seed)
     names = list(sets)
     for _ in range(args.negatives):
@@ -164,6 +177,8 @@ def main() -> None:
             rows.append({"kind": "negative", "set": f"scene:{scene}", "correct": False, "failed": True})
             continue
         rows.append({"kind": "negative", "set": f"scene:{scene}", "correct": False, **signals(r)})
+    for i, r in enumerate(rows):  # the same pair has the same index in every run (seeded), so one fold
+        r["index"], r["budget"] = i if i < n_positives else i - n_positives, budget
     if args.out:
         args.out.write_text("".join(json.dumps(r) + "\n" for r in rows))
     report(rows, args)
@@ -200,12 +215,13 @@ def report(rows: list[dict], args) -> None:
             print(f"  negatives from {name}: {int(m.sum())}, rejected by the verdict {100 * (~v[m]).mean():.1f}%,"
                   f" by inliers >= 15 {100 * (s[m] < 15).mean():.1f}%,"
                   f" by inliers >= 50 {100 * (s[m] < 50).mean():.1f}%")  # fmt: skip
+    missing = sorted({f for r in ok for f in FEATURES if f not in r["features"]})
+    if missing:
+        raise SystemExit(f"rows without the features {missing}: rerun them with this llha (--out)")
     X = np.array([[r["features"][f] for f in FEATURES] for r in ok])
-    # held out: two folds by pair order within each kind, fitted on one, measured on the other
-    order = np.zeros(len(ok), int)
-    for kind in (True, False):
-        idx = np.flatnonzero(neg == kind)
-        order[idx] = np.arange(len(idx)) % 2
+    # held out: two folds by pair index within each kind (a pair in one fold at every budget),
+    # fitted on one, measured on the other
+    order = np.array([r["index"] % 2 for r in ok])
     conf = np.zeros(len(ok))
     ths = []
     for fold in (0, 1):
@@ -234,6 +250,16 @@ def report(rows: list[dict], args) -> None:
             f"  held out at confidence >= {fixed:.1f}: negatives rejected {100 * (~acc[neg]).mean():.1f}%, "
             f"correct positives kept {100 * acc[label].mean():.1f}%"
         )
+    budgets = np.array([r.get("budget", "2000 keypoints, all, exact") for r in ok])
+    for name in sorted(set(budgets), key=lambda b: (int(b.split()[0]), b)):
+        m = budgets == name
+        acc = conf >= args.threshold
+        print(
+            f"  {name}: held-out ROC-AUC {roc_auc(conf[m], label[m]):.3f}; at confidence >= {args.threshold:g} "
+            f"negatives rejected {100 * (~acc[m & neg]).mean():.1f}%, correct positives kept "
+            f"{100 * acc[m & label].mean():.1f}%; inliers >= 30: {100 * (s[m & neg] < 30).mean():.1f}% / "
+            f"{100 * (s[m & label] >= 30).mean():.1f}%"
+        )
     bins = np.linspace(0, 1, 6)
     for lo, hi in zip(bins[:-1], bins[1:]):
         m = (conf >= lo) & (conf < hi if hi < 1 else conf <= hi)
@@ -245,8 +271,11 @@ def report(rows: list[dict], args) -> None:
         th = args.threshold
         fit_rates = {"negatives_rejected": float((conf_all[neg] < th).mean()),
                      "correct_positives_kept": float((conf_all[label] >= th).mean())}  # fmt: skip
-        fit = {"command": f"python benchmarks/bench_verification.py --per-set {args.per_set} --negatives "
+        fit = {"command": "python benchmarks/bench_verification.py --rows " + " ".join(map(str, args.rows or []))
+                          + f" --fit {args.fit}" if args.rows else
+                          f"python benchmarks/bench_verification.py --per-set {args.per_set} --negatives "
                           f"{args.negatives} --scene-negatives {args.scene_negatives} --fit {args.fit}",
+               "budgets": sorted(set(budgets)),
                "held_out_sweep": {f"{t:.1f}": [float((conf[neg] < t).mean()), float((conf[label] >= t).mean())]
                                   for t in (0.1, 0.2, 0.3, 0.4, 0.5)},
                "positives": int((~neg).sum()), "correct_positives": int(label.sum()), "negatives": int(neg.sum()),
