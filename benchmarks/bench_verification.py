@@ -272,7 +272,7 @@ def report(rows: list[dict], args) -> None:
         fit_rates = {"negatives_rejected": float((conf_all[neg] < th).mean()),
                      "correct_positives_kept": float((conf_all[label] >= th).mean())}  # fmt: skip
         fit = {"command": "python benchmarks/bench_verification.py --rows " + " ".join(map(str, args.rows or []))
-                          + f" --fit {args.fit}" if args.rows else
+                          + f" --threshold {args.threshold:g} --fit {args.fit}" if args.rows else
                           f"python benchmarks/bench_verification.py --per-set {args.per_set} --negatives "
                           f"{args.negatives} --scene-negatives {args.scene_negatives} --fit {args.fit}",
                "budgets": sorted(set(budgets)),
