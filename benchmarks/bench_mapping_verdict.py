@@ -10,8 +10,9 @@ error against GT) is under 10 deg. Prints, as issue 20's second target asks, the
 negatives verified and of correct positives verified: the run's own ``verified``, the learned
 confidence at several thresholds and the inlier count at several minimums, with the ROC-AUC
 of both signals. With ``--model``, the confidence is that model's, recomputed from the
-features each result file keeps (a feature the run's llha did not keep, ``log_matches``, from
-its counts), so a refitted verdict is measured on the run without matching again.
+features each result file keeps, so a refitted verdict is measured on the run without matching
+again (``benchmarks/mapping_verdict_0.13.txt`` was made at commit 6eb4022, whose verdict had a
+seventh feature, ``log_matches``, filled in from the files' match counts).
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ def main() -> None:
     def confidence(d: dict) -> float:
         if model is None:
             return d["confidence"]
-        f = {"log_matches": float(np.log1p(d["counts"]["matches"])), **d["geometry"]["verification_features"]}
+        f = d["geometry"]["verification_features"]
         return model.confidence(np.array([f[k] for k in FEATURES]))
 
     rows = [json.loads(x) for x in (args.pairs / "summary.jsonl").read_text().splitlines()]

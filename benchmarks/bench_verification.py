@@ -185,7 +185,7 @@ def main() -> None:
 
 
 def report(rows: list[dict], args) -> None:
-    from llha_cli.verification import FEATURES, VerificationModel
+    from llha_cli.verification import FEATURES, VerificationModel, load_verification_model
 
     ok = [r for r in rows if not r.get("failed")]
     label = np.array([r["correct"] for r in ok])
@@ -215,6 +215,17 @@ def report(rows: list[dict], args) -> None:
             print(f"  negatives from {name}: {int(m.sum())}, rejected by the verdict {100 * (~v[m]).mean():.1f}%,"
                   f" by inliers >= 15 {100 * (s[m] < 15).mean():.1f}%,"
                   f" by inliers >= 50 {100 * (s[m] < 50).mean():.1f}%")  # fmt: skip
+    shipped = load_verification_model()
+    if shipped is not None:  # the shipped verdict on these rows, with the inlier floors a MatcherConfig can set
+        budgets = np.array([r.get("budget", "2000 keypoints, all, exact") for r in ok])
+        c = np.array([shipped.confidence(np.array([r["features"][f] for f in FEATURES])) for r in ok])
+        for name in sorted(set(budgets), key=lambda b: (int(b.split()[0]), b)):
+            m = budgets == name
+            for floor in (15, 30):
+                v = (c >= shipped.threshold) & (s >= floor)
+                rates = f"{100 * v[m & neg].mean():.1f}% / {100 * v[m & label].mean():.1f}%"
+                print(f"  shipped verdict, {name}, at least {floor} inliers: negatives / correct positives "
+                      f"verified {rates}")  # fmt: skip
     missing = sorted({f for r in ok for f in FEATURES if f not in r["features"]})
     if missing:
         raise SystemExit(f"rows without the features {missing}: rerun them with this llha (--out)")

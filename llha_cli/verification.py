@@ -4,15 +4,18 @@ An inlier count alone cannot tell: 2000 raw nearest-neighbour matches of two unr
 photos always leave COLMAP's 15 "inliers" by chance, and a few dozen at 1 px. The
 signals here (:func:`verification_features`) also say *how* the inliers look: the
 network's scores on them, how many of them pass Lowe's ratio test or are mutual nearest
-neighbours, what share of the network-kept matches the pose explains, and how many matches
-were scored (one model for 2000 and 8000 keypoints: more candidates, more chance inliers).
+neighbours, and what share of the network-kept matches the pose explains.
 
 The verdict is a logistic model over those features (:class:`VerificationModel`),
-fitted by ``python benchmarks/bench_verification.py --rows ... --fit llha_cli/verification_model.json``
+fitted by ``python benchmarks/bench_verification.py --fit llha_cli/verification_model.json``
 on development positives (a pose error under 10 deg) and negatives (images of two
-different scenes, and views of one scene that share nothing) at several keypoint budgets, and shipped with the package; its output is the pair's
+different scenes) at 2000 keypoints, and shipped with the package; its output is the pair's
 ``confidence`` (0-1) and ``verified`` is ``confidence >= threshold``. Without the model
-file the rule is the inlier count (:data:`~llha_cli.two_view.MIN_VERIFIED_INLIERS`).
+file the rule is the inlier count (:data:`~llha_cli.two_view.MIN_VERIFIED_INLIERS`). Under it, a
+floor on the inliers (``MatcherConfig.min_verified_inliers``; 30 for mapping, where 8000
+keypoints and the mapping candidates let look-alike pairs through the confidence alone:
+README, "Mapping", 0.13; a refit with the number of scored matches as a feature did not do
+better there).
 """
 
 from __future__ import annotations
@@ -34,7 +37,6 @@ FEATURES = (
     "inlier_logit",  # mean network logit of the inliers (clipped to [-10, 10])
     "inlier_ratio_test",  # share of the inliers passing Lowe's ratio test
     "inlier_mutual",  # share of the inliers that are mutual nearest neighbours
-    "log_matches",  # log(1 + scored matches): chance inliers grow with them (2000 vs 8000 keypoints)
 )
 MODEL_FILE = "verification_model.json"
 
@@ -53,9 +55,9 @@ def verification_features(
         mutual_share = float(np.mean(np.asarray(mutual, bool)[inl]))
     else:
         logit, ratio_ok, mutual_share = -10.0, 0.0, 0.0
-    features = [np.log1p(n_inl), np.log1p(n_kept), n_inl / max(n_kept, 1), logit, ratio_ok, mutual_share,
-                np.log1p(len(inl))]  # fmt: skip
-    return np.array(features, np.float64)
+    return np.array(
+        [np.log1p(n_inl), np.log1p(n_kept), n_inl / max(n_kept, 1), logit, ratio_ok, mutual_share], np.float64
+    )
 
 
 @dataclass(frozen=True)

@@ -21,24 +21,23 @@ def test_features_of_a_clean_and_a_chance_fit():
     assert np.isclose(f["log_inliers"], np.log1p(200)) and f["inlier_logit"] == 3.0
     g = dict(zip(FEATURES, chance))
     assert g["inlier_ratio_test"] == 0.0 and g["inlier_logit"] == -3.0 and len(good) == len(FEATURES)
-    assert f["log_matches"] == g["log_matches"] == np.log1p(n)
     empty = verification_features(logits, ratio, mutual, kept, np.zeros(n, bool))
     assert np.all(np.isfinite(empty)) and empty[0] == 0.0
 
 
 def test_model_round_trip_and_monotone_confidence(tmp_path):
-    model = VerificationModel(weights=(2.0, 0, 0, 1.0, 0, 0, 0), bias=0.0, mean=(0.0,) * 7, std=(1.0,) * 7,
+    model = VerificationModel(weights=(2.0, 0, 0, 1.0, 0, 0), bias=0.0, mean=(0.0,) * 6, std=(1.0,) * 6,
                               threshold=0.5, fit={"command": "test"})  # fmt: skip
     path = tmp_path / "m.json"
     path.write_text(json.dumps(model.to_dict()))
     loaded = load_verification_model(str(path))
     assert loaded == model
-    lo, hi = np.zeros(7), np.r_[3.0, 0, 0, 2.0, 0, 0, 0]
+    lo, hi = np.zeros(6), np.r_[3.0, 0, 0, 2.0, 0, 0]
     assert 0 <= model.confidence(lo) == 0.5 < model.confidence(hi) <= 1
 
 
 def test_a_model_for_other_features_is_refused(tmp_path):
-    d = VerificationModel((1.0,) * 7, 0.0, (0.0,) * 7, (1.0,) * 7, 0.5, {}).to_dict()
+    d = VerificationModel((1.0,) * 6, 0.0, (0.0,) * 6, (1.0,) * 6, 0.5, {}).to_dict()
     d["features"] = ["inliers"]
     with pytest.raises(ValueError, match="features"):
         VerificationModel.from_dict(d)
