@@ -57,22 +57,22 @@ def test_plane_with_baseline_is_planar():
     assert g.colmap_config == 4
 
 
-def test_few_inliers_is_degenerate():
-    rng = np.random.default_rng(3)
+def _pair_with_inliers(seed: int, n_inliers: int, n: int = 40):
+    """A general two-view pair of ``n`` points, the first ``n_inliers`` of them marked inliers."""
+    rng = np.random.default_rng(seed)
     R, t = random_rotation(rng, 10), np.array([1.0, 0.0, 0.0])
-    p1, p2 = _project(_scene(rng, 40), R, t)
-    inl = np.zeros(40, bool)
-    inl[:10] = True
+    p1, p2 = _project(_scene(rng, n), R, t)
+    return p1, p2, np.arange(n) < n_inliers, R, t
+
+
+def test_few_inliers_is_degenerate():
+    p1, p2, inl, R, t = _pair_with_inliers(3, 10)
     g = classify_pair(p1, p2, inl, K, K, R, t)
     assert g.config == "degenerate" and g.colmap_config == 1 and "10 inliers" in g.warning
 
 
 def test_a_confident_pair_with_fewer_inliers_than_the_floor_is_not_verified():
-    rng = np.random.default_rng(4)
-    R, t = random_rotation(rng, 10), np.array([1.0, 0.0, 0.0])
-    p1, p2 = _project(_scene(rng, 40), R, t)
-    inl = np.zeros(40, bool)
-    inl[:20] = True
+    p1, p2, inl, R, t = _pair_with_inliers(4, 20)
     verdict = {"confidence": 0.9, "min_confidence": 0.2}
     assert classify_pair(p1, p2, inl, K, K, R, t, **verdict).verified  # COLMAP's floor of 15 under the verdict
     g = classify_pair(p1, p2, inl, K, K, R, t, min_verified_inliers=30, **verdict)
