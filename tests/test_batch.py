@@ -359,7 +359,7 @@ def test_results_from_before_a_setting_existed_resume_with_its_default():
     from llha_cli.engines.base import PairSpec, PairTask
 
     now = {"max_keypoints": 2000, "nn_search": "exact", "ransac_iterations": None, "prior_focal_factor": None,
-           "sift_contrast": 1e-5, "candidates": "all"}  # fmt: skip
+           "sift_contrast": 1e-5, "candidates": "all", "min_verified_inliers": None}  # fmt: skip
     pair = PairSpec("a.jpg", "b.jpg", Path("a.jpg"), Path("b.jpg"))
     doc_06 = {"settings": {"max_keypoints": 2000, "nn_search": "exact", "ransac_iterations": None}}
     doc_04 = {"settings": {"max_keypoints": 2000}}
@@ -372,6 +372,10 @@ def test_results_from_before_a_setting_existed_resume_with_its_default():
     del doc_07["settings"]["candidates"]  # and scored every candidate
     assert result_matches_run(doc_07, now, "sha", PairTask("register"), pair)
     assert not result_matches_run(doc_07, {**now, "sift_contrast": 0.01}, "sha", PairTask("register"), pair)
+    doc_012 = {"settings": {k: v for k, v in now.items() if k != "min_verified_inliers"}}
+    assert result_matches_run(doc_012, now, "sha", PairTask("register"), pair)  # the verdict's own floor
+    mapping = {**now, "min_verified_inliers": 30}  # 0.12's mapping results were verified from 15 inliers
+    assert not result_matches_run(doc_012, mapping, "sha", PairTask("register"), pair)
 
 
 def test_image_features_files_round_trip_without_pickle(five_pairs, tmp_path):
