@@ -190,6 +190,12 @@ def report(rows: list[dict], args) -> None:
     ok = [r for r in rows if not r.get("failed")]
     label = np.array([r["correct"] for r in ok])
     neg = np.array([r["kind"] == "negative" for r in ok])
+    budgets = np.array([r.get("budget", "2000 keypoints, all, exact") for r in ok])
+    budget_names = sorted(set(budgets), key=lambda b: (int(b.split()[0]), b))  # by keypoint count
+    missing = sorted({f for r in ok for f in FEATURES if f not in r["features"]})
+    if missing:
+        raise SystemExit(f"rows without the features {missing}: rerun them with this llha (--out)")
+    X = np.array([[r["features"][f] for f in FEATURES] for r in ok])
     print(
         f"{int((~neg).sum())} positives ({int(label.sum())} with a correct pose), {int(neg.sum())} negatives; "
         f"{len(rows) - len(ok)} pairs failed outright (no pose: counted as rejected)"
@@ -217,19 +223,14 @@ def report(rows: list[dict], args) -> None:
                   f" by inliers >= 50 {100 * (s[m] < 50).mean():.1f}%")  # fmt: skip
     shipped = load_verification_model()
     if shipped is not None:  # the shipped verdict on these rows, with the inlier floors a MatcherConfig can set
-        budgets = np.array([r.get("budget", "2000 keypoints, all, exact") for r in ok])
-        c = np.array([shipped.confidence(np.array([r["features"][f] for f in FEATURES])) for r in ok])
-        for name in sorted(set(budgets), key=lambda b: (int(b.split()[0]), b)):
+        c = np.array([shipped.confidence(x) for x in X])
+        for name in budget_names:
             m = budgets == name
             for floor in (15, 30):
                 v = (c >= shipped.threshold) & (s >= floor)
                 rates = f"{100 * v[m & neg].mean():.1f}% / {100 * v[m & label].mean():.1f}%"
                 print(f"  shipped verdict, {name}, at least {floor} inliers: negatives / correct positives "
                       f"verified {rates}")  # fmt: skip
-    missing = sorted({f for r in ok for f in FEATURES if f not in r["features"]})
-    if missing:
-        raise SystemExit(f"rows without the features {missing}: rerun them with this llha (--out)")
-    X = np.array([[r["features"][f] for f in FEATURES] for r in ok])
     # held out: two folds by pair index within each kind (a pair in one fold at every budget),
     # fitted on one, measured on the other
     order = np.array([r["index"] % 2 for r in ok])
@@ -261,10 +262,9 @@ def report(rows: list[dict], args) -> None:
             f"  held out at confidence >= {fixed:.1f}: negatives rejected {100 * (~acc[neg]).mean():.1f}%, "
             f"correct positives kept {100 * acc[label].mean():.1f}%"
         )
-    budgets = np.array([r.get("budget", "2000 keypoints, all, exact") for r in ok])
-    for name in sorted(set(budgets), key=lambda b: (int(b.split()[0]), b)):
+    acc = conf >= args.threshold
+    for name in budget_names:
         m = budgets == name
-        acc = conf >= args.threshold
         print(
             f"  {name}: held-out ROC-AUC {roc_auc(conf[m], label[m]):.3f}; at confidence >= {args.threshold:g} "
             f"negatives rejected {100 * (~acc[m & neg]).mean():.1f}%, correct positives kept "
@@ -286,7 +286,7 @@ def report(rows: list[dict], args) -> None:
                           + f" --threshold {args.threshold:g} --fit {args.fit}" if args.rows else
                           f"python benchmarks/bench_verification.py --per-set {args.per_set} --negatives "
                           f"{args.negatives} --scene-negatives {args.scene_negatives} --fit {args.fit}",
-               "budgets": sorted(set(budgets)),
+               "budgets": sorted(budget_names),
                "held_out_sweep": {f"{t:.1f}": [float((conf[neg] < t).mean()), float((conf[label] >= t).mean())]
                                   for t in (0.1, 0.2, 0.3, 0.4, 0.5)},
                "positives": int((~neg).sum()), "correct_positives": int(label.sum()), "negatives": int(neg.sum()),
