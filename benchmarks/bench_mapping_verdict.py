@@ -1,7 +1,7 @@
 """Does the verdict hold at the mapping settings? Negatives and positives from one pooled
 ``llha batch --colmap-db`` run (``bench_mapping.py --pooled N --keep DIR``).
 
-    python benchmarks/bench_mapping_verdict.py DIR/pairs [--model llha_cli/verification_model.json]
+    python benchmarks/bench_mapping_verdict.py DIR/pairs [--model llha_cli/verification_model.json] [--out ROWS]
 
 Negatives: the pairs of images of two different scenes (the pooled run pairs them by
 retrieval, so they are the look-alikes). Positives: the pairs within a scene that has
@@ -12,7 +12,9 @@ confidence at several thresholds and the inlier count at several minimums, with 
 of both signals. With ``--model``, the confidence is that model's, recomputed from the
 features each result file keeps, so a refitted verdict is measured on the run without matching
 again (``benchmarks/mapping_verdict_0.13.txt`` was made at commit 6eb4022, whose verdict had a
-seventh feature, ``log_matches``, filled in from the files' match counts).
+seventh feature, ``log_matches``, filled in from the files' match counts). ``--out`` writes the
+labelled pairs as ``bench_verification.py`` rows, so ``--rows`` reports and refits on them beside
+the development rows (``benchmarks/verification_pooled_0.14.txt``).
 """
 
 from __future__ import annotations
@@ -38,41 +40,67 @@ def roc_auc(pos: np.ndarray, neg: np.ndarray) -> float:
     return float((ranks[: len(pos)].sum() - len(pos) * (len(pos) + 1) / 2) / (len(pos) * len(neg)))
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("pairs", type=Path, help="the pooled batch's --out-dir (summary.jsonl and the result files)")
-    ap.add_argument("--model", type=Path, help="a verification model file: its confidence instead of the run's")
-    args = ap.parse_args()
-    model = VerificationModel.from_dict(json.loads(args.model.read_text())) if args.model else None
-
-    def confidence(d: dict) -> float:
-        if model is None:
-            return d["confidence"]
-        f = d["geometry"]["verification_features"]
-        return model.confidence(np.array([f[k] for k in FEATURES]))
-
-    rows = [json.loads(x) for x in (args.pairs / "summary.jsonl").read_text().splitlines()]
+def pooled_rows(pairs: Path) -> list[dict]:
+    """The pooled run's labelled pairs as ``bench_verification.py`` rows: ``negative`` for
+    two scenes, ``positive`` (with ``err``, ``correct`` below :data:`POSE_OK_DEG`) for two
+    images of a scene with GT cameras; pairs of other scenes are left out. ``index`` is the
+    position of the first image's scene among the scenes, so ``bench_verification.py``'s
+    two folds (``index % 2``) split the run by scene; ``set`` names the scene(s)."""
+    rows = [json.loads(x) for x in (pairs / "summary.jsonl").read_text().splitlines()]
+    scenes = sorted({r["image1"].split("__", 1)[0] for r in rows} | {r["image2"].split("__", 1)[0] for r in rows})
     gt: dict[str, dict] = {}
-    neg, pos = [], []  # (confidence, inliers, verified[, pose error])
+    out = []
     for r in rows:
         if r["status"] != "ok":
             continue
         (s1, n1), (s2, n2) = r["image1"].split("__", 1), r["image2"].split("__", 1)
-        if s1 != s2:
-            d = json.loads((args.pairs / r["result"]).read_text())
-            neg.append((confidence(d), d["counts"]["inliers"], r["verified"]))
+        if s1 == s2:
+            if s1 not in gt:
+                f = ROOT / s1 / "meta" / "gt_cameras.json"
+                gt[s1] = json.loads(f.read_text())["images"] if f.is_file() else {}
+            if n1 not in gt[s1] or n2 not in gt[s1]:
+                continue
+        d = json.loads((pairs / r["result"]).read_text())
+        row = {"kind": "negative", "set": f"{s1}+{s2}", "correct": False}
+        if d.get("pose") is None or d.get("geometry") is None:  # no pose: never verified
+            row.update(kind="positive" if s1 == s2 else "negative", failed=True, index=scenes.index(s1))
+            out.append(row)
             continue
-        if s1 not in gt:
-            f = ROOT / s1 / "meta" / "gt_cameras.json"
-            gt[s1] = json.loads(f.read_text())["images"] if f.is_file() else {}
-        if n1 not in gt[s1] or n2 not in gt[s1]:
-            continue
-        a, b = gt[s1][n1], gt[s1][n2]
-        R = np.array(b["R"]) @ np.array(a["R"]).T
-        t = np.ravel(b["t"]) - R @ np.ravel(a["t"])
-        d = json.loads((args.pairs / r["result"]).read_text())
-        err = max(rotation_error_deg(np.array(d["pose"]["R"]), R), translation_error_deg(np.array(d["pose"]["t"]), t))
-        pos.append((confidence(d), d["counts"]["inliers"], r["verified"], err))
+        if s1 == s2:
+            a, b = gt[s1][n1], gt[s1][n2]
+            R = np.array(b["R"]) @ np.array(a["R"]).T
+            t = np.ravel(b["t"]) - R @ np.ravel(a["t"])
+            err = max(rotation_error_deg(np.array(d["pose"]["R"]), R),
+                      translation_error_deg(np.array(d["pose"]["t"]), t))  # fmt: skip
+            row = {"kind": "positive", "set": s1, "correct": bool(err < POSE_OK_DEG), "err": float(err)}
+        row.update(matches=d["counts"]["matches"], inliers=d["counts"]["inliers"],
+                   network_inliers=d["counts"]["network_inliers"], verified=r["verified"],
+                   confidence=d["confidence"], features=d["geometry"]["verification_features"],
+                   index=scenes.index(s1), budget="8000 keypoints, pooled mapping run")  # fmt: skip
+        out.append(row)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("pairs", type=Path, help="the pooled batch's --out-dir (summary.jsonl and the result files)")
+    ap.add_argument("--model", type=Path, help="a verification model file: its confidence instead of the run's")
+    ap.add_argument("--out", type=Path, help="the pairs as bench_verification.py rows (JSONL), for --rows")
+    args = ap.parse_args()
+    model = VerificationModel.from_dict(json.loads(args.model.read_text())) if args.model else None
+
+    def confidence(r: dict) -> float:
+        if model is None:
+            return r["confidence"]
+        return model.confidence(np.array([r["features"][k] for k in FEATURES]))
+
+    rows = pooled_rows(args.pairs)
+    if args.out:
+        args.out.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    scored = [r for r in rows if not r.get("failed")]  # a pair without a pose is never verified
+    neg = [(confidence(r), r["inliers"], r["verified"]) for r in scored if r["kind"] == "negative"]
+    neg += [(0.0, 0, False)] * sum(r["kind"] == "negative" and bool(r.get("failed")) for r in rows)
+    pos = [(confidence(r), r["inliers"], r["verified"], r["err"]) for r in scored if r["kind"] == "positive"]
     neg_a, pos_a = np.array(neg, float), np.array(pos, float)
     good = pos_a[pos_a[:, 3] < POSE_OK_DEG]
     print(f"negatives (pairs of two scenes): {len(neg_a)}; pairs of GT scenes: {len(pos_a)}, "

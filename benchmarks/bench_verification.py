@@ -100,6 +100,21 @@ def threshold_for_negatives(conf_neg: np.ndarray, reject: float) -> float:
     return float(min(max(s[k] + 1e-6, 0.05), 0.999)) if len(s) else 0.5
 
 
+def reliability_table(conf: np.ndarray, correct: np.ndarray, groups: np.ndarray, names: list[str]) -> str:
+    """Markdown: per confidence decile, pairs and the share with a correct pose, per group and in all."""
+    edges = np.linspace(0, 1, 11)
+    cols = [*names, "all"]
+    lines = ["| confidence | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        in_bin = (conf >= lo) & ((conf < hi) if hi < 1 else (conf <= hi))
+        cells = []
+        for g in cols:
+            m = in_bin & ((groups == g) if g != "all" else True)
+            cells.append(f"{int(m.sum())}: {100 * correct[m].mean():.0f}%" if m.any() else "-")
+        lines.append(f"| {lo:.1f}-{hi:.1f} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def signals(r) -> dict:
     top = np.sort(r.scores)[::-1]
     return {
@@ -200,9 +215,10 @@ def report(rows: list[dict], args) -> None:
         f"{int((~neg).sum())} positives ({int(label.sum())} with a correct pose), {int(neg.sum())} negatives; "
         f"{len(rows) - len(ok)} pairs failed outright (no pose: counted as rejected)"
     )
-    for key in ("inliers", "network_inliers", "top50_logit"):
-        s = np.array([r[key] for r in ok], float)
-        print(f"{key:16s} ROC-AUC {roc_auc(s, label):.3f}")
+    for key in ("inliers", "network_inliers", "top50_logit"):  # the pooled run's rows have no top50_logit
+        has = np.array([key in r for r in ok])
+        s = np.array([r.get(key, np.nan) for r in ok], float)
+        print(f"{key:16s} ROC-AUC {roc_auc(s[has], label[has]):.3f} ({int(has.sum())} pairs)")
     s = np.array([r["inliers"] for r in ok], float)
     for th in (15, 30, 50, 80):
         acc = s >= th
@@ -231,6 +247,8 @@ def report(rows: list[dict], args) -> None:
                 rates = f"{100 * v[m & neg].mean():.1f}% / {100 * v[m & label].mean():.1f}%"
                 print(f"  shipped verdict, {name}, at least {floor} inliers: negatives / correct positives "
                       f"verified {rates}")  # fmt: skip
+        print("  shipped confidence, calibration (issue 20: of pairs given 0.9, about 90% with a correct pose):")
+        print(reliability_table(c, label, budgets, budget_names))
     # held out: two folds by pair index within each kind (a pair in one fold at every budget),
     # fitted on one, measured on the other
     order = np.array([r["index"] % 2 for r in ok])
