@@ -26,9 +26,7 @@ from .camera import Intrinsics, load_intrinsics
 from .defaults import (
     DEFAULT_REGISTER_THRESHOLD_PX,
     DEFAULT_SIFT_CONTRAST,
-    MAPPING_EXHAUSTIVE_MAX_IMAGES,
-    MAPPING_RETRIEVAL,
-    MAPPING_WINDOW,
+    MAPPING_PAIRING,
 )
 from .engines import get_engine
 from .engines.base import PAIR_ERRORS, EngineError, EngineJob, PairOutcome, PairSpec, PairTask
@@ -47,6 +45,7 @@ __all__ = [
     "PairTask",
     "folder_images",
     "folder_pairs",
+    "mapping_pairing",
     "mapping_pairs",
     "read_pairs_file",
     "run_batch",
@@ -87,14 +86,23 @@ def _image_pairs(images: list[Path], exhaustive: bool = False, window: int | Non
     return [PairSpec(images[i].name, images[j].name, images[i], images[j]) for i, j in sorted(pairs)]
 
 
+def mapping_pairing(n_images: int) -> tuple[int | None, int | None]:
+    """``(window, retrieval)`` of the :data:`MAPPING_PAIRING` tier of a folder of
+    ``n_images``; ``(None, None)``: all pairs."""
+    for size, window, retrieval in MAPPING_PAIRING:
+        if size is None or n_images <= size:
+            return window, retrieval
+    raise AssertionError("MAPPING_PAIRING ends with an unbounded tier")
+
+
 def mapping_pairs(folder: Path) -> list[PairSpec]:
-    """The pairs ``--colmap-db`` matches by default: all of them up to
-    :data:`MAPPING_EXHAUSTIVE_MAX_IMAGES` images, beyond that each image with the next
-    :data:`MAPPING_WINDOW` by name and its :data:`MAPPING_RETRIEVAL` most similar images."""
+    """The pairs ``--colmap-db`` matches by default (:func:`mapping_pairing`): all of them in
+    small folders, else each image with the next images by name and its most similar."""
     images = folder_images(folder)
-    if len(images) <= MAPPING_EXHAUSTIVE_MAX_IMAGES:
+    window, retrieval = mapping_pairing(len(images))
+    if window is None:
         return _image_pairs(images, exhaustive=True)
-    return _image_pairs(images, window=MAPPING_WINDOW, retrieval=MAPPING_RETRIEVAL)
+    return _image_pairs(images, window=window, retrieval=retrieval)
 
 
 def read_pairs_file(path: Path, image_dir: Path | None = None) -> list[PairSpec]:

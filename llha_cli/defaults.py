@@ -32,9 +32,28 @@ MAPPING_UNCALIBRATED = "prior"
 # PoseLib's iteration cap per pair (20,000 otherwise): at 8000 keypoints most pairs of a scene
 # ran to the cap, and 2000 verified as many pairs in a sixth of the time (README, mapping)
 MAPPING_RANSAC_ITERATIONS = 2000
-MAPPING_EXHAUSTIVE_MAX_IMAGES = 100
-MAPPING_WINDOW = 10  # above that: each image with the next 10 by name
-MAPPING_RETRIEVAL = 20  # and with its 20 most similar images (llha_cli.retrieval)
+# The pairs --colmap-db matches in a folder of N images: the first tier with N <= its size, as (size, window,
+# retrieval); window None = all pairs. Up to 20 images all pairs; up to 100 each image with the next 5 by name
+# and its 10 most similar (llha_cli.retrieval): at 30 images of the seven GT scenes as many images registered
+# as with all pairs, the errors within the mapper's spread, the database in 0.75x the time (README, mapping,
+# 0.14); beyond, the next 10 and the 20 most similar (measured on 1000 pooled images: README, mapping, 0.12)
+MAPPING_PAIRING: tuple[tuple[int | None, int | None, int | None], ...] = (
+    (20, None, None),
+    (100, 5, 10),
+    (None, 10, 20),
+)
+
+
+def mapping_pairing_text() -> str:
+    """:data:`MAPPING_PAIRING` in words, for ``--help``."""
+    parts, low = [], 0
+    for size, window, retrieval in MAPPING_PAIRING:
+        what = "all pairs" if window is None else f"each image with the next {window} and its {retrieval} most similar"
+        parts.append(f"{what} {f'up to {size} images' if size is not None else f'above {low} images'}")
+        low = size
+    return "; ".join(parts)
+
+
 MIN_MAPPING_INLIERS = 15  # a verified pair links two images of the scene graph (COLMAP's min_num_inliers)
 # The two-view inliers --colmap-db writes: the pose inliers whose network logit is above this (all of a
 # pair's when fewer than MIN_MAPPING_INLIERS are), so the mapper triangulates the surest matches

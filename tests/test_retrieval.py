@@ -44,10 +44,10 @@ def test_mapping_pairs_switch_from_all_pairs_to_window_and_retrieval(tmp_path, m
 
     for i in range(6):
         cv2.imwrite(str(tmp_path / f"{i}.png"), random_texture(120, 160, seed=i))
-    assert len(batch.mapping_pairs(tmp_path)) == 15  # up to MAPPING_EXHAUSTIVE_MAX_IMAGES: all pairs
-    monkeypatch.setattr(batch, "MAPPING_EXHAUSTIVE_MAX_IMAGES", 5)
-    monkeypatch.setattr(batch, "MAPPING_WINDOW", 1)
-    monkeypatch.setattr(batch, "MAPPING_RETRIEVAL", 2)
+    assert len(batch.mapping_pairs(tmp_path)) == 15  # a small folder: all pairs
+    assert batch.mapping_pairing(20) == (None, None) and batch.mapping_pairing(21) == (5, 10)
+    assert batch.mapping_pairing(100) == (5, 10) and batch.mapping_pairing(101) == (10, 20)
+    monkeypatch.setattr(batch, "MAPPING_PAIRING", ((5, None, None), (None, 1, 2)))
     got = {(p.name1, p.name2) for p in batch.mapping_pairs(tmp_path)}
     want = {(p.name1, p.name2) for p in folder_pairs(tmp_path, window=1, retrieval=2)}
     assert got == want and len(got) < 15

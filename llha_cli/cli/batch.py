@@ -11,14 +11,12 @@ from ..defaults import (
     DEFAULT_COLMAP_CAMERA_MODEL,
     DEFAULT_REGISTER_THRESHOLD_PX,
     ENGINES,
-    MAPPING_EXHAUSTIVE_MAX_IMAGES,
     MAPPING_INLIER_LOGIT,
     MAPPING_MAX_KEYPOINTS,
-    MAPPING_RETRIEVAL,
-    MAPPING_WINDOW,
     MIN_MAPPING_INLIERS,
     REGISTRATION_MODELS,
     SELF_CALIBRATION_PAIRS,
+    mapping_pairing_text,
 )
 from . import common
 from . import options as o
@@ -64,9 +62,8 @@ def _pairs(
 def batch(
     folder: Optional[Path] = typer.Argument(
         None,
-        help="A folder of images (default pairs: consecutive by sorted name; with --colmap-db all pairs up to "
-        f"{MAPPING_EXHAUSTIVE_MAX_IMAGES} images, else each with the next {MAPPING_WINDOW} and its "
-        f"{MAPPING_RETRIEVAL} most similar).",
+        help="A folder of images (default pairs: consecutive by sorted name; with --colmap-db "
+        f"{mapping_pairing_text()}).",
     ),
     pairs_file: Optional[Path] = typer.Option(
         None, "--pairs", help="Pairs file: 'img1 img2 [K1 (9 numbers) K2 (9 numbers)]' per line."
@@ -114,8 +111,7 @@ def batch(
         None,
         "--colmap-db",
         help="Add every ok pair to a COLMAP database. For mapping, the options not given take the mapping "
-        f"defaults: {MAPPING_MAX_KEYPOINTS} keypoints, approximate NN search, every pair up to "
-        f"{MAPPING_EXHAUSTIVE_MAX_IMAGES} images, "
+        f"defaults: {MAPPING_MAX_KEYPOINTS} keypoints, approximate NN search, {mapping_pairing_text()}, "
         "at most 2000 PoseLib iterations, --uncalibrated prior with a self-calibrated focal length, "
         "SIMPLE_RADIAL cameras.",
     ),
