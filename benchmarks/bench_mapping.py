@@ -11,7 +11,7 @@ COLMAP with its own guess, as a new user runs them):
 - **COLMAP**: pycolmap SIFT (``--colmap-features``, default 8192: COLMAP's own), exhaustive matching and its geometric
   verification, incremental mapping (``llha_cli.data.sfm.reconstruct_scene``);
 - **llha**: ``llha batch FOLDER --K f,f,cx,cy --colmap-db DB`` (its mapping defaults:
-  every pair up to 100 images, 8000 keypoints, approximate NN search; ``--llha-args`` adds
+  all pairs up to 20 images, window + retrieval above, 8000 keypoints, approximate NN search; ``--llha-args`` adds
   options), then the same incremental mapping on that database alone.
 
 Prints registered images, 3-D points, the median relative-rotation error of the registered

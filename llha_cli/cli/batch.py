@@ -192,9 +192,12 @@ def batch(
     db = common.open_colmap(colmap_db, colmap_camera, colmap_inlier_logit)
     if colmap_db is not None and not quiet:
         n_images = len({p.path1 for p in pairs} | {p.path2 for p in pairs})
+        n_all = n_images * (n_images - 1) // 2
         common.err().print(
             escape(
-                f"{colmap_db}: {len(pairs)} pairs of {n_images} images, {config.max_keypoints} keypoints, "
+                f"{colmap_db}: {len(pairs)} pairs of {n_images} images"
+                + (f" (of {n_all}: --exhaustive matches all)" if len(pairs) < n_all else "")
+                + f", {config.max_keypoints} keypoints, "
                 f"{config.nn_search} nearest-neighbour search"
                 + (f", at most {config.ransac_iterations} RANSAC iterations" if config.ransac_iterations else "")
                 + (f", verified from {config.min_verified_inliers} inliers" if config.min_verified_inliers else "")

@@ -1,0 +1,116 @@
+"""The network's scores in the pose's final refinement (issue 20's estimator lever): does a
+score-weighted refinement of llha's default pose beat the default?
+
+    python benchmarks/bench_refinement.py [--feature-cache DIR] [--max-pairs 60] [--max-keypoints 2000] [--seeds 0 1 2]
+
+Every variant starts from llha's default pose (``--robust auto``: logit > 0, PoseLib PROSAC by
+logit, 1 px, its LO and final refinement on the inliers) and refines it again with PoseLib's
+non-linear relative-pose refinement (Sampson error, ``--loss`` of scale ``--scale`` px):
+
+- ``default``: no second refinement (what ``llha match`` returns);
+- ``kept``: over every match the network keeps (logit > 0), each once;
+- ``kept, weighted``: the same, a match counted ``1 + floor(min(logit, 3))`` times (weights 1-4:
+  PoseLib's refinement takes no weights, so a weight is a repeat);
+- ``inliers, weighted``: only the default pose's inliers, weighted the same way;
+- ``poselib ratio``: PoseLib on ratio-test matches, the classical reference.
+
+AUC@10 (%) per development set of ``../shared/data/realpairs``, mean over RANSAC seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+from bench_frontier import ROOT, SETS, evenly_spaced, print_variant_table, seed_mean_auc
+
+from llha_cli.checkpoint import default_weights_path, load_network
+from llha_cli.data.realpairs import read_pairs_jsonl, record_from_gt_pair
+from llha_cli.evaluation.methods import pose_error, run_method
+from llha_cli.feature_cache import FeatureCache
+from llha_cli.geometry import denormalize_keypoints
+from llha_cli.robust.poselib_fits import poselib_camera
+from llha_cli.robust.registry import PoseEstimate
+
+
+def score_repeats(logits: np.ndarray, top: float = 3.0) -> np.ndarray:
+    """How many times each match enters the refinement: ``1 + floor(clip(logit, 0, top))``."""
+    return 1 + np.floor(np.clip(logits, 0, top)).astype(int)
+
+
+def refine(rec, est: PoseEstimate, use: np.ndarray, repeats: np.ndarray, loss: str, scale_px: float) -> PoseEstimate:
+    """PoseLib's refinement of ``est`` over the matches ``use``, each ``repeats`` times; ``est`` on failure."""
+    import poselib
+
+    idx = np.repeat(np.flatnonzero(use), repeats[use])
+    if len(idx) < 8:
+        return est
+    corr = rec.corr.astype(np.float64)[idx]
+    init = poselib.CameraPose()
+    init.R, init.t = est.R, est.t
+    opts = {"loss_type": loss, "loss_scale": float(scale_px), "max_iterations": 100}
+    try:
+        pose, _ = poselib.refine_relative_pose(denormalize_keypoints(corr[:, :2], rec.K1),
+                                               denormalize_keypoints(corr[:, 2:4], rec.K2), init,
+                                               poselib_camera(rec.K1), poselib_camera(rec.K2), opts)  # fmt: skip
+    except Exception:
+        return est
+    R, t = np.asarray(pose.R), np.asarray(pose.t).reshape(3)
+    n = np.linalg.norm(t)
+    if not (np.all(np.isfinite(R)) and np.isfinite(n) and n > 0):
+        return est
+    return PoseEstimate(est.E, R, t / n, est.inliers)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--weights", type=Path, default=None)
+    ap.add_argument("--max-keypoints", type=int, default=2000)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--feature-cache", type=Path, default=None)
+    ap.add_argument("--sets", nargs="+", default=list(SETS))
+    ap.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per set (evenly spaced)")
+    ap.add_argument("--loss", default="CAUCHY", help="PoseLib loss: CAUCHY, HUBER, TRUNCATED, TRIVIAL")
+    ap.add_argument("--scale", type=float, default=1.0, help="the loss scale in pixels")
+    args = ap.parse_args()
+    weights = args.weights or default_weights_path()
+    model = load_network(weights, backend="numpy")
+    cache = FeatureCache(args.feature_cache, args.max_keypoints)
+    print(f"weights {weights}, SIFT {args.max_keypoints}, seeds {args.seeds}, refinement {args.loss} "
+          f"{args.scale:g} px; AUC@10 (%), mean over seeds", flush=True)  # fmt: skip
+    t0 = time.perf_counter()
+    table: dict[str, dict[str, float]] = {}
+    for s in args.sets:
+        path = ROOT / s / "pairs.jsonl"
+        if not path.is_file():
+            continue
+        gt = read_pairs_jsonl(path)
+        if args.max_pairs:
+            gt = evenly_spaced(gt, args.max_pairs)
+        errors: dict[str, dict[int, list[float]]] = {}
+        for pair in gt:
+            rec = record_from_gt_pair(pair, cache)
+            raw, E = model.score(rec.corr, rec.side)
+            logits = np.asarray(raw, np.float64)
+            kept, ones, reps = logits > 0, np.ones(len(logits), int), score_repeats(logits)
+            for seed in args.seeds:
+                est = run_method("llha:auto", rec, logits, np.asarray(E, np.float64), seed=seed)[0]
+                poses = {"default": est}
+                if est is not None:
+                    poses["kept"] = refine(rec, est, kept, ones, args.loss, args.scale)
+                    poses["kept, weighted"] = refine(rec, est, kept, reps, args.loss, args.scale)
+                    poses["inliers, weighted"] = refine(rec, est, est.inliers & kept, reps, args.loss, args.scale)
+                else:
+                    poses.update({"kept": None, "kept, weighted": None, "inliers, weighted": None})
+                poses["poselib ratio"] = run_method("poselib", rec, None, None, seed=seed)[0]
+                for name, p in poses.items():
+                    errors.setdefault(name, {}).setdefault(seed, []).append(max(pose_error(p, rec)[:2]))
+        table[s] = seed_mean_auc(errors)
+        print(f"{s}: {len(gt)} pairs, {time.perf_counter() - t0:.0f} s", flush=True)
+    print_variant_table(table)
+
+
+if __name__ == "__main__":
+    main()
