@@ -42,6 +42,16 @@ def evenly_spaced(pairs: list, per_set: int) -> list:
     return [pairs[i] for i in idx]
 
 
+def development_sets(sets: list[str], max_pairs: int | None = None):
+    """``(name, pairs)`` of each of ``sets`` found under :data:`ROOT`, at most ``max_pairs`` of a
+    set (:func:`evenly_spaced`); the sets not found are left out."""
+    for name in sets:
+        path = ROOT / name / "pairs.jsonl"
+        if path.is_file():
+            pairs = read_pairs_jsonl(path)
+            yield name, evenly_spaced(pairs, max_pairs) if max_pairs else pairs
+
+
 def seed_mean_auc(errors: dict[str, dict[int, list[float]]]) -> dict[str, float]:
     """Per variant, the mean over RANSAC seeds of AUC@10 (%) of its pose errors (deg)."""
     return {n: float(np.mean([100 * pose_auc(np.array(v), 10) for v in d.values()])) for n, d in errors.items()}

@@ -24,10 +24,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_frontier import ROOT, SETS, evenly_spaced, print_variant_table, seed_mean_auc
+from bench_frontier import SETS, development_sets, print_variant_table, seed_mean_auc
 
 from llha_cli.checkpoint import default_weights_path, load_network
-from llha_cli.data.realpairs import read_pairs_jsonl, record_from_gt_pair
+from llha_cli.data.realpairs import record_from_gt_pair
 from llha_cli.evaluation.methods import pose_error, run_method
 from llha_cli.feature_cache import FeatureCache
 from llha_cli.geometry import denormalize_keypoints
@@ -82,13 +82,7 @@ def main() -> None:
           f"{args.scale:g} px; AUC@10 (%), mean over seeds", flush=True)  # fmt: skip
     t0 = time.perf_counter()
     table: dict[str, dict[str, float]] = {}
-    for s in args.sets:
-        path = ROOT / s / "pairs.jsonl"
-        if not path.is_file():
-            continue
-        gt = read_pairs_jsonl(path)
-        if args.max_pairs:
-            gt = evenly_spaced(gt, args.max_pairs)
+    for s, gt in development_sets(args.sets, args.max_pairs):
         errors: dict[str, dict[int, list[float]]] = {}
         for pair in gt:
             rec = record_from_gt_pair(pair, cache)

@@ -34,11 +34,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_frontier import ROOT, SETS, evenly_spaced, print_variant_table, seed_mean_auc
+from bench_frontier import SETS, development_sets, print_variant_table, seed_mean_auc
 from bench_keep_rules import FAIL_DEG, poselib, rootsift_ratio_corr
 
 from llha_cli.checkpoint import default_weights_path, load_network
-from llha_cli.data.realpairs import read_pairs_jsonl
 from llha_cli.data.records import make_record
 from llha_cli.evaluation.methods import pose_error, run_method
 from llha_cli.feature_cache import FeatureCache
@@ -108,13 +107,7 @@ def main() -> None:
     t0 = time.perf_counter()
     table: dict[str, dict[str, float]] = {}
     kept: dict[str, np.ndarray] = {}
-    for s in args.sets:
-        path = ROOT / s / "pairs.jsonl"
-        if not path.is_file():
-            continue
-        gt = read_pairs_jsonl(path)
-        if args.max_pairs:
-            gt = evenly_spaced(gt, args.max_pairs)
+    for s, gt in development_sets(args.sets, args.max_pairs):
         errors: dict[str, dict[int, list[float]]] = {}
         kept_rows = []
         for pair in gt:
