@@ -120,8 +120,8 @@ def test_a_second_batch_on_the_same_folder_is_refused(run_cli, five_pairs, tmp_p
 def test_ctrl_c_says_how_to_resume(five_pairs, tmp_path, test_weights):
     out, many = tmp_path / "out", tmp_path / "many"
     many.mkdir()
-    for k in range(4):  # 24 images, 276 pairs: far more than run before the interrupt arrives
-        for p in five_pairs.iterdir():
+    for k in range(12):  # 72 images, 2556 pairs: far more than run before the interrupt arrives (with 24
+        for p in five_pairs.iterdir():  # images an idle CI host finished the 276 pairs first)
             (many / f"{k}_{p.name}").symlink_to(p)
     cmd = [
         sys.executable,
