@@ -63,7 +63,8 @@ def pooled_rows(pairs: Path) -> list[dict]:
         d = json.loads((pairs / r["result"]).read_text())
         row = {"kind": "negative", "set": f"{s1}+{s2}", "correct": False}
         if d.get("pose") is None or d.get("geometry") is None:  # no pose: never verified
-            row.update(kind="positive" if s1 == s2 else "negative", failed=True, index=scenes.index(s1))
+            row.update(kind="positive" if s1 == s2 else "negative", set=s1 if s1 == s2 else row["set"], failed=True,
+                       index=scenes.index(s1))  # fmt: skip
             out.append(row)
             continue
         if s1 == s2:

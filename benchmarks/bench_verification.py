@@ -100,6 +100,11 @@ def threshold_for_negatives(conf_neg: np.ndarray, reject: float) -> float:
     return float(min(max(s[k] + 1e-6, 0.05), 0.999)) if len(s) else 0.5
 
 
+def percent(flags: np.ndarray) -> str:
+    """The share of true ``flags`` as ``12.3%``; ``-`` when there are none to count."""
+    return f"{100 * flags.mean():.1f}%" if flags.size else "-"
+
+
 def reliability_table(conf: np.ndarray, correct: np.ndarray, groups: np.ndarray, names: list[str]) -> str:
     """Markdown: per confidence decile, pairs and the share with a correct pose, per group and in all."""
     edges = np.linspace(0, 1, 11)
@@ -244,11 +249,17 @@ def report(rows: list[dict], args) -> None:
             m = budgets == name
             for floor in (15, 30):
                 v = (c >= shipped.threshold) & (s >= floor)
-                rates = f"{100 * v[m & neg].mean():.1f}% / {100 * v[m & label].mean():.1f}%"
+                rates = f"{percent(v[m & neg])} / {percent(v[m & label])}"
                 print(f"  shipped verdict, {name}, at least {floor} inliers: negatives / correct positives "
                       f"verified {rates}")  # fmt: skip
         print("  shipped confidence, calibration (issue 20: of pairs given 0.9, about 90% with a correct pose):")
         print(reliability_table(c, label, budgets, budget_names))
+        sets = np.array([r["set"] for r in ok])
+        sure = (c >= 0.8) & ~neg
+        wrong = {n: (int((sure & ~label & (sets == n)).sum()), int((sure & (sets == n)).sum()))
+                 for n in set(sets[sure])}  # fmt: skip
+        print("  positives given >= 0.8 with a pose error of 10 deg or more, by set: " + ", ".join(
+            f"{n} {w} of {t}" for n, (w, t) in sorted(wrong.items(), key=lambda x: -x[1][0]) if w))  # fmt: skip
     # held out: two folds by pair index within each kind (a pair in one fold at every budget),
     # fitted on one, measured on the other
     order = np.array([r["index"] % 2 for r in ok])
@@ -277,17 +288,17 @@ def report(rows: list[dict], args) -> None:
     for fixed in (0.1, 0.2, 0.3, 0.4, 0.5):
         acc = conf >= fixed
         print(
-            f"  held out at confidence >= {fixed:.1f}: negatives rejected {100 * (~acc[neg]).mean():.1f}%, "
-            f"correct positives kept {100 * acc[label].mean():.1f}%"
+            f"  held out at confidence >= {fixed:.1f}: negatives rejected {percent(~acc[neg])}, "
+            f"correct positives kept {percent(acc[label])}"
         )
     acc = conf >= args.threshold
     for name in budget_names:
         m = budgets == name
         print(
             f"  {name}: held-out ROC-AUC {roc_auc(conf[m], label[m]):.3f}; at confidence >= {args.threshold:g} "
-            f"negatives rejected {100 * (~acc[m & neg]).mean():.1f}%, correct positives kept "
-            f"{100 * acc[m & label].mean():.1f}%; inliers >= 30: {100 * (s[m & neg] < 30).mean():.1f}% / "
-            f"{100 * (s[m & label] >= 30).mean():.1f}%"
+            f"negatives rejected {percent(~acc[m & neg])}, correct positives kept "
+            f"{percent(acc[m & label])}; inliers >= 30: {percent(s[m & neg] < 30)} / "
+            f"{percent(s[m & label] >= 30)}"
         )
     bins = np.linspace(0, 1, 6)
     for lo, hi in zip(bins[:-1], bins[1:]):

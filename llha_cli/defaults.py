@@ -35,8 +35,9 @@ MAPPING_RANSAC_ITERATIONS = 2000
 # The pairs --colmap-db matches in a folder of N images: the first tier with N <= its size, as (size, window,
 # retrieval); window None = all pairs. Up to 20 images all pairs; up to 100 each image with the next 5 by name
 # and its 10 most similar (llha_cli.retrieval): at 30 images of the seven GT scenes as many images registered
-# as with all pairs, fox 0.252 against 0.238 deg and the others within 0.02, the databases in 0.72x the time
-# (README, mapping, 0.14); beyond, the next 10 and the 20 most similar (1000 pooled images: README, 0.12)
+# as with all pairs, fox 0.252 against 0.238 deg, the others within 0.02 (desk_gum broken either way), the
+# databases in 0.72x the time (README, mapping, 0.14); beyond, the next 10 and the 20 most similar (1000
+# pooled images: README, mapping, 0.12)
 MAPPING_PAIRING: tuple[tuple[int | None, int | None, int | None], ...] = (
     (20, None, None),
     (100, 5, 10),

@@ -120,8 +120,8 @@ def test_a_second_batch_on_the_same_folder_is_refused(run_cli, five_pairs, tmp_p
 def test_ctrl_c_says_how_to_resume(five_pairs, tmp_path, test_weights):
     out, many = tmp_path / "out", tmp_path / "many"
     many.mkdir()
-    for k in range(12):  # 72 images, 2556 pairs: far more than run before the interrupt arrives (with 24
-        for p in five_pairs.iterdir():  # images an idle CI host finished the 276 pairs first)
+    for k in range(4):  # 24 images, 276 pairs: far more than run before the interrupt arrives
+        for p in five_pairs.iterdir():
             (many / f"{k}_{p.name}").symlink_to(p)
     cmd = [
         sys.executable,
@@ -137,7 +137,10 @@ def test_ctrl_c_says_how_to_resume(five_pairs, tmp_path, test_weights):
         "300",
         "--exhaustive",
     ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_cli_env(), cwd=REPO)
+    # a launcher that ignores SIGINT (a background job of a shell script: nohup CMD &) passes that on, and
+    # Python then installs no KeyboardInterrupt handler; the batch must see Ctrl-C as a terminal sends it
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_cli_env(), cwd=REPO,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     deadline = time.time() + 60
     while time.time() < deadline and not (out / "summary.jsonl").exists():
         time.sleep(0.05)

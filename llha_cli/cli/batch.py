@@ -193,10 +193,15 @@ def batch(
     if colmap_db is not None and not quiet:
         n_images = len({p.path1 for p in pairs} | {p.path2 for p in pairs})
         n_all = n_images * (n_images - 1) // 2
+        default_pairs = folder is not None and not exhaustive and window is None and retrieval is None
         common.err().print(
             escape(
                 f"{colmap_db}: {len(pairs)} pairs of {n_images} images"
-                + (f" (of {n_all}: --exhaustive matches all)" if len(pairs) < n_all else "")
+                + (
+                    f" (of {n_all}" + (": --exhaustive matches all" if default_pairs else "") + ")"
+                    if len(pairs) < n_all
+                    else ""
+                )
                 + f", {config.max_keypoints} keypoints, "
                 f"{config.nn_search} nearest-neighbour search"
                 + (f", at most {config.ransac_iterations} RANSAC iterations" if config.ransac_iterations else "")
