@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 from bench_mapping import ROOT
 
+from llha_cli.data.sfm import relative_pose
 from llha_cli.geometry import rotation_error_deg, translation_error_deg
 from llha_cli.verification import FEATURES, VerificationModel
 
@@ -69,8 +70,7 @@ def pooled_rows(pairs: Path) -> list[dict]:
             continue
         if s1 == s2:
             a, b = gt[s1][n1], gt[s1][n2]
-            R = np.array(b["R"]) @ np.array(a["R"]).T
-            t = np.ravel(b["t"]) - R @ np.ravel(a["t"])
+            R, t = relative_pose(np.array(a["R"]), np.ravel(a["t"]), np.array(b["R"]), np.ravel(b["t"]))
             err = max(rotation_error_deg(np.array(d["pose"]["R"]), R),
                       translation_error_deg(np.array(d["pose"]["t"]), t))  # fmt: skip
             row = {"kind": "positive", "set": s1, "correct": bool(err < POSE_OK_DEG), "err": float(err)}

@@ -5,7 +5,8 @@ score-weighted refinement of llha's default pose beat the default?
 
 Every variant starts from llha's default pose (``--robust auto``: logit > 0, PoseLib PROSAC by
 logit, 1 px, its LO and final refinement on the inliers) and refines it again with PoseLib's
-non-linear relative-pose refinement (Sampson error, ``--loss`` of scale ``--scale`` px):
+non-linear relative-pose refinement as llha's no-RANSAC pose runs it (Sampson error, Cauchy loss of
+scale ``--scale`` px, ``robust.no_ransac._poselib_refine``):
 
 - ``default``: no second refinement (what ``llha match`` returns);
 - ``kept``: over every match the network keeps (logit > 0), each once;
@@ -30,8 +31,7 @@ from llha_cli.checkpoint import default_weights_path, load_network
 from llha_cli.data.realpairs import record_from_gt_pair
 from llha_cli.evaluation.methods import pose_error, run_method
 from llha_cli.feature_cache import FeatureCache
-from llha_cli.geometry import denormalize_keypoints
-from llha_cli.robust.poselib_fits import poselib_camera
+from llha_cli.robust.no_ransac import _poselib_refine
 from llha_cli.robust.registry import PoseEstimate
 
 
@@ -40,28 +40,12 @@ def score_repeats(logits: np.ndarray, top: float = 3.0) -> np.ndarray:
     return 1 + np.floor(np.clip(logits, 0, top)).astype(int)
 
 
-def refine(rec, est: PoseEstimate, use: np.ndarray, repeats: np.ndarray, loss: str, scale_px: float) -> PoseEstimate:
-    """PoseLib's refinement of ``est`` over the matches ``use``, each ``repeats`` times; ``est`` on failure."""
-    import poselib
-
+def refine(rec, est: PoseEstimate, use: np.ndarray, repeats: np.ndarray, scale_px: float) -> PoseEstimate:
+    """llha's PoseLib refinement (Cauchy, ``scale_px``) of ``est`` over the matches ``use``, each
+    ``repeats`` times; ``est`` where it fails."""
     idx = np.repeat(np.flatnonzero(use), repeats[use])
-    if len(idx) < 8:
-        return est
     corr = rec.corr.astype(np.float64)[idx]
-    init = poselib.CameraPose()
-    init.R, init.t = est.R, est.t
-    opts = {"loss_type": loss, "loss_scale": float(scale_px), "max_iterations": 100}
-    try:
-        pose, _ = poselib.refine_relative_pose(denormalize_keypoints(corr[:, :2], rec.K1),
-                                               denormalize_keypoints(corr[:, 2:4], rec.K2), init,
-                                               poselib_camera(rec.K1), poselib_camera(rec.K2), opts)  # fmt: skip
-    except Exception:
-        return est
-    R, t = np.asarray(pose.R), np.asarray(pose.t).reshape(3)
-    n = np.linalg.norm(t)
-    if not (np.all(np.isfinite(R)) and np.isfinite(n) and n > 0):
-        return est
-    return PoseEstimate(est.E, R, t / n, est.inliers)
+    return _poselib_refine(corr, np.ones(len(idx), bool), rec.K1, rec.K2, est, scale_px)
 
 
 def main() -> None:
@@ -72,13 +56,12 @@ def main() -> None:
     ap.add_argument("--feature-cache", type=Path, default=None)
     ap.add_argument("--sets", nargs="+", default=list(SETS))
     ap.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per set (evenly spaced)")
-    ap.add_argument("--loss", default="CAUCHY", help="PoseLib loss: CAUCHY, HUBER, TRUNCATED, TRIVIAL")
-    ap.add_argument("--scale", type=float, default=1.0, help="the loss scale in pixels")
+    ap.add_argument("--scale", type=float, default=1.0, help="the Cauchy loss scale in pixels")
     args = ap.parse_args()
     weights = args.weights or default_weights_path()
     model = load_network(weights, backend="numpy")
     cache = FeatureCache(args.feature_cache, args.max_keypoints)
-    print(f"weights {weights}, SIFT {args.max_keypoints}, seeds {args.seeds}, refinement {args.loss} "
+    print(f"weights {weights}, SIFT {args.max_keypoints}, seeds {args.seeds}, refinement CAUCHY "
           f"{args.scale:g} px; AUC@10 (%), mean over seeds", flush=True)  # fmt: skip
     t0 = time.perf_counter()
     table: dict[str, dict[str, float]] = {}
@@ -93,9 +76,9 @@ def main() -> None:
                 est = run_method("llha:auto", rec, logits, np.asarray(E, np.float64), seed=seed)[0]
                 poses = {"default": est}
                 if est is not None:
-                    poses["kept"] = refine(rec, est, kept, ones, args.loss, args.scale)
-                    poses["kept, weighted"] = refine(rec, est, kept, reps, args.loss, args.scale)
-                    poses["inliers, weighted"] = refine(rec, est, est.inliers & kept, reps, args.loss, args.scale)
+                    poses["kept"] = refine(rec, est, kept, ones, args.scale)
+                    poses["kept, weighted"] = refine(rec, est, kept, reps, args.scale)
+                    poses["inliers, weighted"] = refine(rec, est, est.inliers & kept, reps, args.scale)
                 else:
                     poses.update({"kept": None, "kept, weighted": None, "inliers, weighted": None})
                 poses["poselib ratio"] = run_method("poselib", rec, None, None, seed=seed)[0]

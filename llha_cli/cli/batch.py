@@ -30,7 +30,7 @@ def _pairs(
     exhaustive: bool,
     window: Optional[int],
     retrieval: Optional[int] = None,
-    mapping: bool = False,
+    mapping_default: bool = False,
 ):
     from ..batch import folder_pairs, mapping_pairs, read_pairs_file
 
@@ -46,7 +46,7 @@ def _pairs(
                 common.fail(f"{folder}: folder not found")
             if not folder.is_dir():
                 common.fail(f"{folder}: not a folder (for a pairs file use --pairs)")
-            if mapping and not exhaustive and window is None and retrieval is None:
+            if mapping_default:
                 return mapping_pairs(folder)
             return folder_pairs(folder, exhaustive, window, retrieval)
         if exhaustive or window is not None or retrieval is not None:
@@ -167,7 +167,10 @@ def batch(
         if importlib.util.find_spec("ray") is None:
             common.fail("--engine ray needs the optional extra: pip install 'llha[ray]'")
     intr1, intr2 = common.intrinsics_options(K, K2, camera_id, camera_id2)
-    pairs = _pairs(folder, pairs_file, image_dir, exhaustive, window, retrieval, mapping=colmap_db is not None)
+    # --colmap-db on a folder without a pairing option: the mapping pairs by folder size
+    default_pairs = colmap_db is not None and folder is not None and not exhaustive
+    default_pairs = default_pairs and window is None and retrieval is None
+    pairs = _pairs(folder, pairs_file, image_dir, exhaustive, window, retrieval, mapping_default=default_pairs)
     try:
         check_directory_writable(out_dir)
         if colmap_db is not None:
@@ -193,7 +196,6 @@ def batch(
     if colmap_db is not None and not quiet:
         n_images = len({p.path1 for p in pairs} | {p.path2 for p in pairs})
         n_all = n_images * (n_images - 1) // 2
-        default_pairs = folder is not None and not exhaustive and window is None and retrieval is None
         common.err().print(
             escape(
                 f"{colmap_db}: {len(pairs)} pairs of {n_images} images"
