@@ -82,7 +82,7 @@ def pair_variants(pair, cache: FeatureCache, models: list) -> dict:
     }
     if len(models) > 1:
         out["ensemble"] = (rec, np.mean([l12] + [logits_of(m, c12, m12.side_info()) for m in models[1:]], 0), E)
-    sub = candidate_mask(m12, "mutual-or-ratio")
+    sub = candidate_mask(m12.ratio, m12.mutual, "mutual-or-ratio")
     rec_c = make_record(c12[sub], m12.side_info()[sub], pair.R, pair.t, pair.K1, pair.K2)
     raw_c, E_c = main.score(rec_c.corr, rec_c.side)
     out["candidates mutual-or-ratio"] = (rec_c, np.asarray(raw_c, np.float64), np.asarray(E_c, np.float64))

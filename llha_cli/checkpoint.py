@@ -8,9 +8,9 @@ extra training facts (``iterations``, ``data``...). No pickle anywhere.
 from __future__ import annotations
 
 import hashlib
+import importlib
 import json
 import os
-from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -38,8 +38,10 @@ class CheckpointError(LlhaError, ValueError):
 
 def bundled_weights_path() -> Path:
     """The checkpoint shipped with the package (``weights/`` of the repository, package
-    data ``llha_cli/weights/`` of an installed wheel), found through importlib.resources."""
-    return Path(str(resources.files(WEIGHTS_PACKAGE).joinpath(DEFAULT_WEIGHTS_NAME)))
+    data ``llha_cli/weights/`` of an installed wheel): the file beside that package's
+    ``__init__.py``. Not importlib.resources, whose import (tempfile, zip support) costs
+    about 10 ms of every ``llha match``; wheels install as folders, never zipped."""
+    return Path(importlib.import_module(WEIGHTS_PACKAGE).__file__).parent / DEFAULT_WEIGHTS_NAME
 
 
 def default_weights_path() -> Path:

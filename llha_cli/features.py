@@ -50,14 +50,15 @@ class Matches:
         return Matches(self.idx1[keep], self.idx2[keep], self.ratio[keep], self.mutual[keep])
 
 
-def candidate_mask(matches: Matches, rule: str = "all") -> np.ndarray:
+def candidate_mask(ratio: np.ndarray, mutual: np.ndarray, rule: str = "all") -> np.ndarray:
     """M bool: the matches ``rule`` (:data:`~llha_cli.defaults.CANDIDATE_RULES`) hands to the
     network: ``all``, or ``mutual-or-ratio`` (mutual nearest neighbours, and those with a ratio
-    below :data:`~llha_cli.defaults.CANDIDATE_RATIO`)."""
+    below :data:`~llha_cli.defaults.CANDIDATE_RATIO`). ``ratio``, ``mutual``: M, as in
+    :class:`Matches` (or columns 0 and 1 of the side information)."""
     if rule == "all":
-        return np.ones(len(matches), bool)
+        return np.ones(len(ratio), bool)
     if rule == "mutual-or-ratio":
-        return np.asarray(matches.mutual, bool) | (np.asarray(matches.ratio) < CANDIDATE_RATIO)
+        return np.asarray(mutual, bool) | (np.asarray(ratio) < CANDIDATE_RATIO)
     raise ValueError(f"candidate rule {rule!r}: choose from {', '.join(CANDIDATE_RULES)}")
 
 

@@ -407,7 +407,7 @@ class Matcher:
         t0 = time.perf_counter()
         nn = self._nearest_neighbours(f1, f2)
         if self.config.candidates != "all":
-            nn = nn.subset(candidate_mask(nn, self.config.candidates))
+            nn = nn.subset(candidate_mask(nn.ratio, nn.mutual, self.config.candidates))
         t_match = time.perf_counter() - t0
         if len(nn) < MIN_MATCHES:
             raise PipelineError(f"{pair}: only {len(nn)} matches (need at least {MIN_MATCHES})")

@@ -23,7 +23,6 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from functools import lru_cache
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -93,7 +92,7 @@ class VerificationModel:
 def load_verification_model(path: str | None = None) -> VerificationModel | None:
     """The shipped model (``llha_cli/verification_model.json``), or the one at ``path``;
     None when there is none (the inlier-count rule applies)."""
-    file = Path(path) if path else Path(str(resources.files("llha_cli").joinpath(MODEL_FILE)))
+    file = Path(path) if path else Path(__file__).parent / MODEL_FILE
     if not file.is_file():
         return None
     return VerificationModel.from_dict(json.loads(file.read_text()))

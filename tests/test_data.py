@@ -56,3 +56,19 @@ def test_build_is_resumable_and_cli_prints_statistics(tmp_path, run_cli):
     out = run_cli("data", "build", tmp_path / "e", "--pairs", 3)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["pairs"] == 3
+
+
+def test_a_record_restricted_to_the_candidate_rule_keeps_its_labels():
+    rng = np.random.default_rng(3)
+    rec = generate_pair(rng)
+    side = rec.side.copy()
+    side[:4] = [[0.5, 0], [0.95, 1], [0.95, 0], [0.2, 1]]
+    rec = make_record(rec.corr, side, rec.R, rec.t, rec.K1, rec.K2, rec.true_match)
+    assert rec.candidates("all") is rec
+    sub = rec.candidates("mutual-or-ratio")
+    keep = (side[:, 0] < 0.9) | (side[:, 1] > 0.5)
+    assert len(sub) == keep.sum() and not keep[2]
+    np.testing.assert_array_equal(sub.corr, rec.corr[keep])
+    np.testing.assert_array_equal(sub.sampson_px, rec.sampson_px[keep])
+    np.testing.assert_array_equal(sub.labels("both"), rec.labels("both")[keep])
+    assert sub.R is rec.R and len(sub.true_match) == len(sub)

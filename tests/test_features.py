@@ -58,10 +58,10 @@ def test_candidates_mutual_or_distinctive():
 
     m = Matches(np.arange(4), np.array([3, 2, 1, 0]), np.array([0.5, 0.95, 0.95, CANDIDATE_RATIO], np.float32),
                 np.array([False, True, False, False]))  # fmt: skip
-    assert candidate_mask(m).tolist() == [True] * 4
-    keep = candidate_mask(m, "mutual-or-ratio")
+    assert candidate_mask(m.ratio, m.mutual).tolist() == [True] * 4
+    keep = candidate_mask(m.ratio, m.mutual, "mutual-or-ratio")
     assert keep.tolist() == [True, True, False, False]  # distinctive, mutual, neither, at the threshold
     sub = m.subset(keep)
     assert sub.idx1.tolist() == [0, 1] and sub.idx2.tolist() == [3, 2] and sub.mutual.tolist() == [False, True]
     with pytest.raises(ValueError, match="candidate rule 'some'"):
-        candidate_mask(m, "some")
+        candidate_mask(m.ratio, m.mutual, "some")

@@ -60,6 +60,7 @@ def test_best_checkpoint_follows_the_selection_metric(records, tmp_path):
         ({"recipe": "gpu"}, None),
         ({"iterations": 0}, "iterations=0"),
         ({"lr_decay_at": 1.5}, "lr_decay_at=1.5"),
+        ({"candidates": "x"}, "candidates='x'"),
         ({"bogus": 1}, "bogus"),
     ],
 )
@@ -79,6 +80,7 @@ def test_cli_rejects_bad_training_options_in_one_line(run_cli, tmp_path):
     save_shard([generate_pair(np.random.default_rng(1))], tmp_path / "shard_00000.npz")
     for extra, needle in (
         (["--side-info", "x"], "side_info='x'"),
+        (["--candidates", "x"], "candidates='x'"),
         (["--label-rule", "x"], "label_rule='x'"),
         (["--mix", "x"], "--mix"),
         (["--iterations", "0"], "iterations=0"),
@@ -98,3 +100,23 @@ def test_a_distilled_run_records_its_teacher(records, tmp_path):
     meta = read_metadata(best)
     assert str(teacher) in meta["teacher"] and "sha256" in meta["teacher"]
     assert json.loads(meta["train_config"])["distill_weight"] == 1.0
+
+
+def test_training_on_a_candidate_rule_sees_only_its_matches(records, tmp_path, monkeypatch):
+    from llha_cli.defaults import CANDIDATE_RATIO
+    from llha_cli.training import loop
+
+    seen = []
+    real_make_batch = loop.make_batch
+
+    def spy(recs, idx, cfg, rng):
+        seen.extend(recs[i] for i in idx)
+        return real_make_batch(recs, idx, cfg, rng)
+
+    monkeypatch.setattr(loop, "make_batch", spy)
+    train(TrainConfig(**{**cfg(2).__dict__, "candidates": "mutual-or-ratio"}), records, tmp_path / "cand")
+    assert seen
+    for rec in seen:
+        assert ((rec.side[:, 0] < CANDIDATE_RATIO) | (rec.side[:, 1] > 0.5)).all()
+    kept = sum(len(r.candidates("mutual-or-ratio")) for r in records)
+    assert 0 < kept < sum(len(r) for r in records)  # the synthetic pairs hold matches of both kinds

@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from ..defaults import DEFAULT_MAX_KEYPOINTS, DESCRIPTOR_KINDS, PROFILE_NAMES
+from ..defaults import CANDIDATE_RULES, DEFAULT_MAX_KEYPOINTS, DESCRIPTOR_KINDS, PROFILE_NAMES
 from .common import check_at_least, err, fail, progress_bar
 
 
@@ -29,6 +29,11 @@ def train(
     iterations: Optional[int] = typer.Option(None),
     max_matches: Optional[int] = typer.Option(
         None, help="Matches per training pair (a batch is subsampled to the smallest pair, at most this many)."
+    ),
+    candidates: str = typer.Option(
+        "all",
+        help=f"Which nearest-neighbour matches of a pair the network sees, in training and validation:"
+        f" {', '.join(CANDIDATE_RULES)} (as `llha match --candidates`).",
     ),
     side_info: Optional[str] = typer.Option(None, help="Override: none, ratio, ratio+mutual."),
     att_sigmoid: Optional[bool] = typer.Option(None, help="Override the HA sigmoid decision."),
@@ -102,6 +107,7 @@ def train(
             seed=seed,
             threads=threads,
             max_matches=max_matches,
+            candidates=candidates,
         )
     except ValueError as e:
         fail(str(e))
@@ -113,7 +119,11 @@ def train(
         val_syn = load_cache(val_data, 300) if val_data else []
         val_cache = FeatureCache(feature_cache, val_max_keypoints, val_descriptors)
         val_real = load_validation_pairs(
-            val_pairs, val_max_pairs, val_cache, log=lambda line: err().print(line, highlight=False)
+            val_pairs,
+            val_max_pairs,
+            val_cache,
+            log=lambda line: err().print(line, highlight=False),
+            candidates=cfg.candidates,
         )
     except (FileNotFoundError, ValueError, OSError) as e:
         fail(str(e))

@@ -9,6 +9,7 @@ because finished shards are skipped.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,6 +55,20 @@ class PairRecord:
         if rule == "both":
             return (self.epi < SPEC_LABEL_THRESHOLD) & (self.sampson_px < pixel_threshold)
         raise ValueError(f"unknown label rule {rule!r} (spec, pixel, both)")
+
+    def subset(self, keep: np.ndarray) -> "PairRecord":
+        """The record with only the matches where ``keep`` (N bool) is set, in order."""
+        per_match = {k: getattr(self, k)[keep] for k in _PER_MATCH if getattr(self, k) is not None}
+        return dataclasses.replace(self, **per_match)
+
+    def candidates(self, rule: str = "all") -> "PairRecord":
+        """The matches the candidate ``rule`` (:func:`~llha_cli.features.candidate_mask`) hands
+        to the network, from the side information's ratio and mutual flag."""
+        if rule == "all":
+            return self
+        from ..features import candidate_mask  # here: records load without OpenCV
+
+        return self.subset(candidate_mask(self.side[:, 0], self.side[:, 1] > 0.5, rule))
 
 
 def make_record(corr, side, R, t, K1, K2, true_match=None, source="", meta=None) -> PairRecord:

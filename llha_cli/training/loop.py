@@ -48,6 +48,7 @@ class TrainConfig:
     rank_weight: float = 0.0  # weight of the top-of-ranking loss (0: the spec's losses only)
     distill_weight: float = 0.0  # weight of the loss against a teacher's scores (needs train(teacher=...))
     label_rule: Literal["spec", "pixel", "both"] = "both"  # see PairRecord.labels
+    candidates: Literal["all", "mutual-or-ratio"] = "all"  # which matches of a pair the network sees (CANDIDATE_RULES)
     pixel_threshold: float = PIXEL_LABEL_THRESHOLD_PX
     rotate_in_plane: bool = True  # augment: roll both cameras by random angles
     validate_every: int = 1000
@@ -292,6 +293,7 @@ def train(
 
     t0 = time.time()
     wall0 = loop["wall_s"]
+    train_records = [r.candidates(cfg.candidates) for r in train_records]
     n_rec = len(train_records)
     while loop["iteration"] < cfg.iterations:
         it = loop["iteration"]

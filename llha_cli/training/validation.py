@@ -13,16 +13,19 @@ from ..model import LLHANet
 VALIDATION_METHODS = ("llha:none", "llha:auto")
 
 
-def load_validation_pairs(paths, max_pairs: int, cache, log=lambda line: None) -> dict[str, list[PairRecord]]:
+def load_validation_pairs(
+    paths, max_pairs: int, cache, log=lambda line: None, candidates: str = "all"
+) -> dict[str, list[PairRecord]]:
     """Records of GT ``pairs.jsonl`` files for validation, keyed by folder name: at most
-    ``max_pairs`` per file, evenly spaced; SIFT through ``cache`` (a FeatureCache)."""
+    ``max_pairs`` per file, evenly spaced; SIFT through ``cache`` (a FeatureCache); each
+    record holds the matches of the ``candidates`` rule (as the model will run)."""
     from ..data.realpairs import read_pairs_jsonl, record_from_gt_pair
 
     out = {}
     for path in paths:
         gt = read_pairs_jsonl(path)
         step = max(1, len(gt) // max_pairs)
-        out[path.parent.name] = [record_from_gt_pair(p, cache) for p in gt[::step][:max_pairs]]
+        out[path.parent.name] = [record_from_gt_pair(p, cache).candidates(candidates) for p in gt[::step][:max_pairs]]
         log(f"validation set {path.parent.name}: {len(out[path.parent.name])} pairs")
     return out
 
