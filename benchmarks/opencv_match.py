@@ -12,7 +12,7 @@ import numpy as np
 
 img1, img2, k_file, out = sys.argv[1:5]
 K = np.loadtxt(k_file).reshape(3, 3)
-sift = cv2.SIFT_create(nfeatures=2000, contrastThreshold=1e-5)  # the detector settings llha uses
+sift = cv2.SIFT_create(nfeatures=2000, contrastThreshold=1e-5)  # llha's budget and contrast; OpenCV's default upscale
 k1, d1 = sift.detectAndCompute(cv2.imread(img1, cv2.IMREAD_GRAYSCALE), None)
 k2, d2 = sift.detectAndCompute(cv2.imread(img2, cv2.IMREAD_GRAYSCALE), None)
 good = [m for m, n in cv2.BFMatcher(cv2.NORM_L2).knnMatch(d1, d2, k=2) if m.distance < 0.8 * n.distance]

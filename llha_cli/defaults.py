@@ -10,6 +10,12 @@ DEFAULT_MAX_KEYPOINTS = 2000
 # Mapping keeps it too: 0.01 (COLMAP-like, texture-poor images keep fewer keypoints) halved buddha's
 # database time but multiplied the lounge's pose error by 6 (bench_mapping.py, benchmarks/mapping_0.8.txt)
 DEFAULT_SIFT_CONTRAST = 1e-5
+# OpenCV SIFT doubles the image first with a resize that maps pixel x to 2x + 0.5, and reports keypoints
+# at half their doubled-image position: every keypoint 0.25 px right of and below where it is, at every
+# octave (opencv/opencv#23123; tests/test_features.py measures it). detect_sift subtracts it. OpenCV's own
+# fix, enable_precise_upscale, detects other keypoints and mapped worse (0.15: the hall 0.289 -> 0.596 deg,
+# fewer 3-D points on all seven GT scenes; RESULTS.md). Before llha 0.15 the keypoints kept the offset.
+OPENCV_SIFT_OFFSET_PX = 0.25
 DESCRIPTOR_KINDS = ("sift", "rootsift")  # what the records' nearest neighbours are searched on (FeatureCache)
 DEGRADATIONS = ("none", "handheld")  # the sfm data source's image degradations (data.degrade)
 # --colmap-db (mapping): COLMAP's own budget (8192) and all pairs up to this many images

@@ -17,7 +17,7 @@ import numpy as np
 
 from .atomic import atomic_path
 from .data.degrade import DEGRADE_IMAGE, degradation_id
-from .defaults import DEFAULT_MAX_KEYPOINTS, DEGRADATIONS, DESCRIPTOR_KINDS
+from .defaults import DEFAULT_MAX_KEYPOINTS, DEGRADATIONS, DESCRIPTOR_KINDS, OPENCV_SIFT_OFFSET_PX
 from .features import Features, describe, detect_sift
 from .images import load_image
 
@@ -52,6 +52,8 @@ class FeatureCache:
         key = f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{self.max_keypoints}"
         if self.degrade != "none":  # keys of undegraded features predate the option
             key += f"|{degradation_id(self.degrade, self.degrade_seed)}"
+        if OPENCV_SIFT_OFFSET_PX:  # features cached before 0.15 kept OpenCV's offset; they are not reused
+            key += f"|offset{OPENCV_SIFT_OFFSET_PX}"
         h = hashlib.sha1(key.encode()).hexdigest()
         return h[:20]
 

@@ -7,7 +7,14 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .defaults import CANDIDATE_RATIO, CANDIDATE_RULES, DEFAULT_MAX_KEYPOINTS, DEFAULT_SIFT_CONTRAST, DESCRIPTOR_KINDS
+from .defaults import (
+    CANDIDATE_RATIO,
+    CANDIDATE_RULES,
+    DEFAULT_MAX_KEYPOINTS,
+    DEFAULT_SIFT_CONTRAST,
+    DESCRIPTOR_KINDS,
+    OPENCV_SIFT_OFFSET_PX,
+)
 from .threads import single_threaded
 
 
@@ -79,10 +86,14 @@ def describe(descriptors: np.ndarray, kind: str = "sift") -> np.ndarray:
 
 
 def detect_sift(
-    gray: np.ndarray, max_keypoints: int = DEFAULT_MAX_KEYPOINTS, contrast_threshold: float = DEFAULT_SIFT_CONTRAST
+    gray: np.ndarray,
+    max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
+    contrast_threshold: float = DEFAULT_SIFT_CONTRAST,
 ) -> Features:
     """OpenCV SIFT on an 8-bit grey image, strongest ``max_keypoints`` kept; keypoints
     below ``contrast_threshold`` (OpenCV's ``contrastThreshold``) are not detected.
+    Keypoints in pixels with pixel centres at integers: OpenCV's positions less its upscale
+    offset (:data:`~llha_cli.defaults.OPENCV_SIFT_OFFSET_PX`).
 
     Deterministic: keypoints are sorted by response (ties by position)."""
     if gray.ndim != 2 or gray.dtype != np.uint8:
@@ -95,7 +106,8 @@ def detect_sift(
     pts = np.array([k.pt for k in kps], np.float32)
     resp = np.array([k.response for k in kps], np.float32)
     order = np.lexsort((pts[:, 1], pts[:, 0], -resp))[:max_keypoints]
-    return Features(pts[order], desc[order].astype(np.float32), resp[order], (w, h))
+    kpts = pts[order] - np.float32(OPENCV_SIFT_OFFSET_PX)
+    return Features(kpts, desc[order].astype(np.float32), resp[order], (w, h))
 
 
 MATCH_BLOCK_ROWS = 512  # rows of the distance matrix per block (512 x N2 float32: cache-sized; 8000 x 8000

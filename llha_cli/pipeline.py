@@ -32,6 +32,7 @@ from .defaults import (
     DEFAULT_REGISTER_THRESHOLD_PX,
     DEFAULT_SIFT_CONTRAST,
     MIN_MATCHES,
+    OPENCV_SIFT_OFFSET_PX,
 )
 from .errors import ConfigError, LlhaError, PipelineError
 from .features import MATCH_THREADS, Matches, candidate_mask, detect_sift, match_nearest_neighbour
@@ -353,6 +354,7 @@ class Matcher:
             "max_keypoints": self.max_keypoints,
             "max_size": self.max_size,
             "sift_contrast": self.config.sift_contrast,
+            "sift_offset_px": OPENCV_SIFT_OFFSET_PX,  # subtracted from OpenCV's keypoints
             "candidates": self.config.candidates,
             "robust": self.robust,
             "threshold": self.threshold,

@@ -361,8 +361,10 @@ def test_results_from_before_a_setting_existed_resume_with_its_default():
     from llha_cli.batch import result_matches_run
     from llha_cli.engines.base import PairSpec, PairTask
 
+    # a run with the settings' old defaults
     now = {"max_keypoints": 2000, "nn_search": "exact", "ransac_iterations": None, "prior_focal_factor": None,
-           "sift_contrast": 1e-5, "candidates": "all", "min_verified_inliers": None}  # fmt: skip
+           "sift_contrast": 1e-5, "candidates": "all", "min_verified_inliers": None,
+           "sift_offset_px": 0.0}  # fmt: skip
     pair = PairSpec("a.jpg", "b.jpg", Path("a.jpg"), Path("b.jpg"))
     doc_06 = {"settings": {"max_keypoints": 2000, "nn_search": "exact", "ransac_iterations": None}}
     doc_04 = {"settings": {"max_keypoints": 2000}}
@@ -379,6 +381,10 @@ def test_results_from_before_a_setting_existed_resume_with_its_default():
     assert result_matches_run(doc_012, now, "sha", PairTask("register"), pair)  # the verdict's own floor
     mapping = {**now, "min_verified_inliers": 30}  # 0.12's mapping results were verified from 15 inliers
     assert not result_matches_run(doc_012, mapping, "sha", PairTask("register"), pair)
+    doc_014 = {"settings": {k: v for k, v in now.items() if k != "sift_offset_px"}}
+    assert result_matches_run(doc_014, now, "sha", PairTask("register"), pair)
+    unbiased = {**now, "sift_offset_px": 0.25}  # 0.15: 0.14's keypoints were 0.25 px off, not reused
+    assert not result_matches_run(doc_014, unbiased, "sha", PairTask("register"), pair)
 
 
 def test_image_features_files_round_trip_without_pickle(five_pairs, tmp_path):

@@ -65,3 +65,24 @@ def test_candidates_mutual_or_distinctive():
     assert sub.idx1.tolist() == [0, 1] and sub.idx2.tolist() == [3, 2] and sub.mutual.tolist() == [False, True]
     with pytest.raises(ValueError, match="candidate rule 'some'"):
         candidate_mask(m.ratio, m.mutual, "some")
+
+
+BLOBS = [(100.0, 80.0, 3.0), (120.3, 90.7, 2.5), (60.0, 140.0, 1.6), (150.0, 60.0, 6.0)]  # centre x, y; sigma
+
+
+@pytest.mark.parametrize("cx, cy, sigma", BLOBS)
+def test_sift_keypoints_sit_on_the_blob_they_detect(cx, cy, sigma):
+    """A Gaussian blob centred at (cx, cy) (pixel centres at integers) is found there, at the first
+    octaves and beyond; OpenCV itself puts it 0.25 px right of and below (opencv/opencv#23123)."""
+    from llha_cli.features import detect_sift
+
+    yy, xx = np.mgrid[0:200, 0:240].astype(np.float64)
+    img = np.round(40 + 180 * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / (2 * sigma**2))).astype(np.uint8)
+
+    def nearest(kp):
+        kp = np.asarray(kp, np.float64)
+        return kp[np.argmin(np.hypot(kp[:, 0] - cx, kp[:, 1] - cy))] - (cx, cy)
+
+    assert np.abs(nearest(detect_sift(img, 50).keypoints)).max() < 0.05
+    opencv = cv2.SIFT_create(nfeatures=50, contrastThreshold=1e-5).detect(img, None)
+    np.testing.assert_allclose(nearest([k.pt for k in opencv]), [0.25, 0.25], atol=0.05)
