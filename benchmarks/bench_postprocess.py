@@ -6,6 +6,10 @@ is seed-noisy), next to PoseLib on ratio-test matches, the strongest classical b
 Prints AUC@10 per set and the mean over sets.
 
     python benchmarks/bench_postprocess.py [--weights W] [--seeds 3] [--feature-cache DIR] [--descriptors rootsift]
+        [--max-keypoints 8000] [--candidates mutual-or-ratio]
+
+``--candidates``: the network scores only the matches of that rule (``llha match --candidates``);
+the ratio-test baseline is unchanged by ``mutual-or-ratio``, whose matches hold every ratio-test match.
 
 Needs ``../shared/data/realpairs`` and the poselib extra.
 """
@@ -21,11 +25,11 @@ import numpy as np
 
 from llha_cli.checkpoint import default_weights_path, load_network
 from llha_cli.data.realpairs import read_pairs_jsonl, record_from_gt_pair
-from llha_cli.defaults import DESCRIPTOR_KINDS
+from llha_cli.defaults import CANDIDATE_RATIO, CANDIDATE_RULES, DEFAULT_MAX_KEYPOINTS, DESCRIPTOR_KINDS
 from llha_cli.evaluation.methods import PIXEL_THRESHOLD, pose_error, run_method
 from llha_cli.evaluation.metrics import pose_summary
 from llha_cli.feature_cache import FeatureCache
-from llha_cli.features import ratio_test
+from llha_cli.features import RATIO_TEST_THRESHOLD, ratio_test
 from llha_cli.robust import estimate_pose, poselib_prosac
 
 SETS = ("kitti", "middlebury_mview", "scannet_samples", "sevenscenes_kitchen", "lund_door")
@@ -71,13 +75,16 @@ def main():
     ap.add_argument("--feature-cache", type=Path, default=None)
     ap.add_argument("--descriptors", choices=DESCRIPTOR_KINDS, default="sift",
                     help="nearest neighbours (and the ratio test) on SIFT or RootSIFT")  # fmt: skip
+    ap.add_argument("--max-keypoints", type=int, default=DEFAULT_MAX_KEYPOINTS)
+    ap.add_argument("--candidates", choices=CANDIDATE_RULES, default="all", help="as llha match --candidates")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--sets", nargs="+", default=list(SETS), help="realpairs folders to use")
     ap.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per set")
     ap.add_argument("--only", nargs="+", default=None, help="run only the variants whose name contains one of these")
     args = ap.parse_args()
     model = load_network(args.weights or default_weights_path())
-    cache = FeatureCache(args.feature_cache, descriptors=args.descriptors)
+    assert RATIO_TEST_THRESHOLD <= CANDIDATE_RATIO  # the ratio test's matches are all candidates
+    cache = FeatureCache(args.feature_cache, args.max_keypoints, descriptors=args.descriptors)
     table: dict[str, dict[str, float]] = {}
     times: dict[str, list[float]] = {}  # seconds per estimator call, every set and seed
     for name in args.sets:
@@ -85,7 +92,7 @@ def main():
         if not path.exists():
             print(f"skip {name}: {path} not found")
             continue
-        recs = [record_from_gt_pair(p, cache) for p in read_pairs_jsonl(path)]
+        recs = [record_from_gt_pair(p, cache).candidates(args.candidates) for p in read_pairs_jsonl(path)]
         errs: dict[str, list] = {}
         for i, rec in enumerate(recs):
             if args.max_pairs and i >= args.max_pairs:
