@@ -72,3 +72,20 @@ def test_a_record_restricted_to_the_candidate_rule_keeps_its_labels():
     np.testing.assert_array_equal(sub.sampson_px, rec.sampson_px[keep])
     np.testing.assert_array_equal(sub.labels("both"), rec.labels("both")[keep])
     assert sub.R is rec.R and len(sub.true_match) == len(sub)
+
+
+def test_the_candidate_rule_on_a_record_read_back_from_a_shard_is_the_pipelines(tmp_path):
+    from llha_cli.data.records import load_shard, save_shard
+    from llha_cli.defaults import CANDIDATE_RATIO
+
+    rec = generate_pair(np.random.default_rng(4))
+    side = rec.side.copy()
+    side[:, 1] = 0
+    side[:3, 0] = [CANDIDATE_RATIO, np.nextafter(np.float32(CANDIDATE_RATIO), 0), CANDIDATE_RATIO + 1e-4]
+    rec = make_record(rec.corr, side, rec.R, rec.t, rec.K1, rec.K2, rec.true_match)
+    save_shard([rec], tmp_path / "shard_00000.npz")
+    back = load_shard(tmp_path / "shard_00000.npz")[0]
+    np.testing.assert_array_equal(back.side, rec.side)
+    keep = back.candidates("mutual-or-ratio")
+    assert len(keep) == int((side[:, 0] < CANDIDATE_RATIO).sum())
+    assert keep.side[:, 0].max() < CANDIDATE_RATIO  # ratio 0.9 and just above left out, as llha match does

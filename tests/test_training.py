@@ -120,3 +120,15 @@ def test_training_on_a_candidate_rule_sees_only_its_matches(records, tmp_path, m
         assert ((rec.side[:, 0] < CANDIDATE_RATIO) | (rec.side[:, 1] > 0.5)).all()
     kept = sum(len(r.candidates("mutual-or-ratio")) for r in records)
     assert 0 < kept < sum(len(r) for r in records)  # the synthetic pairs hold matches of both kinds
+
+
+def test_pairs_with_too_few_candidates_are_left_out_and_the_weights_follow(records):
+    from llha_cli.defaults import MIN_MATCHES
+    from llha_cli.training import restrict_to_candidates
+
+    few = records[0].subset(np.arange(len(records[0])) < MIN_MATCHES - 1)
+    kept, w = restrict_to_candidates([few, *records[1:3]], "mutual-or-ratio", np.array([0.5, 0.25, 0.25]))
+    assert len(kept) == 2 and all(len(r) >= MIN_MATCHES for r in kept)
+    np.testing.assert_allclose(w, [0.5, 0.5])
+    with pytest.raises(ValueError, match="candidate rule"):
+        restrict_to_candidates([few], "mutual-or-ratio")

@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from ..defaults import CANDIDATE_RULES, DEFAULT_MAX_KEYPOINTS, DESCRIPTOR_KINDS, PROFILE_NAMES
+from ..defaults import CANDIDATE_RULES, DEFAULT_MAX_KEYPOINTS, DESCRIPTOR_KINDS, MIN_MATCHES, PROFILE_NAMES
 from .common import check_at_least, err, fail, progress_bar
 
 
@@ -84,7 +84,7 @@ def train(
     if profile is not None and profile not in PROFILE_NAMES:
         fail(f"unknown --profile {profile!r} (choose from {', '.join(PROFILE_NAMES)})")
 
-    from ..training import load_validation_pairs, mix_weights, recipe_config, validation_metrics
+    from ..training import load_validation_pairs, mix_weights, recipe_config, restrict_to_candidates, validation_metrics
     from ..training import train as run_train
 
     try:
@@ -116,7 +116,7 @@ def train(
 
     try:
         per_folder = [load_cache(d) for d in data]
-        val_syn = load_cache(val_data, 300) if val_data else []
+        val_syn = [r.candidates(cfg.candidates) for r in load_cache(val_data, 300)] if val_data else []
         val_cache = FeatureCache(feature_cache, val_max_keypoints, val_descriptors)
         val_real = load_validation_pairs(
             val_pairs,
@@ -129,6 +129,17 @@ def train(
         fail(str(e))
     records = [r for recs in per_folder for r in recs]
     weights = mix_weights([len(r) for r in per_folder], mix)
+    del per_folder
+    if cfg.candidates != "all":  # here, so the full records are freed before training
+        n_all = len(records)
+        try:
+            records, weights = restrict_to_candidates(records, cfg.candidates, weights)
+        except ValueError as e:
+            fail(str(e))
+        if len(records) < n_all:
+            err().print(
+                f"{n_all - len(records)} pairs left out: fewer than {MIN_MATCHES} candidate matches", highlight=False
+            )
     err().print(
         f"training on {len(records)} pairs from {', '.join(map(str, data))}; recipe {cfg.recipe}; mix {mix}",
         highlight=False,

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_write_text
+from ..defaults import OPENCV_SIFT_OFFSET_PX
 from .records import PairRecord, dataset_statistics, load_cache, save_shard
 
 SOURCES = ("synthetic", "rendered", "sfm")
@@ -103,13 +104,14 @@ def build_rendered(
         "seed": seed,
         "shard_size": shard_size,
         "texture_files": len(bank),
+        "sift_offset_px": OPENCV_SIFT_OFFSET_PX,  # 0.15: a 0.14 folder (no such key) is not resumed
         "textures_dir": str(textures_dir),
         "config": cfg.__dict__,
     }
     return build_sharded(
         folder,
         info,
-        ("source", "seed", "shard_size", "texture_files"),
+        ("source", "seed", "shard_size", "texture_files", "sift_offset_px"),
         lambda rng, _: generate_rendered_pair(rng, bank, cfg),
         progress,
     )
@@ -132,6 +134,7 @@ def build_sfm(
     per-scene report (registered images, reprojection error, check against GT)."""
     from ..feature_cache import FeatureCache
     from .sfm import (
+        SFM_DATA_VERSION,
         SfmConfig,
         describe_scene,
         list_scenes,
@@ -157,6 +160,8 @@ def build_sfm(
         "shard_size": shard_size,
         "scenes_root": str(scenes_root),
         "settings": settings,
+        "sift_offset_px": OPENCV_SIFT_OFFSET_PX,  # 0.15: a 0.14 folder (no such key) is not resumed
+        "data_version": SFM_DATA_VERSION,
     }
     refuse_other_settings(folder, fixed)  # before reconstructing anything
     scenes = list_scenes(scenes_root)

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_path
+from ..features import candidate_mask
 from ..geometry import essential_from_pose, sampson_distance_px, symmetric_epipolar_distance
 
 SPEC_LABEL_THRESHOLD = 1e-4  # symmetric epipolar distance, normalised coordinates
@@ -63,12 +64,13 @@ class PairRecord:
 
     def candidates(self, rule: str = "all") -> "PairRecord":
         """The matches the candidate ``rule`` (:func:`~llha_cli.features.candidate_mask`) hands
-        to the network, from the side information's ratio and mutual flag."""
+        to the network, from the side information's ratio and mutual flag. Shards written before
+        0.15 store it in float16, which rounds every ratio in [0.9, 0.90015) below
+        ``CANDIDATE_RATIO``: a record read from one keeps those matches where ``llha match`` does not."""
         if rule == "all":
             return self
-        from ..features import candidate_mask  # here: records load without OpenCV
-
-        return self.subset(candidate_mask(self.side[:, 0], self.side[:, 1] > 0.5, rule))
+        keep = candidate_mask(self.side[:, 0], self.side[:, 1] > 0.5, rule)
+        return self if keep.all() else self.subset(keep)
 
 
 def make_record(corr, side, R, t, K1, K2, true_match=None, source="", meta=None) -> PairRecord:
@@ -110,7 +112,7 @@ def save_shard(records: list[PairRecord], path: str | Path) -> None:
             parts.append(v)
         arrays[k] = np.concatenate(parts, 0) if parts else np.zeros(0)
     arrays["corr"] = arrays["corr"].astype(np.float32)
-    arrays["side"] = arrays["side"].astype(np.float16)
+    arrays["side"] = arrays["side"].astype(np.float32)  # float16 before 0.15: see PairRecord.candidates
     for k in _PER_PAIR:
         arrays[k] = np.stack([getattr(r, k) for r in records])
     arrays["source"] = np.array([r.source for r in records])

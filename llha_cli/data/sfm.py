@@ -13,10 +13,11 @@ For each scene folder (``images/`` plus optional ``meta/intrinsics_prior.json`` 
 4. :func:`record_from_sfm_pair` runs *our* protocol on each pair (OpenCV SIFT 2000 +
    nearest neighbour, no ratio filter) and labels it with the SfM pose. Keypoints are
    normalised through the SfM camera (so lens distortion is removed), ``K`` in the record
-   is its pinhole part (for pixel-scaled labels). Known quirk of data version 1: OpenCV
-   keypoints (pixel centres at integers) go to COLMAP's camera model (centres at +0.5)
-   without the half-pixel shift, a sub-pixel bias in the labels (well inside the 3 px
-   training label); kept so the cache that trained the bundled checkpoint rebuilds.
+   is its pinhole part (for pixel-scaled labels). Keypoints (pixel centres at integers)
+   move by +0.5 px into COLMAP's convention before its camera model normalises them. Data
+   version 1 (before llha 0.15, which trained every checkpoint so far) left that shift
+   out, a bias in the labels of 0.25 px with OpenCV's own offset in its keypoints (0.5 px
+   had it not been there), well inside the 1.5-3 px training labels.
 
 pycolmap is a training-only extra (``pip install "llha[train]"``); this module imports
 it lazily so the rest of the package works without it.
@@ -35,11 +36,13 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_write_text
-from ..defaults import DEFAULT_MAX_KEYPOINTS
+from ..defaults import COLMAP_PIXEL_SHIFT, DEFAULT_MAX_KEYPOINTS
 from ..features import match_nearest_neighbour
 from ..geometry import camera_matrix_to_size, keypoints_to_size
 from ..images import IMAGE_SUFFIXES
 from .records import PairRecord, make_record
+
+SFM_DATA_VERSION = 2  # 1: keypoints went to COLMAP's camera model without COLMAP_PIXEL_SHIFT (before 0.15)
 
 
 @dataclass(frozen=True)
@@ -454,7 +457,8 @@ def record_from_sfm_pair(
                 f"{scene.images_dir / name}: read as {f.image_size[0]}x{f.image_size[1]} but pycolmap "
                 f"saw {cam.width}x{cam.height} (EXIF rotation?); store the pixels upright"
             )
-        normalised.append(normalize_with_camera(cam, keypoints_to_size(f.keypoints[idx], f.image_size, full)))
+        colmap_px = keypoints_to_size(f.keypoints[idx], f.image_size, full) + COLMAP_PIXEL_SHIFT
+        normalised.append(normalize_with_camera(cam, colmap_px))
         Ks.append(camera_matrix_to_size(scene.K[name], full, f.image_size))
     corr = np.concatenate(normalised, 1).reshape(-1, 4)
     R, t = relative_pose(scene.R[name1], scene.t[name1], scene.R[name2], scene.t[name2])

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..camera import COLMAP_MODELS, Intrinsics
-from ..defaults import COLMAP_CAMERA_MODELS, DEFAULT_COLMAP_CAMERA_MODEL, MIN_MAPPING_INLIERS
+from ..defaults import COLMAP_CAMERA_MODELS, COLMAP_PIXEL_SHIFT, DEFAULT_COLMAP_CAMERA_MODEL, MIN_MAPPING_INLIERS
 from ..errors import LlhaError
 from ..geometry import fundamental_from_essential
 
@@ -78,7 +78,7 @@ def colmap_camera_params(intr: Intrinsics, camera_model: str = DEFAULT_COLMAP_CA
     read from a COLMAP file keeps its model; one with distortion is written with it."""
     check_camera_model(camera_model)
     K = intr.K
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2] + COLMAP_PIXEL_SHIFT, K[1, 2] + COLMAP_PIXEL_SHIFT
     d = np.zeros(4) if intr.distortion is None else np.r_[np.ravel(intr.distortion), np.zeros(4)][:4]
     model = intr.model if intr.model in COLMAP_MODELS else "PINHOLE"
     undistorted_pinhole = intr.camera_id is None and intr.distortion is None and model == "PINHOLE"
@@ -243,7 +243,7 @@ class ColmapDatabase:
         """Store llha's keypoints (N x 2, OpenCV pixels) and descriptors (N x 128). When the
         image already had different keypoints, its matches and geometries, which index
         those, are deleted."""
-        kp = (np.asarray(keypoints, np.float32) + np.float32(0.5)).astype(np.float32)
+        kp = (np.asarray(keypoints, np.float32) + np.float32(COLMAP_PIXEL_SHIFT)).astype(np.float32)
         row = self.db.execute("SELECT rows, cols, data FROM keypoints WHERE image_id = ?", (image_id,)).fetchone()
         if row is not None:
             old = np.frombuffer(row[2], np.float32).reshape(row[0], row[1]) if row[2] else np.zeros((0, 2))
@@ -385,5 +385,6 @@ def database_inliers(inliers: np.ndarray, logits: np.ndarray, min_logit: float |
 
 def colmap_fundamental(E: np.ndarray, K1: np.ndarray, K2: np.ndarray) -> np.ndarray:
     """F for COLMAP's keypoint convention (principal point +0.5), unit Frobenius norm."""
-    shift = np.array([[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]])
+    s = COLMAP_PIXEL_SHIFT
+    shift = np.array([[0, 0, s], [0, 0, s], [0, 0, 0]])
     return fundamental_from_essential(E, np.asarray(K1) + shift, np.asarray(K2) + shift)

@@ -1,7 +1,7 @@
 """Training LLHA-Net: the loop (:mod:`.loop`), its resumable state (:mod:`.state`), the
 losses (:mod:`.losses`) and the validation that selects checkpoints (:mod:`.validation`)."""
 
-from .loop import TrainConfig, make_batch, mix_weights, recipe_config, train, train_step
+from .loop import TrainConfig, make_batch, mix_weights, recipe_config, restrict_to_candidates, train, train_step
 from .validation import load_validation_pairs, validation_metrics
 
 __all__ = [
@@ -10,6 +10,7 @@ __all__ = [
     "make_batch",
     "mix_weights",
     "recipe_config",
+    "restrict_to_candidates",
     "train",
     "train_step",
     "validation_metrics",

@@ -24,6 +24,7 @@ import torch
 from ..atomic import atomic_write_text
 from ..checkpoint import file_sha256, load_model, save_model
 from ..data.records import PIXEL_LABEL_THRESHOLD_PX, PairRecord
+from ..defaults import MIN_MATCHES
 from ..geometry import essential_from_pose, virtual_correspondences
 from ..model import PROFILES, LLHANet, build_model, resolve_config
 from ..validation import check_literal_fields, check_positive
@@ -155,6 +156,22 @@ def _virtual_of(rec: PairRecord) -> np.ndarray:
         v = virtual_correspondences(essential_from_pose(rec.R, rec.t))
         rec._virtual = v
     return v
+
+
+def restrict_to_candidates(
+    records: list[PairRecord], rule: str, sample_weights: np.ndarray | None = None
+) -> tuple[list[PairRecord], np.ndarray | None]:
+    """Every record with only the matches of candidate ``rule`` (:meth:`PairRecord.candidates`),
+    and the sampling weights of those kept: a record left with fewer than
+    :data:`~llha_cli.defaults.MIN_MATCHES` is dropped (a batch is cut to its smallest pair)."""
+    restricted = [r.candidates(rule) for r in records]
+    keep = [i for i, r in enumerate(restricted) if len(r) >= MIN_MATCHES]
+    if not keep:
+        raise ValueError(f"no training pair keeps {MIN_MATCHES} matches under the candidate rule {rule!r}")
+    if sample_weights is not None:
+        w = np.asarray(sample_weights, np.float64)[keep]
+        sample_weights = w / w.sum()
+    return [restricted[i] for i in keep], sample_weights
 
 
 def make_batch(records: list[PairRecord], idx: np.ndarray, cfg: TrainConfig, rng: np.random.Generator) -> dict:
@@ -293,7 +310,8 @@ def train(
 
     t0 = time.time()
     wall0 = loop["wall_s"]
-    train_records = [r.candidates(cfg.candidates) for r in train_records]
+    if cfg.candidates != "all":
+        train_records, sample_weights = restrict_to_candidates(train_records, cfg.candidates, sample_weights)
     n_rec = len(train_records)
     while loop["iteration"] < cfg.iterations:
         it = loop["iteration"]
