@@ -71,6 +71,10 @@ def __getattr__(name: str):
 
 def main():  # console-script entry point
     args = sys.argv[1:]
+    if args[:1] == ["match"]:  # SIFT starts now and runs while typer and the command load
+        from .prefetch import start_match_prefetch
+
+        start_match_prefetch(args[1:])
     if args and args[0] in COMMANDS:
         names = [args[0]]
     elif args == ["--version"]:

@@ -93,6 +93,7 @@ def match(
     from ..io.drawing import FIGURE_SUFFIXES, draw_result, write_image
     from ..io.results import RESULT_SUFFIXES, check_writable, dumps_json, result_document, write_result
     from ..pipeline import PipelineError, extract_pair_async
+    from .prefetch import take_prefetched
 
     check_not_an_input((out, draw, colmap_db), (image1, image2))
     o.check_colmap_camera(colmap_camera)
@@ -117,9 +118,12 @@ def match(
         numpy_backend = resolve_backend(config.backend, config.device) == "numpy"
     except ValueError as e:
         fail(str(e))
-    # Both images are decoded and SIFTed on background threads; the numpy network loads
-    # meanwhile. The torch backend waits for them: bad inputs fail without importing torch.
-    pending = extract_pair_async(image1, image2, names=(str(image1), str(image2)), **config.extraction)
+    # Both images are decoded and SIFTed on background threads (from before the command line
+    # was parsed, when main() could read it: prefetch.py); the numpy network loads meanwhile.
+    # The torch backend waits for them: bad inputs fail without importing torch.
+    pending = take_prefetched(image1, image2, config.extraction)
+    if pending is None:
+        pending = extract_pair_async(image1, image2, names=(str(image1), str(image2)), **config.extraction)
     matcher = None
     if numpy_backend:
         matcher = load_matcher(config)

@@ -1,0 +1,107 @@
+"""``llha match`` starts SIFT before its command line is parsed.
+
+Importing typer and the command's modules takes about 70 ms that a plain OpenCV script does
+not spend (``benchmarks/process_speed.txt``). :func:`start_match_prefetch` reads the two
+image paths and the SIFT settings straight from ``argv`` and starts
+:func:`~llha_cli.pipeline.extract_pair_async` on them, so both images are decoded and SIFTed
+while those imports run (OpenCV's SIFT releases the GIL). The command then takes the
+prefetched pair with :func:`take_prefetched` only when its parsed paths and SIFT settings
+are exactly the ones the prefetch used: the prefetch can make ``llha match`` faster, never
+different. A command line this scan does not fully understand (an unknown option, ``--help``,
+``--``, a missing value) starts nothing.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+# ``llha match``'s options that take no value, and those that take one value but leave the
+# SIFT settings alone (tests/test_cli_prefetch.py checks both sets against the command's own).
+MATCH_FLAGS = frozenset({"--json", "--draw-rejected", "--quiet", "-q"})
+MATCH_VALUE_OPTIONS = frozenset({
+    "--K", "--K2", "--camera-id", "--camera-id2", "--out", "--draw", "--draw-max-lines", "--draw-epipolar",
+    "--colmap-db", "--colmap-camera", "--weights", "--device", "--backend", "--uncalibrated", "--nn-search",
+    "--candidates", "--robust", "--keep-logit", "--threshold", "--ransac-threshold", "--ransac-iterations",
+    "--min-verified-inliers", "--seed",
+})  # fmt: skip
+# the options that set the SIFT settings: option -> (keyword of extract_pair_async, type)
+MATCH_EXTRACTION_OPTIONS = {
+    "--max-keypoints": ("max_keypoints", int),
+    "--max-size": ("max_size", int),
+    "--sift-contrast": ("contrast_threshold", float),
+}
+
+_prefetched: tuple[tuple, Any] | None = None  # (key, PendingPair) of the one prefetch a process makes
+
+
+def scan_match_args(args: list[str]) -> tuple[Path, Path, dict[str, Any]] | None:
+    """The two images and the SIFT options (only those given) of ``llha match``'s arguments
+    ``args`` (after ``match``), or None when the scan cannot be sure of them."""
+    positional: list[str] = []
+    extraction: dict[str, Any] = {}
+    i = 0
+    while i < len(args):
+        token = args[i]
+        if not token.startswith("-") or token == "-":
+            positional.append(token)
+            i += 1
+            continue
+        name, eq, value = token.partition("=")
+        if name in MATCH_FLAGS and not eq:
+            i += 1
+            continue
+        if name not in MATCH_VALUE_OPTIONS and name not in MATCH_EXTRACTION_OPTIONS:
+            return None  # --help, --, a typo, a short option cluster: leave it to the parser
+        if not eq:
+            if i + 1 >= len(args):
+                return None
+            value = args[i + 1]
+            i += 1
+        i += 1
+        if name in MATCH_EXTRACTION_OPTIONS:
+            keyword, kind = MATCH_EXTRACTION_OPTIONS[name]
+            try:
+                extraction[keyword] = kind(value)
+            except ValueError:
+                return None
+    if len(positional) != 2:
+        return None
+    return Path(positional[0]), Path(positional[1]), extraction
+
+
+def _key(image1: Path, image2: Path, extraction: dict[str, Any]) -> tuple:
+    return str(image1), str(image2), tuple(sorted(extraction.items()))
+
+
+def start_match_prefetch(args: list[str]) -> bool:
+    """Start SIFT of ``llha match``'s two images (``args``: its arguments after ``match``)
+    with the settings the command line gives; False when it starts nothing."""
+    global _prefetched
+    scanned = scan_match_args(args)
+    if scanned is None:
+        return False
+    image1, image2, given = scanned
+    from ..matcher_config import MatcherConfig
+    from ..pipeline import extract_pair_async
+
+    extraction = {**MatcherConfig().extraction, **given}
+    if extraction["max_keypoints"] < 1 or (extraction["max_size"] is not None and extraction["max_size"] < 1):
+        return False  # the command refuses these; nothing to start
+    if not (image1.is_file() and image2.is_file()):
+        return False  # the command's own checks report it
+    pending = extract_pair_async(image1, image2, names=(str(image1), str(image2)), **extraction)
+    _prefetched = (_key(image1, image2, extraction), pending)
+    return True
+
+
+def take_prefetched(image1: Path, image2: Path, extraction: dict[str, Any]):
+    """The prefetched :class:`~llha_cli.pipeline.PendingPair` when it was started on exactly
+    these images and SIFT settings (``extraction``: ``MatcherConfig.extraction``), else None.
+    A prefetch is handed out once."""
+    global _prefetched
+    if _prefetched is None:
+        return None
+    key, pending = _prefetched
+    _prefetched = None
+    return pending if key == _key(image1, image2, extraction) else None
