@@ -2,13 +2,16 @@
 feels it (interpreter start, imports, model load, work, JSON written).
 
     python benchmarks/bench_process.py [--runs 7] [--size 1536] [--extra-args "--robust magsac"]
+        [--baseline-tree DIR]
 
 Both commands run on the same pair (the Leuven example resized to --size on its long side,
 written to a temp folder), alternating, --runs times each after one warm-up each (so both
 find files and libraries in the page cache). Prints each median and the ratio of medians;
 also times `llha --help` and `llha --version`. `benchmarks/opencv_match.py` is the
 script: SIFT 2000 (the same detector settings as llha) + ratio test + USAC_MAGSAC +
-recoverPose. llha's modules are byte-compiled first, as an installed package's are. Peak
+recoverPose. ``--baseline-tree DIR`` (a checkout of another llha commit, e.g. a `git worktree`)
+adds that checkout's `llha match` to the same alternation, so a change is measured against its
+parent on the same host minutes. llha's modules are byte-compiled first, as an installed package's are. Peak
 memory: the largest resident set of each command over its runs (never below this script's
 own, which the child has before it execs).
 """
@@ -35,10 +38,10 @@ EXAMPLE = ROOT / "examples" / "leuven"
 PEAK_RSS: dict[str, list[int]] = {}  # command name -> peak resident memory of each run, KiB
 
 
-def wall(cmd: list[str], name: str = "") -> float:
+def wall(cmd: list[str], name: str = "", env: dict | None = None) -> float:
     """Wall seconds of one run of ``cmd``; its peak resident memory goes to :data:`PEAK_RSS`."""
     t = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     _, status, usage = os.wait4(proc.pid, 0)
     elapsed = time.perf_counter() - t
     proc.returncode = os.waitstatus_to_exitcode(status)
@@ -72,6 +75,7 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=1536, help="long side of the test pair, pixels")
     ap.add_argument("--extra-args", default="", help="more llha match options, e.g. '--robust magsac'")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--baseline-tree", type=Path, default=None, help="another llha checkout, timed alongside")
     args = ap.parse_args()
     # Byte-compile both sides first, as `pip install` does: with PYTHONDONTWRITEBYTECODE set (as on
     # this machine), an editable checkout otherwise recompiles llha's 43 modules in every run (40 ms)
@@ -79,6 +83,13 @@ def main() -> None:
 
     compileall.compile_dir(ROOT / "llha_cli", quiet=1)
     compileall.compile_dir(ROOT / "weights", quiet=1)
+    envs: dict[str, dict] = {}
+    if args.baseline_tree is not None:
+        compileall.compile_dir(args.baseline_tree / "llha_cli", quiet=1)
+        compileall.compile_dir(args.baseline_tree / "weights", quiet=1)
+        # this checkout first on the path for the others (an editable install may point elsewhere)
+        envs["llha match (baseline tree)"] = {**os.environ, "PYTHONPATH": str(args.baseline_tree.resolve())}
+    here = {**os.environ, "PYTHONPATH": str(ROOT)}
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -88,6 +99,7 @@ def main() -> None:
             "llha match": llha
             + ["match", str(a), str(b), "--K", str(kf), "-q", "--out", str(tmp / "llha.json")]
             + shlex.split(args.extra_args),
+            **({"llha match (baseline tree)": None} if envs else {}),
             "opencv script": [
                 sys.executable,
                 str(ROOT / "benchmarks" / "opencv_match.py"),
@@ -100,12 +112,14 @@ def main() -> None:
             "llha --version": llha + ["--version"],
             "python -c pass": [sys.executable, "-c", "pass"],
         }
+        if envs:
+            cmds["llha match (baseline tree)"] = cmds["llha match"]
         times: dict[str, list[float]] = {k: [] for k in cmds}
-        for cmd in cmds.values():
-            wall(cmd)  # warm-up
+        for name, cmd in cmds.items():
+            wall(cmd, env=envs.get(name, here))  # warm-up
         for _ in range(args.runs):
             for name, cmd in cmds.items():
-                times[name].append(wall(cmd, name))
+                times[name].append(wall(cmd, name, envs.get(name, here)))
         doc = json.loads((tmp / "llha.json").read_text())
         cv_doc = json.loads((tmp / "cv.json").read_text())
     med = {k: statistics.median(v) for k, v in times.items()}
@@ -122,6 +136,9 @@ def main() -> None:
         f"backend {doc['settings']['backend']}, pose {doc['pose']['method']}; opencv: {cv_doc['inliers']} inliers)"
     )
     print(f"peak memory llha match / opencv script: {memory_ratio:.2f}x")
+    if envs:
+        base = med["llha match (baseline tree)"] / med["opencv script"]
+        print(f"baseline tree ({args.baseline_tree}) llha match / opencv script: {base:.2f}x")
     if args.json:
         args.json.write_text(
             json.dumps(
@@ -129,6 +146,7 @@ def main() -> None:
                     "medians_s": med,
                     "ratio": ratio,
                     "memory_ratio": memory_ratio,
+                    **({"baseline_tree_ratio": base, "baseline_tree": str(args.baseline_tree)} if envs else {}),
                     "peak_rss_kib": {k: max(v) for k, v in PEAK_RSS.items() if k},
                     "runs": args.runs,
                     "size": args.size,

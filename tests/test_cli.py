@@ -172,3 +172,18 @@ def test_summary_lines_wrap_under_their_value_and_keep_names_literal(monkeypatch
     assert all(line.startswith(" " * 8) for line in lines[1:-1]) and len(lines) >= 3  # hanging indent
     assert lines[-1] == "pose    x"
     assert "another-long-name.png" in out.getvalue()  # not broken at its hyphens
+
+
+def test_version_answers_without_typer():
+    """``llha --version`` prints from ``main`` before the app is built (typer: about 50 ms)."""
+    import subprocess
+
+    from conftest import REPO, _cli_env
+
+    from llha_cli import __version__
+
+    probe = _PROBE.replace('"torch" in sys.modules', '"typer" in sys.modules')
+    out = subprocess.run([sys.executable, "-c", probe, json.dumps(["--version"])],
+                         capture_output=True, text=True, timeout=60, env=_cli_env(), cwd=REPO)  # fmt: skip
+    assert json.loads(out.stderr.strip().splitlines()[-1]) == {"code": 0, "torch": False}
+    assert out.stdout.strip() == f"llha {__version__}"

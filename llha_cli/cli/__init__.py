@@ -15,9 +15,12 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import importlib  # noqa: E402
 import sys  # noqa: E402
-from typing import Optional  # noqa: E402
+from typing import TYPE_CHECKING, Optional  # noqa: E402
 
-import typer  # noqa: E402
+if TYPE_CHECKING:
+    import typer
+
+# typer is imported by build_app, not here: ``llha match`` starts SIFT first (prefetch.py).
 
 # name -> (module of this package, its command function or sub-app); a run imports only the
 # module of the command it runs (``llha match`` skips the other six: about 20 ms of start-up)
@@ -35,24 +38,34 @@ HELP = "llha: learned two-view correspondence filtering and relative pose (LLHA-
 
 def _version(value: bool) -> None:
     if value:
+        import typer
+
         from .. import __version__
 
         print(f"llha {__version__}")
         raise typer.Exit()
 
 
-def _main(
-    version: Optional[bool] = typer.Option(
-        None, "--version", callback=_version, is_eager=True, help="Print the version and exit."
-    ),
-):
-    pass
+def _main_callback():
+    """The app's callback (its ``--version`` option), defined once typer is imported."""
+    import typer
+
+    def _main(
+        version: Optional[bool] = typer.Option(
+            None, "--version", callback=_version, is_eager=True, help="Print the version and exit."
+        ),
+    ):
+        pass
+
+    return _main
 
 
-def build_app(names: list[str] | None = None) -> typer.Typer:
+def build_app(names: list[str] | None = None) -> "typer.Typer":
     """The ``llha`` app with the commands ``names`` (None: every one, in :data:`COMMANDS` order)."""
+    import typer
+
     app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, help=HELP)
-    app.callback()(_main)
+    app.callback()(_main_callback())
     for name in COMMANDS if names is None else names:
         module, attr = COMMANDS[name]
         obj = getattr(importlib.import_module(f".{module}", __name__), attr)
@@ -77,8 +90,11 @@ def main():  # console-script entry point
         start_match_prefetch(args[1:])
     if args and args[0] in COMMANDS:
         names = [args[0]]
-    elif args == ["--version"]:
-        names = []
+    elif args == ["--version"]:  # answered without typer
+        from .. import __version__
+
+        print(f"llha {__version__}")
+        return
     else:  # --help, no arguments, an unknown command: every command, to list them
         names = None
     build_app(names)()
