@@ -39,6 +39,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from llha_cli.defaults import COLMAP_PIXEL_SHIFT
+
 ROOT = Path(__file__).resolve().parents[2] / "shared" / "data" / "scenes"
 
 
@@ -98,7 +100,9 @@ def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], th
            "--colmap-db", str(db), "-q", *extra]  # fmt: skip
     prior = focal_prior(scene_dir) if prior else None
     if prior:
-        cx, cy = _principal_point(prior, images / names[0])
+        # the priors' principal points are COLMAP's (pixel centres at +0.5: most are w/2, h/2, as the
+        # fallback is); llha's --K has them at integers (0.14 and before passed them unconverted)
+        cx, cy = (c - COLMAP_PIXEL_SHIFT for c in _principal_point(prior, images / names[0]))
         cmd += ["--K", f"{prior['f']},{prior['f']},{cx},{cy}"]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True)
