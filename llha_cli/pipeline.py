@@ -43,7 +43,7 @@ from .nn_index import build_cell_index, match_nearest_neighbour_cells
 from .pose_policy import estimate_pair_pose, reported_method
 from .registration import RegistrationResult, register_scored
 from .scoring import ImageFeatures, PairResult, ScoredMatches, pair_fields, stage_timings
-from .threads import single_threaded
+from .threads import find_blas_libraries, single_threaded
 from .two_view import PairGeometry, classify_pair
 from .verification import FEATURES as VERIFICATION_FEATURES
 from .verification import load_verification_model, verification_features
@@ -324,6 +324,11 @@ class Matcher:
         self.match_threads = MATCH_THREADS  # threads of the nearest-neighbour search (same result with any)
         self.warnings: list[str] = []
         self.verification = load_verification_model()
+        # what the first pair would otherwise load on its critical path (``llha match`` builds
+        # the matcher while SIFT runs): threadpoolctl's library scan and PoseLib
+        find_blas_libraries()
+        if self.robust == "poselib":
+            import poselib  # noqa: F401
         if config.robust == "auto" and self.robust != "poselib":
             self.warnings.append(
                 "--robust auto fell back to OpenCV MAGSAC: PoseLib is not installed "

@@ -40,6 +40,12 @@ def _blas_controller():
     return _controller
 
 
+def find_blas_libraries() -> None:
+    """Find the loaded BLAS libraries now (about 15 ms, once per process) rather than in the
+    first kernel: :class:`~llha_cli.pipeline.Matcher` calls it while SIFT runs."""
+    _blas_controller()
+
+
 def _take_blas_control() -> None:
     """Make the calling thread the one whose OpenBLAS limits count (threadpoolctl >= 3.8
     ignores the limits set by any other thread than the first; before 3.8 there is no such
