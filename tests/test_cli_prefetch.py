@@ -76,6 +76,7 @@ def test_prefetch_is_taken_only_for_the_same_images_and_settings(example_dir):
     assert len(f1.keypoints) == len(f2.keypoints) == 300
 
     assert not prefetch.start_match_prefetch([str(a), str(Path("missing.jpg"))])  # the command reports it
+    assert not prefetch.start_match_prefetch([str(a), str(example_dir)])  # not a file
     assert not prefetch.start_match_prefetch([str(a), str(b), "--max-keypoints", "0"])
 
 
@@ -102,3 +103,10 @@ def test_match_is_the_same_with_and_without_the_prefetch(monkeypatch, capsys, ex
     for doc in (with_prefetch, without):
         doc.pop("timings")
     assert with_prefetch == without
+
+
+def test_large_files_are_not_prefetched(monkeypatch, example_dir):
+    a, b = example_dir / "leuvenA.jpg", example_dir / "leuvenB.jpg"
+    monkeypatch.setattr(prefetch, "PREFETCH_MAX_BYTES", a.stat().st_size + b.stat().st_size - 1)
+    assert not prefetch.start_match_prefetch([str(a), str(b)])
+    assert prefetch.take_prefetched(a, b, MatcherConfig().extraction) is None

@@ -8,7 +8,9 @@ while those imports run (OpenCV's SIFT releases the GIL). The command then takes
 prefetched pair with :func:`take_prefetched` only when its parsed paths and SIFT settings
 are exactly the ones the prefetch used: the prefetch can make ``llha match`` faster, never
 different. A command line this scan does not fully understand (an unknown option, ``--help``,
-``--``, a missing value) starts nothing.
+``--``, a missing value) starts nothing, and neither do image files larger than
+:data:`PREFETCH_MAX_BYTES` together: there the imports are a small share of the command, and
+a command line that then fails (a bad option value) would wait for their SIFT before exiting.
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ MATCH_EXTRACTION_OPTIONS = {
     "--max-size": ("max_size", int),
     "--sift-contrast": ("contrast_threshold", float),
 }
+
+PREFETCH_MAX_BYTES = 4 << 20  # the two files: about 2-3 MP of JPEG, SIFT under a second
 
 _prefetched: tuple[tuple, Any] | None = None  # (key, PendingPair) of the one prefetch a process makes
 
@@ -88,8 +92,13 @@ def start_match_prefetch(args: list[str]) -> bool:
     extraction = {**MatcherConfig().extraction, **given}
     if extraction["max_keypoints"] < 1 or (extraction["max_size"] is not None and extraction["max_size"] < 1):
         return False  # the command refuses these; nothing to start
-    if not (image1.is_file() and image2.is_file()):
-        return False  # the command's own checks report it
+    try:
+        if not (image1.is_file() and image2.is_file()):
+            return False  # the command's own checks report it
+        if image1.stat().st_size + image2.stat().st_size > PREFETCH_MAX_BYTES:
+            return False
+    except OSError:
+        return False
     pending = extract_pair_async(image1, image2, names=(str(image1), str(image2)), **extraction)
     _prefetched = (_key(image1, image2, extraction), pending)
     return True
