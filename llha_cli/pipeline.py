@@ -205,6 +205,10 @@ class PendingPair:
 PAIR_SIFT_PIXEL_BUDGET = 2_100_000  # two images of up to ~1 MP (e.g. 1280 x 800) side by side
 
 
+class ExtractionSkipped(Exception):
+    """:func:`extract_pair_async` decoded a pair larger than its ``max_pixels`` and did not SIFT it."""
+
+
 def _run_into(future: Future, fn, *args) -> None:
     """Run ``fn(*args)`` and set its result or exception on ``future``."""
     try:
@@ -221,9 +225,11 @@ def extract_pair_async(
     names: tuple[str | None, str | None] = (None, None),
     keep_image: bool = True,
     contrast_threshold: float = DEFAULT_SIFT_CONTRAST,
+    max_pixels: int | None = None,
 ) -> PendingPair:
     """Start :func:`extract_features` of both images in the background and return at once
-    (the caller can load the network meanwhile).
+    (the caller can load the network meanwhile). With ``max_pixels``, a pair whose decoded
+    images hold more pixels together is not SIFTed: both results raise :class:`ExtractionSkipped`.
 
     Both are decoded first; when their pixels fit :data:`PAIR_SIFT_PIXEL_BUDGET` their SIFT
     runs on two threads (OpenCV's SIFT does not keep 2 cores busy on its own: two 1536 px
@@ -254,7 +260,12 @@ def extract_pair_async(
                 f.set_exception(inp if isinstance(inp, Exception) else failed)
             return
         todo = list(zip(inputs, futures))
-        if sum(inp.pixels for inp in inputs) <= PAIR_SIFT_PIXEL_BUDGET:
+        pixels = sum(inp.pixels for inp in inputs)
+        if max_pixels is not None and pixels > max_pixels:
+            for f in futures:
+                f.set_exception(ExtractionSkipped(f"{pixels} pixels, more than {max_pixels}"))
+            return
+        if pixels <= PAIR_SIFT_PIXEL_BUDGET:
             inp, f = todo.pop()
             threading.Thread(target=_run_into, args=(f, detect_features, inp, max_keypoints, keep_image,
                                                      contrast_threshold), name="llha-extract").start()  # fmt: skip

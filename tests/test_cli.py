@@ -182,8 +182,8 @@ def test_version_answers_without_typer():
 
     from llha_cli import __version__
 
-    probe = _PROBE.replace('"torch" in sys.modules', '"typer" in sys.modules')
+    probe = _PROBE.replace('"torch": "torch" in sys.modules', '"typer": "typer" in sys.modules')
     out = subprocess.run([sys.executable, "-c", probe, json.dumps(["--version"])],
                          capture_output=True, text=True, timeout=60, env=_cli_env(), cwd=REPO)  # fmt: skip
-    assert json.loads(out.stderr.strip().splitlines()[-1]) == {"code": 0, "torch": False}
+    assert json.loads(out.stderr.strip().splitlines()[-1]) == {"code": 0, "typer": False}
     assert out.stdout.strip() == f"llha {__version__}"

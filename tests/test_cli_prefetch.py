@@ -8,6 +8,7 @@ import pytest
 
 from llha_cli.cli import build_app, main, prefetch
 from llha_cli.matcher_config import MatcherConfig
+from llha_cli.pipeline import ExtractionSkipped
 
 
 def match_command():
@@ -77,15 +78,28 @@ def test_prefetch_is_taken_only_for_the_same_images_and_settings(example_dir):
 
     assert not prefetch.start_match_prefetch([str(a), str(Path("missing.jpg"))])  # the command reports it
     assert not prefetch.start_match_prefetch([str(a), str(example_dir)])  # not a file
-    assert not prefetch.start_match_prefetch([str(a), str(b), "--max-keypoints", "0"])
+    assert not prefetch.start_match_prefetch([str(a), str(b), "--max-keypoints", "3"])  # the command refuses it
+    assert not prefetch.start_match_prefetch([str(a), str(b), "--sift-contrast", "0"])
 
 
-def run_main(monkeypatch, capsys, args: list[str]) -> str:
+def run_main(monkeypatch, capsys, args: list[str], code: int = 0) -> str:
     monkeypatch.setattr(sys, "argv", ["llha", *args])
     with pytest.raises(SystemExit) as exit_info:
         main()
-    assert exit_info.value.code in (0, None)
+    assert (exit_info.value.code or 0) == code
     return capsys.readouterr().out
+
+
+def test_a_failed_command_line_leaves_no_prefetch_behind(monkeypatch, capsys, example_dir):
+    """A prefetch not taken (typer refused the command line) must not serve a later command
+    in the same process, which could then see other images under the same names."""
+    a, b = example_dir / "leuvenA.jpg", example_dir / "leuvenB.jpg"
+    started = []
+    start = prefetch.start_match_prefetch
+    monkeypatch.setattr(prefetch, "start_match_prefetch", lambda args: started.append(start(args)) or started[-1])
+    run_main(monkeypatch, capsys, ["match", str(a), str(b), "--seed", "abc"], code=2)
+    assert started == [True]
+    assert prefetch.take_prefetched(a, b, MatcherConfig().extraction) is None
 
 
 def test_match_is_the_same_with_and_without_the_prefetch(monkeypatch, capsys, example_dir, test_weights):
@@ -97,12 +111,17 @@ def test_match_is_the_same_with_and_without_the_prefetch(monkeypatch, capsys, ex
     with_prefetch = json.loads(run_main(monkeypatch, capsys, args))
     assert taken and taken[0] is not None  # the command used the prefetched SIFT
 
+    monkeypatch.setattr(prefetch, "PREFETCH_MAX_PIXELS", 1000)  # decoded, found too large, not SIFTed
+    skipped = json.loads(run_main(monkeypatch, capsys, args))
+    with pytest.raises(ExtractionSkipped):
+        taken[-1].result()
+
     monkeypatch.setattr(prefetch, "start_match_prefetch", lambda args: False)
     without = json.loads(run_main(monkeypatch, capsys, args))
     assert taken[-1] is None
-    for doc in (with_prefetch, without):
+    for doc in (with_prefetch, skipped, without):
         doc.pop("timings")
-    assert with_prefetch == without
+    assert with_prefetch == without and skipped == without
 
 
 def test_large_files_are_not_prefetched(monkeypatch, example_dir):

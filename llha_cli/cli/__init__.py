@@ -85,9 +85,18 @@ def __getattr__(name: str):
 def main():  # console-script entry point
     args = sys.argv[1:]
     if args[:1] == ["match"]:  # SIFT starts now and runs while typer and the command load
-        from .prefetch import start_match_prefetch
+        from .prefetch import discard_prefetch, start_match_prefetch
 
         start_match_prefetch(args[1:])
+        try:
+            _run(args)
+        finally:
+            discard_prefetch()
+    else:
+        _run(args)
+
+
+def _run(args: list[str]) -> None:
     if args and args[0] in COMMANDS:
         names = [args[0]]
     elif args == ["--version"]:  # answered without typer

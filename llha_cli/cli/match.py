@@ -92,7 +92,7 @@ def match(
     from ..images import ImageError
     from ..io.drawing import FIGURE_SUFFIXES, draw_result, write_image
     from ..io.results import RESULT_SUFFIXES, check_writable, dumps_json, result_document, write_result
-    from ..pipeline import PipelineError, extract_pair_async
+    from ..pipeline import ExtractionSkipped, PipelineError, extract_pair_async
     from .prefetch import take_prefetched
 
     check_not_an_input((out, draw, colmap_db), (image1, image2))
@@ -128,7 +128,10 @@ def match(
     if numpy_backend:
         matcher = load_matcher(config)
     try:
-        f1, f2 = pending.result()
+        try:
+            f1, f2 = pending.result()
+        except ExtractionSkipped:  # too large to prefetch: extracted now
+            f1, f2 = extract_pair_async(image1, image2, names=(str(image1), str(image2)), **config.extraction).result()
     except (ImageError, PipelineError, OSError) as e:
         fail(str(e))
     except cv2.error as e:

@@ -8,9 +8,11 @@ while those imports run (OpenCV's SIFT releases the GIL). The command then takes
 prefetched pair with :func:`take_prefetched` only when its parsed paths and SIFT settings
 are exactly the ones the prefetch used: the prefetch can make ``llha match`` faster, never
 different. A command line this scan does not fully understand (an unknown option, ``--help``,
-``--``, a missing value) starts nothing, and neither do image files larger than
-:data:`PREFETCH_MAX_BYTES` together: there the imports are a small share of the command, and
-a command line that then fails (a bad option value) would wait for their SIFT before exiting.
+``--``, a missing value) or SIFT settings the command refuses start nothing; neither do image
+files larger than :data:`PREFETCH_MAX_BYTES` together, and a pair that decodes to more than
+:data:`PREFETCH_MAX_PIXELS` is not SIFTed (the command then extracts it itself): for large
+images the imports are a small share of the command, and a command line that fails on another
+option would wait for their SIFT before the process could exit.
 """
 
 from __future__ import annotations
@@ -34,7 +36,8 @@ MATCH_EXTRACTION_OPTIONS = {
     "--sift-contrast": ("contrast_threshold", float),
 }
 
-PREFETCH_MAX_BYTES = 4 << 20  # the two files: about 2-3 MP of JPEG, SIFT under a second
+PREFETCH_MAX_BYTES = 4 << 20  # the two files, checked before decoding
+PREFETCH_MAX_PIXELS = 3_200_000  # the two decoded images (two 1.5 MP photos): SIFT in under a second
 
 _prefetched: tuple[tuple, Any] | None = None  # (key, PendingPair) of the one prefetch a process makes
 
@@ -82,16 +85,20 @@ def start_match_prefetch(args: list[str]) -> bool:
     """Start SIFT of ``llha match``'s two images (``args``: its arguments after ``match``)
     with the settings the command line gives; False when it starts nothing."""
     global _prefetched
+    _prefetched = None  # a prefetch belongs to one command line
     scanned = scan_match_args(args)
     if scanned is None:
         return False
     image1, image2, given = scanned
+    from ..errors import ConfigError
     from ..matcher_config import MatcherConfig
     from ..pipeline import extract_pair_async
 
-    extraction = {**MatcherConfig().extraction, **given}
-    if extraction["max_keypoints"] < 1 or (extraction["max_size"] is not None and extraction["max_size"] < 1):
-        return False  # the command refuses these; nothing to start
+    names = {"contrast_threshold": "sift_contrast"}  # extraction keyword -> MatcherConfig field
+    try:
+        extraction = MatcherConfig(**{names.get(k, k): v for k, v in given.items()}).extraction
+    except (ConfigError, TypeError, ValueError):
+        return False  # the command refuses these settings; nothing to start
     try:
         if not (image1.is_file() and image2.is_file()):
             return False  # the command's own checks report it
@@ -99,15 +106,23 @@ def start_match_prefetch(args: list[str]) -> bool:
             return False
     except OSError:
         return False
-    pending = extract_pair_async(image1, image2, names=(str(image1), str(image2)), **extraction)
+    names = (str(image1), str(image2))
+    pending = extract_pair_async(image1, image2, names=names, max_pixels=PREFETCH_MAX_PIXELS, **extraction)
     _prefetched = (_key(image1, image2, extraction), pending)
     return True
+
+
+def discard_prefetch() -> None:
+    """Forget an untaken prefetch (``main`` calls it when the command ends)."""
+    global _prefetched
+    _prefetched = None
 
 
 def take_prefetched(image1: Path, image2: Path, extraction: dict[str, Any]):
     """The prefetched :class:`~llha_cli.pipeline.PendingPair` when it was started on exactly
     these images and SIFT settings (``extraction``: ``MatcherConfig.extraction``), else None.
-    A prefetch is handed out once."""
+    A prefetch is handed out once. Its results raise :class:`~llha_cli.pipeline.ExtractionSkipped`
+    when the pair was too large to prefetch."""
     global _prefetched
     if _prefetched is None:
         return None
