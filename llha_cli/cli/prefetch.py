@@ -94,9 +94,9 @@ def start_match_prefetch(args: list[str]) -> bool:
     from ..matcher_config import MatcherConfig
     from ..pipeline import extract_pair_async
 
-    names = {"contrast_threshold": "sift_contrast"}  # extraction keyword -> MatcherConfig field
+    fields = {"contrast_threshold": "sift_contrast"}  # extraction keyword -> MatcherConfig field
     try:
-        extraction = MatcherConfig(**{names.get(k, k): v for k, v in given.items()}).extraction
+        extraction = MatcherConfig(**{fields.get(k, k): v for k, v in given.items()}).extraction
     except (ConfigError, TypeError, ValueError):
         return False  # the command refuses these settings; nothing to start
     try:
