@@ -37,7 +37,7 @@ MATCH_EXTRACTION_OPTIONS = {
 }
 
 PREFETCH_MAX_BYTES = 4 << 20  # the two files, checked before decoding
-PREFETCH_MAX_PIXELS = 3_200_000  # the two decoded images (two 1.5 MP photos): SIFT in under a second
+PREFETCH_MAX_PIXELS = 4_200_000  # the two decoded images (two 2 MP photos): SIFT in about a second
 
 _prefetched: tuple[tuple, Any] | None = None  # (key, PendingPair) of the one prefetch a process makes
 
