@@ -335,11 +335,9 @@ class Matcher:
         self.match_threads = MATCH_THREADS  # threads of the nearest-neighbour search (same result with any)
         self.warnings: list[str] = []
         self.verification = load_verification_model()
-        # what the first pair would otherwise load on its critical path (``llha match`` builds
-        # the matcher while SIFT runs): threadpoolctl's library scan and PoseLib
+        # threadpoolctl's library scan, here rather than on the first pair's critical path
+        # (``llha match`` builds the matcher while SIFT runs; resolving ``auto`` imported PoseLib)
         find_blas_libraries()
-        if self.robust == "poselib":
-            import poselib  # noqa: F401
         if config.robust == "auto" and self.robust != "poselib":
             self.warnings.append(
                 "--robust auto fell back to OpenCV MAGSAC: PoseLib is not installed "

@@ -118,12 +118,14 @@ def match(
         numpy_backend = resolve_backend(config.backend, config.device) == "numpy"
     except ValueError as e:
         fail(str(e))
+
     # Both images are decoded and SIFTed on background threads (from before the command line
     # was parsed, when main() could read it: prefetch.py); the numpy network loads meanwhile.
     # The torch backend waits for them: bad inputs fail without importing torch.
-    pending = take_prefetched(image1, image2, config.extraction)
-    if pending is None:
-        pending = extract_pair_async(image1, image2, names=(str(image1), str(image2)), **config.extraction)
+    def extract():
+        return extract_pair_async(image1, image2, names=(str(image1), str(image2)), **config.extraction)
+
+    pending = take_prefetched(image1, image2, config.extraction) or extract()
     matcher = None
     if numpy_backend:
         matcher = load_matcher(config)
@@ -131,7 +133,7 @@ def match(
         try:
             f1, f2 = pending.result()
         except ExtractionSkipped:  # too large to prefetch: extracted now
-            f1, f2 = extract_pair_async(image1, image2, names=(str(image1), str(image2)), **config.extraction).result()
+            f1, f2 = extract().result()
     except (ImageError, PipelineError, OSError) as e:
         fail(str(e))
     except cv2.error as e:
