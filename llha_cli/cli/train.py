@@ -36,6 +36,11 @@ def train(
         f" {', '.join(CANDIDATE_RULES)} (as `llha match --candidates`).",
     ),
     side_info: Optional[str] = typer.Option(None, help="Override: none, ratio, ratio+mutual."),
+    stages: Optional[int] = typer.Option(
+        None,
+        help="Override the number of stages. With --init from a checkpoint with fewer, the added stages"
+        " start so the network computes exactly what the checkpoint does (llha_cli/training/grow.py).",
+    ),
     att_sigmoid: Optional[bool] = typer.Option(None, help="Override the HA sigmoid decision."),
     label_rule: Optional[str] = typer.Option(None, help="Override: spec, pixel, both."),
     label_threshold_px: Optional[float] = typer.Option(
@@ -93,6 +98,7 @@ def train(
             recipe=recipe_id,
             iterations=iterations,
             side_info=side_info,
+            stages=stages,
             att_sigmoid=att_sigmoid,
             label_rule=label_rule,
             pixel_threshold=label_threshold_px,

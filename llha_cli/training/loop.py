@@ -28,6 +28,7 @@ from ..defaults import MIN_MATCHES
 from ..geometry import essential_from_pose, virtual_correspondences
 from ..model import PROFILES, LLHANet, build_model, resolve_config
 from ..validation import check_literal_fields, check_positive
+from .grow import GROWABLE_FIELDS, can_grow, grow_model
 from .losses import essential_weight, total_loss
 from .state import load_training_state, save_training_state
 
@@ -93,7 +94,7 @@ class TrainConfig:
         )
 
 
-MODEL_FIELDS = ("side_info", "att_sigmoid")  # recipe options that change the network, not the loop
+MODEL_FIELDS = ("side_info", "att_sigmoid", "stages")  # recipe options that change the network, not the loop
 RECIPES = ("cpu", "paper")
 MIXES = ("proportional", "equal")
 
@@ -272,10 +273,16 @@ def train(
     model = build_model(resolve_config(cfg.profile, **overrides))
     if init is not None:
         start = load_model(init)
-        if start.config != model.config:
-            raise ValueError(f"{init}: its config differs from the recipe's model; cannot fine-tune from it")
-        model.load_state_dict(start.state_dict())
         meta_init = f"{init} (sha256 {file_sha256(init)})"
+        if can_grow(start.config, model.config):
+            model = grow_model(start, model.config)
+            a, b = start.config, model.config
+            grown = [f"{f} {getattr(a, f)} -> {getattr(b, f)}" for f in GROWABLE_FIELDS if getattr(a, f) != getattr(b, f)]
+            meta_init += "; grown: " + ", ".join(grown)
+        elif start.config != model.config:
+            raise ValueError(f"{init}: its config differs from the recipe's model; cannot fine-tune from it")
+        else:
+            model.load_state_dict(start.state_dict())
     else:
         meta_init = ""
     teacher_model, meta_teacher = None, ""

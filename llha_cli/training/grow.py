@@ -1,0 +1,100 @@
+"""Deepen a trained LLHA-Net without changing what it computes (a warm start for a deeper
+profile: ``llha train --init CKPT --stages 3``).
+
+Training a deeper network from scratch does not fit a session on 2 CPU cores; growing the
+bundled one does. The grown network starts as an exact copy of the function of the
+checkpoint, so fine-tuning begins at its accuracy, not at chance:
+
+- an added PIHA (``piha_before_pool``, ``piha_after_pool``, ``integration_piha``) sits after
+  an existing one, whose output is already ReLU'd; its up-projection's batch norm starts at
+  gamma = beta = 0, so the block is ``relu(0 + x) = x`` (zero-initialised residual branch);
+- an added stage starts as a copy of the last trained stage (it then refines that stage's
+  residual, the job the stage after it was trained for), and the integration's first PIHA
+  starts with zero weights on the added stage's features, so the final output is unchanged.
+  The added stage's own (logits, E) output is trained from the first step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from ..config import LLHAConfig
+from ..model import LLHANet
+
+GROWABLE_FIELDS = ("piha_before_pool", "piha_after_pool", "integration_piha", "stages")
+
+
+def can_grow(source: LLHAConfig, target: LLHAConfig) -> bool:
+    """Whether ``target`` is ``source`` with some :data:`GROWABLE_FIELDS` larger and none smaller."""
+    same_rest = dataclasses.replace(target, **{f: getattr(source, f) for f in GROWABLE_FIELDS}) == source
+    return same_rest and all(getattr(target, f) >= getattr(source, f) for f in GROWABLE_FIELDS) and target != source
+
+
+def _zero_residual_branch(piha: torch.nn.Module) -> None:
+    with torch.no_grad():
+        piha.up.bn.weight.zero_()
+        piha.up.bn.bias.zero_()
+
+
+def _copy_stage(dst: torch.nn.Module, src: torch.nn.Module) -> None:
+    """Copy a stage's weights into a stage with at least as many PIHAs (the extra ones
+    keep their zeroed branches)."""
+    src_state = src.state_dict()
+    dst_state = dst.state_dict()
+    dst.load_state_dict({k: src_state.get(k, v) for k, v in dst_state.items()})
+
+
+def grow_model(source: LLHANet, target: LLHAConfig) -> LLHANet:
+    """A network of config ``target`` (deeper than ``source.config``, see :func:`can_grow`)
+    whose logits and E equal ``source``'s on every input, in eval and in train mode alike
+    up to the batch statistics of the added blocks, which do not reach the output.
+
+    The added blocks' other weights come from the caller's torch seed (added PIHAs) or from
+    the last trained stage (added stages)."""
+    src_cfg = source.config
+    if not can_grow(src_cfg, target):
+        raise ValueError(
+            "cannot grow this checkpoint into the requested model: only "
+            + ", ".join(GROWABLE_FIELDS)
+            + " may differ, and only upwards"
+        )
+    model = LLHANet(target)
+    for piha in _added_pihas(model, src_cfg):
+        _zero_residual_branch(piha)
+    src_state = source.state_dict()
+    state = model.state_dict()
+    state.update({k: v for k, v in src_state.items() if k in state and not k.startswith("integrate_in.")})
+    model.load_state_dict(state)
+    for i in range(src_cfg.stages, target.stages):
+        _copy_stage(model.stages[i], model.stages[src_cfg.stages - 1])
+    _embed_integration_input(model.integrate_in, source.integrate_in, src_cfg.channels * src_cfg.stages)
+    return model
+
+
+def _added_pihas(model: LLHANet, src_cfg: LLHAConfig) -> list[torch.nn.Module]:
+    added = []
+    for stage in model.stages:
+        added += list(stage.pre)[src_cfg.piha_before_pool :]
+        added += list(stage.post)[src_cfg.piha_after_pool :]
+    added += list(model.integrate)[src_cfg.integration_piha :]
+    return added
+
+
+def _embed_integration_input(dst: torch.nn.Module, src: torch.nn.Module, src_in: int) -> None:
+    """``dst``: the integration's first PIHA on more input channels than ``src``'s
+    ``src_in``; the convs that read the input get ``src``'s weights on the first ``src_in``
+    channels and zeros on the rest, every other tensor is ``src``'s."""
+    src_state = src.state_dict()
+    state = dst.state_dict()
+    for k, v in src_state.items():
+        if state[k].shape == v.shape:
+            state[k] = v.clone()
+        else:  # down.conv.weight / shortcut.weight: C_out x C_in x 1 x 1
+            w = torch.zeros_like(state[k])
+            w[:, :src_in] = v
+            state[k] = w
+    if set(state) != set(src_state):  # a shortcut appears only when the source had none
+        raise ValueError("the integration's input layers differ in kind; cannot grow")
+    dst.load_state_dict(state)
