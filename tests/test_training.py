@@ -102,6 +102,17 @@ def test_a_distilled_run_records_its_teacher(records, tmp_path):
     assert json.loads(meta["train_config"])["distill_weight"] == 1.0
 
 
+def test_a_run_grows_its_init_into_more_stages_and_says_so(records, tmp_path):
+    shallow = train(cfg(2), records, tmp_path / "shallow")
+    deep_cfg = TrainConfig(**{**cfg(2).__dict__, "model_overrides": cfg(2).model_overrides + (("stages", 3),)})
+    best = train(deep_cfg, records, tmp_path / "deep", init=shallow)
+    assert load_model(best).config.stages == 3
+    assert "grown: stages 2 -> 3" in read_metadata(best)["init"]
+    wrong = TrainConfig(**{**cfg(2).__dict__, "model_overrides": (("side_info", "ratio"),)})
+    with pytest.raises(ValueError, match="config differs"):
+        train(wrong, records, tmp_path / "wrong", init=shallow)
+
+
 def test_training_on_a_candidate_rule_sees_only_its_matches(records, tmp_path, monkeypatch):
     from llha_cli.defaults import CANDIDATE_RATIO
     from llha_cli.training import loop

@@ -1,0 +1,90 @@
+import dataclasses
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from llha_cli.model import build_model  # noqa: E402
+from llha_cli.training.grow import can_grow, grow_model  # noqa: E402
+
+
+def _trained_like(profile: str = "tiny", **overrides):
+    """A model whose batch norms and scalars are not at their initial values, as a trained one."""
+    torch.manual_seed(3)
+    model = build_model(profile, **overrides)
+    with torch.no_grad():
+        for name, t in model.state_dict().items():
+            if name.endswith("running_var"):
+                t.uniform_(0.5, 2.0)
+            elif name.endswith("running_mean") or name.endswith("bias") or name.endswith(".a1"):
+                t.uniform_(-0.3, 0.3)
+    return model.eval()
+
+
+def _inputs(n: int = 300, batch: int = 2):
+    g = torch.Generator().manual_seed(1)
+    return torch.rand(batch, n, 4, generator=g) * 2 - 1, torch.rand(batch, n, 2, generator=g)
+
+
+@pytest.mark.parametrize(
+    "growth",
+    [
+        {"stages": 3},
+        {"piha_before_pool": 2, "piha_after_pool": 3, "integration_piha": 2},
+        {"stages": 4, "piha_after_pool": 2},
+    ],
+)
+def test_grown_network_computes_what_the_checkpoint_does(growth):
+    source = _trained_like("tiny", side_info="ratio+mutual")
+    grown = grow_model(source, dataclasses.replace(source.config, **growth)).eval()
+    corr, side = _inputs()
+    with torch.no_grad():
+        a, b = source(corr, side), grown(corr, side)
+    assert torch.equal(a["logits"], b["logits"])
+    assert torch.equal(a["E"], b["E"])
+    assert len(b["outputs"]) == grown.config.stages + 1
+    with torch.no_grad():  # train mode (batch statistics) too: training starts from the same function
+        source.train(), grown.train()
+        assert torch.equal(source(corr, side)["logits"], grown(corr, side)["logits"])
+
+
+def test_grown_network_learns_in_its_added_blocks():
+    source = _trained_like("tiny")
+    grown = grow_model(source, dataclasses.replace(source.config, stages=3, piha_after_pool=2)).train()
+    corr, _ = _inputs()
+    out = grown(corr)
+    loss = sum(logits.square().mean() for logits, _ in out["outputs"])
+    loss.backward()
+    added = {
+        "stage": grown.stages[2].head.weight.grad,
+        "integration columns": grown.integrate_in.down.conv.weight.grad[:, 2 * grown.config.channels :],
+        "zeroed branch": grown.stages[0].post[1].up.bn.weight.grad,
+    }
+    for what, grad in added.items():
+        assert grad is not None and float(grad.abs().sum()) > 0, what
+
+
+def test_numpy_forward_reads_a_grown_checkpoint(tmp_path):
+    from llha_cli.checkpoint import load_numpy_model, save_model
+
+    source = _trained_like("tiny", side_info="ratio+mutual")
+    grown = grow_model(source, dataclasses.replace(source.config, stages=3)).eval()
+    save_model(source, tmp_path / "source.safetensors")
+    save_model(grown, tmp_path / "grown.safetensors")
+    corr, side = _inputs(batch=1)
+    corr, side = corr[0].double().numpy(), side[0].double().numpy()
+    want, E_want = load_numpy_model(tmp_path / "source.safetensors").score(corr, side)
+    logits, E = load_numpy_model(tmp_path / "grown.safetensors").score(corr, side)
+    assert np.abs(logits - want).max() < 1e-6
+    assert np.abs(E - E_want).max() < 1e-6
+
+
+def test_only_depth_may_grow():
+    cfg = build_model("tiny").config
+    assert can_grow(cfg, dataclasses.replace(cfg, stages=3))
+    assert not can_grow(cfg, cfg)
+    assert not can_grow(cfg, dataclasses.replace(cfg, stages=3, channels=64))
+    assert not can_grow(dataclasses.replace(cfg, stages=3), cfg)
+    with pytest.raises(ValueError, match="cannot grow"):
+        grow_model(build_model("tiny"), dataclasses.replace(cfg, channels=64))
