@@ -276,8 +276,8 @@ def train(
         meta_init = f"{init} (sha256 {file_sha256(init)})"
         if can_grow(start.config, model.config):
             model = grow_model(start, model.config)
-            a, b = start.config, model.config
-            grown = [f"{f} {getattr(a, f)} -> {getattr(b, f)}" for f in GROWABLE_FIELDS if getattr(a, f) != getattr(b, f)]
+            depth = [(f, getattr(start.config, f), getattr(model.config, f)) for f in GROWABLE_FIELDS]
+            grown = [f"{f} {a} -> {b}" for f, a, b in depth if a < b]
             meta_init += "; grown: " + ", ".join(grown)
         elif start.config != model.config:
             raise ValueError(f"{init}: its config differs from the recipe's model; cannot fine-tune from it")
