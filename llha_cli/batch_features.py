@@ -11,7 +11,6 @@ strongest :data:`~llha_cli.retrieval.RETRIEVAL_MAX_KEYPOINTS` descriptors
 
 from __future__ import annotations
 
-import dataclasses
 import shutil
 import tempfile
 from collections.abc import Callable, Sequence
@@ -24,7 +23,7 @@ import numpy as np
 
 from .engines.base import PAIR_ERRORS
 from .pipeline import ImageFeatures, extract_features
-from .retrieval import RETRIEVAL_MAX_KEYPOINTS, strongest_root_sift
+from .retrieval import strongest_root_sift
 from .scoring import load_image_features, save_image_features
 
 
@@ -33,7 +32,7 @@ class ExtractedImages:
     """Features of a batch's images in the scratch folder ``dir``, by ``str(path)``:
     ``files`` (one :func:`~llha_cli.scoring.save_image_features` file each), ``errors`` (the
     images that failed, raised again by :meth:`features`) and ``retrieval`` (each image's
-    strongest SIFT descriptors, R x 128, uint8 where exact). ``extraction``: the SIFT settings
+    strongest RootSIFT descriptors, R x 128). ``extraction``: the SIFT settings
     (:attr:`~llha_cli.matcher_config.MatcherConfig.extraction`) they were made with."""
 
     extraction: dict
@@ -51,15 +50,12 @@ class ExtractedImages:
         key = str(path)
         if key in self.errors:
             raise self.errors[key]
-        f = load_image_features(self.files[key])
-        f.descriptors = f.descriptors.astype(np.float32, copy=False)
-        return f
+        return load_image_features(self.files[key])
 
     def retrieval_descriptors(self, images: Sequence[str | Path]) -> list[np.ndarray]:
         """Per image of ``images``, its retrieval descriptors (none for an image that failed)."""
         empty = np.zeros((0, 128), np.float32)
-        got = (self.retrieval.get(str(p)) for p in images)
-        return [empty if d is None else strongest_root_sift(d.astype(np.float32)) for d in got]
+        return [self.retrieval.get(str(p), empty) for p in images]
 
     def close(self) -> None:
         shutil.rmtree(self.dir, ignore_errors=True)
@@ -71,17 +67,6 @@ class ExtractedImages:
         self.close()
 
 
-def _as_uint8(descriptors: np.ndarray) -> np.ndarray:
-    """OpenCV's SIFT descriptors are whole numbers in 0..255 stored as float32: a quarter of
-    the bytes as uint8, exactly (kept as float32 where they are not)."""
-    small = descriptors.astype(np.uint8)
-    return small if np.array_equal(small, descriptors) else descriptors
-
-
-def _compact(f: ImageFeatures) -> ImageFeatures:
-    return dataclasses.replace(f, descriptors=_as_uint8(f.descriptors))
-
-
 def extract_images(
     images: Sequence[Path],
     extraction: dict,
@@ -90,10 +75,9 @@ def extract_images(
     scratch: str | Path | None = None,
 ) -> ExtractedImages:
     """SIFT every image of ``images`` with ``extraction`` on ``workers`` threads (OpenCV on one
-    thread each) into a new scratch folder (under ``scratch``, default ``$TMPDIR``; about 1.1 MB
-    an image at 8000 keypoints: descriptors as uint8, exactly). ``on_image(done)`` reports
-    progress. An image that fails is recorded, not raised: its pairs fail with the reason, as
-    they would have."""
+    thread each) into a new scratch folder (under ``scratch``, default ``$TMPDIR``; about 4 MB
+    an image at 8000 keypoints). ``on_image(done)`` reports progress. An image that fails is
+    recorded, not raised: its pairs fail with the reason, as they would have."""
     out = ExtractedImages(dict(extraction), Path(tempfile.mkdtemp(prefix="llha-batch-sift-", dir=scratch)))
 
     def one(k: int, path: Path) -> None:
@@ -101,12 +85,12 @@ def extract_images(
         try:
             f = extract_features(path, name=path.name, keep_image=False, **extraction)
             file = out.dir / f"{k}.npy"
-            save_image_features(file, _compact(f))  # a full $TMPDIR fails this image's pairs, with the reason
+            save_image_features(file, f)  # a full $TMPDIR fails this image's pairs, with the reason
         except PAIR_ERRORS as e:
             out.errors[key] = e
             return
         out.files[key] = file
-        out.retrieval[key] = _as_uint8(f.descriptors[:RETRIEVAL_MAX_KEYPOINTS])
+        out.retrieval[key] = strongest_root_sift(f.descriptors)
 
     cv_threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
