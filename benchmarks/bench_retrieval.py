@@ -2,7 +2,6 @@
 what cost, per scene and on all scenes pooled into one folder.
 
     python benchmarks/bench_retrieval.py --models DATA/sfm [--window 10] [--retrieval 20] [--pool-all]
-        [--descriptors small|batch|both]
 
 ``--models``: the ``sfm`` folder of ``llha data build DATA --source sfm`` (one COLMAP model
 per scene of ``../shared/data/scenes``). Ground truth: the registered images of each model,
@@ -13,10 +12,7 @@ images in one folder, retrieval over all of them (cross-scene pairs are wasted w
 the cost of the retrieval step at 50, 200 and all images. ``--pool-all``: the pooled
 folder holds every image of the scene folders, not only the modelled ones (the others
 count for "within a scene" and cost, the recall stays over the modelled pairs), at 50,
-200, 1000 and all images. ``--descriptors``: what retrieval aggregates, its own small SIFT
-(``small``, 1000 keypoints at 640 px) or the strongest 1000 of the batch's SIFT at the mapping
-settings (``batch``, :mod:`llha_cli.batch_features`, what ``llha batch`` uses since 0.17; the
-time shown is then the batch's whole SIFT, which the pairs reuse); ``both``: side by side.
+200, 1000 and all images.
 """
 
 from __future__ import annotations
@@ -29,10 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from llha_cli.batch_features import extract_images
-from llha_cli.defaults import MAPPING_MAX_KEYPOINTS
-from llha_cli.matcher_config import MatcherConfig
-from llha_cli.retrieval import global_descriptors, retrieval_neighbours, vlad_vectors
+from llha_cli.retrieval import global_descriptors, retrieval_neighbours
 
 SCENES = Path(__file__).resolve().parents[2] / "shared" / "data" / "scenes"
 MIN_COVISIBLE = 50
@@ -64,29 +57,13 @@ def pooled_scores(chosen, images: list, covisible: set) -> tuple[float, float]:
     return len(set(same) & covisible) / max(1, len(covisible)), 100 * len(same) / max(1, len(chosen))
 
 
-def image_vectors(paths: list[Path], descriptors: str) -> np.ndarray:
-    """VLAD vectors of ``paths`` from ``descriptors`` (``small`` or ``batch``)."""
-    if descriptors == "small":
-        return global_descriptors(paths)
-    extraction = MatcherConfig(max_keypoints=MAPPING_MAX_KEYPOINTS).extraction
-    with extract_images(paths, extraction) as extracted:
-        return vlad_vectors(extracted.retrieval_descriptors(paths))
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--models", type=Path, required=True, help="the sfm/ folder of an `llha data build --source sfm`")
     ap.add_argument("--window", type=int, default=10)
     ap.add_argument("--retrieval", type=int, default=20)
     ap.add_argument("--pool-all", action="store_true", help="pool every image of the scene folders (up to 1000+)")
-    ap.add_argument("--descriptors", choices=("small", "batch", "both"), default="small")
     args = ap.parse_args()
-    for descriptors in ("small", "batch") if args.descriptors == "both" else (args.descriptors,):
-        print(f"\n## retrieval on {descriptors} SIFT\n", flush=True)
-        run(args, descriptors)
-
-
-def run(args, descriptors: str) -> None:
     scenes = []
     for model in sorted(args.models.glob("*/model")):
         names, gt = covisible_pairs(model)
@@ -100,7 +77,7 @@ def run(args, descriptors: str) -> None:
     vectors = {}
     for scene, paths, gt in scenes:
         n = len(paths)
-        v = vectors[scene] = image_vectors(paths, descriptors)
+        v = vectors[scene] = global_descriptors(paths)
         w = window_pairs(n, args.window)
         r = set(retrieval_neighbours(v, args.retrieval))
         cells = []
@@ -127,7 +104,7 @@ def run(args, descriptors: str) -> None:
             continue
         sub = [pooled[i] for i in np.linspace(0, len(pooled) - 1, n).round().astype(int)]
         t0 = time.perf_counter()
-        v = image_vectors([p for _, p in sub], descriptors)
+        v = global_descriptors([p for _, p in sub])
         t1 = time.perf_counter()
         pairs = retrieval_neighbours(v, args.retrieval)
         t2 = time.perf_counter()

@@ -18,7 +18,6 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,9 +36,6 @@ from .io.results import dumps_json, result_document, write_json
 from .pipeline import Matcher
 from .scene_graph import SceneGraph, mapping_link, scene_graph
 
-if TYPE_CHECKING:
-    from .batch_features import ExtractedImages
-
 __all__ = [
     "PAIR_ERRORS",
     "BatchReport",
@@ -53,7 +49,6 @@ __all__ = [
     "mapping_pairs",
     "read_pairs_file",
     "run_batch",
-    "uses_retrieval",
 ]
 
 
@@ -70,42 +65,25 @@ def folder_images(folder: Path) -> list[Path]:
 
 
 def folder_pairs(
-    folder: Path,
-    exhaustive: bool = False,
-    window: int | None = None,
-    retrieval: int | None = None,
-    workers: int = 2,
-    extracted: "ExtractedImages | None" = None,
+    folder: Path, exhaustive: bool = False, window: int | None = None, retrieval: int | None = None, workers: int = 2
 ) -> list[PairSpec]:
     """Pairs of the images in ``folder`` sorted by name: consecutive, within ``window``, or
     all; with ``retrieval`` also each image with its ``retrieval`` most similar images
-    (:mod:`llha_cli.retrieval`: on ``extracted``, the batch's own SIFT of the folder
-    (:func:`~llha_cli.batch_features.extract_images`), else a small SIFT on ``workers``
-    threads). In name order."""
-    return _image_pairs(folder_images(folder), exhaustive, window, retrieval, workers, extracted)
+    (:mod:`llha_cli.retrieval`, small SIFT on ``workers`` threads). In name order."""
+    return _image_pairs(folder_images(folder), exhaustive, window, retrieval, workers)
 
 
 def _image_pairs(images: list[Path], exhaustive: bool = False, window: int | None = None,
-                 retrieval: int | None = None, workers: int = 2,
-                 extracted: "ExtractedImages | None" = None) -> list[PairSpec]:  # fmt: skip
+                 retrieval: int | None = None, workers: int = 2) -> list[PairSpec]:  # fmt: skip
     """:func:`folder_pairs` of a listed folder."""
     n = len(images)
     reach = n if exhaustive else (window if window is not None else (0 if retrieval else 1))
     pairs = {(i, j) for i in range(n) for j in range(i + 1, min(n, i + reach + 1))}
-    if uses_retrieval(exhaustive, retrieval):
-        from .retrieval import global_descriptors, retrieval_neighbours, vlad_vectors
+    if retrieval and not exhaustive:
+        from .retrieval import global_descriptors, retrieval_neighbours
 
-        if extracted is not None:
-            vectors = vlad_vectors(extracted.retrieval_descriptors(images))
-        else:
-            vectors = global_descriptors(images, workers)
-        pairs.update(retrieval_neighbours(vectors, retrieval))
+        pairs.update(retrieval_neighbours(global_descriptors(images, workers), retrieval))
     return [PairSpec(images[i].name, images[j].name, images[i], images[j]) for i, j in sorted(pairs)]
-
-
-def uses_retrieval(exhaustive: bool, retrieval: int | None) -> bool:
-    """Whether a folder pairing with these options runs retrieval (needs every image's SIFT first)."""
-    return bool(retrieval) and not exhaustive
 
 
 def mapping_pairing(n_images: int) -> tuple[int | None, int | None]:
@@ -117,15 +95,14 @@ def mapping_pairing(n_images: int) -> tuple[int | None, int | None]:
     raise AssertionError("MAPPING_PAIRING ends with an unbounded tier")
 
 
-def mapping_pairs(folder: Path, extracted: "ExtractedImages | None" = None) -> list[PairSpec]:
+def mapping_pairs(folder: Path) -> list[PairSpec]:
     """The pairs ``--colmap-db`` matches by default (:func:`mapping_pairing`): all of them in
-    small folders, else each image with the next images by name and its most similar
-    (retrieval on ``extracted`` when given, as :func:`folder_pairs`)."""
+    small folders, else each image with the next images by name and its most similar."""
     images = folder_images(folder)
     window, retrieval = mapping_pairing(len(images))
     if window is None:
         return _image_pairs(images, exhaustive=True)
-    return _image_pairs(images, window=window, retrieval=retrieval, extracted=extracted)
+    return _image_pairs(images, window=window, retrieval=retrieval)
 
 
 def read_pairs_file(path: Path, image_dir: Path | None = None) -> list[PairSpec]:
@@ -322,7 +299,6 @@ def run_batch(
     processes: bool | None = None,
     register: str | None = None,
     register_threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX,
-    extracted: "ExtractedImages | None" = None,
 ) -> BatchReport:
     """Match every pair, writing ``out_dir/<result name>.json`` and ``out_dir/summary.jsonl``
     (one line per pair, in pair order; written as it goes). Pair-file intrinsics take
@@ -342,10 +318,7 @@ def run_batch(
     written, :class:`EngineError` when the engine cannot start.
 
     ``register``: ``homography`` or ``affine`` registers each pair instead
-    (:meth:`~llha_cli.pipeline.Matcher.register_features`, ``register_threshold_px``).
-    ``extracted``: the images' features already computed
-    (:func:`~llha_cli.batch_features.extract_images`, e.g. for retrieval); the local engine
-    reads them instead of SIFTing again when they were made with the matcher's SIFT settings."""
+    (:meth:`~llha_cli.pipeline.Matcher.register_features`, ``register_threshold_px``)."""
     if register is not None and colmap_db is not None:
         raise ValueError("a COLMAP database takes relative poses: registration writes none")
     task = (
@@ -362,8 +335,7 @@ def run_batch(
         todo = [i for i in range(len(pairs)) if i not in done]
         t_start = time.perf_counter()
         links = []
-        job = EngineJob(matcher, pairs, todo, task, workers, colmap_db is not None, address, processes, extracted)
-        outcomes = run_engine(job)
+        outcomes = run_engine(EngineJob(matcher, pairs, todo, task, workers, colmap_db is not None, address, processes))
         try:
             with open(report.summary_path, "w", encoding="utf-8") as summary:
                 for i, (pair, name) in enumerate(zip(pairs, names)):

@@ -36,14 +36,7 @@ def retrieval_descriptors(path: str | Path) -> np.ndarray:
         gray = load_image(path, RETRIEVAL_MAX_SIZE).gray
     except (ImageError, OSError, cv2.error):
         return np.zeros((0, 128), np.float32)
-    return strongest_root_sift(detect_sift(gray, RETRIEVAL_MAX_KEYPOINTS).descriptors)
-
-
-def strongest_root_sift(descriptors: np.ndarray) -> np.ndarray:
-    """RootSIFT of the first :data:`RETRIEVAL_MAX_KEYPOINTS` of ``descriptors`` (N x 128, SIFT
-    order: strongest first): what retrieval aggregates of an image, from its own small SIFT
-    or from a batch's SIFT (:mod:`llha_cli.batch_features`)."""
-    return root_sift(descriptors[:RETRIEVAL_MAX_KEYPOINTS])
+    return root_sift(detect_sift(gray, RETRIEVAL_MAX_KEYPOINTS).descriptors)
 
 
 @single_threaded

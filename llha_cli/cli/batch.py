@@ -31,12 +31,8 @@ def _pairs(
     window: Optional[int],
     retrieval: Optional[int] = None,
     mapping_default: bool = False,
-    extract=None,
 ):
-    """The batch's pairs. ``extract(images)``: when the folder's pairing runs retrieval, SIFT
-    every image first (:func:`llha_cli.batch_features.extract_images`) and retrieve on that;
-    returns the pairs and those features (None when not run)."""
-    from ..batch import folder_images, folder_pairs, mapping_pairing, mapping_pairs, read_pairs_file, uses_retrieval
+    from ..batch import folder_pairs, mapping_pairs, read_pairs_file
 
     if (folder is None) == (pairs_file is None):
         common.fail("give either a folder of images or --pairs FILE")
@@ -50,20 +46,14 @@ def _pairs(
                 common.fail(f"{folder}: folder not found")
             if not folder.is_dir():
                 common.fail(f"{folder}: not a folder (for a pairs file use --pairs)")
-            extracted = None
-            if extract is not None:
-                images = folder_images(folder)
-                wants = mapping_pairing(len(images))[1] if mapping_default else retrieval
-                if uses_retrieval(exhaustive and not mapping_default, wants):
-                    extracted = extract(images)
             if mapping_default:
-                return mapping_pairs(folder, extracted), extracted
-            return folder_pairs(folder, exhaustive, window, retrieval, extracted=extracted), extracted
+                return mapping_pairs(folder)
+            return folder_pairs(folder, exhaustive, window, retrieval)
         if exhaustive or window is not None or retrieval is not None:
             common.fail("--exhaustive / --window / --retrieval apply to a folder, not to --pairs")
         if image_dir is not None and not image_dir.is_dir():
             common.fail(f"{image_dir}: image folder not found")
-        return read_pairs_file(pairs_file, image_dir), None
+        return read_pairs_file(pairs_file, image_dir)
     except ValueError as e:  # includes IntrinsicsError of pairs-file K's
         common.fail(str(e))
 
@@ -149,6 +139,9 @@ def batch(
     config=None,
 ):
     """Match many pairs (a folder or a pairs file), SIFT once per image; exit 1 if any pair failed."""
+    from rich.progress import TextColumn
+
+    from ..batch import EngineError, run_batch
     from ..io.colmap import check_sqlite_file
     from ..io.results import check_directory_writable, check_writable
 
@@ -177,52 +170,14 @@ def batch(
     # --colmap-db on a folder without a pairing option: the mapping pairs by folder size
     default_pairs = colmap_db is not None and folder is not None and not exhaustive
     default_pairs = default_pairs and window is None and retrieval is None
+    pairs = _pairs(folder, pairs_file, image_dir, exhaustive, window, retrieval, mapping_default=default_pairs)
     try:
         check_directory_writable(out_dir)
         if colmap_db is not None:
             check_writable(colmap_db, "COLMAP database")
-            check_sqlite_file(colmap_db)  # before the SIFT and self-calibration's work
+            check_sqlite_file(colmap_db)  # before the self-calibration's work
     except OSError as e:
         common.fail(str(e))
-    extract = _extract_with_progress(config, workers or 2, quiet) if engine == "local" else None
-    pairs, extracted = _pairs(
-        folder, pairs_file, image_dir, exhaustive, window, retrieval, mapping_default=default_pairs, extract=extract
-    )
-    try:
-        _run_pairs(
-            config, pairs, extracted, out_dir, intr1, intr2, resume=resume, workers=workers, engine=engine,
-            address=address, colmap_db=colmap_db, colmap_camera=colmap_camera, colmap_inlier_logit=colmap_inlier_logit,
-            self_calibrate=self_calibrate, register=register, register_threshold=register_threshold,
-            default_pairs=default_pairs, quiet=quiet,
-        )  # fmt: skip
-    finally:
-        if extracted is not None:
-            extracted.close()
-
-
-def _extract_with_progress(config, workers: int, quiet: bool):
-    """``extract(images)`` for :func:`_pairs`: the batch's SIFT of every image, with a progress bar."""
-
-    def extract(images):
-        from ..batch_features import extract_images
-
-        progress = common.progress_bar("SIFT", disable=quiet, transient=True)
-        with progress:
-            task = progress.add_task("SIFT", total=len(images))
-            return extract_images(images, config.extraction, workers, lambda k: progress.update(task, completed=k))
-
-    return extract
-
-
-def _run_pairs(
-    config, pairs, extracted, out_dir: Path, intr1, intr2, *, resume, workers, engine, address, colmap_db,
-    colmap_camera, colmap_inlier_logit, self_calibrate, register, register_threshold, default_pairs, quiet,
-):  # fmt: skip
-    """The batch command once its pairs are chosen: self-calibration, the engine, the report."""
-    from rich.progress import TextColumn
-
-    from ..batch import EngineError, run_batch
-
     if self_calibrate and colmap_db is not None and intr1 is None and intr2 is None:
         config = _self_calibrated(config, pairs, out_dir, quiet)
     matcher = common.load_matcher(config)
@@ -279,7 +234,6 @@ def _run_pairs(
                 address=address,
                 register=register,
                 register_threshold_px=register_threshold,
-                extracted=extracted,
             )
     except EngineError as e:
         common.fail(str(e))

@@ -7,7 +7,6 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -16,9 +15,6 @@ from ..camera import Intrinsics
 from ..defaults import DEFAULT_REGISTER_THRESHOLD_PX
 from ..errors import LlhaError, first_line
 from ..pipeline import Matcher, MatchResult
-
-if TYPE_CHECKING:
-    from ..batch_features import ExtractedImages
 
 # What a pair can fail with and the batch still go on (all one-line messages): llha's own
 # errors, I/O, OpenCV on a degenerate input and numpy's LinAlgError on degenerate
@@ -80,9 +76,7 @@ class EngineJob:
     actors (Ray), None for the engine's default; ``want_descriptors``: return the images'
     descriptors too (for a COLMAP database); ``address``: the Ray cluster, None for a local one;
     ``processes``: the local engine matches pairs in worker processes (True), on threads
-    (False) or decides by the batch's size (None); ``extracted``: the images' features
-    computed before the batch (:class:`~llha_cli.batch_features.ExtractedImages`), which the
-    local engine reads instead of SIFTing again (the Ray engine's workers SIFT themselves)."""
+    (False) or decides by the batch's size (None)."""
 
     matcher: Matcher
     pairs: list[PairSpec]
@@ -92,7 +86,6 @@ class EngineJob:
     want_descriptors: bool = False
     address: str | None = None
     processes: bool | None = None
-    extracted: "ExtractedImages | None" = None
 
     @property
     def todo(self) -> list[PairSpec]:

@@ -44,11 +44,8 @@ class FeatureStore:
     """SIFT of each image computed once, on ``workers`` threads, a few pairs ahead of use,
     and dropped after the image's last pair (memory stays bounded for long sequences)."""
 
-    def __init__(self, matcher: Matcher, pairs: list[PairSpec], workers: int, lookahead: int, extracted=None):
+    def __init__(self, matcher: Matcher, pairs: list[PairSpec], workers: int, lookahead: int):
         self.matcher = matcher
-        # features SIFTed before the batch (for retrieval) are read back, when made with this SIFT
-        usable = extracted is not None and extracted.extraction == matcher.config.extraction
-        self.extracted = extracted if usable else None
         self.pairs = pairs
         self.uses = ImageUses(pairs)
         self.pool = ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="llha-sift")
@@ -61,14 +58,7 @@ class FeatureStore:
         with self.lock:
             if key not in self.submitted:
                 self.submitted.add(key)
-                self.futures[key] = self.pool.submit(self._features, key)
-
-    def _features(self, key: str):
-        if self.extracted is not None and self.extracted.holds(key):
-            f = self.extracted.features(key)
-            f.name = self.uses.names[key]
-            return f
-        return self.matcher.extract(Path(key), self.uses.names[key], False)
+                self.futures[key] = self.pool.submit(self.matcher.extract, Path(key), self.uses.names[key], False)
 
     def prefetch(self, index: int) -> None:
         for q in self.pairs[index : index + self.lookahead]:
@@ -126,7 +116,7 @@ def thread_outcomes(job: EngineJob) -> Iterator[PairOutcome]:
     Each pair's result depends only on its two images and the settings, not on the thread."""
     matcher, task, workers = job.matcher, job.task, job.workers or 2
     todo = job.todo
-    store = FeatureStore(matcher, todo, workers, lookahead=2 * workers + 2, extracted=job.extracted)
+    store = FeatureStore(matcher, todo, workers, lookahead=2 * workers + 2)
     cv_threads, match_threads = cv2.getNumThreads(), matcher.match_threads
     if workers > 1:
         cv2.setNumThreads(1)
@@ -276,7 +266,7 @@ def process_outcomes(job: EngineJob, workers: int) -> Iterator[PairOutcome]:
     runs threads), each holding a :class:`~llha_cli.pipeline.Matcher` built from the job's
     config; the descriptors a COLMAP database wants are attached here, not sent back."""
     matcher, task, todo = job.matcher, job.task, job.todo
-    store = FeatureStore(matcher, todo, workers, lookahead=2 * workers + 2, extracted=job.extracted)
+    store = FeatureStore(matcher, todo, workers, lookahead=2 * workers + 2)
     files = FeatureFiles(store, matcher.config.nn_search == "approximate", job.want_descriptors)
     options = {**matcher.config.to_dict(), "weights": str(matcher.weights)}
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
