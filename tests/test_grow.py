@@ -6,7 +6,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from llha_cli.model import build_model  # noqa: E402
-from llha_cli.training.grow import can_grow, grow_model  # noqa: E402
+from llha_cli.training.grow import can_grow, grow_model, growth_problem  # noqa: E402
 
 
 def _trained_like(profile: str = "tiny", **overrides):
@@ -86,5 +86,20 @@ def test_only_depth_may_grow():
     assert not can_grow(cfg, cfg)
     assert not can_grow(cfg, dataclasses.replace(cfg, stages=3, channels=64))
     assert not can_grow(dataclasses.replace(cfg, stages=3), cfg)
+    assert "channels 32 -> 64" in growth_problem(cfg, dataclasses.replace(cfg, channels=64))
+    assert "shallower" in growth_problem(dataclasses.replace(cfg, stages=3), cfg)
+    # no stage to copy a new one from (a first stage reads other inputs), no PIHA output before the pooling
+    assert "at least 2 stages" in growth_problem(dataclasses.replace(cfg, stages=1), cfg)
+    no_pre = dataclasses.replace(cfg, piha_before_pool=0)
+    assert "before the pooling" in growth_problem(no_pre, dataclasses.replace(no_pre, piha_before_pool=1))
+    assert can_grow(dataclasses.replace(cfg, piha_after_pool=0, integration_piha=0), cfg)
     with pytest.raises(ValueError, match="cannot grow"):
         grow_model(build_model("tiny"), dataclasses.replace(cfg, channels=64))
+
+
+def test_cli_init_that_cannot_start_the_model_fails_before_loading_data(run_cli, tmp_path, test_weights):
+    (tmp_path / "data").mkdir()  # empty: loading it would fail, the --init check comes first
+    r = run_cli("train", "--data", tmp_path / "data", "--out", tmp_path / "run", "--init", test_weights,
+                "--profile", "cpu")  # fmt: skip
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert "cannot start from it" in r.stderr and "channels 32 -> 64" in r.stderr

@@ -117,6 +117,17 @@ def train(
         )
     except ValueError as e:
         fail(str(e))
+    if init is not None:  # before the data loads: a checkpoint that cannot start this model fails at once
+        from ..checkpoint import load_state
+        from ..config import resolve_config
+        from ..training.grow import growth_problem
+
+        try:
+            problem = growth_problem(load_state(init)[1], resolve_config(cfg.profile, **dict(cfg.model_overrides)))
+        except ValueError as e:  # not a checkpoint
+            fail(f"--init {init}: {e}")
+        if problem:
+            fail(f"--init {init}: cannot start from it: {problem}")
     from ..data.records import load_cache
     from ..feature_cache import FeatureCache
 

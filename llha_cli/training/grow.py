@@ -26,10 +26,31 @@ from ..model import LLHANet
 GROWABLE_FIELDS = ("piha_before_pool", "piha_after_pool", "integration_piha", "stages")
 
 
+def growth_problem(source: LLHAConfig, target: LLHAConfig) -> str | None:
+    """Why a checkpoint of config ``source`` cannot start a run of model ``target`` (None:
+    the same config, or one :func:`grow_model` can grow it into)."""
+    if source == target:
+        return None
+    fields = [f.name for f in dataclasses.fields(LLHAConfig)]
+    other = [f"{f} {getattr(source, f)!r} -> {getattr(target, f)!r}" for f in fields
+             if getattr(source, f) != getattr(target, f) and f not in GROWABLE_FIELDS]  # fmt: skip
+    if other:
+        return "its config differs from the recipe's model (" + ", ".join(other) + ")"
+    fewer = [f"{f} {getattr(source, f)} -> {getattr(target, f)}" for f in GROWABLE_FIELDS
+             if getattr(target, f) < getattr(source, f)]  # fmt: skip
+    if fewer:
+        return "the recipe's model is shallower than it (" + ", ".join(fewer) + "); a network only grows"
+    if target.stages > source.stages and source.stages < 2:
+        return "an added stage starts as a copy of the last one, which needs at least 2 stages to copy from"
+    if target.piha_before_pool > source.piha_before_pool and source.piha_before_pool < 1:
+        return "an added PIHA before the pooling needs one there already (its input must be a PIHA's output)"
+    return None
+
+
 def can_grow(source: LLHAConfig, target: LLHAConfig) -> bool:
-    """Whether ``target`` is ``source`` with some :data:`GROWABLE_FIELDS` larger and none smaller."""
-    same_rest = dataclasses.replace(target, **{f: getattr(source, f) for f in GROWABLE_FIELDS}) == source
-    return same_rest and all(getattr(target, f) >= getattr(source, f) for f in GROWABLE_FIELDS) and target != source
+    """Whether :func:`grow_model` turns a ``source`` network into a deeper ``target`` one: some
+    :data:`GROWABLE_FIELDS` larger, none smaller, every other field equal."""
+    return source != target and growth_problem(source, target) is None
 
 
 def _zero_residual_branch(piha: torch.nn.Module) -> None:
@@ -55,11 +76,7 @@ def grow_model(source: LLHANet, target: LLHAConfig) -> LLHANet:
     the last trained stage (added stages)."""
     src_cfg = source.config
     if not can_grow(src_cfg, target):
-        raise ValueError(
-            "cannot grow this checkpoint into the requested model: only "
-            + ", ".join(GROWABLE_FIELDS)
-            + " may differ, and only upwards"
-        )
+        raise ValueError(f"cannot grow this checkpoint: {growth_problem(src_cfg, target) or 'it is the same model'}")
     model = LLHANet(target)
     for piha in _added_pihas(model, src_cfg):
         _zero_residual_branch(piha)

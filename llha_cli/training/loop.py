@@ -28,7 +28,7 @@ from ..defaults import MIN_MATCHES
 from ..geometry import essential_from_pose, virtual_correspondences
 from ..model import PROFILES, LLHANet, build_model, resolve_config
 from ..validation import check_literal_fields, check_positive
-from .grow import GROWABLE_FIELDS, can_grow, grow_model
+from .grow import GROWABLE_FIELDS, can_grow, grow_model, growth_problem
 from .losses import essential_weight, total_loss
 from .state import load_training_state, save_training_state
 
@@ -280,7 +280,7 @@ def train(
             grown = [f"{f} {a} -> {b}" for f, a, b in depth if a < b]
             meta_init += "; grown: " + ", ".join(grown)
         elif start.config != model.config:
-            raise ValueError(f"{init}: its config differs from the recipe's model; cannot fine-tune from it")
+            raise ValueError(f"{init}: cannot start from it: {growth_problem(start.config, model.config)}")
         else:
             model.load_state_dict(start.state_dict())
     else:
