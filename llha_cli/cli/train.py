@@ -119,11 +119,10 @@ def train(
         fail(str(e))
     if init is not None:  # before the data loads: a checkpoint that cannot start this model fails at once
         from ..checkpoint import load_state
-        from ..config import resolve_config
         from ..training.grow import growth_problem
 
         try:
-            problem = growth_problem(load_state(init)[1], resolve_config(cfg.profile, **dict(cfg.model_overrides)))
+            problem = growth_problem(load_state(init)[1], cfg.model_config())
         except ValueError as e:  # not a checkpoint
             fail(f"--init {init}: {e}")
         if problem:

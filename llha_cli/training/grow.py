@@ -31,20 +31,30 @@ def growth_problem(source: LLHAConfig, target: LLHAConfig) -> str | None:
     the same config, or one :func:`grow_model` can grow it into)."""
     if source == target:
         return None
-    fields = [f.name for f in dataclasses.fields(LLHAConfig)]
-    other = [f"{f} {getattr(source, f)!r} -> {getattr(target, f)!r}" for f in fields
-             if getattr(source, f) != getattr(target, f) and f not in GROWABLE_FIELDS]  # fmt: skip
+
+    def changes(fields, keep) -> str:
+        return ", ".join(f"{f} {getattr(source, f)!r} -> {getattr(target, f)!r}" for f in fields
+                         if keep(getattr(source, f), getattr(target, f)))  # fmt: skip
+
+    others = [f.name for f in dataclasses.fields(LLHAConfig) if f.name not in GROWABLE_FIELDS]
+    other = changes(others, lambda a, b: a != b)
     if other:
-        return "its config differs from the recipe's model (" + ", ".join(other) + ")"
-    fewer = [f"{f} {getattr(source, f)} -> {getattr(target, f)}" for f in GROWABLE_FIELDS
-             if getattr(target, f) < getattr(source, f)]  # fmt: skip
+        return f"its config differs from the recipe's model ({other})"
+    fewer = changes(GROWABLE_FIELDS, lambda a, b: b < a)
     if fewer:
-        return "the recipe's model is shallower than it (" + ", ".join(fewer) + "); a network only grows"
+        return f"the recipe's model is shallower than it ({fewer}); a network only grows"
     if target.stages > source.stages and source.stages < 2:
         return "an added stage starts as a copy of the last one, which needs at least 2 stages to copy from"
     if target.piha_before_pool > source.piha_before_pool and source.piha_before_pool < 1:
         return "an added PIHA before the pooling needs one there already (its input must be a PIHA's output)"
     return None
+
+
+def describe_growth(source: LLHAConfig, target: LLHAConfig) -> str:
+    """The :data:`GROWABLE_FIELDS` that ``target`` has more of than ``source``, as
+    ``"stages 2 -> 3, ..."`` (what a grown checkpoint's metadata records)."""
+    return ", ".join(f"{f} {getattr(source, f)} -> {getattr(target, f)}" for f in GROWABLE_FIELDS
+                     if getattr(target, f) > getattr(source, f))  # fmt: skip
 
 
 def can_grow(source: LLHAConfig, target: LLHAConfig) -> bool:
@@ -57,14 +67,6 @@ def _zero_residual_branch(piha: torch.nn.Module) -> None:
     with torch.no_grad():
         piha.up.bn.weight.zero_()
         piha.up.bn.bias.zero_()
-
-
-def _copy_stage(dst: torch.nn.Module, src: torch.nn.Module) -> None:
-    """Copy a stage's weights into a stage with at least as many PIHAs (the extra ones
-    keep their zeroed branches)."""
-    src_state = src.state_dict()
-    dst_state = dst.state_dict()
-    dst.load_state_dict({k: src_state.get(k, v) for k, v in dst_state.items()})
 
 
 def grow_model(source: LLHANet, target: LLHAConfig) -> LLHANet:
@@ -82,10 +84,11 @@ def grow_model(source: LLHANet, target: LLHAConfig) -> LLHANet:
         _zero_residual_branch(piha)
     src_state = source.state_dict()
     state = model.state_dict()
-    state.update({k: v for k, v in src_state.items() if k in state and not k.startswith("integrate_in.")})
+    state.update({k: v for k, v in src_state.items() if not k.startswith("integrate_in.")})
     model.load_state_dict(state)
-    for i in range(src_cfg.stages, target.stages):
-        _copy_stage(model.stages[i], model.stages[src_cfg.stages - 1])
+    last = model.stages[src_cfg.stages - 1].state_dict()  # every stage after the first has its shape
+    for stage in model.stages[src_cfg.stages :]:
+        stage.load_state_dict(last)
     _embed_integration_input(model.integrate_in, source.integrate_in, src_cfg.channels * src_cfg.stages)
     return model
 
@@ -112,6 +115,4 @@ def _embed_integration_input(dst: torch.nn.Module, src: torch.nn.Module, src_in:
             w = torch.zeros_like(state[k])
             w[:, :src_in] = v
             state[k] = w
-    if set(state) != set(src_state):  # a shortcut appears only when the source had none
-        raise ValueError("the integration's input layers differ in kind; cannot grow")
     dst.load_state_dict(state)

@@ -26,9 +26,9 @@ from ..checkpoint import file_sha256, load_model, save_model
 from ..data.records import PIXEL_LABEL_THRESHOLD_PX, PairRecord
 from ..defaults import MIN_MATCHES
 from ..geometry import essential_from_pose, virtual_correspondences
-from ..model import PROFILES, LLHANet, build_model, resolve_config
+from ..model import PROFILES, LLHAConfig, LLHANet, build_model, resolve_config
 from ..validation import check_literal_fields, check_positive
-from .grow import GROWABLE_FIELDS, can_grow, grow_model, growth_problem
+from .grow import describe_growth, grow_model, growth_problem
 from .losses import essential_weight, total_loss
 from .state import load_training_state, save_training_state
 
@@ -74,7 +74,11 @@ class TrainConfig:
             raise ValueError(f"lr_decay_at={self.lr_decay_at!r}: a fraction in (0, 1] (1 = never)")
         if min(self.essential_start, self.essential_weight, self.rank_weight, self.distill_weight) < 0:
             raise ValueError("essential_start, essential_weight, rank_weight and distill_weight must be >= 0")
-        resolve_config(self.profile, **dict(self.model_overrides))  # bad overrides fail here, not at step 0
+        self.model_config()  # bad overrides fail here, not at step 0
+
+    def model_config(self) -> LLHAConfig:
+        """The network this recipe trains: its profile with ``model_overrides``."""
+        return resolve_config(self.profile, **dict(self.model_overrides))
 
     @classmethod
     def paper(cls) -> "TrainConfig":
@@ -269,20 +273,18 @@ def train(
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
-    overrides = dict(cfg.model_overrides)
-    model = build_model(resolve_config(cfg.profile, **overrides))
+    model = build_model(cfg.model_config())
     if init is not None:
         start = load_model(init)
         meta_init = f"{init} (sha256 {file_sha256(init)})"
-        if can_grow(start.config, model.config):
-            model = grow_model(start, model.config)
-            depth = [(f, getattr(start.config, f), getattr(model.config, f)) for f in GROWABLE_FIELDS]
-            grown = [f"{f} {a} -> {b}" for f, a, b in depth if a < b]
-            meta_init += "; grown: " + ", ".join(grown)
-        elif start.config != model.config:
-            raise ValueError(f"{init}: cannot start from it: {growth_problem(start.config, model.config)}")
-        else:
+        problem = growth_problem(start.config, model.config)
+        if problem:
+            raise ValueError(f"{init}: cannot start from it: {problem}")
+        if start.config == model.config:
             model.load_state_dict(start.state_dict())
+        else:
+            meta_init += "; grown: " + describe_growth(start.config, model.config)
+            model = grow_model(start, model.config)
     else:
         meta_init = ""
     teacher_model, meta_teacher = None, ""
