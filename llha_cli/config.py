@@ -13,7 +13,9 @@ BN_EPS = 1e-5  # torch's BatchNorm2d default
 IN_EPS = 1e-5  # the PCN / PIHA instance norms
 CLUSTER_IN_EPS = 1e-3  # the instance norms of DiffPool / DiffUnpool / OAFilter (OANet's)
 
-SIDE_INFO_CHANNELS = {"none": 0, "ratio": 1, "ratio+mutual": 2}
+# "ratio+mutual+frame" adds each match's keypoint frame change (log2 scale ratio, cos and sin of
+# the orientation change; llha_cli.features.keypoint_frame_change): 0.18, data version 3
+SIDE_INFO_CHANNELS = {"none": 0, "ratio": 1, "ratio+mutual": 2, "ratio+mutual+frame": 5}
 
 
 @dataclass(frozen=True)
@@ -36,7 +38,7 @@ class LLHAConfig:
     ha_squeeze: int = 16
     att_sigmoid: bool = True
     global_pool: Literal["mean", "max"] = "mean"
-    side_info: Literal["none", "ratio", "ratio+mutual"] = "none"
+    side_info: Literal["none", "ratio", "ratio+mutual", "ratio+mutual+frame"] = "none"
     eight_point_dtype: Literal["float32", "float64"] = "float64"
     # The fed-back residual is clamped here (normalised units, 1e-4 is the inlier
     # threshold): beyond it every match is an outlier, and unbounded values make the

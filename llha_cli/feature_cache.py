@@ -9,6 +9,7 @@ are at the degraded resolution."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import time
 from pathlib import Path
@@ -63,10 +64,14 @@ class FeatureCache:
         if key in self._mem:
             return self._mem[key]
         f = self.folder / f"{key}.npz" if self.folder else None
+        feats = None
         if f is not None and f.exists():
             with np.load(f) as z:
-                feats = Features(z["kp"], z["desc"], z["scores"], tuple(int(v) for v in z["size"]))
-        else:
+                if "scale_angle" in z:  # files from before 0.18 lack it: SIFT again (deterministic)
+                    feats = Features(
+                        z["kp"], z["desc"], z["scores"], tuple(int(v) for v in z["size"]), z["scale_angle"]
+                    )
+        if feats is None:
             gray = load_image(path).gray
             if self.degrade != "none":
                 degrade, cfg = DEGRADE_IMAGE[self.degrade]
@@ -82,9 +87,9 @@ class FeatureCache:
                         desc=feats.descriptors,
                         scores=feats.scores,
                         size=np.array(feats.image_size),
+                        scale_angle=feats.scale_angle,
                     )
         if self.descriptors != "sift":
-            feats = Features(feats.keypoints, describe(feats.descriptors, self.descriptors), feats.scores,
-                             feats.image_size)  # fmt: skip
+            feats = dataclasses.replace(feats, descriptors=describe(feats.descriptors, self.descriptors))
         self._mem[key] = feats
         return feats

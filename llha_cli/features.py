@@ -20,12 +20,15 @@ from .threads import single_threaded
 
 @dataclass
 class Features:
-    """Keypoints of one image. ``keypoints``: N x 2 pixels (x, y); ``descriptors``: N x 128."""
+    """Keypoints of one image. ``keypoints``: N x 2 pixels (x, y); ``descriptors``: N x 128;
+    ``scale_angle``: N x 2, each keypoint's SIFT size (pixels) and orientation (degrees), or
+    None where the source kept only positions (features cached before 0.18)."""
 
     keypoints: np.ndarray
     descriptors: np.ndarray
     scores: np.ndarray  # N: detector response
     image_size: tuple[int, int]  # (width, height)
+    scale_angle: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.keypoints)
@@ -55,6 +58,32 @@ class Matches:
     def subset(self, keep: np.ndarray) -> "Matches":
         """The matches where ``keep`` (M bool) is set, in order."""
         return Matches(self.idx1[keep], self.idx2[keep], self.ratio[keep], self.mutual[keep])
+
+
+SCALE_RATIO_CLIP = 4.0  # |log2| of a match's scale ratio fed to the network (16x: beyond SIFT's usual octaves)
+
+
+def keypoint_frame_change(scale_angle1: np.ndarray, scale_angle2: np.ndarray) -> np.ndarray:
+    """M x 3 float32: how each match's keypoint frame changes from image 1 to image 2,
+    ``(log2 scale ratio, cos, sin of the orientation change)``. ``scale_angle1``,
+    ``scale_angle2``: M x 2 (size in pixels, orientation in degrees) of the matched keypoints,
+    row for row. True matches of one scene change alike; outliers change at random."""
+    s1, s2 = np.maximum(scale_angle1[:, 0], 1e-6), np.maximum(scale_angle2[:, 0], 1e-6)
+    log_ratio = np.clip(np.log2(s2 / s1), -SCALE_RATIO_CLIP, SCALE_RATIO_CLIP)
+    turn = np.radians(scale_angle2[:, 1].astype(np.float64) - scale_angle1[:, 1])
+    return np.stack([log_ratio, np.cos(turn), np.sin(turn)], 1).astype(np.float32)
+
+
+def side_information(matches: Matches, scale_angle1=None, scale_angle2=None) -> np.ndarray:
+    """The network's side channels of ``matches``: M x 2 (ratio, mutual), and with both
+    images' ``scale_angle`` (N1 x 2, N2 x 2, as in :class:`Features`) M x 5, the frame
+    change (:func:`keypoint_frame_change`) after them. A model reads the first
+    ``config.side_channels`` columns, so every checkpoint takes the wider array."""
+    side = matches.side_info()
+    if scale_angle1 is None or scale_angle2 is None:
+        return side
+    frames = keypoint_frame_change(scale_angle1[matches.idx1], scale_angle2[matches.idx2])
+    return np.concatenate([side, frames], 1)
 
 
 def candidate_mask(ratio: np.ndarray, mutual: np.ndarray, rule: str = "all") -> np.ndarray:
@@ -102,12 +131,14 @@ def detect_sift(
     kps, desc = sift.detectAndCompute(gray, None)
     h, w = gray.shape
     if desc is None or len(kps) == 0:
-        return Features(np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32), np.zeros(0, np.float32), (w, h))
+        empty = np.zeros((0, 2), np.float32)
+        return Features(empty, np.zeros((0, 128), np.float32), np.zeros(0, np.float32), (w, h), empty.copy())
     pts = np.array([k.pt for k in kps], np.float32)
     resp = np.array([k.response for k in kps], np.float32)
+    scale_angle = np.array([(k.size, k.angle) for k in kps], np.float32)
     order = np.lexsort((pts[:, 1], pts[:, 0], -resp))[:max_keypoints]
     kpts = pts[order] - np.float32(OPENCV_SIFT_OFFSET_PX)
-    return Features(kpts, desc[order].astype(np.float32), resp[order], (w, h))
+    return Features(kpts, desc[order].astype(np.float32), resp[order], (w, h), scale_angle[order])
 
 
 MATCH_BLOCK_ROWS = 512  # rows of the distance matrix per block (512 x N2 float32: cache-sized; 8000 x 8000

@@ -35,7 +35,14 @@ from .defaults import (
     OPENCV_SIFT_OFFSET_PX,
 )
 from .errors import ConfigError, LlhaError, PipelineError
-from .features import MATCH_THREADS, Matches, candidate_mask, detect_sift, match_nearest_neighbour
+from .features import (
+    MATCH_THREADS,
+    Matches,
+    candidate_mask,
+    detect_sift,
+    match_nearest_neighbour,
+    side_information,
+)
 from .geometry import fundamental_from_essential, keypoints_to_size, normalize_keypoints, rotation_angle_deg
 from .images import LoadedImage, image_from_array, load_image
 from .matcher_config import MatcherConfig
@@ -159,6 +166,7 @@ def detect_features(
     if len(feats) == 0:
         raise PipelineError(f"{inp.name}: no keypoints found (blank or textureless image)")
     kpts = keypoints_to_size(feats.keypoints, loaded.size, loaded.original_size)
+    scale_angle = feats.scale_angle * np.array([loaded.original_size[0] / loaded.size[0], 1], np.float32)
     intr = default_intrinsics(inp.path, *loaded.original_size)
     return ImageFeatures(
         inp.name,
@@ -171,6 +179,7 @@ def detect_features(
         inp.load_s,
         sift_s,
         loaded if keep_image else None,
+        scale_angle=scale_angle,
     )
 
 
@@ -433,7 +442,7 @@ class Matcher:
         if not np.all(np.isfinite(corr)):
             raise PipelineError(f"{pair}: undistortion gave non-finite points (check the distortion coefficients)")
         t0 = time.perf_counter()
-        logits, E_net = self.model.score(corr, nn.side_info())
+        logits, E_net = self.model.score(corr, side_information(nn, f1.scale_angle, f2.scale_angle))
         return ScoredMatches(nn, pts1, pts2, corr, logits, E_net, t_match, time.perf_counter() - t0)
 
     @single_threaded

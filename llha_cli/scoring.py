@@ -24,7 +24,8 @@ class ImageFeatures:
     ``keypoints``: N x 2 float32 in original pixels; ``descriptors``: N x 128 float32;
     ``original_size`` / ``processed_size``: (width, height) before / after ``max_size``;
     ``default_intrinsics``: EXIF or prior intrinsics of this image; ``image``: the
-    decoded image (for drawing) unless extraction was asked not to keep it.
+    decoded image (for drawing) unless extraction was asked not to keep it;
+    ``scale_angle``: N x 2 SIFT size (original pixels) and orientation (degrees).
     """
 
     name: str
@@ -38,6 +39,7 @@ class ImageFeatures:
     sift_s: float
     image: LoadedImage | None = None
     cell_index: CellIndex | None = None  # approximate NN search: built on first use (Matcher)
+    scale_angle: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.keypoints)
@@ -52,6 +54,8 @@ def save_image_features(path: str | Path, f: ImageFeatures) -> None:
     process. Plain ``.npy`` records read in 1.7 ms at 8000 keypoints with the cell index; ``.npz`` took 9."""
     intr = f.default_intrinsics
     arrays = {"keypoints": f.keypoints, "descriptors": f.descriptors, "K": intr.K}
+    if f.scale_angle is not None:
+        arrays["scale_angle"] = f.scale_angle
     if intr.distortion is not None:
         arrays["distortion"] = intr.distortion
     if f.cell_index is not None:
@@ -76,7 +80,8 @@ def load_image_features(path: str | Path) -> ImageFeatures:
                       meta["camera_id"], tuple(meta["notes"]))  # fmt: skip
     cells = CellIndex(*(z[f"cell_{k}"] for k in _CELL_ARRAYS)) if "cell_centroids" in z else None
     return ImageFeatures(meta["name"], meta["path"], z["keypoints"], z["descriptors"], tuple(meta["original_size"]),
-                         tuple(meta["processed_size"]), intr, meta["load_s"], meta["sift_s"], None, cells)  # fmt: skip
+                         tuple(meta["processed_size"]), intr, meta["load_s"], meta["sift_s"], None, cells,
+                         z.get("scale_angle"))  # fmt: skip
 
 
 @dataclass

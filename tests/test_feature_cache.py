@@ -33,6 +33,20 @@ def test_the_disk_keeps_sift_and_each_cache_hands_out_its_kind(tmp_path):
         FeatureCache(folder, 500, "orb")
 
 
+def test_a_file_from_before_keypoint_frames_is_sifted_again(tmp_path):
+    img = tmp_path / "a.png"
+    cv2.imwrite(str(img), random_texture(240, 320, seed=4))
+    folder = tmp_path / "cache"
+    want = FeatureCache(folder, 500).get(img)
+    assert want.scale_angle.shape == (len(want), 2)
+    (file,) = folder.glob("*.npz")
+    np.savez(file, kp=want.keypoints, desc=want.descriptors, scores=want.scores, size=np.array(want.image_size))
+    again = FeatureCache(folder, 500).get(img)  # 0.17's file: no scale_angle, so SIFT runs again and rewrites it
+    np.testing.assert_array_equal(again.scale_angle, want.scale_angle)
+    with np.load(file) as z:
+        np.testing.assert_array_equal(z["scale_angle"], want.scale_angle)
+
+
 def test_a_degrading_cache_keeps_its_own_files_at_the_copies_size(tmp_path):
     img = tmp_path / "frame.png"
     cv2.imwrite(str(img), random_texture(900, 1200, seed=4))

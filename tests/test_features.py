@@ -86,3 +86,34 @@ def test_sift_keypoints_sit_on_the_blob_they_detect(cx, cy, sigma):
     assert np.abs(nearest(detect_sift(img, 50).keypoints)).max() < 0.05
     opencv = cv2.SIFT_create(nfeatures=50, contrastThreshold=1e-5).detect(img, None)
     np.testing.assert_allclose(nearest([k.pt for k in opencv]), [0.25, 0.25], atol=0.05)
+
+
+def test_the_frame_change_of_true_matches_is_the_warp_between_the_images():
+    # image 2 is image 1 turned a quarter turn and shrunk to half: every true match changes
+    # its keypoint frame by a scale of 1/2 and by the same turn
+    from conftest import random_texture
+
+    from llha_cli.features import keypoint_frame_change, side_information
+
+    img1 = random_texture(400, 400, seed=5)
+    img2 = cv2.resize(cv2.rotate(img1, cv2.ROTATE_90_CLOCKWISE), (200, 200), interpolation=cv2.INTER_AREA)
+    f1, f2 = detect_sift(img1, 1000), detect_sift(img2, 1000)
+    m = match_nearest_neighbour(f1.descriptors, f2.descriptors)
+    side = side_information(m, f1.scale_angle, f2.scale_angle)
+    assert side.shape == (len(m), 5) and side.dtype == np.float32
+    np.testing.assert_array_equal(side[:, :2], m.side_info())
+    # the true position in image 2 of an image-1 point: x2 = (h - 1 - y1) / 2, y2 = x1 / 2 (pixel centres at integers)
+    p1, p2 = f1.keypoints[m.idx1], f2.keypoints[m.idx2]
+    want = np.stack([(399 - p1[:, 1] + 0.5) / 2 - 0.5, (p1[:, 0] + 0.5) / 2 - 0.5], 1)
+    true = np.linalg.norm(p2 - want, axis=1) < 1.5
+    assert true.sum() > 50 and (~true).sum() > 20
+    log_ratio, cos, sin = side[:, 2], side[:, 3], side[:, 4]
+    assert abs(np.median(log_ratio[true]) + 1) < 0.1
+    turn = np.degrees(np.arctan2(sin[true], cos[true]))  # OpenCV's angles run clockwise on screen
+    assert abs(np.median(turn) - (-90)) < 5 or abs(np.median(turn) - 90) < 5
+    assert np.std(log_ratio[true]) < np.std(log_ratio[~true])
+    # scales are floored and the ratio clipped: no inf or nan from a degenerate keypoint
+    frames = keypoint_frame_change(np.array([[0.0, 10], [2, 0]]), np.array([[3.0, 10], [2e9, 90]]))
+    assert np.isfinite(frames).all() and frames[1, 0] == 4 and abs(frames[1, 1]) < 1e-6 and frames[1, 2] == 1
+    # without keypoint frames the side information is the ratio and the mutual flag
+    assert side_information(m).shape == (len(m), 2)

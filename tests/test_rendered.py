@@ -53,7 +53,7 @@ def test_record_shapes_and_values(pairs):
     for rec in pairs:
         n = len(rec)
         assert 50 <= n <= 2000
-        assert rec.corr.shape == (n, 4) and rec.side.shape == (n, 2)
+        assert rec.corr.shape == (n, 4) and rec.side.shape == (n, 5)
         assert rec.epi.shape == (n,) and rec.true_match.shape == (n,) and rec.true_match.dtype == bool
         assert np.all(np.isfinite(rec.corr)) and np.all(np.isfinite(rec.side)) and np.all(np.isfinite(rec.epi))
         assert np.all((rec.side[:, 0] >= 0) & (rec.side[:, 0] <= 1))

@@ -142,7 +142,7 @@ def test_build_on_a_rendered_multiview_scene(tmp_path):
     recs = load_cache(tmp_path / "out")
     assert len(recs) == info["pairs"] >= 3
     for rec in recs:
-        assert rec.source == "sfm" and rec.side.shape == (len(rec), 2)
+        assert rec.source == "sfm" and rec.side.shape == (len(rec), 5)  # ratio, mutual, frame change (version 3)
         i, j = (int(rec.meta[k][:2]) for k in ("image1", "image2"))
         R_true, _ = relative_pose(*poses[i], *poses[j])
         err = math.degrees(math.acos(np.clip((np.trace(rec.R.T @ R_true) - 1) / 2, -1, 1)))

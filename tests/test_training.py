@@ -93,6 +93,15 @@ def test_cli_rejects_bad_training_options_in_one_line(run_cli, tmp_path):
         assert len(out.stderr.strip().splitlines()) == 1
 
 
+def test_cli_refuses_data_without_the_side_channels_the_model_reads(run_cli, tmp_path):
+    from llha_cli.data.records import save_shard
+
+    save_shard([generate_pair(np.random.default_rng(1))], tmp_path / "shard_00000.npz")  # ratio, mutual only
+    out = run_cli("train", "--data", tmp_path, "--out", tmp_path / "run", "--side-info", "ratio+mutual+frame")
+    assert out.returncode != 0 and "Traceback" not in out.stderr
+    assert f"{tmp_path}: its records carry 2 side channels and the model reads 5" in out.stderr
+
+
 def test_a_distilled_run_records_its_teacher(records, tmp_path):
     teacher = train(cfg(2), records, tmp_path / "teacher")
     student_cfg = TrainConfig(**{**cfg(2).__dict__, "distill_weight": 1.0})
@@ -109,7 +118,7 @@ def test_a_run_grows_its_init_into_more_stages_and_says_so(records, tmp_path):
     assert load_model(best).config.stages == 3
     assert "grown: stages 2 -> 3" in read_metadata(best)["init"]
     wrong = TrainConfig(**{**cfg(2).__dict__, "model_overrides": (("side_info", "ratio"),)})
-    with pytest.raises(ValueError, match="config differs"):
+    with pytest.raises(ValueError, match="shallower than it"):  # fewer side channels: nothing to read them from
         train(wrong, records, tmp_path / "wrong", init=shallow)
 
 

@@ -35,7 +35,11 @@ def train(
         help=f"Which nearest-neighbour matches of a pair the network sees, in training and validation:"
         f" {', '.join(CANDIDATE_RULES)} (as `llha match --candidates`).",
     ),
-    side_info: Optional[str] = typer.Option(None, help="Override: none, ratio, ratio+mutual."),
+    side_info: Optional[str] = typer.Option(
+        None,
+        help="Override: none, ratio, ratio+mutual, ratio+mutual+frame (a checkpoint with fewer side "
+        "channels as --init is grown: the new ones start at zero weights).",
+    ),
     stages: Optional[int] = typer.Option(
         None,
         help="Override the number of stages. With --init from a checkpoint with fewer, the added stages"
@@ -127,7 +131,7 @@ def train(
             fail(f"--init {init}: {e}")
         if problem:
             fail(f"--init {init}: cannot start from it: {problem}")
-    from ..data.records import load_cache
+    from ..data.records import load_cache, side_channels_problem
     from ..feature_cache import FeatureCache
 
     try:
@@ -143,6 +147,9 @@ def train(
         )
     except (FileNotFoundError, ValueError, OSError) as e:
         fail(str(e))
+    for folder, recs in zip(data, per_folder):
+        if problem := side_channels_problem(recs, cfg.model_config().side_channels):
+            fail(f"{folder}: {problem}")
     records = [r for recs in per_folder for r in recs]
     weights = mix_weights([len(r) for r in per_folder], mix)
     del per_folder

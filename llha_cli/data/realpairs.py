@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..feature_cache import FeatureCache
-from ..features import match_nearest_neighbour
+from ..features import match_nearest_neighbour, side_information
 from ..geometry import normalize_keypoints
 from .records import PairRecord, make_record
 
@@ -75,4 +75,13 @@ def record_from_gt_pair(pair: GTPair, cache: FeatureCache, source: str = "") -> 
         "match_s": match_s,
         "sift_s": sum(cache.sift_seconds.get(str(p), float("nan")) for p in (pair.image1, pair.image2)),
     }
-    return make_record(corr, m.side_info(), pair.R, pair.t, pair.K1, pair.K2, source=source, meta=meta)
+    return make_record(
+        corr,
+        side_information(m, f1.scale_angle, f2.scale_angle),
+        pair.R,
+        pair.t,
+        pair.K1,
+        pair.K2,
+        source=source,
+        meta=meta,
+    )

@@ -73,6 +73,18 @@ class PairRecord:
         return self if keep.all() else self.subset(keep)
 
 
+def side_channels_problem(records: list[PairRecord], channels: int) -> str | None:
+    """Why ``records`` cannot feed a model reading ``channels`` side channels (None: they can).
+    Records built before llha 0.18 carry two (ratio, mutual), not the keypoint frame change."""
+    have = min((r.side.shape[1] for r in records), default=channels)
+    if have >= channels:
+        return None
+    return (
+        f"its records carry {have} side channels and the model reads {channels}; "
+        "rebuild it with llha 0.18 or later (the keypoint frame change: SfM data version 3)"
+    )
+
+
 def make_record(corr, side, R, t, K1, K2, true_match=None, source="", meta=None) -> PairRecord:
     """Build a record and compute its label distances from the true pose."""
     corr = np.asarray(corr, np.float32).reshape(-1, 4)

@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 
 from ..defaults import DEFAULT_MAX_KEYPOINTS
-from ..features import detect_sift, match_nearest_neighbour
+from ..features import detect_sift, match_nearest_neighbour, side_information
 from ..geometry import normalize_keypoints
 from .cameras import look_at_rotation, random_intrinsics, roll_rotation
 from .degrade import reencode_jpeg
@@ -586,4 +586,14 @@ def _try_generate(rng, bank: TextureBank, cfg: RenderConfig):
         "baseline_over_depth": round(float(np.linalg.norm(C2 - C1) / depth_med), 4),
         "keypoints": [len(f1), len(f2)],
     }
-    return make_record(corr, m.side_info(), R, t, K1, K2, true_match=true_match, source="rendered", meta=meta)
+    return make_record(
+        corr,
+        side_information(m, f1.scale_angle, f2.scale_angle),
+        R,
+        t,
+        K1,
+        K2,
+        true_match=true_match,
+        source="rendered",
+        meta=meta,
+    )

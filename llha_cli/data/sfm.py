@@ -37,12 +37,14 @@ import numpy as np
 
 from ..atomic import atomic_write_text
 from ..defaults import COLMAP_PIXEL_SHIFT, DEFAULT_MAX_KEYPOINTS
-from ..features import match_nearest_neighbour
+from ..features import match_nearest_neighbour, side_information
 from ..geometry import camera_matrix_to_size, keypoints_to_size
 from ..images import IMAGE_SUFFIXES
 from .records import PairRecord, make_record
 
-SFM_DATA_VERSION = 2  # 1: keypoints went to COLMAP's camera model without COLMAP_PIXEL_SHIFT (before 0.15)
+# 1: keypoints went to COLMAP's camera model without COLMAP_PIXEL_SHIFT (before 0.15); 2: side information
+# (ratio, mutual) only (before 0.18); 3: and each match's keypoint frame change (N x 5 side information)
+SFM_DATA_VERSION = 3
 
 
 @dataclass(frozen=True)
@@ -463,7 +465,9 @@ def record_from_sfm_pair(
     corr = np.concatenate(normalised, 1).reshape(-1, 4)
     R, t = relative_pose(scene.R[name1], scene.t[name1], scene.R[name2], scene.t[name2])
     meta = {"scene": scene.scene, "image1": name1, "image2": name2, **(meta or {})}
-    return make_record(corr, m.side_info(), R, t, Ks[0], Ks[1], source="sfm", meta=meta)
+    return make_record(
+        corr, side_information(m, f1.scale_angle, f2.scale_angle), R, t, Ks[0], Ks[1], source="sfm", meta=meta
+    )
 
 
 def is_downscaled_copy(size: tuple[int, int], full_size: tuple[int, int]) -> bool:

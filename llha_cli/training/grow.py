@@ -11,7 +11,9 @@ checkpoint, so fine-tuning begins at its accuracy, not at chance:
 - an added stage starts as a copy of the last trained stage (it then refines that stage's
   residual, the job the stage after it was trained for), and the integration's first PIHA
   starts with zero weights on the added stage's features, so the final output is unchanged.
-  The added stage's own (logits, E) output is trained from the first step.
+  The added stage's own (logits, E) output is trained from the first step;
+- added side channels (``side_info`` ``ratio+mutual`` -> ``ratio+mutual+frame``: every option's
+  channels extend the one before it) are read by each stage's input conv through zero weights.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ from ..config import LLHAConfig
 from ..model import LLHANet
 
 GROWABLE_FIELDS = ("piha_before_pool", "piha_after_pool", "integration_piha", "stages")
+# the side_info options in channel order: each one's channels are the first ones of the next
+SIDE_INFO_ORDER = ("none", "ratio", "ratio+mutual", "ratio+mutual+frame")
 
 
 def growth_problem(source: LLHAConfig, target: LLHAConfig) -> str | None:
@@ -36,11 +40,12 @@ def growth_problem(source: LLHAConfig, target: LLHAConfig) -> str | None:
         return ", ".join(f"{f} {getattr(source, f)!r} -> {getattr(target, f)!r}" for f in fields
                          if keep(getattr(source, f), getattr(target, f)))  # fmt: skip
 
-    others = [f.name for f in dataclasses.fields(LLHAConfig) if f.name not in GROWABLE_FIELDS]
+    others = [f.name for f in dataclasses.fields(LLHAConfig) if f.name not in (*GROWABLE_FIELDS, "side_info")]
     other = changes(others, lambda a, b: a != b)
     if other:
         return f"its config differs from the recipe's model ({other})"
     fewer = changes(GROWABLE_FIELDS, lambda a, b: b < a)
+    fewer += changes(("side_info",), lambda a, b: SIDE_INFO_ORDER.index(b) < SIDE_INFO_ORDER.index(a))
     if fewer:
         return f"the recipe's model is shallower than it ({fewer}); a network only grows"
     if target.stages > source.stages and source.stages < 2:
@@ -53,13 +58,14 @@ def growth_problem(source: LLHAConfig, target: LLHAConfig) -> str | None:
 def describe_growth(source: LLHAConfig, target: LLHAConfig) -> str:
     """The :data:`GROWABLE_FIELDS` that ``target`` has more of than ``source``, as
     ``"stages 2 -> 3, ..."`` (what a grown checkpoint's metadata records)."""
-    return ", ".join(f"{f} {getattr(source, f)} -> {getattr(target, f)}" for f in GROWABLE_FIELDS
-                     if getattr(target, f) > getattr(source, f))  # fmt: skip
+    grown = [f for f in GROWABLE_FIELDS if getattr(target, f) > getattr(source, f)]
+    grown += ["side_info"] if target.side_info != source.side_info else []
+    return ", ".join(f"{f} {getattr(source, f)} -> {getattr(target, f)}" for f in grown)
 
 
 def can_grow(source: LLHAConfig, target: LLHAConfig) -> bool:
     """Whether :func:`grow_model` turns a ``source`` network into a deeper ``target`` one: some
-    :data:`GROWABLE_FIELDS` larger, none smaller, every other field equal."""
+    :data:`GROWABLE_FIELDS` larger or more side channels, none smaller, every other field equal."""
     return source != target and growth_problem(source, target) is None
 
 
@@ -82,9 +88,13 @@ def grow_model(source: LLHANet, target: LLHAConfig) -> LLHANet:
     model = LLHANet(target)
     for piha in _added_pihas(model, src_cfg):
         _zero_residual_branch(piha)
-    src_state = source.state_dict()
+    src_state = {k: v for k, v in source.state_dict().items() if not k.startswith("integrate_in.")}
+    added_side = target.side_channels - src_cfg.side_channels
+    if added_side:
+        for k in [k for k in src_state if k.endswith("conv_in.weight")]:
+            src_state[k] = _widen_input(src_state[k], 4 + src_cfg.side_channels, added_side)
     state = model.state_dict()
-    state.update({k: v for k, v in src_state.items() if not k.startswith("integrate_in.")})
+    state.update(src_state)
     model.load_state_dict(state)
     last = model.stages[src_cfg.stages - 1].state_dict()  # every stage after the first has its shape
     for stage in model.stages[src_cfg.stages :]:
@@ -100,6 +110,14 @@ def _added_pihas(model: LLHANet, src_cfg: LLHAConfig) -> list[torch.nn.Module]:
         added += list(stage.post)[src_cfg.piha_after_pool :]
     added += list(model.integrate)[src_cfg.integration_piha :]
     return added
+
+
+def _widen_input(weight: torch.Tensor, kept: int, added: int) -> torch.Tensor:
+    """A stage input conv's ``weight`` (C_out x C_in x 1 x 1) with ``added`` zero input
+    channels after its first ``kept`` (the correspondences and the old side channels; what
+    follows them, a later stage's fed-back residual and weights, moves up)."""
+    zeros = weight.new_zeros(weight.shape[0], added, *weight.shape[2:])
+    return torch.cat([weight[:, :kept], zeros, weight[:, kept:]], 1)
 
 
 def _embed_integration_input(dst: torch.nn.Module, src: torch.nn.Module, src_in: int) -> None:
