@@ -229,7 +229,8 @@ class NumpyLLHANet:
         """Run a small probe forward; ``ValueError`` naming the first tensor the config needs
         and the file lacks, has in another shape, or has but this config never reads."""
         n = max(32, self.config.clusters)
-        grid = np.sin(np.arange(n * 6, dtype=np.float64) * 12.9898).reshape(n, 6)  # fixed, varied, in [-1, 1]
+        width = 4 + self.config.side_channels
+        grid = np.sin(np.arange(n * width, dtype=np.float64) * 12.9898).reshape(n, width)  # fixed, varied, in [-1, 1]
         corr = grid[:, :4]
         side = 0.5 + 0.5 * grid[:, 4 : 4 + self.config.side_channels]
         try:

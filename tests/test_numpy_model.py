@@ -34,7 +34,9 @@ def _randomise_batch_norm(model, seed):
 def _scene_input(seed, n_in=150, n_out=250):
     corr = synthetic_scene(seed, n_in, n_out)[0].astype(np.float32)
     rng = np.random.default_rng(seed)
-    side = np.stack([rng.uniform(0.3, 1.0, len(corr)), rng.integers(0, 2, len(corr))], 1).astype(np.float32)
+    turn = rng.uniform(-np.pi, np.pi, len(corr))
+    side = np.stack([rng.uniform(0.3, 1.0, len(corr)), rng.integers(0, 2, len(corr)), rng.normal(0, 1, len(corr)),
+                     np.cos(turn), np.sin(turn)], 1).astype(np.float32)  # fmt: skip  # ratio, mutual, frame change
     return corr, side
 
 
@@ -60,6 +62,7 @@ def _same_E(E1, E2, atol):
     [
         {},
         {"side_info": "ratio+mutual"},
+        {"side_info": "ratio+mutual+frame"},
         {"ha_conv": "literal", "global_pool": "max", "att_sigmoid": False, "side_info": "ratio"},
         {"residual_clamp": 0.5, "stages": 3, "oa_filters": 2},  # (0 = unclamped is chaotic by design)
     ],
@@ -85,7 +88,7 @@ def test_bundled_checkpoint_same_logits_and_E_as_torch():
     assert net.config == model.config
     for seed in range(3):
         corr, side = _scene_input(seed, 300, 700)
-        l64, E64 = _torch64_outputs(model, corr, side)[-1]
+        l64, E64 = _torch64_outputs(model, corr, side[:, : model.config.side_channels])[-1]
         ln, En = net.score(corr, side)
         assert ln.dtype == np.float64 and En.shape == (3, 3)
         # the float32 forward against a float64 reference: rounding, amplified by the stages
