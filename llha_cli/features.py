@@ -60,6 +60,7 @@ class Matches:
         return Matches(self.idx1[keep], self.idx2[keep], self.ratio[keep], self.mutual[keep])
 
 
+FRAME_TURN_COLUMNS = (3, 4)  # cos, sin of the orientation change in side_information's M x 5
 SCALE_RATIO_CLIP = 4.0  # |log2| of a match's scale ratio fed to the network (16x: beyond SIFT's usual octaves)
 
 

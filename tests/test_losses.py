@@ -93,7 +93,8 @@ def test_roll_augmentation_keeps_matches_on_the_true_geometry():
 
     rec = generate_pair(np.random.default_rng(3))
     rng = np.random.default_rng(0)
-    c, v = augment_roll(rec.corr, _virtual_of(rec), np.random.default_rng(0))
+    c, v, side = augment_roll(rec.corr, _virtual_of(rec), rec.side, np.random.default_rng(0))
+    np.testing.assert_array_equal(side, rec.side)  # ratio and mutual do not turn
     a1, a2 = rng.uniform(-np.pi, np.pi), rng.uniform(-np.pi, np.pi)  # the same draws
 
     def rz(a):
@@ -102,6 +103,32 @@ def test_roll_augmentation_keeps_matches_on_the_true_geometry():
     E_new = essential_from_pose(rz(a2) @ rec.R @ rz(a1).T, rz(a2) @ rec.t)
     np.testing.assert_allclose(symmetric_epipolar_distance(c.astype(np.float64), E_new), rec.epi, rtol=1e-2, atol=1e-7)
     assert np.median(symmetric_epipolar_distance(v.astype(np.float64), E_new)) < 1e-8
+
+
+def test_roll_augmentation_turns_the_frame_change_as_sift_sees_a_rolled_image():
+    # image 2 is image 1 turned a quarter turn clockwise on screen: p2 = Rz(+90 deg) p1 about the
+    # centre. Rolling camera 2 back by -90 deg must give the frame change of an unrolled pair:
+    # the same positions and no turn, as SIFT measures on the two copies of one image
+    import cv2
+    from conftest import random_texture
+
+    from llha_cli.features import detect_sift, match_nearest_neighbour, side_information
+    from llha_cli.training.loop import roll_cameras
+
+    img1 = random_texture(400, 400, seed=5)
+    f1, f2 = detect_sift(img1, 800), detect_sift(cv2.rotate(img1, cv2.ROTATE_90_CLOCKWISE), 800)
+    m = match_nearest_neighbour(f1.descriptors, f2.descriptors)
+    side = side_information(m, f1.scale_angle, f2.scale_angle)
+    centre = np.float32(199.5)
+    corr = np.concatenate([f1.keypoints[m.idx1] - centre, f2.keypoints[m.idx2] - centre], 1) / 200
+    c, _, rolled = roll_cameras(corr, corr.copy(), side, 0.0, -np.pi / 2)
+    true = np.linalg.norm(c[:, :2] - c[:, 2:], axis=1) < 1.5 / 200
+    assert true.sum() > 100
+    turn = np.degrees(np.arctan2(side[true, 4], side[true, 3]))
+    rolled_turn = np.degrees(np.arctan2(rolled[true, 4], rolled[true, 3]))
+    assert abs(np.median(turn) - 90) < 3 and abs(np.median(rolled_turn)) < 3
+    np.testing.assert_allclose(np.hypot(rolled[:, 3], rolled[:, 4]), 1, atol=1e-5)
+    np.testing.assert_array_equal(rolled[:, :3], side[:, :3])  # ratio, mutual and scale do not turn
 
 
 def test_ranking_loss_rewards_positives_on_top_and_pushes_the_top_negative_hardest():

@@ -25,6 +25,7 @@ from ..atomic import atomic_write_text
 from ..checkpoint import file_sha256, load_model, save_model
 from ..data.records import PIXEL_LABEL_THRESHOLD_PX, PairRecord
 from ..defaults import MIN_MATCHES
+from ..features import FRAME_TURN_COLUMNS
 from ..geometry import essential_from_pose, virtual_correspondences
 from ..model import PROFILES, LLHAConfig, LLHANet, build_model, resolve_config
 from ..validation import check_literal_fields, check_positive
@@ -137,20 +138,34 @@ def _roll2d(a: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
-def augment_roll(corr: np.ndarray, virtual: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Rotate each camera about its optical axis by a random angle. In normalised
-    coordinates this is exact (``p' = Rz p``; the pose becomes ``Rz2 R Rz1^T``,
-    ``Rz2 t``), so label distances are unchanged and the virtual correspondences
-    (N x 4, on the true geometry) stay on the new geometry when rotated alike."""
-    r1 = _roll2d(rng.uniform(-math.pi, math.pi))
-    r2 = _roll2d(rng.uniform(-math.pi, math.pi))
+def roll_cameras(corr: np.ndarray, virtual: np.ndarray, side: np.ndarray, a1: float, a2: float):
+    """Rotate camera 1 about its optical axis by ``a1`` and camera 2 by ``a2`` (radians,
+    ``p' = Rz p``, :func:`_roll2d`). In normalised coordinates this is exact (the pose
+    becomes ``Rz2 R Rz1^T``, ``Rz2 t``), so label distances are unchanged and the virtual
+    correspondences (N x 4, on the true geometry) stay on the new geometry when rotated
+    alike. A SIFT keypoint's orientation turns with its image (by ``+a``, OpenCV's angles in
+    this convention; ``tests/test_losses.py`` checks it on rotated images), so the frame
+    change's orientation (side columns :data:`~llha_cli.features.FRAME_TURN_COLUMNS`, where
+    ``side`` has them) turns by ``a2 - a1``. -> (corr, virtual, side), float32."""
+    r1, r2 = _roll2d(a1), _roll2d(a2)
     out = []
     for a in (corr, virtual):
         b = np.empty_like(a)
         b[:, :2] = a[:, :2] @ r1.T
         b[:, 2:4] = a[:, 2:4] @ r2.T
         out.append(b.astype(np.float32))
-    return out[0], out[1]
+    side = np.array(side, np.float32)
+    if side.shape[1] > max(FRAME_TURN_COLUMNS):
+        cos, sin = FRAME_TURN_COLUMNS
+        side[:, [cos, sin]] = side[:, [cos, sin]] @ _roll2d(a2 - a1).T.astype(np.float32)
+    return out[0], out[1], side
+
+
+def augment_roll(corr: np.ndarray, virtual: np.ndarray, side: np.ndarray, rng: np.random.Generator):
+    """:func:`roll_cameras` by two angles drawn uniformly in [-pi, pi) from ``rng``."""
+    a1 = rng.uniform(-math.pi, math.pi)
+    a2 = rng.uniform(-math.pi, math.pi)
+    return roll_cameras(corr, virtual, side, a1, a2)
 
 
 def _virtual_of(rec: PairRecord) -> np.ndarray:
@@ -187,12 +202,12 @@ def make_batch(records: list[PairRecord], idx: np.ndarray, cfg: TrainConfig, rng
     for i in idx:
         rec = records[i]
         sel = np.sort(rng.choice(len(rec), n, replace=False))
-        c = rec.corr[sel]
+        c, sd = rec.corr[sel], rec.side[sel]
         v = _virtual_of(rec)
         if cfg.rotate_in_plane:
-            c, v = augment_roll(c, v, rng)
+            c, v, sd = augment_roll(c, v, sd, rng)
         corr.append(c)
-        side.append(rec.side[sel])
+        side.append(sd)
         labels.append(rec.labels(cfg.label_rule, cfg.pixel_threshold)[sel])
         virtual.append(v)
     return {
