@@ -134,9 +134,8 @@ def detect_sift(
     if desc is None or len(kps) == 0:
         empty = np.zeros((0, 2), np.float32)
         return Features(empty, np.zeros((0, 128), np.float32), np.zeros(0, np.float32), (w, h), empty.copy())
-    pts = np.array([k.pt for k in kps], np.float32)
-    resp = np.array([k.response for k in kps], np.float32)
-    scale_angle = np.array([(k.size, k.angle) for k in kps], np.float32)
+    fields = np.array([(*k.pt, k.response, k.size, k.angle) for k in kps], np.float32)  # one pass over the list
+    pts, resp, scale_angle = fields[:, :2], fields[:, 2], fields[:, 3:]
     order = np.lexsort((pts[:, 1], pts[:, 0], -resp))[:max_keypoints]
     kpts = pts[order] - np.float32(OPENCV_SIFT_OFFSET_PX)
     return Features(kpts, desc[order].astype(np.float32), resp[order], (w, h), scale_angle[order])
