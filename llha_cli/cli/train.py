@@ -147,8 +147,9 @@ def train(
         )
     except (FileNotFoundError, ValueError, OSError) as e:
         fail(str(e))
+    side_channels = cfg.model_config().side_channels
     for folder, recs in zip(data, per_folder):
-        if problem := side_channels_problem(recs, cfg.model_config().side_channels):
+        if problem := side_channels_problem(recs, side_channels):
             fail(f"{folder}: {problem}")
     records = [r for recs in per_folder for r in recs]
     weights = mix_weights([len(r) for r in per_folder], mix)

@@ -22,12 +22,10 @@ import dataclasses
 
 import torch
 
-from ..config import LLHAConfig
+from ..config import SIDE_INFO_CHANNELS, LLHAConfig
 from ..model import LLHANet
 
 GROWABLE_FIELDS = ("piha_before_pool", "piha_after_pool", "integration_piha", "stages")
-# the side_info options in channel order: each one's channels are the first ones of the next
-SIDE_INFO_ORDER = ("none", "ratio", "ratio+mutual", "ratio+mutual+frame")
 
 
 def growth_problem(source: LLHAConfig, target: LLHAConfig) -> str | None:
@@ -45,7 +43,8 @@ def growth_problem(source: LLHAConfig, target: LLHAConfig) -> str | None:
     if other:
         return f"its config differs from the recipe's model ({other})"
     fewer = changes(GROWABLE_FIELDS, lambda a, b: b < a)
-    fewer += changes(("side_info",), lambda a, b: SIDE_INFO_ORDER.index(b) < SIDE_INFO_ORDER.index(a))
+    # each side_info option's channels are the first ones of every wider option's
+    fewer += changes(("side_info",), lambda a, b: SIDE_INFO_CHANNELS[b] < SIDE_INFO_CHANNELS[a])
     if fewer:
         return f"the recipe's model is shallower than it ({fewer}); a network only grows"
     if target.stages > source.stages and source.stages < 2:
