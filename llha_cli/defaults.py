@@ -17,6 +17,7 @@ DEFAULT_SIFT_CONTRAST = 1e-5
 # fewer 3-D points on all seven GT scenes; RESULTS.md). Before llha 0.15 the keypoints kept the offset.
 OPENCV_SIFT_OFFSET_PX = 0.25
 COLMAP_PIXEL_SHIFT = 0.5  # COLMAP puts pixel centres at +0.5, llha (as OpenCV) at integers
+FIGURE_SUFFIXES = (".png", ".jpg", ".jpeg")  # what --draw / --checkerboard write (io.drawing)
 DESCRIPTOR_KINDS = ("sift", "rootsift")  # what the records' nearest neighbours are searched on (FeatureCache)
 DEGRADATIONS = ("none", "handheld")  # the sfm data source's image degradations (data.degrade)
 # --colmap-db (mapping): COLMAP's own budget (8192) and all pairs up to this many images

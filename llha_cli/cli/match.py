@@ -88,11 +88,11 @@ def match(
 
     from ..camera import IntrinsicsError
     from ..checkpoint import resolve_backend
-    from ..errors import first_line
+    from ..defaults import FIGURE_SUFFIXES
+    from ..errors import PipelineError, first_line
+    from ..extraction import ExtractionSkipped, extract_pair_async
     from ..images import ImageError
-    from ..io.drawing import FIGURE_SUFFIXES, draw_result, write_image
     from ..io.results import RESULT_SUFFIXES, check_writable, dumps_json, result_document, write_result
-    from ..pipeline import ExtractionSkipped, PipelineError, extract_pair_async
     from .prefetch import take_prefetched
 
     check_not_an_input((out, draw, colmap_db), (image1, image2))
@@ -151,6 +151,8 @@ def match(
         if out is not None:
             write_result(out, result)
         if draw is not None:
+            from ..io.drawing import draw_result, write_image  # OpenCV drawing code, only for --draw
+
             write_image(draw, draw_result(result, f1.image, f2.image, draw_rejected, draw_max_lines, draw_epipolar))
         db = open_colmap(colmap_db, colmap_camera)
         if db is not None:

@@ -3,7 +3,7 @@
 Importing typer and the command's modules takes about 70 ms that a plain OpenCV script does
 not spend (``benchmarks/process_speed.txt``). :func:`start_match_prefetch` reads the two
 image paths and the SIFT settings straight from ``argv`` and starts
-:func:`~llha_cli.pipeline.extract_pair_async` on them, so both images are decoded and SIFTed
+:func:`~llha_cli.extraction.extract_pair_async` on them, so both images are decoded and SIFTed
 while those imports run (OpenCV's SIFT releases the GIL). The command then takes the
 prefetched pair with :func:`take_prefetched` only when its parsed paths and SIFT settings
 are exactly the ones the prefetch used: the prefetch can make ``llha match`` faster, never
@@ -91,8 +91,8 @@ def start_match_prefetch(args: list[str]) -> bool:
         return False
     image1, image2, given = scanned
     from ..errors import ConfigError
+    from ..extraction import extract_pair_async
     from ..matcher_config import MatcherConfig
-    from ..pipeline import extract_pair_async
 
     fields = {"contrast_threshold": "sift_contrast"}  # extraction keyword -> MatcherConfig field
     try:
@@ -119,9 +119,9 @@ def discard_prefetch() -> None:
 
 
 def take_prefetched(image1: Path, image2: Path, extraction: dict[str, Any]):
-    """The prefetched :class:`~llha_cli.pipeline.PendingPair` when it was started on exactly
+    """The prefetched :class:`~llha_cli.extraction.PendingPair` when it was started on exactly
     these images and SIFT settings (``extraction``: ``MatcherConfig.extraction``), else None.
-    A prefetch is handed out once. Its results raise :class:`~llha_cli.pipeline.ExtractionSkipped`
+    A prefetch is handed out once. Its results raise :class:`~llha_cli.extraction.ExtractionSkipped`
     when the pair was too large to prefetch."""
     global _prefetched
     if _prefetched is None:

@@ -46,9 +46,10 @@ def register(
     import cv2
 
     from ..checkpoint import resolve_backend
+    from ..defaults import FIGURE_SUFFIXES
     from ..errors import first_line
     from ..images import ImageError
-    from ..io.drawing import FIGURE_SUFFIXES, write_image
+    from ..io.drawing import write_image
     from ..io.results import check_writable, dumps_json, result_document, write_json
     from ..pipeline import PipelineError, extract_pair
     from ..registration import render_overlays

@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from ..atomic import atomic_write_bytes
-from ..defaults import DEFAULT_MAX_LINES
+from ..defaults import DEFAULT_MAX_LINES, FIGURE_SUFFIXES
 
 MAX_DRAWING_WIDTH = 2000
 REJECTED_COLOUR = (60, 60, 235)  # BGR
@@ -193,9 +193,6 @@ def _header(result, width: int, shown: int, rejected_shown: int) -> np.ndarray:
                 band, text, (x, y0 + bar_h + int(16 * scale / 0.6)), font, scale * 0.7, (200, 200, 200), 1, cv2.LINE_AA
             )
     return band
-
-
-FIGURE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
 
 def write_image(path: str | Path, image: np.ndarray) -> Path:

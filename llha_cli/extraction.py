@@ -1,0 +1,201 @@
+"""Decode two photos and SIFT them in the background: the first stage of a pair.
+
+>>> from llha_cli.extraction import extract_pair_async
+>>> pending = extract_pair_async("a.jpg", "b.jpg")     # doctest: +SKIP
+>>> f1, f2 = pending.result()                          # doctest: +SKIP
+
+Its own module, importing only what decoding and SIFT need (OpenCV, numpy, the image,
+feature and camera modules), so ``llha match`` starts SIFT before it imports the rest of
+the pipeline, the network and the command line (:mod:`llha_cli.cli.prefetch`).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from concurrent.futures import Future
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Union
+
+import numpy as np
+
+from .camera import default_intrinsics
+from .defaults import DEFAULT_MAX_KEYPOINTS, DEFAULT_SIFT_CONTRAST
+from .errors import PipelineError
+from .features import detect_sift
+from .geometry import keypoints_to_size
+from .images import LoadedImage, image_from_array, load_image
+from .scoring import ImageFeatures
+
+ImageInput = Union[str, Path, np.ndarray]
+
+
+def load_input(img: "ImageInput | LoadedImage", max_size: int | None = None, name: str | None = None) -> "LoadedInput":
+    """Decode one input (a path, an array or a :class:`LoadedImage`); raises ImageError."""
+    t0 = time.perf_counter()
+    path = None
+    if isinstance(img, LoadedImage):
+        loaded = img
+    elif isinstance(img, (str, Path)):
+        path = str(img)
+        loaded = load_image(img, max_size)
+    else:
+        loaded = image_from_array(img, name or "<array>", max_size)
+    return LoadedInput(loaded, path, name or loaded.source, time.perf_counter() - t0)
+
+
+@dataclass
+class LoadedInput:
+    """A decoded input before SIFT: the image, its file (None for arrays), name, decode seconds."""
+
+    image: LoadedImage
+    path: str | None
+    name: str
+    load_s: float
+
+    @property
+    def pixels(self) -> int:
+        return int(self.image.gray.size)
+
+
+def detect_features(
+    inp: LoadedInput,
+    max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
+    keep_image: bool = True,
+    contrast_threshold: float = DEFAULT_SIFT_CONTRAST,
+) -> ImageFeatures:
+    """SIFT of a decoded input, keypoints mapped back to original pixels; raises
+    PipelineError when there are none."""
+    loaded = inp.image
+    t1 = time.perf_counter()
+    feats = detect_sift(loaded.gray, max_keypoints, contrast_threshold)
+    sift_s = time.perf_counter() - t1
+    if len(feats) == 0:
+        raise PipelineError(f"{inp.name}: no keypoints found (blank or textureless image)")
+    kpts = keypoints_to_size(feats.keypoints, loaded.size, loaded.original_size)
+    scale_angle = feats.scale_angle * np.array([loaded.original_size[0] / loaded.size[0], 1], np.float32)
+    intr = default_intrinsics(inp.path, *loaded.original_size)
+    return ImageFeatures(
+        inp.name,
+        inp.path,
+        kpts.astype(np.float32),
+        feats.descriptors,
+        loaded.original_size,
+        loaded.size,
+        intr,
+        inp.load_s,
+        sift_s,
+        loaded if keep_image else None,
+        scale_angle=scale_angle,
+    )
+
+
+def extract_features(
+    img: "ImageInput | LoadedImage",
+    max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
+    max_size: int | None = None,
+    name: str | None = None,
+    keep_image: bool = True,
+    contrast_threshold: float = DEFAULT_SIFT_CONTRAST,
+) -> ImageFeatures:
+    """Load one image (a path, an array or a :class:`LoadedImage`) and detect SIFT, keypoints
+    mapped back to original pixels (``contrast_threshold``: OpenCV SIFT's, see
+    :func:`~llha_cli.features.detect_sift`). Raises ImageError (unusable image) or
+    PipelineError (no keypoints)."""
+    return detect_features(load_input(img, max_size, name), max_keypoints, keep_image, contrast_threshold)
+
+
+@dataclass
+class PendingPair:
+    """Two images being extracted on background threads (:func:`extract_pair_async`)."""
+
+    futures: tuple[Future, Future]
+
+    def result(self) -> tuple[ImageFeatures, ImageFeatures]:
+        """Wait for both; image 1's error is raised first."""
+        return self.futures[0].result(), self.futures[1].result()
+
+
+# OpenCV's SIFT holds a float pyramid of the image doubled in size, about 250 bytes per
+# input pixel: above this many pixels together a pair's two SIFTs run one after the other
+PAIR_SIFT_PIXEL_BUDGET = 2_100_000  # two images of up to ~1 MP (e.g. 1280 x 800) side by side
+
+
+class ExtractionSkipped(Exception):
+    """:func:`extract_pair_async` decoded a pair larger than its ``max_pixels`` and did not SIFT it."""
+
+
+def _run_into(future: Future, fn, *args) -> None:
+    """Run ``fn(*args)`` and set its result or exception on ``future``."""
+    try:
+        future.set_result(fn(*args))
+    except Exception as e:  # handed to the caller through the future
+        future.set_exception(e)
+
+
+def extract_pair_async(
+    img1: "ImageInput | LoadedImage",
+    img2: "ImageInput | LoadedImage",
+    max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
+    max_size: int | None = None,
+    names: tuple[str | None, str | None] = (None, None),
+    keep_image: bool = True,
+    contrast_threshold: float = DEFAULT_SIFT_CONTRAST,
+    max_pixels: int | None = None,
+) -> PendingPair:
+    """Start :func:`extract_features` of both images in the background and return at once
+    (the caller can load the network meanwhile). With ``max_pixels``, a pair whose decoded
+    images hold more pixels together is not SIFTed: both results raise :class:`ExtractionSkipped`.
+
+    Both are decoded first; when their pixels fit :data:`PAIR_SIFT_PIXEL_BUDGET` their SIFT
+    runs on two threads (OpenCV's SIFT does not keep 2 cores busy on its own: two 1536 px
+    images took 767 ms this way against 895 ms one after the other), else one after the
+    other on one thread: the second then reuses the memory the first freed
+    (on two threads glibc keeps it in the first thread's arena, and the peak doubles: two
+    1.5-megapixel images peaked at 893 MiB against 480 MiB, ``bench_process.py``)."""
+    futures = (Future(), Future())
+
+    def work():
+        try:
+            extract_both()
+        except BaseException as e:  # e.g. no thread to start: never leave the caller waiting
+            for f in futures:
+                if not f.done():
+                    f.set_exception(e)
+
+    def extract_both():
+        inputs = []
+        for img, name in ((img1, names[0]), (img2, names[1])):
+            try:
+                inputs.append(load_input(img, max_size, name))
+            except Exception as e:
+                inputs.append(e)
+        failed = next((e for e in inputs if isinstance(e, Exception)), None)
+        if failed is not None:  # the pair cannot be matched: no SIFT, the first error for both
+            for inp, f in zip(inputs, futures):
+                f.set_exception(inp if isinstance(inp, Exception) else failed)
+            return
+        todo = list(zip(inputs, futures))
+        pixels = sum(inp.pixels for inp in inputs)
+        if max_pixels is not None and pixels > max_pixels:
+            for f in futures:
+                f.set_exception(ExtractionSkipped(f"{pixels} pixels, more than {max_pixels}"))
+            return
+        if pixels <= PAIR_SIFT_PIXEL_BUDGET:
+            inp, f = todo.pop()
+            threading.Thread(target=_run_into, args=(f, detect_features, inp, max_keypoints, keep_image,
+                                                     contrast_threshold), name="llha-extract").start()  # fmt: skip
+        for inp, f in todo:
+            _run_into(f, detect_features, inp, max_keypoints, keep_image, contrast_threshold)
+
+    threading.Thread(target=work, name="llha-extract").start()
+    return PendingPair(futures)
+
+
+def extract_pair(img1: "ImageInput | LoadedImage", img2: "ImageInput | LoadedImage",
+                 **options) -> tuple[ImageFeatures, ImageFeatures]:  # fmt: skip
+    """:func:`extract_features` of two images (:func:`extract_pair_async`); ``options``: those of
+    :func:`extract_pair_async` (``max_keypoints``, ``max_size``, ``names``, ``keep_image``,
+    ``contrast_threshold``)."""
+    return extract_pair_async(img1, img2, **options).result()

@@ -1,0 +1,48 @@
+"""Decoding and SIFT of a pair in the background (llha_cli/extraction.py)."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from llha_cli import extraction
+from llha_cli.extraction import ExtractionSkipped, extract_features, extract_pair_async
+from llha_cli.images import ImageError
+
+
+def same_features(f, g):
+    assert (f.name, f.original_size, f.processed_size) == (g.name, g.original_size, g.processed_size)
+    np.testing.assert_array_equal(f.keypoints, g.keypoints)
+    np.testing.assert_array_equal(f.descriptors, g.descriptors)
+    np.testing.assert_array_equal(f.scale_angle, g.scale_angle)
+
+
+@pytest.mark.parametrize("budget", [extraction.PAIR_SIFT_PIXEL_BUDGET, 0])  # two threads / one after the other
+def test_a_pair_in_the_background_is_each_image_on_its_own(corner_pair, monkeypatch, budget):
+    monkeypatch.setattr(extraction, "PAIR_SIFT_PIXEL_BUDGET", budget)
+    a, b = corner_pair["a"], corner_pair["b"]
+    f1, f2 = extract_pair_async(a, b, max_keypoints=500, names=("a", "b")).result()
+    same_features(f1, extract_features(a, max_keypoints=500, name="a"))
+    same_features(f2, extract_features(b, max_keypoints=500, name="b"))
+
+
+def test_an_unreadable_image_fails_both_halves_with_its_error(corner_pair, bad_inputs):
+    pending = extract_pair_async(corner_pair["a"], bad_inputs["notimage"])
+    for future in pending.futures:
+        with pytest.raises(ImageError, match="notimage.jpg"):
+            future.result()
+
+
+def test_a_pair_over_max_pixels_is_decoded_but_not_sifted(corner_pair):
+    with pytest.raises(ExtractionSkipped, match="more than 100"):
+        extract_pair_async(corner_pair["a"], corner_pair["b"], max_pixels=100).result()
+
+
+def test_the_module_starts_sift_without_the_pipeline_network_or_command_line():
+    """``llha match`` imports this module, starts SIFT, then imports the rest (prefetch.py)."""
+    probe = "import sys, llha_cli.extraction; print(' '.join(sorted(sys.modules)))"
+    run = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    loaded = set(run.stdout.split())
+    heavy = {"llha_cli.pipeline", "llha_cli.numpy_model", "llha_cli.checkpoint", "poselib", "typer", "torch"}
+    assert not loaded & heavy
