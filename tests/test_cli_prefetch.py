@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 from llha_cli.cli import build_app, main, prefetch
+from llha_cli.extraction import ExtractionSkipped
 from llha_cli.matcher_config import MatcherConfig
-from llha_cli.pipeline import ExtractionSkipped
 
 
 def match_command():

@@ -47,11 +47,11 @@ def register(
 
     from ..checkpoint import resolve_backend
     from ..defaults import FIGURE_SUFFIXES
-    from ..errors import first_line
+    from ..errors import PipelineError, first_line
+    from ..extraction import extract_pair
     from ..images import ImageError
     from ..io.drawing import write_image
     from ..io.results import check_writable, dumps_json, result_document, write_json
-    from ..pipeline import PipelineError, extract_pair
     from ..registration import render_overlays
 
     if model not in REGISTRATION_MODELS:

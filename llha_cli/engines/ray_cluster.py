@@ -23,9 +23,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import first_line
+from ..extraction import extract_features
 from ..matcher_config import MatcherConfig
 from ..nn_index import build_cell_index
-from ..pipeline import Matcher, extract_features
+from ..pipeline import Matcher
 from .base import PAIR_ERRORS, EngineError, EngineJob, ImageUses, PairOutcome, PairSpec, PairTask, run_pair
 
 try:
