@@ -13,7 +13,13 @@ next to llha's default and PoseLib on ratio-test matches, in the same run. Every
 uses the same threshold, sampling and seeds (uniform sampling: the oracles have no scores).
 Read: the ceiling of filtering at this keypoint budget, and whether the network loses more on
 precision or on recall. The labels carry the ground truth's own error (the kitchen's
-KinectFusion poses: about 1.4 px), so the oracle is a ceiling only up to that.
+KinectFusion poses: about 1.4 px), and an oracle at a tight threshold keeps only matches that
+agree with the ground-truth pose, which pulls the fit towards it: read the wider thresholds.
+
+A second table splits each set's pairs by llha's default pose (seed 0: right, under 10 deg, or
+wrong) and gives medians of the network's kept matches, how many of them lie beyond 4 px
+(false) and within 2 px (true), and the same for the default pose's inliers: whether a wrong
+pose comes from false matches or from a fit on true ones.
 
     python benchmarks/bench_filter_ceiling.py [--feature-cache DIR] [--max-keypoints 2000] [--seeds 3]
         [--oracle-px 1 2 4] [--weights W] [--json OUT]
@@ -55,6 +61,19 @@ def masks(rec, logits: np.ndarray, oracle_px: list[float]) -> dict[str, np.ndarr
     return out
 
 
+def pose_anatomy(est, rec, logits: np.ndarray) -> list[float]:
+    """[right (pose error under 10 deg), kept, kept false, kept true, inliers, inliers false, inliers true]
+    of one pair: false beyond 4 px, true within 2 px of the ground truth's epipolar geometry."""
+    kept, false, true = logits > 0, rec.sampson_px > 4, rec.sampson_px < 2
+    inliers = est.inliers if est is not None else np.zeros(len(logits), bool)
+    right = est is not None and max(pose_error(est, rec)[:2]) < 10
+    return (
+        [float(right)]
+        + [float(np.sum(m)) for m in (kept, kept & false, kept & true)]
+        + [float(np.sum(m)) for m in (inliers, inliers & false, inliers & true)]
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", type=Path, default=None)
@@ -72,6 +91,7 @@ def main() -> None:
     cache = FeatureCache(args.feature_cache, args.max_keypoints)
     table: dict[str, dict[str, float]] = {}
     share: dict[str, dict[str, float]] = {}  # mean matches given to PoseLib per pair
+    anatomies: dict[str, np.ndarray] = {}
     for name in args.sets:
         path = args.realpairs / name / "pairs.jsonl"
         if not path.exists():
@@ -80,6 +100,7 @@ def main() -> None:
         pairs = read_pairs_jsonl(path)[: args.max_pairs]
         errs: dict[str, list[list]] = {}
         counts: dict[str, list[int]] = {}
+        anatomy = []  # per pair: right?, kept, kept false, kept true, inliers, inliers false, inliers true
         for i, pair in enumerate(pairs):
             rec = record_from_gt_pair(pair, cache)
             logits, E_net = model.score(rec.corr, rec.side)
@@ -87,6 +108,8 @@ def main() -> None:
             for seed in range(args.seeds):
                 est = run_method("llha:auto", rec, logits, E_net, seed=1000 * seed + i)[0]
                 errs.setdefault("llha default", [[] for _ in range(args.seeds)])[seed].append(pose_error(est, rec))
+                if seed == 0:
+                    anatomy.append(pose_anatomy(est, rec, logits))
             for v, mask in masks(rec, logits, args.oracle_px).items():
                 counts.setdefault(v, []).append(int(mask.sum()))
                 for seed in range(args.seeds):
@@ -97,6 +120,7 @@ def main() -> None:
             table.setdefault(v, {})[name] = float(np.mean(aucs))
             if v in counts:
                 share.setdefault(v, {})[name] = float(np.mean(counts[v]))
+        anatomies[name] = np.array(anatomy, float)
         print(f"{name}: {len(pairs)} pairs", flush=True)
     sets = [s for s in args.sets if any(s in row for row in table.values())]
     print(f"\nAUC@10 %, mean over {args.seeds} RANSAC seeds; SIFT {args.max_keypoints}; weights {weights}")
@@ -106,6 +130,15 @@ def main() -> None:
     for v, row in table.items():
         cells = [f"{row[s]:.1f}" + (f" ({share[v][s]:.0f})" if v in share else "") for s in sets]
         print(f"| {v} | " + " | ".join(cells) + f" | {np.mean([row[s] for s in sets]):.1f} |")
+    print("\nllha's default pose (seed 0) by outcome, medians per pair: the network's kept matches (false:")
+    print("beyond 4 px under the ground truth, true: within 2 px) and the pose's inliers\n")
+    print("| set | pose | pairs | kept | kept false | kept true | inliers | inliers false | inliers true |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name, a in anatomies.items():
+        for label, rows in (("right", a[a[:, 0] == 1]), ("wrong", a[a[:, 0] == 0])):
+            if len(rows):
+                cells = " | ".join(f"{np.median(rows[:, j]):.0f}" for j in range(1, 7))
+                print(f"| {name} | {label} | {len(rows)} | {cells} |")
     if args.json:
         args.json.write_text(json.dumps({"auc10": table, "matches": share}, indent=1) + "\n")
 
