@@ -25,10 +25,10 @@ from llha_cli import Matcher
 from llha_cli.data.realpairs import read_pairs_jsonl
 from llha_cli.errors import LlhaError
 from llha_cli.evaluation.metrics import pose_auc, pose_summary
+from llha_cli.extraction import extract_pair
 from llha_cli.features import RATIO_TEST_THRESHOLD, detect_sift, root_sift
 from llha_cli.geometry import normalize_keypoints, rotation_error_deg, translation_error_deg
 from llha_cli.images import load_image
-from llha_cli.pipeline import extract_pair
 from llha_cli.robust import estimate_pose
 
 SETS = ("kitti", "middlebury_mview", "scannet_samples", "sevenscenes_kitchen", "lund_door")

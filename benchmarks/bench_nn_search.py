@@ -31,10 +31,10 @@ from llha_cli import Matcher
 from llha_cli.data.realpairs import read_pairs_jsonl
 from llha_cli.errors import LlhaError
 from llha_cli.evaluation.metrics import pose_summary
+from llha_cli.extraction import extract_pair
 from llha_cli.features import RATIO_TEST_THRESHOLD, match_nearest_neighbour
 from llha_cli.geometry import rotation_error_deg, translation_error_deg
 from llha_cli.nn_index import DEFAULT_PROBES, build_cell_index, match_nearest_neighbour_cells
-from llha_cli.pipeline import extract_pair
 
 
 def pose_error(matcher: Matcher, f1, f2, pair) -> tuple[float, float]:

@@ -76,8 +76,8 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     from llha_cli import Matcher
+    from llha_cli.extraction import extract_features
     from llha_cli.features import ratio_test
-    from llha_cli.pipeline import extract_features
     from llha_cli.registration import TRANSFORMS, corner_error
 
     paths = (

@@ -135,8 +135,8 @@ class MatcherConfig:
 
     @property
     def extraction(self) -> dict[str, Any]:
-        """The SIFT settings as keyword arguments of :func:`~llha_cli.pipeline.extract_features`
-        and :func:`~llha_cli.pipeline.extract_pair`."""
+        """The SIFT settings as keyword arguments of :func:`~llha_cli.extraction.extract_features`
+        and :func:`~llha_cli.extraction.extract_pair`."""
         return {
             "max_keypoints": self.max_keypoints,
             "max_size": self.max_size,

@@ -31,18 +31,7 @@ from .defaults import (
     OPENCV_SIFT_OFFSET_PX,
 )
 from .errors import ConfigError, LlhaError, PipelineError
-from .extraction import (  # noqa: F401  (importable from here too, as before 0.19)
-    PAIR_SIFT_PIXEL_BUDGET,
-    ExtractionSkipped,
-    ImageInput,
-    LoadedInput,
-    PendingPair,
-    detect_features,
-    extract_features,
-    extract_pair,
-    extract_pair_async,
-    load_input,
-)
+from .extraction import ImageInput, extract_features, extract_pair
 from .features import (
     MATCH_THREADS,
     Matches,

@@ -395,8 +395,8 @@ def test_image_features_files_round_trip_without_pickle(five_pairs, tmp_path):
     import numpy as np
 
     from llha_cli.camera import Intrinsics
+    from llha_cli.extraction import extract_features
     from llha_cli.nn_index import build_cell_index
-    from llha_cli.pipeline import extract_features
     from llha_cli.scoring import load_image_features, save_image_features
 
     f = extract_features(sorted(five_pairs.iterdir())[0], max_keypoints=300, keep_image=False)

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
+from llha_cli.extraction import extract_pair
 from llha_cli.io.drawing import score_colours
-from llha_cli.pipeline import Matcher, extract_pair
+from llha_cli.pipeline import Matcher
 
 
 @pytest.fixture(scope="module")
