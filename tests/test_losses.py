@@ -1,6 +1,7 @@
 import math
 
 import numpy as np
+import pytest
 import torch
 from helpers import random_rotation
 
@@ -8,7 +9,7 @@ from llha_cli.data.synthetic import generate_pair
 from llha_cli.geometry import essential_from_pose, virtual_correspondences
 from llha_cli.model import build_model
 from llha_cli.training import TrainConfig, make_batch, train_step
-from llha_cli.training.losses import classification_loss, essential_loss, essential_weight, total_loss
+from llha_cli.training.losses import classification_loss, essential_loss, essential_weight, precision_loss, total_loss
 
 
 def test_classification_loss_is_class_balanced():
@@ -214,3 +215,31 @@ def test_train_refuses_a_teacher_without_a_weight(tmp_path):
         train(TrainConfig(iterations=1), [rec], tmp_path, teacher=tmp_path / "t.safetensors")
     with pytest.raises(ValueError, match="teacher"):
         train(TrainConfig(iterations=1, distill_weight=1.0), [rec], tmp_path)
+
+
+def test_precision_loss_is_zero_on_a_clean_kept_set_and_grows_with_each_kept_negative():
+    labels = torch.tensor([[1.0, 1.0, 0.0, 0.0]])
+    clean = precision_loss(torch.tensor([[20.0, 20.0, -20.0, -20.0]]), labels)
+    one_false = precision_loss(torch.tensor([[20.0, 20.0, 20.0, -20.0]]), labels)
+    two_false = precision_loss(torch.tensor([[20.0, 20.0, 20.0, 20.0]]), labels)
+    assert 0.0 <= clean.item() < 1e-6 < one_false.item() < two_false.item()
+    # the same kept negative costs the same at a 5% and at a 50% inlier ratio (no dilution by N)
+    low = torch.cat([labels, torch.zeros(1, 36)], 1)
+    keep_low = torch.cat([torch.tensor([[20.0, 20.0, 20.0, -20.0]]), torch.full((1, 36), -20.0)], 1)
+    assert precision_loss(keep_low, low).item() == pytest.approx(one_false.item(), rel=1e-5)
+    # its gradient pushes kept negatives down and positives up; a pair without positives keeps nothing
+    logits = torch.zeros(1, 4, requires_grad=True)
+    precision_loss(logits, labels).backward()
+    assert (logits.grad[0, 2:] > 0).all() and (logits.grad[0, :2] < 0).all()
+    logits = torch.zeros(1, 4, requires_grad=True)
+    precision_loss(logits, torch.zeros(1, 4)).backward()
+    assert (logits.grad > 0).all()
+
+
+def test_total_loss_adds_the_precision_term_only_when_weighted():
+    logits, labels = torch.randn(2, 10), (torch.rand(2, 10) > 0.5).float()
+    E, v = torch.eye(3).expand(2, 3, 3), torch.rand(2, 400, 4)
+    base, parts0 = total_loss([(logits, E)], labels, v, 0.0)
+    weighted, parts = total_loss([(logits, E)], labels, v, 0.0, precision_weight=0.5)
+    assert "prec" not in parts0 and parts["prec"] > 0
+    assert torch.allclose(weighted, base + 0.5 * parts["prec"])

@@ -56,6 +56,9 @@ def train(
     rank_weight: Optional[float] = typer.Option(
         None, help="Weight of the listwise loss on the top of the ranking (0: the spec's losses only)."
     ),
+    precision_weight: Optional[float] = typer.Option(
+        None, help="Weight of the loss on the precision of the kept set, logit > 0 (0: off)."
+    ),
     lr: Optional[float] = typer.Option(None, help="Adam learning rate."),
     lr_decay_at: Optional[float] = typer.Option(
         None, help="Fraction of the iterations after which lr drops 10x (1 = never)."
@@ -111,6 +114,7 @@ def train(
             essential_weight=essential_weight,
             rank_weight=rank_weight,
             distill_weight=distill_weight,
+            precision_weight=precision_weight,
             profile=profile,
             lr=lr,
             lr_decay_at=lr_decay_at,

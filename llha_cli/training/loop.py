@@ -50,6 +50,7 @@ class TrainConfig:
     essential_weight: float = 0.1
     rank_weight: float = 0.0  # weight of the top-of-ranking loss (0: the spec's losses only)
     distill_weight: float = 0.0  # weight of the loss against a teacher's scores (needs train(teacher=...))
+    precision_weight: float = 0.0  # weight of the loss on the precision of the kept set (logit > 0)
     label_rule: Literal["spec", "pixel", "both"] = "both"  # see PairRecord.labels
     candidates: Literal["all", "mutual-or-ratio"] = "all"  # which matches of a pair the network sees (CANDIDATE_RULES)
     pixel_threshold: float = PIXEL_LABEL_THRESHOLD_PX
@@ -73,8 +74,11 @@ class TrainConfig:
         )
         if not 0 < self.lr_decay_at <= 1:
             raise ValueError(f"lr_decay_at={self.lr_decay_at!r}: a fraction in (0, 1] (1 = never)")
-        if min(self.essential_start, self.essential_weight, self.rank_weight, self.distill_weight) < 0:
-            raise ValueError("essential_start, essential_weight, rank_weight and distill_weight must be >= 0")
+        weights = (self.essential_start, self.essential_weight, self.rank_weight, self.distill_weight)
+        if min(*weights, self.precision_weight) < 0:
+            raise ValueError(
+                "essential_start, essential_weight, rank_weight, distill_weight and precision_weight must be >= 0"
+            )
         self.model_config()  # bad overrides fail here, not at step 0
 
     def model_config(self) -> LLHAConfig:
@@ -239,6 +243,7 @@ def train_step(
     rank_weight: float = 0.0,
     teacher: LLHANet | None = None,
     distill_weight: float = 0.0,
+    precision_weight: float = 0.0,
 ) -> dict:
     """One Adam step; skipped (and reported) when the loss or a gradient is not finite,
     which happens when eigh's eigenvalues nearly coincide. With a ``teacher`` and a
@@ -248,7 +253,7 @@ def train_step(
     model.train()
     out = model(batch["corr"], side_input(model, batch["side"]))
     loss, parts = total_loss(out["outputs"], batch["labels"], batch["virtual"], alpha, rank_weight,
-                             target, distill_weight)  # fmt: skip
+                             target, distill_weight, precision_weight)  # fmt: skip
     optimizer.zero_grad(set_to_none=True)
     if not torch.isfinite(loss):
         return {"loss": float("nan"), "skipped": True, **parts}
@@ -346,7 +351,9 @@ def train(
         for g in optimizer.param_groups:
             g["lr"] = lr
         alpha = essential_weight(it, cfg.essential_start, cfg.essential_weight)
-        stats = train_step(model, optimizer, batch, alpha, cfg.rank_weight, teacher_model, cfg.distill_weight)
+        stats = train_step(
+            model, optimizer, batch, alpha, cfg.rank_weight, teacher_model, cfg.distill_weight, cfg.precision_weight
+        )
         loop["iteration"] = it + 1
         loop["skipped"] += int(stats["skipped"])
         loop["wall_s"] = wall0 + time.time() - t0

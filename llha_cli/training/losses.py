@@ -1,5 +1,6 @@
 """Training losses (spec section 5): class-balanced classification + essential loss,
-and an optional ranking loss on the top of the ranking (not in the spec; weight 0 by default)."""
+and two optional terms not in the spec (weight 0 by default): a ranking loss on the top of the
+ranking and a precision loss on the set the network keeps."""
 
 from __future__ import annotations
 
@@ -40,6 +41,21 @@ def ranking_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
     return per_pair[has_pos].mean()
 
 
+def precision_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    """Minus the log of the smoothed precision of the soft kept set (``p = sigmoid(logits)``,
+    the cut ``logit > 0`` the pose stage uses): ``log(1 + sum p) - log(1 + sum p * y)`` per
+    pair. It is 0 when the network keeps only positives and grows with every negative it
+    keeps, whatever the share of positives, so a pair whose matches are 5% true weighs as
+    much as one at 50% (class-balanced BCE spreads its negative half over all negatives, so a
+    kept negative of the first pushes back far less than its share of the kept set). A pair
+    without positives is pushed to keep nothing. ``logits``, ``labels`` (0/1): B x N -> scalar
+    (batch mean)."""
+    p = torch.sigmoid(logits)
+    kept = p.sum(1)
+    kept_true = (p * labels.to(p.dtype)).sum(1)
+    return (torch.log1p(kept) - torch.log1p(kept_true)).mean()
+
+
 def distillation_loss(logits: torch.Tensor, teacher_logits: torch.Tensor) -> torch.Tensor:
     """Class-balanced BCE against a teacher's probabilities: :func:`classification_loss`
     with the 0/1 labels replaced by ``sigmoid(teacher_logits)``, so the positive and the
@@ -68,12 +84,16 @@ def total_loss(
     rank_weight: float = 0.0,
     teacher_logits: torch.Tensor | None = None,
     distill_weight: float = 0.0,
+    precision_weight: float = 0.0,
 ) -> tuple[torch.Tensor, dict]:
-    """Sum of ``L_cls + alpha * L_ess + rank_weight * L_rank + distill_weight * L_distill``
-    over every (logits, E) output, equal weights; ``L_distill`` (:func:`distillation_loss`)
-    compares each output with the teacher's final ``teacher_logits`` (B x N)."""
+    """Sum of ``L_cls + alpha * L_ess + rank_weight * L_rank + distill_weight * L_distill +
+    precision_weight * L_prec`` over every (logits, E) output, equal weights; ``L_distill``
+    (:func:`distillation_loss`) compares each output with the teacher's final
+    ``teacher_logits`` (B x N)."""
     total = torch.zeros((), dtype=outputs[-1][0].dtype, device=labels.device)
     parts = {"cls": 0.0, "ess": 0.0, "rank": 0.0}
+    if precision_weight > 0:
+        parts["prec"] = 0.0
     if teacher_logits is not None and distill_weight > 0:
         parts["distill"] = 0.0
     for logits, E in outputs:
@@ -84,6 +104,10 @@ def total_loss(
             lr = ranking_loss(logits, labels)
             total = total + rank_weight * lr
             parts["rank"] += float(lr.detach())
+        if precision_weight > 0:
+            lp = precision_loss(logits, labels)
+            total = total + precision_weight * lp
+            parts["prec"] += float(lp.detach())
         if "distill" in parts:
             ld = distillation_loss(logits, teacher_logits)
             total = total + distill_weight * ld
