@@ -223,6 +223,9 @@ def test_precision_loss_is_zero_on_a_clean_kept_set_and_grows_with_each_kept_neg
     one_false = precision_loss(torch.tensor([[20.0, 20.0, 20.0, -20.0]]), labels)
     two_false = precision_loss(torch.tensor([[20.0, 20.0, 20.0, 20.0]]), labels)
     assert 0.0 <= clean.item() < 1e-6 < one_false.item() < two_false.item()
+    assert one_false.item() == pytest.approx(math.log(4 / 3), rel=1e-5)  # log(1 + 3) - log(1 + 2)
+    both = precision_loss(torch.tensor([[20.0, 20.0, -20.0, -20.0], [20.0, 20.0, 20.0, -20.0]]), labels.repeat(2, 1))
+    assert both.item() == pytest.approx(one_false.item() / 2, rel=1e-5)  # the batch mean
     # the same kept negative costs the same at a 5% and at a 50% inlier ratio (no dilution by N)
     low = torch.cat([labels, torch.zeros(1, 36)], 1)
     keep_low = torch.cat([torch.tensor([[20.0, 20.0, 20.0, -20.0]]), torch.full((1, 36), -20.0)], 1)
@@ -237,9 +240,23 @@ def test_precision_loss_is_zero_on_a_clean_kept_set_and_grows_with_each_kept_neg
 
 
 def test_total_loss_adds_the_precision_term_only_when_weighted():
+    torch.manual_seed(0)
     logits, labels = torch.randn(2, 10), (torch.rand(2, 10) > 0.5).float()
     E, v = torch.eye(3).expand(2, 3, 3), torch.rand(2, 400, 4)
     base, parts0 = total_loss([(logits, E)], labels, v, 0.0)
     weighted, parts = total_loss([(logits, E)], labels, v, 0.0, precision_weight=0.5)
     assert "prec" not in parts0 and parts["prec"] > 0
     assert torch.allclose(weighted, base + 0.5 * parts["prec"])
+
+
+def test_precision_weight_must_be_non_negative_and_reaches_the_step_stats():
+    with pytest.raises(ValueError, match="precision_weight"):
+        TrainConfig(precision_weight=-1.0)
+    torch.manual_seed(0)
+    cfg = TrainConfig(batch_size=2, max_matches=128, precision_weight=0.5)
+    records = [generate_pair(np.random.default_rng(i)) for i in range(2)]
+    batch = make_batch(records, np.arange(2), cfg, np.random.default_rng(1))
+    model = build_model("tiny", side_info="ratio+mutual")
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    stats = train_step(model, opt, batch, 0.0, precision_weight=cfg.precision_weight)
+    assert stats["prec"] > 0 and not stats["skipped"]

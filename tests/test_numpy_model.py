@@ -92,13 +92,14 @@ def test_bundled_checkpoint_same_logits_and_E_as_torch():
         ln, En = net.score(corr, side)
         assert ln.dtype == np.float64 and En.shape == (3, 3)
         # the float32 forward against a float64 reference: rounding, amplified by the stages
-        # (at worst over 3 x 1000 logits: v5 1.2e-4, v4 2.1e-4 in 0.6 and 2.4e-4 now; v3 under 1e-4)
+        # (at worst over 3 x 1000 logits: v5 1.2e-4, v4 2.4e-4, v3 under 1e-4)
         np.testing.assert_allclose(ln, l64, atol=5e-4)
         assert _same_E(E64, En, 1e-5)
         # torch's float32 forward rounds differently and, for v5, further from the reference
-        # (1.4e-3 at worst; v4 4.9e-4), so both are held to float64, not to each other
+        # (1.4e-3 at worst; v4 4.9e-4), so each is held to float64 first
         lt, Et = model.score(corr, side)
         np.testing.assert_allclose(lt, l64, atol=3e-3)
+        np.testing.assert_allclose(ln, lt, atol=2e-3)
         assert _same_E(Et, En, 1e-5)
 
 

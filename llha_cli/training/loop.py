@@ -74,8 +74,8 @@ class TrainConfig:
         )
         if not 0 < self.lr_decay_at <= 1:
             raise ValueError(f"lr_decay_at={self.lr_decay_at!r}: a fraction in (0, 1] (1 = never)")
-        weights = (self.essential_start, self.essential_weight, self.rank_weight, self.distill_weight)
-        if min(*weights, self.precision_weight) < 0:
+        weights = (self.essential_weight, self.rank_weight, self.distill_weight, self.precision_weight)
+        if min(self.essential_start, *weights) < 0:
             raise ValueError(
                 "essential_start, essential_weight, rank_weight, distill_weight and precision_weight must be >= 0"
             )

@@ -44,12 +44,12 @@ def ranking_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
 def precision_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
     """Minus the log of the smoothed precision of the soft kept set (``p = sigmoid(logits)``,
     the cut ``logit > 0`` the pose stage uses): ``log(1 + sum p) - log(1 + sum p * y)`` per
-    pair. It is 0 when the network keeps only positives and grows with every negative it
-    keeps, whatever the share of positives, so a pair whose matches are 5% true weighs as
-    much as one at 50% (class-balanced BCE spreads its negative half over all negatives, so a
-    kept negative of the first pushes back far less than its share of the kept set). A pair
-    without positives is pushed to keep nothing. ``logits``, ``labels`` (0/1): B x N -> scalar
-    (batch mean)."""
+    pair. It is 0 when the network keeps only positives (or nothing) and grows with every
+    negative it keeps, by an amount set by the kept set, not by the pair's N: class-balanced BCE
+    spreads its negative half over all negatives, so on a pair whose matches are 5% true a kept
+    negative pushes back far less than its share of the kept set. It does not ask for recall
+    (that is the classification loss's part). A pair without positives is pushed to keep
+    nothing. ``logits``, ``labels`` (0/1): B x N -> scalar (batch mean)."""
     p = torch.sigmoid(logits)
     kept = p.sum(1)
     kept_true = (p * labels.to(p.dtype)).sum(1)
