@@ -61,12 +61,13 @@ def masks(rec, logits: np.ndarray, oracle_px: list[float]) -> dict[str, np.ndarr
     return out
 
 
-def pose_anatomy(est, rec, logits: np.ndarray) -> list[float]:
+def pose_anatomy(est, error, rec, logits: np.ndarray) -> list[float]:
     """[right (pose error under 10 deg), kept, kept false, kept true, inliers, inliers false, inliers true]
-    of one pair: false beyond 4 px, true within 2 px of the ground truth's epipolar geometry."""
+    of one pair (``error``: ``pose_error(est, rec)``): false beyond 4 px, true within 2 px of the
+    ground truth's epipolar geometry."""
     kept, false, true = logits > 0, rec.sampson_px > 4, rec.sampson_px < 2
     inliers = est.inliers if est is not None else np.zeros(len(logits), bool)
-    right = est is not None and max(pose_error(est, rec)[:2]) < 10
+    right = est is not None and max(error[:2]) < 10
     return (
         [float(right)]
         + [float(np.sum(m)) for m in (kept, kept & false, kept & true)]
@@ -107,9 +108,10 @@ def main() -> None:
             corr = rec.corr.astype(np.float64)
             for seed in range(args.seeds):
                 est = run_method("llha:auto", rec, logits, E_net, seed=1000 * seed + i)[0]
-                errs.setdefault("llha default", [[] for _ in range(args.seeds)])[seed].append(pose_error(est, rec))
+                error = pose_error(est, rec)
+                errs.setdefault("llha default", [[] for _ in range(args.seeds)])[seed].append(error)
                 if seed == 0:
-                    anatomy.append(pose_anatomy(est, rec, logits))
+                    anatomy.append(pose_anatomy(est, error, rec, logits))
             for v, mask in masks(rec, logits, args.oracle_px).items():
                 counts.setdefault(v, []).append(int(mask.sum()))
                 for seed in range(args.seeds):

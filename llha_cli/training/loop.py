@@ -252,8 +252,9 @@ def train_step(
     target = teacher_logits(teacher, batch) if distill else None
     model.train()
     out = model(batch["corr"], side_input(model, batch["side"]))
-    loss, parts = total_loss(out["outputs"], batch["labels"], batch["virtual"], alpha, rank_weight,
-                             target, distill_weight, precision_weight)  # fmt: skip
+    loss, parts = total_loss(out["outputs"], batch["labels"], batch["virtual"], alpha, rank_weight=rank_weight,
+                             teacher_logits=target, distill_weight=distill_weight,
+                             precision_weight=precision_weight)  # fmt: skip
     optimizer.zero_grad(set_to_none=True)
     if not torch.isfinite(loss):
         return {"loss": float("nan"), "skipped": True, **parts}
@@ -352,7 +353,14 @@ def train(
             g["lr"] = lr
         alpha = essential_weight(it, cfg.essential_start, cfg.essential_weight)
         stats = train_step(
-            model, optimizer, batch, alpha, cfg.rank_weight, teacher_model, cfg.distill_weight, cfg.precision_weight
+            model,
+            optimizer,
+            batch,
+            alpha,
+            rank_weight=cfg.rank_weight,
+            teacher=teacher_model,
+            distill_weight=cfg.distill_weight,
+            precision_weight=cfg.precision_weight,
         )
         loop["iteration"] = it + 1
         loop["skipped"] += int(stats["skipped"])
