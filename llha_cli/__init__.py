@@ -1,6 +1,6 @@
 """llha: learned two-view correspondence filtering (LLHA-Net) and relative pose."""
 
-__version__ = "0.20.0"
+__version__ = "0.21.0"
 
 # Public names, imported on first use (PEP 562): ``import llha_cli.cli`` stays torch-free,
 # so the command line starts fast and reports bad inputs quickly.
