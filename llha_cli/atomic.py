@@ -45,11 +45,20 @@ def atomic_path(path: str | Path, suffix: str = ".tmp") -> Iterator[Path]:
             os.unlink(tmp)
 
 
+class NamedOSError(OSError):
+    """An OSError whose ``str()`` is its one-line message naming the file, while ``errno``
+    and ``strerror`` keep the original error's (OSError's own ``str()`` would print
+    ``[Errno 28] No space left on device`` once they are set, and lose the file)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else super().__str__()
+
+
 def _naming(e: OSError, path: Path) -> OSError:
     """``e`` as an OSError whose message names ``path`` (``strerror`` alone does not)."""
     if str(path) in str(e):
         return e
-    named = OSError(f"{path}: cannot write ({e.strerror or e})")
+    named = NamedOSError(f"{path}: cannot write ({e.strerror or e})")
     named.errno, named.strerror = e.errno, e.strerror
     return named
 

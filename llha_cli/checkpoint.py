@@ -58,18 +58,27 @@ def file_sha256(path: str | Path) -> str:
     return h.hexdigest()
 
 
-def save_model(model: "LLHANet", path: str | Path, recipe: str = "unspecified", **extra) -> Path:
-    """Write ``model`` to ``path`` atomically (temp file, then rename)."""
+def save_state(
+    tensors: dict[str, np.ndarray], config: LLHAConfig, path: str | Path, recipe: str = "unspecified", **extra
+) -> Path:
+    """Write a state dict of numpy arrays as an llha checkpoint, atomically (temp file, then
+    rename): ``config`` and ``recipe`` in the metadata, every ``extra`` value as a string
+    (JSON unless it is one). Torch-free."""
+    from safetensors.numpy import save_file
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    meta = {"llha_format": FORMAT_VERSION, "config": json.dumps(model.config.to_dict()), "recipe": recipe}
+    meta = {"llha_format": FORMAT_VERSION, "config": json.dumps(config.to_dict()), "recipe": recipe}
     meta.update({k: v if isinstance(v, str) else json.dumps(v) for k, v in extra.items()})
-    from safetensors.torch import save_file
-
-    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     with atomic_path(path) as tmp:
-        save_file(tensors, tmp, metadata=meta)
+        save_file({k: np.ascontiguousarray(v) if v.ndim else v for k, v in tensors.items()}, str(tmp), metadata=meta)
     return path
+
+
+def save_model(model: "LLHANet", path: str | Path, recipe: str = "unspecified", **extra) -> Path:
+    """Write ``model`` to ``path`` atomically (temp file, then rename)."""
+    tensors = {k: v.detach().cpu().contiguous().numpy() for k, v in model.state_dict().items()}
+    return save_state(tensors, model.config, path, recipe, **extra)
 
 
 def read_metadata(path: str | Path) -> dict:

@@ -1,20 +1,36 @@
 """Training LLHA-Net: the loop (:mod:`.loop`), its resumable state (:mod:`.state`), the
 losses (:mod:`.losses`), the validation that selects checkpoints (:mod:`.validation`) and
-weight averaging of finished checkpoints (:mod:`.averaging`)."""
+weight averaging of finished checkpoints (:mod:`.averaging`).
 
-from .averaging import average_checkpoints
-from .loop import TrainConfig, make_batch, mix_weights, recipe_config, restrict_to_candidates, train, train_step
-from .validation import load_validation_pairs, validation_metrics
+Names are imported on first use (PEP 562), so ``llha_cli.training.averaging`` stays
+torch-free: only the loop, the losses and the validation need torch.
+"""
 
-__all__ = [
-    "TrainConfig",
-    "average_checkpoints",
-    "load_validation_pairs",
-    "make_batch",
-    "mix_weights",
-    "recipe_config",
-    "restrict_to_candidates",
-    "train",
-    "train_step",
-    "validation_metrics",
-]
+_EXPORTS = {
+    "TrainConfig": "loop",
+    "make_batch": "loop",
+    "mix_weights": "loop",
+    "recipe_config": "loop",
+    "restrict_to_candidates": "loop",
+    "train": "loop",
+    "train_step": "loop",
+    "load_validation_pairs": "validation",
+    "validation_metrics": "validation",
+    "average_checkpoints": "averaging",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        import importlib
+
+        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))
