@@ -128,3 +128,19 @@ def test_averaging_copies_of_a_model_gives_its_logits(tmp_path):
     with torch.no_grad():
         soup_logits, logits = load_model(out)(corr, side)["logits"], model(corr, side)["logits"]
     torch.testing.assert_close(soup_logits, logits, rtol=0, atol=1e-6)
+
+
+def test_info_names_the_ingredients_of_an_average(tmp_path, run_cli):
+    torch = pytest.importorskip("torch")
+    from llha_cli.checkpoint import save_model
+    from llha_cli.model import build_model
+
+    paths = []
+    for seed in (1, 2):
+        torch.manual_seed(seed)
+        model = build_model("tiny", side_info="ratio").eval()
+        paths.append(save_model(model, tmp_path / f"{seed}.safetensors", recipe=f"unit-{seed}", iterations=seed * 100))
+    out = average_checkpoints(paths, tmp_path / "avg.safetensors")
+    done = run_cli("info", "--weights", out)
+    assert done.returncode == 0, done.stderr
+    assert "mean of 2: unit-1 @100, unit-2 @200" in " ".join(done.stdout.split())
