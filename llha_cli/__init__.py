@@ -1,5 +1,7 @@
 """llha: learned two-view correspondence filtering (LLHA-Net) and relative pose."""
 
+from .lazy import lazy_attributes
+
 __version__ = "0.21.0"
 
 # Public names, imported on first use (PEP 562): ``import llha_cli.cli`` stays torch-free,
@@ -40,15 +42,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        import importlib
-
-        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_attributes(__name__, _EXPORTS, globals())

@@ -6,6 +6,8 @@ Names are imported on first use (PEP 562), so ``llha_cli.training.averaging`` st
 torch-free: only the loop, the losses and the validation need torch.
 """
 
+from ..lazy import lazy_attributes
+
 _EXPORTS = {
     "TrainConfig": "loop",
     "make_batch": "loop",
@@ -22,15 +24,4 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        import importlib
-
-        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_attributes(__name__, _EXPORTS, globals())
