@@ -43,3 +43,4 @@ __all__ = [
 
 
 __getattr__, __dir__ = lazy_attributes(__name__, _EXPORTS, globals())
+del lazy_attributes

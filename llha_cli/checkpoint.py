@@ -76,9 +76,19 @@ def save_state(
 
 
 def save_model(model: "LLHANet", path: str | Path, recipe: str = "unspecified", **extra) -> Path:
-    """Write ``model`` to ``path`` atomically (temp file, then rename)."""
+    """Write ``model`` to ``path`` atomically (temp file, then rename), through
+    :func:`save_state` (numpy: a bfloat16 model would need casting first)."""
     tensors = {k: v.detach().cpu().contiguous().numpy() for k, v in model.state_dict().items()}
     return save_state(tensors, model.config, path, recipe, **extra)
+
+
+def metadata_value(text: str | None):
+    """A metadata string as the value it holds: parsed JSON, or the string itself when it is
+    not JSON (a recipe id, a path); None stays None."""
+    try:
+        return json.loads(text) if text is not None else None
+    except (TypeError, json.JSONDecodeError):
+        return text
 
 
 def read_metadata(path: str | Path) -> dict:
@@ -254,12 +264,7 @@ def describe_checkpoint(path: str | Path | None = None) -> dict:
         NumpyLLHANet(config, tensors, meta).check_tensors()
     except ValueError as e:
         raise CheckpointError(f"{path}: {e}") from None
-    meta = {k: v for k, v in meta.items() if k != "config"}
-    for k, v in list(meta.items()):
-        try:
-            meta[k] = json.loads(v)
-        except (TypeError, json.JSONDecodeError):
-            pass
+    meta = {k: metadata_value(v) for k, v in meta.items() if k != "config"}
     parameters = sum(int(v.size) for k, v in tensors.items() if not k.endswith(BUFFER_SUFFIXES))
     return {
         "weights": str(path),

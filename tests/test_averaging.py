@@ -7,7 +7,7 @@ import pytest
 
 from llha_cli.checkpoint import CheckpointError, file_sha256, load_state, save_state
 from llha_cli.config import resolve_config
-from llha_cli.training.averaging import average_checkpoints, average_state_dicts
+from llha_cli.training.averaging import average_checkpoints, average_state_dicts, common_recipe_prefix
 
 
 def _state(seed: int) -> dict[str, np.ndarray]:
@@ -55,6 +55,12 @@ def test_average_state_dicts_names_the_tensor_that_differs(other, message):
         average_state_dicts([{"w": np.zeros(2, np.float32)}, other])
 
 
+def test_the_default_recipe_is_the_common_prefix_word_by_word():
+    assert common_recipe_prefix(["cpu-ft-prec05-v20b", "cpu-ft-prec05-v20d"]) == "cpu-ft-prec05"
+    assert common_recipe_prefix(["run-12", "run-13"]) == "run"  # not "run-1"
+    assert common_recipe_prefix(["a-b", "c-b"]) == ""
+
+
 def test_averaged_checkpoint_holds_the_mean_and_its_lineage(tmp_path):
     path_a = _checkpoint(tmp_path, "a.safetensors", 1, iterations=10, init="v4.safetensors (sha256 abc)")
     path_b = _checkpoint(tmp_path, "b.safetensors", 2, iterations=20)
@@ -69,6 +75,7 @@ def test_averaged_checkpoint_holds_the_mean_and_its_lineage(tmp_path):
     assert [item["sha256"] for item in lineage] == [file_sha256(path_a), file_sha256(path_b)]
     assert [item["iterations"] for item in lineage] == [10, 20]
     assert [item["init"] for item in lineage] == ["v4.safetensors (sha256 abc)", None]
+    assert [item["file"] for item in lineage] == [f"{tmp_path.name}/a.safetensors", f"{tmp_path.name}/b.safetensors"]
 
 
 def test_a_failed_write_leaves_the_old_file(tmp_path, monkeypatch):

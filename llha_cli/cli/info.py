@@ -50,6 +50,8 @@ def info(
     for k, v in d.get("metadata", {}).items():
         if k in ("recipe", "iterations", "wall_s", "llha_format", "data"):
             t.add_row(k, str(v))
-        elif k == "averaged" and isinstance(v, list):  # a weight average (training/averaging.py)
-            t.add_row(k, f"mean of {len(v)}: " + ", ".join(f"{i.get('recipe')} @{i.get('iterations')}" for i in v))
+        elif k == "averaged" and isinstance(v, list):  # a weight average
+            from ..training.averaging import describe_average
+
+            t.add_row(k, describe_average(v))
     Console().print(t)

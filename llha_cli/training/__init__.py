@@ -3,7 +3,7 @@ losses (:mod:`.losses`), the validation that selects checkpoints (:mod:`.validat
 weight averaging of finished checkpoints (:mod:`.averaging`).
 
 Names are imported on first use (PEP 562), so ``llha_cli.training.averaging`` stays
-torch-free: only the loop, the losses and the validation need torch.
+torch-free: every submodule but ``averaging`` needs torch.
 """
 
 from ..lazy import lazy_attributes
@@ -25,3 +25,4 @@ __all__ = sorted(_EXPORTS)
 
 
 __getattr__, __dir__ = lazy_attributes(__name__, _EXPORTS, globals())
+del lazy_attributes

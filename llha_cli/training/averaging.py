@@ -13,14 +13,12 @@ Torch-free: it reads and writes safetensors through numpy (:func:`..checkpoint.l
 
 from __future__ import annotations
 
-import json
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from ..checkpoint import CheckpointError, file_sha256, load_state, save_state
+from ..checkpoint import CheckpointError, file_sha256, load_state, metadata_value, save_state
 
 
 def state_mismatch(state: dict[str, np.ndarray], reference: dict[str, np.ndarray]) -> str | None:
@@ -72,11 +70,13 @@ def average_checkpoints(paths: Sequence[str | Path], out: str | Path, recipe: st
     files = [Path(p) for p in paths]
     if len(files) < 2:
         raise CheckpointError("averaging needs at least two checkpoints")
-    _, config, first, _ = load_state(files[0])
+    config = first = None
     states, lineage = [], []
     for path in files:
         _, cfg, tensors, meta = load_state(path)
-        if cfg != config:
+        if first is None:
+            config, first = cfg, tensors
+        elif cfg != config:
             raise CheckpointError(f"{path}: a different network than {files[0]} (config metadata differs)")
         problem = state_mismatch(tensors, first)
         if problem:
@@ -84,22 +84,33 @@ def average_checkpoints(paths: Sequence[str | Path], out: str | Path, recipe: st
         states.append(tensors)
         lineage.append(
             {
-                "file": path.name,
+                "file": f"{path.parent.name}/{path.name}" if path.parent.name else path.name,
                 "sha256": file_sha256(path),
                 "recipe": meta.get("recipe", "unspecified"),
-                "iterations": _json_or_none(meta.get("iterations")),
+                "iterations": metadata_value(meta.get("iterations")),
                 "init": meta.get("init"),
             }
         )
     averaged = average_state_dicts(states)  # checked above, file by file
     if recipe is None:
-        common = os.path.commonprefix([item["recipe"] for item in lineage]).rstrip("-_")
-        recipe = f"{common or 'averaged'}-soup"
+        recipe = f"{common_recipe_prefix([item['recipe'] for item in lineage]) or 'averaged'}-soup"
     return save_state(averaged, config, out, recipe, averaged=lineage)
 
 
-def _json_or_none(text: str | None):
-    try:
-        return json.loads(text) if text is not None else None
-    except json.JSONDecodeError:
-        return text
+def common_recipe_prefix(recipes: Sequence[str]) -> str:
+    """The ``-``-separated words all ``recipes`` begin with (``cpu-ft-v20b``, ``cpu-ft-v20d`` ->
+    ``cpu-ft``; word by word, so ``run-12`` and ``run-13`` give ``run``, not ``run-1``)."""
+    words = [r.split("-") for r in recipes]
+    common = []
+    for column in zip(*words):
+        if len(set(column)) > 1:
+            break
+        common.append(column[0])
+    return "-".join(common)
+
+
+def describe_average(lineage: Sequence) -> str:
+    """One line for a checkpoint's ``averaged`` metadata (a list of ingredient dicts):
+    ``mean of N: recipe @iterations, ...``."""
+    items = [i for i in lineage if isinstance(i, dict)]
+    return f"mean of {len(lineage)}: " + ", ".join(f"{i.get('recipe')} @{i.get('iterations')}" for i in items)
