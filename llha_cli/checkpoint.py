@@ -78,7 +78,7 @@ def save_state(
 def save_model(model: "LLHANet", path: str | Path, recipe: str = "unspecified", **extra) -> Path:
     """Write ``model`` to ``path`` atomically (temp file, then rename), through
     :func:`save_state` (numpy: a bfloat16 model would need casting first)."""
-    tensors = {k: v.detach().cpu().contiguous().numpy() for k, v in model.state_dict().items()}
+    tensors = {k: v.detach().cpu().numpy() for k, v in model.state_dict().items()}  # save_state makes them contiguous
     return save_state(tensors, model.config, path, recipe, **extra)
 
 

@@ -47,6 +47,11 @@ def average_state_dicts(states: Sequence[dict[str, np.ndarray]]) -> dict[str, np
         problem = state_mismatch(state, states[0])
         if problem:
             raise ValueError(f"state {i}: {problem}, against state 0")
+    return _elementwise_mean(states)
+
+
+def _elementwise_mean(states: Sequence[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """:func:`average_state_dicts` on states already checked to match."""
     totals = {k: np.zeros(v.shape, dtype=np.float64) for k, v in states[0].items()}
     for state in states:
         for key, total in totals.items():
@@ -91,7 +96,7 @@ def average_checkpoints(paths: Sequence[str | Path], out: str | Path, recipe: st
                 "init": meta.get("init"),
             }
         )
-    averaged = average_state_dicts(states)  # checked above, file by file
+    averaged = _elementwise_mean(states)  # checked above, file by file
     if recipe is None:
         recipe = f"{common_recipe_prefix([item['recipe'] for item in lineage]) or 'averaged'}-soup"
     return save_state(averaged, config, out, recipe, averaged=lineage)
