@@ -83,7 +83,9 @@ def seed_errors(scene_dir: Path, db: Path, images: Path, work: Path, threads: in
 
 
 def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], threads: int, prior: bool = True,
-             seeds: list[int] = ()) -> dict:  # fmt: skip
+             seeds: list[int] = (), launcher: list[str] | None = None) -> dict:  # fmt: skip
+    """``llha batch --colmap-db`` on the scene's images ``names`` (``launcher``: the command that
+    stands for ``llha``, default this interpreter's ``-m llha_cli``), then the mapper on that database."""
     from llha_cli.data.sfm import (
         SfmConfig,
         _incremental_mapping,
@@ -96,7 +98,7 @@ def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], th
 
     images = link_images(scene_dir, names, work)
     db = work / "database.db"
-    cmd = [sys.executable, "-m", "llha_cli", "batch", str(images), "--out-dir", str(work / "pairs"),
+    cmd = [*(launcher or [sys.executable, "-m", "llha_cli"]), "batch", str(images), "--out-dir", str(work / "pairs"),
            "--colmap-db", str(db), "-q", *extra]  # fmt: skip
     prior = focal_prior(scene_dir) if prior else None
     if prior:
