@@ -8,19 +8,25 @@ images, each mapped by the same incremental mapper:
   ``bench_mapping.py``;
 - **llha**: ``llha batch --colmap-db`` with its mapping defaults (OpenCV SIFT);
 - **llha, COLMAP SIFT**: the same batch with every image's keypoints and descriptors from
-  pycolmap's SIFT (COLMAP's extractor with its defaults, at llha's keypoint budget,
-  descriptors L2-normalised and scaled as OpenCV's, positions moved from COLMAP's pixel
-  convention to llha's), everything after the detector llha's;
+  pycolmap's SIFT (COLMAP's extractor with its defaults, peak threshold included, at llha's
+  keypoint budget, except the descriptors: L2-normalised and scaled as OpenCV's instead of
+  L1-root; positions moved from COLMAP's pixel convention to llha's), everything after the
+  detector llha's (the pairs too: retrieval keeps its own OpenCV SIFT);
 - **COLMAP matching, OpenCV SIFT**: llha's database with its matches and geometries deleted,
-  then COLMAP's exhaustive matching and verification on llha's keypoints and descriptors.
+  then COLMAP's exhaustive matching and verification on llha's keypoints and descriptors
+  (all pairs: above 20 images llha's defaults match a window + retrieval, so compare this
+  column with ``llha batch --exhaustive`` too).
 
-Prints registered images, 3-D points and the median relative-rotation error against
-``meta/gt_cameras.json`` per database, and the seconds to each database.
+Prints registered images, mean keypoints per image, 3-D points and the median
+relative-rotation error against ``meta/gt_cameras.json`` per database (mapper seed 0; COLMAP's
+own side retries with a relaxed initial pair when too few images register, as
+``bench_mapping.py``), and the seconds to each database.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import shutil
 import sqlite3
@@ -34,34 +40,37 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from llha_cli.defaults import COLMAP_PIXEL_SHIFT, DEFAULT_MAX_KEYPOINTS, DEFAULT_SIFT_CONTRAST  # noqa: E402
+from llha_cli.features import Features  # noqa: E402
+
 COLMAP_SIFT_FLAG = "--cli-with-colmap-sift"
-_local = threading.local()
+_thread_extractor = threading.local()  # one pycolmap extractor per SIFT thread
 
 
-def colmap_detect_sift(gray: np.ndarray, max_keypoints: int = 8000, contrast_threshold: float = 0.0):
+def colmap_detect_sift(gray: np.ndarray, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
+                       contrast_threshold: float = DEFAULT_SIFT_CONTRAST) -> Features:  # fmt: skip
     """:func:`llha_cli.features.detect_sift`'s contract with pycolmap's SIFT as the detector
     (``contrast_threshold`` is OpenCV's and not used: COLMAP keeps its own peak threshold)."""
     import pycolmap
 
-    from llha_cli.defaults import COLMAP_PIXEL_SHIFT
-    from llha_cli.features import Features
-
-    extractor = getattr(_local, "extractor", None)
-    if extractor is None or _local.budget != max_keypoints:
+    key = (max_keypoints, max(gray.shape))
+    extractor = getattr(_thread_extractor, "extractor", None)
+    if extractor is None or _thread_extractor.key != key:
         opts = pycolmap.FeatureExtractionOptions()
         opts.num_threads = 1
         opts.use_gpu = False
+        opts.max_image_size = max(gray.shape)  # no silent downscaling (it would move the positions)
         opts.sift.max_num_features = max_keypoints
         opts.sift.normalization = pycolmap.Normalization.L2
-        extractor = _local.extractor = pycolmap.Sift(opts, pycolmap.Device.cpu)
-        _local.budget = max_keypoints
+        extractor = _thread_extractor.extractor = pycolmap.Sift(opts, pycolmap.Device.cpu)
+        _thread_extractor.key = key
     kp, desc = extractor.extract(np.ascontiguousarray(gray))
     h, w = gray.shape
     pts = (kp[:, :2] - np.float32(COLMAP_PIXEL_SHIFT)).astype(np.float32)
     # OpenCV's descriptor scale (unit norm x 512, saturated to 8 bits), so the network's ratio input sees its range
     desc = np.minimum(np.round(desc * 512.0), 255.0).astype(np.float32)
     scale_angle = np.stack([2.0 * kp[:, 2], np.degrees(kp[:, 3]) % 360.0], 1).astype(np.float32)
-    scores = -np.arange(len(kp), dtype=np.float32)  # COLMAP's own order (it keeps its strongest)
+    scores = -np.arange(len(kp), dtype=np.float32)  # COLMAP's own order (by octave; it keeps the larger scales)
     return Features(pts, desc, scores, (w, h), scale_angle)
 
 
@@ -77,7 +86,13 @@ def run_cli_with_colmap_sift(argv: list[str]) -> None:
     main()
 
 
-def colmap_matching(scene_dir: Path, llha_work: Path, work: Path, threads: int, n: int) -> dict:
+def mean_keypoints(db: Path) -> float:
+    """Mean keypoints per image of a COLMAP database."""
+    with contextlib.closing(sqlite3.connect(db)) as con:
+        return float(con.execute("SELECT AVG(rows) FROM keypoints").fetchone()[0] or 0.0)
+
+
+def map_with_colmap_matching(scene_dir: Path, llha_work: Path, work: Path, threads: int, n_images: int) -> dict:
     """COLMAP's exhaustive matching and verification on the keypoints and descriptors of
     llha's database in ``llha_work``, then the mapper."""
     import pycolmap
@@ -86,7 +101,7 @@ def colmap_matching(scene_dir: Path, llha_work: Path, work: Path, threads: int, 
     work.mkdir(parents=True)
     db = work / "database.db"
     shutil.copy(llha_work / "database.db", db)
-    with sqlite3.connect(db) as con:
+    with contextlib.closing(sqlite3.connect(db)) as con, con:
         con.execute("DELETE FROM matches")
         con.execute("DELETE FROM two_view_geometries")
     match = pycolmap.FeatureMatchingOptions()
@@ -95,8 +110,8 @@ def colmap_matching(scene_dir: Path, llha_work: Path, work: Path, threads: int, 
     t0 = time.perf_counter()
     pycolmap.match_exhaustive(db, matching_options=match, device=pycolmap.Device.cpu)
     match_s = time.perf_counter() - t0
-    reg, points, err = seed_errors(scene_dir, db, llha_work / "images", work, threads, n, [0])[0]
-    return {"n_input": n, "n_registered": reg, "points": points, "gt": {"rot_err_median_deg": err},
+    reg, points, err = seed_errors(scene_dir, db, llha_work / "images", work, threads, n_images, [0])[0]
+    return {"n_input": n_images, "n_registered": reg, "points": points, "gt": {"rot_err_median_deg": err},
             "database_s": match_s, "note": "matching only (llha's SIFT not counted)"}  # fmt: skip
 
 
@@ -130,8 +145,12 @@ def main() -> None:
             row["llha"] = run_llha(scene_dir, names, tmp / "llha", extra, args.threads, prior)
             row["llha, COLMAP SIFT"] = run_llha(scene_dir, names, tmp / "llha_colmap_sift", extra, args.threads, prior,
                                                 launcher=[sys.executable, __file__, COLMAP_SIFT_FLAG])  # fmt: skip
-            row["COLMAP matching, OpenCV SIFT"] = colmap_matching(scene_dir, tmp / "llha", tmp / "colmap_matching",
-                                                                  args.threads, len(names))  # fmt: skip
+            row["COLMAP matching, OpenCV SIFT"] = map_with_colmap_matching(
+                scene_dir, tmp / "llha", tmp / "colmap_matching", args.threads, len(names)
+            )
+            for who, folder in (("COLMAP", "colmap"), ("llha", "llha"), ("llha, COLMAP SIFT", "llha_colmap_sift"),
+                                ("COLMAP matching, OpenCV SIFT", "colmap_matching")):  # fmt: skip
+                row[who]["keypoints_per_image"] = mean_keypoints(tmp / folder / "database.db")
         rows.append(row)
         for who, r in row.items():
             if who == "scene":
@@ -139,7 +158,8 @@ def main() -> None:
             err = (r.get("gt") or {}).get("rot_err_median_deg")
             error = f"{err:.3f} deg" if err is not None else "-"
             print(f"{scene_dir.name:32s} {who:30s} registered {r['n_registered']}/{r['n_input']}, "
-                  f"{r['points']} points, rotation error vs GT median {error}, database {r['database_s']:.0f} s",
+                  f"{r['keypoints_per_image']:.0f} keypoints per image, {r['points']} points, "
+                  f"rotation error vs GT median {error}, database {r['database_s']:.0f} s",
                   flush=True)  # fmt: skip
         if args.json:
             args.json.write_text(json.dumps(rows, indent=1, default=float) + "\n")
