@@ -47,13 +47,18 @@ COLMAP_SIFT_FLAG = "--cli-with-colmap-sift"
 _thread_extractor = threading.local()  # one pycolmap extractor per SIFT thread
 
 
+COLMAP_PEAK_THRESHOLD = 0.02 / 3  # COLMAP's default SiftExtractionOptions.peak_threshold
+_peak_threshold = COLMAP_PEAK_THRESHOLD  # what colmap_detect_sift uses in this process
+
+
 def colmap_detect_sift(gray: np.ndarray, max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
                        contrast_threshold: float = DEFAULT_SIFT_CONTRAST) -> Features:  # fmt: skip
     """:func:`llha_cli.features.detect_sift`'s contract with pycolmap's SIFT as the detector
-    (``contrast_threshold`` is OpenCV's and not used: COLMAP keeps its own peak threshold)."""
+    (``contrast_threshold`` is OpenCV's and not used: COLMAP's peak threshold,
+    ``--colmap-peak-threshold``, takes its place)."""
     import pycolmap
 
-    key = (max_keypoints, max(gray.shape))
+    key = (max_keypoints, max(gray.shape), _peak_threshold)
     extractor = getattr(_thread_extractor, "extractor", None)
     if extractor is None or _thread_extractor.key != key:
         opts = pycolmap.FeatureExtractionOptions()
@@ -61,10 +66,12 @@ def colmap_detect_sift(gray: np.ndarray, max_keypoints: int = DEFAULT_MAX_KEYPOI
         opts.use_gpu = False
         opts.max_image_size = max(gray.shape)  # no silent downscaling (it would move the positions)
         opts.sift.max_num_features = max_keypoints
+        opts.sift.peak_threshold = _peak_threshold
         opts.sift.normalization = pycolmap.Normalization.L2
         extractor = _thread_extractor.extractor = pycolmap.Sift(opts, pycolmap.Device.cpu)
         _thread_extractor.key = key
     kp, desc = extractor.extract(np.ascontiguousarray(gray))
+    kp, desc = kp[:max_keypoints], desc[:max_keypoints]  # pycolmap can return more than max_num_features
     h, w = gray.shape
     pts = (kp[:, :2] - np.float32(COLMAP_PIXEL_SHIFT)).astype(np.float32)
     # OpenCV's descriptor scale (unit norm x 512, saturated to 8 bits), so the network's ratio input sees its range
@@ -74,11 +81,13 @@ def colmap_detect_sift(gray: np.ndarray, max_keypoints: int = DEFAULT_MAX_KEYPOI
     return Features(pts, desc, scores, (w, h), scale_angle)
 
 
-def run_cli_with_colmap_sift(argv: list[str]) -> None:
-    """``llha`` with :func:`colmap_detect_sift` in place of OpenCV's SIFT (the batch's SIFT
-    runs in this process's threads)."""
+def run_cli_with_colmap_sift(peak_threshold: float, argv: list[str]) -> None:
+    """``llha`` with :func:`colmap_detect_sift` at ``peak_threshold`` in place of OpenCV's SIFT
+    (the batch's SIFT runs in this process's threads)."""
+    global _peak_threshold
     import llha_cli.extraction
 
+    _peak_threshold = peak_threshold
     llha_cli.extraction.detect_sift = colmap_detect_sift
     from llha_cli.cli import main
 
@@ -127,6 +136,9 @@ def main() -> None:
     ap.add_argument("--max-images", type=int, default=30, help="images per scene, evenly spaced; 0 = all")
     ap.add_argument("--llha-args", default="", help="more llha batch options for both llha databases")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--colmap-peak-threshold", type=float, default=COLMAP_PEAK_THRESHOLD,
+                    help="peak threshold of pycolmap's SIFT as llha's detector (COLMAP's own pipeline keeps its "
+                         "default); lower keeps more keypoints on texture-poor images")  # fmt: skip
     ap.add_argument("--no-prior", action="store_true", help="no focal prior on either side")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
@@ -144,7 +156,8 @@ def main() -> None:
             row["COLMAP"] = run_colmap(scene_dir, args.max_images, tmp / "colmap", args.threads, 8192, prior)
             row["llha"] = run_llha(scene_dir, names, tmp / "llha", extra, args.threads, prior)
             row["llha, COLMAP SIFT"] = run_llha(scene_dir, names, tmp / "llha_colmap_sift", extra, args.threads, prior,
-                                                launcher=[sys.executable, __file__, COLMAP_SIFT_FLAG])  # fmt: skip
+                                                launcher=[sys.executable, __file__, COLMAP_SIFT_FLAG,
+                                                          repr(args.colmap_peak_threshold)])  # fmt: skip
             row["COLMAP matching, OpenCV SIFT"] = map_with_colmap_matching(
                 scene_dir, tmp / "llha", tmp / "colmap_matching", args.threads, len(names)
             )
@@ -167,6 +180,6 @@ def main() -> None:
 
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == COLMAP_SIFT_FLAG:
-        run_cli_with_colmap_sift(sys.argv[2:])
+        run_cli_with_colmap_sift(float(sys.argv[2]), sys.argv[3:])
     else:
         main()
