@@ -1,0 +1,114 @@
+"""Is 1 px the right inlier threshold, for llha and for the classical baseline alike?
+
+On the development pairs of ``../shared/data/realpairs``, the same features and network scores
+for every threshold: llha's default pose (``llha match --robust auto --ransac-threshold T``,
+the user path: ``pose_policy.estimate_pair_pose``) and PoseLib on ratio-test matches at the
+same threshold T (the strongest classical baseline), over several RANSAC seeds (pair ``i``,
+seed ``s``: ``1000 * s + i``, as ``bench_postprocess.py``, so its 1 px rows are repeated here).
+Prints AUC@10 per set and the mean, one row per method and threshold.
+
+    python benchmarks/bench_ransac_threshold.py [--weights W] [--seeds 3] [--feature-cache DIR]
+        [--thresholds 0.5 0.75 1 1.5 2 3] [--descriptors rootsift]
+
+``--descriptors rootsift``: nearest neighbours and the ratio test on RootSIFT (the best classical
+configuration at 2000 keypoints); llha's row is then llha on RootSIFT candidates, not the default.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from llha_cli.camera import Intrinsics
+from llha_cli.checkpoint import default_weights_path, load_network
+from llha_cli.data.realpairs import read_pairs_jsonl, record_from_gt_pair
+from llha_cli.defaults import DEFAULT_MAX_KEYPOINTS, DESCRIPTOR_KINDS
+from llha_cli.errors import PipelineError
+from llha_cli.evaluation.methods import pose_error
+from llha_cli.evaluation.metrics import pose_summary
+from llha_cli.feature_cache import FeatureCache
+from llha_cli.features import ratio_test
+from llha_cli.matcher_config import MatcherConfig
+from llha_cli.pose_policy import estimate_pair_pose
+from llha_cli.robust import estimate_pose
+from llha_cli.threads import single_threaded
+
+SETS = ("kitti", "middlebury_mview", "scannet_samples", "sevenscenes_kitchen", "lund_door")
+LLHA, RATIO = "llha --robust auto (default)", "PoseLib, ratio test"
+
+
+@single_threaded
+def llha_pose(rec, logits: np.ndarray, E_net: np.ndarray | None, threshold_px: float, seed: int):
+    """``llha match``'s pose on a record with its ground-truth K, at ``threshold_px``."""
+    intr1 = Intrinsics(np.asarray(rec.K1, float), "file", "eval")
+    intr2 = Intrinsics(np.asarray(rec.K2, float), "file", "eval")
+    config = MatcherConfig(robust="auto", ransac_threshold_px=threshold_px, seed=seed)
+    try:
+        return estimate_pair_pose(rec.corr.astype(np.float64), logits.astype(np.float64), E_net, intr1, intr2,
+                                  config).estimate  # fmt: skip
+    except PipelineError:
+        return None
+
+
+@single_threaded
+def ratio_test_pose(rec, threshold_px: float, seed: int):
+    """PoseLib on the ratio test's matches at ``threshold_px``."""
+    keep = ratio_test(rec.side[:, 0])
+    return estimate_pose("poselib", rec.corr[keep].astype(np.float64), rec.K1, rec.K2, threshold_px, seed=seed)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--weights", type=Path, default=None)
+    ap.add_argument("--realpairs", type=Path, default=Path(__file__).resolve().parents[2] / "shared/data/realpairs")
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--thresholds", type=float, nargs="+", default=[0.5, 0.75, 1.0, 1.5, 2.0, 3.0])
+    ap.add_argument("--feature-cache", type=Path, default=None)
+    ap.add_argument("--descriptors", choices=DESCRIPTOR_KINDS, default="sift")
+    ap.add_argument("--max-keypoints", type=int, default=DEFAULT_MAX_KEYPOINTS)
+    ap.add_argument("--sets", nargs="+", default=list(SETS))
+    ap.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per set")
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+    model = load_network(args.weights or default_weights_path())
+    cache = FeatureCache(args.feature_cache, args.max_keypoints, descriptors=args.descriptors)
+    table: dict[tuple[str, float], dict[str, float]] = {}
+    for name in args.sets:
+        path = args.realpairs / name / "pairs.jsonl"
+        if not path.exists():
+            print(f"skip {name}: {path} not found")
+            continue
+        pairs = read_pairs_jsonl(path)[: args.max_pairs]
+        errs: dict[tuple[str, float], list[list]] = {}
+        for i, pair in enumerate(pairs):
+            rec = record_from_gt_pair(pair, cache)
+            logits, E_net = model.score(rec.corr, rec.side)
+            for th in args.thresholds:
+                for s in range(args.seeds):
+                    seed = 1000 * s + i
+                    for who, est in ((LLHA, llha_pose(rec, logits, E_net, th, seed)),
+                                     (RATIO, ratio_test_pose(rec, th, seed))):  # fmt: skip
+                        errs.setdefault((who, th), [[] for _ in range(args.seeds)])[s].append(pose_error(est, rec))
+        for key, per_seed in errs.items():
+            aucs = [pose_summary([e[0] for e in s], [e[1] for e in s])["AUC@10"] for s in per_seed]
+            table.setdefault(key, {})[name] = float(np.mean(aucs))
+        print(f"{name}: {len(pairs)} pairs", flush=True)
+    sets = [s for s in args.sets if any(s in row for row in table.values())]
+    print(f"\nAUC@10 %, mean over {args.seeds} RANSAC seeds, {args.descriptors}, {args.max_keypoints} keypoints, "
+          f"weights {args.weights or default_weights_path()}\n")  # fmt: skip
+    print("| method | threshold px | " + " | ".join(sets) + " | mean |")
+    print("|---|---|" + "---|" * (len(sets) + 1))
+    for who in (LLHA, RATIO):
+        for th in args.thresholds:
+            vals = [table[(who, th)][s] for s in sets]
+            print(f"| {who} | {th:g} | " + " | ".join(f"{x:.1f}" for x in vals) + f" | {np.mean(vals):.1f} |")
+    if args.json:
+        rows = [{"method": who, "threshold_px": th, "auc10": row} for (who, th), row in table.items()]
+        args.json.write_text(json.dumps(rows, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
