@@ -1,7 +1,7 @@
 """Could a pair choose its own inlier threshold? The residual scale of the 1 px fit, per set.
 
-``bench_ransac_threshold.py`` found the kitchen better at 2 px and Middlebury at 1 px, for llha and
-the ratio test alike. A per-pair threshold needs a statistic that tells such pairs apart. This
+``bench_ransac_threshold.py`` found the kitchen better at 2 px and Middlebury at 1 px or below, for
+llha and the ratio test alike. A per-pair threshold needs a statistic that tells such pairs apart. This
 prints, per development set, the spread (10 / 25 / 50 / 75 / 90th percentiles over the pairs) of
 one candidate: the median Sampson distance (px) under the 1 px pose of the matches given to the
 estimator that lie within 4 px of it (llha: the network's kept matches; the baseline: the ratio
