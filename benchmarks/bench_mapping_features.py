@@ -71,13 +71,16 @@ def colmap_detect_sift(gray: np.ndarray, max_keypoints: int = DEFAULT_MAX_KEYPOI
         extractor = _thread_extractor.extractor = pycolmap.Sift(opts, pycolmap.Device.cpu)
         _thread_extractor.key = key
     kp, desc = extractor.extract(np.ascontiguousarray(gray))
-    kp, desc = kp[:max_keypoints], desc[:max_keypoints]  # pycolmap can return more than max_num_features
+    # pycolmap lists its keypoints fine to coarse and can return more than max_num_features; cut as
+    # COLMAP's cap means to, the larger scales kept
+    keep = np.argsort(-kp[:, 2], kind="stable")[:max_keypoints]
+    kp, desc = kp[keep], desc[keep]
     h, w = gray.shape
     pts = (kp[:, :2] - np.float32(COLMAP_PIXEL_SHIFT)).astype(np.float32)
     # OpenCV's descriptor scale (unit norm x 512, saturated to 8 bits), so the network's ratio input sees its range
     desc = np.minimum(np.round(desc * 512.0), 255.0).astype(np.float32)
     scale_angle = np.stack([2.0 * kp[:, 2], np.degrees(kp[:, 3]) % 360.0], 1).astype(np.float32)
-    scores = -np.arange(len(kp), dtype=np.float32)  # COLMAP's own order (by octave; it keeps the larger scales)
+    scores = -np.arange(len(kp), dtype=np.float32)  # larger scales first, as COLMAP's cap
     return Features(pts, desc, scores, (w, h), scale_angle)
 
 
