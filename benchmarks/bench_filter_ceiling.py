@@ -34,17 +34,16 @@ import json
 from pathlib import Path
 
 import numpy as np
+from devsets import REALPAIRS, SETS, development_sets
 
 from llha_cli.checkpoint import default_weights_path, load_network
-from llha_cli.data.realpairs import read_pairs_jsonl, record_from_gt_pair
+from llha_cli.data.realpairs import record_from_gt_pair
 from llha_cli.defaults import DEFAULT_MAX_KEYPOINTS
 from llha_cli.evaluation.methods import PIXEL_THRESHOLD, pose_error, run_method
 from llha_cli.evaluation.metrics import pose_summary
 from llha_cli.feature_cache import FeatureCache
 from llha_cli.features import ratio_test
 from llha_cli.robust import estimate_pose
-
-SETS = ("kitti", "middlebury_mview", "scannet_samples", "sevenscenes_kitchen", "lund_door")
 
 
 def masks(rec, logits: np.ndarray, oracle_px: list[float]) -> dict[str, np.ndarray]:
@@ -78,7 +77,7 @@ def pose_anatomy(est, error, rec, logits: np.ndarray) -> list[float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", type=Path, default=None)
-    ap.add_argument("--realpairs", type=Path, default=Path(__file__).resolve().parents[2] / "shared/data/realpairs")
+    ap.add_argument("--realpairs", type=Path, default=REALPAIRS)
     ap.add_argument("--feature-cache", type=Path, default=None)
     ap.add_argument("--max-keypoints", type=int, default=DEFAULT_MAX_KEYPOINTS)
     ap.add_argument("--seeds", type=int, default=3)
@@ -93,12 +92,7 @@ def main() -> None:
     table: dict[str, dict[str, float]] = {}
     share: dict[str, dict[str, float]] = {}  # mean matches given to PoseLib per pair
     anatomies: dict[str, np.ndarray] = {}
-    for name in args.sets:
-        path = args.realpairs / name / "pairs.jsonl"
-        if not path.exists():
-            print(f"skip {name}: {path} not found")
-            continue
-        pairs = read_pairs_jsonl(path)[: args.max_pairs]
+    for name, pairs in development_sets(args.realpairs, args.sets, args.max_pairs):
         errs: dict[str, list[list]] = {}
         counts: dict[str, list[int]] = {}
         anatomy = []  # per pair: right?, kept, kept false, kept true, inliers, inliers false, inliers true

@@ -21,10 +21,11 @@ import json
 from pathlib import Path
 
 import numpy as np
+from devsets import REALPAIRS, SETS, development_sets
 
 from llha_cli.camera import Intrinsics
 from llha_cli.checkpoint import default_weights_path, load_network
-from llha_cli.data.realpairs import read_pairs_jsonl, record_from_gt_pair
+from llha_cli.data.realpairs import record_from_gt_pair
 from llha_cli.defaults import DEFAULT_MAX_KEYPOINTS, DESCRIPTOR_KINDS
 from llha_cli.errors import PipelineError
 from llha_cli.evaluation.methods import pose_error
@@ -36,7 +37,6 @@ from llha_cli.pose_policy import estimate_pair_pose
 from llha_cli.robust import estimate_pose
 from llha_cli.threads import single_threaded
 
-SETS = ("kitti", "middlebury_mview", "scannet_samples", "sevenscenes_kitchen", "lund_door")
 LLHA, RATIO = "llha --robust auto (default)", "PoseLib, ratio test"
 
 
@@ -63,7 +63,7 @@ def ratio_test_pose(rec, threshold_px: float, seed: int):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", type=Path, default=None)
-    ap.add_argument("--realpairs", type=Path, default=Path(__file__).resolve().parents[2] / "shared/data/realpairs")
+    ap.add_argument("--realpairs", type=Path, default=REALPAIRS)
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--thresholds", type=float, nargs="+", default=[0.5, 0.75, 1.0, 1.5, 2.0, 3.0])
     ap.add_argument("--feature-cache", type=Path, default=None)
@@ -76,12 +76,7 @@ def main() -> None:
     model = load_network(args.weights or default_weights_path())
     cache = FeatureCache(args.feature_cache, args.max_keypoints, descriptors=args.descriptors)
     table: dict[tuple[str, float], dict[str, float]] = {}
-    for name in args.sets:
-        path = args.realpairs / name / "pairs.jsonl"
-        if not path.exists():
-            print(f"skip {name}: {path} not found")
-            continue
-        pairs = read_pairs_jsonl(path)[: args.max_pairs]
+    for name, pairs in development_sets(args.realpairs, args.sets, args.max_pairs):
         errs: dict[tuple[str, float], list[list]] = {}
         for i, pair in enumerate(pairs):
             rec = record_from_gt_pair(pair, cache)

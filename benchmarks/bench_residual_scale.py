@@ -16,10 +16,11 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from bench_ransac_threshold import SETS, llha_pose, ratio_test_pose
+from bench_ransac_threshold import llha_pose, ratio_test_pose
+from devsets import REALPAIRS, SETS, development_sets
 
 from llha_cli.checkpoint import default_weights_path, load_network
-from llha_cli.data.realpairs import read_pairs_jsonl, record_from_gt_pair
+from llha_cli.data.realpairs import record_from_gt_pair
 from llha_cli.defaults import DEFAULT_MAX_KEYPOINTS
 from llha_cli.feature_cache import FeatureCache
 from llha_cli.features import ratio_test
@@ -47,20 +48,16 @@ def spread(values: list[float]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", type=Path, default=None)
-    ap.add_argument("--realpairs", type=Path, default=Path(__file__).resolve().parents[2] / "shared/data/realpairs")
+    ap.add_argument("--realpairs", type=Path, default=REALPAIRS)
     ap.add_argument("--feature-cache", type=Path, default=None)
     ap.add_argument("--sets", nargs="+", default=list(SETS))
     args = ap.parse_args()
     model = load_network(args.weights or default_weights_path())
     cache = FeatureCache(args.feature_cache, DEFAULT_MAX_KEYPOINTS)
     print(f"median Sampson distance (px) within {BAND_PX:g} px of the 1 px pose; percentiles {PERCENTILES} over pairs")
-    for name in args.sets:
-        path = args.realpairs / name / "pairs.jsonl"
-        if not path.exists():
-            print(f"skip {name}: {path} not found")
-            continue
+    for name, pairs in development_sets(args.realpairs, args.sets):
         llha, ratio = [], []
-        for i, pair in enumerate(read_pairs_jsonl(path)):
+        for i, pair in enumerate(pairs):
             rec = record_from_gt_pair(pair, cache)
             logits, E_net = model.score(rec.corr, rec.side)
             est = llha_pose(rec, logits, E_net, 1.0, i)
