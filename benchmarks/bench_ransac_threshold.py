@@ -2,7 +2,7 @@
 
 On the development pairs of ``../shared/data/realpairs``, the same features and network scores
 for every threshold: llha's default pose (``llha match --robust auto --ransac-threshold T``,
-the user path: ``pose_policy.estimate_pair_pose``) and PoseLib on ratio-test matches at the
+the user path, as ``llha eval``: ``evaluation.methods.run_user_mode``) and PoseLib on ratio-test matches at the
 same threshold T (the strongest classical baseline), over several RANSAC seeds (pair ``i``,
 seed ``s``: ``1000 * s + i``, as ``bench_postprocess.py``, so its 1 px rows are repeated here).
 Prints AUC@10 per set and the mean, one row per method and threshold.
@@ -23,17 +23,14 @@ from pathlib import Path
 import numpy as np
 from devsets import REALPAIRS, SETS, development_sets
 
-from llha_cli.camera import Intrinsics
 from llha_cli.checkpoint import default_weights_path, load_network
 from llha_cli.data.realpairs import record_from_gt_pair
 from llha_cli.defaults import DEFAULT_MAX_KEYPOINTS, DESCRIPTOR_KINDS
-from llha_cli.errors import PipelineError
-from llha_cli.evaluation.methods import pose_error
+from llha_cli.evaluation.methods import pose_error, run_user_mode
 from llha_cli.evaluation.metrics import pose_summary
 from llha_cli.feature_cache import FeatureCache
 from llha_cli.features import ratio_test
 from llha_cli.matcher_config import MatcherConfig
-from llha_cli.pose_policy import estimate_pair_pose
 from llha_cli.robust import estimate_pose
 from llha_cli.threads import single_threaded
 
@@ -43,14 +40,8 @@ LLHA, RATIO = "llha --robust auto (default)", "PoseLib, ratio test"
 @single_threaded
 def llha_pose(rec, logits: np.ndarray, E_net: np.ndarray | None, threshold_px: float, seed: int):
     """``llha match``'s pose on a record with its ground-truth K, at ``threshold_px``."""
-    intr1 = Intrinsics(np.asarray(rec.K1, float), "file", "eval")
-    intr2 = Intrinsics(np.asarray(rec.K2, float), "file", "eval")
     config = MatcherConfig(robust="auto", ransac_threshold_px=threshold_px, seed=seed)
-    try:
-        return estimate_pair_pose(rec.corr.astype(np.float64), logits.astype(np.float64), E_net, intr1, intr2,
-                                  config).estimate  # fmt: skip
-    except PipelineError:
-        return None
+    return run_user_mode(config, rec, logits, E_net)[0]
 
 
 @single_threaded

@@ -102,7 +102,7 @@ def run_method(
     many matches it rests on (the final inliers for llha's modes, the selection size for
     the baselines)."""
     if method in USER_MODES:
-        return _run_user_mode(USER_MODES[method].replace(seed=seed), rec, logits, E)
+        return run_user_mode(USER_MODES[method].replace(seed=seed), rec, logits, E)
     if method not in BASELINES:
         raise ValueError(f"unknown method {method!r} (choose from {', '.join(ALL_METHODS)})")
     spec = BASELINES[method]
@@ -126,10 +126,11 @@ def run_method(
     return est, int(sel.sum())
 
 
-def _run_user_mode(
+def run_user_mode(
     config: MatcherConfig, rec: PairRecord, logits: np.ndarray, E: np.ndarray | None
 ) -> tuple[PoseEstimate | None, int]:
-    """``llha match``'s pose policy on a record with its ground-truth K (calibrated)."""
+    """``llha match``'s pose policy under ``config`` on a record with its ground-truth K
+    (calibrated): the estimate (None when no pose fits) and its inlier count."""
     corr = rec.corr.astype(np.float64)
     intr1, intr2 = (
         Intrinsics(np.asarray(rec.K1, float), "file", "eval"),
