@@ -18,7 +18,8 @@ DEFAULT_SIFT_CONTRAST = 1e-5
 OPENCV_SIFT_OFFSET_PX = 0.25
 COLMAP_PIXEL_SHIFT = 0.5  # COLMAP puts pixel centres at +0.5, llha (as OpenCV) at integers
 FIGURE_SUFFIXES = (".png", ".jpg", ".jpeg")  # what --draw / --checkerboard write (io.drawing)
-DESCRIPTOR_KINDS = ("sift", "rootsift")  # what the records' nearest neighbours are searched on (FeatureCache)
+DESCRIPTOR_KINDS = ("sift", "rootsift")  # what nearest neighbours are searched on (matchers, FeatureCache)
+DEFAULT_DESCRIPTORS = "sift"
 DEGRADATIONS = ("none", "handheld")  # the sfm data source's image degradations (data.degrade)
 # --colmap-db (mapping): COLMAP's own budget (8192) and all pairs up to this many images
 # (benchmarks/bench_mapping.py: at 2000 keypoints and a window, COLMAP leaves images out; 4000 maps
@@ -33,6 +34,7 @@ MAPPING_NN_SEARCH = "approximate"
 CANDIDATE_RULES = ("all", "mutual-or-ratio")
 CANDIDATE_RATIO = 0.9
 MAPPING_CANDIDATES = "mutual-or-ratio"
+MAPPING_DESCRIPTORS = "sift"
 # Images without intrinsics: E with the prior focal length, so every pair of an image writes the same
 # camera (a per-pair shared-focal fit gave each pair its own, and the database refused them); COLMAP
 # refines the focal length. "prior" over "fundamental" by bench_mapping.py --no-prior (README, mapping)

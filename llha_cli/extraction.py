@@ -21,9 +21,9 @@ from typing import Union
 import numpy as np
 
 from .camera import default_intrinsics
-from .defaults import DEFAULT_MAX_KEYPOINTS, DEFAULT_SIFT_CONTRAST
+from .defaults import DEFAULT_DESCRIPTORS, DEFAULT_MAX_KEYPOINTS, DEFAULT_SIFT_CONTRAST
 from .errors import PipelineError
-from .features import detect_sift
+from .features import describe, detect_sift
 from .geometry import keypoints_to_size
 from .images import LoadedImage, image_from_array, load_image
 from .scoring import ImageFeatures
@@ -64,9 +64,10 @@ def detect_features(
     max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     keep_image: bool = True,
     contrast_threshold: float = DEFAULT_SIFT_CONTRAST,
+    descriptors: str = DEFAULT_DESCRIPTORS,
 ) -> ImageFeatures:
-    """SIFT of a decoded input, keypoints mapped back to original pixels; raises
-    PipelineError when there are none."""
+    """SIFT of a decoded input, keypoints mapped back to original pixels, descriptors as
+    ``descriptors`` (:func:`~llha_cli.features.describe`); raises PipelineError when there are none."""
     loaded = inp.image
     t1 = time.perf_counter()
     feats = detect_sift(loaded.gray, max_keypoints, contrast_threshold)
@@ -80,7 +81,7 @@ def detect_features(
         inp.name,
         inp.path,
         kpts.astype(np.float32),
-        feats.descriptors,
+        describe(feats.descriptors, descriptors),
         loaded.original_size,
         loaded.size,
         intr,
@@ -88,6 +89,7 @@ def detect_features(
         sift_s,
         loaded if keep_image else None,
         scale_angle=scale_angle,
+        descriptor_kind=descriptors,
     )
 
 
@@ -98,12 +100,13 @@ def extract_features(
     name: str | None = None,
     keep_image: bool = True,
     contrast_threshold: float = DEFAULT_SIFT_CONTRAST,
+    descriptors: str = DEFAULT_DESCRIPTORS,
 ) -> ImageFeatures:
     """Load one image (a path, an array or a :class:`LoadedImage`) and detect SIFT, keypoints
     mapped back to original pixels (``contrast_threshold``: OpenCV SIFT's, see
-    :func:`~llha_cli.features.detect_sift`). Raises ImageError (unusable image) or
-    PipelineError (no keypoints)."""
-    return detect_features(load_input(img, max_size, name), max_keypoints, keep_image, contrast_threshold)
+    :func:`~llha_cli.features.detect_sift`; ``descriptors``: ``sift`` or ``rootsift``). Raises
+    ImageError (unusable image) or PipelineError (no keypoints)."""
+    return detect_features(load_input(img, max_size, name), max_keypoints, keep_image, contrast_threshold, descriptors)
 
 
 @dataclass
@@ -143,6 +146,7 @@ def extract_pair_async(
     keep_image: bool = True,
     contrast_threshold: float = DEFAULT_SIFT_CONTRAST,
     max_pixels: int | None = None,
+    descriptors: str = DEFAULT_DESCRIPTORS,
 ) -> PendingPair:
     """Start :func:`extract_features` of both images in the background and return at once
     (the caller can load the network meanwhile). With ``max_pixels``, a pair whose decoded
@@ -185,9 +189,10 @@ def extract_pair_async(
         if pixels <= PAIR_SIFT_PIXEL_BUDGET:
             inp, f = todo.pop()
             threading.Thread(target=_run_into, args=(f, detect_features, inp, max_keypoints, keep_image,
-                                                     contrast_threshold), name="llha-extract").start()  # fmt: skip
+                                                     contrast_threshold, descriptors),
+                             name="llha-extract").start()  # fmt: skip
         for inp, f in todo:
-            _run_into(f, detect_features, inp, max_keypoints, keep_image, contrast_threshold)
+            _run_into(f, detect_features, inp, max_keypoints, keep_image, contrast_threshold, descriptors)
 
     threading.Thread(target=work, name="llha-extract").start()
     return PendingPair(futures)

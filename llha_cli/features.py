@@ -115,6 +115,13 @@ def describe(descriptors: np.ndarray, kind: str = "sift") -> np.ndarray:
     raise ValueError(f"descriptors {kind!r}: choose from {', '.join(DESCRIPTOR_KINDS)}")
 
 
+def descriptor_bytes(descriptors: np.ndarray, kind: str = "sift") -> np.ndarray:
+    """``describe``'s descriptors (N x 128) as the uint8 COLMAP stores: SIFT rounded, RootSIFT
+    (values in [0, 1]) scaled by 512 first, as COLMAP scales its own L1-root descriptors."""
+    scale = {"sift": 1.0, "rootsift": 512.0}[kind]
+    return np.clip(np.round(np.asarray(descriptors, np.float32) * np.float32(scale)), 0, 255).astype(np.uint8)
+
+
 def detect_sift(
     gray: np.ndarray,
     max_keypoints: int = DEFAULT_MAX_KEYPOINTS,

@@ -16,10 +16,12 @@ from typing import Any
 
 from .defaults import (
     CANDIDATE_RULES,
+    DEFAULT_DESCRIPTORS,
     DEFAULT_MAX_KEYPOINTS,
     DEFAULT_RANSAC_THRESHOLD_PX,
     DEFAULT_ROBUST,
     DEFAULT_SIFT_CONTRAST,
+    DESCRIPTOR_KINDS,
     MIN_MATCHES,
     NN_SEARCHES,
     ROBUST_METHODS,
@@ -59,6 +61,8 @@ class MatcherConfig:
     photos, less accurate on others, see :data:`~llha_cli.defaults.DEFAULT_SIFT_CONTRAST`);
     ``candidates``: which nearest-neighbour matches the network scores
     (:func:`~llha_cli.features.candidate_mask`; ``llha batch --colmap-db``: ``mutual-or-ratio``);
+    ``descriptors``: what the nearest neighbours are searched on, ``sift`` or ``rootsift``
+    (:func:`~llha_cli.features.describe`; the network was trained on SIFT's);
     ``min_verified_inliers``: a pair with fewer pose inliers is not verified, whatever its
     confidence (None: 15, COLMAP's floor, under the learned verdict, 50 without it;
     ``llha batch --colmap-db``: :data:`~llha_cli.defaults.MAPPING_MIN_VERIFIED_INLIERS`).
@@ -80,6 +84,7 @@ class MatcherConfig:
     sift_contrast: float = DEFAULT_SIFT_CONTRAST
     candidates: str = "all"
     min_verified_inliers: int | None = None
+    descriptors: str = DEFAULT_DESCRIPTORS
 
     def __post_init__(self):
         if self.weights is not None:
@@ -92,6 +97,8 @@ class MatcherConfig:
             raise ConfigError(f"uncalibrated model {self.uncalibrated!r}: choose from {', '.join(UNCALIBRATED_MODELS)}")
         if self.candidates not in CANDIDATE_RULES:
             raise ConfigError(f"candidates {self.candidates!r}: choose from {', '.join(CANDIDATE_RULES)}")
+        if self.descriptors not in DESCRIPTOR_KINDS:
+            raise ConfigError(f"descriptors {self.descriptors!r}: choose from {', '.join(DESCRIPTOR_KINDS)}")
         if self.nn_search not in NN_SEARCHES:
             raise ConfigError(f"nn_search {self.nn_search!r}: choose from {', '.join(NN_SEARCHES)}")
         check_device_name(self.device)
@@ -141,6 +148,7 @@ class MatcherConfig:
             "max_keypoints": self.max_keypoints,
             "max_size": self.max_size,
             "contrast_threshold": self.sift_contrast,
+            "descriptors": self.descriptors,
         }
 
     def replace(self, **changes) -> "MatcherConfig":

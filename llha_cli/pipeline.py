@@ -202,6 +202,7 @@ class Matcher:
             "max_keypoints": self.max_keypoints,
             "max_size": self.max_size,
             "sift_contrast": self.config.sift_contrast,
+            "descriptors": self.config.descriptors,
             "sift_offset_px": OPENCV_SIFT_OFFSET_PX,  # subtracted from OpenCV's keypoints
             "candidates": self.config.candidates,
             "robust": self.robust,

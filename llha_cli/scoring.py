@@ -12,7 +12,7 @@ from typing import ClassVar
 import numpy as np
 
 from .camera import Intrinsics
-from .features import Matches
+from .features import Matches, descriptor_bytes
 from .images import LoadedImage
 from .nn_index import CellIndex
 
@@ -25,7 +25,8 @@ class ImageFeatures:
     ``original_size`` / ``processed_size``: (width, height) before / after ``max_size``;
     ``default_intrinsics``: EXIF or prior intrinsics of this image; ``image``: the
     decoded image (for drawing) unless extraction was asked not to keep it;
-    ``scale_angle``: N x 2 SIFT size (original pixels) and orientation (degrees).
+    ``scale_angle``: N x 2 SIFT size (original pixels) and orientation (degrees);
+    ``descriptor_kind``: what ``descriptors`` hold (``sift`` or ``rootsift``, :func:`~llha_cli.features.describe`).
     """
 
     name: str
@@ -40,9 +41,14 @@ class ImageFeatures:
     image: LoadedImage | None = None
     cell_index: CellIndex | None = None  # approximate NN search: built on first use (Matcher)
     scale_angle: np.ndarray | None = None
+    descriptor_kind: str = "sift"
 
     def __len__(self) -> int:
         return len(self.keypoints)
+
+    def descriptor_bytes(self) -> np.ndarray:
+        """The descriptors as COLMAP stores them (N x 128 uint8, :func:`~llha_cli.features.descriptor_bytes`)."""
+        return descriptor_bytes(self.descriptors, self.descriptor_kind)
 
 
 _CELL_ARRAYS = ("centroids", "order", "starts", "descriptors", "sq_norms")
@@ -63,7 +69,7 @@ def save_image_features(path: str | Path, f: ImageFeatures) -> None:
     meta = {"name": f.name, "path": f.path, "original_size": f.original_size, "processed_size": f.processed_size,
             "load_s": f.load_s, "sift_s": f.sift_s, "source": intr.source, "origin": intr.origin,
             "model": intr.model, "size": intr.size, "camera_id": intr.camera_id, "notes": intr.notes,
-            "arrays": list(arrays)}  # fmt: skip
+            "descriptor_kind": f.descriptor_kind, "arrays": list(arrays)}  # fmt: skip
     with open(path, "wb") as out:
         np.save(out, np.array(json.dumps(meta)))
         for a in arrays.values():
@@ -81,7 +87,7 @@ def load_image_features(path: str | Path) -> ImageFeatures:
     cells = CellIndex(*(z[f"cell_{k}"] for k in _CELL_ARRAYS)) if "cell_centroids" in z else None
     return ImageFeatures(meta["name"], meta["path"], z["keypoints"], z["descriptors"], tuple(meta["original_size"]),
                          tuple(meta["processed_size"]), intr, meta["load_s"], meta["sift_s"], None, cells,
-                         z.get("scale_angle"))  # fmt: skip
+                         z.get("scale_angle"), meta.get("descriptor_kind", "sift"))  # fmt: skip
 
 
 @dataclass

@@ -70,6 +70,22 @@ def test_resume_readds_pairs_missing_from_the_database(run_cli, five_pairs, tmp_
     assert sum(not x["resumed"] for x in lines) >= 3
 
 
+def test_rootsift_descriptors_reach_the_database_in_colmaps_scale(run_cli, five_pairs, tmp_path, test_weights):
+    import numpy as np
+
+    out, db = tmp_path / "out", tmp_path / "db.db"
+    proc = _batch(run_cli, five_pairs, out, test_weights, "--window", 1, "--colmap-db", db, "--descriptors", "rootsift")
+    assert proc.returncode == 0, proc.stderr
+    lines = [json.loads(x) for x in (out / "summary.jsonl").read_text().splitlines()]
+    assert json.loads((out / lines[0]["result"]).read_text())["settings"]["descriptors"] == "rootsift"
+    con = sqlite3.connect(db)
+    rows, cols, data = con.execute("SELECT rows, cols, data FROM descriptors LIMIT 1").fetchone()
+    con.close()
+    desc = np.frombuffer(data, np.uint8).reshape(rows, cols).astype(np.float64)
+    assert desc.max() > 64  # 512 x RootSIFT, as COLMAP stores its own L1-root descriptors, not 0 / 1
+    np.testing.assert_allclose(np.linalg.norm(desc / 512, axis=1), 1.0, atol=0.05)  # unit L2 norm
+
+
 def test_resume_into_a_new_database_fills_it(run_cli, five_pairs, tmp_path, test_weights):
     out = tmp_path / "out"
     assert _batch(run_cli, five_pairs, out, test_weights).returncode == 0
@@ -364,7 +380,7 @@ def test_results_from_before_a_setting_existed_resume_with_its_default():
     # a run with the settings' old defaults
     now = {"max_keypoints": 2000, "nn_search": "exact", "ransac_iterations": None, "prior_focal_factor": None,
            "sift_contrast": 1e-5, "candidates": "all", "min_verified_inliers": None,
-           "sift_offset_px": 0.0}  # fmt: skip
+           "sift_offset_px": 0.0, "descriptors": "sift"}  # fmt: skip
     pair = PairSpec("a.jpg", "b.jpg", Path("a.jpg"), Path("b.jpg"))
     doc_06 = {"settings": {"max_keypoints": 2000, "nn_search": "exact", "ransac_iterations": None}}
     doc_04 = {"settings": {"max_keypoints": 2000}}
@@ -385,6 +401,9 @@ def test_results_from_before_a_setting_existed_resume_with_its_default():
     assert result_matches_run(doc_014, now, "sha", PairTask("register"), pair)
     unbiased = {**now, "sift_offset_px": 0.25}  # 0.15: 0.14's keypoints were 0.25 px off, not reused
     assert not result_matches_run(doc_014, unbiased, "sha", PairTask("register"), pair)
+    doc_022 = {"settings": {k: v for k, v in now.items() if k != "descriptors"}}  # 0.23 records the descriptors
+    assert result_matches_run(doc_022, now, "sha", PairTask("register"), pair)  # before, SIFT's
+    assert not result_matches_run(doc_022, {**now, "descriptors": "rootsift"}, "sha", PairTask("register"), pair)
 
 
 def test_image_features_files_round_trip_without_pickle(five_pairs, tmp_path):
@@ -402,9 +421,13 @@ def test_image_features_files_round_trip_without_pickle(five_pairs, tmp_path):
     f = extract_features(sorted(five_pairs.iterdir())[0], max_keypoints=300, keep_image=False)
     K = np.array([[300.0, 0, 160], [0, 300, 120], [0, 0, 1]])
     distorted = Intrinsics(K, "file", "calib.txt", np.array([0.1, -0.01, 0, 0]), "OPENCV", (320, 240), 7, ("a note",))
-    for g in (f, dataclasses.replace(f, cell_index=build_cell_index(f.descriptors), default_intrinsics=distorted)):
+    rootsift = extract_features(sorted(five_pairs.iterdir())[0], max_keypoints=300, keep_image=False,
+                                descriptors="rootsift")  # fmt: skip
+    for g in (f, dataclasses.replace(f, cell_index=build_cell_index(f.descriptors), default_intrinsics=distorted),
+              rootsift):  # fmt: skip
         save_image_features(tmp_path / "f.npy", g)
         back = load_image_features(tmp_path / "f.npy")
+        assert back.descriptor_kind == g.descriptor_kind
         for field in dataclasses.fields(g):
             a, b = getattr(g, field.name), getattr(back, field.name)
             if field.name == "default_intrinsics":

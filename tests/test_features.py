@@ -117,3 +117,20 @@ def test_the_frame_change_of_true_matches_is_the_warp_between_the_images():
     assert np.isfinite(frames).all() and frames[1, 0] == 4 and abs(frames[1, 1]) < 1e-6 and frames[1, 2] == 1
     # without keypoint frames the side information is the ratio and the mutual flag
     assert side_information(m).shape == (len(m), 2)
+
+
+def test_descriptor_bytes_store_rootsift_as_colmap_scales_its_own():
+    from llha_cli.features import describe, descriptor_bytes
+
+    rng = np.random.default_rng(2)
+    img = cv2.GaussianBlur((rng.random((240, 320)) * 255).astype(np.uint8), (0, 0), 1.5)
+    sift = detect_sift(img, 300).descriptors
+    np.testing.assert_array_equal(descriptor_bytes(sift, "sift"), np.round(sift).astype(np.uint8))
+    root = describe(sift, "rootsift")
+    stored = descriptor_bytes(root, "rootsift")
+    assert stored.dtype == np.uint8 and stored.max() > 64  # not rounded to 0 / 1
+    np.testing.assert_array_equal(stored, np.clip(np.round(root * 512), 0, 255).astype(np.uint8))
+    # the nearest neighbours of the stored bytes are those of the floats (COLMAP can match them again)
+    m_float = match_nearest_neighbour(root[:150], root[150:])
+    m_bytes = match_nearest_neighbour(stored[:150].astype(np.float32), stored[150:].astype(np.float32))
+    assert np.mean(m_float.idx2 == m_bytes.idx2) > 0.95

@@ -35,6 +35,7 @@ from llha_cli.matcher_config import MatcherConfig
         ("sift_contrast", float("nan"), "sift_contrast nan"),
         ("sift_contrast", True, "sift_contrast True"),
         ("candidates", "some", "candidates 'some'"),
+        ("descriptors", "orb", "descriptors 'orb'"),
     ],
 )
 def test_bad_values_fail_at_construction(field, value, needle):

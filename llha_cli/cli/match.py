@@ -156,7 +156,7 @@ def match(
             write_image(draw, draw_result(result, f1.image, f2.image, draw_rejected, draw_max_lines, draw_epipolar))
         db = open_colmap(colmap_db, colmap_camera)
         if db is not None:
-            db.add_result(result, *colmap_names(image1, image2), f1.descriptors, f2.descriptors)
+            db.add_result(result, *colmap_names(image1, image2), f1.descriptor_bytes(), f2.descriptor_bytes())
             db.close()
     except (OSError, ValueError) as e:
         fail(str(e))

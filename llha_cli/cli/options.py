@@ -18,11 +18,14 @@ import typer
 
 from ..defaults import (
     COLMAP_CAMERA_MODELS,
+    DEFAULT_DESCRIPTORS,
     DEFAULT_MAX_KEYPOINTS,
     DEFAULT_RANSAC_THRESHOLD_PX,
     DEFAULT_ROBUST,
     DEFAULT_SIFT_CONTRAST,
+    DESCRIPTOR_KINDS,
     MAPPING_CANDIDATES,
+    MAPPING_DESCRIPTORS,
     MAPPING_MAX_KEYPOINTS,
     MAPPING_MIN_VERIFIED_INLIERS,
     MAPPING_NN_SEARCH,
@@ -80,6 +83,15 @@ SiftContrast = Annotated[
         "--sift-contrast",
         help="SIFT contrast threshold: weaker keypoints are not detected (default "
         f"{DEFAULT_SIFT_CONTRAST:g}: every image fills --max-keypoints; higher is faster on texture-poor photos).",
+        show_default=False,
+    ),
+]
+Descriptors = Annotated[
+    Optional[str],
+    typer.Option(
+        "--descriptors",
+        help=f"What nearest neighbours are searched on: {' or '.join(DESCRIPTOR_KINDS)} (L1-normalised, square "
+        f"root). Default {DEFAULT_DESCRIPTORS}; {MAPPING_DESCRIPTORS} for batch --colmap-db.",
         show_default=False,
     ),
 ]
@@ -169,6 +181,7 @@ MATCHER_OPTIONS = (
     ("max_keypoints", MaxKeypoints, None),
     ("max_size", MaxSize, None),
     ("sift_contrast", SiftContrast, DEFAULT_SIFT_CONTRAST),
+    ("descriptors", Descriptors, None),
     ("nn_search", NnSearch, None),
     ("candidates", Candidates, None),
     ("robust", Robust, DEFAULT_ROBUST),
@@ -188,7 +201,7 @@ def with_matcher_options(pose: bool = True, mapping: bool = False):
     :class:`~llha_cli.matcher_config.MatcherConfig` (a bad value is a one-line failure
     before the command body runs). With ``mapping`` (``llha batch``), a run that writes
     ``--colmap-db`` (a map is wanted) takes the mapping defaults for the options not given:
-    :data:`MAPPING_MAX_KEYPOINTS`, :data:`MAPPING_NN_SEARCH`, :data:`MAPPING_CANDIDATES`,
+    :data:`MAPPING_MAX_KEYPOINTS`, :data:`MAPPING_DESCRIPTORS`, :data:`MAPPING_NN_SEARCH`, :data:`MAPPING_CANDIDATES`,
     :data:`MAPPING_UNCALIBRATED`, :data:`MAPPING_RANSAC_ITERATIONS` and
     :data:`MAPPING_MIN_VERIFIED_INLIERS`; every other run :data:`DEFAULT_MAX_KEYPOINTS`, the
     exact search, every candidate, ``auto``, the estimator's own iterations and the verdict's
@@ -213,6 +226,8 @@ def with_matcher_options(pose: bool = True, mapping: bool = False):
             maps = mapping and bool(kwargs.get("colmap_db"))
             if options.get("max_keypoints") is None:
                 options["max_keypoints"] = MAPPING_MAX_KEYPOINTS if maps else DEFAULT_MAX_KEYPOINTS
+            if options.get("descriptors") is None:
+                options["descriptors"] = MAPPING_DESCRIPTORS if maps else DEFAULT_DESCRIPTORS
             if options.get("candidates") is None:
                 options["candidates"] = MAPPING_CANDIDATES if maps else "all"
             if options.get("nn_search") is None:
@@ -239,6 +254,7 @@ def matcher_config(
     max_keypoints: int = DEFAULT_MAX_KEYPOINTS,
     max_size: Optional[int] = None,
     sift_contrast: float = DEFAULT_SIFT_CONTRAST,
+    descriptors: str = DEFAULT_DESCRIPTORS,
     nn_search: str = "exact",
     candidates: str = "all",
     robust: str = DEFAULT_ROBUST,
@@ -261,7 +277,7 @@ def matcher_config(
             weights=weights, device=device, backend=backend, max_keypoints=max_keypoints, max_size=max_size,
             nn_search=nn_search, robust=robust, keep_logit=keep, ransac_threshold_px=ransac_threshold, seed=seed,
             ransac_iterations=ransac_iterations, uncalibrated=uncalibrated, sift_contrast=sift_contrast,
-            candidates=candidates, min_verified_inliers=min_verified_inliers,
+            candidates=candidates, min_verified_inliers=min_verified_inliers, descriptors=descriptors,
         )  # fmt: skip
     except ConfigError as e:
         fail(_as_option(str(e)))
@@ -271,6 +287,7 @@ _OPTION_NAMES = {
     "max_keypoints": "--max-keypoints",
     "max_size": "--max-size",
     "sift_contrast": "--sift-contrast",
+    "descriptors": "--descriptors",
     "nn_search": "--nn-search",
     "candidates": "--candidates",
     "keep_logit": "--keep-logit",

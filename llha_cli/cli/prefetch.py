@@ -34,6 +34,7 @@ MATCH_EXTRACTION_OPTIONS = {
     "--max-keypoints": ("max_keypoints", int),
     "--max-size": ("max_size", int),
     "--sift-contrast": ("contrast_threshold", float),
+    "--descriptors": ("descriptors", str),
 }
 
 PREFETCH_MAX_BYTES = 4 << 20  # the two files, checked before decoding

@@ -100,7 +100,9 @@ def run_pair(
         result = task.run(matcher, pair, f1, f2)
     except PAIR_ERRORS as e:
         return PairOutcome(index, reason=first_line(e))
-    return PairOutcome(index, result, descriptors=(f1.descriptors, f2.descriptors) if want_descriptors else None)
+    return PairOutcome(
+        index, result, descriptors=(f1.descriptor_bytes(), f2.descriptor_bytes()) if want_descriptors else None
+    )
 
 
 class ImageUses:

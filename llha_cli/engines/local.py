@@ -286,7 +286,10 @@ def process_outcomes(job: EngineJob, workers: int) -> Iterator[PairOutcome]:
                 submitted += 1
             outcome = _outcome_of(in_flight.pop(k), job.indices[k])
             if job.want_descriptors and outcome.result is not None:
-                outcome.descriptors = (store.get(pair.path1).descriptors, store.get(pair.path2).descriptors)
+                outcome.descriptors = (
+                    store.get(pair.path1).descriptor_bytes(),
+                    store.get(pair.path2).descriptor_bytes(),
+                )
             files.release(pair)
             yield outcome
     finally:
