@@ -139,16 +139,13 @@ def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], th
 
 
 def run_colmap(scene_dir: Path, max_images: int, work: Path, threads: int, features: int, prior: bool = True,
-               seeds: list[int] = ()) -> dict:  # fmt: skip
+               seeds: list[int] = (), verification_seed: int = -1) -> dict:  # fmt: skip
     from llha_cli.data.sfm import SfmConfig, reconstruct_scene
 
     t0 = time.perf_counter()
-    scene = reconstruct_scene(
-        scene_dir,
-        work,
-        SfmConfig(max_images=max_images, threads=threads, max_features=features, use_focal_prior=prior),
-        log=lambda _: None,
-    )
+    cfg = SfmConfig(max_images=max_images, threads=threads, max_features=features, use_focal_prior=prior,
+                    verification_seed=verification_seed)  # fmt: skip
+    scene = reconstruct_scene(scene_dir, work, cfg, log=lambda _: None)
     s = scene.summary
     times = s.get("times", {})
     out = {"n_input": s.get("n_input"), "n_registered": s.get("n_registered", 0), "points": s.get("n_points3D", 0),
@@ -158,6 +155,37 @@ def run_colmap(scene_dir: Path, max_images: int, work: Path, threads: int, featu
         out["seeds"] = seed_errors(scene_dir, work / "database.db", scene_dir / "images", work, threads,
                                    s.get("n_input", 0), list(seeds))  # fmt: skip
     return out
+
+
+def run_seeds(scene_dir: Path, names: list[str], args, configs: list[str], labels: list[str]) -> dict:
+    """``--seeds``: every side once per two-view RANSAC seed; prints each run and, per side, the
+    registered images and the median error over the seeds."""
+    import numpy as np
+
+    sides = ([] if args.no_colmap else [("COLMAP", None)]) + list(zip(labels, configs))
+    runs: dict[str, list[dict]] = {who: [] for who, _ in sides}
+    for seed in args.seeds:
+        with tempfile.TemporaryDirectory() as tmp:
+            for i, (who, extra) in enumerate(sides):
+                if extra is None:
+                    r = run_colmap(scene_dir, args.max_images, Path(tmp) / "colmap", args.threads,
+                                   args.colmap_features, not args.no_prior, verification_seed=seed)  # fmt: skip
+                else:
+                    r = run_llha(scene_dir, names, Path(tmp) / f"llha{i}", [*shlex.split(extra), "--seed", str(seed)],
+                                 args.threads, not args.no_prior)  # fmt: skip
+                runs[who].append({"seed": seed, **r})
+                err = (r.get("gt") or {}).get("rot_err_median_deg")
+                error = "-" if err is None else f"{err:.3f} deg"
+                print(f"{scene_dir.name:32s} {who:6s} seed {seed}: registered {r['n_registered']}/{r['n_input']}, "
+                      f"{r['points']} points, rotation error vs GT median {error}, "
+                      f"database {r['database_s']:.0f} s", flush=True)  # fmt: skip
+    for who, rs in runs.items():
+        errs = [(r.get("gt") or {}).get("rot_err_median_deg") for r in rs]
+        errs = [e for e in errs if e is not None]
+        print(f"{scene_dir.name:32s} {who:6s} over seeds {args.seeds}: registered {[r['n_registered'] for r in rs]}, "
+              f"errors {' '.join(f'{e:.3f}' for e in errs)} deg"
+              + (f", median {float(np.median(errs)):.3f}" if errs else ""), flush=True)  # fmt: skip
+    return {"scene": scene_dir.name, "seeds": args.seeds, "runs": runs}
 
 
 def run_pooled(n: int, work: Path, threads: int, extra: list[str]) -> dict:
@@ -222,6 +250,10 @@ def main() -> None:
     ap.add_argument("--no-colmap", action="store_true", help="llha only (COLMAP's side measured in another run)")
     ap.add_argument("--mapper-seeds", type=int, nargs="+", default=[],
                     help="also map every database with these seeds (mapper options as above)")  # fmt: skip
+    ap.add_argument("--seeds", type=int, nargs="+", default=None,
+                    help="repeat each side with these two-view RANSAC seeds (llha batch --seed S; COLMAP's "
+                    "verification random_seed S) and print the median over them: how far a map moves with the "
+                    "verification's random draws, not with the method")  # fmt: skip
     ap.add_argument("--pooled", type=int, default=0, help="N images of every scene in one folder (llha only)")
     ap.add_argument("--keep", type=Path, default=None,
                     help="--pooled: work in this new folder, kept (for bench_mapping_verdict.py)")  # fmt: skip
@@ -252,6 +284,11 @@ def main() -> None:
     rows = []
     for scene_dir in scenes:
         names = scene_images(scene_dir, args.max_images)
+        if args.seeds:
+            rows.append(run_seeds(scene_dir, names, args, configs, labels))
+            if args.json:
+                args.json.write_text(json.dumps(rows, indent=1, default=float) + "\n")
+            continue
         with tempfile.TemporaryDirectory() as tmp:
             colmap = None if args.no_colmap else run_colmap(
                 scene_dir, args.max_images, Path(tmp) / "colmap", args.threads, args.colmap_features, not args.no_prior,

@@ -168,6 +168,7 @@ def test_build_on_a_rendered_multiview_scene(tmp_path):
     )  # fmt: skip
     assert hh["pairs"] == info["pairs"] and hh["settings"]["degrade"] == "handheld"
     assert "degrade" not in info["settings"]  # folders built before the option keep their settings
+    assert "verification_seed" not in info["settings"]  # COLMAP's default verification seed, as before 0.23
     degraded = load_cache(tmp_path / "hh")
     scales = {round(r.K1[0, 0] / c.K1[0, 0], 6) for r, c in zip(degraded, recs)}
     assert max(scales) <= 1.0 and min(scales) < 1.0  # some copies were downscaled (640 px -> 480-640)
@@ -201,3 +202,6 @@ def test_a_cached_reconstruction_is_reused_only_with_its_focal_prior_setting():
     assert _reconstruction_settings(old) == _reconstruction_settings(asdict(SfmConfig()))
     assert _reconstruction_settings(old) != _reconstruction_settings(asdict(SfmConfig(use_focal_prior=False)))
     assert _reconstruction_settings(asdict(SfmConfig(max_keypoints=8000))) == _reconstruction_settings(old)
+    before_023 = {k: v for k, v in asdict(SfmConfig()).items() if k != "verification_seed"}
+    assert _reconstruction_settings(before_023) == _reconstruction_settings(asdict(SfmConfig()))
+    assert _reconstruction_settings(before_023) != _reconstruction_settings(asdict(SfmConfig(verification_seed=3)))

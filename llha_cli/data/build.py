@@ -148,11 +148,11 @@ def build_sfm(
     cfg = cfg or SfmConfig()
     folder = Path(folder)
     work_dir = Path(work_dir) if work_dir else folder / "sfm"
-    # folders from before the descriptor option were SIFT and keep matching their settings
+    # folders from before an option had its default and keep matching their settings
     settings = {
         k: v
         for k, v in cfg.__dict__.items()
-        if k != "threads" and (k, v) not in (("descriptors", "sift"), ("degrade", "none"))
+        if k != "threads" and (k, v) not in (("descriptors", "sift"), ("degrade", "none"), ("verification_seed", -1))
     }
     fixed = {
         "source": "sfm",

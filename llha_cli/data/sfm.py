@@ -67,6 +67,7 @@ class SfmConfig:
     degrade: str = "none"  # "handheld": SIFT on downscaled, blurred, noisy copies of the photos (data.degrade)
     threads: int = 2
     seed: int = 0
+    verification_seed: int = -1  # COLMAP's two-view verification RANSAC seed (-1: COLMAP's own default stream)
 
 
 @dataclass
@@ -184,8 +185,10 @@ def reconstruct_scene(
     match = pycolmap.FeatureMatchingOptions()
     match.num_threads = cfg.threads
     match.use_gpu = False
+    verification = pycolmap.TwoViewGeometryOptions()
+    verification.ransac.random_seed = cfg.verification_seed
     t0 = time.perf_counter()
-    pycolmap.match_exhaustive(db, matching_options=match, device=pycolmap.Device.cpu)
+    pycolmap.match_exhaustive(db, matching_options=match, verification_options=verification, device=pycolmap.Device.cpu)
     times["match_s"] = time.perf_counter() - t0
     summary = {
         "scene": scene_dir.name,
@@ -260,6 +263,7 @@ def _reconstruction_settings(cfg: dict) -> dict:
         "init_min_tri_angle",
         "min_registered_fraction",
         "seed",
+        "verification_seed",
     )
     default = asdict(SfmConfig())
     return {k: cfg.get(k, default[k]) for k in keys}
