@@ -13,6 +13,7 @@ thresholds on it the share of negatives rejected and of correct positives kept.
 
     python benchmarks/bench_verification.py [--per-set 40] [--negatives 200] [--scene-negatives 150] [--out FILE.jsonl]
         [--max-keypoints 8000 --candidates mutual-or-ratio --nn-search approximate --ransac-iterations 2000]
+        [--ransac-threshold 2 --refine-scale 0.25]
 
 Rows of several runs (``--out``, one per keypoint budget) are read back together with
 ``--rows A.jsonl B.jsonl ...``: the held-out folds keep a pair in one fold at every budget,
@@ -145,6 +146,8 @@ def main() -> None:
     ap.add_argument("--candidates", default="all", help="all or mutual-or-ratio (batch --colmap-db)")
     ap.add_argument("--nn-search", default="exact", help="exact or approximate (batch --colmap-db)")
     ap.add_argument("--ransac-iterations", type=int, default=None)
+    ap.add_argument("--ransac-threshold", type=float, default=None, help="pixels (default: llha match's)")
+    ap.add_argument("--refine-scale", type=float, default=None, help="pixels (default: llha match's)")
     ap.add_argument("--out", type=Path, help="JSONL of every pair's signals")
     ap.add_argument("--rows", type=Path, nargs="+", help="read the signals from these JSONL (earlier --out) instead")
     ap.add_argument("--fit", type=Path, help="fit the verification model on every pair and write it here")
@@ -163,9 +166,13 @@ def main() -> None:
     sets = {s: read_pairs_jsonl(ROOT / s / "pairs.jsonl") for s in SETS if (ROOT / s / "pairs.jsonl").is_file()}
     if len(sets) < 2 and args.negatives:
         raise SystemExit(f"needs at least two sets under {ROOT}")
+    pose = {k: v for k, v in (("ransac_threshold_px", args.ransac_threshold), ("refine_scale_px", args.refine_scale))
+            if v is not None}  # fmt: skip
     matcher = Matcher(weights=args.weights, max_keypoints=args.max_keypoints, candidates=args.candidates,
-                      nn_search=args.nn_search, ransac_iterations=args.ransac_iterations)  # fmt: skip
+                      nn_search=args.nn_search, ransac_iterations=args.ransac_iterations, **pose)  # fmt: skip
     budget = f"{args.max_keypoints} keypoints, {args.candidates}, {args.nn_search}"
+    if pose:
+        budget += ", " + ", ".join(f"{k} {v:g}" for k, v in pose.items())
     rows = []
     for name, pairs in sets.items():
         for i in np.linspace(0, len(pairs) - 1, min(args.per_set, len(pairs))).round().astype(int):

@@ -61,6 +61,8 @@ class MatcherConfig:
     photos, less accurate on others, see :data:`~llha_cli.defaults.DEFAULT_SIFT_CONTRAST`);
     ``candidates``: which nearest-neighbour matches the network scores
     (:func:`~llha_cli.features.candidate_mask`; ``llha batch --colmap-db``: ``mutual-or-ratio``);
+    ``refine_scale_px``: the Cauchy loss scale (pixels) of PoseLib's final refinement of the
+    calibrated pose on its inliers (None: PoseLib's own, half ``ransac_threshold_px``);
     ``descriptors``: what the nearest neighbours are searched on, ``sift`` or ``rootsift``
     (:func:`~llha_cli.features.describe`; the network was trained on SIFT's);
     ``min_verified_inliers``: a pair with fewer pose inliers is not verified, whatever its
@@ -85,6 +87,7 @@ class MatcherConfig:
     candidates: str = "all"
     min_verified_inliers: int | None = None
     descriptors: str = DEFAULT_DESCRIPTORS
+    refine_scale_px: float | None = None
 
     def __post_init__(self):
         if self.weights is not None:
@@ -134,6 +137,13 @@ class MatcherConfig:
             and self.ransac_threshold_px > 0
         ):
             raise ConfigError(f"ransac_threshold_px {self.ransac_threshold_px!r}: must be a positive number of pixels")
+        if self.refine_scale_px is not None and not (
+            isinstance(self.refine_scale_px, (int, float))
+            and not isinstance(self.refine_scale_px, bool)
+            and math.isfinite(self.refine_scale_px)
+            and self.refine_scale_px > 0
+        ):
+            raise ConfigError(f"refine_scale_px {self.refine_scale_px!r}: must be a positive number of pixels")
         if self.robust == "poselib":
             from .robust import poselib_available
 

@@ -208,6 +208,7 @@ class Matcher:
             "robust": self.robust,
             "threshold": self.threshold,
             "ransac_threshold_px": self.ransac_threshold_px,
+            "refine_scale_px": self.config.refine_scale_px,
             "seed": self.seed,
             "device": str(self.device),
             "backend": self.backend,

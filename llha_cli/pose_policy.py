@@ -148,6 +148,7 @@ def estimate_pair_pose(
                     config.seed,
                     scores=logits[kept],
                     max_iterations=config.ransac_iterations,
+                    refine_scale_px=config.refine_scale_px,
                 )
         if est is not None:
             inliers = np.zeros(n, bool)

@@ -380,7 +380,7 @@ def test_results_from_before_a_setting_existed_resume_with_its_default():
     # a run with the settings' old defaults
     now = {"max_keypoints": 2000, "nn_search": "exact", "ransac_iterations": None, "prior_focal_factor": None,
            "sift_contrast": 1e-5, "candidates": "all", "min_verified_inliers": None,
-           "sift_offset_px": 0.0, "descriptors": "sift"}  # fmt: skip
+           "sift_offset_px": 0.0, "descriptors": "sift", "refine_scale_px": None}  # fmt: skip
     pair = PairSpec("a.jpg", "b.jpg", Path("a.jpg"), Path("b.jpg"))
     doc_06 = {"settings": {"max_keypoints": 2000, "nn_search": "exact", "ransac_iterations": None}}
     doc_04 = {"settings": {"max_keypoints": 2000}}
@@ -401,9 +401,10 @@ def test_results_from_before_a_setting_existed_resume_with_its_default():
     assert result_matches_run(doc_014, now, "sha", PairTask("register"), pair)
     unbiased = {**now, "sift_offset_px": 0.25}  # 0.15: 0.14's keypoints were 0.25 px off, not reused
     assert not result_matches_run(doc_014, unbiased, "sha", PairTask("register"), pair)
-    doc_022 = {"settings": {k: v for k, v in now.items() if k != "descriptors"}}  # 0.23 records the descriptors
+    doc_022 = {"settings": {k: v for k, v in now.items() if k not in ("descriptors", "refine_scale_px")}}  # 0.23
     assert result_matches_run(doc_022, now, "sha", PairTask("register"), pair)  # before, SIFT's
     assert not result_matches_run(doc_022, {**now, "descriptors": "rootsift"}, "sha", PairTask("register"), pair)
+    assert not result_matches_run(doc_022, {**now, "refine_scale_px": 0.25}, "sha", PairTask("register"), pair)
 
 
 def test_image_features_files_round_trip_without_pickle(five_pairs, tmp_path):

@@ -36,6 +36,8 @@ from llha_cli.matcher_config import MatcherConfig
         ("sift_contrast", True, "sift_contrast True"),
         ("candidates", "some", "candidates 'some'"),
         ("descriptors", "orb", "descriptors 'orb'"),
+        ("refine_scale_px", 0.0, "refine_scale_px 0.0"),
+        ("refine_scale_px", float("inf"), "refine_scale_px inf"),
     ],
 )
 def test_bad_values_fail_at_construction(field, value, needle):

@@ -58,11 +58,36 @@ def test_registry_has_one_entry_per_estimator():
     assert {"network", "irls", "refine", "ranked", "rotation", "ransac", "magsac", "poselib"} <= set(ESTIMATORS)
 
 
-def test_every_estimator_takes_an_iteration_cap():
+def test_every_estimator_takes_an_iteration_cap_and_a_refinement_scale():
     import inspect
 
     for name, estimator in ESTIMATORS.items():
         assert "max_iterations" in inspect.signature(estimator).parameters, name
+        assert "refine_scale_px" in inspect.signature(estimator).parameters, name
+
+
+@pytest.mark.skipif(not poselib_available(), reason="poselib not installed")
+def test_poselib_refines_at_the_scale_asked_and_at_half_the_threshold_by_default(monkeypatch):
+    import poselib
+
+    seen = []
+    real = poselib.estimate_relative_pose
+
+    def spy(*args):
+        seen.append(args[5] if len(args) > 5 else {})
+        return real(*args)
+
+    monkeypatch.setattr(poselib, "estimate_relative_pose", spy)
+    corr, R, t, K, true = scene(5, outlier_fraction=0.3)
+    corr = corr + np.random.default_rng(5).normal(scale=0.7 / 600, size=corr.shape)  # 0.7 px: exact points refine
+    scores = np.where(true, 1.0, -1.0)  # to the same pose at any scale
+    default = estimate_pose("poselib", corr, K, K, 2.0, seed=0, scores=scores)
+    half = estimate_pose("poselib", corr, K, K, 2.0, seed=0, scores=scores, refine_scale_px=1.0)
+    tight = estimate_pose("poselib", corr, K, K, 2.0, seed=0, scores=scores, refine_scale_px=0.25)
+    assert seen == [{}, {"loss_scale": 1.0}, {"loss_scale": 0.25}]
+    np.testing.assert_array_equal(default.R, half.R)  # PoseLib's own scale is half the threshold
+    assert not np.array_equal(default.R, tight.R) and (tight.inliers == default.inliers).mean() > 0.99
+    assert rotation_error_deg(tight.R, R) < 1.0
 
 
 @pytest.mark.parametrize("method", ["ransac"] + (["poselib"] if poselib_available() else []))

@@ -128,6 +128,15 @@ DeprecatedThreshold = Annotated[
 RansacThreshold = Annotated[
     float, typer.Option("--ransac-threshold", help="Robust estimator inlier threshold, pixels.")
 ]
+RefineScale = Annotated[
+    Optional[float],
+    typer.Option(
+        "--refine-scale",
+        help="Cauchy loss scale, pixels, of PoseLib's final refinement of the pose on its inliers (default: "
+        "PoseLib's own, half --ransac-threshold).",
+        show_default=False,
+    ),
+]
 RansacIterations = Annotated[
     Optional[int],
     typer.Option(
@@ -188,11 +197,13 @@ MATCHER_OPTIONS = (
     ("keep_logit", KeepLogit, 0.0),
     ("threshold", DeprecatedThreshold, None),
     ("ransac_threshold", RansacThreshold, DEFAULT_RANSAC_THRESHOLD_PX),
+    ("refine_scale", RefineScale, None),
     ("ransac_iterations", RansacIterations, None),
     ("min_verified_inliers", MinVerifiedInliers, None),
     ("seed", Seed, 0),
 )
-POSE_OPTIONS = ("uncalibrated", "robust", "ransac_threshold", "ransac_iterations", "min_verified_inliers")
+POSE_OPTIONS = ("uncalibrated", "robust", "ransac_threshold", "refine_scale", "ransac_iterations",
+                "min_verified_inliers")  # fmt: skip
 
 
 def with_matcher_options(pose: bool = True, mapping: bool = False):
@@ -261,6 +272,7 @@ def matcher_config(
     keep_logit: float = 0.0,
     threshold: Optional[float] = None,
     ransac_threshold: float = DEFAULT_RANSAC_THRESHOLD_PX,
+    refine_scale: Optional[float] = None,
     ransac_iterations: Optional[int] = None,
     min_verified_inliers: Optional[int] = None,
     seed: int = 0,
@@ -278,6 +290,7 @@ def matcher_config(
             nn_search=nn_search, robust=robust, keep_logit=keep, ransac_threshold_px=ransac_threshold, seed=seed,
             ransac_iterations=ransac_iterations, uncalibrated=uncalibrated, sift_contrast=sift_contrast,
             candidates=candidates, min_verified_inliers=min_verified_inliers, descriptors=descriptors,
+            refine_scale_px=refine_scale,
         )  # fmt: skip
     except ConfigError as e:
         fail(_as_option(str(e)))
@@ -292,6 +305,7 @@ _OPTION_NAMES = {
     "candidates": "--candidates",
     "keep_logit": "--keep-logit",
     "ransac_threshold_px": "--ransac-threshold",
+    "refine_scale_px": "--refine-scale",
     "ransac_iterations": "--ransac-iterations",
     "min_verified_inliers": "--min-verified-inliers",
     "robust method": "--robust",

@@ -26,8 +26,8 @@ MATCH_FLAGS = frozenset({"--json", "--draw-rejected", "--quiet", "-q"})
 MATCH_VALUE_OPTIONS = frozenset({
     "--K", "--K2", "--camera-id", "--camera-id2", "--out", "--draw", "--draw-max-lines", "--draw-epipolar",
     "--colmap-db", "--colmap-camera", "--weights", "--device", "--backend", "--uncalibrated", "--nn-search",
-    "--candidates", "--robust", "--keep-logit", "--threshold", "--ransac-threshold", "--ransac-iterations",
-    "--min-verified-inliers", "--seed",
+    "--candidates", "--robust", "--keep-logit", "--threshold", "--ransac-threshold", "--refine-scale",
+    "--ransac-iterations", "--min-verified-inliers", "--seed",
 })  # fmt: skip
 # the options that set the SIFT settings: option -> (keyword of extract_pair_async, type)
 MATCH_EXTRACTION_OPTIONS = {

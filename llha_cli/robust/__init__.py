@@ -2,13 +2,15 @@
 
 Every estimator is a function
 
-    estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None)
+    estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None,
+              refine_scale_px=None)
         -> PoseEstimate | None
 
 over normalised correspondences ``corr`` (N x 4), the two 3 x 3 intrinsics, an inlier
 threshold in **pixels**, a seed, and optionally the network's per-match ``scores``
 (logits, higher = more likely an inlier), its own essential matrix ``E_net`` and a cap on
-the RANSAC iterations (``max_iterations``: None for the estimator's own). It returns
+the RANSAC iterations (``max_iterations``: None for the estimator's own), and the robust loss
+scale of the final refinement (``refine_scale_px``: None for the estimator's own). It returns
 None on failure. Estimators are found by name in :data:`ESTIMATORS`
 (:func:`estimate_pose` looks them up); one module per family:
 

@@ -309,7 +309,9 @@ def _register_network_estimator(name: str, pose: Callable[..., PoseEstimate | No
     """Register ``pose(corr, logits, K1, K2, threshold_px, E_net)`` under the common
     estimator signature; these estimators need the network's scores."""
 
-    def estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None):
+    def estimator(
+        corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None, refine_scale_px=None
+    ):
         if scores is None:
             raise ValueError(f"the {name} estimator needs the network's scores")
         return pose(corr, scores, K1, K2, threshold_px, E_net)

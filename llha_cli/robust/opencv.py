@@ -48,13 +48,17 @@ def opencv_essential(
 
 
 @register_estimator("ransac")
-def _ransac_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None):
+def _ransac_estimator(
+    corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None, refine_scale_px=None
+):
     """OpenCV RANSAC (uniform sampling; ``scores`` unused)."""
     return opencv_essential(corr, K1, K2, "ransac", threshold_px, seed, max_iters=_iterations(max_iterations))
 
 
 @register_estimator("magsac")
-def _magsac_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None):
+def _magsac_estimator(
+    corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None, refine_scale_px=None
+):
     """OpenCV USAC_MAGSAC (``scores`` unused)."""
     return opencv_essential(corr, K1, K2, "magsac", threshold_px, seed, max_iters=_iterations(max_iterations))
 

@@ -31,10 +31,13 @@ def poselib_essential(
     seed: int = 0,
     progressive: bool = False,
     options: dict | None = None,
+    refine_scale_px: float | None = None,
 ) -> PoseEstimate | None:
     """PoseLib LO-RANSAC on the relative pose (calibrated cameras, pixel threshold).
     ``progressive=True``: PROSAC sampling, the matches must come best first; ``options``:
-    more PoseLib RANSAC options (``min_iterations``, ``success_prob``...)."""
+    more PoseLib RANSAC options (``min_iterations``, ``success_prob``...); ``refine_scale_px``:
+    the Cauchy loss scale (pixels) of PoseLib's final refinement on the inliers (None: PoseLib's
+    own, half the threshold)."""
     import poselib
 
     if not enough_distinct_points(corr):
@@ -42,8 +45,9 @@ def poselib_essential(
     kp1 = denormalize_keypoints(corr[:, :2], K1)
     kp2 = denormalize_keypoints(corr[:, 2:4], K2)
     opts = {**_ransac_options(threshold_px, seed, progressive), **(options or {})}
+    bundle = {} if refine_scale_px is None else {"loss_scale": float(refine_scale_px)}
     try:
-        pose, info = poselib.estimate_relative_pose(kp1, kp2, poselib_camera(K1), poselib_camera(K2), opts)
+        pose, info = poselib.estimate_relative_pose(kp1, kp2, poselib_camera(K1), poselib_camera(K2), opts, bundle)
     except Exception:  # poselib raises plain RuntimeError / ValueError on degenerate input
         return None
     inl = np.asarray(info.get("inliers", []), bool)
@@ -85,13 +89,15 @@ def prosac_options(max_iterations: int | None = None) -> dict:
 
 
 @register_estimator("poselib")
-def _poselib_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None):
+def _poselib_estimator(
+    corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None, refine_scale_px=None
+):
     """PoseLib LO-RANSAC; with ``scores``, PROSAC: the matches are sampled best first
     (inliers are reported in the caller's order)."""
     if scores is None:
         cap = None if max_iterations is None else capped_iterations(POSELIB_ITERATIONS, max_iterations)
-        return poselib_essential(corr, K1, K2, threshold_px, seed, options=cap)
-    return poselib_prosac(corr, K1, K2, threshold_px, seed, scores, prosac_options(max_iterations))
+        return poselib_essential(corr, K1, K2, threshold_px, seed, options=cap, refine_scale_px=refine_scale_px)
+    return poselib_prosac(corr, K1, K2, threshold_px, seed, scores, prosac_options(max_iterations), refine_scale_px)
 
 
 def poselib_prosac(
@@ -102,10 +108,12 @@ def poselib_prosac(
     seed: int,
     scores: np.ndarray,
     options: dict | None = None,
+    refine_scale_px: float | None = None,
 ) -> PoseEstimate | None:
     """PoseLib with PROSAC sampling, best ``scores`` first; inliers in the caller's order."""
     order = _prosac_order(scores, len(corr))
-    est = poselib_essential(corr[order], K1, K2, threshold_px, seed, progressive=True, options=options)
+    est = poselib_essential(corr[order], K1, K2, threshold_px, seed, progressive=True, options=options,
+                            refine_scale_px=refine_scale_px)  # fmt: skip
     if est is not None:
         est.inliers = _in_caller_order(order, est.inliers)
     return est
@@ -194,7 +202,9 @@ def fundamental_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.
 
 
 @register_estimator("shared-focal")
-def _shared_focal_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None):
+def _shared_focal_estimator(
+    corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None, refine_scale_px=None
+):
     """:func:`shared_focal_pose` under the common signature: ``corr`` normalised with the
     prior ``K1`` / ``K2`` (their principal points are kept, the focal length is found)."""
     pts1, pts2 = denormalize_keypoints(corr[:, :2], K1), denormalize_keypoints(corr[:, 2:], K2)
@@ -202,7 +212,9 @@ def _shared_focal_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_n
 
 
 @register_estimator("fundamental")
-def _fundamental_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None):
+def _fundamental_estimator(
+    corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None, refine_scale_px=None
+):
     """:func:`fundamental_pose` under the common signature (F on pixels, then E with K1 / K2)."""
     pts1, pts2 = denormalize_keypoints(corr[:, :2], K1), denormalize_keypoints(corr[:, 2:], K2)
     return fundamental_pose(pts1, pts2, K1, K2, threshold_px, seed, scores, max_iterations)

@@ -2,14 +2,16 @@
 
 Every estimator is a function
 
-    estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None)
-        -> PoseEstimate | None
+    estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None,
+              refine_scale_px=None) -> PoseEstimate | None
 
 over normalised correspondences ``corr`` (N x 4), the two 3 x 3 intrinsics, an inlier
 threshold in **pixels**, a seed, and optionally the network's per-match ``scores``
 (logits, higher = more likely an inlier), its own essential matrix ``E_net`` and a cap on
 the RANSAC iterations (``max_iterations``; None: the estimator's own; unused without RANSAC and
-by the pure-rotation fallback, which keeps its own bound). It returns
+by the pure-rotation fallback, which keeps its own bound) and the robust loss scale in pixels of
+the final refinement on the inliers (``refine_scale_px``; None: the estimator's own; used by
+PoseLib's calibrated fit, whose own is half the threshold). It returns
 None on failure (too few points, degenerate sample, no solution). Estimators are found by
 name in :data:`ESTIMATORS` (:func:`estimate_pose` looks them up).
 
@@ -86,6 +88,7 @@ def estimate_pose(
     scores: np.ndarray | None = None,
     E_net: np.ndarray | None = None,
     max_iterations: int | None = None,
+    refine_scale_px: float | None = None,
 ) -> PoseEstimate | None:
     """Run the estimator registered as ``name`` (see the module docstring)."""
     if name not in ESTIMATORS:
@@ -102,6 +105,7 @@ def estimate_pose(
         scores=scores,
         E_net=E_net,
         max_iterations=max_iterations,
+        refine_scale_px=None if refine_scale_px is None else float(refine_scale_px),
     )
 
 

@@ -26,7 +26,9 @@ def rotation_from_rays(p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
 
 
 @register_estimator("rotation")
-def pure_rotation_estimator(corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None):
+def pure_rotation_estimator(
+    corr, K1, K2, threshold_px, seed=0, scores=None, E_net=None, max_iterations=None, refine_scale_px=None
+):
     """A pure rotation (no baseline): R by RANSAC over 2-point Procrustes samples, refit on
     the inliers (angular error under ``threshold_px / focal``). The fallback when no
     essential matrix fits, as for two photos from one viewpoint: ``t`` is undetermined and
