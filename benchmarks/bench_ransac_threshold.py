@@ -5,10 +5,13 @@ for every threshold: llha's default pose (``llha match --robust auto --ransac-th
 the user path, as ``llha eval``: ``evaluation.methods.run_user_mode``) and PoseLib on ratio-test matches at the
 same threshold T (the strongest classical baseline), over several RANSAC seeds (pair ``i``,
 seed ``s``: ``1000 * s + i``, as ``bench_postprocess.py``, so its 1 px rows are repeated here).
-Prints AUC@10 per set and the mean, one row per method and threshold.
+Prints AUC@10 per set and the mean, one row per method, threshold and refinement scale.
 
     python benchmarks/bench_ransac_threshold.py [--weights W] [--seeds 3] [--feature-cache DIR]
-        [--thresholds 0.5 0.75 1 1.5 2 3] [--descriptors rootsift]
+        [--thresholds 0.5 0.75 1 1.5 2 3] [--refine-scales half 0.25] [--descriptors rootsift]
+
+``--refine-scales``: the Cauchy loss scale (pixels) of PoseLib's final refinement on the inliers,
+for both sides (``llha match --refine-scale``); ``half``: PoseLib's own, half the threshold.
 
 ``--descriptors rootsift``: nearest neighbours and the ratio test on RootSIFT (the best classical
 configuration at 2000 keypoints); llha's row is then llha on RootSIFT candidates, not the default.
@@ -38,17 +41,25 @@ LLHA, RATIO = "llha --robust auto (default)", "PoseLib, ratio test"
 
 
 @single_threaded
-def llha_pose(rec, logits: np.ndarray, E_net: np.ndarray | None, threshold_px: float, seed: int):
-    """``llha match``'s pose on a record with its ground-truth K, at ``threshold_px``."""
-    config = MatcherConfig(robust="auto", ransac_threshold_px=threshold_px, seed=seed)
+def llha_pose(rec, logits: np.ndarray, E_net: np.ndarray | None, threshold_px: float, seed: int,
+              refine_scale_px: float | None = None):  # fmt: skip
+    """``llha match``'s pose on a record with its ground-truth K, at ``threshold_px`` (and
+    ``refine_scale_px``, None: PoseLib's own)."""
+    config = MatcherConfig(robust="auto", ransac_threshold_px=threshold_px, seed=seed, refine_scale_px=refine_scale_px)
     return run_user_mode(config, rec, logits, E_net)[0]
 
 
 @single_threaded
-def ratio_test_pose(rec, threshold_px: float, seed: int):
-    """PoseLib on the ratio test's matches at ``threshold_px``."""
+def ratio_test_pose(rec, threshold_px: float, seed: int, refine_scale_px: float | None = None):
+    """PoseLib on the ratio test's matches at ``threshold_px`` (and ``refine_scale_px``)."""
     keep = ratio_test(rec.side[:, 0])
-    return estimate_pose("poselib", rec.corr[keep].astype(np.float64), rec.K1, rec.K2, threshold_px, seed=seed)
+    return estimate_pose("poselib", rec.corr[keep].astype(np.float64), rec.K1, rec.K2, threshold_px, seed=seed,
+                         refine_scale_px=refine_scale_px)  # fmt: skip
+
+
+def refine_scale(text: str) -> float | None:
+    """``--refine-scales`` entry: ``half`` (PoseLib's own) or pixels."""
+    return None if text == "half" else float(text)
 
 
 def main() -> None:
@@ -57,6 +68,8 @@ def main() -> None:
     ap.add_argument("--realpairs", type=Path, default=REALPAIRS)
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--thresholds", type=float, nargs="+", default=[0.5, 0.75, 1.0, 1.5, 2.0, 3.0])
+    ap.add_argument("--refine-scales", type=refine_scale, nargs="+", default=[None],
+                    help="PoseLib's refinement loss scales, pixels, or half (its own: half the threshold)")  # fmt: skip
     ap.add_argument("--feature-cache", type=Path, default=None)
     ap.add_argument("--descriptors", choices=DESCRIPTOR_KINDS, default="sift")
     ap.add_argument("--max-keypoints", type=int, default=DEFAULT_MAX_KEYPOINTS)
@@ -66,18 +79,19 @@ def main() -> None:
     args = ap.parse_args()
     model = load_network(args.weights or default_weights_path())
     cache = FeatureCache(args.feature_cache, args.max_keypoints, descriptors=args.descriptors)
-    table: dict[tuple[str, float], dict[str, float]] = {}
+    variants = [(th, sc) for th in args.thresholds for sc in args.refine_scales]
+    table: dict[tuple[str, float, float | None], dict[str, float]] = {}
     for name, pairs in development_sets(args.realpairs, args.sets, args.max_pairs):
-        errs: dict[tuple[str, float], list[list]] = {}
+        errs: dict[tuple[str, float, float | None], list[list]] = {}
         for i, pair in enumerate(pairs):
             rec = record_from_gt_pair(pair, cache)
             logits, E_net = model.score(rec.corr, rec.side)
-            for th in args.thresholds:
+            for th, sc in variants:
                 for s in range(args.seeds):
                     seed = 1000 * s + i
-                    for who, est in ((LLHA, llha_pose(rec, logits, E_net, th, seed)),
-                                     (RATIO, ratio_test_pose(rec, th, seed))):  # fmt: skip
-                        errs.setdefault((who, th), [[] for _ in range(args.seeds)])[s].append(pose_error(est, rec))
+                    for who, est in ((LLHA, llha_pose(rec, logits, E_net, th, seed, sc)),
+                                     (RATIO, ratio_test_pose(rec, th, seed, sc))):  # fmt: skip
+                        errs.setdefault((who, th, sc), [[] for _ in range(args.seeds)])[s].append(pose_error(est, rec))
         for key, per_seed in errs.items():
             aucs = [pose_summary([e[0] for e in s], [e[1] for e in s])["AUC@10"] for s in per_seed]
             table.setdefault(key, {})[name] = float(np.mean(aucs))
@@ -85,14 +99,16 @@ def main() -> None:
     sets = [s for s in args.sets if any(s in row for row in table.values())]
     print(f"\nAUC@10 %, mean over {args.seeds} RANSAC seeds, {args.descriptors}, {args.max_keypoints} keypoints, "
           f"weights {args.weights or default_weights_path()}\n")  # fmt: skip
-    print("| method | threshold px | " + " | ".join(sets) + " | mean |")
-    print("|---|---|" + "---|" * (len(sets) + 1))
+    print("| method | threshold px | refinement scale px | " + " | ".join(sets) + " | mean |")
+    print("|---|---|---|" + "---|" * (len(sets) + 1))
     for who in (LLHA, RATIO):
-        for th in args.thresholds:
-            vals = [table[(who, th)][s] for s in sets]
-            print(f"| {who} | {th:g} | " + " | ".join(f"{x:.1f}" for x in vals) + f" | {np.mean(vals):.1f} |")
+        for th, sc in variants:
+            vals = [table[(who, th, sc)][s] for s in sets]
+            scale = f"{th / 2:g} (half)" if sc is None else f"{sc:g}"
+            print(f"| {who} | {th:g} | {scale} | " + " | ".join(f"{x:.1f}" for x in vals) + f" | {np.mean(vals):.1f} |")
     if args.json:
-        rows = [{"method": who, "threshold_px": th, "auc10": row} for (who, th), row in table.items()]
+        rows = [{"method": who, "threshold_px": th, "refine_scale_px": sc, "auc10": row}
+                for (who, th, sc), row in table.items()]  # fmt: skip
         args.json.write_text(json.dumps(rows, indent=1) + "\n")
 
 
