@@ -252,6 +252,7 @@ def report(rows: list[dict], args) -> None:
     shipped = load_verification_model()
     if shipped is not None:  # the shipped verdict on these rows, with the inlier floors a MatcherConfig can set
         c = np.array([shipped.confidence(x) for x in X])
+        print(f"  shipped confidence ROC-AUC {roc_auc(c, label):.3f} ({len(c)} pairs)")
         for name in budget_names:
             m = budgets == name
             for floor in (15, 30):

@@ -3,7 +3,18 @@ CLI can show them in ``--help`` without importing either)."""
 
 ROBUST_METHODS = ("auto", "none", "network", "ransac", "magsac", "poselib")  # ``llha match --robust``
 DEFAULT_ROBUST = "auto"  # PoseLib when installed, else MAGSAC (robust.resolve_robust)
-DEFAULT_RANSAC_THRESHOLD_PX = 1.0
+# The pose's inlier threshold and the Cauchy scale of PoseLib's final refinement on the inliers: a wide band
+# for the hypotheses and the inlier set, a tight loss for the fit (0.23; PoseLib's own scale is half the
+# threshold). All 684 development pairs, 3 seeds (benchmarks/ransac_threshold_0.23.txt): 1 px / 0.5 (before
+# 0.23) 61.2, 2 px / 0.25 61.8; the kitchen 32.8 -> 33.7, Middlebury 69.9 -> 69.2
+DEFAULT_RANSAC_THRESHOLD_PX = 2.0
+DEFAULT_REFINE_SCALE_PX = 0.25
+# OpenCV's RANSAC and MAGSAC have no separate refinement scale; at 2 px both lost about 4 AUC@10 points in a
+# one-run `llha eval` while 0.23 was made, so they keep the 1 px they were measured with. So do the fits
+# for pairs without intrinsics and the pure-rotation fallback: `--uncalibrated auto` at 2 px 42.5 against
+# 44.0 at 1 px (benchmarks/no_intrinsics_0.23.txt)
+OPENCV_RANSAC_THRESHOLD_PX = 1.0
+OTHER_FITS_THRESHOLD_PX = 1.0
 NO_RANSAC_SCALE_PX = 2.0  # the Cauchy / truncation scale of the no-RANSAC poses (--robust none)
 DEFAULT_MAX_KEYPOINTS = 2000
 # OpenCV SIFT's contrastThreshold: near zero, every image fills its keypoint budget (the strongest kept).
@@ -75,6 +86,10 @@ MAPPING_INLIER_LOGIT = 2.0
 # inliers with it 0.00% (98.2% of the correct pairs kept: benchmarks/mapping_verdict_0.12.txt); the GT
 # maps with it: README, mapping (0.13)
 MAPPING_MIN_VERIFIED_INLIERS = 30
+# Mapping keeps the pose settings its maps were measured with (1 px, PoseLib's own refinement scale): a
+# 2 px database was no better on the lounge and worse on the hall (benchmarks/mapping_0.10.txt)
+MAPPING_RANSAC_THRESHOLD_PX = 1.0
+MAPPING_REFINE_SCALE_PX = None
 # How --colmap-db writes a camera given without lens distortion (inline K, 3x3 K, EXIF or the prior):
 # "radial" as COLMAP's own extractor does, SIMPLE_RADIAL with k1 = 0 that its bundle adjustment refines
 # (fern's median rotation error vs GT 0.136 -> 0.058 deg, COLMAP's own 0.056: README, mapping);

@@ -19,11 +19,14 @@ from .defaults import (
     DEFAULT_DESCRIPTORS,
     DEFAULT_MAX_KEYPOINTS,
     DEFAULT_RANSAC_THRESHOLD_PX,
+    DEFAULT_REFINE_SCALE_PX,
     DEFAULT_ROBUST,
     DEFAULT_SIFT_CONTRAST,
     DESCRIPTOR_KINDS,
     MIN_MATCHES,
     NN_SEARCHES,
+    OPENCV_RANSAC_THRESHOLD_PX,
+    OTHER_FITS_THRESHOLD_PX,
     ROBUST_METHODS,
     UNCALIBRATED_MODELS,
 )
@@ -33,6 +36,15 @@ BACKENDS = ("auto", "numpy", "torch")
 MAX_SEED = 2**31 - 1  # OpenCV's and PoseLib's generators take a 32-bit seed
 DEVICE_KINDS = ("cpu", "cuda", "mps")
 MIN_FOCAL_FACTOR, MAX_FOCAL_FACTOR = 0.1, 20.0  # the plausible range EXIF focal lengths are held to
+
+
+def default_ransac_threshold_px(robust: str) -> float:
+    """The inlier threshold (pixels) a ``robust`` choice takes when none is given: PoseLib's
+    (``auto`` where it is installed, ``poselib``) :data:`~llha_cli.defaults.DEFAULT_RANSAC_THRESHOLD_PX`,
+    OpenCV's :data:`~llha_cli.defaults.OPENCV_RANSAC_THRESHOLD_PX` (the no-RANSAC modes use neither)."""
+    from .robust import resolve_robust
+
+    return DEFAULT_RANSAC_THRESHOLD_PX if resolve_robust(robust) == "poselib" else OPENCV_RANSAC_THRESHOLD_PX
 
 
 def check_device_name(device: str) -> None:
@@ -47,7 +59,8 @@ class MatcherConfig:
 
     ``weights``: a checkpoint path, None for ``$LLHA_WEIGHTS`` or the bundled one;
     ``keep_logit``: the network keeps a match when its logit is above it;
-    ``ransac_threshold_px``: the robust estimator's inlier threshold in pixels;
+    ``ransac_threshold_px``: the robust estimator's inlier threshold in pixels (None: the estimator's own,
+    :func:`default_ransac_threshold_px`, read as ``inlier_threshold_px``);
     ``robust``: one of :data:`~llha_cli.defaults.ROBUST_METHODS`; ``uncalibrated``: the
     model for pairs without intrinsics (:data:`~llha_cli.defaults.UNCALIBRATED_MODELS`);
     ``nn_search``: ``exact`` (brute force) or ``approximate`` (k-means cells,
@@ -62,11 +75,13 @@ class MatcherConfig:
     ``candidates``: which nearest-neighbour matches the network scores
     (:func:`~llha_cli.features.candidate_mask`; ``llha batch --colmap-db``: ``mutual-or-ratio``);
     ``refine_scale_px``: the Cauchy loss scale (pixels) of PoseLib's final refinement of the
-    calibrated pose on its inliers (None: PoseLib's own, half ``ransac_threshold_px``);
+    calibrated pose on its inliers (None: PoseLib's own, half ``ransac_threshold_px``;
+    ``llha batch --colmap-db``: :data:`~llha_cli.defaults.MAPPING_REFINE_SCALE_PX`, with
+    :data:`~llha_cli.defaults.MAPPING_RANSAC_THRESHOLD_PX`);
     ``descriptors``: what the nearest neighbours are searched on, ``sift`` or ``rootsift``
     (:func:`~llha_cli.features.describe`; the network was trained on SIFT's);
     ``min_verified_inliers``: a pair with fewer pose inliers is not verified, whatever its
-    confidence (None: 15, COLMAP's floor, under the learned verdict, 50 without it;
+    confidence (None: 30, :data:`~llha_cli.two_view.VERDICT_MIN_INLIERS`, under the learned verdict, 50 without it;
     ``llha batch --colmap-db``: :data:`~llha_cli.defaults.MAPPING_MIN_VERIFIED_INLIERS`).
     """
 
@@ -77,7 +92,7 @@ class MatcherConfig:
     max_size: int | None = None
     robust: str = DEFAULT_ROBUST
     keep_logit: float = 0.0
-    ransac_threshold_px: float = DEFAULT_RANSAC_THRESHOLD_PX
+    ransac_threshold_px: float | None = None
     seed: int = 0
     uncalibrated: str = "auto"
     nn_search: str = "exact"
@@ -87,7 +102,7 @@ class MatcherConfig:
     candidates: str = "all"
     min_verified_inliers: int | None = None
     descriptors: str = DEFAULT_DESCRIPTORS
-    refine_scale_px: float | None = None
+    refine_scale_px: float | None = DEFAULT_REFINE_SCALE_PX
 
     def __post_init__(self):
         if self.weights is not None:
@@ -131,7 +146,7 @@ class MatcherConfig:
             raise ConfigError(f"sift_contrast {self.sift_contrast!r}: must be a number between 0 and 1 (exclusive)")
         if not (isinstance(self.keep_logit, (int, float)) and math.isfinite(self.keep_logit)):
             raise ConfigError(f"keep_logit {self.keep_logit!r}: must be a finite number (a logit)")
-        if not (
+        if self.ransac_threshold_px is not None and not (
             isinstance(self.ransac_threshold_px, (int, float))
             and math.isfinite(self.ransac_threshold_px)
             and self.ransac_threshold_px > 0
@@ -149,6 +164,20 @@ class MatcherConfig:
 
             if not poselib_available():
                 raise ConfigError("robust method 'poselib' needs PoseLib, which is not installed: pip install poselib")
+
+    @property
+    def inlier_threshold_px(self) -> float:
+        """The calibrated pose's inlier threshold: ``ransac_threshold_px``, or when it is None the
+        ``robust`` estimator's own (:func:`default_ransac_threshold_px`)."""
+        if self.ransac_threshold_px is not None:
+            return float(self.ransac_threshold_px)
+        return default_ransac_threshold_px(self.robust)
+
+    @property
+    def other_fits_threshold_px(self) -> float:
+        """The threshold of the fits without intrinsics and of the pure-rotation fallback:
+        ``ransac_threshold_px``, or when it is None :data:`~llha_cli.defaults.OTHER_FITS_THRESHOLD_PX`."""
+        return OTHER_FITS_THRESHOLD_PX if self.ransac_threshold_px is None else float(self.ransac_threshold_px)
 
     @property
     def extraction(self) -> dict[str, Any]:

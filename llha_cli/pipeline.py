@@ -182,7 +182,7 @@ class Matcher:
     max_keypoints = property(lambda self: self.config.max_keypoints)
     max_size = property(lambda self: self.config.max_size)
     threshold = property(lambda self: self.config.keep_logit)
-    ransac_threshold_px = property(lambda self: self.config.ransac_threshold_px)
+    ransac_threshold_px = property(lambda self: self.config.inlier_threshold_px)
     seed = property(lambda self: self.config.seed)
     uncalibrated = property(lambda self: self.config.uncalibrated)
 

@@ -69,6 +69,16 @@ def uncalibrated_model(config: MatcherConfig, intr1: Intrinsics, intr2: Intrinsi
     return None if model == "prior" else model
 
 
+def calibrated_pose_settings(config: MatcherConfig, intr1: Intrinsics, intr2: Intrinsics) -> tuple[float, float | None]:
+    """(inlier threshold px, refinement scale px or None) of the calibrated fit: the config's, or for
+    a pair with only prior intrinsics (no K, no EXIF) the other fits' threshold and PoseLib's own
+    scale unless the config gives them (``--uncalibrated prior`` at 2 px / 0.25 scored 39.6 against
+    40.6 at 1 px, ``bench_no_intrinsics.py``)."""
+    if (intr1.source, intr2.source) != ("prior", "prior") or config.ransac_threshold_px is not None:
+        return config.inlier_threshold_px, config.refine_scale_px
+    return config.other_fits_threshold_px, None
+
+
 def trust_uncalibrated(config: MatcherConfig, model: str, est: PoseEstimate) -> bool:
     """``auto`` keeps a shared-focal fit only when it rotates at least
     :data:`~llha_cli.defaults.SHARED_FOCAL_MIN_ROTATION_DEG`: without rotation the focal
@@ -90,7 +100,7 @@ def uncalibrated_pose(
     """(estimate, intrinsics 1, intrinsics 2) of ``model`` (an estimator of the one
     registry) on matches normalised with the prior K's: the shared-focal fit reports the
     focal length it found as the intrinsics."""
-    est = estimate_pose(model, corr, intr1.K, intr2.K, config.ransac_threshold_px, config.seed, scores=scores,
+    est = estimate_pose(model, corr, intr1.K, intr2.K, config.other_fits_threshold_px, config.seed, scores=scores,
                         max_iterations=config.ransac_iterations)  # fmt: skip
     if model == "fundamental" or est is None:
         return est, intr1, intr2
@@ -138,17 +148,19 @@ def estimate_pair_pose(
                     intr1, intr2, method = u1, u2, f"poselib {model}"
             if est is None:
                 # PROSAC by logit: above uniform sampling of the same matches
-                # (benchmarks/bench_postprocess.py, the "uniform sampling" variant)
+                # (benchmarks/bench_postprocess.py, the "uniform sampling" variant). With prior
+                # intrinsics only, the settings E was measured with there (benchmarks/no_intrinsics_0.23.txt)
+                threshold, scale = calibrated_pose_settings(config, intr1, intr2)
                 est = estimate_pose(
                     estimator,
                     corr[kept],
                     intr1.K,
                     intr2.K,
-                    config.ransac_threshold_px,
+                    threshold,
                     config.seed,
                     scores=logits[kept],
                     max_iterations=config.ransac_iterations,
-                    refine_scale_px=config.refine_scale_px,
+                    refine_scale_px=scale,
                 )
         if est is not None:
             inliers = np.zeros(n, bool)
@@ -168,7 +180,7 @@ def estimate_pair_pose(
     if est is None:  # no essential matrix at all: two photos from one viewpoint fit a pure rotation
         kept = np.flatnonzero(network_inliers)
         sel = kept if len(kept) >= MIN_KEPT_FOR_RANSAC else np.arange(n)
-        est = estimate_pose("rotation", corr[sel], intr1.K, intr2.K, config.ransac_threshold_px, config.seed)
+        est = estimate_pose("rotation", corr[sel], intr1.K, intr2.K, config.other_fits_threshold_px, config.seed)
         if est is not None:
             inliers = np.zeros(n, bool)
             inliers[sel[est.inliers]] = True

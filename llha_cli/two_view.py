@@ -29,7 +29,11 @@ from .geometry import homogeneous, median, normalize_keypoints
 # different sets): at 50, 95% of the unrelated pairs are rejected and 98% of the
 # positives with a correct pose kept; at 15, none of the unrelated pairs is rejected.
 MIN_VERIFIED_INLIERS = 50
-COLMAP_MIN_INLIERS = 15  # COLMAP's min_num_inliers: the floor under the learned verdict too
+# The floor under the learned verdict (COLMAP's min_num_inliers is 15). At the 2 px default (0.23)
+# chance inliers are about twice 1 px's: with 15, 1.4% of the development negatives were verified, with
+# 30 none, and 97.9% of the correct positives both ways (benchmarks/verification_0.23.txt; at 1 px:
+# 0.6% / 0.0% and 97.8% / 97.1%)
+VERDICT_MIN_INLIERS = 30
 MAX_H_E_INLIER_RATIO = 0.8  # COLMAP's max_H_inlier_ratio
 MIN_TRIANGULATION_ANGLE_DEG = 1.0  # below it, t is noise (COLMAP's mapper uses 1.5 for initial pairs)
 
@@ -139,7 +143,7 @@ def classify_pair(
     M bool, the E inliers; ``threshold_px``: the homography's inlier threshold (COLMAP's
     default 4 px); ``R``, ``t``: the pose. The pair is not verified (``degenerate``) when
     it has fewer than ``min_verified_inliers`` inliers (None: :data:`MIN_VERIFIED_INLIERS`,
-    or :data:`COLMAP_MIN_INLIERS` under a learned verdict) or, with a learned ``confidence``
+    or :data:`VERDICT_MIN_INLIERS` under a learned verdict) or, with a learned ``confidence``
     (:mod:`llha_cli.verification`), when that is below ``min_confidence``."""
     inliers = np.asarray(inliers, bool)
     n_e = int(inliers.sum())
@@ -154,7 +158,7 @@ def classify_pair(
         angle = 0.0
     parallax = angle >= MIN_TRIANGULATION_ANGLE_DEG
     if min_verified_inliers is None:
-        min_verified_inliers = MIN_VERIFIED_INLIERS if confidence is None else COLMAP_MIN_INLIERS
+        min_verified_inliers = MIN_VERIFIED_INLIERS if confidence is None else VERDICT_MIN_INLIERS
     if confidence is not None and (confidence < min_confidence or n_e < min_verified_inliers):
         config = "degenerate"
         warning = (

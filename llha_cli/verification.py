@@ -12,10 +12,11 @@ on development positives (a pose error under 10 deg) and negatives (images of tw
 different scenes) at 2000 keypoints, and shipped with the package; its output is the pair's
 ``confidence`` (0-1) and ``verified`` is ``confidence >= threshold``. Without the model
 file the rule is the inlier count (:data:`~llha_cli.two_view.MIN_VERIFIED_INLIERS`). Under it, a
-floor on the inliers (``MatcherConfig.min_verified_inliers``; 30 for mapping, where 8000
-keypoints and the mapping candidates let look-alike pairs through the confidence alone:
-README, "Mapping", 0.13; a refit with the number of scored matches as a feature did not do
-better there).
+floor on the inliers (``MatcherConfig.min_verified_inliers``, 30 by default: for mapping since 0.13,
+where 8000 keypoints and the mapping candidates let look-alike pairs through the confidence alone,
+README, "Mapping", and a refit with the number of scored matches as a feature did not do better there;
+for pairs since 0.23, whose 2 px pose threshold leaves more chance inliers than the 1 px the model was
+fitted on, :data:`~llha_cli.two_view.VERDICT_MIN_INLIERS`).
 """
 
 from __future__ import annotations

@@ -242,6 +242,8 @@ def test_colmap_db_maps_by_default_and_reports_a_graph_that_falls_apart(run_cli,
     assert doc["settings"]["sift_contrast"] == 1e-5  # weak keypoints kept: they map better (bench_mapping.py)
     assert doc["settings"]["candidates"] == "mutual-or-ratio"  # MAPPING_CANDIDATES
     assert doc["settings"]["min_verified_inliers"] == 30  # MAPPING_MIN_VERIFIED_INLIERS
+    # the pose settings the maps were measured with: 1 px, PoseLib's own refinement scale
+    assert doc["settings"]["ransac_threshold_px"] == 1.0 and doc["settings"]["refine_scale_px"] is None
     assert doc["counts"]["matches"] < doc["counts"]["keypoints1"]  # not every NN match was scored
     assert [x for x in lines if x["status"] != "ok"] == [], proc.stderr
     assert "99_unrelated.png" in proc.stderr and "parts" in proc.stderr, proc.stderr
@@ -258,6 +260,7 @@ def test_colmap_db_maps_by_default_and_reports_a_graph_that_falls_apart(run_cli,
     assert settings2["max_keypoints"] == 2000 and settings2["ransac_iterations"] is None
     assert settings2["sift_contrast"] == 1e-5 and settings2["candidates"] == "all"
     assert settings2["min_verified_inliers"] is None  # the verdict's own floor
+    assert settings2["ransac_threshold_px"] == 2.0 and settings2["refine_scale_px"] == 0.25  # the pair defaults
     # the mapping iteration cap is PoseLib's: OpenCV's estimators keep their own
     out3 = tmp_path / "out3"
     run_cli("batch", five_pairs, "--out-dir", out3, "--weights", test_weights, "--colmap-db", tmp_path / "db3.db",

@@ -60,3 +60,14 @@ def test_the_public_configs_import_without_torch():
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_the_inlier_threshold_is_the_estimators_own_unless_given():
+    from llha_cli.robust import poselib_available
+
+    if poselib_available():
+        assert MatcherConfig().inlier_threshold_px == 2.0  # PoseLib: 2 px, refined at 0.25 px
+        assert MatcherConfig().refine_scale_px == 0.25
+    assert MatcherConfig(robust="magsac").inlier_threshold_px == 1.0  # OpenCV's keep 1 px
+    assert MatcherConfig().replace(robust="ransac").inlier_threshold_px == 1.0  # resolved when read, not stored
+    assert MatcherConfig(robust="magsac", ransac_threshold_px=3).inlier_threshold_px == 3.0

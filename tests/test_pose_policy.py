@@ -51,3 +51,16 @@ def test_no_pose_at_all_names_the_pair():
     K = Intrinsics(np.eye(3), "file", "test")
     with pytest.raises(PipelineError, match="a.jpg / b.jpg"):
         estimate_pair_pose(corr, np.zeros(20), None, K, K, MatcherConfig(robust="none"), "a.jpg / b.jpg")
+
+
+def test_pairs_with_only_prior_intrinsics_keep_the_1px_fit_unless_told():
+    from llha_cli.pose_policy import calibrated_pose_settings
+    from llha_cli.robust import poselib_available
+
+    given = Intrinsics(np.diag([500.0, 500.0, 1.0]), "file", "test")
+    prior = Intrinsics(np.diag([500.0, 500.0, 1.0]), "prior", "test")
+    config = MatcherConfig()
+    if poselib_available():
+        assert calibrated_pose_settings(config, given, given) == (2.0, 0.25)  # 0.23's calibrated default
+    assert calibrated_pose_settings(config, prior, prior) == (1.0, None)  # as measured without intrinsics
+    assert calibrated_pose_settings(config.replace(ransac_threshold_px=3.0), prior, prior) == (3.0, 0.25)

@@ -74,9 +74,9 @@ def test_few_inliers_is_degenerate():
 def test_a_confident_pair_with_fewer_inliers_than_the_floor_is_not_verified():
     p1, p2, inl, R, t = _pair_with_inliers(4, 20)
     verdict = {"confidence": 0.9, "min_confidence": 0.2}
-    assert classify_pair(p1, p2, inl, K, K, R, t, **verdict).verified  # COLMAP's floor of 15 under the verdict
-    g = classify_pair(p1, p2, inl, K, K, R, t, min_verified_inliers=30, **verdict)
+    g = classify_pair(p1, p2, inl, K, K, R, t, **verdict)  # the verdict's floor: 30 (VERDICT_MIN_INLIERS)
     assert not g.verified and g.config == "degenerate" and "20 inliers (at least 30 needed)" in g.warning
+    assert classify_pair(p1, p2, inl, K, K, R, t, min_verified_inliers=15, **verdict).verified  # COLMAP's 15
     assert not classify_pair(p1, p2, inl, K, K, R, t).verified  # no verdict: 50 inliers needed
 
 

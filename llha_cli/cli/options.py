@@ -21,6 +21,7 @@ from ..defaults import (
     DEFAULT_DESCRIPTORS,
     DEFAULT_MAX_KEYPOINTS,
     DEFAULT_RANSAC_THRESHOLD_PX,
+    DEFAULT_REFINE_SCALE_PX,
     DEFAULT_ROBUST,
     DEFAULT_SIFT_CONTRAST,
     DESCRIPTOR_KINDS,
@@ -30,8 +31,11 @@ from ..defaults import (
     MAPPING_MIN_VERIFIED_INLIERS,
     MAPPING_NN_SEARCH,
     MAPPING_RANSAC_ITERATIONS,
+    MAPPING_RANSAC_THRESHOLD_PX,
+    MAPPING_REFINE_SCALE_PX,
     MAPPING_UNCALIBRATED,
     NN_SEARCHES,
+    OPENCV_RANSAC_THRESHOLD_PX,
 )
 from ..errors import ConfigError
 from .common import BACKEND_HELP, K_HELP, ROBUST_HELP, UNCALIBRATED_HELP, WEIGHTS_HELP, check_weights_file, fail, warn
@@ -126,14 +130,21 @@ DeprecatedThreshold = Annotated[
     Optional[float], typer.Option("--threshold", hidden=True, help="Deprecated: --keep-logit.")
 ]
 RansacThreshold = Annotated[
-    float, typer.Option("--ransac-threshold", help="Robust estimator inlier threshold, pixels.")
+    Optional[float],
+    typer.Option(
+        "--ransac-threshold",
+        help=f"Robust estimator inlier threshold, pixels (default {DEFAULT_RANSAC_THRESHOLD_PX:g} for PoseLib, "
+        f"{OPENCV_RANSAC_THRESHOLD_PX:g} for OpenCV's ransac / magsac; {MAPPING_RANSAC_THRESHOLD_PX:g} for batch "
+        "--colmap-db).",
+        show_default=False,
+    ),
 ]
 RefineScale = Annotated[
     Optional[float],
     typer.Option(
         "--refine-scale",
-        help="Cauchy loss scale, pixels, of PoseLib's final refinement of the pose on its inliers (default: "
-        "PoseLib's own, half --ransac-threshold).",
+        help="Cauchy loss scale, pixels, of PoseLib's final refinement of the pose on its inliers (default "
+        f"{DEFAULT_REFINE_SCALE_PX:g}; for batch --colmap-db PoseLib's own, half --ransac-threshold).",
         show_default=False,
     ),
 ]
@@ -196,7 +207,7 @@ MATCHER_OPTIONS = (
     ("robust", Robust, DEFAULT_ROBUST),
     ("keep_logit", KeepLogit, 0.0),
     ("threshold", DeprecatedThreshold, None),
-    ("ransac_threshold", RansacThreshold, DEFAULT_RANSAC_THRESHOLD_PX),
+    ("ransac_threshold", RansacThreshold, None),
     ("refine_scale", RefineScale, None),
     ("ransac_iterations", RansacIterations, None),
     ("min_verified_inliers", MinVerifiedInliers, None),
@@ -247,6 +258,10 @@ def with_matcher_options(pose: bool = True, mapping: bool = False):
                 options["uncalibrated"] = MAPPING_UNCALIBRATED if maps else "auto"
             if options.get("ransac_iterations") is None and maps and options.get("robust") in ("auto", "poselib"):
                 options["ransac_iterations"] = MAPPING_RANSAC_ITERATIONS  # PoseLib's cap; OpenCV keeps its 1000
+            if options.get("ransac_threshold") is None and maps:  # else the estimator's own (MatcherConfig)
+                options["ransac_threshold"] = MAPPING_RANSAC_THRESHOLD_PX
+            if options.get("refine_scale") is None and "refine_scale" in names:
+                options["refine_scale"] = MAPPING_REFINE_SCALE_PX if maps else DEFAULT_REFINE_SCALE_PX
             if options.get("min_verified_inliers") is None and maps:
                 options["min_verified_inliers"] = MAPPING_MIN_VERIFIED_INLIERS
             return command(config=matcher_config(**options), **kwargs)
@@ -271,8 +286,8 @@ def matcher_config(
     robust: str = DEFAULT_ROBUST,
     keep_logit: float = 0.0,
     threshold: Optional[float] = None,
-    ransac_threshold: float = DEFAULT_RANSAC_THRESHOLD_PX,
-    refine_scale: Optional[float] = None,
+    ransac_threshold: Optional[float] = None,
+    refine_scale: Optional[float] = DEFAULT_REFINE_SCALE_PX,
     ransac_iterations: Optional[int] = None,
     min_verified_inliers: Optional[int] = None,
     seed: int = 0,
