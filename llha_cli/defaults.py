@@ -9,11 +9,10 @@ DEFAULT_ROBUST = "auto"  # PoseLib when installed, else MAGSAC (robust.resolve_r
 # 0.23) 61.2, 2 px / 0.25 61.8; the kitchen 32.8 -> 33.7, Middlebury 69.9 -> 69.2
 DEFAULT_RANSAC_THRESHOLD_PX = 2.0
 DEFAULT_REFINE_SCALE_PX = 0.25
-# OpenCV's RANSAC and MAGSAC have no separate refinement scale; at 2 px both lost about 4 AUC@10 points in a
-# one-run `llha eval` while 0.23 was made, so they keep the 1 px they were measured with. So do the fits
-# for pairs without intrinsics and the pure-rotation fallback: `--uncalibrated auto` at 2 px 42.5 against
-# 44.0 at 1 px (benchmarks/no_intrinsics_0.23.txt)
-OPENCV_RANSAC_THRESHOLD_PX = 1.0
+# Every other fit keeps the 1 px it was measured with: OpenCV's RANSAC and MAGSAC (no separate refinement
+# scale; at 2 px both lost about 4 AUC@10 points in a one-run `llha eval` while 0.23 was made), the fits
+# for pairs without intrinsics and the pure-rotation fallback (`--uncalibrated auto` at 2 px 42.5 against
+# 44.0 at 1 px: benchmarks/no_intrinsics_0.23.txt)
 OTHER_FITS_THRESHOLD_PX = 1.0
 NO_RANSAC_SCALE_PX = 2.0  # the Cauchy / truncation scale of the no-RANSAC poses (--robust none)
 DEFAULT_MAX_KEYPOINTS = 2000
@@ -45,7 +44,6 @@ MAPPING_NN_SEARCH = "approximate"
 CANDIDATE_RULES = ("all", "mutual-or-ratio")
 CANDIDATE_RATIO = 0.9
 MAPPING_CANDIDATES = "mutual-or-ratio"
-MAPPING_DESCRIPTORS = "sift"
 # Images without intrinsics: E with the prior focal length, so every pair of an image writes the same
 # camera (a per-pair shared-focal fit gave each pair its own, and the database refused them); COLMAP
 # refines the focal length. "prior" over "fundamental" by bench_mapping.py --no-prior (README, mapping)

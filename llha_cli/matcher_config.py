@@ -25,7 +25,6 @@ from .defaults import (
     DESCRIPTOR_KINDS,
     MIN_MATCHES,
     NN_SEARCHES,
-    OPENCV_RANSAC_THRESHOLD_PX,
     OTHER_FITS_THRESHOLD_PX,
     ROBUST_METHODS,
     UNCALIBRATED_MODELS,
@@ -41,10 +40,10 @@ MIN_FOCAL_FACTOR, MAX_FOCAL_FACTOR = 0.1, 20.0  # the plausible range EXIF focal
 def default_ransac_threshold_px(robust: str) -> float:
     """The inlier threshold (pixels) a ``robust`` choice takes when none is given: PoseLib's
     (``auto`` where it is installed, ``poselib``) :data:`~llha_cli.defaults.DEFAULT_RANSAC_THRESHOLD_PX`,
-    OpenCV's :data:`~llha_cli.defaults.OPENCV_RANSAC_THRESHOLD_PX` (the no-RANSAC modes use neither)."""
+    OpenCV's :data:`~llha_cli.defaults.OTHER_FITS_THRESHOLD_PX` (the no-RANSAC modes use neither)."""
     from .robust import resolve_robust
 
-    return DEFAULT_RANSAC_THRESHOLD_PX if resolve_robust(robust) == "poselib" else OPENCV_RANSAC_THRESHOLD_PX
+    return DEFAULT_RANSAC_THRESHOLD_PX if resolve_robust(robust) == "poselib" else OTHER_FITS_THRESHOLD_PX
 
 
 def check_device_name(device: str) -> None:

@@ -26,7 +26,6 @@ from ..defaults import (
     DEFAULT_SIFT_CONTRAST,
     DESCRIPTOR_KINDS,
     MAPPING_CANDIDATES,
-    MAPPING_DESCRIPTORS,
     MAPPING_MAX_KEYPOINTS,
     MAPPING_MIN_VERIFIED_INLIERS,
     MAPPING_NN_SEARCH,
@@ -35,7 +34,7 @@ from ..defaults import (
     MAPPING_REFINE_SCALE_PX,
     MAPPING_UNCALIBRATED,
     NN_SEARCHES,
-    OPENCV_RANSAC_THRESHOLD_PX,
+    OTHER_FITS_THRESHOLD_PX,
 )
 from ..errors import ConfigError
 from .common import BACKEND_HELP, K_HELP, ROBUST_HELP, UNCALIBRATED_HELP, WEIGHTS_HELP, check_weights_file, fail, warn
@@ -91,11 +90,11 @@ SiftContrast = Annotated[
     ),
 ]
 Descriptors = Annotated[
-    Optional[str],
+    str,
     typer.Option(
         "--descriptors",
         help=f"What nearest neighbours are searched on: {' or '.join(DESCRIPTOR_KINDS)} (L1-normalised, square "
-        f"root). Default {DEFAULT_DESCRIPTORS}; {MAPPING_DESCRIPTORS} for batch --colmap-db.",
+        f"root). Default {DEFAULT_DESCRIPTORS}, for batch --colmap-db too.",
         show_default=False,
     ),
 ]
@@ -134,7 +133,7 @@ RansacThreshold = Annotated[
     typer.Option(
         "--ransac-threshold",
         help=f"Robust estimator inlier threshold, pixels (default {DEFAULT_RANSAC_THRESHOLD_PX:g} for PoseLib, "
-        f"{OPENCV_RANSAC_THRESHOLD_PX:g} for OpenCV's ransac / magsac; {MAPPING_RANSAC_THRESHOLD_PX:g} for batch "
+        f"{OTHER_FITS_THRESHOLD_PX:g} for OpenCV's ransac / magsac; {MAPPING_RANSAC_THRESHOLD_PX:g} for batch "
         "--colmap-db).",
         show_default=False,
     ),
@@ -201,7 +200,7 @@ MATCHER_OPTIONS = (
     ("max_keypoints", MaxKeypoints, None),
     ("max_size", MaxSize, None),
     ("sift_contrast", SiftContrast, DEFAULT_SIFT_CONTRAST),
-    ("descriptors", Descriptors, None),
+    ("descriptors", Descriptors, DEFAULT_DESCRIPTORS),
     ("nn_search", NnSearch, None),
     ("candidates", Candidates, None),
     ("robust", Robust, DEFAULT_ROBUST),
@@ -223,12 +222,12 @@ def with_matcher_options(pose: bool = True, mapping: bool = False):
     :class:`~llha_cli.matcher_config.MatcherConfig` (a bad value is a one-line failure
     before the command body runs). With ``mapping`` (``llha batch``), a run that writes
     ``--colmap-db`` (a map is wanted) takes the mapping defaults for the options not given:
-    :data:`MAPPING_MAX_KEYPOINTS`, :data:`MAPPING_DESCRIPTORS`, :data:`MAPPING_NN_SEARCH`, :data:`MAPPING_CANDIDATES`,
-    :data:`MAPPING_UNCALIBRATED`, :data:`MAPPING_RANSAC_ITERATIONS` and
-    :data:`MAPPING_MIN_VERIFIED_INLIERS`; every other run :data:`DEFAULT_MAX_KEYPOINTS`, the
-    exact search, every candidate, ``auto``, the estimator's own iterations and the verdict's
-    own inlier floor (so ``llha match --colmap-db`` gives the same pair result as
-    without it)."""
+    :data:`MAPPING_MAX_KEYPOINTS`, :data:`MAPPING_NN_SEARCH`, :data:`MAPPING_CANDIDATES`,
+    :data:`MAPPING_UNCALIBRATED`, :data:`MAPPING_RANSAC_ITERATIONS`, :data:`MAPPING_RANSAC_THRESHOLD_PX`,
+    :data:`MAPPING_REFINE_SCALE_PX` and :data:`MAPPING_MIN_VERIFIED_INLIERS`; every other run
+    :data:`DEFAULT_MAX_KEYPOINTS`, the exact search, every candidate, ``auto``, the estimator's own
+    iterations and threshold, :data:`DEFAULT_REFINE_SCALE_PX` and the verdict's own inlier floor
+    (so ``llha match --colmap-db`` gives the same pair result as without it)."""
     added = [
         inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation)
         for name, annotation, default in MATCHER_OPTIONS
@@ -248,8 +247,6 @@ def with_matcher_options(pose: bool = True, mapping: bool = False):
             maps = mapping and bool(kwargs.get("colmap_db"))
             if options.get("max_keypoints") is None:
                 options["max_keypoints"] = MAPPING_MAX_KEYPOINTS if maps else DEFAULT_MAX_KEYPOINTS
-            if options.get("descriptors") is None:
-                options["descriptors"] = MAPPING_DESCRIPTORS if maps else DEFAULT_DESCRIPTORS
             if options.get("candidates") is None:
                 options["candidates"] = MAPPING_CANDIDATES if maps else "all"
             if options.get("nn_search") is None:
