@@ -38,6 +38,7 @@ from devsets import REALPAIRS, SETS, development_sets
 
 from llha_cli.checkpoint import default_weights_path, load_network
 from llha_cli.data.realpairs import record_from_gt_pair
+from llha_cli.data.records import network_side
 from llha_cli.defaults import DEFAULT_MAX_KEYPOINTS
 from llha_cli.evaluation.methods import PIXEL_THRESHOLD, pose_error, run_method
 from llha_cli.evaluation.metrics import pose_summary
@@ -98,7 +99,7 @@ def main() -> None:
         anatomy = []  # per pair: right?, kept, kept false, kept true, inliers, inliers false, inliers true
         for i, pair in enumerate(pairs):
             rec = record_from_gt_pair(pair, cache)
-            logits, E_net = model.score(rec.corr, rec.side)
+            logits, E_net = model.score(rec.corr, network_side(rec, model.config.side_channels))
             corr = rec.corr.astype(np.float64)
             for seed in range(args.seeds):
                 est = run_method("llha:auto", rec, logits, E_net, seed=1000 * seed + i)[0]

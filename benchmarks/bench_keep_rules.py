@@ -33,6 +33,7 @@ from bench_frontier import ROOT, SETS, print_variant_table, seed_mean_auc
 
 from llha_cli.checkpoint import default_weights_path, load_network
 from llha_cli.data.realpairs import read_pairs_jsonl, record_from_gt_pair
+from llha_cli.data.records import network_side
 from llha_cli.evaluation.methods import pose_error, run_method
 from llha_cli.feature_cache import FeatureCache
 from llha_cli.features import RATIO_TEST_THRESHOLD, root_sift
@@ -115,7 +116,7 @@ def main() -> None:
         errors: dict[str, dict[int, list[float]]] = {}
         for pair in gt:
             rec = record_from_gt_pair(pair, cache)
-            logits, E = model.score(rec.corr, rec.side)
+            logits, E = model.score(rec.corr, network_side(rec, model.config.side_channels))
             logits = np.asarray(logits, np.float64)
             rs_corr = rootsift_ratio_corr(cache.get(pair.image1), cache.get(pair.image2), pair.K1, pair.K2)
             corr = rec.corr.astype(np.float64)

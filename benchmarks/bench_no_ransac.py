@@ -19,6 +19,7 @@ import numpy as np
 
 from llha_cli.checkpoint import default_weights_path, load_network
 from llha_cli.data.realpairs import read_pairs_jsonl, record_from_gt_pair
+from llha_cli.data.records import network_side
 from llha_cli.evaluation.methods import pose_error, run_method
 from llha_cli.evaluation.metrics import pose_auc
 from llha_cli.feature_cache import FeatureCache
@@ -51,7 +52,7 @@ def main() -> None:
     table = {n: [] for n in names}
     for s in args.sets:
         records = [record_from_gt_pair(p, cache) for p in read_pairs_jsonl(ROOT / s / "pairs.jsonl")]
-        scored = [model.score(r.corr, r.side) for r in records]
+        scored = [model.score(r.corr, network_side(r, model.config.side_channels)) for r in records]
         for name in names:
             errors, t0 = [], time.perf_counter()
             for i, (rec, (logits, E)) in enumerate(zip(records, scored)):

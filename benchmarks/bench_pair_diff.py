@@ -18,6 +18,7 @@ from bench_frontier import ROOT
 
 from llha_cli.checkpoint import load_network
 from llha_cli.data.realpairs import read_pairs_jsonl, record_from_gt_pair
+from llha_cli.data.records import network_side
 from llha_cli.defaults import DEFAULT_MAX_KEYPOINTS
 from llha_cli.evaluation.methods import pose_error, run_method
 from llha_cli.feature_cache import FeatureCache
@@ -41,7 +42,7 @@ def main() -> None:
     for k, weights in enumerate(args.weights):
         net = load_network(weights)
         for i, rec in enumerate(recs):
-            logits, E = net.score(rec.corr, rec.side)
+            logits, E = net.score(rec.corr, network_side(rec, net.config.side_channels))
             kept[k, i] = int((logits > 0).sum())
             for s in range(args.seeds):
                 est = run_method("llha:auto", rec, logits, E, seed=1000 * s + i)[0]

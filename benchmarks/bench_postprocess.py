@@ -25,6 +25,7 @@ import numpy as np
 
 from llha_cli.checkpoint import default_weights_path, load_network
 from llha_cli.data.realpairs import read_pairs_jsonl, record_from_gt_pair
+from llha_cli.data.records import network_side
 from llha_cli.defaults import CANDIDATE_RATIO, CANDIDATE_RULES, DEFAULT_MAX_KEYPOINTS, DESCRIPTOR_KINDS
 from llha_cli.evaluation.methods import PIXEL_THRESHOLD, pose_error, run_method
 from llha_cli.evaluation.metrics import pose_summary
@@ -97,7 +98,7 @@ def main():
         for i, rec in enumerate(recs):
             if args.max_pairs and i >= args.max_pairs:
                 break
-            logits, E_net = model.score(rec.corr, rec.side)
+            logits, E_net = model.score(rec.corr, network_side(rec, model.config.side_channels))
             corr = rec.corr.astype(np.float64)
             for v, (mask, method, scores) in variants(rec, logits).items():
                 if args.only and not any(o in v for o in args.only):

@@ -28,6 +28,7 @@ from devsets import REALPAIRS, SETS, development_sets
 
 from llha_cli.checkpoint import default_weights_path, load_network
 from llha_cli.data.realpairs import record_from_gt_pair
+from llha_cli.data.records import network_side
 from llha_cli.defaults import DEFAULT_MAX_KEYPOINTS, DESCRIPTOR_KINDS
 from llha_cli.evaluation.methods import pose_error, run_user_mode
 from llha_cli.evaluation.metrics import pose_summary
@@ -85,7 +86,7 @@ def main() -> None:
         errs: dict[tuple[str, float, float | None], list[list]] = {}
         for i, pair in enumerate(pairs):
             rec = record_from_gt_pair(pair, cache)
-            logits, E_net = model.score(rec.corr, rec.side)
+            logits, E_net = model.score(rec.corr, network_side(rec, model.config.side_channels))
             for th, sc in variants:
                 for s in range(args.seeds):
                     seed = 1000 * s + i

@@ -13,6 +13,8 @@ scale ``--scale`` px, ``robust.no_ransac._poselib_refine``):
 - ``kept, weighted``: the same, a match counted ``1 + floor(min(logit, 3))`` times (weights 1-4:
   PoseLib's refinement takes no weights, so a weight is a repeat);
 - ``inliers, weighted``: only the default pose's inliers, weighted the same way;
+- ``guided``: every candidate, kept or not, within ``--guided-px`` px (Sampson) of the default pose,
+  each once (the true matches the network dropped, found by the pose instead of by the scores);
 - ``poselib ratio``: PoseLib on ratio-test matches, the classical reference.
 
 AUC@10 (%) per development set of ``../shared/data/realpairs``, mean over RANSAC seeds.
@@ -29,8 +31,10 @@ from bench_frontier import SETS, development_sets, print_variant_table, seed_mea
 
 from llha_cli.checkpoint import default_weights_path, load_network
 from llha_cli.data.realpairs import record_from_gt_pair
+from llha_cli.data.records import network_side
 from llha_cli.evaluation.methods import pose_error, run_method
 from llha_cli.feature_cache import FeatureCache
+from llha_cli.geometry import sampson_distance_px
 from llha_cli.robust.no_ransac import _poselib_refine
 from llha_cli.robust.registry import PoseEstimate
 
@@ -57,6 +61,7 @@ def main() -> None:
     ap.add_argument("--sets", nargs="+", default=list(SETS))
     ap.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per set (evenly spaced)")
     ap.add_argument("--scale", type=float, default=1.0, help="the Cauchy loss scale in pixels")
+    ap.add_argument("--guided-px", type=float, default=2.0, help="the guided variant's band around the pose")
     args = ap.parse_args()
     weights = args.weights or default_weights_path()
     model = load_network(weights, backend="numpy")
@@ -69,7 +74,7 @@ def main() -> None:
         errors: dict[str, dict[int, list[float]]] = {}
         for pair in gt:
             rec = record_from_gt_pair(pair, cache)
-            raw, E = model.score(rec.corr, rec.side)
+            raw, E = model.score(rec.corr, network_side(rec, model.config.side_channels))
             logits = np.asarray(raw, np.float64)
             kept, ones, reps = logits > 0, np.ones(len(logits), int), score_repeats(logits)
             for seed in args.seeds:
@@ -79,8 +84,10 @@ def main() -> None:
                     poses["kept"] = refine(rec, est, kept, ones, args.scale)
                     poses["kept, weighted"] = refine(rec, est, kept, reps, args.scale)
                     poses["inliers, weighted"] = refine(rec, est, est.inliers & kept, reps, args.scale)
+                    near = sampson_distance_px(rec.corr.astype(np.float64), est.E, rec.K1, rec.K2) < args.guided_px
+                    poses["guided"] = refine(rec, est, near, ones, args.scale)
                 else:
-                    poses.update({"kept": None, "kept, weighted": None, "inliers, weighted": None})
+                    poses.update({"kept": None, "kept, weighted": None, "inliers, weighted": None, "guided": None})
                 poses["poselib ratio"] = run_method("poselib", rec, None, None, seed=seed)[0]
                 for name, p in poses.items():
                     errors.setdefault(name, {}).setdefault(seed, []).append(max(pose_error(p, rec)[:2]))

@@ -21,6 +21,7 @@ from devsets import REALPAIRS, SETS, development_sets
 
 from llha_cli.checkpoint import default_weights_path, load_network
 from llha_cli.data.realpairs import record_from_gt_pair
+from llha_cli.data.records import network_side
 from llha_cli.defaults import DEFAULT_MAX_KEYPOINTS
 from llha_cli.feature_cache import FeatureCache
 from llha_cli.features import ratio_test
@@ -59,7 +60,7 @@ def main() -> None:
         llha, ratio = [], []
         for i, pair in enumerate(pairs):
             rec = record_from_gt_pair(pair, cache)
-            logits, E_net = model.score(rec.corr, rec.side)
+            logits, E_net = model.score(rec.corr, network_side(rec, model.config.side_channels))
             est = llha_pose(rec, logits, E_net, 1.0, i)
             llha.append(residual_scale(est, rec.corr[logits > 0], rec.K1, rec.K2))
             keep = ratio_test(rec.side[:, 0])

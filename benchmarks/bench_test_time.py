@@ -38,7 +38,7 @@ from bench_frontier import SETS, development_sets, print_variant_table, seed_mea
 from bench_keep_rules import FAIL_DEG, poselib, rootsift_ratio_corr
 
 from llha_cli.checkpoint import default_weights_path, load_network
-from llha_cli.data.records import make_record
+from llha_cli.data.records import make_record, network_side
 from llha_cli.evaluation.methods import pose_error, run_method
 from llha_cli.feature_cache import FeatureCache
 from llha_cli.features import candidate_mask, match_nearest_neighbour, ratio_test
@@ -84,7 +84,7 @@ def pair_variants(pair, cache: FeatureCache, models: list) -> dict:
         out["ensemble"] = (rec, np.mean([l12] + [logits_of(m, c12, m12.side_info()) for m in models[1:]], 0), E)
     sub = candidate_mask(m12.ratio, m12.mutual, "mutual-or-ratio")
     rec_c = make_record(c12[sub], m12.side_info()[sub], pair.R, pair.t, pair.K1, pair.K2)
-    raw_c, E_c = main.score(rec_c.corr, rec_c.side)
+    raw_c, E_c = main.score(rec_c.corr, network_side(rec_c, main.config.side_channels))
     out["candidates mutual-or-ratio"] = (rec_c, np.asarray(raw_c, np.float64), np.asarray(E_c, np.float64))
     return out
 

@@ -15,7 +15,10 @@ CLUSTER_IN_EPS = 1e-3  # the instance norms of DiffPool / DiffUnpool / OAFilter 
 
 # "ratio+mutual+frame" adds each match's keypoint frame change (log2 scale ratio, cos and sin of
 # the orientation change; llha_cli.features.keypoint_frame_change): 0.18, data version 3
-SIDE_INFO_CHANNELS = {"none": 0, "ratio": 1, "ratio+mutual": 2, "ratio+mutual+frame": 5}
+# each option reads the first columns of :func:`llha_cli.features.side_information`; "prior" adds the
+# candidates' distance to the ratio-test pipeline's pose (llha_cli.prior_pose)
+PRIOR_COLUMN = 5  # side_information's column of the prior pose's residual
+SIDE_INFO_CHANNELS = {"none": 0, "ratio": 1, "ratio+mutual": 2, "ratio+mutual+frame": 5, "ratio+mutual+frame+prior": 6}
 
 
 @dataclass(frozen=True)
@@ -38,7 +41,7 @@ class LLHAConfig:
     ha_squeeze: int = 16
     att_sigmoid: bool = True
     global_pool: Literal["mean", "max"] = "mean"
-    side_info: Literal["none", "ratio", "ratio+mutual", "ratio+mutual+frame"] = "none"
+    side_info: Literal["none", "ratio", "ratio+mutual", "ratio+mutual+frame", "ratio+mutual+frame+prior"] = "none"
     eight_point_dtype: Literal["float32", "float64"] = "float64"
     # The fed-back residual is clamped here (normalised units, 1e-4 is the inlier
     # threshold): beyond it every match is an outlier, and unbounded values make the
@@ -58,6 +61,11 @@ class LLHAConfig:
     @property
     def side_channels(self) -> int:
         return SIDE_INFO_CHANNELS[self.side_info]
+
+    @property
+    def reads_prior(self) -> bool:
+        """Whether the network reads the prior pose's residual (:mod:`llha_cli.prior_pose`)."""
+        return self.side_channels > PRIOR_COLUMN
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

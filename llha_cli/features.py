@@ -75,16 +75,20 @@ def keypoint_frame_change(scale_angle1: np.ndarray, scale_angle2: np.ndarray) ->
     return np.stack([log_ratio, np.cos(turn), np.sin(turn)], 1).astype(np.float32)
 
 
-def side_information(matches: Matches, scale_angle1=None, scale_angle2=None) -> np.ndarray:
+def side_information(matches: Matches, scale_angle1=None, scale_angle2=None, prior=None) -> np.ndarray:
     """The network's side channels of ``matches``: M x 2 (ratio, mutual), and with both
     images' ``scale_angle`` (N1 x 2, N2 x 2, as in :class:`Features`) M x 5, the frame
-    change (:func:`keypoint_frame_change`) after them. A model reads the first
+    change (:func:`keypoint_frame_change`) after them; with ``prior`` (M, the prior pose's
+    residual, :func:`llha_cli.prior_pose.prior_residual`) too, M x 6. A model reads the first
     ``config.side_channels`` columns, so every checkpoint takes the wider array."""
     side = matches.side_info()
     if scale_angle1 is None or scale_angle2 is None:
+        if prior is not None:
+            raise ValueError("the prior pose's column follows the keypoint frame change: pass the scale_angle arrays")
         return side
     frames = keypoint_frame_change(scale_angle1[matches.idx1], scale_angle2[matches.idx2])
-    return np.concatenate([side, frames], 1)
+    parts = [side, frames] + ([np.asarray(prior, np.float32).reshape(-1, 1)] if prior is not None else [])
+    return np.concatenate(parts, 1)
 
 
 def candidate_mask(ratio: np.ndarray, mutual: np.ndarray, rule: str = "all") -> np.ndarray:

@@ -44,6 +44,7 @@ from .images import LoadedImage
 from .matcher_config import MatcherConfig
 from .nn_index import build_cell_index, match_nearest_neighbour_cells
 from .pose_policy import estimate_pair_pose, reported_method
+from .prior_pose import prior_residual
 from .registration import RegistrationResult, register_scored
 from .scoring import ImageFeatures, PairResult, ScoredMatches, pair_fields, stage_timings
 from .threads import find_blas_libraries, single_threaded
@@ -269,7 +270,8 @@ class Matcher:
         if not np.all(np.isfinite(corr)):
             raise PipelineError(f"{pair}: undistortion gave non-finite points (check the distortion coefficients)")
         t0 = time.perf_counter()
-        logits, E_net = self.model.score(corr, side_information(nn, f1.scale_angle, f2.scale_angle))
+        prior = prior_residual(corr, nn.ratio, intr1.K, intr2.K) if self.model.config.reads_prior else None
+        logits, E_net = self.model.score(corr, side_information(nn, f1.scale_angle, f2.scale_angle, prior))
         return ScoredMatches(nn, pts1, pts2, corr, logits, E_net, t_match, time.perf_counter() - t0)
 
     @single_threaded

@@ -80,24 +80,25 @@ def test_numpy_forward_reads_a_grown_checkpoint(tmp_path):
     assert np.abs(E - E_want).max() < 1e-6
 
 
-@pytest.mark.parametrize("stages", [2, 3])
-def test_added_side_channels_start_unread(stages):
-    # ratio + mutual -> + the keypoint frame change (0.18): the new inputs reach every stage's
-    # input conv through zero weights, so the function is v4's whatever the new inputs say
+@pytest.mark.parametrize("stages,side_info", [(2, "ratio+mutual+frame"), (3, "ratio+mutual+frame"),
+                                              (2, "ratio+mutual+frame+prior")])  # fmt: skip
+def test_added_side_channels_start_unread(stages, side_info):
+    # ratio + mutual -> + the keypoint frame change (0.18), + the prior pose (0.24): the new inputs
+    # reach every stage's input conv through zero weights, so the function is v4's whatever they say
     source = _trained_like("tiny", side_info="ratio+mutual")
-    target = dataclasses.replace(source.config, side_info="ratio+mutual+frame", stages=stages)
-    assert can_grow(source.config, target) and "side_info ratio+mutual -> ratio+mutual+frame" in describe_growth(
+    target = dataclasses.replace(source.config, side_info=side_info, stages=stages)
+    assert can_grow(source.config, target) and f"side_info ratio+mutual -> {side_info}" in describe_growth(
         source.config, target
     )
     grown = grow_model(source, target).eval()
     corr, side = _inputs()
-    frames = torch.randn(*side.shape[:2], 3, generator=torch.Generator().manual_seed(2))
+    frames = torch.randn(*side.shape[:2], target.side_channels - 2, generator=torch.Generator().manual_seed(2))
     with torch.no_grad():
         a, b = source(corr, side), grown(corr, torch.cat([side, frames], 2))
     assert torch.allclose(a["logits"], b["logits"], atol=1e-5) and torch.allclose(a["E"], b["E"], atol=1e-6)
     out = grown.train()(corr, torch.cat([side, frames], 2))
     out["logits"].square().mean().backward()
-    assert float(grown.stages[0].conv_in.weight.grad[:, 6:9].abs().sum()) > 0  # the new channels learn
+    assert float(grown.stages[0].conv_in.weight.grad[:, 6:].abs().sum()) > 0  # the new channels learn
     assert "shallower" in growth_problem(target, source.config)  # side channels are not taken away
 
 

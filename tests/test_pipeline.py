@@ -179,3 +179,23 @@ def test_json_document_reads_back_to_the_results_arrays(corner_result, tmp_path)
 def test_pairs_of_intrinsics_parse_once():
     K = load_intrinsics("400,400,239.5,179.5")
     assert load_intrinsics(K) is K
+
+
+def test_a_model_reading_the_prior_pose_gets_it(tmp_path, corner_pair, monkeypatch):
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("poselib")
+    import llha_cli.pipeline as pipeline
+    from llha_cli.checkpoint import save_model
+    from llha_cli.model import build_model
+
+    torch.manual_seed(0)
+    weights = save_model(build_model("tiny", side_info="ratio+mutual+frame+prior"), tmp_path / "p.safetensors",
+                         recipe="test")  # fmt: skip
+    calls = []
+    real = pipeline.prior_residual
+    monkeypatch.setattr(pipeline, "prior_residual", lambda *a: calls.append(len(a[0])) or real(*a))
+    m = Matcher(weights, threshold=-1e9, max_keypoints=1000)
+    a = m.match(corner_pair["a"], corner_pair["b"], corner_pair["K"])
+    b = m.match(corner_pair["a"], corner_pair["b"], corner_pair["K"])
+    assert calls == [len(a.matches)] * 2  # every candidate measured against the prior pose
+    assert np.array_equal(a.scores, b.scores) and np.array_equal(a.E, b.E)

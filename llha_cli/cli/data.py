@@ -1,4 +1,4 @@
-"""``llha data build`` and ``llha data stats``: training datasets."""
+"""``llha data build``, ``llha data prior`` and ``llha data stats``: training datasets."""
 
 from __future__ import annotations
 
@@ -104,6 +104,29 @@ def data_build(
                     log=lambda line: prog.console.print(line, highlight=False, soft_wrap=True),
                 )
     except (ValueError, OSError, RuntimeError) as e:  # RuntimeError: pycolmap
+        fail(str(e))
+    print(json.dumps(statistics_of(out), indent=1))
+
+
+@data_app.command("prior")
+def data_prior(
+    src: Path = typer.Argument(..., help="A dataset folder built by `llha data build` (data version 3)."),
+    out: Path = typer.Option(..., "--out", help="The copy's folder (resumable: finished shards are kept)."),
+    false_prior: bool = typer.Option(
+        False, help="Also the residual under the false ratio-test matches' pose (for `llha train --prior-swap`)."
+    ),
+):
+    """Copy a dataset with the prior pose's residual as a side channel (for side_info ...+prior)."""
+    if not src.is_dir():
+        fail(f"{src}: not a dataset folder")
+    from ..data.build import add_prior_residuals, statistics_of
+
+    try:
+        with progress_bar("prior pose") as prog:
+            task = prog.add_task("prior pose", total=None)
+            add_prior_residuals(src, out, progress=lambda: prog.advance(task),
+                                set_total=lambda n: prog.update(task, total=n), false_prior=false_prior)  # fmt: skip
+    except (ValueError, OSError) as e:
         fail(str(e))
     print(json.dumps(statistics_of(out), indent=1))
 

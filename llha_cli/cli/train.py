@@ -37,8 +37,8 @@ def train(
     ),
     side_info: Optional[str] = typer.Option(
         None,
-        help="Override: none, ratio, ratio+mutual, ratio+mutual+frame (a checkpoint with fewer side "
-        "channels as --init is grown: the new ones start at zero weights).",
+        help="Override: none, ratio, ratio+mutual, ratio+mutual+frame, ratio+mutual+frame+prior (a checkpoint "
+        "with fewer side channels as --init is grown: the new ones start at zero weights).",
     ),
     stages: Optional[int] = typer.Option(
         None,
@@ -58,6 +58,11 @@ def train(
     ),
     precision_weight: Optional[float] = typer.Option(
         None, help="Weight of the loss on the precision of the kept set, logit > 0 (0: off)."
+    ),
+    prior_swap: Optional[float] = typer.Option(
+        None,
+        help="Fraction of pairs trained with the false matches' prior pose (data from `llha data prior "
+        "--false-prior`; side_info ...+prior).",
     ),
     lr: Optional[float] = typer.Option(None, help="Adam learning rate."),
     lr_decay_at: Optional[float] = typer.Option(
@@ -115,6 +120,7 @@ def train(
             rank_weight=rank_weight,
             distill_weight=distill_weight,
             precision_weight=precision_weight,
+            prior_swap=prior_swap,
             profile=profile,
             lr=lr,
             lr_decay_at=lr_decay_at,
@@ -135,7 +141,7 @@ def train(
             fail(f"--init {init}: {e}")
         if problem:
             fail(f"--init {init}: cannot start from it: {problem}")
-    from ..data.records import load_cache, side_channels_problem
+    from ..data.records import FALSE_PRIOR_COLUMN, load_cache, side_channels_problem
     from ..feature_cache import FeatureCache
 
     try:
@@ -148,10 +154,15 @@ def train(
             val_cache,
             log=lambda line: err().print(line, highlight=False),
             candidates=cfg.candidates,
+            prior=cfg.model_config().reads_prior,
         )
     except (FileNotFoundError, ValueError, OSError) as e:
         fail(str(e))
     side_channels = cfg.model_config().side_channels
+    if cfg.prior_swap > 0:
+        if not cfg.model_config().reads_prior:
+            fail("--prior-swap: the model reads no prior pose (side_info ratio+mutual+frame+prior)")
+        side_channels = FALSE_PRIOR_COLUMN + 1
     for folder, recs in zip(data, per_folder):
         if problem := side_channels_problem(recs, side_channels):
             fail(f"{folder}: {problem}")

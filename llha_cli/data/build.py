@@ -10,7 +10,7 @@ import numpy as np
 
 from ..atomic import atomic_write_text
 from ..defaults import OPENCV_SIFT_OFFSET_PX
-from .records import PairRecord, dataset_statistics, load_cache, save_shard
+from .records import PairRecord, dataset_statistics, load_cache, load_shard, save_shard, with_prior_residual
 
 SOURCES = ("synthetic", "rendered", "sfm")
 
@@ -196,6 +196,50 @@ def build_sfm(
 
     info = {**fixed, "pairs": len(jobs), "config": cfg.__dict__, "scenes": report}
     return build_sharded(folder, info, ("pairs", *fixed), make_pair, progress)
+
+
+def add_prior_residuals(
+    src: str | Path,
+    dst: str | Path,
+    progress: Callable[[], None] | None = None,
+    set_total: Callable[[int], None] | None = None,
+    false_prior: bool = False,
+) -> int:
+    """Copy the dataset ``src`` to ``dst`` with the prior pose's residual in every record's side
+    information (:func:`~llha_cli.data.records.with_prior_residual`, with ``false_prior`` the
+    false matches' prior too), shard for shard: a shard
+    already in ``dst`` is kept (resumable). ``info.json`` records the prior's settings.
+    Returns the number of pairs; ``progress`` is called once per shard."""
+    from .. import prior_pose
+
+    src, dst = Path(src), Path(dst)
+    shards = sorted(src.glob("shard_*.npz"))
+    if not shards:
+        raise FileNotFoundError(f"{src}: no dataset shards (build one with `llha data build`)")
+    if src.resolve() == dst.resolve():
+        raise ValueError(f"{dst}: the copy must go to another folder than {src}")
+    dst.mkdir(parents=True, exist_ok=True)
+    info = json.loads((src / "info.json").read_text()) if (src / "info.json").exists() else {}
+    info["prior_pose"] = {"source": str(src), "threshold_px": prior_pose.PRIOR_THRESHOLD_PX,
+                          "refine_scale_px": prior_pose.PRIOR_REFINE_SCALE_PX, "seed": prior_pose.PRIOR_SEED,
+                          "iterations": prior_pose.PRIOR_ITERATIONS, "clip_px": prior_pose.PRIOR_CLIP_PX,
+                          "false_prior": false_prior}  # fmt: skip
+    refuse_other_settings(dst, {"prior_pose": info["prior_pose"]})  # resuming: the same prior only
+    atomic_write_text(dst / "info.json", json.dumps(info, indent=1, default=list))
+    if set_total is not None:
+        set_total(len(shards))
+    pairs = 0
+    for shard in shards:
+        out = dst / shard.name
+        if out.exists():
+            pairs += len(load_shard(out))
+        else:
+            records = [with_prior_residual(r, false_prior) for r in load_shard(shard)]
+            save_shard(records, out)
+            pairs += len(records)
+        if progress is not None:
+            progress()
+    return pairs
 
 
 def statistics_of(folder: str | Path, max_pairs: int | None = 2000, rule: str = "spec") -> dict:

@@ -73,15 +73,50 @@ class PairRecord:
         return self if keep.all() else self.subset(keep)
 
 
+FALSE_PRIOR_COLUMN = 6  # training data only: the residual under the false matches' pose (prior_pose)
+FALSE_PRIOR_LABEL_PX = 4.0  # a ratio-test match this far (Sampson) off the true geometry counts as false
+
+
+def with_prior_residual(record: PairRecord, false_prior: bool = False) -> PairRecord:
+    """``record`` with the prior pose's residual (:func:`llha_cli.prior_pose.prior_residual`) as
+    side column :data:`~llha_cli.config.PRIOR_COLUMN`, replacing one already there; with
+    ``false_prior`` (training data) also :func:`~llha_cli.prior_pose.false_prior_residual` as
+    column :data:`FALSE_PRIOR_COLUMN`. Its side information must carry the keypoint frame change
+    (data version 3)."""
+    from ..config import PRIOR_COLUMN
+    from ..prior_pose import false_prior_residual, prior_residual
+
+    if record.side.shape[1] < PRIOR_COLUMN:
+        have = record.side.shape[1]
+        raise ValueError(f"its side information has {have} columns, the prior needs {PRIOR_COLUMN} before it")
+    columns = [record.side[:, :PRIOR_COLUMN], prior_residual(record.corr, record.side[:, 0], record.K1, record.K2)]
+    if false_prior:
+        false = record.sampson_px > FALSE_PRIOR_LABEL_PX
+        columns.append(false_prior_residual(record.corr, record.side[:, 0], false, record.K1, record.K2))
+    side = np.concatenate([c.reshape(len(record), -1) for c in columns], 1).astype(np.float32)
+    return dataclasses.replace(record, side=side)
+
+
+def network_side(record: PairRecord, channels: int) -> np.ndarray:
+    """The side information a model reading ``channels`` columns takes for ``record``: its own,
+    with the prior pose's residual added where the model reads it and the record lacks it."""
+    from ..config import PRIOR_COLUMN
+
+    if channels > PRIOR_COLUMN and record.side.shape[1] <= PRIOR_COLUMN:
+        return with_prior_residual(record).side
+    return record.side
+
+
 def side_channels_problem(records: list[PairRecord], channels: int) -> str | None:
     """Why ``records`` cannot feed a model reading ``channels`` side channels (None: they can).
     Records built before llha 0.18 carry two (ratio, mutual), not the keypoint frame change."""
     have = min((r.side.shape[1] for r in records), default=channels)
     if have >= channels:
         return None
-    return (
-        f"its records carry {have} side channels and the model reads {channels}; "
-        "rebuild it with llha 0.18 or later (the keypoint frame change: SfM data version 3)"
+    return f"its records carry {have} side channels and the model reads {channels}; " + (
+        "add the prior pose's residual with `llha data prior`"
+        if have == 5
+        else "rebuild it with llha 0.18 or later (the keypoint frame change: SfM data version 3)"
     )
 
 

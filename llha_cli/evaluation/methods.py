@@ -26,7 +26,7 @@ from typing import Literal
 import numpy as np
 
 from ..camera import Intrinsics
-from ..data.records import PairRecord
+from ..data.records import PairRecord, network_side
 from ..errors import PipelineError
 from ..features import ratio_test
 from ..geometry import mean_focal, rotation_error_deg, translation_error_deg
@@ -180,7 +180,7 @@ def evaluate_records(
         logits = E = None
         if needs_net:
             t0 = time.perf_counter()
-            logits, E = model.score(rec.corr, rec.side)
+            logits, E = model.score(rec.corr, network_side(rec, model.config.side_channels))
             net_times.append(time.perf_counter() - t0)
             p, r = precision_recall(logits > 0, rec.labels(label_rule))
             ps.append(p)

@@ -23,7 +23,8 @@ import torch
 
 from ..atomic import atomic_write_text
 from ..checkpoint import file_sha256, load_model, save_model
-from ..data.records import PIXEL_LABEL_THRESHOLD_PX, PairRecord
+from ..config import PRIOR_COLUMN
+from ..data.records import FALSE_PRIOR_COLUMN, PIXEL_LABEL_THRESHOLD_PX, PairRecord
 from ..defaults import MIN_MATCHES
 from ..features import FRAME_TURN_COLUMNS
 from ..geometry import essential_from_pose, virtual_correspondences
@@ -55,6 +56,9 @@ class TrainConfig:
     candidates: Literal["all", "mutual-or-ratio"] = "all"  # which matches of a pair the network sees (CANDIDATE_RULES)
     pixel_threshold: float = PIXEL_LABEL_THRESHOLD_PX
     rotate_in_plane: bool = True  # augment: roll both cameras by random angles
+    # augment: the fraction of pairs whose prior pose is swapped for the false matches' one (side column
+    # FALSE_PRIOR_COLUMN, `llha data prior --false-prior`), so the network learns to doubt a prior
+    prior_swap: float = 0.0
     validate_every: int = 1000
     seed: int = 0
     threads: int = 2
@@ -72,6 +76,8 @@ class TrainConfig:
             threads=self.threads,
             pixel_threshold=self.pixel_threshold,
         )
+        if not 0 <= self.prior_swap <= 1:
+            raise ValueError(f"prior_swap={self.prior_swap!r}: a fraction in [0, 1]")
         if not 0 < self.lr_decay_at <= 1:
             raise ValueError(f"lr_decay_at={self.lr_decay_at!r}: a fraction in (0, 1] (1 = never)")
         weights = (self.essential_weight, self.rank_weight, self.distill_weight, self.precision_weight)
@@ -198,6 +204,14 @@ def restrict_to_candidates(
     return [restricted[i] for i in keep], sample_weights
 
 
+def swap_in_false_prior(side: np.ndarray) -> np.ndarray:
+    """``side`` (N x S, S > :data:`~llha_cli.data.records.FALSE_PRIOR_COLUMN`) with the prior
+    pose's column replaced by the false matches' prior (a copy)."""
+    side = np.array(side, np.float32)
+    side[:, PRIOR_COLUMN] = side[:, FALSE_PRIOR_COLUMN]
+    return side
+
+
 def make_batch(records: list[PairRecord], idx: np.ndarray, cfg: TrainConfig, rng: np.random.Generator) -> dict:
     """Subsample every pair to a common N (the smallest in the batch, capped), augment,
     label, and attach the virtual correspondences of the essential loss."""
@@ -210,6 +224,8 @@ def make_batch(records: list[PairRecord], idx: np.ndarray, cfg: TrainConfig, rng
         v = _virtual_of(rec)
         if cfg.rotate_in_plane:
             c, v, sd = augment_roll(c, v, sd, rng)
+        if cfg.prior_swap > 0 and rng.random() < cfg.prior_swap:
+            sd = swap_in_false_prior(sd)
         corr.append(c)
         side.append(sd)
         labels.append(rec.labels(cfg.label_rule, cfg.pixel_threshold)[sel])

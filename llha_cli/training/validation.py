@@ -14,18 +14,21 @@ VALIDATION_METHODS = ("llha:none", "llha:auto")
 
 
 def load_validation_pairs(
-    paths, max_pairs: int, cache, log=lambda line: None, candidates: str = "all"
+    paths, max_pairs: int, cache, log=lambda line: None, candidates: str = "all", prior: bool = False
 ) -> dict[str, list[PairRecord]]:
     """Records of GT ``pairs.jsonl`` files for validation, keyed by folder name: at most
     ``max_pairs`` per file, evenly spaced; SIFT through ``cache`` (a FeatureCache); each
-    record holds the matches of the ``candidates`` rule (as the model will run)."""
+    record holds the matches of the ``candidates`` rule (as the model will run), and with ``prior``
+    the prior pose's residual (:func:`~llha_cli.data.records.with_prior_residual`)."""
     from ..data.realpairs import read_pairs_jsonl, record_from_gt_pair
+    from ..data.records import with_prior_residual
 
     out = {}
     for path in paths:
         gt = read_pairs_jsonl(path)
         step = max(1, len(gt) // max_pairs)
-        out[path.parent.name] = [record_from_gt_pair(p, cache).candidates(candidates) for p in gt[::step][:max_pairs]]
+        recs = [record_from_gt_pair(p, cache).candidates(candidates) for p in gt[::step][:max_pairs]]
+        out[path.parent.name] = [with_prior_residual(r) for r in recs] if prior else recs
         log(f"validation set {path.parent.name}: {len(out[path.parent.name])} pairs")
     return out
 
