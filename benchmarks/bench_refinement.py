@@ -6,7 +6,7 @@ score-weighted refinement of llha's default pose beat the default?
 Every variant starts from llha's default pose (``--robust auto``: logit > 0, PoseLib PROSAC by
 logit, 1 px, its LO and final refinement on the inliers) and refines it again with PoseLib's
 non-linear relative-pose refinement as llha's no-RANSAC pose runs it (Sampson error, Cauchy loss of
-scale ``--scale`` px, ``robust.no_ransac._poselib_refine``):
+scale ``--scale`` px, ``robust.no_ransac.poselib_refine``):
 
 - ``default``: no second refinement (what ``llha match`` returns);
 - ``kept``: over every match the network keeps (logit > 0), each once;
@@ -35,7 +35,7 @@ from llha_cli.data.records import network_side
 from llha_cli.evaluation.methods import pose_error, run_method
 from llha_cli.feature_cache import FeatureCache
 from llha_cli.geometry import sampson_distance_px
-from llha_cli.robust.no_ransac import _poselib_refine
+from llha_cli.robust.no_ransac import poselib_refine
 from llha_cli.robust.registry import PoseEstimate
 
 
@@ -49,7 +49,7 @@ def refine(rec, est: PoseEstimate, use: np.ndarray, repeats: np.ndarray, scale_p
     ``repeats`` times; ``est`` where it fails."""
     idx = np.repeat(np.flatnonzero(use), repeats[use])
     corr = rec.corr.astype(np.float64)[idx]
-    return _poselib_refine(corr, np.ones(len(idx), bool), rec.K1, rec.K2, est, scale_px)
+    return poselib_refine(corr, np.ones(len(idx), bool), rec.K1, rec.K2, est, scale_px)
 
 
 def main() -> None:

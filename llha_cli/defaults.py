@@ -14,6 +14,12 @@ DEFAULT_REFINE_SCALE_PX = 0.25
 # for pairs without intrinsics and the pure-rotation fallback (`--uncalibrated auto` at 2 px 42.5 against
 # 44.0 at 1 px: benchmarks/no_intrinsics_0.23.txt)
 OTHER_FITS_THRESHOLD_PX = 1.0
+# After the calibrated PoseLib pose on the kept matches, one more refinement (Cauchy, the refinement scale) on
+# every candidate within the inlier threshold of it, kept or not: the true matches the network dropped. All 684
+# development pairs, 3 seeds (benchmarks/postprocess_guided_0.24.txt): 61.8 -> 62.1, Middlebury 69.2 -> 70.9, every
+# other set to the digit. Mapping keeps PoseLib's pose as it was (MAPPING_GUIDED_REFINEMENT)
+GUIDED_REFINEMENT = True
+MAPPING_GUIDED_REFINEMENT = False
 NO_RANSAC_SCALE_PX = 2.0  # the Cauchy / truncation scale of the no-RANSAC poses (--robust none)
 DEFAULT_MAX_KEYPOINTS = 2000
 # OpenCV SIFT's contrastThreshold: near zero, every image fills its keypoint budget (the strongest kept).

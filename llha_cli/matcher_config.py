@@ -23,6 +23,7 @@ from .defaults import (
     DEFAULT_ROBUST,
     DEFAULT_SIFT_CONTRAST,
     DESCRIPTOR_KINDS,
+    GUIDED_REFINEMENT,
     MIN_MATCHES,
     NN_SEARCHES,
     OTHER_FITS_THRESHOLD_PX,
@@ -77,6 +78,9 @@ class MatcherConfig:
     calibrated pose on its inliers (None: PoseLib's own, half ``ransac_threshold_px``;
     ``llha batch --colmap-db``: :data:`~llha_cli.defaults.MAPPING_REFINE_SCALE_PX`, with
     :data:`~llha_cli.defaults.MAPPING_RANSAC_THRESHOLD_PX`);
+    ``guided_refinement``: refine the calibrated PoseLib pose once more on every candidate within
+    the inlier threshold of it, kept by the network or not
+    (:func:`~llha_cli.robust.guided_refinement`; ``llha batch --colmap-db``: off);
     ``descriptors``: what the nearest neighbours are searched on, ``sift`` or ``rootsift``
     (:func:`~llha_cli.features.describe`; the network was trained on SIFT's);
     ``min_verified_inliers``: a pair with fewer pose inliers is not verified, whatever its
@@ -102,6 +106,7 @@ class MatcherConfig:
     min_verified_inliers: int | None = None
     descriptors: str = DEFAULT_DESCRIPTORS
     refine_scale_px: float | None = DEFAULT_REFINE_SCALE_PX
+    guided_refinement: bool = GUIDED_REFINEMENT
 
     def __post_init__(self):
         if self.weights is not None:
@@ -118,6 +123,8 @@ class MatcherConfig:
             raise ConfigError(f"descriptors {self.descriptors!r}: choose from {', '.join(DESCRIPTOR_KINDS)}")
         if self.nn_search not in NN_SEARCHES:
             raise ConfigError(f"nn_search {self.nn_search!r}: choose from {', '.join(NN_SEARCHES)}")
+        if not isinstance(self.guided_refinement, bool):
+            raise ConfigError(f"guided_refinement {self.guided_refinement!r}: must be True or False")
         check_device_name(self.device)
         _check_int("max_keypoints", self.max_keypoints, MIN_MATCHES)
         if self.max_size is not None:

@@ -210,6 +210,7 @@ class Matcher:
             "threshold": self.threshold,
             "ransac_threshold_px": self.ransac_threshold_px,
             "refine_scale_px": self.config.refine_scale_px,
+            "guided_refinement": self.config.guided_refinement,
             "seed": self.seed,
             "device": str(self.device),
             "backend": self.backend,

@@ -11,7 +11,9 @@ The policy, for a :class:`MatcherConfig` ``config``:
 2. A robust estimator (``--robust auto | poselib | magsac | ransac``) on the kept
    matches, PoseLib sampling them best-first by logit (PROSAC); for a pair whose images
    both have only the prior intrinsics, the uncalibrated model of ``config.uncalibrated``
-   first (:func:`uncalibrated_model`).
+   first (:func:`uncalibrated_model`). With ``config.guided_refinement``, PoseLib's
+   calibrated pose of a pair with intrinsics is refined once more on every match near it
+   (:func:`~llha_cli.robust.guided_refinement`).
 3. When there is no robust estimator (``none``, ``network``) or it found nothing: the
    deterministic no-RANSAC pose from the scores of every match.
 4. When no essential matrix fits at all (no baseline): a pure rotation.
@@ -28,7 +30,7 @@ from .defaults import NO_RANSAC_SCALE_PX, SHARED_FOCAL_MIN_ROTATION_DEG, UNCALIB
 from .errors import PipelineError
 from .geometry import rotation_angle_deg
 from .matcher_config import MatcherConfig
-from .robust import NO_RANSAC_ESTIMATORS, PoseEstimate, estimate_pose, resolve_robust
+from .robust import NO_RANSAC_ESTIMATORS, PoseEstimate, estimate_pose, guided_refinement, resolve_robust
 
 MIN_KEPT_FOR_RANSAC = 5  # the five-point minimum
 
@@ -77,6 +79,14 @@ def calibrated_pose_settings(config: MatcherConfig, intr1: Intrinsics, intr2: In
     if (intr1.source, intr2.source) != ("prior", "prior") or config.ransac_threshold_px is not None:
         return config.inlier_threshold_px, config.refine_scale_px
     return config.other_fits_threshold_px, None
+
+
+def guides(config: MatcherConfig, estimator: str, intr1: Intrinsics, intr2: Intrinsics) -> bool:
+    """Whether the calibrated pose gets :func:`~llha_cli.robust.guided_refinement`: asked for, PoseLib's
+    pose (OpenCV's estimators were not measured with it) and a pair with intrinsics (K or EXIF:
+    the prior-only fit keeps what ``bench_no_intrinsics.py`` measured)."""
+    prior_only = (intr1.source, intr2.source) == ("prior", "prior")
+    return config.guided_refinement and estimator == "poselib" and not prior_only
 
 
 def trust_uncalibrated(config: MatcherConfig, model: str, est: PoseEstimate) -> bool:
@@ -162,6 +172,8 @@ def estimate_pair_pose(
                     max_iterations=config.ransac_iterations,
                     refine_scale_px=scale,
                 )
+                if est is not None and guides(config, estimator, intr1, intr2):
+                    est = guided_refinement(corr, est, intr1.K, intr2.K, threshold, scale or threshold / 2)
         if est is not None:
             inliers = np.zeros(n, bool)
             inliers[kept[est.inliers]] = True

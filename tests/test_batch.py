@@ -244,6 +244,7 @@ def test_colmap_db_maps_by_default_and_reports_a_graph_that_falls_apart(run_cli,
     assert doc["settings"]["min_verified_inliers"] == 30  # MAPPING_MIN_VERIFIED_INLIERS
     # the pose settings the maps were measured with: 1 px, PoseLib's own refinement scale
     assert doc["settings"]["ransac_threshold_px"] == 1.0 and doc["settings"]["refine_scale_px"] is None
+    assert doc["settings"]["guided_refinement"] is False  # MAPPING_GUIDED_REFINEMENT
     assert doc["counts"]["matches"] < doc["counts"]["keypoints1"]  # not every NN match was scored
     assert [x for x in lines if x["status"] != "ok"] == [], proc.stderr
     assert "99_unrelated.png" in proc.stderr and "parts" in proc.stderr, proc.stderr
@@ -261,6 +262,7 @@ def test_colmap_db_maps_by_default_and_reports_a_graph_that_falls_apart(run_cli,
     assert settings2["sift_contrast"] == 1e-5 and settings2["candidates"] == "all"
     assert settings2["min_verified_inliers"] is None  # the verdict's own floor
     assert settings2["ransac_threshold_px"] == 2.0 and settings2["refine_scale_px"] == 0.25  # the pair defaults
+    assert settings2["guided_refinement"] is True
     # the mapping iteration cap is PoseLib's: OpenCV's estimators keep their own
     out3 = tmp_path / "out3"
     run_cli("batch", five_pairs, "--out-dir", out3, "--weights", test_weights, "--colmap-db", tmp_path / "db3.db",
@@ -383,7 +385,8 @@ def test_results_from_before_a_setting_existed_resume_with_its_default():
     # a run with the settings' old defaults
     now = {"max_keypoints": 2000, "nn_search": "exact", "ransac_iterations": None, "prior_focal_factor": None,
            "sift_contrast": 1e-5, "candidates": "all", "min_verified_inliers": None,
-           "sift_offset_px": 0.0, "descriptors": "sift", "refine_scale_px": None}  # fmt: skip
+           "sift_offset_px": 0.0, "descriptors": "sift", "refine_scale_px": None,
+           "guided_refinement": False}  # fmt: skip
     pair = PairSpec("a.jpg", "b.jpg", Path("a.jpg"), Path("b.jpg"))
     doc_06 = {"settings": {"max_keypoints": 2000, "nn_search": "exact", "ransac_iterations": None}}
     doc_04 = {"settings": {"max_keypoints": 2000}}
@@ -408,6 +411,9 @@ def test_results_from_before_a_setting_existed_resume_with_its_default():
     assert result_matches_run(doc_022, now, "sha", PairTask("register"), pair)  # before, SIFT's
     assert not result_matches_run(doc_022, {**now, "descriptors": "rootsift"}, "sha", PairTask("register"), pair)
     assert not result_matches_run(doc_022, {**now, "refine_scale_px": 0.25}, "sha", PairTask("register"), pair)
+    doc_023 = {"settings": {k: v for k, v in now.items() if k != "guided_refinement"}}  # 0.24: none before
+    assert result_matches_run(doc_023, now, "sha", PairTask("register"), pair)
+    assert not result_matches_run(doc_023, {**now, "guided_refinement": True}, "sha", PairTask("register"), pair)
 
 
 def test_image_features_files_round_trip_without_pickle(five_pairs, tmp_path):

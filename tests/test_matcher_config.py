@@ -37,6 +37,7 @@ from llha_cli.matcher_config import MatcherConfig
         ("candidates", "some", "candidates 'some'"),
         ("descriptors", "orb", "descriptors 'orb'"),
         ("refine_scale_px", 0.0, "refine_scale_px 0.0"),
+        ("guided_refinement", "yes", "guided_refinement 'yes'"),
         ("refine_scale_px", float("inf"), "refine_scale_px inf"),
     ],
 )

@@ -64,3 +64,22 @@ def test_pairs_with_only_prior_intrinsics_keep_the_1px_fit_unless_told():
         assert calibrated_pose_settings(config, given, given) == (2.0, 0.25)  # 0.23's calibrated default
     assert calibrated_pose_settings(config, prior, prior) == (1.0, None)  # as measured without intrinsics
     assert calibrated_pose_settings(config.replace(ransac_threshold_px=3.0), prior, prior) == (3.0, 0.25)
+
+
+@pytest.mark.skipif(not __import__("llha_cli.robust", fromlist=["x"]).poselib_available(), reason="needs poselib")
+def test_guided_refinement_refits_on_every_match_near_the_pose_and_keeps_the_inliers():
+    corr, R, t, K1, K2 = synthetic_scene(7, n=300, outliers=150)
+    corr = corr + np.random.default_rng(7).normal(scale=0.5 / 800, size=corr.shape)  # sub-pixel noise
+    # a network that keeps only a third of the true matches: the pose finds the rest
+    logits = np.r_[np.where(np.arange(300) % 3 == 0, 2.0, -1.0), np.full(150, -2.0)]
+    i1, i2 = Intrinsics(K1, "file", "test"), Intrinsics(K2, "file", "test")
+    off = estimate_pair_pose(corr, logits, None, i1, i2, MatcherConfig(guided_refinement=False))
+    on = estimate_pair_pose(corr, logits, None, i1, i2, MatcherConfig())
+    assert np.array_equal(on.inliers, off.inliers) and not on.inliers[logits <= 0].any()
+    assert not np.array_equal(on.estimate.R, off.estimate.R)  # refined on about three times the matches
+    assert rotation_error_deg(on.estimate.R, R) < 0.5
+    prior1, prior2 = Intrinsics(K1, "prior", "test"), Intrinsics(K2, "prior", "test")
+    p_on = estimate_pair_pose(corr, logits, None, prior1, prior2, MatcherConfig(uncalibrated="prior"))
+    p_off = estimate_pair_pose(corr, logits, None, prior1, prior2, MatcherConfig(uncalibrated="prior",
+                                                                                 guided_refinement=False))  # fmt: skip
+    assert np.array_equal(p_on.estimate.R, p_off.estimate.R)  # the prior-only fit is left as measured

@@ -25,7 +25,9 @@ from ..defaults import (
     DEFAULT_ROBUST,
     DEFAULT_SIFT_CONTRAST,
     DESCRIPTOR_KINDS,
+    GUIDED_REFINEMENT,
     MAPPING_CANDIDATES,
+    MAPPING_GUIDED_REFINEMENT,
     MAPPING_MAX_KEYPOINTS,
     MAPPING_MIN_VERIFIED_INLIERS,
     MAPPING_NN_SEARCH,
@@ -147,6 +149,15 @@ RefineScale = Annotated[
         show_default=False,
     ),
 ]
+GuidedRefinement = Annotated[
+    Optional[bool],
+    typer.Option(
+        "--guided-refinement/--no-guided-refinement",
+        help="Refine PoseLib's pose once more on every match within the inlier threshold of it, kept by the "
+        "network or not (default on; off for batch --colmap-db).",
+        show_default=False,
+    ),
+]
 RansacIterations = Annotated[
     Optional[int],
     typer.Option(
@@ -159,7 +170,8 @@ MinVerifiedInliers = Annotated[
     Optional[int],
     typer.Option(
         "--min-verified-inliers",
-        help="A pair with fewer pose inliers is not verified, whatever its confidence (default 15, COLMAP's floor; "
+        help="A pair with fewer pose inliers is not verified, whatever its confidence (default 30 under the learned "
+        "verdict, 50 without it; "
         f"{MAPPING_MIN_VERIFIED_INLIERS} for batch --colmap-db, where 8000 keypoints leave more chance inliers).",
         show_default=False,
     ),
@@ -208,12 +220,13 @@ MATCHER_OPTIONS = (
     ("threshold", DeprecatedThreshold, None),
     ("ransac_threshold", RansacThreshold, None),
     ("refine_scale", RefineScale, None),
+    ("guided_refinement", GuidedRefinement, None),
     ("ransac_iterations", RansacIterations, None),
     ("min_verified_inliers", MinVerifiedInliers, None),
     ("seed", Seed, 0),
 )
-POSE_OPTIONS = ("uncalibrated", "robust", "ransac_threshold", "refine_scale", "ransac_iterations",
-                "min_verified_inliers")  # fmt: skip
+POSE_OPTIONS = ("uncalibrated", "robust", "ransac_threshold", "refine_scale", "guided_refinement",
+                "ransac_iterations", "min_verified_inliers")  # fmt: skip
 
 
 def with_matcher_options(pose: bool = True, mapping: bool = False):
@@ -224,9 +237,11 @@ def with_matcher_options(pose: bool = True, mapping: bool = False):
     ``--colmap-db`` (a map is wanted) takes the mapping defaults for the options not given:
     :data:`MAPPING_MAX_KEYPOINTS`, :data:`MAPPING_NN_SEARCH`, :data:`MAPPING_CANDIDATES`,
     :data:`MAPPING_UNCALIBRATED`, :data:`MAPPING_RANSAC_ITERATIONS`, :data:`MAPPING_RANSAC_THRESHOLD_PX`,
-    :data:`MAPPING_REFINE_SCALE_PX` and :data:`MAPPING_MIN_VERIFIED_INLIERS`; every other run
+    :data:`MAPPING_REFINE_SCALE_PX`, :data:`MAPPING_GUIDED_REFINEMENT` and
+    :data:`MAPPING_MIN_VERIFIED_INLIERS`; every other run
     :data:`DEFAULT_MAX_KEYPOINTS`, the exact search, every candidate, ``auto``, the estimator's own
-    iterations and threshold, :data:`DEFAULT_REFINE_SCALE_PX` and the verdict's own inlier floor
+    iterations and threshold, :data:`DEFAULT_REFINE_SCALE_PX`, :data:`GUIDED_REFINEMENT` and the verdict's own
+    inlier floor
     (so ``llha match --colmap-db`` gives the same pair result as without it)."""
     added = [
         inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation)
@@ -259,6 +274,8 @@ def with_matcher_options(pose: bool = True, mapping: bool = False):
                 options["ransac_threshold"] = MAPPING_RANSAC_THRESHOLD_PX
             if options.get("refine_scale") is None and "refine_scale" in names:
                 options["refine_scale"] = MAPPING_REFINE_SCALE_PX if maps else DEFAULT_REFINE_SCALE_PX
+            if options.get("guided_refinement") is None and "guided_refinement" in names:
+                options["guided_refinement"] = MAPPING_GUIDED_REFINEMENT if maps else GUIDED_REFINEMENT
             if options.get("min_verified_inliers") is None and maps:
                 options["min_verified_inliers"] = MAPPING_MIN_VERIFIED_INLIERS
             return command(config=matcher_config(**options), **kwargs)
@@ -285,6 +302,7 @@ def matcher_config(
     threshold: Optional[float] = None,
     ransac_threshold: Optional[float] = None,
     refine_scale: Optional[float] = DEFAULT_REFINE_SCALE_PX,
+    guided_refinement: Optional[bool] = GUIDED_REFINEMENT,
     ransac_iterations: Optional[int] = None,
     min_verified_inliers: Optional[int] = None,
     seed: int = 0,
@@ -303,6 +321,7 @@ def matcher_config(
             ransac_iterations=ransac_iterations, uncalibrated=uncalibrated, sift_contrast=sift_contrast,
             candidates=candidates, min_verified_inliers=min_verified_inliers, descriptors=descriptors,
             refine_scale_px=refine_scale,
+            guided_refinement=GUIDED_REFINEMENT if guided_refinement is None else guided_refinement,
         )  # fmt: skip
     except ConfigError as e:
         fail(_as_option(str(e)))

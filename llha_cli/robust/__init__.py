@@ -24,11 +24,13 @@ None on failure. Estimators are found by name in :data:`ESTIMATORS`
 from . import no_ransac, opencv, poselib_fits, rotation  # noqa: F401  (each registers its estimators)
 from .no_ransac import (
     RANKED_TOP_K,
+    guided_refinement,
     irls_essential,
     pose_from_network,
     pose_from_network_irls,
     pose_from_network_ranked,
     pose_from_network_refined,
+    poselib_refine,
 )
 from .opencv import opencv_essential
 from .poselib_fits import PROSAC_OPTIONS, fundamental_pose, poselib_essential, poselib_prosac, shared_focal_pose
@@ -58,6 +60,7 @@ __all__ = [
     "enough_distinct_points",
     "estimate_pose",
     "fundamental_pose",
+    "guided_refinement",
     "irls_essential",
     "needs_poselib",
     "opencv_essential",
@@ -68,6 +71,7 @@ __all__ = [
     "poselib_available",
     "poselib_essential",
     "poselib_prosac",
+    "poselib_refine",
     "pure_rotation_estimator",
     "register_estimator",
     "resolve_robust",

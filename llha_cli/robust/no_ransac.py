@@ -1,5 +1,7 @@
 """No RANSAC: deterministic poses from the network's scores on every match (``--robust
-none`` is ``ranked``; ``network`` is the spec's weighted eight-point E)."""
+none`` is ``ranked``; ``network`` is the spec's weighted eight-point E), and the PoseLib
+refinement they end with (:func:`poselib_refine`; :func:`guided_refinement` refines a RANSAC
+pose on every match near it)."""
 
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ from ..geometry import (
     mean_focal,
     pose_from_essential,
     sampson_distance,
+    sampson_distance_px,
     weighted_eight_point_normalized,
 )
 from .poselib_fits import poselib_camera
@@ -123,7 +126,7 @@ def pose_from_network_refined(
     est = pose_from_network_irls(corr, logits, K1, K2, sigma_px)
     if est is None:
         return None
-    return _poselib_refine(corr, logits > 0, K1, K2, est, sigma_px)
+    return poselib_refine(corr, logits > 0, K1, K2, est, sigma_px)
 
 
 RANKED_TOP_K = (8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256)
@@ -210,7 +213,7 @@ def pose_from_network_ranked(
     E, R, t, _ = res
     est = PoseEstimate(E, R, t, inl)
     if refine and poselib_available():
-        est = _poselib_refine(corr, inl, K1, K2, est, sigma_px)
+        est = poselib_refine(corr, inl, K1, K2, est, sigma_px)
     return est
 
 
@@ -257,7 +260,7 @@ def _refit_eight_point_start(
     if poselib_available():
         res = pose_from_essential(E, corr[inl, :2], corr[inl, 2:4]) if inl.sum() >= 8 else None
         if res is not None:
-            E = _poselib_refine(corr, inl, K1, K2, PoseEstimate(*res[:3], inl), sigma_px).E
+            E = poselib_refine(corr, inl, K1, K2, PoseEstimate(*res[:3], inl), sigma_px).E
     return E
 
 
@@ -274,11 +277,11 @@ def _refit_minimal_start(
         res = pose_from_essential(E, corr[inl, :2], corr[inl, 2:4]) if inl.sum() >= 8 else None
         if res is None:
             break
-        E = _poselib_refine(corr, inl, K1, K2, PoseEstimate(*res[:3], inl), thr).E
+        E = poselib_refine(corr, inl, K1, K2, PoseEstimate(*res[:3], inl), thr).E
     return E
 
 
-def _poselib_refine(
+def poselib_refine(
     corr: np.ndarray, keep: np.ndarray, K1: np.ndarray, K2: np.ndarray, est: PoseEstimate, sigma_px: float
 ) -> PoseEstimate:
     """PoseLib's Cauchy (scale ``sigma_px``) relative-pose refinement of ``est`` on the
@@ -303,6 +306,18 @@ def _poselib_refine(
     t = t / n
     E = essential_from_pose(R, t)
     return PoseEstimate(E, R, t, keep & (_sampson_px(corr, E, mean_focal(K1, K2)) < sigma_px))
+
+
+def guided_refinement(
+    corr: np.ndarray, est: PoseEstimate, K1: np.ndarray, K2: np.ndarray, band_px: float, sigma_px: float
+) -> PoseEstimate:
+    """``est`` refined once more (:func:`poselib_refine`, Cauchy scale ``sigma_px``) on every match of
+    ``corr`` (M x 4 normalised: all candidates, kept by the network or not) within ``band_px``
+    (Sampson, pixels) of it: the true matches the network dropped, found by the pose. The
+    returned estimate keeps ``est.inliers`` (the robust fit's, over its own input)."""
+    near = sampson_distance_px(corr, est.E, K1, K2) < band_px
+    refined = poselib_refine(corr, near, K1, K2, est, sigma_px)
+    return PoseEstimate(refined.E, refined.R, refined.t, est.inliers)
 
 
 def _register_network_estimator(name: str, pose: Callable[..., PoseEstimate | None]) -> None:
