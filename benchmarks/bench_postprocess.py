@@ -30,27 +30,28 @@ from llha_cli.defaults import (
     CANDIDATE_RATIO,
     CANDIDATE_RULES,
     DEFAULT_MAX_KEYPOINTS,
+    DEFAULT_RANSAC_THRESHOLD_PX,
     DEFAULT_REFINE_SCALE_PX,
     DESCRIPTOR_KINDS,
 )
-from llha_cli.evaluation.methods import PIXEL_THRESHOLD, pose_error, run_method
+from llha_cli.evaluation.methods import PIXEL_THRESHOLD, pose_error, run_method, run_user_mode
 from llha_cli.evaluation.metrics import pose_summary
 from llha_cli.feature_cache import FeatureCache
 from llha_cli.features import RATIO_TEST_THRESHOLD, ratio_test
-from llha_cli.geometry import sampson_distance_px
-from llha_cli.robust import estimate_pose, poselib_prosac
-from llha_cli.robust.no_ransac import poselib_refine
-
-GUIDED_BAND_PX = 2.0  # the default's inlier threshold
+from llha_cli.matcher_config import MatcherConfig
+from llha_cli.robust import estimate_pose, guided_refinement, poselib_prosac
 
 
-def guided_refinement(rec, est):
-    """``est`` refined (PoseLib, Cauchy at the default refinement scale) on every candidate, kept
-    by the network or not, within :data:`GUIDED_BAND_PX` (Sampson) of it; None stays None."""
-    if est is None:
-        return None
-    near = sampson_distance_px(rec.corr.astype(np.float64), est.E, rec.K1, rec.K2) < GUIDED_BAND_PX
-    return poselib_refine(rec.corr.astype(np.float64), near, rec.K1, rec.K2, est, DEFAULT_REFINE_SCALE_PX)
+def guided_pose(rec, logits, E_net, seed: int, kind: str):
+    """The guided-refinement variants: ``off`` (``--no-guided-refinement``), ``band B`` (that pose
+    refined on every candidate within B px of it, as the default does at its 2 px threshold) or
+    ``again`` (the default pose, already guided, refined so once more)."""
+    config = MatcherConfig(seed=seed, guided_refinement=kind == "again")
+    est = run_user_mode(config, rec, logits, E_net)[0]
+    if est is None or kind == "off":
+        return est
+    band = DEFAULT_RANSAC_THRESHOLD_PX if kind == "again" else float(kind.split()[1])
+    return guided_refinement(rec.corr.astype(np.float64), est, rec.K1, rec.K2, band, DEFAULT_REFINE_SCALE_PX)
 
 
 SETS = ("kitti", "middlebury_mview", "scannet_samples", "sevenscenes_kitchen", "lund_door")
@@ -81,7 +82,10 @@ def variants(rec, logits):
         "poselib, ratio test (baseline)": (ratio_ok, "poselib", None),
         "llha keep>0 + poselib, uniform sampling": (logits > 0, "poselib", None),
         "llha --robust auto (default), llha match's pose policy": (None, "llha:auto", None),
-        "llha default, then guided refinement": (None, "guided", None),
+        "llha --no-guided-refinement (0.23's default)": (None, "guided off", None),
+        "llha, guided refinement band 1.5 px": (None, "guided band 1.5", None),
+        "llha, guided refinement band 3 px": (None, "guided band 3", None),
+        "llha default, then guided refinement again": (None, "guided again", None),
         "llha keep>-1 + poselib PROSAC": (logits > -1, "poselib", logits),
         "llha keep>-2 + poselib PROSAC": (logits > -2, "poselib", logits),
         "llha (keep>0 or ratio) + poselib PROSAC": ((logits > 0) | ratio_ok, "poselib", logits),
@@ -128,9 +132,8 @@ def main():
                     t0 = time.perf_counter()
                     if isinstance(method, str) and method.startswith("llha:"):  # the user path itself
                         est = run_method(method, rec, logits, E_net, seed=1000 * seed + i)[0]
-                    elif method == "guided":  # the default pose refined on every candidate near it
-                        default = run_method("llha:auto", rec, logits, E_net, seed=1000 * seed + i)[0]
-                        est = guided_refinement(rec, default)
+                    elif isinstance(method, str) and method.startswith("guided "):
+                        est = guided_pose(rec, logits, E_net, 1000 * seed + i, method.removeprefix("guided "))
                     elif isinstance(method, dict):
                         est = (
                             poselib_prosac(

@@ -15,6 +15,8 @@ for both sides (``llha match --refine-scale``); ``half``: PoseLib's own, half th
 
 ``--descriptors rootsift``: nearest neighbours and the ratio test on RootSIFT (the best classical
 configuration at 2000 keypoints); llha's row is then llha on RootSIFT candidates, not the default.
+``--guided``: a third row, the ratio test's pose refined again on every nearest-neighbour match near
+it, as llha's default refines its own (0.24's guided refinement, given to the classical side too).
 """
 
 from __future__ import annotations
@@ -35,10 +37,11 @@ from llha_cli.evaluation.metrics import pose_summary
 from llha_cli.feature_cache import FeatureCache
 from llha_cli.features import ratio_test
 from llha_cli.matcher_config import MatcherConfig
-from llha_cli.robust import estimate_pose
+from llha_cli.robust import estimate_pose, guided_refinement
 from llha_cli.threads import single_threaded
 
 LLHA, RATIO = "llha --robust auto (default)", "PoseLib, ratio test"
+RATIO_GUIDED = "PoseLib, ratio test, guided refinement"  # the classical pipeline with llha's guided step
 
 
 @single_threaded
@@ -56,6 +59,17 @@ def ratio_test_pose(rec, threshold_px: float, seed: int, refine_scale_px: float 
     keep = ratio_test(rec.side[:, 0])
     return estimate_pose("poselib", rec.corr[keep].astype(np.float64), rec.K1, rec.K2, threshold_px, seed=seed,
                          refine_scale_px=refine_scale_px)  # fmt: skip
+
+
+@single_threaded
+def guided_ratio_test_pose(rec, threshold_px: float, seed: int, refine_scale_px: float | None = None):
+    """:func:`ratio_test_pose` refined again on every nearest-neighbour match within ``threshold_px`` of it
+    (:func:`~llha_cli.robust.guided_refinement`, as llha's default does with its own pose)."""
+    est = ratio_test_pose(rec, threshold_px, seed, refine_scale_px)
+    if est is None:
+        return None
+    scale = threshold_px / 2 if refine_scale_px is None else refine_scale_px
+    return guided_refinement(rec.corr.astype(np.float64), est, rec.K1, rec.K2, threshold_px, scale)
 
 
 def refine_scale(text: str) -> float | None:
@@ -77,6 +91,7 @@ def main() -> None:
     ap.add_argument("--sets", nargs="+", default=list(SETS))
     ap.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per set")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--guided", action="store_true", help="also the ratio test's pose with guided refinement")
     args = ap.parse_args()
     model = load_network(args.weights or default_weights_path())
     cache = FeatureCache(args.feature_cache, args.max_keypoints, descriptors=args.descriptors)
@@ -90,8 +105,13 @@ def main() -> None:
             for th, sc in variants:
                 for s in range(args.seeds):
                     seed = 1000 * s + i
-                    for who, est in ((LLHA, llha_pose(rec, logits, E_net, th, seed, sc)),
-                                     (RATIO, ratio_test_pose(rec, th, seed, sc))):  # fmt: skip
+                    poses = [
+                        (LLHA, llha_pose(rec, logits, E_net, th, seed, sc)),
+                        (RATIO, ratio_test_pose(rec, th, seed, sc)),
+                    ]
+                    if args.guided:
+                        poses.append((RATIO_GUIDED, guided_ratio_test_pose(rec, th, seed, sc)))
+                    for who, est in poses:
                         errs.setdefault((who, th, sc), [[] for _ in range(args.seeds)])[s].append(pose_error(est, rec))
         for key, per_seed in errs.items():
             aucs = [pose_summary([e[0] for e in s], [e[1] for e in s])["AUC@10"] for s in per_seed]
@@ -102,8 +122,10 @@ def main() -> None:
           f"weights {args.weights or default_weights_path()}\n")  # fmt: skip
     print("| method | threshold px | refinement scale px | " + " | ".join(sets) + " | mean |")
     print("|---|---|---|" + "---|" * (len(sets) + 1))
-    for who in (LLHA, RATIO):
+    for who in (LLHA, RATIO, RATIO_GUIDED):
         for th, sc in variants:
+            if (who, th, sc) not in table:
+                continue
             vals = [table[(who, th, sc)][s] for s in sets]
             scale = f"{th / 2:g} (half)" if sc is None else f"{sc:g}"
             print(f"| {who} | {th:g} | {scale} | " + " | ".join(f"{x:.1f}" for x in vals) + f" | {np.mean(vals):.1f} |")
