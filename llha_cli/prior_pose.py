@@ -20,6 +20,10 @@ PRIOR_REFINE_SCALE_PX = 0.25
 PRIOR_SEED = 0
 # the hypothesis needs a good sample, not a certified one: PoseLib's own minimum with a lower cap
 PRIOR_ITERATIONS = {"min_iterations": 100, "max_iterations": 5000}
+# a pose fewer ratio-test matches support is no prior: the verdict's floor (two_view.VERDICT_MIN_INLIERS).
+# It gates 14% of the training pairs (81% of them more than 10 deg off), every ScanNet pair (all wrong), 20% of
+# Middlebury's (83% wrong) and no KITTI, kitchen or Lund pair (benchmarks/prior_pose_0.24.txt)
+PRIOR_MIN_INLIERS = 30
 PRIOR_CLIP_PX = 100.0  # beyond it a candidate is far off the hypothesis either way
 NO_PRIOR = float(np.log1p(PRIOR_CLIP_PX))  # the channel's value for every match when no pose is found
 
@@ -29,7 +33,8 @@ def prior_essential(
 ) -> np.ndarray | None:
     """PoseLib's calibrated pose on the ratio-test matches (ratio below
     :data:`~llha_cli.features.RATIO_TEST_THRESHOLD`) of ``corr`` (M x 4, normalised), at
-    :data:`PRIOR_THRESHOLD_PX`: its E (3 x 3) or None (too few matches, no pose). ``among`` (M
+    :data:`PRIOR_THRESHOLD_PX`: its E (3 x 3) or None (too few matches, no pose, or a pose with fewer
+    than :data:`PRIOR_MIN_INLIERS` inliers). ``among`` (M
     bool): only those ratio-test matches (training's false prior, :func:`false_prior_residual`)."""
     from .robust.poselib_fits import poselib_essential
 
@@ -42,7 +47,7 @@ def prior_essential(
         np.asarray(corr, np.float64)[keep], K1, K2, PRIOR_THRESHOLD_PX, PRIOR_SEED,
         options=PRIOR_ITERATIONS, refine_scale_px=PRIOR_REFINE_SCALE_PX,
     )  # fmt: skip
-    return None if est is None else est.E
+    return None if est is None or est.inliers.sum() < PRIOR_MIN_INLIERS else est.E
 
 
 def prior_residual(

@@ -24,7 +24,7 @@ def test_option_tables_are_the_commands_options():
     flags, valued = set(), set()
     for param in match_command().params:
         if param.param_type_name == "option":
-            (flags if param.is_flag else valued).update(param.opts)
+            (flags if param.is_flag else valued).update(param.opts + param.secondary_opts)
     assert flags == set(prefetch.MATCH_FLAGS)
     assert valued == set(prefetch.MATCH_VALUE_OPTIONS) | set(prefetch.MATCH_EXTRACTION_OPTIONS)
 
@@ -38,6 +38,7 @@ def test_option_tables_are_the_commands_options():
         (["a.jpg", "b.jpg", "--sift-contrast=0.01", "--max-size", "640"],
          ("a.jpg", "b.jpg", {"contrast_threshold": 0.01, "max_size": 640})),
         (["./x/a.jpg", "b.jpg", "--robust", "none"], ("x/a.jpg", "b.jpg", {})),
+        (["a.jpg", "--no-guided-refinement", "b.jpg"], ("a.jpg", "b.jpg", {})),
     ],
 )  # fmt: skip
 def test_scan_reads_images_and_sift_options(args, expected):

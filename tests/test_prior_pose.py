@@ -36,6 +36,17 @@ def test_prior_is_deterministic_and_flat_without_a_pose():
     assert np.all(prior_residual(corr, no_ratio_test, K1, K2) == np.float32(NO_PRIOR))
 
 
+def test_a_pose_few_ratio_test_matches_support_is_no_prior():
+    from llha_cli.prior_pose import PRIOR_MIN_INLIERS
+    from llha_cli.two_view import VERDICT_MIN_INLIERS
+
+    assert PRIOR_MIN_INLIERS == VERDICT_MIN_INLIERS  # the verdict's floor, not a tuned number
+    corr, ratio, *_, K1, K2 = _scene_with_ratios(3, n=PRIOR_MIN_INLIERS - 5, outliers=300)
+    assert np.all(prior_residual(corr, ratio, K1, K2) == np.float32(NO_PRIOR))
+    corr, ratio, *_, K1, K2 = _scene_with_ratios(3, n=PRIOR_MIN_INLIERS + 20, outliers=300)
+    assert np.mean(np.expm1(prior_residual(corr, ratio, K1, K2))[: PRIOR_MIN_INLIERS + 20] < 0.5) > 0.95
+
+
 def test_side_information_puts_the_prior_after_the_frame_change():
     m = Matches(np.arange(4), np.arange(4), np.full(4, 0.5, np.float32), np.ones(4, bool))
     sa = np.tile([[2.0, 10.0]], (4, 1))

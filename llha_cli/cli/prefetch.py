@@ -22,7 +22,7 @@ from typing import Any
 
 # ``llha match``'s options that take no value, and those that take one value but leave the
 # SIFT settings alone (tests/test_cli_prefetch.py checks both sets against the command's own).
-MATCH_FLAGS = frozenset({"--json", "--draw-rejected", "--quiet", "-q"})
+MATCH_FLAGS = frozenset({"--json", "--draw-rejected", "--quiet", "-q", "--guided-refinement", "--no-guided-refinement"})
 MATCH_VALUE_OPTIONS = frozenset({
     "--K", "--K2", "--camera-id", "--camera-id2", "--out", "--draw", "--draw-max-lines", "--draw-epipolar",
     "--colmap-db", "--colmap-camera", "--weights", "--device", "--backend", "--uncalibrated", "--nn-search",
