@@ -5,7 +5,9 @@ The network scores matches from their positions and descriptors' statistics alon
 pipeline's hypothesis (PoseLib on ratio-test matches) is information it cannot compute itself. Fed
 as one more side channel, the network can keep the true matches that hypothesis explains and the
 ratio test dropped, and learn when the hypothesis is wrong (a pair whose ratio-test matches are
-mostly false). Deterministic: one fixed RANSAC seed, whatever the caller's.
+mostly false). A pose fewer than :data:`PRIOR_MIN_INLIERS` ratio-test matches support is no prior.
+Deterministic: one fixed RANSAC seed, whatever the caller's. Run 24 (model card) trained it; not
+bundled: it lifts the no-RANSAC pose, not the default.
 """
 
 from __future__ import annotations
