@@ -13,7 +13,8 @@ The policy, for a :class:`MatcherConfig` ``config``:
    both have only the prior intrinsics, the uncalibrated model of ``config.uncalibrated``
    first (:func:`uncalibrated_model`). With ``config.guided_refinement``, PoseLib's
    calibrated pose of a pair with intrinsics is refined once more on every match near it
-   (:func:`~llha_cli.robust.guided_refinement`).
+   (:func:`~llha_cli.robust.guided_refinement`); E, R, t are the refined ones, the inliers stay
+   RANSAC's (what the verdict, the triangulation angles and ``--colmap-db``'s two-view geometry read).
 3. When there is no robust estimator (``none``, ``network``) or it found nothing: the
    deterministic no-RANSAC pose from the scores of every match.
 4. When no essential matrix fits at all (no baseline): a pure rotation.

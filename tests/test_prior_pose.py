@@ -104,11 +104,29 @@ def test_prior_swap_trains_on_the_false_prior_only_where_drawn():
 
     rec = with_prior_residual(_record(6), false_prior=True)
     idx = np.zeros(8, int)
-    kept = make_batch([rec], idx, TrainConfig(max_matches=100, prior_swap=0.0), np.random.default_rng(0))["side"]
-    swapped = make_batch([rec], idx, TrainConfig(max_matches=100, prior_swap=1.0), np.random.default_rng(0))["side"]
+    prior = (("side_info", "ratio+mutual+frame+prior"),)
+
+    def cfg(swap):
+        return TrainConfig(max_matches=100, prior_swap=swap, model_overrides=prior)
+
+    kept = make_batch([rec], idx, cfg(0.0), np.random.default_rng(0))["side"]
+    swapped = make_batch([rec], idx, cfg(1.0), np.random.default_rng(0))["side"]
+    assert kept.shape[-1] == 6 and swapped.shape[-1] == 6  # the false prior column is not fed to the model
     # swapped, column 5 holds the false prior: few matches lie on it
     on_true = rec.side[:, 5] < np.log1p(0.5)
     assert float((kept[..., 5] < np.log1p(0.5)).float().mean()) > 0.3
     assert float((swapped[..., 5] < np.log1p(0.5)).float().mean()) < float(on_true.mean()) / 2
     with pytest.raises(ValueError, match="prior_swap"):
-        TrainConfig(prior_swap=1.5)
+        TrainConfig(prior_swap=1.5, model_overrides=prior)
+    with pytest.raises(ValueError, match="reads no prior"):
+        TrainConfig(prior_swap=0.5)  # the model reads no prior: nothing to swap
+    # a batch mixes datasets with and without the false prior, and with more columns than the model reads
+    mixed = make_batch([rec, with_prior_residual(_record(7))], np.array([0, 1]), cfg(0.0), np.random.default_rng(1))
+    assert mixed["side"].shape == (2, 100, 6)
+
+
+def test_training_data_without_the_false_prior_is_named():
+    from llha_cli.data.records import side_channels_problem
+
+    problem = side_channels_problem([with_prior_residual(_record(8))], 7)
+    assert "llha data prior --false-prior" in problem

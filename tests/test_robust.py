@@ -67,7 +67,7 @@ def test_every_estimator_takes_an_iteration_cap_and_a_refinement_scale():
 
 
 @pytest.mark.skipif(not poselib_available(), reason="poselib not installed")
-def testposelib_refines_at_the_scale_asked_and_at_half_the_threshold_by_default(monkeypatch):
+def test_poselib_refines_at_the_scale_asked_and_at_half_the_threshold_by_default(monkeypatch):
     import poselib
 
     seen = []

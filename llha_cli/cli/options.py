@@ -154,7 +154,7 @@ GuidedRefinement = Annotated[
     typer.Option(
         "--guided-refinement/--no-guided-refinement",
         help="Refine PoseLib's pose once more on every match within the inlier threshold of it, kept by the "
-        "network or not (default on; off for batch --colmap-db).",
+        "network or not (PoseLib's pose of pairs with intrinsics; default on, off for batch --colmap-db).",
         show_default=False,
     ),
 ]

@@ -141,7 +141,7 @@ def train(
             fail(f"--init {init}: {e}")
         if problem:
             fail(f"--init {init}: cannot start from it: {problem}")
-    from ..data.records import FALSE_PRIOR_COLUMN, load_cache, side_channels_problem
+    from ..data.records import load_cache, side_channels_problem
     from ..feature_cache import FeatureCache
 
     try:
@@ -158,11 +158,7 @@ def train(
         )
     except (FileNotFoundError, ValueError, OSError) as e:
         fail(str(e))
-    side_channels = cfg.model_config().side_channels
-    if cfg.prior_swap > 0:
-        if not cfg.model_config().reads_prior:
-            fail("--prior-swap: the model reads no prior pose (side_info ratio+mutual+frame+prior)")
-        side_channels = FALSE_PRIOR_COLUMN + 1
+    side_channels = cfg.side_columns()
     for folder, recs in zip(data, per_folder):
         if problem := side_channels_problem(recs, side_channels):
             fail(f"{folder}: {problem}")

@@ -10,7 +10,15 @@ import numpy as np
 
 from ..atomic import atomic_write_text
 from ..defaults import OPENCV_SIFT_OFFSET_PX
-from .records import PairRecord, dataset_statistics, load_cache, load_shard, save_shard, with_prior_residual
+from .records import (
+    FALSE_PRIOR_LABEL_PX,
+    PairRecord,
+    dataset_statistics,
+    load_cache,
+    load_shard,
+    save_shard,
+    with_prior_residual,
+)
 
 SOURCES = ("synthetic", "rendered", "sfm")
 
@@ -220,7 +228,8 @@ def add_prior_residuals(
         raise ValueError(f"{dst}: the copy must go to another folder than {src}")
     dst.mkdir(parents=True, exist_ok=True)
     info = json.loads((src / "info.json").read_text()) if (src / "info.json").exists() else {}
-    info["prior_pose"] = {"source": str(src), "threshold_px": prior_pose.PRIOR_THRESHOLD_PX,
+    info["prior_pose"] = {"source": str(src.resolve()), "min_inliers": prior_pose.PRIOR_MIN_INLIERS,
+                          "false_label_px": FALSE_PRIOR_LABEL_PX, "threshold_px": prior_pose.PRIOR_THRESHOLD_PX,
                           "refine_scale_px": prior_pose.PRIOR_REFINE_SCALE_PX, "seed": prior_pose.PRIOR_SEED,
                           "iterations": prior_pose.PRIOR_ITERATIONS, "clip_px": prior_pose.PRIOR_CLIP_PX,
                           "false_prior": false_prior}  # fmt: skip

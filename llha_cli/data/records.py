@@ -113,6 +113,8 @@ def side_channels_problem(records: list[PairRecord], channels: int) -> str | Non
     have = min((r.side.shape[1] for r in records), default=channels)
     if have >= channels:
         return None
+    if have == FALSE_PRIOR_COLUMN:
+        return "its records carry no false prior (--prior-swap): copy it with `llha data prior --false-prior`"
     return f"its records carry {have} side channels and the model reads {channels}; " + (
         "add the prior pose's residual with `llha data prior`"
         if have == 5

@@ -78,6 +78,8 @@ class TrainConfig:
         )
         if not 0 <= self.prior_swap <= 1:
             raise ValueError(f"prior_swap={self.prior_swap!r}: a fraction in [0, 1]")
+        if self.prior_swap > 0 and not self.model_config().reads_prior:
+            raise ValueError("prior_swap: the model reads no prior pose (side_info ratio+mutual+frame+prior)")
         if not 0 < self.lr_decay_at <= 1:
             raise ValueError(f"lr_decay_at={self.lr_decay_at!r}: a fraction in (0, 1] (1 = never)")
         weights = (self.essential_weight, self.rank_weight, self.distill_weight, self.precision_weight)
@@ -86,6 +88,10 @@ class TrainConfig:
                 "essential_start, essential_weight, rank_weight, distill_weight and precision_weight must be >= 0"
             )
         self.model_config()  # bad overrides fail here, not at step 0
+
+    def side_columns(self) -> int:
+        """The side columns a training batch carries: the model's, and the false prior with ``prior_swap``."""
+        return FALSE_PRIOR_COLUMN + 1 if self.prior_swap > 0 else self.model_config().side_channels
 
     def model_config(self) -> LLHAConfig:
         """The network this recipe trains: its profile with ``model_overrides``."""
@@ -220,12 +226,13 @@ def make_batch(records: list[PairRecord], idx: np.ndarray, cfg: TrainConfig, rng
     for i in idx:
         rec = records[i]
         sel = np.sort(rng.choice(len(rec), n, replace=False))
-        c, sd = rec.corr[sel], rec.side[sel]
+        c, sd = rec.corr[sel], rec.side[sel, : cfg.side_columns()]
         v = _virtual_of(rec)
         if cfg.rotate_in_plane:
             c, v, sd = augment_roll(c, v, sd, rng)
         if cfg.prior_swap > 0 and rng.random() < cfg.prior_swap:
             sd = swap_in_false_prior(sd)
+        sd = sd[:, : cfg.model_config().side_channels]  # datasets may carry more columns than the model reads
         corr.append(c)
         side.append(sd)
         labels.append(rec.labels(cfg.label_rule, cfg.pixel_threshold)[sel])
