@@ -34,7 +34,7 @@ from llha_cli.data.realpairs import record_from_gt_pair
 from llha_cli.data.records import network_side
 from llha_cli.evaluation.methods import pose_error, run_method
 from llha_cli.feature_cache import FeatureCache
-from llha_cli.geometry import sampson_distance_px
+from llha_cli.robust import guided_refinement
 from llha_cli.robust.no_ransac import poselib_refine
 from llha_cli.robust.registry import PoseEstimate
 
@@ -84,8 +84,8 @@ def main() -> None:
                     poses["kept"] = refine(rec, est, kept, ones, args.scale)
                     poses["kept, weighted"] = refine(rec, est, kept, reps, args.scale)
                     poses["inliers, weighted"] = refine(rec, est, est.inliers & kept, reps, args.scale)
-                    near = sampson_distance_px(rec.corr.astype(np.float64), est.E, rec.K1, rec.K2) < args.guided_px
-                    poses["guided"] = refine(rec, est, near, ones, args.scale)
+                    corr = rec.corr.astype(np.float64)
+                    poses["guided"] = guided_refinement(corr, est, rec.K1, rec.K2, args.guided_px, args.scale)
                 else:
                     poses.update({"kept": None, "kept, weighted": None, "inliers, weighted": None, "guided": None})
                 poses["poselib ratio"] = run_method("poselib", rec, None, None, seed=seed)[0]

@@ -60,11 +60,16 @@ def reported_method(config: MatcherConfig) -> str:
     return config.robust if estimator in NO_RANSAC_ESTIMATORS else estimator
 
 
+def prior_only(intr1: Intrinsics, intr2: Intrinsics) -> bool:
+    """Whether both images have only the prior intrinsics (no K, no EXIF)."""
+    return (intr1.source, intr2.source) == ("prior", "prior")
+
+
 def uncalibrated_model(config: MatcherConfig, intr1: Intrinsics, intr2: Intrinsics) -> str | None:
     """The model for a pair whose two images have only the prior intrinsics (no K, no
     EXIF), or None to fit E with the K's at hand. ``shared-focal`` needs one camera:
     images of one size; the uncalibrated fits are PoseLib's."""
-    if (intr1.source, intr2.source) != ("prior", "prior") or resolve_robust(config.robust) != "poselib":
+    if not prior_only(intr1, intr2) or resolve_robust(config.robust) != "poselib":
         return None
     model = UNCALIBRATED_DEFAULT if config.uncalibrated == "auto" else config.uncalibrated
     if model == "shared-focal" and intr1.size != intr2.size:
@@ -77,7 +82,7 @@ def calibrated_pose_settings(config: MatcherConfig, intr1: Intrinsics, intr2: In
     a pair with only prior intrinsics (no K, no EXIF) the other fits' threshold and PoseLib's own
     scale unless the config gives them (``--uncalibrated prior`` at 2 px / 0.25 scored 39.6 against
     40.6 at 1 px, ``bench_no_intrinsics.py``)."""
-    if (intr1.source, intr2.source) != ("prior", "prior") or config.ransac_threshold_px is not None:
+    if not prior_only(intr1, intr2) or config.ransac_threshold_px is not None:
         return config.inlier_threshold_px, config.refine_scale_px
     return config.other_fits_threshold_px, None
 
@@ -86,8 +91,7 @@ def guides(config: MatcherConfig, estimator: str, intr1: Intrinsics, intr2: Intr
     """Whether the calibrated pose gets :func:`~llha_cli.robust.guided_refinement`: asked for, PoseLib's
     pose (OpenCV's estimators were not measured with it) and a pair with intrinsics (K or EXIF:
     the prior-only fit keeps what ``bench_no_intrinsics.py`` measured)."""
-    prior_only = (intr1.source, intr2.source) == ("prior", "prior")
-    return config.guided_refinement and estimator == "poselib" and not prior_only
+    return config.guided_refinement and estimator == "poselib" and not prior_only(intr1, intr2)
 
 
 def trust_uncalibrated(config: MatcherConfig, model: str, est: PoseEstimate) -> bool:

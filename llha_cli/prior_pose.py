@@ -37,7 +37,9 @@ def prior_essential(
     :data:`~llha_cli.features.RATIO_TEST_THRESHOLD`) of ``corr`` (M x 4, normalised), at
     :data:`PRIOR_THRESHOLD_PX`: its E (3 x 3) or None (too few matches, no pose, or a pose with fewer
     than :data:`PRIOR_MIN_INLIERS` inliers). ``among`` (M
-    bool): only those ratio-test matches (training's false prior, :func:`false_prior_residual`)."""
+    bool): only those ratio-test matches. Training's false prior passes the false ones: a pair whose
+    ratio-test matches are mostly false gets such a consensus pose at run time, and training on it
+    (``TrainConfig.prior_swap``) teaches the network to check a prior against its own evidence."""
     from .robust.poselib_fits import poselib_essential
 
     keep = ratio_test(ratio, RATIO_TEST_THRESHOLD)
@@ -64,14 +66,3 @@ def prior_residual(
     d = sampson_distance_px(np.asarray(corr, np.float64), E, K1, K2)
     d = np.where(np.isfinite(d), np.minimum(d, PRIOR_CLIP_PX), PRIOR_CLIP_PX)
     return np.log1p(d).astype(np.float32)
-
-
-def false_prior_residual(
-    corr: np.ndarray, ratio: np.ndarray, false: np.ndarray, K1: np.ndarray, K2: np.ndarray
-) -> np.ndarray:
-    """Training only: :func:`prior_residual` under the pose PoseLib fits to the *false* ratio-test
-    matches (``false``: M bool, off the true geometry). A pair whose ratio-test matches are mostly
-    false (a repeated texture, a wide baseline indoors) gets such a prior at run time: a consensus
-    of false matches. Swapped in for the real one at random (``TrainConfig.prior_swap``), it
-    teaches the network to check the prior against its own evidence."""
-    return prior_residual(corr, ratio, K1, K2, among=false)

@@ -302,7 +302,7 @@ def matcher_config(
     threshold: Optional[float] = None,
     ransac_threshold: Optional[float] = None,
     refine_scale: Optional[float] = DEFAULT_REFINE_SCALE_PX,
-    guided_refinement: Optional[bool] = GUIDED_REFINEMENT,
+    guided_refinement: bool = GUIDED_REFINEMENT,
     ransac_iterations: Optional[int] = None,
     min_verified_inliers: Optional[int] = None,
     seed: int = 0,
@@ -321,7 +321,7 @@ def matcher_config(
             ransac_iterations=ransac_iterations, uncalibrated=uncalibrated, sift_contrast=sift_contrast,
             candidates=candidates, min_verified_inliers=min_verified_inliers, descriptors=descriptors,
             refine_scale_px=refine_scale,
-            guided_refinement=GUIDED_REFINEMENT if guided_refinement is None else guided_refinement,
+            guided_refinement=guided_refinement,
         )  # fmt: skip
     except ConfigError as e:
         fail(_as_option(str(e)))

@@ -241,7 +241,8 @@ def add_prior_residuals(
     for shard in shards:
         out = dst / shard.name
         if out.exists():
-            pairs += len(load_shard(out))
+            with np.load(out) as z:  # the shard's pair count, not its arrays
+                pairs += len(z["counts"])
         else:
             records = [with_prior_residual(r, false_prior) for r in load_shard(shard)]
             save_shard(records, out)

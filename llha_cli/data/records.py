@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_path
+from ..config import PRIOR_COLUMN
 from ..features import candidate_mask
 from ..geometry import essential_from_pose, sampson_distance_px, symmetric_epipolar_distance
 
@@ -80,11 +81,10 @@ FALSE_PRIOR_LABEL_PX = 4.0  # a ratio-test match this far (Sampson) off the true
 def with_prior_residual(record: PairRecord, false_prior: bool = False) -> PairRecord:
     """``record`` with the prior pose's residual (:func:`llha_cli.prior_pose.prior_residual`) as
     side column :data:`~llha_cli.config.PRIOR_COLUMN`, replacing one already there; with
-    ``false_prior`` (training data) also :func:`~llha_cli.prior_pose.false_prior_residual` as
-    column :data:`FALSE_PRIOR_COLUMN`. Its side information must carry the keypoint frame change
-    (data version 3)."""
-    from ..config import PRIOR_COLUMN
-    from ..prior_pose import false_prior_residual, prior_residual
+    ``false_prior`` (training data) also the residual under the pose of the false ratio-test matches
+    (``prior_residual(..., among=false)``) as column :data:`FALSE_PRIOR_COLUMN`. Its side information
+    must carry the keypoint frame change (data version 3)."""
+    from ..prior_pose import prior_residual
 
     if record.side.shape[1] < PRIOR_COLUMN:
         have = record.side.shape[1]
@@ -92,7 +92,7 @@ def with_prior_residual(record: PairRecord, false_prior: bool = False) -> PairRe
     columns = [record.side[:, :PRIOR_COLUMN], prior_residual(record.corr, record.side[:, 0], record.K1, record.K2)]
     if false_prior:
         false = record.sampson_px > FALSE_PRIOR_LABEL_PX
-        columns.append(false_prior_residual(record.corr, record.side[:, 0], false, record.K1, record.K2))
+        columns.append(prior_residual(record.corr, record.side[:, 0], record.K1, record.K2, among=false))
     side = np.concatenate([c.reshape(len(record), -1) for c in columns], 1).astype(np.float32)
     return dataclasses.replace(record, side=side)
 
@@ -100,7 +100,6 @@ def with_prior_residual(record: PairRecord, false_prior: bool = False) -> PairRe
 def network_side(record: PairRecord, channels: int) -> np.ndarray:
     """The side information a model reading ``channels`` columns takes for ``record``: its own,
     with the prior pose's residual added where the model reads it and the record lacks it."""
-    from ..config import PRIOR_COLUMN
 
     if channels > PRIOR_COLUMN and record.side.shape[1] <= PRIOR_COLUMN:
         return with_prior_residual(record).side
@@ -117,7 +116,7 @@ def side_channels_problem(records: list[PairRecord], channels: int) -> str | Non
         return "its records carry no false prior (--prior-swap): copy it with `llha data prior --false-prior`"
     return f"its records carry {have} side channels and the model reads {channels}; " + (
         "add the prior pose's residual with `llha data prior`"
-        if have == 5
+        if have == PRIOR_COLUMN
         else "rebuild it with llha 0.18 or later (the keypoint frame change: SfM data version 3)"
     )
 

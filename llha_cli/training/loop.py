@@ -222,17 +222,18 @@ def make_batch(records: list[PairRecord], idx: np.ndarray, cfg: TrainConfig, rng
     """Subsample every pair to a common N (the smallest in the batch, capped), augment,
     label, and attach the virtual correspondences of the essential loss."""
     n = min(cfg.max_matches, min(len(records[i]) for i in idx))
+    read = cfg.model_config().side_channels
     corr, side, labels, virtual = [], [], [], []
     for i in idx:
         rec = records[i]
         sel = np.sort(rng.choice(len(rec), n, replace=False))
-        c, sd = rec.corr[sel], rec.side[sel, : cfg.side_columns()]
+        c, sd = rec.corr[sel], rec.side[sel]
         v = _virtual_of(rec)
         if cfg.rotate_in_plane:
             c, v, sd = augment_roll(c, v, sd, rng)
         if cfg.prior_swap > 0 and rng.random() < cfg.prior_swap:
             sd = swap_in_false_prior(sd)
-        sd = sd[:, : cfg.model_config().side_channels]  # datasets may carry more columns than the model reads
+        sd = sd[:, :read]  # datasets may carry more columns than the model reads
         corr.append(c)
         side.append(sd)
         labels.append(rec.labels(cfg.label_rule, cfg.pixel_threshold)[sel])
