@@ -38,6 +38,7 @@ from llha_cli.evaluation.methods import PIXEL_THRESHOLD, pose_error, run_method,
 from llha_cli.evaluation.metrics import pose_summary
 from llha_cli.feature_cache import FeatureCache
 from llha_cli.features import RATIO_TEST_THRESHOLD, ratio_test
+from llha_cli.geometry import sampson_distance_px
 from llha_cli.matcher_config import MatcherConfig
 from llha_cli.robust import estimate_pose, guided_refinement, poselib_prosac
 
@@ -52,6 +53,45 @@ def guided_pose(rec, logits, E_net, seed: int, kind: str):
         return est
     band = DEFAULT_RANSAC_THRESHOLD_PX if kind == "again" else float(kind.split()[1])
     return guided_refinement(rec.corr.astype(np.float64), est, rec.K1, rec.K2, band, DEFAULT_REFINE_SCALE_PX)
+
+
+def support(corr: np.ndarray, logits: np.ndarray, est, K1, K2, rule: str) -> float:
+    """How well all candidates back a pose: ``weighted``, the network's probability summed over the
+    candidates within the threshold of it; ``msac``, the same with a truncated quadratic kernel;
+    ``count``, the candidates within it, unweighted."""
+    if est is None:
+        return -np.inf
+    d = sampson_distance_px(corr, est.E, K1, K2)
+    d = np.where(np.isfinite(d), d, np.inf)
+    p = 1 / (1 + np.exp(-logits))
+    near = d < DEFAULT_RANSAC_THRESHOLD_PX
+    if rule == "count":
+        return float(near.sum())
+    if rule == "msac":
+        return float(np.sum(p * np.clip(1 - (d / DEFAULT_RANSAC_THRESHOLD_PX) ** 2, 0, None)))
+    return float(np.sum(p * near))
+
+
+def selected_pose(rec, logits, E_net, seed: int, rule: str):
+    """Two hypotheses, llha's default pose and the ratio test's (PoseLib at the default's threshold and
+    scale, guided as the default is), and the one ``rule`` prefers: :func:`support`'s rules, or
+    ``oracle`` (the one nearer the ground truth: the bound of any selection)."""
+    est_l = run_user_mode(MatcherConfig(seed=seed), rec, logits, E_net)[0]
+    corr = rec.corr.astype(np.float64)
+    keep = ratio_test(rec.side[:, 0])
+    est_r = None
+    if keep.sum() >= 5:
+        est_r = estimate_pose("poselib", corr[keep], rec.K1, rec.K2, DEFAULT_RANSAC_THRESHOLD_PX, seed=seed,
+                              refine_scale_px=DEFAULT_REFINE_SCALE_PX)  # fmt: skip
+    if est_r is not None:
+        est_r = guided_refinement(corr, est_r, rec.K1, rec.K2, DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_REFINE_SCALE_PX)
+    if est_l is None or est_r is None:
+        return est_l if est_r is None else est_r
+    if rule == "oracle":
+        score = [-max(pose_error(e, rec)[:2]) for e in (est_l, est_r)]
+    else:
+        score = [support(corr, logits, e, rec.K1, rec.K2, rule) for e in (est_l, est_r)]
+    return est_l if score[0] >= score[1] else est_r
 
 
 SETS = ("kitti", "middlebury_mview", "scannet_samples", "sevenscenes_kitchen", "lund_door")
@@ -86,6 +126,11 @@ def variants(rec, logits):
         "llha, guided refinement band 1.5 px": (None, "guided band 1.5", None),
         "llha, guided refinement band 3 px": (None, "guided band 3", None),
         "llha default, then guided refinement again": (None, "guided again", None),
+        **{f"llha default, --keep-logit {k:g}": (None, f"keep {k:g}", None) for k in (-1.0, 1.0, 2.0)},
+        **{
+            f"llha default or the ratio test's pose, by {r}": (None, f"select {r}", None)
+            for r in ("weighted", "msac", "count", "oracle")
+        },  # fmt: skip
         "llha keep>-1 + poselib PROSAC": (logits > -1, "poselib", logits),
         "llha keep>-2 + poselib PROSAC": (logits > -2, "poselib", logits),
         "llha (keep>0 or ratio) + poselib PROSAC": ((logits > 0) | ratio_ok, "poselib", logits),
@@ -132,6 +177,11 @@ def main():
                     t0 = time.perf_counter()
                     if isinstance(method, str) and method.startswith("llha:"):  # the user path itself
                         est = run_method(method, rec, logits, E_net, seed=1000 * seed + i)[0]
+                    elif isinstance(method, str) and method.startswith("select "):
+                        est = selected_pose(rec, logits, E_net, 1000 * seed + i, method.removeprefix("select "))
+                    elif isinstance(method, str) and method.startswith("keep "):  # the default at another cut
+                        config = MatcherConfig(seed=1000 * seed + i, keep_logit=float(method.removeprefix("keep ")))
+                        est = run_user_mode(config, rec, logits, E_net)[0]
                     elif isinstance(method, str) and method.startswith("guided "):
                         est = guided_pose(rec, logits, E_net, 1000 * seed + i, method.removeprefix("guided "))
                     elif isinstance(method, dict):

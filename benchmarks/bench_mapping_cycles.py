@@ -1,0 +1,144 @@
+"""Do the verified pairs agree around triangles? A rotation-cycle check of ``llha batch --colmap-db``'s
+verified pairs before COLMAP maps them, on the scenes of ``../shared/data/scenes`` with GT cameras.
+
+    python benchmarks/bench_mapping_cycles.py [--scenes desk_gum ...] [--max-images 30] [--tolerance 5]
+
+Per scene: ``llha batch --colmap-db`` with the mapping defaults (no focal prior, as a new user runs it;
+``bench_mapping.run_llha``), then for every triangle of verified pairs (i, j, k) the angle of
+``R_jk R_ij R_ik^T``; a pair more of whose triangles are off by ``--tolerance`` degrees or more than
+within it is dropped from the database's two-view geometries, and the incremental mapper runs again on
+what is left. Prints, before and after: the verified pairs, how many of them are more than 10 deg off the
+GT relative rotation, the registered images, points and the median relative-rotation error of the
+largest model against GT.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import shutil
+import sqlite3
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_mapping  # noqa: E402
+
+from llha_cli.data.sfm import (  # noqa: E402
+    SfmConfig,
+    _gt_pose,
+    _incremental_mapping,
+    _pycolmap,
+    check_against_gt,
+    load_scene,
+    relative_pose,
+    scene_images,
+)
+from llha_cli.geometry import rotation_angle_deg  # noqa: E402
+
+COLMAP_PAIR_ID_BASE = 2147483647  # COLMAP's pair_id = min_id * base + max_id
+
+
+def verified_rotations(pairs_dir: Path) -> dict[tuple[str, str], np.ndarray]:
+    """(image1, image2) -> R (3 x 3, image 1 to image 2) of every verified pair result in ``pairs_dir``."""
+    out = {}
+    for f in sorted(pairs_dir.glob("*__*.json")):
+        d = json.loads(f.read_text())
+        if d.get("verified"):
+            out[(d["image1"]["name"], d["image2"]["name"])] = np.asarray(d["pose"]["R"], float)
+    return out
+
+
+def cycle_votes(rotations: dict, tolerance_deg: float) -> tuple[dict, dict]:
+    """Per pair, the triangles of verified pairs that close within ``tolerance_deg`` and those that do not."""
+
+    def rel(a, b):
+        if (a, b) in rotations:
+            return rotations[(a, b)]
+        return None if (b, a) not in rotations else rotations[(b, a)].T
+
+    nodes = sorted({n for e in rotations for n in e})
+    good, bad = dict.fromkeys(rotations, 0), dict.fromkeys(rotations, 0)
+    for i, j, k in itertools.combinations(nodes, 3):
+        Rij, Rjk, Rik = rel(i, j), rel(j, k), rel(i, k)
+        if Rij is None or Rjk is None or Rik is None:
+            continue
+        votes = good if rotation_angle_deg(Rjk @ Rij @ Rik.T) < tolerance_deg else bad
+        for e in ((i, j), (j, k), (i, k)):
+            votes[e if e in rotations else (e[1], e[0])] += 1
+    return good, bad
+
+
+def gt_error_deg(R: np.ndarray, gt: dict, a: str, b: str) -> float:
+    """Angle between a pair's relative rotation ``R`` and the GT cameras' (``gt_cameras.json``'s images)."""
+    return rotation_angle_deg(R.T @ relative_pose(*_gt_pose(gt[a]), *_gt_pose(gt[b]))[0])
+
+
+def fmt_error(err: float | None) -> str:
+    return "-" if err is None else f"{err:.3f}"
+
+
+def map_database(db: Path, images: Path, out: Path, n_images: int, scene_dir: Path) -> dict:
+    """The incremental mapper on ``db``: registered images, points and the GT check of the largest model."""
+    pycolmap = _pycolmap()
+    pycolmap.logging.minloglevel = 2
+    models = _incremental_mapping(pycolmap, db, images, out / "sparse", SfmConfig(threads=2), n_images,
+                                  relaxed=False, refine_focal=True)  # fmt: skip
+    if not models:
+        return {"registered": 0, "points": 0, "error": None}
+    rec = max(models.values(), key=lambda r: r.num_reg_images())
+    (out / "model").mkdir(parents=True)
+    rec.write(out / "model")
+    summary = {"n_registered": rec.num_reg_images()}
+    (out / "summary.json").write_text(json.dumps(summary))
+    gt = check_against_gt(load_scene(scene_dir, out, summary), scene_dir / "meta" / "gt_cameras.json")
+    return {"registered": rec.num_reg_images(), "points": rec.num_points3D(), "error": gt["rot_err_median_deg"]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", nargs="+", default=None)
+    ap.add_argument("--max-images", type=int, default=30)
+    ap.add_argument("--tolerance", type=float, default=5.0, help="degrees a triangle may be off and still close")
+    args = ap.parse_args()
+    with_gt = (p.name for p in bench_mapping.ROOT.iterdir() if (p / "meta" / "gt_cameras.json").is_file())
+    scenes = args.scenes or sorted(with_gt)
+    for name in scenes:
+        scene_dir = bench_mapping.ROOT / name
+        gt = json.loads((scene_dir / "meta" / "gt_cameras.json").read_text())["images"]
+        names = scene_images(scene_dir, args.max_images)
+        with tempfile.TemporaryDirectory() as tmp:
+            work = Path(tmp) / "llha"
+            before = bench_mapping.run_llha(scene_dir, names, work, [], 2, prior=False)
+            rotations = verified_rotations(work / "pairs")
+            wrong = {e for e in rotations if e[0] in gt and e[1] in gt and gt_error_deg(rotations[e], gt, *e) > 10}
+            good, bad = cycle_votes(rotations, args.tolerance)
+            drop = [e for e in rotations if bad[e] > good[e]]
+            db = work / "database_cycles.db"
+            shutil.copy(work / "database.db", db)
+            con = sqlite3.connect(db)
+            ids = dict(con.execute("select name, image_id from images"))
+            for a, b in drop:
+                i1, i2 = sorted((ids[a], ids[b]))
+                con.execute("delete from two_view_geometries where pair_id = ?", (i1 * COLMAP_PAIR_ID_BASE + i2,))
+            con.commit()
+            con.close()
+            after = map_database(db, work / "images", work / "cycles", len(names), scene_dir)
+        err0 = (before.get("gt") or {}).get("rot_err_median_deg")
+        print(
+            f"{name:32s} verified pairs {len(rotations)}, {len(wrong)} > 10 deg off GT; dropped {len(drop)} "
+            f"({len(wrong & set(drop))} of the wrong)\n"
+            f"{'':32s} defaults: {before['n_registered']}/{len(names)} registered, {before['points']} points, "
+            f"error {fmt_error(err0)} deg\n"
+            f"{'':32s} cycles:   {after['registered']}/{len(names)} registered, {after['points']} points, "
+            f"error {fmt_error(after['error'])} deg",
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()
