@@ -1,15 +1,15 @@
 """Do the verified pairs agree around triangles? A rotation-cycle check of ``llha batch --colmap-db``'s
 verified pairs before COLMAP maps them, on the scenes of ``../shared/data/scenes`` with GT cameras.
 
-    python benchmarks/bench_mapping_cycles.py [--scenes desk_gum ...] [--max-images 30] [--tolerance 5]
+    python benchmarks/bench_mapping_cycles.py [--scenes desk_gum ...] [--max-images 30] [--tolerance 5] [--prior]
 
-Per scene: ``llha batch --colmap-db`` with the mapping defaults (no focal prior, as a new user runs it;
-``bench_mapping.run_llha``), then for every triangle of verified pairs (i, j, k) the angle of
-``R_jk R_ij R_ik^T``; a pair more of whose triangles are off by ``--tolerance`` degrees or more than
-within it is dropped from the database's two-view geometries, and the incremental mapper runs again on
-what is left. Prints, before and after: the verified pairs, how many of them are more than 10 deg off the
-GT relative rotation, the registered images, points and the median relative-rotation error of the
-largest model against GT.
+Per scene: ``llha batch --colmap-db`` with the mapping defaults (no focal prior, as a new user runs
+it; ``--prior``: the scene's focal prior as ``--K``; ``bench_mapping.run_llha``), then for every
+triangle of verified pairs (i, j, k) the angle of ``R_jk R_ij R_ik^T``; a pair more of whose
+triangles are off by ``--tolerance`` degrees or more than within it is dropped from the database's
+two-view geometries, and the incremental mapper runs again on what is left. Prints, before and
+after: the verified pairs, how many of them are more than 10 deg off the GT relative rotation, the
+registered images, points and the median relative-rotation error of the largest model against GT.
 """
 
 from __future__ import annotations
@@ -103,6 +103,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", nargs="+", default=None)
     ap.add_argument("--max-images", type=int, default=30)
+    ap.add_argument("--prior", action="store_true", help="the scenes' focal prior for llha (--K), as bench_mapping.py")
     ap.add_argument("--tolerance", type=float, default=5.0, help="degrees a triangle may be off and still close")
     args = ap.parse_args()
     with_gt = (p.name for p in bench_mapping.ROOT.iterdir() if (p / "meta" / "gt_cameras.json").is_file())
@@ -113,7 +114,7 @@ def main() -> None:
         names = scene_images(scene_dir, args.max_images)
         with tempfile.TemporaryDirectory() as tmp:
             work = Path(tmp) / "llha"
-            before = bench_mapping.run_llha(scene_dir, names, work, [], 2, prior=False)
+            before = bench_mapping.run_llha(scene_dir, names, work, [], 2, prior=args.prior)
             rotations = verified_rotations(work / "pairs")
             wrong = {e for e in rotations if e[0] in gt and e[1] in gt and gt_error_deg(rotations[e], gt, *e) > 10}
             good, bad = cycle_votes(rotations, args.tolerance)
