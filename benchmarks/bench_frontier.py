@@ -127,14 +127,13 @@ def llha(matchers: list[Matcher], pair, rootsift: bool = False):
         f1, f2 = (dataclasses.replace(f, descriptors=root_sift(f.descriptors)) for f in (f1, f2))
     errors, dt = [], 0.0
     for i, matcher in enumerate(matchers):
-        t1 = time.perf_counter()
         try:
             r = matcher.match_features(f1, f2, pair.K1, pair.K2)
             err = (rotation_error_deg(r.R, pair.R), translation_error_deg(r.t, pair.t))
         except LlhaError:
             err = FAIL
         if i == 0:
-            dt = time.perf_counter() - t1 + (t1 - t0)
+            dt = time.perf_counter() - t0
         errors.append(err)
     return errors, dt
 

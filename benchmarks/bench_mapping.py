@@ -56,30 +56,37 @@ def link_images(scene_dir: Path, names: list[str], work: Path) -> Path:
 def seed_errors(scene_dir: Path, db: Path, images: Path, work: Path, threads: int, n: int, seeds: list[int]) -> list:
     """``--mapper-seeds``: the database mapped again with each seed; per seed [registered,
     points, median rotation error vs GT or None]."""
-    from llha_cli.data.sfm import SfmConfig, _incremental_mapping, _pycolmap, check_against_gt, load_scene
+    from llha_cli.data.sfm import SfmConfig, _incremental_mapping, _pycolmap
 
     pycolmap = _pycolmap()
-    gt_file = scene_dir / "meta" / "gt_cameras.json"
     out = []
     for seed in seeds:
         run = work / f"seed{seed}"
         models = _incremental_mapping(pycolmap, db, images, run / "sparse", SfmConfig(threads=threads, seed=seed), n,
                                       relaxed=False, refine_focal=True)  # fmt: skip
-        if not models:
+        rec, gt = largest_model(models, run, scene_dir)
+        if rec is None:
             out.append([0, 0, None])
             continue
-        rec = max(models.values(), key=lambda r: r.num_reg_images())
-        (run / "model").mkdir()
-        rec.write(run / "model")
-        summary = {"n_registered": rec.num_reg_images()}
-        (run / "summary.json").write_text(json.dumps(summary))
-        err = (
-            check_against_gt(load_scene(scene_dir, run, summary), gt_file)["rot_err_median_deg"]
-            if gt_file.is_file()
-            else None
-        )
-        out.append([rec.num_reg_images(), rec.num_points3D(), err])
+        out.append([rec.num_reg_images(), rec.num_points3D(), gt["rot_err_median_deg"] if gt else None])
     return out
+
+
+def largest_model(models: dict, out: Path, scene_dir: Path):
+    """The mapper's largest model of ``models``, written to ``out/model`` with ``out/summary.json``, and
+    its check against the scene's GT cameras (None without them); (None, None) without any model."""
+    from llha_cli.data.sfm import check_against_gt, load_scene
+
+    if not models:
+        return None, None
+    rec = max(models.values(), key=lambda r: r.num_reg_images())
+    (out / "model").mkdir(parents=True)
+    rec.write(out / "model")
+    summary = {"n_registered": rec.num_reg_images()}
+    (out / "summary.json").write_text(json.dumps(summary))
+    gt_file = scene_dir / "meta" / "gt_cameras.json"
+    gt = check_against_gt(load_scene(scene_dir, out, summary), gt_file) if gt_file.is_file() else None
+    return rec, gt
 
 
 def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], threads: int, prior: bool = True,
@@ -91,9 +98,7 @@ def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], th
         _incremental_mapping,
         _principal_point,
         _pycolmap,
-        check_against_gt,
         focal_prior,
-        load_scene,
     )
 
     images = link_images(scene_dir, names, work)
@@ -123,16 +128,9 @@ def run_llha(scene_dir: Path, names: list[str], work: Path, extra: list[str], th
     if results:  # the focal factor the batch used for images without intrinsics (None: the prior's 1.2)
         settings = json.loads(results[0].read_text()).get("settings", {})
         out["prior_focal_factor"] = settings.get("prior_focal_factor")
-    if models:
-        rec = max(models.values(), key=lambda r: r.num_reg_images())
-        (work / "model").mkdir()
-        rec.write(work / "model")
-        summary = {"n_registered": rec.num_reg_images()}
-        (work / "summary.json").write_text(json.dumps(summary))
-        scene = load_scene(scene_dir, work, summary)
-        gt_file = scene_dir / "meta" / "gt_cameras.json"
-        out.update(n_registered=rec.num_reg_images(), points=rec.num_points3D(),
-                   gt=check_against_gt(scene, gt_file) if gt_file.is_file() else None)  # fmt: skip
+    rec, gt = largest_model(models, work, scene_dir)
+    if rec is not None:
+        out.update(n_registered=rec.num_reg_images(), points=rec.num_points3D(), gt=gt)
     if seeds:
         out["seeds"] = seed_errors(scene_dir, db, images, work, threads, len(names), list(seeds))
     return out

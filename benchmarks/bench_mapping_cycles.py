@@ -33,14 +33,11 @@ from llha_cli.data.sfm import (  # noqa: E402
     _gt_pose,
     _incremental_mapping,
     _pycolmap,
-    check_against_gt,
-    load_scene,
     relative_pose,
     scene_images,
 )
 from llha_cli.geometry import rotation_angle_deg  # noqa: E402
-
-COLMAP_PAIR_ID_BASE = 2147483647  # COLMAP's pair_id = min_id * base + max_id
+from llha_cli.io.colmap import colmap_pair_id  # noqa: E402
 
 
 def verified_rotations(pairs_dir: Path) -> dict[tuple[str, str], np.ndarray]:
@@ -88,14 +85,9 @@ def map_database(db: Path, images: Path, out: Path, n_images: int, scene_dir: Pa
     pycolmap.logging.minloglevel = 2
     models = _incremental_mapping(pycolmap, db, images, out / "sparse", SfmConfig(threads=2), n_images,
                                   relaxed=False, refine_focal=True)  # fmt: skip
-    if not models:
+    rec, gt = bench_mapping.largest_model(models, out, scene_dir)
+    if rec is None:
         return {"registered": 0, "points": 0, "error": None}
-    rec = max(models.values(), key=lambda r: r.num_reg_images())
-    (out / "model").mkdir(parents=True)
-    rec.write(out / "model")
-    summary = {"n_registered": rec.num_reg_images()}
-    (out / "summary.json").write_text(json.dumps(summary))
-    gt = check_against_gt(load_scene(scene_dir, out, summary), scene_dir / "meta" / "gt_cameras.json")
     return {"registered": rec.num_reg_images(), "points": rec.num_points3D(), "error": gt["rot_err_median_deg"]}
 
 
@@ -124,8 +116,7 @@ def main() -> None:
             con = sqlite3.connect(db)
             ids = dict(con.execute("select name, image_id from images"))
             for a, b in drop:
-                i1, i2 = sorted((ids[a], ids[b]))
-                con.execute("delete from two_view_geometries where pair_id = ?", (i1 * COLMAP_PAIR_ID_BASE + i2,))
+                con.execute("delete from two_view_geometries where pair_id = ?", (colmap_pair_id(ids[a], ids[b]),))
             con.commit()
             con.close()
             after = map_database(db, work / "images", work / "cycles", len(names), scene_dir)

@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bench_ransac_threshold import guided_ratio_test_pose
 
 from llha_cli.checkpoint import default_weights_path, load_network
 from llha_cli.data.realpairs import read_pairs_jsonl, record_from_gt_pair
@@ -77,14 +78,8 @@ def selected_pose(rec, logits, E_net, seed: int, rule: str):
     scale, guided as the default is), and the one ``rule`` prefers: :func:`support`'s rules, or
     ``oracle`` (the one nearer the ground truth: the bound of any selection)."""
     est_l = run_user_mode(MatcherConfig(seed=seed), rec, logits, E_net)[0]
+    est_r = guided_ratio_test_pose(rec, DEFAULT_RANSAC_THRESHOLD_PX, seed, DEFAULT_REFINE_SCALE_PX)
     corr = rec.corr.astype(np.float64)
-    keep = ratio_test(rec.side[:, 0])
-    est_r = None
-    if keep.sum() >= 5:
-        est_r = estimate_pose("poselib", corr[keep], rec.K1, rec.K2, DEFAULT_RANSAC_THRESHOLD_PX, seed=seed,
-                              refine_scale_px=DEFAULT_REFINE_SCALE_PX)  # fmt: skip
-    if est_r is not None:
-        est_r = guided_refinement(corr, est_r, rec.K1, rec.K2, DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_REFINE_SCALE_PX)
     if est_l is None or est_r is None:
         return est_l if est_r is None else est_r
     if rule == "oracle":
