@@ -33,7 +33,15 @@ from .no_ransac import (
     poselib_refine,
 )
 from .opencv import opencv_essential
-from .poselib_fits import PROSAC_OPTIONS, fundamental_pose, poselib_essential, poselib_prosac, shared_focal_pose
+from .poselib_fits import (
+    PROSAC_OPTIONS,
+    fundamental_matrix,
+    fundamental_pose,
+    pose_from_fundamental,
+    poselib_essential,
+    poselib_prosac,
+    shared_focal_pose,
+)
 from .registry import (
     ESTIMATORS,
     NO_RANSAC_ESTIMATORS,
@@ -59,11 +67,13 @@ __all__ = [
     "PoseEstimate",
     "enough_distinct_points",
     "estimate_pose",
+    "fundamental_matrix",
     "fundamental_pose",
     "guided_refinement",
     "irls_essential",
     "needs_poselib",
     "opencv_essential",
+    "pose_from_fundamental",
     "pose_from_network",
     "pose_from_network_irls",
     "pose_from_network_ranked",

@@ -170,11 +170,12 @@ def shared_focal_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np
     return PoseEstimate(essential_from_pose(R, t), R, t, _in_caller_order(order, inl), f)
 
 
-def fundamental_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshold_px: float,
-                     seed: int = 0, scores: np.ndarray | None = None,
-                     max_iterations: int | None = None) -> PoseEstimate | None:  # fmt: skip
-    """PoseLib's fundamental matrix (no intrinsics used), then ``E = K2^T F K1`` with the
-    prior K's and the cheirality test for R, t. PROSAC order by ``scores``."""
+def fundamental_matrix(pts1: np.ndarray, pts2: np.ndarray, threshold_px: float, seed: int = 0,
+                       scores: np.ndarray | None = None,
+                       max_iterations: int | None = None) -> tuple[np.ndarray, np.ndarray] | None:  # fmt: skip
+    """PoseLib's fundamental matrix of N pixel matches (no intrinsics used): ``(F, inliers)``,
+    ``x2^T F x1 = 0``, F 3 x 3, inliers N bool in the caller's order; None below 8 inliers
+    or on degenerate input. PROSAC order by ``scores``."""
     import poselib
 
     if len(pts1) < 8:
@@ -190,15 +191,35 @@ def fundamental_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.
     inl = np.asarray(info.get("inliers", []), bool)
     if inl.size != len(order) or inl.sum() < 8:
         return None
-    E = np.asarray(K2, np.float64).T @ np.asarray(F) @ np.asarray(K1, np.float64)
-    n1 = normalize_keypoints(x1[inl], K1)
-    n2 = normalize_keypoints(x2[inl], K2)
-    best = pose_from_essential(E, n1, n2)
+    return np.asarray(F, np.float64), _in_caller_order(order, inl)
+
+
+def pose_from_fundamental(
+    F: np.ndarray, pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(R, t)`` (t unit) of ``E = K2^T F K1`` by the cheirality test on the pixel matches
+    ``pts1``, ``pts2`` (N x 2, F's inliers); None when no decomposition puts a point in front."""
+    E = np.asarray(K2, np.float64).T @ np.asarray(F, np.float64) @ np.asarray(K1, np.float64)
+    best = pose_from_essential(E, normalize_keypoints(pts1, K1), normalize_keypoints(pts2, K2))
     if best is None:
         return None
     _, R, t, _ = best
-    t = t / np.linalg.norm(t)
-    return PoseEstimate(essential_from_pose(R, t), R, t, _in_caller_order(order, inl))
+    return R, t / np.linalg.norm(t)
+
+
+def fundamental_pose(pts1: np.ndarray, pts2: np.ndarray, K1: np.ndarray, K2: np.ndarray, threshold_px: float,
+                     seed: int = 0, scores: np.ndarray | None = None,
+                     max_iterations: int | None = None) -> PoseEstimate | None:  # fmt: skip
+    """:func:`fundamental_matrix`, then :func:`pose_from_fundamental` with the prior K's."""
+    fit = fundamental_matrix(pts1, pts2, threshold_px, seed, scores, max_iterations)
+    if fit is None:
+        return None
+    F, inl = fit
+    pose = pose_from_fundamental(F, np.asarray(pts1)[inl], np.asarray(pts2)[inl], K1, K2)
+    if pose is None:
+        return None
+    R, t = pose
+    return PoseEstimate(essential_from_pose(R, t), R, t, inl)
 
 
 @register_estimator("shared-focal")

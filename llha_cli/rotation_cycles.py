@@ -1,0 +1,74 @@
+"""Rotation cycles: the relative rotations of an image triplet compose to the identity.
+
+For images ``a, b, c`` with relative rotations ``R_ab`` (``x_b ~ R_ab x_a + t``), ``R_bc``
+and ``R_ac``, ``R_bc R_ab R_ac^T = I`` when all three are right. The angle of that product
+(the cycle error) is what a wrong pair, or a wrong focal length under every pair, leaves
+behind. Pure functions over ``{(a, b): R}`` maps, whatever the images are named.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Iterable, Mapping, Sequence
+
+import numpy as np
+
+from .geometry import rotation_angle_deg
+
+Pair = tuple[str, str]
+Triplet = tuple[str, str, str]
+
+
+def relative_rotation(rotations: Mapping[Pair, np.ndarray], a: str, b: str) -> np.ndarray | None:
+    """``R_ab`` from a map holding ``(a, b)`` or ``(b, a)`` (transposed); None when neither."""
+    if (a, b) in rotations:
+        return rotations[(a, b)]
+    if (b, a) in rotations:
+        return np.asarray(rotations[(b, a)]).T
+    return None
+
+
+def cycle_error_deg(R_ab: np.ndarray, R_bc: np.ndarray, R_ac: np.ndarray) -> float:
+    """Angle (degrees) of ``R_bc R_ab R_ac^T``: 0 when the three rotations agree."""
+    return rotation_angle_deg(np.asarray(R_bc) @ np.asarray(R_ab) @ np.asarray(R_ac).T)
+
+
+def triplets(pairs: Iterable[Pair]) -> list[Triplet]:
+    """Every image triplet ``(a, b, c)``, names in sorted order, all three of whose pairs
+    are in ``pairs`` (either order)."""
+    linked: dict[str, set[str]] = {}
+    for a, b in pairs:
+        linked.setdefault(a, set()).add(b)
+        linked.setdefault(b, set()).add(a)
+    out = []
+    for a in sorted(linked):
+        for b, c in itertools.combinations(sorted(n for n in linked[a] if n > a), 2):
+            if c in linked[b]:
+                out.append((a, b, c))
+    return out
+
+
+def cycle_errors_deg(rotations: Mapping[Pair, np.ndarray], among: Sequence[Triplet]) -> np.ndarray:
+    """The cycle error of each triplet of ``among`` whose three rotations ``rotations``
+    holds (K,), in the order of ``among``; triplets with a missing pair are left out."""
+    errors = []
+    for a, b, c in among:
+        R_ab, R_bc, R_ac = (relative_rotation(rotations, *p) for p in ((a, b), (b, c), (a, c)))
+        if R_ab is not None and R_bc is not None and R_ac is not None:
+            errors.append(cycle_error_deg(R_ab, R_bc, R_ac))
+    return np.asarray(errors, np.float64)
+
+
+def contradicted_pairs(rotations: Mapping[Pair, np.ndarray], tolerance_deg: float) -> list[Pair]:
+    """The pairs of ``rotations`` (keys as given, in their order) more of whose triplets
+    have a cycle error above ``tolerance_deg`` than within it: a wrong two-view rotation
+    breaks every triplet it is in, a right one among right ones closes them. Pairs in no
+    triplet are kept (nothing contradicts them)."""
+    closes = dict.fromkeys(rotations, 0)
+    breaks = dict.fromkeys(rotations, 0)
+    key = {frozenset(p): p for p in rotations}
+    for a, b, c in triplets(rotations):
+        error = cycle_errors_deg(rotations, [(a, b, c)])[0]
+        for p in ((a, b), (b, c), (a, c)):
+            (breaks if error > tolerance_deg else closes)[key[frozenset(p)]] += 1
+    return [p for p in rotations if breaks[p] > closes[p]]
