@@ -2,7 +2,7 @@
 
 from .lazy import lazy_attributes
 
-__version__ = "0.24.0"
+__version__ = "0.25.0"
 
 # Public names, imported on first use (PEP 562): ``import llha_cli.cli`` stays torch-free,
 # so the command line starts fast and reports bad inputs quickly.
@@ -21,6 +21,8 @@ _EXPORTS = {
     "LlhaError": "errors",
     "ConfigError": "errors",
     "estimate_focal_factor": "self_calibration",
+    "estimate_focal_by_cycles": "self_calibration",
+    "contradicted_pairs": "rotation_cycles",
 }
 
 __all__ = [
@@ -39,6 +41,8 @@ __all__ = [
     "LlhaError",
     "ConfigError",
     "estimate_focal_factor",
+    "estimate_focal_by_cycles",
+    "contradicted_pairs",
 ]
 
 

@@ -226,6 +226,7 @@ def load_existing_result(path: Path, kind: str = "match") -> dict | None:
 
 
 LOCK_NAME = ".llha-batch.lock"
+CYCLE_CHECK_FILE = "cycle_check.json"  # run_batch with cycle_tolerance_deg: the pairs it took out of the database
 
 
 def result_matches_run(doc: dict, settings: dict, weights_sha256: str, task: "PairTask", pair: PairSpec) -> bool:
@@ -280,6 +281,9 @@ class BatchReport:
     summary_path: Path | None = None
     engine: str = "local"
     graph: SceneGraph | None = None  # match batches: the images linked by verified pairs (scene_graph)
+    # --colmap-db with the rotation-cycle check: the verified pairs it took out of the database
+    cycle_unlinked: list[str] = field(default_factory=list)  # "name1 / name2"
+    cycle_checked: int = 0  # verified pairs the check read
 
     @property
     def pairs_per_s(self) -> float:
@@ -301,6 +305,7 @@ def run_batch(
     processes: bool | None = None,
     register: str | None = None,
     register_threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX,
+    cycle_tolerance_deg: float | None = None,
 ) -> BatchReport:
     """Match every pair, writing ``out_dir/<result name>.json`` and ``out_dir/summary.jsonl``
     (one line per pair, in pair order; written as it goes). Pair-file intrinsics take
@@ -320,7 +325,13 @@ def run_batch(
     written, :class:`EngineError` when the engine cannot start.
 
     ``register``: ``homography`` or ``affine`` registers each pair instead
-    (:meth:`~llha_cli.pipeline.Matcher.register_features`, ``register_threshold_px``)."""
+    (:meth:`~llha_cli.pipeline.Matcher.register_features`, ``register_threshold_px``).
+
+    ``cycle_tolerance_deg`` (with ``colmap_db``): after the pairs, the verified pairs more of
+    whose image triplets miss closing their rotation cycle by this many degrees than close it
+    (:func:`~llha_cli.rotation_cycles.contradicted_pairs`) are taken out of the database
+    (:meth:`~llha_cli.io.colmap.ColmapDatabase.set_unlinked`) and of the scene graph, and
+    listed in ``out_dir/`` :data:`CYCLE_CHECK_FILE`; their result files stay as matched."""
     if register is not None and colmap_db is not None:
         raise ValueError("a COLMAP database takes relative poses: registration writes none")
     task = (
@@ -336,23 +347,26 @@ def run_batch(
         done = _reusable_results(matcher, pairs, names, task, out_dir, colmap_db, report) if resume else {}
         todo = [i for i in range(len(pairs)) if i not in done]
         t_start = time.perf_counter()
-        links = []
+        links, rotations = [], {}
         outcomes = run_engine(EngineJob(matcher, pairs, todo, task, workers, colmap_db is not None, address, processes))
         try:
             with open(report.summary_path, "w", encoding="utf-8") as summary:
                 for i, (pair, name) in enumerate(zip(pairs, names)):
                     if i in done:
-                        line = summary_line(pair, name, done[i], resumed=True)
+                        doc = done[i]
+                        line = summary_line(pair, name, doc, resumed=True)
                         report.resumed += 1
                         report.ok += 1
                     else:
                         outcome = next(outcomes)
                         assert outcome.index == i, "engines return outcomes in pair order"
-                        line = _record(outcome, pair, name, out_dir, colmap_db, report)
+                        line, doc = _record(outcome, pair, name, out_dir, colmap_db, report)
                     if line["status"] == "ok" and not line["verified"]:
                         report.unverified.append(f"{pair.name1} / {pair.name2}")
                     if mapping_link(line):
                         links.append((pair.name1, pair.name2))
+                        if task.kind == "match":
+                            rotations[(pair.name1, pair.name2)] = np.asarray(doc["pose"]["R"], np.float64)
                     summary.write(dumps_json(line) + "\n")
                     summary.flush()
                     report.seconds = time.perf_counter() - t_start
@@ -360,9 +374,32 @@ def run_batch(
                         on_pair(report)
         finally:
             outcomes.close()
+        if colmap_db is not None and cycle_tolerance_deg is not None:
+            unlinked = set(_cycle_check(rotations, cycle_tolerance_deg, colmap_db, out_dir))
+            report.cycle_checked = len(rotations)
+            report.cycle_unlinked = [f"{a} / {b}" for a, b in links if (a, b) in unlinked]
+            links = [p for p in links if p not in unlinked]
     if task.kind == "match":
         report.graph = scene_graph([n for p in pairs for n in (p.name1, p.name2)], links)
     return report
+
+
+def _cycle_check(rotations: dict, tolerance_deg: float, colmap_db, out_dir: Path) -> list[tuple[str, str]]:
+    """The rotation-cycle check of :func:`run_batch`: the contradicted pairs, out of the
+    database and written to :data:`CYCLE_CHECK_FILE`."""
+    from .atomic import atomic_write_text
+    from .rotation_cycles import contradicted_pairs, triplets
+
+    unlinked = contradicted_pairs(rotations, tolerance_deg)
+    colmap_db.set_unlinked(unlinked)
+    doc = {
+        "tolerance_deg": tolerance_deg,
+        "verified_pairs": len(rotations),
+        "triplets": len(triplets(rotations)),
+        "unlinked": [list(p) for p in unlinked],
+    }
+    atomic_write_text(out_dir / CYCLE_CHECK_FILE, json.dumps(doc, indent=1) + "\n")
+    return unlinked
 
 
 def _reusable_results(matcher, pairs, names, task, out_dir: Path, colmap_db, report: BatchReport) -> dict[int, dict]:
@@ -383,8 +420,11 @@ def _reusable_results(matcher, pairs, names, task, out_dir: Path, colmap_db, rep
     return done
 
 
-def _record(outcome: PairOutcome, pair: PairSpec, name: str, out_dir: Path, colmap_db, report: BatchReport) -> dict:
-    """Write one pair's result file (and COLMAP rows) and return its summary line."""
+def _record(
+    outcome: PairOutcome, pair: PairSpec, name: str, out_dir: Path, colmap_db, report: BatchReport
+) -> tuple[dict, dict | None]:
+    """Write one pair's result file (and COLMAP rows); its summary line and result document
+    (None for a failed pair)."""
     reason = outcome.reason
     if outcome.result is not None:
         try:
@@ -393,9 +433,9 @@ def _record(outcome: PairOutcome, pair: PairSpec, name: str, out_dir: Path, colm
                 colmap_db.add_result(outcome.result, pair.name1, pair.name2, *outcome.descriptors)
             write_json(out_dir / name, doc)
             report.ok += 1
-            return summary_line(pair, name, doc)
+            return summary_line(pair, name, doc), doc
         except PAIR_ERRORS as e:
             reason = first_line(e)
     report.failures.append(f"{pair.name1} / {pair.name2}: {reason}")
     report.failed += 1
-    return summary_line(pair, name, reason=reason)
+    return summary_line(pair, name, reason=reason), None

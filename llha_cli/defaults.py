@@ -90,6 +90,10 @@ MAPPING_INLIER_LOGIT = 2.0
 # inliers with it 0.00% (98.2% of the correct pairs kept: benchmarks/mapping_verdict_0.12.txt); the GT
 # maps with it: README, mapping (0.13)
 MAPPING_MIN_VERIFIED_INLIERS = 30
+# --colmap-db leaves out the verified pairs more of whose image triplets miss closing their rotation cycle by
+# this many degrees than close it (llha_cli.rotation_cycles; benchmarks/bench_mapping_cycles.py: desk_gum's
+# folded map 125.95 -> 0.300 deg, the other scenes level at 5 deg; README, mapping, 0.25)
+MAPPING_CYCLE_TOLERANCE_DEG = 5.0
 # Mapping keeps the pose settings its maps were measured with (1 px, PoseLib's own refinement scale): a
 # 2 px database was no better on the lounge and worse on the hall (benchmarks/mapping_0.10.txt)
 MAPPING_RANSAC_THRESHOLD_PX = 1.0

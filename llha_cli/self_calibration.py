@@ -10,13 +10,25 @@ shared-focal model (:mod:`llha_cli.robust`, PoseLib's 6-point solver) on a few p
 spread over the pair list and takes the median focal length of those that verify and
 rotate enough to determine it, as a multiple of the long side; every pair then uses it
 (:attr:`~llha_cli.matcher_config.MatcherConfig.prior_focal_factor`).
+
+When the pairs do not determine it (too few estimates, or estimates that disagree: cameras
+orbiting one point), the focal length is measured from **rotation cycles**
+(:mod:`llha_cli.rotation_cycles`): on a few groups of consecutive images all of whose pairs
+are in the list, one fundamental matrix per pair (no focal length needed), then for each
+candidate focal length the relative rotations ``K^T F K`` give and how far they are from
+composing to the identity over the image triplets. A wrong focal length bends every
+rotation, so the triplets stop closing; the focal length with the smallest median cycle
+error is taken when the minimum is clear (:data:`MIN_CYCLE_CONTRAST`). Two views of an
+orbit cannot tell the focal length, three can (a fox-head orbit: 0.731-0.751 x the long
+side against the GT's 0.716, where the pairs' fits spread 17-21%).
 """
 
 from __future__ import annotations
 
+import itertools
 import json
-from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +50,20 @@ SELF_CALIBRATION_FACTOR_RANGE = (0.35, 5.0)
 # estimate from other pairs would give the images another camera than the database already holds)
 SELF_CALIBRATION_FILE = "self_calibration.json"
 
+# Rotation cycles (measured on the seven mapping scenes, benchmarks/bench_self_calibration.py):
+CYCLE_GROUP_SIZE = 4  # consecutive images whose 6 pairs are all in the list: 4 triplets a group
+CYCLE_GROUPS = 4  # groups spread over the image order
+CYCLE_FACTOR_GRID = (0.25, 6.0)  # the candidate focal lengths over the long side, log-spaced by
+CYCLE_FACTOR_STEP = 1.5 ** (1 / 8)  # ... this ratio (a 1.5x step is 8 grid steps)
+CYCLE_FUNDAMENTAL_THRESHOLD_PX = 1.5
+MIN_CYCLE_TRIPLETS = 6
+# The median cycle error a factor of 1.5 either side of the minimum must be at least this many times
+# the minimum's: where the rotations are small or the motion forward-facing, the cycles barely depend
+# on the focal length and the curve is flat or falls to the grid's end (fern 1.2; the hall and saharov32
+# at the grid's end; a fox-head orbit 1.9-2.3, a rendered orbit 2.3; the lounge 1.7-2.5 but 8% short,
+# which is why the cycles are only the fallback)
+MIN_CYCLE_CONTRAST = 1.5
+
 
 @dataclass(frozen=True)
 class FocalEstimate:
@@ -48,6 +74,8 @@ class FocalEstimate:
     factor: float | None
     estimates: tuple[float, ...]
     tried: int
+    method: str = "pairs"  # "pairs" (the median of the pairs' fits) or "rotation cycles"
+    cycles: CycleFocal | None = None  # the rotation-cycle measurement, when the pairs did not tell
 
     @property
     def spread(self) -> float:
@@ -56,6 +84,64 @@ class FocalEstimate:
             return 0.0
         median = float(np.median(self.estimates))
         return float(np.median(np.abs(np.asarray(self.estimates) - median)) / median)
+
+    @property
+    def pairs_refusal(self) -> str:
+        """Why the pairs' fits gave no focal length ('' when they did)."""
+        if len(self.estimates) < MIN_FOCAL_ESTIMATES:
+            return f"only {len(self.estimates)} of {self.tried} pairs determined a focal length"
+        if self.spread > MAX_FOCAL_SPREAD:
+            return (
+                f"the {len(self.estimates)} pairs' focal lengths disagree (spread {100 * self.spread:.0f}%; cameras "
+                "orbiting one point do not determine it)"
+            )
+        return ""
+
+    @property
+    def summary(self) -> str:
+        """One line on how the focal length was found, or why it was not."""
+        if self.method == "rotation cycles" and self.cycles is not None:
+            return (
+                f"focal length {self.factor:.3f} x the long side from the rotation cycles of {self.cycles.triplets} "
+                f"image triplets (contrast {self.cycles.contrast:.1f}; {self.pairs_refusal})"
+            )
+        if self.factor is not None:
+            return (
+                f"focal length {self.factor:.3f} x the long side (median of {len(self.estimates)} of {self.tried} "
+                f"pairs, spread {100 * self.spread:.0f}%)"
+            )
+        why = self.pairs_refusal
+        if self.cycles is not None:
+            why += f", and the rotation cycles did not ({self.cycles.refusal})"
+        return why
+
+
+@dataclass(frozen=True)
+class CycleFocal:
+    """The rotation-cycle measurement: ``factor`` (None: not determined), the grid of
+    factors tried and the median cycle error (degrees) at each (nan where fewer than
+    :data:`MIN_CYCLE_TRIPLETS` triplets closed), ``triplets`` at the minimum and its
+    ``contrast`` (:data:`MIN_CYCLE_CONTRAST`)."""
+
+    factor: float | None
+    grid: tuple[float, ...] = ()
+    errors: tuple[float, ...] = ()
+    triplets: int = 0
+    contrast: float = 0.0
+
+    @property
+    def refusal(self) -> str:
+        """Why no factor ('' when there is one)."""
+        if self.factor is not None:
+            return ""
+        if self.triplets < MIN_CYCLE_TRIPLETS:
+            return f"{self.triplets} image triplets, need {MIN_CYCLE_TRIPLETS}"
+        if self.contrast == 0.0:
+            return "the cycle error is smallest at the end of the focal range"
+        if self.contrast < MIN_CYCLE_CONTRAST:
+            return f"the minimum is not clear: contrast {self.contrast:.2f} < {MIN_CYCLE_CONTRAST}"
+        lo, hi = SELF_CALIBRATION_FACTOR_RANGE
+        return f"the minimum lies outside {lo}-{hi} x the long side"
 
 
 def spread_pairs(pairs: Sequence, n: int = SELF_CALIBRATION_PAIRS) -> list:
@@ -82,10 +168,14 @@ def calibration_pairs(pairs: Sequence, n: int = SELF_CALIBRATION_PAIRS) -> list:
 
 
 def save_focal_estimate(folder: str | Path, est: FocalEstimate) -> Path:
-    """Write ``est`` to :data:`SELF_CALIBRATION_FILE` in ``folder`` (atomically)."""
+    """Write ``est`` to :data:`SELF_CALIBRATION_FILE` in ``folder`` (atomically; a cycle
+    error that is nan is written as null)."""
     from .atomic import atomic_write_text
 
-    return atomic_write_text(Path(folder) / SELF_CALIBRATION_FILE, json.dumps(asdict(est), indent=1) + "\n")
+    d = asdict(est)
+    if d["cycles"] is not None:
+        d["cycles"]["errors"] = [None if not np.isfinite(e) else e for e in d["cycles"]["errors"]]
+    return atomic_write_text(Path(folder) / SELF_CALIBRATION_FILE, json.dumps(d, indent=1, allow_nan=False) + "\n")
 
 
 def load_focal_estimate(folder: str | Path) -> FocalEstimate | None:
@@ -96,9 +186,31 @@ def load_focal_estimate(folder: str | Path) -> FocalEstimate | None:
         if factor is not None and not (MIN_FOCAL_FACTOR <= float(factor) <= MAX_FOCAL_FACTOR):
             return None
         estimates = tuple(map(float, d["estimates"]))
-        return FocalEstimate(None if factor is None else float(factor), estimates, int(d["tried"]))
+        c = d.get("cycles")
+        cycles = None
+        if c is not None:
+            cf = None if c["factor"] is None else float(c["factor"])
+            errors = tuple(np.nan if e is None else float(e) for e in c["errors"])
+            cycles = CycleFocal(cf, tuple(map(float, c["grid"])), errors, int(c["triplets"]), float(c["contrast"]))
+        return FocalEstimate(
+            None if factor is None else float(factor), estimates, int(d["tried"]), str(d.get("method", "pairs")), cycles
+        )
     except (OSError, ValueError, KeyError, TypeError):
         return None
+
+
+def _calibration_config(config: MatcherConfig) -> MatcherConfig:
+    """The batch's settings for the self-calibration fits (see :func:`estimate_focal_factor`)."""
+    return config.replace(
+        robust="poselib",  # the shared-focal fit is PoseLib's, whatever the batch's estimator
+        uncalibrated="shared-focal",
+        max_keypoints=min(config.max_keypoints, SELF_CALIBRATION_KEYPOINTS),
+        sift_contrast=DEFAULT_SIFT_CONTRAST,  # what the estimates above were measured with
+        candidates="all",
+        nn_search="exact",
+        ransac_iterations=None,
+        prior_focal_factor=None,
+    )
 
 
 def estimate_focal_factor(
@@ -123,18 +235,7 @@ def estimate_focal_factor(
     from .engines.base import PAIR_ERRORS
     from .pipeline import Matcher
 
-    matcher = Matcher(
-        config.replace(
-            robust="poselib",  # the shared-focal fit is PoseLib's, whatever the batch's estimator
-            uncalibrated="shared-focal",
-            max_keypoints=min(config.max_keypoints, SELF_CALIBRATION_KEYPOINTS),
-            sift_contrast=DEFAULT_SIFT_CONTRAST,  # what the estimates above were measured with
-            candidates="all",
-            nn_search="exact",
-            ransac_iterations=None,
-            prior_focal_factor=None,
-        )
-    )
+    matcher = Matcher(_calibration_config(config))
     chosen = spread_pairs(pairs, n_pairs)
 
     def factor_of(pair) -> float | None:
@@ -165,6 +266,130 @@ def estimate_focal_factor(
     return est
 
 
+def cycle_groups(pairs: Sequence, size: int = CYCLE_GROUP_SIZE, n: int = CYCLE_GROUPS) -> list[tuple[Path, ...]]:
+    """At most ``n`` groups of ``size`` images consecutive by path (a folder's order by
+    name, a video's frame order) all of whose pairs are in ``pairs`` (objects with
+    ``path1``, ``path2``), spread over that order (the first and last that qualify included)."""
+    linked = {frozenset((Path(p.path1), Path(p.path2))) for p in pairs}
+    images = sorted({x for ab in linked for x in ab}, key=str)
+    windows = [
+        tuple(images[i : i + size])
+        for i in range(len(images) - size + 1)
+        if all(frozenset(ab) in linked for ab in itertools.combinations(images[i : i + size], 2))
+    ]
+    return spread_pairs(windows, n)
+
+
+def focal_from_rotation_cycles(
+    fits: Mapping[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]],
+    among: Sequence[tuple[str, str, str]],
+    image_size: tuple[int, int],
+) -> CycleFocal:
+    """The shared focal length (over the long side) under which the pairs' rotations close
+    best over the triplets ``among``. ``fits``: ``(a, b) -> (F, x1, x2)``, the pair's
+    fundamental matrix (``x2^T F x1 = 0``) and its inlier pixels (N x 2 each);
+    ``image_size``: ``(w, h)`` of every image (principal point at the centre). The median
+    cycle error is taken on the grid :data:`CYCLE_FACTOR_GRID` / :data:`CYCLE_FACTOR_STEP`,
+    its minimum refined by a parabola in log focal length; the factor is None when the
+    minimum has fewer than :data:`MIN_CYCLE_TRIPLETS` triplets, lies within a 1.5x step of
+    the grid's ends or outside :data:`SELF_CALIBRATION_FACTOR_RANGE`, or is not
+    :data:`MIN_CYCLE_CONTRAST` times below the errors 1.5x either side."""
+    from .camera import prior_intrinsics
+    from .robust import pose_from_fundamental
+    from .rotation_cycles import cycle_errors_deg
+
+    lo, hi = CYCLE_FACTOR_GRID
+    grid = lo * CYCLE_FACTOR_STEP ** np.arange(int(np.floor(np.log(hi / lo) / np.log(CYCLE_FACTOR_STEP))) + 1)
+    errors, counts = [], []
+    for factor in grid:
+        K = prior_intrinsics(*image_size, focal_factor=float(factor)).K
+        rotations = {}
+        for pair, (F, x1, x2) in fits.items():
+            pose = pose_from_fundamental(F, x1, x2, K, K)
+            if pose is not None:
+                rotations[pair] = pose[0]
+        e = cycle_errors_deg(rotations, among)
+        counts.append(len(e))
+        errors.append(float(np.median(e)) if len(e) >= MIN_CYCLE_TRIPLETS else np.nan)
+    err = np.asarray(errors)
+    grid_t, err_t = tuple(map(float, grid)), tuple(map(float, err))
+    if not np.any(np.isfinite(err)):
+        return CycleFocal(None, grid_t, err_t, int(max(counts, default=0)))
+    i = int(np.nanargmin(err))
+    k = int(round(np.log(1.5) / np.log(CYCLE_FACTOR_STEP)))  # grid steps in a factor of 1.5
+    if i < k or i + k >= len(grid) or not (np.isfinite(err[i - k]) and np.isfinite(err[i + k])):
+        return CycleFocal(None, grid_t, err_t, counts[i])
+    contrast = float(min(err[i - k], err[i + k]) / max(err[i], 1e-12))
+    y0, y1, y2 = err[i - 1], err[i], err[i + 1]  # the vertex of the parabola through the three
+    curvature = y0 - 2 * y1 + y2
+    shift = 0.5 * (y0 - y2) / curvature if np.isfinite(curvature) and curvature > 0 else 0.0
+    factor = float(grid[i] * CYCLE_FACTOR_STEP ** float(np.clip(shift, -0.5, 0.5)))
+    lo_ok, hi_ok = SELF_CALIBRATION_FACTOR_RANGE
+    ok = contrast >= MIN_CYCLE_CONTRAST and lo_ok <= factor <= hi_ok
+    return CycleFocal(factor if ok else None, grid_t, err_t, counts[i], contrast)
+
+
+def estimate_focal_by_cycles(
+    config: MatcherConfig, pairs: Sequence, on_pair: Callable[[int, int], None] | None = None, workers: int = 2
+) -> CycleFocal | None:
+    """:func:`focal_from_rotation_cycles` on the :func:`cycle_groups` of ``pairs``: each
+    group image's SIFT at :data:`SELF_CALIBRATION_KEYPOINTS` (as the pairs' fits), the
+    network-kept matches of each pair, PoseLib's fundamental matrix on them. None when no
+    group qualifies or the images differ in size; pairs that fail are left out."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .engines.base import PAIR_ERRORS
+    from .pipeline import Matcher
+    from .robust import fundamental_matrix
+    from .rotation_cycles import triplets
+    from .two_view import VERDICT_MIN_INLIERS  # a fundamental matrix on fewer inliers does not take part
+
+    groups = cycle_groups(pairs)
+    if not groups:
+        return None
+    matcher = Matcher(_calibration_config(config))
+    images = sorted({p for g in groups for p in g}, key=str)
+    group_pairs = sorted({(str(a), str(b)) for g in groups for a, b in itertools.combinations(g, 2)})
+
+    def extract(path):
+        try:
+            return matcher.extract(path, keep_image=False)
+        except (*PAIR_ERRORS, ValueError):
+            return None
+
+    with ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="llha-self-calibration") as pool:
+        feats = dict(zip(map(str, images), pool.map(extract, images)))
+    sizes = {tuple(f.original_size) for f in feats.values() if f is not None}
+    if len(sizes) != 1:
+        return None
+    (size,) = sizes
+
+    def fit(pair):
+        f1, f2 = feats[pair[0]], feats[pair[1]]
+        if f1 is None or f2 is None:
+            return None
+        intr1, intr2 = matcher._intrinsics(f1, f2, None, None)
+        try:
+            s = matcher.score_matches(f1, f2, intr1, intr2)
+        except (*PAIR_ERRORS, ValueError):
+            return None
+        keep = s.logits > config.keep_logit
+        fitted = fundamental_matrix(s.points1[keep], s.points2[keep], CYCLE_FUNDAMENTAL_THRESHOLD_PX, config.seed)
+        if fitted is None or fitted[1].sum() < VERDICT_MIN_INLIERS:
+            return None
+        F, inl = fitted
+        return F, s.points1[keep][inl], s.points2[keep][inl]
+
+    fits = {}
+    with ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="llha-self-calibration") as pool:
+        for k, (pair, result) in enumerate(zip(group_pairs, pool.map(fit, group_pairs))):
+            if result is not None:
+                fits[pair] = result
+            if on_pair is not None:
+                on_pair(k + 1, len(group_pairs))
+    return focal_from_rotation_cycles(fits, triplets(fits), size)
+
+
 def folder_focal_estimate(
     config: MatcherConfig,
     pairs: Sequence,
@@ -172,9 +397,10 @@ def folder_focal_estimate(
     on_pair: Callable[[int, int], None] | None = None,
 ) -> tuple[FocalEstimate | None, bool]:
     """A batch's focal estimate: the one saved in ``out_dir`` by an earlier run into it
-    (``reused`` True), else :func:`estimate_focal_factor` on :func:`calibration_pairs`,
-    saved there. ``(None, False)`` when no pair qualifies (EXIF focal lengths or K's of
-    their own). ``on_pair(done, total)`` reports progress."""
+    (``reused`` True), else :func:`estimate_focal_factor` on :func:`calibration_pairs`
+    and, when that is refused, :func:`estimate_focal_by_cycles` on the same pairs without
+    intrinsics of their own; saved there. ``(None, False)`` when no pair qualifies (EXIF
+    focal lengths or K's of their own). ``on_pair(done, total)`` reports progress."""
     est = load_focal_estimate(out_dir)
     if est is not None:
         return est, True
@@ -183,5 +409,12 @@ def folder_focal_estimate(
         return None, False
     report = None if on_pair is None else (lambda k: on_pair(k, len(chosen)))
     est = estimate_focal_factor(config, chosen, len(chosen), report)
+    if est.factor is None:
+        own = [p for p in pairs if getattr(p, "K1", None) is None and getattr(p, "K2", None) is None]
+        cycles = estimate_focal_by_cycles(config, own, on_pair)
+        if cycles is not None:
+            est = replace(est, cycles=cycles)
+            if cycles.factor is not None:
+                est = replace(est, factor=cycles.factor, method="rotation cycles")
     save_focal_estimate(out_dir, est)
     return est, False

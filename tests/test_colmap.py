@@ -167,3 +167,35 @@ def test_a_database_written_with_another_camera_setting_is_refused(corner_result
     with ColmapDatabase(path) as db:
         with pytest.raises(ColmapDatabaseError, match=r"camera 1 \(PINHOLE .*other intrinsics \(SIMPLE_RADIAL"):
             db.add_result(corner_result, "a.png", "b.png")
+
+
+def _inlier_rows(path) -> dict:
+    con = sqlite3.connect(path)
+    rows = dict(con.execute("SELECT pair_id, rows FROM two_view_geometries"))
+    con.close()
+    return rows
+
+
+def test_pairs_taken_out_of_the_mapping_come_back_when_no_longer_named(corner_result, tmp_path):
+    path = tmp_path / "db.db"
+    with ColmapDatabase(path) as db:
+        db.add_result(corner_result, "a.png", "b.png")
+        db.add_result(corner_result, "a.png", "c.png")
+        before = _inlier_rows(path)
+        assert db.set_unlinked([("b.png", "a.png"), ("a.png", "missing.png")]) == 1  # either order; unknown: skipped
+        after = _inlier_rows(path)
+        ab = colmap_pair_id(1, 2)
+        assert after[ab] == 0 and after[colmap_pair_id(1, 3)] == before[colmap_pair_id(1, 3)] > 0
+        assert db.has_pair("a.png", "b.png")  # still in the database (a resume does not recompute it)
+        assert db.set_unlinked([("a.png", "c.png")]) == 1  # a.png / b.png gets its inliers back
+        again = _inlier_rows(path)
+        assert again[ab] == before[ab] and again[colmap_pair_id(1, 3)] == 0
+        db.add_result(corner_result, "a.png", "c.png")  # rewritten: no longer one a check took out
+        assert db.set_unlinked([]) == 0 and _inlier_rows(path) == before
+        db.set_unlinked([("a.png", "b.png")])
+    import pycolmap  # the extra table does not stop COLMAP reading the database; the pair has no inliers
+
+    cdb = pycolmap.Database.open(str(path))
+    assert len(cdb.read_two_view_geometry(1, 2).inlier_matches) == 0
+    assert len(cdb.read_two_view_geometry(1, 3).inlier_matches) == before[colmap_pair_id(1, 3)]
+    cdb.close()

@@ -1,6 +1,8 @@
 """llha_cli.self_calibration: one focal length for a folder of photos without intrinsics,
 as ``llha batch --colmap-db`` measures it and writes it to the database."""
 
+import itertools
+import json
 import sqlite3
 from types import SimpleNamespace
 
@@ -11,6 +13,7 @@ from conftest import EXAMPLE_DIR
 from helpers import batch_summary, render_orbit
 
 from llha_cli.batch import mapping_pairs
+from llha_cli.io.colmap import colmap_pair_id
 from llha_cli.matcher_config import MatcherConfig
 from llha_cli.self_calibration import calibration_pairs, estimate_focal_factor, spread_pairs
 
@@ -117,14 +120,29 @@ def test_batch_colmap_db_writes_the_measured_focal_length(run_cli, general_folde
     assert "self-calibration: focal length" in proc.stderr
     focals = _db_focal(tmp_path / "a.db")
     assert len(focals) == 1 and abs(focals[0] - FOCAL) / FOCAL < 0.1, focals  # one camera for the folder
+    # the rotation-cycle check read every verified pair's triplets: right poses close them (the widest pair,
+    # 68 deg at 68 inliers, misses by 6 deg in two of its three), and what it took out has no inliers in the database
+    check = json.loads((tmp_path / "a" / "cycle_check.json").read_text())
+    assert check["tolerance_deg"] == 5.0 and check["verified_pairs"] >= 10 and check["triplets"] >= 10, check
+    assert len(check["unlinked"]) <= 2, check
+    con = sqlite3.connect(tmp_path / "a.db")
+    ids = dict(con.execute("SELECT name, image_id FROM images"))
+    rows = dict(con.execute("SELECT pair_id, rows FROM two_view_geometries"))
+    con.close()
+    for a, b in check["unlinked"]:
+        assert rows[colmap_pair_id(ids[a], ids[b])] == 0
+    assert sum(n > 0 for n in rows.values()) == check["verified_pairs"] - len(check["unlinked"])
+    assert ("rotation cycles" in proc.stderr) == bool(check["unlinked"])
     # a rerun into the folder reuses the estimate: every pair resumes and the database keeps its camera
     again = run_cli("batch", general_folder, "--out-dir", tmp_path / "a", "--colmap-db", tmp_path / "a.db", "--resume")
     assert again.returncode == 0 and "reused from" in again.stderr, again.stderr
     assert all(line["resumed"] for line in batch_summary(tmp_path / "a")) and _db_focal(tmp_path / "a.db") == focals
     off = run_cli(
-        "batch", general_folder, "--out-dir", tmp_path / "b", "--colmap-db", tmp_path / "b.db", "--no-self-calibrate"
-    )
+        "batch", general_folder, "--out-dir", tmp_path / "b", "--colmap-db", tmp_path / "b.db", "--no-self-calibrate",
+        "--cycle-check", "0",
+    )  # fmt: skip
     assert off.returncode == 0 and "self-calibration" not in off.stderr
+    assert not (tmp_path / "b" / "cycle_check.json").exists()  # --cycle-check 0: no check
     assert _db_focal(tmp_path / "b.db") == [pytest.approx(1.2 * max(SIZE))]
 
 
@@ -134,3 +152,82 @@ def test_a_non_sqlite_database_is_refused_before_the_self_calibration(run_cli, g
     proc = run_cli("batch", general_folder, "--out-dir", tmp_path / "out", "--colmap-db", db)
     assert proc.returncode != 0 and "not an SQLite database" in proc.stderr and "Traceback" not in proc.stderr
     assert "self-calibration" not in proc.stderr and db.read_text() == "my notes"
+
+
+def _synthetic_fits(K, centres, rotations, noise_px=0.3, seed=0):
+    """Pixel matches of 300 points seen by cameras ``x = R (X - C)`` and each pair's fundamental
+    matrix fitted on them, as ``estimate_focal_by_cycles`` hands them over."""
+    from llha_cli.robust import fundamental_matrix
+
+    rng = np.random.default_rng(seed)
+    X = rng.uniform([-2, -2, 6], [2, 2, 10], (300, 3))
+    pix = []
+    for R, C in zip(rotations, centres):
+        x = (K @ (R @ (X - C).T)).T
+        pix.append(x[:, :2] / x[:, 2:] + rng.normal(0, noise_px, (len(X), 2)))
+    fits = {}
+    for i, j in itertools.combinations(range(len(pix)), 2):
+        F, inl = fundamental_matrix(pix[i], pix[j], 1.5, seed=0)
+        fits[(str(i), str(j))] = (F, pix[i][inl], pix[j][inl])
+    return fits
+
+
+def _look_at(C, target):
+    z = (target - C) / np.linalg.norm(target - C)
+    x = np.cross([0.0, 1.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z])
+
+
+def test_rotation_cycles_measure_the_focal_length_of_an_orbit():
+    from llha_cli.rotation_cycles import triplets
+    from llha_cli.self_calibration import focal_from_rotation_cycles
+
+    K = np.array([[FOCAL, 0, 319.5], [0, FOCAL, 239.5], [0, 0, 1]])
+    target = np.array([0.0, 0.0, 8.0])
+    angles = np.radians([-30, -15, 0, 15, 30])  # cameras on an arc, all aimed at one point (two views cannot tell f)
+    centres = [target + 8 * np.array([np.sin(a), 0.0, -np.cos(a)]) for a in angles]
+    fits = _synthetic_fits(K, centres, [_look_at(C, target) for C in centres])
+    est = focal_from_rotation_cycles(fits, triplets(fits), SIZE)
+    assert est.factor is not None and est.triplets == 10, est.refusal
+    assert est.factor * max(SIZE) == pytest.approx(FOCAL, rel=0.03)
+
+
+def test_rotation_cycles_refuse_when_the_rotations_do_not_depend_on_the_focal_length():
+    from llha_cli.rotation_cycles import triplets
+    from llha_cli.self_calibration import focal_from_rotation_cycles
+
+    K = np.array([[FOCAL, 0, 319.5], [0, FOCAL, 239.5], [0, 0, 1]])
+    centres = [np.array([0.3 * i, 0.1 * i, 0.5 * i]) for i in range(5)]  # translation only: R = I under any f
+    fits = _synthetic_fits(K, centres, [np.eye(3)] * 5)
+    est = focal_from_rotation_cycles(fits, triplets(fits), SIZE)
+    assert est.factor is None and est.refusal, est
+
+
+def test_an_orbit_folder_is_self_calibrated_by_rotation_cycles(tmp_path):
+    from llha_cli.self_calibration import folder_focal_estimate, load_focal_estimate
+
+    (tmp_path / "orbit").mkdir()
+    folder = _render_folder(tmp_path / "orbit", general_motion=False)
+    est, reused = folder_focal_estimate(MatcherConfig(uncalibrated="prior"), mapping_pairs(folder), tmp_path)
+    assert not reused and est.method == "rotation cycles" and est.cycles is not None, est.summary
+    assert est.pairs_refusal  # the pairs alone refused
+    assert abs(est.factor * max(SIZE) - FOCAL) / FOCAL < 0.05, est.summary
+    assert "rotation cycles" in est.summary
+    assert load_focal_estimate(tmp_path) == est  # kept beside the results with the cycles' curve
+
+
+def test_a_saved_estimate_with_undetermined_cycle_errors_reads_back(tmp_path):
+    from llha_cli.self_calibration import CycleFocal, FocalEstimate, load_focal_estimate, save_focal_estimate
+
+    cycles = CycleFocal(0.7, (0.5, 0.7, 0.9), (float("nan"), 0.2, 0.6), 8, 3.0)
+    est = FocalEstimate(0.7, (0.5, 0.9), 8, "rotation cycles", cycles)
+    text = save_focal_estimate(tmp_path, est).read_text()
+    assert "NaN" not in text and "null" in text  # standard JSON
+    back = load_focal_estimate(tmp_path)
+    assert back.factor == 0.7 and back.method == "rotation cycles" and back.cycles.triplets == 8
+    assert np.isnan(back.cycles.errors[0]) and back.cycles.errors[1:] == (0.2, 0.6)
+    assert "rotation cycles of 8 image triplets" in back.summary
+    (tmp_path / "self_calibration.json").write_text('{"factor": 0.6, "estimates": [0.6, 0.6, 0.6], "tried": 8}')
+    old = load_focal_estimate(tmp_path)  # written by llha 0.24: the pairs' estimate
+    assert old.factor == 0.6 and old.method == "pairs" and old.cycles is None

@@ -11,6 +11,7 @@ from ..defaults import (
     DEFAULT_COLMAP_CAMERA_MODEL,
     DEFAULT_REGISTER_THRESHOLD_PX,
     ENGINES,
+    MAPPING_CYCLE_TOLERANCE_DEG,
     MAPPING_INLIER_LOGIT,
     MAPPING_MAX_KEYPOINTS,
     MIN_MAPPING_INLIERS,
@@ -128,6 +129,13 @@ def batch(
         help=f"--colmap-db on photos without --K or EXIF focal length: measure one focal length for the folder "
         f"(shared-focal fits of {SELF_CALIBRATION_PAIRS} of its pairs) instead of assuming 1.2 x the long side.",
     ),
+    cycle_check: float = typer.Option(
+        MAPPING_CYCLE_TOLERANCE_DEG,
+        "--cycle-check",
+        help="--colmap-db: leave out of the database every verified pair more of whose image triplets miss "
+        "closing their rotation cycle by this many degrees than close it (a wrong two-view pose); listed in "
+        "OUT_DIR/cycle_check.json. 0: no check.",
+    ),
     register: Optional[str] = typer.Option(
         None,
         "--register",
@@ -141,7 +149,7 @@ def batch(
     """Match many pairs (a folder or a pairs file), SIFT once per image; exit 1 if any pair failed."""
     from rich.progress import TextColumn
 
-    from ..batch import EngineError, run_batch
+    from ..batch import CYCLE_CHECK_FILE, EngineError, run_batch
     from ..io.colmap import check_sqlite_file
     from ..io.results import check_directory_writable, check_writable
 
@@ -156,6 +164,8 @@ def batch(
     o.check_colmap_camera(colmap_camera)
     if colmap_inlier_logit != colmap_inlier_logit:  # NaN
         common.fail("--colmap-inlier-logit nan: give a number (-inf: every inlier)")
+    if not (cycle_check >= 0 and cycle_check < 180):
+        common.fail(f"--cycle-check {cycle_check:g}: give degrees from 0 (no check) to below 180")
     common.check_positive("--transform-threshold", register_threshold)
     if engine not in ENGINES:
         common.fail(f"--engine {engine!r}: choose from {', '.join(ENGINES)}")
@@ -234,6 +244,7 @@ def batch(
                 address=address,
                 register=register,
                 register_threshold_px=register_threshold,
+                cycle_tolerance_deg=cycle_check if colmap_db is not None and cycle_check > 0 else None,
             )
     except EngineError as e:
         common.fail(str(e))
@@ -273,6 +284,12 @@ def batch(
                 f"{len(report.unverified)} pair(s) not verified (too few inliers; 'verified': false in "
                 f"summary.jsonl, no inlier matches in --colmap-db): {shown}"
             )
+        if report.cycle_unlinked:
+            common.warn(
+                f"rotation cycles: {len(report.cycle_unlinked)} of {report.cycle_checked} verified pairs "
+                f"contradicted by most of their image triplets (> {cycle_check:g} deg) were left out of "
+                f"{colmap_db} (listed in {out_dir / CYCLE_CHECK_FILE})"
+            )
         _report_graph(report.graph, colmap_db)
         for f in report.failures[:20]:
             common.err().print(f"[red]failed:[/] {escape(f)}", highlight=False, soft_wrap=True)
@@ -300,7 +317,7 @@ def _self_calibrated(config, pairs, out_dir: Path, quiet: bool):
     when its photos have no EXIF focal length and every pair uses one prior camera; the
     estimate is kept in ``out_dir`` and reused by a rerun into it."""
     from ..errors import LlhaError
-    from ..self_calibration import MIN_FOCAL_ESTIMATES, SELF_CALIBRATION_FILE, folder_focal_estimate
+    from ..self_calibration import SELF_CALIBRATION_FILE, folder_focal_estimate
 
     if config.prior_focal_factor is not None or config.uncalibrated not in ("prior", "fundamental"):
         return config
@@ -318,19 +335,12 @@ def _self_calibrated(config, pairs, out_dir: Path, quiet: bool):
     if est is None:
         return config  # EXIF focal lengths or K's of their own: each image keeps its own
     if est.factor is None:
-        why = (
-            f"only {len(est.estimates)} of {est.tried} pairs determined a focal length"
-            if len(est.estimates) < MIN_FOCAL_ESTIMATES
-            else f"the {len(est.estimates)} pairs' focal lengths disagree (spread {100 * est.spread:.0f}%; cameras "
-            "orbiting one point do not determine it)"
-        )
-        common.warn(f"self-calibration: {why}; assuming 1.2 x the long side (pass --K for an accurate map)")
+        common.warn(f"self-calibration: {est.summary}; assuming 1.2 x the long side (pass --K for an accurate map)")
         return config
     if not quiet:
         common.err().print(
             escape(
-                f"self-calibration: focal length {est.factor:.3f} x the long side (median of {len(est.estimates)} "
-                f"of {est.tried} pairs, spread {100 * est.spread:.0f}%) for the photos without intrinsics"
+                f"self-calibration: {est.summary} for the photos without intrinsics"
                 + (f", reused from {out_dir / SELF_CALIBRATION_FILE}" if reused else "")
             ),
             highlight=False,

@@ -55,6 +55,9 @@ COLMAP_SCHEMA = (
     "CREATE UNIQUE INDEX IF NOT EXISTS frame_sensor_assignment ON frame_data(data_id, sensor_type)",
 )
 COLMAP_SENSOR_CAMERA = 0
+# The inlier matches of pairs a rotation-cycle check took out of the mapping (ColmapDatabase.set_unlinked):
+# COLMAP reads no table it does not know, and a later check can put them back
+UNLINKED_TABLE = "llha_unlinked_inliers"
 
 
 def colmap_pair_id(image_id1: int, image_id2: int) -> int:
@@ -320,11 +323,55 @@ class ColmapDatabase:
         ]
         have = set(self._columns["two_view_geometries"])
         keep = [k for k, c in enumerate(cols) if c in have]
+        if self._has_unlinked_table():  # a rewritten pair is no longer one a check took out
+            self.db.execute(f"DELETE FROM {UNLINKED_TABLE} WHERE pair_id = ?", (pid,))
         self.db.execute(
             f"INSERT OR REPLACE INTO two_view_geometries ({', '.join(cols[k] for k in keep)}) "
             f"VALUES ({', '.join('?' * len(keep))})",
             [values[k] for k in keep],
         )
+
+    def _has_unlinked_table(self) -> bool:
+        q = "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = ?"
+        return self.db.execute(q, (UNLINKED_TABLE,)).fetchone() is not None
+
+    def _pair_id(self, name1: str, name2: str) -> int | None:
+        ids = [self.db.execute("SELECT image_id FROM images WHERE name = ?", (n,)).fetchone() for n in (name1, name2)]
+        return None if None in ids else colmap_pair_id(int(ids[0][0]), int(ids[1][0]))
+
+    def set_unlinked(self, pairs) -> int:
+        """Take exactly ``pairs`` (``(name1, name2)``) out of the mapping: their inlier
+        matches move to :data:`UNLINKED_TABLE` and the two-view geometry keeps its pose
+        with none, so COLMAP's mapper does not build on them (as on a pair that fails its
+        verification). Pairs an earlier call took out and ``pairs`` does not name get their
+        inliers back. Returns how many pairs are out; committed."""
+        try:
+            self.db.execute(f"CREATE TABLE IF NOT EXISTS {UNLINKED_TABLE} (pair_id INTEGER PRIMARY KEY NOT NULL, "
+                            "rows INTEGER NOT NULL, cols INTEGER NOT NULL, data BLOB)")  # fmt: skip
+            self.db.execute(
+                f"UPDATE two_view_geometries SET (rows, cols, data) = (SELECT u.rows, u.cols, u.data FROM "
+                f"{UNLINKED_TABLE} u WHERE u.pair_id = two_view_geometries.pair_id) "
+                f"WHERE pair_id IN (SELECT pair_id FROM {UNLINKED_TABLE})"
+            )
+            self.db.execute(f"DELETE FROM {UNLINKED_TABLE}")
+            n = 0
+            for name1, name2 in pairs:
+                pid = self._pair_id(name1, name2)
+                if pid is None:
+                    continue
+                self.db.execute(
+                    f"INSERT INTO {UNLINKED_TABLE} (pair_id, rows, cols, data) "
+                    "SELECT pair_id, rows, cols, data FROM two_view_geometries WHERE pair_id = ?",
+                    (pid,),
+                )
+                n += self.db.execute(
+                    "UPDATE two_view_geometries SET rows = 0, data = ? WHERE pair_id = ?", (b"", pid)
+                ).rowcount
+            self.db.commit()
+        except sqlite3.DatabaseError as e:
+            self.db.rollback()
+            raise ColmapDatabaseError(f"{self.path}: cannot write to the COLMAP database ({e})") from None
+        return n
 
     def add_result(
         self,

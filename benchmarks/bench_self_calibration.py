@@ -1,0 +1,125 @@
+"""How well does ``llha batch --colmap-db`` measure a folder's focal length? The pairs' shared-focal
+fits and the rotation cycles (``llha_cli.self_calibration``), each on its own, against the ground truth.
+
+    python benchmarks/bench_self_calibration.py [--scenes instantngp_fox ...] [--max-images 30] [--seeds 0 1 2]
+
+Per scene of ``../shared/data/scenes`` with ``meta/gt_cameras.json``, on the images the mapping
+benchmark uses (evenly spaced, ``--max-images``) and the pairs ``llha batch --colmap-db`` would
+match (``llha_cli.batch.mapping_pairs``), at the batch's mapping settings: the GT focal length
+over the long side (the median of the images'), the pairs' estimate (``estimate_focal_factor``:
+its factor or why it refused), the rotation cycles' (``estimate_focal_by_cycles``: factor,
+triplets, contrast) and what the batch takes (``folder_focal_estimate``: the pairs' unless
+refused, then the cycles', else the 1.2 prior), with the error of each against GT and the wall
+seconds of each step. ``--seeds``: the RANSAC seed of every fit (``llha batch --seed``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2] / "shared" / "data" / "scenes"
+
+
+def gt_factor(scene_dir: Path, names: list[str]) -> float:
+    """The median GT focal length (mean of fx, fy) of ``names`` over the long side."""
+    gt = json.loads((scene_dir / "meta" / "gt_cameras.json").read_text())["images"]
+    f = [0.5 * (gt[n]["K"][0][0] + gt[n]["K"][1][1]) / max(gt[n]["width"], gt[n]["height"]) for n in names]
+    return float(np.median(f))
+
+
+def relative_error(factor: float, gt: float) -> float:
+    """``factor`` against ``gt``, in percent."""
+    return 100 * (factor - gt) / gt
+
+
+def measure(scene_dir: Path, names: list[str], seed: int) -> dict:
+    from llha_cli.batch import mapping_pairs
+    from llha_cli.defaults import (
+        MAPPING_MIN_VERIFIED_INLIERS,
+        MAPPING_RANSAC_THRESHOLD_PX,
+        MAPPING_REFINE_SCALE_PX,
+        MAPPING_UNCALIBRATED,
+    )
+    from llha_cli.matcher_config import MatcherConfig
+    from llha_cli.self_calibration import (
+        calibration_pairs,
+        estimate_focal_by_cycles,
+        estimate_focal_factor,
+        folder_focal_estimate,
+    )
+
+    with tempfile.TemporaryDirectory() as tmp:
+        images = Path(tmp) / "images"
+        images.mkdir()
+        for n in names:
+            (images / n).symlink_to((scene_dir / "images" / n).resolve())
+        pairs = mapping_pairs(images)
+        config = MatcherConfig(  # what the self-calibration step reads of the batch's mapping settings
+            uncalibrated=MAPPING_UNCALIBRATED, seed=seed, ransac_threshold_px=MAPPING_RANSAC_THRESHOLD_PX,
+            refine_scale_px=MAPPING_REFINE_SCALE_PX, min_verified_inliers=MAPPING_MIN_VERIFIED_INLIERS,
+        )  # fmt: skip
+        t0 = time.perf_counter()
+        two_view = estimate_focal_factor(config, calibration_pairs(pairs))
+        t1 = time.perf_counter()
+        cycles = estimate_focal_by_cycles(config, pairs)
+        t2 = time.perf_counter()
+        chosen, _ = folder_focal_estimate(config, pairs, tmp)
+    return {"two_view": two_view, "cycles": cycles, "chosen": chosen, "two_view_s": t1 - t0, "cycles_s": t2 - t1}
+
+
+def main() -> None:
+    from llha_cli.data.sfm import list_scenes, scene_images
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", nargs="+", help="scene folder names (default: every scene with GT cameras)")
+    ap.add_argument("--max-images", type=int, default=30, help="images per scene, evenly spaced (the mapping table's)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    args = ap.parse_args()
+    scenes = [p for p in list_scenes(ROOT) if (p / "meta" / "gt_cameras.json").is_file()]
+    if args.scenes:
+        scenes = [p for p in scenes if p.name in args.scenes]
+    print("focal length over the long side; error against GT in %; pairs: the 8 pairs' shared-focal fits; "
+          "cycles: the rotation cycles; taken: what llha batch --colmap-db uses (1.2 when both refuse)")  # fmt: skip
+    errors = {"pairs": [], "cycles": [], "taken": [], "prior": []}
+    for scene_dir in scenes:
+        names = scene_images(scene_dir, args.max_images)
+        gt = gt_factor(scene_dir, names)
+        for seed in args.seeds:
+            r = measure(scene_dir, names, seed)
+            tv, cy, ch = r["two_view"], r["cycles"], r["chosen"]
+            taken = ch.factor if ch is not None and ch.factor is not None else 1.2
+
+            rel = functools.partial(relative_error, gt=gt)
+            if tv.factor is not None:
+                pairs_txt = f"{tv.factor:.3f} ({rel(tv.factor):+.0f}%)"
+            else:
+                pairs_txt = f"refused ({tv.pairs_refusal})"
+            if cy is None:
+                cy_txt = "no group of 4 images with all pairs"
+            elif cy.factor is not None:
+                cy_txt = f"{cy.factor:.3f} ({rel(cy.factor):+.0f}%), {cy.triplets} triplets, contrast {cy.contrast:.2f}"
+            else:
+                cy_txt = f"refused ({cy.refusal})"
+            print(f"{scene_dir.name:32s} seed {seed}  GT {gt:.3f} | pairs {pairs_txt} [{r['two_view_s']:.0f} s] | "
+                  f"cycles {cy_txt} [{r['cycles_s']:.0f} s] | taken {taken:.3f} ({rel(taken):+.0f}%)",
+                  flush=True)  # fmt: skip
+            if tv.factor is not None:
+                errors["pairs"].append(abs(rel(tv.factor)))
+            if cy is not None and cy.factor is not None:
+                errors["cycles"].append(abs(rel(cy.factor)))
+            errors["taken"].append(abs(rel(taken)))
+            errors["prior"].append(abs(rel(1.2)))
+    for k, v in errors.items():
+        if v:
+            print(f"{k:7s}: {len(v)} estimates, median |error| {np.median(v):.1f}%, max {np.max(v):.1f}%")
+
+
+if __name__ == "__main__":
+    main()
