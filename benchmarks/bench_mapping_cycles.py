@@ -1,24 +1,25 @@
-"""Do the verified pairs agree around triangles? A rotation-cycle check of ``llha batch --colmap-db``'s
-verified pairs before COLMAP maps them, on the scenes of ``../shared/data/scenes`` with GT cameras.
+"""Do the verified pairs agree around triangles? The rotation-cycle check of ``llha batch --colmap-db``
+(``--cycle-check``, a default since 0.25) against the ground truth, on the scenes of ``../shared/data/scenes``
+with GT cameras.
 
     python benchmarks/bench_mapping_cycles.py [--scenes desk_gum ...] [--max-images 30] [--tolerance 5] [--prior]
+        [--seed S]
 
-Per scene: ``llha batch --colmap-db`` with the mapping defaults (no focal prior, as a new user runs
-it; ``--prior``: the scene's focal prior as ``--K``; ``bench_mapping.run_llha``), then for every
-triangle of verified pairs (i, j, k) the angle of ``R_jk R_ij R_ik^T``; a pair more of whose
-triangles are off by ``--tolerance`` degrees or more than within it is dropped from the database's
-two-view geometries, and the incremental mapper runs again on what is left. Prints, before and
-after: the verified pairs, how many of them are more than 10 deg off the GT relative rotation, the
-registered images, points and the median relative-rotation error of the largest model against GT.
+Per scene: ``llha batch --colmap-db --cycle-check 0`` with the mapping defaults otherwise (no focal prior, as
+a new user runs it; ``--prior``: the scene's focal prior as ``--K``; ``bench_mapping.run_llha``), then the
+check the batch runs (``llha_cli.rotation_cycles.contradicted_pairs`` at ``--tolerance``: a pair more of
+whose image triplets miss closing by that many degrees than close is taken out with
+``ColmapDatabase.set_unlinked``) on a copy of the database, and the incremental mapper again. Prints,
+before and after: the verified pairs, how many are more than 10 deg off the GT relative rotation and how
+many of those the check took out, the registered images, points and the median relative-rotation error
+of the largest model against GT.
 """
 
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import shutil
-import sqlite3
 import sys
 import tempfile
 from pathlib import Path
@@ -37,7 +38,8 @@ from llha_cli.data.sfm import (  # noqa: E402
     scene_images,
 )
 from llha_cli.geometry import rotation_angle_deg  # noqa: E402
-from llha_cli.io.colmap import colmap_pair_id  # noqa: E402
+from llha_cli.io.colmap import ColmapDatabase  # noqa: E402
+from llha_cli.rotation_cycles import contradicted_pairs  # noqa: E402
 
 
 def verified_rotations(pairs_dir: Path) -> dict[tuple[str, str], np.ndarray]:
@@ -48,26 +50,6 @@ def verified_rotations(pairs_dir: Path) -> dict[tuple[str, str], np.ndarray]:
         if d.get("verified"):
             out[(d["image1"]["name"], d["image2"]["name"])] = np.asarray(d["pose"]["R"], float)
     return out
-
-
-def cycle_votes(rotations: dict, tolerance_deg: float) -> tuple[dict, dict]:
-    """Per pair, the triangles of verified pairs that close within ``tolerance_deg`` and those that do not."""
-
-    def rel(a, b):
-        if (a, b) in rotations:
-            return rotations[(a, b)]
-        return None if (b, a) not in rotations else rotations[(b, a)].T
-
-    nodes = sorted({n for e in rotations for n in e})
-    good, bad = dict.fromkeys(rotations, 0), dict.fromkeys(rotations, 0)
-    for i, j, k in itertools.combinations(nodes, 3):
-        Rij, Rjk, Rik = rel(i, j), rel(j, k), rel(i, k)
-        if Rij is None or Rjk is None or Rik is None:
-            continue
-        votes = good if rotation_angle_deg(Rjk @ Rij @ Rik.T) < tolerance_deg else bad
-        for e in ((i, j), (j, k), (i, k)):
-            votes[e if e in rotations else (e[1], e[0])] += 1
-    return good, bad
 
 
 def gt_error_deg(R: np.ndarray, gt: dict, a: str, b: str) -> float:
@@ -97,6 +79,7 @@ def main() -> None:
     ap.add_argument("--max-images", type=int, default=30)
     ap.add_argument("--prior", action="store_true", help="the scenes' focal prior for llha (--K), as bench_mapping.py")
     ap.add_argument("--tolerance", type=float, default=5.0, help="degrees a triangle may be off and still close")
+    ap.add_argument("--seed", type=int, default=0, help="llha batch --seed (the two-view RANSAC seed)")
     args = ap.parse_args()
     with_gt = (p.name for p in bench_mapping.ROOT.iterdir() if (p / "meta" / "gt_cameras.json").is_file())
     scenes = args.scenes or sorted(with_gt)
@@ -106,19 +89,15 @@ def main() -> None:
         names = scene_images(scene_dir, args.max_images)
         with tempfile.TemporaryDirectory() as tmp:
             work = Path(tmp) / "llha"
-            before = bench_mapping.run_llha(scene_dir, names, work, [], 2, prior=args.prior)
+            extra = ["--cycle-check", "0", "--seed", str(args.seed)]
+            before = bench_mapping.run_llha(scene_dir, names, work, extra, 2, prior=args.prior)
             rotations = verified_rotations(work / "pairs")
             wrong = {e for e in rotations if e[0] in gt and e[1] in gt and gt_error_deg(rotations[e], gt, *e) > 10}
-            good, bad = cycle_votes(rotations, args.tolerance)
-            drop = [e for e in rotations if bad[e] > good[e]]
+            drop = contradicted_pairs(rotations, args.tolerance)
             db = work / "database_cycles.db"
             shutil.copy(work / "database.db", db)
-            con = sqlite3.connect(db)
-            ids = dict(con.execute("select name, image_id from images"))
-            for a, b in drop:
-                con.execute("delete from two_view_geometries where pair_id = ?", (colmap_pair_id(ids[a], ids[b]),))
-            con.commit()
-            con.close()
+            with ColmapDatabase(db) as cdb:
+                cdb.set_unlinked(drop)
             after = map_database(db, work / "images", work / "cycles", len(names), scene_dir)
         err0 = (before.get("gt") or {}).get("rot_err_median_deg")
         print(

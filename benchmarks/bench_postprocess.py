@@ -6,7 +6,7 @@ is seed-noisy), next to PoseLib on ratio-test matches, the strongest classical b
 Prints AUC@10 per set and the mean over sets.
 
     python benchmarks/bench_postprocess.py [--weights W] [--seeds 3] [--feature-cache DIR] [--descriptors rootsift]
-        [--max-keypoints 8000] [--candidates mutual-or-ratio]
+        [--max-keypoints 8000] [--candidates mutual-or-ratio] [--ensemble W2]
 
 ``--candidates``: the network scores only the matches of that rule (``llha match --candidates``);
 the ratio-test baseline is unchanged by ``mutual-or-ratio``, whose matches hold every ratio-test match.
@@ -133,6 +133,19 @@ def variants(rec, logits):
     }
 
 
+class LogitEnsemble:
+    """Two networks as one: ``score`` gives the mean of their logits and the first's E."""
+
+    def __init__(self, first, second):
+        if first.config.side_channels != second.config.side_channels:
+            raise SystemExit("--ensemble: the two checkpoints read different side information")
+        self.first, self.second, self.config = first, second, first.config
+
+    def score(self, corr: np.ndarray, side: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        logits, E = self.first.score(corr, side)
+        return 0.5 * (logits + self.second.score(corr, side)[0]), E
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", type=Path, default=None)
@@ -147,8 +160,13 @@ def main():
     ap.add_argument("--sets", nargs="+", default=list(SETS), help="realpairs folders to use")
     ap.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per set")
     ap.add_argument("--only", nargs="+", default=None, help="run only the variants whose name contains one of these")
+    ap.add_argument("--ensemble", type=Path, default=None,
+                    help="a second checkpoint: every pair is scored with the mean of both networks' logits "
+                    "(E from --weights'), a test-time ensemble")  # fmt: skip
     args = ap.parse_args()
     model = load_network(args.weights or default_weights_path())
+    if args.ensemble is not None:
+        model = LogitEnsemble(model, load_network(args.ensemble))
     assert RATIO_TEST_THRESHOLD <= CANDIDATE_RATIO  # the ratio test's matches are all candidates
     cache = FeatureCache(args.feature_cache, args.max_keypoints, descriptors=args.descriptors)
     table: dict[str, dict[str, float]] = {}
