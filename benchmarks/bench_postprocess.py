@@ -6,7 +6,7 @@ is seed-noisy), next to PoseLib on ratio-test matches, the strongest classical b
 Prints AUC@10 per set and the mean over sets.
 
     python benchmarks/bench_postprocess.py [--weights W] [--seeds 3] [--feature-cache DIR] [--descriptors rootsift]
-        [--max-keypoints 8000] [--candidates mutual-or-ratio] [--ensemble W2]
+        [--max-keypoints 8000] [--candidates mutual-or-ratio] [--ensemble W2 | --swap-ensemble]
 
 ``--candidates``: the network scores only the matches of that rule (``llha match --candidates``);
 the ratio-test baseline is unchanged by ``mutual-or-ratio``, whose matches hold every ratio-test match.
@@ -134,15 +134,19 @@ def variants(rec, logits):
 
 
 class LogitEnsemble:
-    """Two networks as one: ``score`` gives the mean of their logits and the first's E."""
+    """Two networks as one: ``score`` gives the mean of their logits and the first's E.
+    ``second`` None: the first network again on the pair with its images swapped (``corr``
+    columns 3-4 before 1-2, the same side information), a test-time augmentation."""
 
-    def __init__(self, first, second):
-        if first.config.side_channels != second.config.side_channels:
+    def __init__(self, first, second=None):
+        if second is not None and first.config.side_channels != second.config.side_channels:
             raise SystemExit("--ensemble: the two checkpoints read different side information")
         self.first, self.second, self.config = first, second, first.config
 
     def score(self, corr: np.ndarray, side: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         logits, E = self.first.score(corr, side)
+        if self.second is None:
+            return 0.5 * (logits + self.first.score(corr[:, [2, 3, 0, 1]], side)[0]), E
         return 0.5 * (logits + self.second.score(corr, side)[0]), E
 
 
@@ -163,10 +167,14 @@ def main():
     ap.add_argument("--ensemble", type=Path, default=None,
                     help="a second checkpoint: every pair is scored with the mean of both networks' logits "
                     "(E from --weights'), a test-time ensemble")  # fmt: skip
+    ap.add_argument("--swap-ensemble", action="store_true",
+                    help="score every pair also with its images swapped and take the mean of the logits")  # fmt: skip
     args = ap.parse_args()
     model = load_network(args.weights or default_weights_path())
     if args.ensemble is not None:
         model = LogitEnsemble(model, load_network(args.ensemble))
+    elif args.swap_ensemble:
+        model = LogitEnsemble(model)
     assert RATIO_TEST_THRESHOLD <= CANDIDATE_RATIO  # the ratio test's matches are all candidates
     cache = FeatureCache(args.feature_cache, args.max_keypoints, descriptors=args.descriptors)
     table: dict[str, dict[str, float]] = {}
