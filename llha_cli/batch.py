@@ -365,7 +365,8 @@ def run_batch(
                         report.unverified.append(f"{pair.name1} / {pair.name2}")
                     if mapping_link(line):
                         links.append((pair.name1, pair.name2))
-                        if task.kind == "match":
+                        if task.kind == "match":  # a pair listed twice: the last result, as the database holds
+                            rotations.pop((pair.name2, pair.name1), None)
                             rotations[(pair.name1, pair.name2)] = np.asarray(doc["pose"]["R"], np.float64)
                     summary.write(dumps_json(line) + "\n")
                     summary.flush()
@@ -375,10 +376,13 @@ def run_batch(
         finally:
             outcomes.close()
         if colmap_db is not None and cycle_tolerance_deg is not None:
-            unlinked = set(_cycle_check(rotations, cycle_tolerance_deg, colmap_db, out_dir))
+            unlinked = {frozenset(p) for p in _cycle_check(rotations, cycle_tolerance_deg, colmap_db, out_dir)}
             report.cycle_checked = len(rotations)
-            report.cycle_unlinked = [f"{a} / {b}" for a, b in links if (a, b) in unlinked]
-            links = [p for p in links if p not in unlinked]
+            report.cycle_unlinked = [f"{a} / {b}" for a, b in rotations if frozenset((a, b)) in unlinked]
+            links = [p for p in links if frozenset(p) not in unlinked]
+        elif colmap_db is not None and task.kind == "match":  # no check: what an earlier one took out comes back
+            colmap_db.set_unlinked([])
+            (out_dir / CYCLE_CHECK_FILE).unlink(missing_ok=True)
     if task.kind == "match":
         report.graph = scene_graph([n for p in pairs for n in (p.name1, p.name2)], links)
     return report

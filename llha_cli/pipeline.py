@@ -244,6 +244,11 @@ class Matcher:
             intr2 = intr1 if K1 is not None else self._default_intrinsics(f2)
         return intr1.for_image_size(*f1.original_size), intr2.for_image_size(*f2.original_size)
 
+    def default_intrinsics(self, f1: ImageFeatures, f2: ImageFeatures) -> tuple[Intrinsics, Intrinsics]:
+        """The intrinsics :meth:`match_features` uses when no K is given (EXIF or the prior,
+        with this matcher's focal factor), at each image's size."""
+        return self._intrinsics(f1, f2, None, None)
+
     def _nearest_neighbours(self, f1: ImageFeatures, f2: ImageFeatures) -> Matches:
         """Every image-1 descriptor's nearest neighbour in image 2, by the config's ``nn_search``."""
         if self.config.nn_search == "exact":
@@ -280,7 +285,7 @@ class Matcher:
                           threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX) -> RegistrationResult:  # fmt: skip
         """Register image 1 onto image 2 with a 2D transform (``affine`` or ``homography``,
         :data:`llha_cli.registration.TRANSFORMS`) fitted to the network-kept matches."""
-        scored = self.score_matches(f1, f2, *self._intrinsics(f1, f2, None, None))
+        scored = self.score_matches(f1, f2, *self.default_intrinsics(f1, f2))
         return register_scored(f1, f2, scored, model, threshold_px, self.config.keep_logit, self.provenance)
 
     def register(self, img1: ImageInput, img2: ImageInput, model: str = "homography",

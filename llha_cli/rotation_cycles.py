@@ -60,15 +60,17 @@ def cycle_errors_deg(rotations: Mapping[Pair, np.ndarray], among: Sequence[Tripl
 
 
 def contradicted_pairs(rotations: Mapping[Pair, np.ndarray], tolerance_deg: float) -> list[Pair]:
-    """The pairs of ``rotations`` (keys as given, in their order) more of whose triplets
-    have a cycle error above ``tolerance_deg`` than within it: a wrong two-view rotation
-    breaks every triplet it is in, a right one among right ones closes them. Pairs in no
-    triplet are kept (nothing contradicts them)."""
+    """The pairs of ``rotations`` (keys as given, in their order; one key per unordered
+    pair) more of whose triplets have a cycle error above ``tolerance_deg`` (or not finite)
+    than within it: a wrong two-view rotation breaks every triplet it is in, a right one
+    among right ones closes them. Pairs in no triplet are kept (nothing contradicts them);
+    a right pair whose only triplets hold a wrong one goes with it (the rule measured on
+    the mapping scenes, README "0.24" / "0.25")."""
     closes = dict.fromkeys(rotations, 0)
     breaks = dict.fromkeys(rotations, 0)
     key = {frozenset(p): p for p in rotations}
     for a, b, c in triplets(rotations):
         error = cycle_errors_deg(rotations, [(a, b, c)])[0]
         for p in ((a, b), (b, c), (a, c)):
-            (breaks if error > tolerance_deg else closes)[key[frozenset(p)]] += 1
+            (closes if error <= tolerance_deg else breaks)[key[frozenset(p)]] += 1
     return [p for p in rotations if breaks[p] > closes[p]]

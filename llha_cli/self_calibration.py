@@ -67,9 +67,10 @@ MIN_CYCLE_CONTRAST = 1.5
 
 @dataclass(frozen=True)
 class FocalEstimate:
-    """``factor``: the median focal length over the long side (None: too few estimates, or
-    estimates that disagree by more than :data:`MAX_FOCAL_SPREAD`); ``estimates``: each
-    determined pair's factor; ``tried``: pairs matched."""
+    """``factor``: the focal length over the long side, the median of the pairs' fits
+    (``method`` "pairs") or, where those refuse, the rotation cycles' (``method`` "rotation
+    cycles", ``cycles`` the measurement); None when neither determines it. ``estimates``:
+    each determined pair's factor; ``tried``: pairs matched."""
 
     factor: float | None
     estimates: tuple[float, ...]
@@ -137,7 +138,7 @@ class CycleFocal:
         if self.triplets < MIN_CYCLE_TRIPLETS:
             return f"{self.triplets} image triplets, need {MIN_CYCLE_TRIPLETS}"
         if self.contrast == 0.0:
-            return "the cycle error is smallest at the end of the focal range"
+            return "the cycle error is smallest near an end of the focal range (or too few triplets close beside it)"
         if self.contrast < MIN_CYCLE_CONTRAST:
             return f"the minimum is not clear: contrast {self.contrast:.2f} < {MIN_CYCLE_CONTRAST}"
         lo, hi = SELF_CALIBRATION_FACTOR_RANGE
@@ -152,13 +153,18 @@ def spread_pairs(pairs: Sequence, n: int = SELF_CALIBRATION_PAIRS) -> list:
     return [pairs[i] for i in idx]
 
 
+def pairs_without_intrinsics(pairs: Sequence) -> list:
+    """The pairs of ``pairs`` without intrinsics of their own (a pairs file's K1 / K2)."""
+    return [p for p in pairs if getattr(p, "K1", None) is None and getattr(p, "K2", None) is None]
+
+
 def calibration_pairs(pairs: Sequence, n: int = SELF_CALIBRATION_PAIRS) -> list:
     """The pairs self-calibration would fit: of those without intrinsics of their own (a
     pairs file's K) and whose images carry no EXIF focal length, ``n`` spread over the list;
     empty when any chosen image has an EXIF focal length (each image keeps its own then)."""
     from .exif import read_exif_focal
 
-    chosen = spread_pairs([p for p in pairs if getattr(p, "K1", None) is None and getattr(p, "K2", None) is None], n)
+    chosen = spread_pairs(pairs_without_intrinsics(pairs), n)
     for pair in chosen:
         for path in (pair.path1, pair.path2):
             exif = read_exif_focal(path)
@@ -368,8 +374,8 @@ def estimate_focal_by_cycles(
         f1, f2 = feats[pair[0]], feats[pair[1]]
         if f1 is None or f2 is None:
             return None
-        intr1, intr2 = matcher._intrinsics(f1, f2, None, None)
         try:
+            intr1, intr2 = matcher.default_intrinsics(f1, f2)
             s = matcher.score_matches(f1, f2, intr1, intr2)
         except (*PAIR_ERRORS, ValueError):
             return None
@@ -410,8 +416,7 @@ def folder_focal_estimate(
     report = None if on_pair is None else (lambda k: on_pair(k, len(chosen)))
     est = estimate_focal_factor(config, chosen, len(chosen), report)
     if est.factor is None:
-        own = [p for p in pairs if getattr(p, "K1", None) is None and getattr(p, "K2", None) is None]
-        cycles = estimate_focal_by_cycles(config, own, on_pair)
+        cycles = estimate_focal_by_cycles(config, pairs_without_intrinsics(pairs), on_pair)
         if cycles is not None:
             est = replace(est, cycles=cycles)
             if cycles.factor is not None:

@@ -179,6 +179,13 @@ def _inlier_rows(path) -> dict:
 def test_pairs_taken_out_of_the_mapping_come_back_when_no_longer_named(corner_result, tmp_path):
     path = tmp_path / "db.db"
     with ColmapDatabase(path) as db:
+        db.add_result(corner_result, "x.png", "y.png")
+        assert db.set_unlinked([]) == 0  # nothing to do: no extra table in a database no check touched
+    con = sqlite3.connect(path)
+    assert "llha_unlinked_inliers" not in {r[0] for r in con.execute("SELECT name FROM sqlite_master")}
+    con.close()
+    path = tmp_path / "db2.db"
+    with ColmapDatabase(path) as db:
         db.add_result(corner_result, "a.png", "b.png")
         db.add_result(corner_result, "a.png", "c.png")
         before = _inlier_rows(path)
@@ -192,10 +199,10 @@ def test_pairs_taken_out_of_the_mapping_come_back_when_no_longer_named(corner_re
         assert again[ab] == before[ab] and again[colmap_pair_id(1, 3)] == 0
         db.add_result(corner_result, "a.png", "c.png")  # rewritten: no longer one a check took out
         assert db.set_unlinked([]) == 0 and _inlier_rows(path) == before
-        db.set_unlinked([("a.png", "b.png")])
-    import pycolmap  # the extra table does not stop COLMAP reading the database; the pair has no inliers
+        assert db.set_unlinked([("a.png", "b.png"), ("b.png", "a.png")]) == 1  # a pair named twice counts once
+    pycolmap = pytest.importorskip("pycolmap")  # the extra table does not stop COLMAP reading the database
 
-    cdb = pycolmap.Database.open(str(path))
+    cdb = pycolmap.Database.open(str(path)) if hasattr(pycolmap.Database, "open") else pycolmap.Database(str(path))
     assert len(cdb.read_two_view_geometry(1, 2).inlier_matches) == 0
     assert len(cdb.read_two_view_geometry(1, 3).inlier_matches) == before[colmap_pair_id(1, 3)]
     cdb.close()

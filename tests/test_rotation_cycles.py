@@ -56,3 +56,16 @@ def test_the_pair_its_triplets_contradict_is_found():
     assert contradicted_pairs(rotations, 5.0) == [("b", "d")]
     rotations[("e", "f")] = np.eye(3)  # in no triplet: nothing contradicts it
     assert contradicted_pairs(rotations, 5.0) == [("b", "d")]
+
+
+def test_a_reversed_key_and_a_broken_cycle_that_is_not_finite():
+    from llha_cli.rotation_cycles import contradicted_pairs
+
+    Rw = _world_rotations(4, seed=3)
+    names = "abcd"
+    rotations = {(names[j], names[i]): _relative(Rw, j, i) for i in range(4) for j in range(i + 1, 4)}  # (b, a) keys
+    assert contradicted_pairs(rotations, 5.0) == []
+    rotations[("c", "a")] = _rotation([0, 0, 1], 30.0) @ rotations[("c", "a")]
+    assert contradicted_pairs(rotations, 5.0) == [("c", "a")]  # blamed under the key it was given
+    rotations[("c", "a")] = np.full((3, 3), np.nan)  # not a rotation: its triplets do not close
+    assert contradicted_pairs(rotations, 5.0) == [("c", "a")]

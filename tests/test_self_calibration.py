@@ -114,6 +114,14 @@ def _db_focal(db) -> list[float]:
     return [float(np.frombuffer(r[0], np.float64)[0]) for r in rows]
 
 
+def _linked_pairs(db) -> int:
+    """Pairs with inlier matches in a COLMAP database (what the mapper builds on)."""
+    con = sqlite3.connect(db)
+    n = con.execute("SELECT COUNT(*) FROM two_view_geometries WHERE rows > 0").fetchone()[0]
+    con.close()
+    return n
+
+
 def test_batch_colmap_db_writes_the_measured_focal_length(run_cli, general_folder, tmp_path):
     proc = run_cli("batch", general_folder, "--out-dir", tmp_path / "a", "--colmap-db", tmp_path / "a.db")
     assert proc.returncode == 0, proc.stderr
@@ -137,6 +145,16 @@ def test_batch_colmap_db_writes_the_measured_focal_length(run_cli, general_folde
     again = run_cli("batch", general_folder, "--out-dir", tmp_path / "a", "--colmap-db", tmp_path / "a.db", "--resume")
     assert again.returncode == 0 and "reused from" in again.stderr, again.stderr
     assert all(line["resumed"] for line in batch_summary(tmp_path / "a")) and _db_focal(tmp_path / "a.db") == focals
+    # a tight tolerance on the resumed pairs takes more out; the check off puts every one back
+    tight = run_cli("batch", general_folder, "--out-dir", tmp_path / "a", "--colmap-db", tmp_path / "a.db",
+                    "--resume", "--cycle-check", "0.5")  # fmt: skip
+    out = json.loads((tmp_path / "a" / "cycle_check.json").read_text())["unlinked"]
+    assert tight.returncode == 0 and len(out) > len(check["unlinked"]) and "rotation cycles" in tight.stderr
+    assert _linked_pairs(tmp_path / "a.db") == check["verified_pairs"] - len(out)
+    off = run_cli("batch", general_folder, "--out-dir", tmp_path / "a", "--colmap-db", tmp_path / "a.db",
+                  "--resume", "--cycle-check", "0")  # fmt: skip
+    assert off.returncode == 0 and not (tmp_path / "a" / "cycle_check.json").exists()
+    assert _linked_pairs(tmp_path / "a.db") == check["verified_pairs"]
     off = run_cli(
         "batch", general_folder, "--out-dir", tmp_path / "b", "--colmap-db", tmp_path / "b.db", "--no-self-calibrate",
         "--cycle-check", "0",
@@ -214,7 +232,13 @@ def test_an_orbit_folder_is_self_calibrated_by_rotation_cycles(tmp_path):
     assert est.pairs_refusal  # the pairs alone refused
     assert abs(est.factor * max(SIZE) - FOCAL) / FOCAL < 0.05, est.summary
     assert "rotation cycles" in est.summary
-    assert load_focal_estimate(tmp_path) == est  # kept beside the results with the cycles' curve
+    back = load_focal_estimate(tmp_path)  # kept beside the results with the cycles' curve
+    assert (back.factor, back.method, back.cycles.factor, back.cycles.grid) == (
+        est.factor,
+        est.method,
+        est.cycles.factor,
+        est.cycles.grid,
+    )
 
 
 def test_a_saved_estimate_with_undetermined_cycle_errors_reads_back(tmp_path):

@@ -345,6 +345,9 @@ class ColmapDatabase:
         with none, so COLMAP's mapper does not build on them (as on a pair that fails its
         verification). Pairs an earlier call took out and ``pairs`` does not name get their
         inliers back. Returns how many pairs are out; committed."""
+        pairs = list(pairs)
+        if not pairs and not self._has_unlinked_table():
+            return 0  # nothing out, nothing to put back: the database stays as COLMAP writes it
         try:
             self.db.execute(f"CREATE TABLE IF NOT EXISTS {UNLINKED_TABLE} (pair_id INTEGER PRIMARY KEY NOT NULL, "
                             "rows INTEGER NOT NULL, cols INTEGER NOT NULL, data BLOB)")  # fmt: skip
@@ -355,8 +358,7 @@ class ColmapDatabase:
             )
             self.db.execute(f"DELETE FROM {UNLINKED_TABLE}")
             n = 0
-            for name1, name2 in pairs:
-                pid = self._pair_id(name1, name2)
+            for pid in dict.fromkeys(self._pair_id(a, b) for a, b in pairs):  # a pair named twice counts once
                 if pid is None:
                     continue
                 self.db.execute(
