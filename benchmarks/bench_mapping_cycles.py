@@ -3,13 +3,14 @@
 with GT cameras.
 
     python benchmarks/bench_mapping_cycles.py [--scenes desk_gum ...] [--max-images 30] [--tolerance 5] [--prior]
-        [--seed S]
+        [--seed S] [--rules votes greedy]
 
 Per scene: ``llha batch --colmap-db --cycle-check 0`` with the mapping defaults otherwise (no focal prior, as
 a new user runs it; ``--prior``: the scene's focal prior as ``--K``; ``bench_mapping.run_llha``), then the
 check the batch runs (``llha_cli.rotation_cycles.contradicted_pairs`` at ``--tolerance``: a pair more of
 whose image triplets miss closing by that many degrees than close is taken out with
-``ColmapDatabase.set_unlinked``) on a copy of the database, and the incremental mapper again. Prints,
+``ColmapDatabase.set_unlinked``; ``--rules``: each rule of ``contradicted_pairs`` on its own copy) on a
+copy of the database, and the incremental mapper again. Prints,
 before and after: the verified pairs, how many are more than 10 deg off the GT relative rotation and how
 many of those the check took out, the registered images, points and the median relative-rotation error
 of the largest model against GT.
@@ -39,7 +40,7 @@ from llha_cli.data.sfm import (  # noqa: E402
 )
 from llha_cli.geometry import rotation_angle_deg  # noqa: E402
 from llha_cli.io.colmap import ColmapDatabase  # noqa: E402
-from llha_cli.rotation_cycles import contradicted_pairs  # noqa: E402
+from llha_cli.rotation_cycles import CYCLE_RULES, contradicted_pairs  # noqa: E402
 
 
 def verified_rotations(pairs_dir: Path) -> dict[tuple[str, str], np.ndarray]:
@@ -80,6 +81,8 @@ def main() -> None:
     ap.add_argument("--prior", action="store_true", help="the scenes' focal prior for llha (--K), as bench_mapping.py")
     ap.add_argument("--tolerance", type=float, default=5.0, help="degrees a triangle may be off and still close")
     ap.add_argument("--seed", type=int, default=0, help="llha batch --seed (the two-view RANSAC seed)")
+    ap.add_argument("--rules", nargs="+", default=["votes"], choices=CYCLE_RULES,
+                    help="contradicted_pairs rules, each on its own copy of the same database")  # fmt: skip
     args = ap.parse_args()
     with_gt = (p.name for p in bench_mapping.ROOT.iterdir() if (p / "meta" / "gt_cameras.json").is_file())
     scenes = args.scenes or sorted(with_gt)
@@ -93,22 +96,26 @@ def main() -> None:
             before = bench_mapping.run_llha(scene_dir, names, work, extra, 2, prior=args.prior)
             rotations = verified_rotations(work / "pairs")
             wrong = {e for e in rotations if e[0] in gt and e[1] in gt and gt_error_deg(rotations[e], gt, *e) > 10}
-            drop = contradicted_pairs(rotations, args.tolerance)
-            db = work / "database_cycles.db"
-            shutil.copy(work / "database.db", db)
-            with ColmapDatabase(db) as cdb:
-                cdb.set_unlinked(drop)
-            after = map_database(db, work / "images", work / "cycles", len(names), scene_dir)
+            after = {}
+            for rule in args.rules:
+                drop = contradicted_pairs(rotations, args.tolerance, rule)
+                db = work / f"database_{rule}.db"
+                shutil.copy(work / "database.db", db)
+                with ColmapDatabase(db) as cdb:
+                    cdb.set_unlinked(drop)
+                after[rule] = (drop, map_database(db, work / "images", work / rule, len(names), scene_dir))
         err0 = (before.get("gt") or {}).get("rot_err_median_deg")
-        print(
-            f"{name:32s} verified pairs {len(rotations)}, {len(wrong)} > 10 deg off GT; dropped {len(drop)} "
-            f"({len(wrong & set(drop))} of the wrong)\n"
-            f"{'':32s} defaults: {before['n_registered']}/{len(names)} registered, {before['points']} points, "
-            f"error {fmt_error(err0)} deg\n"
-            f"{'':32s} cycles:   {after['registered']}/{len(names)} registered, {after['points']} points, "
-            f"error {fmt_error(after['error'])} deg",
-            flush=True,
-        )
+        lines = [
+            f"{name:32s} seed {args.seed}: verified pairs {len(rotations)}, {len(wrong)} > 10 deg off GT",
+            f"{'':32s} no check: {before['n_registered']}/{len(names)} registered, {before['points']} points, "
+            f"error {fmt_error(err0)} deg",
+        ]
+        for rule, (drop, m) in after.items():
+            lines.append(
+                f"{'':32s} {rule + ':':9s} dropped {len(drop)} ({len(wrong & set(drop))} of the wrong), "
+                f"{m['registered']}/{len(names)} registered, {m['points']} points, error {fmt_error(m['error'])} deg"
+            )
+        print("\n".join(lines), flush=True)
 
 
 if __name__ == "__main__":

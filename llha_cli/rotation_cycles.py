@@ -59,18 +59,49 @@ def cycle_errors_deg(rotations: Mapping[Pair, np.ndarray], among: Sequence[Tripl
     return np.asarray(errors, np.float64)
 
 
-def contradicted_pairs(rotations: Mapping[Pair, np.ndarray], tolerance_deg: float) -> list[Pair]:
-    """The pairs of ``rotations`` (keys as given, in their order; one key per unordered
-    pair) more of whose triplets have a cycle error above ``tolerance_deg`` (or not finite)
-    than within it: a wrong two-view rotation breaks every triplet it is in, a right one
-    among right ones closes them. Pairs in no triplet are kept (nothing contradicts them);
-    a right pair whose only triplets hold a wrong one goes with it (the rule measured on
-    the mapping scenes, README "0.24" / "0.25")."""
-    closes = dict.fromkeys(rotations, 0)
-    breaks = dict.fromkeys(rotations, 0)
+CYCLE_RULES = ("votes", "greedy")  # contradicted_pairs(rule=...)
+
+
+def contradicted_pairs(rotations: Mapping[Pair, np.ndarray], tolerance_deg: float, rule: str = "votes") -> list[Pair]:
+    """The pairs of ``rotations`` (keys as given; one key per unordered pair) that their
+    image triplets contradict. A triplet closes when its cycle error is within
+    ``tolerance_deg`` and breaks otherwise (also when not finite): a wrong two-view rotation
+    breaks every triplet it is in, a right one among right ones closes them. Pairs in no
+    triplet are kept (nothing contradicts them).
+
+    ``rule``: ``votes``, every pair more of whose triplets break than close, all at once (a
+    right pair whose only triplets hold a wrong one goes with it); ``greedy``, the pairs
+    with the most breaks over closes first (all that tie: a lone broken triplet cannot say
+    which of its pairs is wrong), then their triplets no longer count for the others, until
+    no pair has more breaks than closes. Returned in the order of ``rotations``."""
+    if rule not in CYCLE_RULES:
+        raise ValueError(f"rule {rule!r}: choose from {', '.join(CYCLE_RULES)}")
     key = {frozenset(p): p for p in rotations}
+    members, broken = [], []
     for a, b, c in triplets(rotations):
         error = cycle_errors_deg(rotations, [(a, b, c)])[0]
-        for p in ((a, b), (b, c), (a, c)):
-            (closes if error <= tolerance_deg else breaks)[key[frozenset(p)]] += 1
-    return [p for p in rotations if breaks[p] > closes[p]]
+        members.append(tuple(key[frozenset(p)] for p in ((a, b), (b, c), (a, c))))
+        broken.append(not error <= tolerance_deg)
+    closes = dict.fromkeys(rotations, 0)
+    breaks = dict.fromkeys(rotations, 0)
+    of_pair: dict[Pair, list[int]] = {p: [] for p in rotations}
+    for t, (pairs, bad) in enumerate(zip(members, broken)):
+        for p in pairs:
+            (breaks if bad else closes)[p] += 1
+            of_pair[p].append(t)
+    if rule == "votes":
+        return [p for p in rotations if breaks[p] > closes[p]]
+    out: set[Pair] = set()
+    active = [True] * len(members)
+    while True:
+        margin = {p: breaks[p] - closes[p] for p in rotations if p not in out and breaks[p] > closes[p]}
+        if not margin:
+            return [p for p in rotations if p in out]
+        worst = max(margin.values())
+        for p in [q for q, m in margin.items() if m == worst]:
+            out.add(p)
+            for t in of_pair[p]:
+                if active[t]:
+                    active[t] = False
+                    for q in members[t]:
+                        (breaks if broken[t] else closes)[q] -= 1

@@ -69,3 +69,19 @@ def test_a_reversed_key_and_a_broken_cycle_that_is_not_finite():
     assert contradicted_pairs(rotations, 5.0) == [("c", "a")]  # blamed under the key it was given
     rotations[("c", "a")] = np.full((3, 3), np.nan)  # not a rotation: its triplets do not close
     assert contradicted_pairs(rotations, 5.0) == [("c", "a")]
+
+
+def test_the_greedy_rule_keeps_the_right_pairs_a_wrong_one_shares_its_triplets_with():
+    from llha_cli.rotation_cycles import contradicted_pairs
+
+    Rw = _world_rotations(4, seed=4)
+    names = "abcd"
+    links = [(0, 1), (1, 2), (0, 2), (2, 3), (1, 3)]  # two triplets, abc and bcd, sharing bc
+    rotations = {(names[i], names[j]): _relative(Rw, i, j) for i, j in links}
+    rotations[("b", "c")] = _rotation([0, 1, 0], 25.0) @ rotations[("b", "c")]
+    assert contradicted_pairs(rotations, 5.0, "votes") == list(rotations)  # every pair is in a broken triplet only
+    assert contradicted_pairs(rotations, 5.0, "greedy") == [("b", "c")]
+    lone = {p: rotations[p] for p in [("a", "b"), ("b", "c"), ("a", "c")]}
+    assert contradicted_pairs(lone, 5.0, "greedy") == list(lone)  # one broken triplet cannot say which is wrong
+    with pytest.raises(ValueError, match="rule"):
+        contradicted_pairs(rotations, 5.0, "median")
