@@ -59,7 +59,7 @@ def cycle_errors_deg(rotations: Mapping[Pair, np.ndarray], among: Sequence[Tripl
     return np.asarray(errors, np.float64)
 
 
-CYCLE_RULES = ("votes", "greedy")  # contradicted_pairs(rule=...)
+CYCLE_RULES = ("votes", "greedy", "corroborated")  # contradicted_pairs(rule=...)
 
 
 def contradicted_pairs(rotations: Mapping[Pair, np.ndarray], tolerance_deg: float, rule: str = "votes") -> list[Pair]:
@@ -73,7 +73,9 @@ def contradicted_pairs(rotations: Mapping[Pair, np.ndarray], tolerance_deg: floa
     right pair whose only triplets hold a wrong one goes with it); ``greedy``, the pairs
     with the most breaks over closes first (all that tie: a lone broken triplet cannot say
     which of its pairs is wrong), then their triplets no longer count for the others, until
-    no pair has more breaks than closes. Returned in the order of ``rotations``."""
+    no pair has more breaks than closes; ``corroborated``, ``votes`` and then every pair left
+    in no triplet of the pairs left (nothing confirms it either). Returned in the order of
+    ``rotations``."""
     if rule not in CYCLE_RULES:
         raise ValueError(f"rule {rule!r}: choose from {', '.join(CYCLE_RULES)}")
     key = {frozenset(p): p for p in rotations}
@@ -89,8 +91,13 @@ def contradicted_pairs(rotations: Mapping[Pair, np.ndarray], tolerance_deg: floa
         for p in pairs:
             (breaks if bad else closes)[p] += 1
             of_pair[p].append(t)
-    if rule == "votes":
-        return [p for p in rotations if breaks[p] > closes[p]]
+    if rule in ("votes", "corroborated"):
+        out = [p for p in rotations if breaks[p] > closes[p]]
+        if rule == "votes":
+            return out
+        left = {p: rotations[p] for p in rotations if p not in set(out)}
+        confirmed = {frozenset(q) for t in triplets(left) for q in itertools.combinations(t, 2)}
+        return [p for p in rotations if p in set(out) or frozenset(p) not in confirmed]
     out: set[Pair] = set()
     active = [True] * len(members)
     while True:

@@ -56,6 +56,7 @@ def test_the_pair_its_triplets_contradict_is_found():
     assert contradicted_pairs(rotations, 5.0) == [("b", "d")]
     rotations[("e", "f")] = np.eye(3)  # in no triplet: nothing contradicts it
     assert contradicted_pairs(rotations, 5.0) == [("b", "d")]
+    assert contradicted_pairs(rotations, 5.0, "corroborated") == [("b", "d"), ("e", "f")]  # nor confirms it
 
 
 def test_a_reversed_key_and_a_broken_cycle_that_is_not_finite():
