@@ -79,11 +79,9 @@ def contradicted_pairs(rotations: Mapping[Pair, np.ndarray], tolerance_deg: floa
     if rule not in CYCLE_RULES:
         raise ValueError(f"rule {rule!r}: choose from {', '.join(CYCLE_RULES)}")
     key = {frozenset(p): p for p in rotations}
-    members, broken = [], []
-    for a, b, c in triplets(rotations):
-        error = cycle_errors_deg(rotations, [(a, b, c)])[0]
-        members.append(tuple(key[frozenset(p)] for p in ((a, b), (b, c), (a, c))))
-        broken.append(not error <= tolerance_deg)
+    among = triplets(rotations)  # every pair of these is in ``rotations``: one error each
+    broken = [not e <= tolerance_deg for e in cycle_errors_deg(rotations, among)]
+    members = [tuple(key[frozenset(p)] for p in ((a, b), (b, c), (a, c))) for a, b, c in among]
     closes = dict.fromkeys(rotations, 0)
     breaks = dict.fromkeys(rotations, 0)
     of_pair: dict[Pair, list[int]] = {p: [] for p in rotations}
@@ -95,9 +93,10 @@ def contradicted_pairs(rotations: Mapping[Pair, np.ndarray], tolerance_deg: floa
         out = [p for p in rotations if breaks[p] > closes[p]]
         if rule == "votes":
             return out
-        left = {p: rotations[p] for p in rotations if p not in set(out)}
+        dropped = set(out)
+        left = {p: R for p, R in rotations.items() if p not in dropped}
         confirmed = {frozenset(q) for t in triplets(left) for q in itertools.combinations(t, 2)}
-        return [p for p in rotations if p in set(out) or frozenset(p) not in confirmed]
+        return [p for p in rotations if p in dropped or frozenset(p) not in confirmed]
     out: set[Pair] = set()
     active = [True] * len(members)
     while True:

@@ -380,11 +380,12 @@ def estimate_focal_by_cycles(
         except (*PAIR_ERRORS, ValueError):
             return None
         keep = s.logits > config.keep_logit
-        fitted = fundamental_matrix(s.points1[keep], s.points2[keep], CYCLE_FUNDAMENTAL_THRESHOLD_PX, config.seed)
+        x1, x2 = s.points1[keep], s.points2[keep]
+        fitted = fundamental_matrix(x1, x2, CYCLE_FUNDAMENTAL_THRESHOLD_PX, config.seed)
         if fitted is None or fitted[1].sum() < VERDICT_MIN_INLIERS:
             return None
         F, inl = fitted
-        return F, s.points1[keep][inl], s.points2[keep][inl]
+        return F, x1[inl], x2[inl]
 
     fits = {}
     with ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="llha-self-calibration") as pool:
