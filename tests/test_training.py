@@ -83,6 +83,7 @@ def test_cli_rejects_bad_training_options_in_one_line(run_cli, tmp_path):
         (["--candidates", "x"], "candidates='x'"),
         (["--label-rule", "x"], "label_rule='x'"),
         (["--mix", "x"], "--mix"),
+        (["--hard-pair-power", "-1"], "--hard-pair-power"),
         (["--iterations", "0"], "iterations=0"),
         (["--profile", "x"], "--profile"),
         (["--teacher", str(tmp_path / "none.safetensors"), "--distill-weight", "1"], "--teacher"),
@@ -152,3 +153,17 @@ def test_pairs_with_too_few_candidates_are_left_out_and_the_weights_follow(recor
     np.testing.assert_allclose(w, [0.5, 0.5])
     with pytest.raises(ValueError, match="candidate rule"):
         restrict_to_candidates([few], "mutual-or-ratio")
+
+
+def test_hard_pair_weights_draw_low_inlier_pairs_more_often():
+    from llha_cli.training import hard_pair_weights
+
+    fractions = np.array([0.0, 0.04, 0.16, 0.64])
+    assert hard_pair_weights(fractions, 0.0) is None
+    w = hard_pair_weights(fractions, 0.5)
+    assert w.sum() == pytest.approx(1.0) and np.all(np.diff(w) < 0)
+    assert w[1] / w[2] == pytest.approx(2.0) and w[0] / w[1] == pytest.approx(2.0)  # 0 counts as the 0.01 floor
+    base = np.array([0.1, 0.1, 0.4, 0.4])
+    np.testing.assert_allclose(hard_pair_weights(np.full(4, 0.2), 1.0, base), base)  # same fraction: the mix stays
+    with pytest.raises(ValueError, match="power"):
+        hard_pair_weights(fractions, -0.5)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Optional
 
@@ -74,6 +75,10 @@ def train(
     mix: str = typer.Option(
         "proportional", help="proportional: every pair equally likely; equal: every --data folder equally likely."
     ),
+    hard_pair_power: float = typer.Option(
+        0.0,
+        help="Draw a pair with inlier fraction f (at the training labels) max(f, 0.01)^-POWER times as often (0: off).",
+    ),
     feature_cache: Optional[Path] = typer.Option(None, help="Folder to cache SIFT features of validation images."),
     val_max_keypoints: int = typer.Option(
         DEFAULT_MAX_KEYPOINTS, help="SIFT keypoints per validation image (validate at the N the model will run)."
@@ -87,6 +92,8 @@ def train(
     check_at_least("--val-max-keypoints", val_max_keypoints, 8)
     if val_descriptors not in DESCRIPTOR_KINDS:
         fail(f"--val-descriptors {val_descriptors!r}: choose from {', '.join(DESCRIPTOR_KINDS)}")
+    if not math.isfinite(hard_pair_power) or hard_pair_power < 0:
+        fail(f"--hard-pair-power {hard_pair_power}: must be >= 0")
     if mix not in ("proportional", "equal"):
         fail(f"unknown --mix {mix!r} (proportional, equal)")
     for p in [*data, *([val_data] if val_data else []), *val_pairs]:
@@ -101,7 +108,14 @@ def train(
     if profile is not None and profile not in PROFILE_NAMES:
         fail(f"unknown --profile {profile!r} (choose from {', '.join(PROFILE_NAMES)})")
 
-    from ..training import load_validation_pairs, mix_weights, recipe_config, restrict_to_candidates, validation_metrics
+    from ..training import (
+        hard_pair_weights,
+        load_validation_pairs,
+        mix_weights,
+        recipe_config,
+        restrict_to_candidates,
+        validation_metrics,
+    )
     from ..training import train as run_train
 
     try:
@@ -175,6 +189,9 @@ def train(
             err().print(
                 f"{n_all - len(records)} pairs left out: fewer than {MIN_MATCHES} candidate matches", highlight=False
             )
+    if hard_pair_power > 0:
+        fractions = [r.labels(cfg.label_rule, cfg.pixel_threshold).mean() for r in records]
+        weights = hard_pair_weights(fractions, hard_pair_power, weights)
     err().print(
         f"training on {len(records)} pairs from {', '.join(map(str, data))}; recipe {cfg.recipe}; mix {mix}",
         highlight=False,
@@ -194,7 +211,8 @@ def train(
                 teacher=teacher,
                 sample_weights=weights,
                 data_note=", ".join(str(Path(d).name) for d in data)
-                + f" (mix {mix})"
+                + f" (mix {mix}"
+                + (f", hard-pair power {hard_pair_power:g})" if hard_pair_power > 0 else ")")
                 + ("" if val_descriptors == "sift" else f"; validated on {val_descriptors} nearest neighbours"),
             )
         except ValueError as e:  # e.g. --init with another model config

@@ -12,6 +12,7 @@ _EXPORTS = {
     "TrainConfig": "loop",
     "make_batch": "loop",
     "mix_weights": "loop",
+    "hard_pair_weights": "loop",
     "recipe_config": "loop",
     "restrict_to_candidates": "loop",
     "train": "loop",

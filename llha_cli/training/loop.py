@@ -149,6 +149,21 @@ def mix_weights(sizes: list[int], mix: str = "proportional") -> np.ndarray | Non
     return w / w.sum()
 
 
+def hard_pair_weights(
+    inlier_fractions: np.ndarray, power: float, base: np.ndarray | None = None, floor: float = 0.01
+) -> np.ndarray | None:
+    """Sampling probability of every record, ``base`` (None: uniform) times
+    ``max(fraction, floor) ** -power``: with ``power`` > 0 pairs with few inliers (``inlier_fractions``,
+    N in [0, 1], at the training labels) are drawn more often; 0 returns ``base`` unchanged."""
+    if power < 0 or not np.isfinite(power):
+        raise ValueError(f"hard-pair power must be >= 0, got {power}")
+    if power == 0:
+        return base
+    f = np.maximum(np.asarray(inlier_fractions, np.float64), floor)
+    w = f**-power * (np.full(len(f), 1.0 / len(f)) if base is None else np.asarray(base, np.float64))
+    return w / w.sum()
+
+
 def _roll2d(a: float) -> np.ndarray:
     c, s = math.cos(a), math.sin(a)
     return np.array([[c, -s], [s, c]])
