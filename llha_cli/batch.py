@@ -306,6 +306,7 @@ def run_batch(
     register: str | None = None,
     register_threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX,
     cycle_tolerance_deg: float | None = None,
+    features=None,
 ) -> BatchReport:
     """Match every pair, writing ``out_dir/<result name>.json`` and ``out_dir/summary.jsonl``
     (one line per pair, in pair order; written as it goes). Pair-file intrinsics take
@@ -331,7 +332,11 @@ def run_batch(
     whose image triplets miss closing their rotation cycle by this many degrees than close it
     (:func:`~llha_cli.rotation_cycles.contradicted_pairs`) are taken out of the database
     (:meth:`~llha_cli.io.colmap.ColmapDatabase.set_unlinked`) and of the scene graph, and
-    listed in ``out_dir/`` :data:`CYCLE_CHECK_FILE`; their result files stay as matched."""
+    listed in ``out_dir/`` :data:`CYCLE_CHECK_FILE`; their result files stay as matched.
+
+    ``features``: a :class:`~llha_cli.shared_features.SharedFeatures` of ``pairs`` (e.g. the
+    self-calibration's): the images it has extracted, with the matcher's SIFT settings, are not
+    extracted again (the local engine)."""
     if register is not None and colmap_db is not None:
         raise ValueError("a COLMAP database takes relative poses: registration writes none")
     task = (
@@ -348,7 +353,9 @@ def run_batch(
         todo = [i for i in range(len(pairs)) if i not in done]
         t_start = time.perf_counter()
         links, rotations = [], {}
-        outcomes = run_engine(EngineJob(matcher, pairs, todo, task, workers, colmap_db is not None, address, processes))
+        ready = {} if features is None or features.extraction != matcher.config.extraction else features.take()
+        job = EngineJob(matcher, pairs, todo, task, workers, colmap_db is not None, address, processes, ready)
+        outcomes = run_engine(job)
         try:
             with open(report.summary_path, "w", encoding="utf-8") as summary:
                 for i, (pair, name) in enumerate(zip(pairs, names)):

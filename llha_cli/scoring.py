@@ -5,7 +5,7 @@ below both so that neither imports the other's module to get them."""
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import ClassVar
 
@@ -45,6 +45,16 @@ class ImageFeatures:
 
     def __len__(self) -> int:
         return len(self.keypoints)
+
+    def strongest(self, k: int) -> "ImageFeatures":
+        """The image's ``k`` strongest keypoints (the first ``k``: extraction sorts them by
+        response, ties by position), as an extraction at ``k`` keypoints with the same SIFT
+        settings gives them (``tests/test_extraction.py`` checks it); the cell index is left out."""
+        if k >= len(self):
+            return self if self.cell_index is None else replace(self, cell_index=None)
+        sa = None if self.scale_angle is None else self.scale_angle[:k]
+        return replace(self, keypoints=self.keypoints[:k], descriptors=self.descriptors[:k], scale_angle=sa,
+                       cell_index=None)  # fmt: skip
 
     def descriptor_bytes(self) -> np.ndarray:
         """The descriptors as COLMAP stores them (N x 128 uint8, :func:`~llha_cli.features.descriptor_bytes`)."""

@@ -30,11 +30,15 @@ import json
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .defaults import DEFAULT_SIFT_CONTRAST, SELF_CALIBRATION_PAIRS, SHARED_FOCAL_MIN_ROTATION_DEG
 from .matcher_config import MAX_FOCAL_FACTOR, MIN_FOCAL_FACTOR, MatcherConfig
+
+if TYPE_CHECKING:
+    from .scoring import ImageFeatures
 
 SELF_CALIBRATION_KEYPOINTS = 2000  # enough matches for a focal length, at a quarter of the mapping SIFT
 MIN_FOCAL_ESTIMATES = 3  # fewer pairs that determine a focal length: keep the prior
@@ -219,12 +223,39 @@ def _calibration_config(config: MatcherConfig) -> MatcherConfig:
     )
 
 
+def shares_batch_features(config: MatcherConfig) -> bool:
+    """Whether the fits' SIFT is the batch's (``config``) at fewer keypoints: then the fits take
+    the strongest keypoints of the batch's own features (:func:`fit_features`)."""
+    cal = _calibration_config(config).extraction
+    return cal == {**config.extraction, "max_keypoints": cal["max_keypoints"]}
+
+
+FeaturesOf = Callable[[Path], "ImageFeatures"]  # an image's features, e.g. a SharedFeatures
+
+
+def fit_features(config: MatcherConfig, pairs: Sequence, features: FeaturesOf | None = None) -> FeaturesOf:
+    """The features the fits use, by image path: the strongest :data:`SELF_CALIBRATION_KEYPOINTS`
+    of ``features`` (the batch's own, with ``config``'s SIFT settings; extracted here when None)
+    when :func:`shares_batch_features`, else a SIFT at the fits' settings. The fits see the same
+    features whether or not the batch shares its own (a SIFT at fewer keypoints finds the same
+    keypoints, but orders those at one position by OpenCV's internal order)."""
+    from .shared_features import SharedFeatures
+
+    cal = _calibration_config(config)
+    if not shares_batch_features(config):
+        own = SharedFeatures(pairs, cal.extraction)
+        return lambda path: own(Path(path))
+    source = features if features is not None else SharedFeatures(pairs, config.extraction)
+    return lambda path: source(Path(path)).strongest(cal.max_keypoints)
+
+
 def estimate_focal_factor(
     config: MatcherConfig,
     pairs: Sequence,
     n_pairs: int = SELF_CALIBRATION_PAIRS,
     on_pair: Callable[[int], None] | None = None,
     workers: int = 2,
+    features: FeaturesOf | None = None,
 ) -> FocalEstimate:
     """The folder's focal length over the long side, from the shared-focal fit of up to
     ``n_pairs`` of ``pairs`` (objects with ``path1`` and ``path2``, e.g.
@@ -234,6 +265,7 @@ def estimate_focal_factor(
     when it is verified, its fit reports an estimated focal length within
     :data:`SELF_CALIBRATION_FACTOR_RANGE` and it rotates at least
     :data:`~llha_cli.defaults.SHARED_FOCAL_MIN_ROTATION_DEG`; a pair that fails is skipped.
+    ``features``: the batch's features of an image, shared with its pairs (:func:`fit_features`).
     The estimate is refused (``factor`` None) below :data:`MIN_FOCAL_ESTIMATES` pairs or
     above :data:`MAX_FOCAL_SPREAD`. The pairs run on ``workers`` threads."""
     from concurrent.futures import ThreadPoolExecutor, as_completed
@@ -243,10 +275,11 @@ def estimate_focal_factor(
 
     matcher = Matcher(_calibration_config(config))
     chosen = spread_pairs(pairs, n_pairs)
+    features_of = fit_features(config, chosen, features)
 
     def factor_of(pair) -> float | None:
         try:
-            r = matcher.match(pair.path1, pair.path2)
+            r = matcher.match_features(features_of(pair.path1), features_of(pair.path2))
         except (*PAIR_ERRORS, ValueError):  # an unreadable image or a pair without a pose: the batch reports it
             return None
         if not (r.verified and r.intrinsics1.source == "estimated"):
@@ -336,12 +369,17 @@ def focal_from_rotation_cycles(
 
 
 def estimate_focal_by_cycles(
-    config: MatcherConfig, pairs: Sequence, on_pair: Callable[[int, int], None] | None = None, workers: int = 2
+    config: MatcherConfig,
+    pairs: Sequence,
+    on_pair: Callable[[int, int], None] | None = None,
+    workers: int = 2,
+    features: FeaturesOf | None = None,
 ) -> CycleFocal | None:
     """:func:`focal_from_rotation_cycles` on the :func:`cycle_groups` of ``pairs``: each
     group image's SIFT at :data:`SELF_CALIBRATION_KEYPOINTS` (as the pairs' fits), the
     network-kept matches of each pair, PoseLib's fundamental matrix on them. None when no
-    group qualifies or the images differ in size; pairs that fail are left out."""
+    group qualifies or the images differ in size; pairs that fail are left out. ``features``:
+    as in :func:`estimate_focal_factor`."""
     from concurrent.futures import ThreadPoolExecutor
 
     from .engines.base import PAIR_ERRORS
@@ -355,11 +393,12 @@ def estimate_focal_by_cycles(
         return None
     matcher = Matcher(_calibration_config(config))
     images = sorted({p for g in groups for p in g}, key=str)
+    features_of = fit_features(config, pairs, features)
     group_pairs = sorted({(str(a), str(b)) for g in groups for a, b in itertools.combinations(g, 2)})
 
     def extract(path):
         try:
-            return matcher.extract(path, keep_image=False)
+            return features_of(path)
         except (*PAIR_ERRORS, ValueError):
             return None
 
@@ -402,12 +441,14 @@ def folder_focal_estimate(
     pairs: Sequence,
     out_dir: str | Path,
     on_pair: Callable[[int, int], None] | None = None,
+    features: FeaturesOf | None = None,
 ) -> tuple[FocalEstimate | None, bool]:
     """A batch's focal estimate: the one saved in ``out_dir`` by an earlier run into it
     (``reused`` True), else :func:`estimate_focal_factor` on :func:`calibration_pairs`
     and, when that is refused, :func:`estimate_focal_by_cycles` on the same pairs without
     intrinsics of their own; saved there. ``(None, False)`` when no pair qualifies (EXIF
-    focal lengths or K's of their own). ``on_pair(done, total)`` reports progress."""
+    focal lengths or K's of their own). ``on_pair(done, total)`` reports progress; ``features``:
+    as in :func:`estimate_focal_factor`."""
     est = load_focal_estimate(out_dir)
     if est is not None:
         return est, True
@@ -415,9 +456,9 @@ def folder_focal_estimate(
     if not chosen:
         return None, False
     report = None if on_pair is None else (lambda k: on_pair(k, len(chosen)))
-    est = estimate_focal_factor(config, chosen, len(chosen), report)
+    est = estimate_focal_factor(config, chosen, len(chosen), report, features=features)
     if est.factor is None:
-        cycles = estimate_focal_by_cycles(config, pairs_without_intrinsics(pairs), on_pair)
+        cycles = estimate_focal_by_cycles(config, pairs_without_intrinsics(pairs), on_pair, features=features)
         if cycles is not None:
             est = replace(est, cycles=cycles)
             if cycles.factor is not None:

@@ -46,3 +46,18 @@ def test_the_module_starts_sift_without_the_pipeline_network_or_command_line():
     loaded = set(run.stdout.split())
     heavy = {"llha_cli.pipeline", "llha_cli.numpy_model", "llha_cli.checkpoint", "poselib", "typer", "torch"}
     assert not loaded & heavy
+
+
+def test_the_strongest_keypoints_are_those_an_extraction_at_that_budget_finds(example_dir):
+    # self-calibration fits the batch's features at fewer keypoints (llha_cli.shared_features)
+    image = sorted(example_dir.glob("*.jpg"))[0]
+    full = extract_features(image, max_keypoints=2000, keep_image=False)
+    few = extract_features(image, max_keypoints=500, keep_image=False)
+    top = full.strongest(500)
+    assert len(top) == 500 and top.cell_index is None and full.strongest(5000) is full
+    np.testing.assert_array_equal(top.keypoints, few.keypoints)  # sorted by response, then position
+
+    def rows(f):  # keypoints at one position (several orientations) come in OpenCV's order: compare as sets
+        return np.unique(np.hstack([f.keypoints, f.scale_angle, f.descriptors]), axis=0)
+
+    np.testing.assert_array_equal(rows(top), rows(few))

@@ -83,6 +83,7 @@ def test_an_orbit_that_does_not_determine_the_focal_length_keeps_the_prior(tmp_p
 def test_estimates_outside_the_plausible_range_do_not_count(monkeypatch):
     # fits that agree on a degenerate focal length (an orbit can) are not a calibration
     import llha_cli.pipeline
+    import llha_cli.self_calibration
     from llha_cli.self_calibration import SELF_CALIBRATION_FACTOR_RANGE
 
     class FakeMatcher:
@@ -92,12 +93,13 @@ def test_estimates_outside_the_plausible_range_do_not_count(monkeypatch):
             assert config.sift_contrast == 1e-5  # the fit keeps the threshold it was measured with
             assert config.candidates == "all"  # and every candidate
 
-        def match(self, a, b):
+        def match_features(self, a, b):
             K = np.diag([self.factor * 100.0, self.factor * 100.0, 1.0])
             return SimpleNamespace(verified=True, intrinsics1=SimpleNamespace(source="estimated", K=K),
                                    image_size1=(100, 80), rotation_angle_deg=10.0)  # fmt: skip
 
     monkeypatch.setattr(llha_cli.pipeline, "Matcher", FakeMatcher)
+    monkeypatch.setattr(llha_cli.self_calibration, "fit_features", lambda config, pairs, features: str)
     pairs = [SimpleNamespace(path1=f"{i}.png", path2=f"{i + 1}.png") for i in range(8)]
     config = MatcherConfig(uncalibrated="prior", sift_contrast=0.01, candidates="mutual-or-ratio")
     assert FakeMatcher.factor < SELF_CALIBRATION_FACTOR_RANGE[0]
@@ -105,6 +107,44 @@ def test_estimates_outside_the_plausible_range_do_not_count(monkeypatch):
     assert est.factor is None and est.estimates == () and est.tried == 8
     FakeMatcher.factor = 0.6
     assert estimate_focal_factor(config, pairs).factor == pytest.approx(0.6)
+
+
+def test_the_batch_extracts_each_image_once_for_the_fits_and_its_pairs(general_folder, tmp_path, monkeypatch):
+    from helpers import batch_documents
+
+    import llha_cli.extraction
+    import llha_cli.shared_features
+    from llha_cli import Matcher
+    from llha_cli.batch import run_batch
+    from llha_cli.self_calibration import folder_focal_estimate, shares_batch_features
+    from llha_cli.shared_features import SharedFeatures
+
+    config = MatcherConfig(uncalibrated="prior", max_keypoints=3000)
+    assert shares_batch_features(config) and not shares_batch_features(config.replace(sift_contrast=0.01))
+    pairs = mapping_pairs(general_folder)
+    calls = []
+
+    def counted(img, *args, **kwargs):
+        calls.append(str(img))
+        return extract_features(img, *args, **kwargs)
+
+    extract_features = llha_cli.extraction.extract_features
+    monkeypatch.setattr(llha_cli.shared_features, "extract_features", counted)
+    monkeypatch.setattr(llha_cli.extraction, "extract_features", counted)  # the batch's own (Matcher.extract)
+    (tmp_path / "shared").mkdir()
+    (tmp_path / "own").mkdir()
+    shared = SharedFeatures(pairs, config.extraction)
+    est, _ = folder_focal_estimate(config, pairs, tmp_path / "shared", features=shared)
+    fitted = set(calls)
+    assert est.factor is not None and len(calls) == len(fitted) > 0
+    alone, _ = folder_focal_estimate(config, pairs, tmp_path / "own")
+    assert alone == est  # the fits see the same features without the batch's
+    calls.clear()
+    matcher = Matcher(config.replace(prior_focal_factor=est.factor))
+    run_batch(matcher, pairs, tmp_path / "shared", workers=1, processes=False, features=shared)
+    assert fitted.isdisjoint(calls) and len(calls) == 6 - len(fitted)  # the rest once each
+    run_batch(matcher, pairs, tmp_path / "own", workers=1, processes=False)
+    assert batch_documents(tmp_path / "shared") == batch_documents(tmp_path / "own")
 
 
 def _db_focal(db) -> list[float]:

@@ -188,8 +188,9 @@ def batch(
             check_sqlite_file(colmap_db)  # before the self-calibration's work
     except OSError as e:
         common.fail(str(e))
+    shared = None
     if self_calibrate and colmap_db is not None and intr1 is None and intr2 is None:
-        config = _self_calibrated(config, pairs, out_dir, quiet)
+        config, shared = _self_calibrated(config, pairs, out_dir, quiet)
     matcher = common.load_matcher(config)
     if engine == "ray":  # join (or start) the cluster before any output: an unreachable one is one line
         from ..engines.ray_cluster import connect
@@ -245,6 +246,7 @@ def batch(
                 register=register,
                 register_threshold_px=register_threshold,
                 cycle_tolerance_deg=cycle_check if colmap_db is not None and cycle_check > 0 else None,
+                features=shared,
             )
     except EngineError as e:
         common.fail(str(e))
@@ -315,28 +317,31 @@ def batch(
 def _self_calibrated(config, pairs, out_dir: Path, quiet: bool):
     """``config`` with the folder's measured focal factor (:mod:`llha_cli.self_calibration`)
     when its photos have no EXIF focal length and every pair uses one prior camera; the
-    estimate is kept in ``out_dir`` and reused by a rerun into it."""
+    estimate is kept in ``out_dir`` and reused by a rerun into it. Also the
+    :class:`~llha_cli.shared_features.SharedFeatures` the fits extracted (None if none), for the pairs."""
     from ..errors import LlhaError
-    from ..self_calibration import SELF_CALIBRATION_FILE, folder_focal_estimate
+    from ..self_calibration import SELF_CALIBRATION_FILE, folder_focal_estimate, shares_batch_features
+    from ..shared_features import SharedFeatures
 
     if config.prior_focal_factor is not None or config.uncalibrated not in ("prior", "fundamental"):
-        return config
+        return config, None
+    shared = SharedFeatures(pairs, config.extraction) if shares_batch_features(config) else None
     progress = common.progress_bar("self-calibration", disable=quiet, transient=True)
     with progress:
         task = progress.add_task("self-calibration", total=None)
         try:
             est, reused = folder_focal_estimate(
-                config, pairs, out_dir, lambda k, n: progress.update(task, completed=k, total=n)
+                config, pairs, out_dir, lambda k, n: progress.update(task, completed=k, total=n), shared
             )
         except LlhaError as e:
             common.fail(str(e))
         except OSError as e:
             common.fail(f"{out_dir / SELF_CALIBRATION_FILE}: {e.strerror or e}")
     if est is None:
-        return config  # EXIF focal lengths or K's of their own: each image keeps its own
+        return config, shared  # EXIF focal lengths or K's of their own: each image keeps its own
     if est.factor is None:
         common.warn(f"self-calibration: {est.summary}; assuming 1.2 x the long side (pass --K for an accurate map)")
-        return config
+        return config, shared
     if not quiet:
         common.err().print(
             escape(
@@ -346,7 +351,7 @@ def _self_calibrated(config, pairs, out_dir: Path, quiet: bool):
             highlight=False,
             soft_wrap=True,
         )
-    return config.replace(prior_focal_factor=round(est.factor, 6))
+    return config.replace(prior_focal_factor=round(est.factor, 6)), shared
 
 
 def _report_graph(graph, colmap_db: Optional[Path]) -> None:

@@ -5,7 +5,7 @@ pairs are still to come, so that its features are dropped after the last one).""
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -76,7 +76,8 @@ class EngineJob:
     actors (Ray), None for the engine's default; ``want_descriptors``: return the images'
     descriptors too (for a COLMAP database); ``address``: the Ray cluster, None for a local one;
     ``processes``: the local engine matches pairs in worker processes (True), on threads
-    (False) or decides by the batch's size (None)."""
+    (False) or decides by the batch's size (None); ``ready``: images already extracted with
+    the matcher's SIFT settings and the pairs' names, by path (the local engine starts from them)."""
 
     matcher: Matcher
     pairs: list[PairSpec]
@@ -86,6 +87,7 @@ class EngineJob:
     want_descriptors: bool = False
     address: str | None = None
     processes: bool | None = None
+    ready: dict = field(default_factory=dict)
 
     @property
     def todo(self) -> list[PairSpec]:

@@ -42,9 +42,10 @@ WORKER_FEATURE_CACHE = 16  # images a worker keeps loaded (an exhaustive batch r
 
 class FeatureStore:
     """SIFT of each image computed once, on ``workers`` threads, a few pairs ahead of use,
-    and dropped after the image's last pair (memory stays bounded for long sequences)."""
+    and dropped after the image's last pair (memory stays bounded for long sequences);
+    ``ready``: images already extracted (by path), taken as they are."""
 
-    def __init__(self, matcher: Matcher, pairs: list[PairSpec], workers: int, lookahead: int):
+    def __init__(self, matcher: Matcher, pairs: list[PairSpec], workers: int, lookahead: int, ready=None):
         self.matcher = matcher
         self.pairs = pairs
         self.uses = ImageUses(pairs)
@@ -53,6 +54,11 @@ class FeatureStore:
         self.submitted: set[str] = set()
         self.lookahead = max(1, lookahead)
         self.lock = threading.Lock()  # pairs on several threads get and release images
+        for key, features in (ready or {}).items():
+            if self.uses.names.get(key, object()) == features.name:
+                self.submitted.add(key)
+                self.futures[key] = done = Future()
+                done.set_result(features)
 
     def _submit(self, key: str) -> None:
         with self.lock:
@@ -116,7 +122,7 @@ def thread_outcomes(job: EngineJob) -> Iterator[PairOutcome]:
     Each pair's result depends only on its two images and the settings, not on the thread."""
     matcher, task, workers = job.matcher, job.task, job.workers or 2
     todo = job.todo
-    store = FeatureStore(matcher, todo, workers, lookahead=2 * workers + 2)
+    store = FeatureStore(matcher, todo, workers, lookahead=2 * workers + 2, ready=job.ready)
     cv_threads, match_threads = cv2.getNumThreads(), matcher.match_threads
     if workers > 1:
         cv2.setNumThreads(1)
@@ -266,7 +272,7 @@ def process_outcomes(job: EngineJob, workers: int) -> Iterator[PairOutcome]:
     runs threads), each holding a :class:`~llha_cli.pipeline.Matcher` built from the job's
     config; the descriptors a COLMAP database wants are attached here, not sent back."""
     matcher, task, todo = job.matcher, job.task, job.todo
-    store = FeatureStore(matcher, todo, workers, lookahead=2 * workers + 2)
+    store = FeatureStore(matcher, todo, workers, lookahead=2 * workers + 2, ready=job.ready)
     files = FeatureFiles(store, matcher.config.nn_search == "approximate", job.want_descriptors)
     options = {**matcher.config.to_dict(), "weights": str(matcher.weights)}
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
