@@ -322,6 +322,20 @@ def main() -> None:
                       flush=True)  # fmt: skip
         if args.json:  # after every scene: a run cut short keeps what it measured
             args.json.write_text(json.dumps(rows, indent=1, default=float) + "\n")
+    print_database_totals([r for r in rows if "llha_runs" in r], labels)
+
+
+def print_database_totals(rows: list[dict], labels: list[str]) -> None:
+    """The database seconds summed over the scenes, per side, and each llha configuration's
+    ratio to COLMAP's (the speed target: the whole run, SIFT to database, side by side)."""
+    if not rows:
+        return
+    colmap = sum(r["colmap"]["database_s"] for r in rows) if all(r["colmap"] for r in rows) else None
+    parts = [] if colmap is None else [f"COLMAP {colmap:.1f} s"]
+    for i, label in enumerate(labels):
+        total = sum(r["llha_runs"][i]["database_s"] for r in rows)
+        parts.append(f"{label} {total:.1f} s" + ("" if colmap is None else f" ({total / colmap:.2f}x)"))
+    print(f"to the database over {len(rows)} scenes: " + ", ".join(parts), flush=True)
 
 
 if __name__ == "__main__":

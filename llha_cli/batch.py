@@ -238,8 +238,9 @@ def result_matches_run(doc: dict, settings: dict, weights_sha256: str, task: "Pa
         # before 0.7 the prior focal factor 1.2 (None); before 0.8 every SIFT at the default contrast threshold
         # and every candidate scored; before 0.13 the verdict's own inlier floor; before 0.15 OpenCV's keypoints
         # as it gives them; before 0.23 SIFT descriptors and PoseLib's own refinement scale; before 0.24 no
-        # guided refinement
-        stored = {"nn_search": "exact", "ransac_iterations": None, "prior_focal_factor": None,
+        # guided refinement; before 0.26 the approximate search probed 8 cells
+        probes = 8 if stored.get("nn_search") == "approximate" else None
+        stored = {"nn_search": "exact", "nn_probes": probes, "ransac_iterations": None, "prior_focal_factor": None,
                   "sift_contrast": DEFAULT_SIFT_CONTRAST, "candidates": "all", "min_verified_inliers": None,
                   "sift_offset_px": 0.0, "descriptors": "sift", "refine_scale_px": None,
                   "guided_refinement": False, **stored}  # fmt: skip

@@ -3,7 +3,7 @@
 The descriptors of an image are split once into k-means cells (:func:`build_cell_index`);
 a query descriptor is compared, with exact distances, only with the descriptors of the
 ``probes`` cells whose centroids are nearest to it (:func:`match_nearest_neighbour_cells`).
-At 8000 keypoints and the defaults this computes about a sixth of the distances of the exact
+At 8000 keypoints and the defaults this computes about a tenth of the distances of the exact
 search (:func:`~llha_cli.features.match_nearest_neighbour`); a true match, close to its
 query, is almost always in a probed cell (``benchmarks/bench_nn_search.py``). Deterministic:
 the k-means starts from fixed descriptors and runs a fixed number of iterations, and every
@@ -22,7 +22,10 @@ from .threads import single_threaded
 CELLS_PER_DESCRIPTOR = 1 / 128  # cells: one per 128 descriptors (64 at 8000 keypoints)
 MIN_CELLS = 4
 KMEANS_ITERATIONS = 8
-DEFAULT_PROBES = 8
+# 6 of 64 cells at 8000 keypoints, 8 before 0.26: on the seven GT mapping scenes x 3 seeds (README, mapping,
+# 0.26) buddha 0.193 against 0.183 deg, fox and the lounge lower, the rest level, south_building's 25 images
+# 7 registered either way; 4 probes lost wide-baseline south_building images in 0.9 (mapping_0.9.txt)
+DEFAULT_PROBES = 6
 
 
 @dataclass(frozen=True)

@@ -42,7 +42,7 @@ from .features import (
 from .geometry import fundamental_from_essential, normalize_keypoints, rotation_angle_deg
 from .images import LoadedImage
 from .matcher_config import MatcherConfig
-from .nn_index import build_cell_index, match_nearest_neighbour_cells
+from .nn_index import DEFAULT_PROBES, build_cell_index, match_nearest_neighbour_cells
 from .pose_policy import estimate_pair_pose, reported_method
 from .prior_pose import prior_residual
 from .registration import RegistrationResult, register_scored
@@ -216,6 +216,7 @@ class Matcher:
             "backend": self.backend,
             "uncalibrated": self.uncalibrated,
             "nn_search": self.config.nn_search,
+            "nn_probes": DEFAULT_PROBES if self.config.nn_search == "approximate" else None,
             "ransac_iterations": self.config.ransac_iterations,
             "min_verified_inliers": self.config.min_verified_inliers,
             "prior_focal_factor": self.config.prior_focal_factor,

@@ -386,7 +386,7 @@ def test_results_from_before_a_setting_existed_resume_with_its_default():
     now = {"max_keypoints": 2000, "nn_search": "exact", "ransac_iterations": None, "prior_focal_factor": None,
            "sift_contrast": 1e-5, "candidates": "all", "min_verified_inliers": None,
            "sift_offset_px": 0.0, "descriptors": "sift", "refine_scale_px": None,
-           "guided_refinement": False}  # fmt: skip
+           "guided_refinement": False, "nn_probes": None}  # fmt: skip
     pair = PairSpec("a.jpg", "b.jpg", Path("a.jpg"), Path("b.jpg"))
     doc_06 = {"settings": {"max_keypoints": 2000, "nn_search": "exact", "ransac_iterations": None}}
     doc_04 = {"settings": {"max_keypoints": 2000}}
@@ -414,6 +414,12 @@ def test_results_from_before_a_setting_existed_resume_with_its_default():
     doc_023 = {"settings": {k: v for k, v in now.items() if k != "guided_refinement"}}  # 0.24: none before
     assert result_matches_run(doc_023, now, "sha", PairTask("register"), pair)
     assert not result_matches_run(doc_023, {**now, "guided_refinement": True}, "sha", PairTask("register"), pair)
+    approximate = {**now, "nn_search": "approximate", "nn_probes": 6}
+    doc_025 = {"settings": {k: v for k, v in approximate.items() if k != "nn_probes"}}  # 0.26: 8 cells before
+    assert not result_matches_run(doc_025, approximate, "sha", PairTask("register"), pair)
+    assert result_matches_run(doc_025, {**approximate, "nn_probes": 8}, "sha", PairTask("register"), pair)
+    doc_025_exact = {"settings": {k: v for k, v in now.items() if k != "nn_probes"}}
+    assert result_matches_run(doc_025_exact, now, "sha", PairTask("register"), pair)
 
 
 def test_image_features_files_round_trip_without_pickle(five_pairs, tmp_path):
