@@ -331,6 +331,7 @@ def print_database_totals(rows: list[dict], labels: list[str]) -> None:
     if not rows:
         return
     colmap = sum(r["colmap"]["database_s"] for r in rows) if all(r["colmap"] for r in rows) else None
+    colmap = colmap or None  # no time measured: no ratio
     parts = [] if colmap is None else [f"COLMAP {colmap:.1f} s"]
     for i, label in enumerate(labels):
         total = sum(r["llha_runs"][i]["database_s"] for r in rows)

@@ -209,13 +209,25 @@ def load_focal_estimate(folder: str | Path) -> FocalEstimate | None:
         return None
 
 
+def _calibration_extraction(config: MatcherConfig) -> dict:
+    """The fits' SIFT settings (:attr:`~llha_cli.matcher_config.MatcherConfig.extraction`): the batch's
+    at :data:`SELF_CALIBRATION_KEYPOINTS` at most and the default contrast threshold (what the
+    estimates above were measured with). A plain dict, so checking it builds no config (that needs PoseLib)."""
+    return {
+        **config.extraction,
+        "max_keypoints": min(config.max_keypoints, SELF_CALIBRATION_KEYPOINTS),
+        "contrast_threshold": DEFAULT_SIFT_CONTRAST,
+    }
+
+
 def _calibration_config(config: MatcherConfig) -> MatcherConfig:
     """The batch's settings for the self-calibration fits (see :func:`estimate_focal_factor`)."""
+    sift = _calibration_extraction(config)
     return config.replace(
         robust="poselib",  # the shared-focal fit is PoseLib's, whatever the batch's estimator
         uncalibrated="shared-focal",
-        max_keypoints=min(config.max_keypoints, SELF_CALIBRATION_KEYPOINTS),
-        sift_contrast=DEFAULT_SIFT_CONTRAST,  # what the estimates above were measured with
+        max_keypoints=sift["max_keypoints"],
+        sift_contrast=sift["contrast_threshold"],
         candidates="all",
         nn_search="exact",
         ransac_iterations=None,
@@ -226,8 +238,8 @@ def _calibration_config(config: MatcherConfig) -> MatcherConfig:
 def shares_batch_features(config: MatcherConfig) -> bool:
     """Whether the fits' SIFT is the batch's (``config``) at fewer keypoints: then the fits take
     the strongest keypoints of the batch's own features (:func:`fit_features`)."""
-    cal = _calibration_config(config).extraction
-    return cal == {**config.extraction, "max_keypoints": cal["max_keypoints"]}
+    sift = _calibration_extraction(config)
+    return sift == {**config.extraction, "max_keypoints": sift["max_keypoints"]}
 
 
 FeaturesOf = Callable[[Path], "ImageFeatures"]  # an image's features, e.g. a SharedFeatures
@@ -238,15 +250,16 @@ def fit_features(config: MatcherConfig, pairs: Sequence, features: FeaturesOf | 
     of ``features`` (the batch's own, with ``config``'s SIFT settings; extracted here when None)
     when :func:`shares_batch_features`, else a SIFT at the fits' settings. The fits see the same
     features whether or not the batch shares its own (a SIFT at fewer keypoints finds the same
-    keypoints, but orders those at one position by OpenCV's internal order)."""
+    keypoints, but orders those at one position by OpenCV's internal order), so without
+    ``features`` an image is extracted at the batch's budget even where nothing reuses it."""
     from .shared_features import SharedFeatures
 
-    cal = _calibration_config(config)
+    sift = _calibration_extraction(config)
     if not shares_batch_features(config):
-        own = SharedFeatures(pairs, cal.extraction)
+        own = SharedFeatures(pairs, sift)
         return lambda path: own(Path(path))
     source = features if features is not None else SharedFeatures(pairs, config.extraction)
-    return lambda path: source(Path(path)).strongest(cal.max_keypoints)
+    return lambda path: source(Path(path)).strongest(sift["max_keypoints"])
 
 
 def estimate_focal_factor(

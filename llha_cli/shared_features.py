@@ -43,8 +43,10 @@ class SharedFeatures:
                 future.set_result(
                     extract_features(Path(key), name=self.names.get(key), keep_image=False, **self.extraction)
                 )
-            except Exception as e:  # every caller of this image gets it
+            except BaseException as e:  # every caller of this image gets it (an interrupt too, then it goes on)
                 future.set_exception(e)
+                if not isinstance(e, Exception):
+                    raise
         return future.result()
 
     def take(self) -> dict[str, ImageFeatures]:

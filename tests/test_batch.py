@@ -459,3 +459,30 @@ def test_image_features_files_round_trip_without_pickle(five_pairs, tmp_path):
                 assert np.array_equal(a, b) and a.dtype == b.dtype
             else:
                 assert a == b, field.name
+
+
+def test_features_handed_to_the_store_are_dropped_after_their_images_last_pair(five_pairs, test_weights):
+    import gc
+    import weakref
+
+    from llha_cli import Matcher
+    from llha_cli.batch import folder_pairs
+    from llha_cli.engines.local import FeatureStore
+    from llha_cli.shared_features import SharedFeatures
+
+    matcher = Matcher(weights=test_weights, max_keypoints=300)
+    pairs = folder_pairs(five_pairs, window=1)  # consecutive: the first image is in one pair only
+    shared = SharedFeatures(pairs, matcher.config.extraction)
+    first = shared(pairs[0].path1)
+    ready = shared.take()
+    assert shared.take() == {} and list(ready) == [str(pairs[0].path1)]
+    store = FeatureStore(matcher, pairs, 1, 2, ready=ready)
+    assert ready == {}  # the store holds them now
+    assert store.get(pairs[0].path1) is first
+    alive = weakref.ref(first)
+    del first
+    store.get(pairs[0].path2)
+    store.release(pairs[0])
+    gc.collect()
+    assert alive() is None
+    store.close()

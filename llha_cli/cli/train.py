@@ -190,7 +190,7 @@ def train(
                 f"{n_all - len(records)} pairs left out: fewer than {MIN_MATCHES} candidate matches", highlight=False
             )
     if hard_pair_power > 0:
-        fractions = [r.labels(cfg.label_rule, cfg.pixel_threshold).mean() for r in records]
+        fractions = [r.labels(cfg.label_rule, cfg.pixel_threshold).mean() if len(r) else 0.0 for r in records]
         weights = hard_pair_weights(fractions, hard_pair_power, weights)
     err().print(
         f"training on {len(records)} pairs from {', '.join(map(str, data))}; recipe {cfg.recipe}; mix {mix}",

@@ -43,7 +43,8 @@ WORKER_FEATURE_CACHE = 16  # images a worker keeps loaded (an exhaustive batch r
 class FeatureStore:
     """SIFT of each image computed once, on ``workers`` threads, a few pairs ahead of use,
     and dropped after the image's last pair (memory stays bounded for long sequences);
-    ``ready``: images already extracted (by path), taken as they are."""
+    ``ready``: images already extracted (by path), taken as they are (the dict is emptied; those
+    not in ``pairs`` are dropped)."""
 
     def __init__(self, matcher: Matcher, pairs: list[PairSpec], workers: int, lookahead: int, ready=None):
         self.matcher = matcher
@@ -54,7 +55,9 @@ class FeatureStore:
         self.submitted: set[str] = set()
         self.lookahead = max(1, lookahead)
         self.lock = threading.Lock()  # pairs on several threads get and release images
-        for key, features in (ready or {}).items():
+        ready = ready if ready is not None else {}
+        while ready:  # emptied: the store alone holds them, and drops each after its image's last pair
+            key, features = ready.popitem()
             if self.uses.names.get(key, object()) == features.name:
                 self.submitted.add(key)
                 self.futures[key] = done = Future()
