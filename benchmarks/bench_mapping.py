@@ -330,8 +330,8 @@ def print_database_totals(rows: list[dict], labels: list[str]) -> None:
     ratio to COLMAP's (the speed target: the whole run, SIFT to database, side by side)."""
     if not rows:
         return
-    colmap = sum(r["colmap"]["database_s"] for r in rows) if all(r["colmap"] for r in rows) else None
-    colmap = colmap or None  # no time measured: no ratio
+    # no ratio without COLMAP's side (or its times) on every scene
+    colmap = (sum(r["colmap"]["database_s"] for r in rows) if all(r["colmap"] for r in rows) else 0.0) or None
     parts = [] if colmap is None else [f"COLMAP {colmap:.1f} s"]
     for i, label in enumerate(labels):
         total = sum(r["llha_runs"][i]["database_s"] for r in rows)

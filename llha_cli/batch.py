@@ -355,8 +355,8 @@ def run_batch(
         t_start = time.perf_counter()
         links, rotations = [], {}
         ready = {} if features is None else features.take()  # handed over: this call holds none of them
-        if engine != "local" or ready and features.extraction != matcher.config.extraction:
-            ready = {}  # the local engine's store takes them (and empties the dict)
+        if engine != "local" or (features is not None and features.extraction != matcher.config.extraction):
+            ready = {}  # else the local engine's store takes them (and empties the dict)
         job = EngineJob(matcher, pairs, todo, task, workers, colmap_db is not None, address, processes, ready)
         outcomes = run_engine(job)
         try:

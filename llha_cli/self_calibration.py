@@ -256,8 +256,7 @@ def fit_features(config: MatcherConfig, pairs: Sequence, features: FeaturesOf | 
 
     sift = _calibration_extraction(config)
     if not shares_batch_features(config):
-        own = SharedFeatures(pairs, sift)
-        return lambda path: own(Path(path))
+        return SharedFeatures(pairs, sift)
     source = features if features is not None else SharedFeatures(pairs, config.extraction)
     return lambda path: source(Path(path)).strongest(sift["max_keypoints"])
 

@@ -55,7 +55,6 @@ class FeatureStore:
         self.submitted: set[str] = set()
         self.lookahead = max(1, lookahead)
         self.lock = threading.Lock()  # pairs on several threads get and release images
-        ready = ready if ready is not None else {}
         while ready:  # emptied: the store alone holds them, and drops each after its image's last pair
             key, features = ready.popitem()
             if self.uses.names.get(key, object()) == features.name:

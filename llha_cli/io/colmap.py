@@ -153,6 +153,8 @@ class ColmapDatabase:
                 t: [r[1] for r in self.db.execute(f"PRAGMA table_info({t})")]
                 for t in ("cameras", "images", "descriptors", "two_view_geometries")
             }
+            q = "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = ?"
+            self._has_unlinked = self.db.execute(q, (UNLINKED_TABLE,)).fetchone() is not None  # set_unlinked's table
         except sqlite3.DatabaseError as e:
             raise ColmapDatabaseError(f"{self.path}: not a usable COLMAP database ({e})") from None
         self.notes: list[str] = []
@@ -323,17 +325,13 @@ class ColmapDatabase:
         ]
         have = set(self._columns["two_view_geometries"])
         keep = [k for k, c in enumerate(cols) if c in have]
-        if self._has_unlinked_table():  # a rewritten pair is no longer one a check took out
+        if self._has_unlinked:  # a rewritten pair is no longer one a check took out
             self.db.execute(f"DELETE FROM {UNLINKED_TABLE} WHERE pair_id = ?", (pid,))
         self.db.execute(
             f"INSERT OR REPLACE INTO two_view_geometries ({', '.join(cols[k] for k in keep)}) "
             f"VALUES ({', '.join('?' * len(keep))})",
             [values[k] for k in keep],
         )
-
-    def _has_unlinked_table(self) -> bool:
-        q = "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = ?"
-        return self.db.execute(q, (UNLINKED_TABLE,)).fetchone() is not None
 
     def _pair_id(self, name1: str, name2: str) -> int | None:
         ids = [self.db.execute("SELECT image_id FROM images WHERE name = ?", (n,)).fetchone() for n in (name1, name2)]
@@ -346,7 +344,7 @@ class ColmapDatabase:
         verification). Pairs an earlier call took out and ``pairs`` does not name get their
         inliers back. Returns how many pairs are out; committed."""
         pairs = list(pairs)
-        if not pairs and not self._has_unlinked_table():
+        if not pairs and not self._has_unlinked:
             return 0  # nothing out, nothing to put back: the database stays as COLMAP writes it
         try:
             self.db.execute(f"CREATE TABLE IF NOT EXISTS {UNLINKED_TABLE} (pair_id INTEGER PRIMARY KEY NOT NULL, "
@@ -370,6 +368,7 @@ class ColmapDatabase:
                     "UPDATE two_view_geometries SET rows = 0, data = ? WHERE pair_id = ?", (b"", pid)
                 ).rowcount
             self.db.commit()
+            self._has_unlinked = True
         except sqlite3.DatabaseError as e:
             self.db.rollback()
             raise ColmapDatabaseError(f"{self.path}: cannot write to the COLMAP database ({e})") from None
