@@ -85,6 +85,7 @@ def test_cli_rejects_bad_training_options_in_one_line(run_cli, tmp_path):
         (["--mix", "x"], "--mix"),
         (["--hard-pair-power", "-1"], "--hard-pair-power"),
         (["--iterations", "0"], "iterations=0"),
+        (["--batch-size", "0"], "batch_size=0"),
         (["--profile", "x"], "--profile"),
         (["--teacher", str(tmp_path / "none.safetensors"), "--distill-weight", "1"], "--teacher"),
         (["--distill-weight", "1"], "--teacher and --distill-weight"),

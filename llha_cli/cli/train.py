@@ -28,6 +28,7 @@ def train(
     ),
     distill_weight: Optional[float] = typer.Option(None, help="Weight of the loss against --teacher's scores."),
     iterations: Optional[int] = typer.Option(None),
+    batch_size: Optional[int] = typer.Option(None, help="Pairs per training step (default: the recipe's, cpu 16)."),
     max_matches: Optional[int] = typer.Option(
         None, help="Matches per training pair (a batch is subsampled to the smallest pair, at most this many)."
     ),
@@ -123,6 +124,7 @@ def train(
             recipe,
             recipe=recipe_id,
             iterations=iterations,
+            batch_size=batch_size,
             side_info=side_info,
             stages=stages,
             att_sigmoid=att_sigmoid,
