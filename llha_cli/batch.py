@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+import shlex
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -105,9 +106,22 @@ def mapping_pairs(folder: Path) -> list[PairSpec]:
     return _image_pairs(images, window=window, retrieval=retrieval)
 
 
+def pair_line_fields(line: str) -> list[str]:
+    """The whitespace-separated fields of a pairs-file line, up to a ``#`` comment; a name with
+    spaces or ``#`` in double quotes (``"my photo.jpg" b.jpg``); backslashes and apostrophes are
+    literal (Windows paths, ``O'Brien.jpg``). Raises ``ValueError`` on an unclosed quote."""
+    lex = shlex.shlex(line, posix=True)
+    lex.whitespace_split, lex.escape, lex.quotes, lex.commenters = True, "", '"', "#"
+    try:
+        return list(lex)
+    except ValueError:
+        raise ValueError("unclosed double quote") from None
+
+
 def read_pairs_file(path: Path, image_dir: Path | None = None) -> list[PairSpec]:
-    """``img1 img2 [K1 (9 numbers) K2 (9 numbers)]`` per line; ``#`` comments. Paths are
-    relative to ``image_dir`` (default: the pairs file's folder)."""
+    """``img1 img2 [K1 (9 numbers) K2 (9 numbers)]`` per line (:func:`pair_line_fields`: names
+    with spaces in double quotes); ``#`` comments. Paths are relative to ``image_dir`` (default:
+    the pairs file's folder)."""
     root = image_dir if image_dir is not None else path.parent
     try:
         text = path.read_text(encoding="utf-8")
@@ -121,10 +135,13 @@ def read_pairs_file(path: Path, image_dir: Path | None = None) -> list[PairSpec]
         raise ValueError(f"{path}: cannot read pairs file ({e.strerror or e})") from None
     pairs = []
     for lineno, line in enumerate(text.splitlines(), 1):
-        tok = line.split("#", 1)[0].split()
+        where = f"{path} line {lineno}"
+        try:
+            tok = pair_line_fields(line)
+        except ValueError as e:
+            raise ValueError(f"{where}: {e}") from None
         if not tok:
             continue
-        where = f"{path} line {lineno}"
         if len(tok) not in (2, 20):
             raise ValueError(
                 f"{where}: expected 'img1 img2' or 'img1 img2' + 9 + 9 numbers (K1, K2), got {len(tok)} fields"

@@ -46,6 +46,10 @@ INTRINSICS_SOURCES = ("file", "inline", "exif", "prior", "estimated")  # estimat
 _NUMBER = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
 
 
+# Intrinsics are in pixels: a focal length under 1 px sees 180 degrees through any image, and entries
+# beyond 1e7 px (a 0.006-degree field of view on a 1000 px image) are a unit or typing mistake
+MIN_FOCAL_PX = 1.0
+MAX_INTRINSICS_PX = 1e7
 PRINCIPAL_POINT_MARGIN = 0.25  # fraction of the image size beyond its border that still looks like a crop
 
 
@@ -141,6 +145,11 @@ def validate_K(K: np.ndarray, origin: str) -> np.ndarray:
         raise IntrinsicsError(f"{origin}: intrinsics contain non-finite numbers")
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         raise IntrinsicsError(f"{origin}: non-positive focal length (fx={K[0, 0]:g}, fy={K[1, 1]:g})")
+    if min(K[0, 0], K[1, 1]) < MIN_FOCAL_PX or np.abs(K).max() > MAX_INTRINSICS_PX:
+        raise IntrinsicsError(
+            f"{origin}: implausible intrinsics (fx={K[0, 0]:g}, fy={K[1, 1]:g}, cx={K[0, 2]:g}, cy={K[1, 2]:g}):"
+            f" in pixels, the focal lengths at least {MIN_FOCAL_PX:g} and every entry at most {MAX_INTRINSICS_PX:g}"
+        )
     if abs(np.linalg.det(K)) <= 1e-12 * max(np.abs(K).max(), 1.0) ** 3:
         raise IntrinsicsError(f"{origin}: singular intrinsics matrix")
     if np.any(np.abs(K[[1, 2, 2], [0, 0, 1]]) > 1e-9) or abs(K[2, 2] - 1) > 1e-9:

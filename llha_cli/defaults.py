@@ -22,6 +22,7 @@ GUIDED_REFINEMENT = True
 MAPPING_GUIDED_REFINEMENT = False
 NO_RANSAC_SCALE_PX = 2.0  # the Cauchy / truncation scale of the no-RANSAC poses (--robust none)
 DEFAULT_MAX_KEYPOINTS = 2000
+MAX_KEYPOINTS = 1_000_000  # SIFT's budget is a C int in OpenCV; no camera image holds more keypoints
 # OpenCV SIFT's contrastThreshold: near zero, every image fills its keypoint budget (the strongest kept).
 # Mapping keeps it too: 0.01 (COLMAP-like, texture-poor images keep fewer keypoints) halved buddha's
 # database time but multiplied the lounge's pose error by 6 (bench_mapping.py, benchmarks/mapping_0.8.txt)

@@ -24,6 +24,7 @@ from .defaults import (
     DEFAULT_SIFT_CONTRAST,
     DESCRIPTOR_KINDS,
     GUIDED_REFINEMENT,
+    MAX_KEYPOINTS,
     MIN_MATCHES,
     NN_SEARCHES,
     OTHER_FITS_THRESHOLD_PX,
@@ -126,7 +127,7 @@ class MatcherConfig:
         if not isinstance(self.guided_refinement, bool):
             raise ConfigError(f"guided_refinement {self.guided_refinement!r}: must be True or False")
         check_device_name(self.device)
-        _check_int("max_keypoints", self.max_keypoints, MIN_MATCHES)
+        _check_int("max_keypoints", self.max_keypoints, MIN_MATCHES, MAX_KEYPOINTS)
         if self.max_size is not None:
             _check_int("max_size", self.max_size, 16)
         if self.ransac_iterations is not None:

@@ -75,7 +75,8 @@ class VerificationModel:
 
     def confidence(self, features: np.ndarray) -> float:
         z = (np.asarray(features, np.float64) - np.asarray(self.mean)) / np.asarray(self.std)
-        return float(1.0 / (1.0 + np.exp(-(float(np.dot(self.weights, z)) + self.bias))))
+        score = float(np.clip(np.dot(self.weights, z) + self.bias, -500.0, 500.0))  # exp stays finite
+        return float(1.0 / (1.0 + np.exp(-score)))
 
     def to_dict(self) -> dict:
         return {"features": list(FEATURES), "weights": list(self.weights), "bias": self.bias, "mean": list(self.mean),

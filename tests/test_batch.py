@@ -221,6 +221,17 @@ def test_a_non_utf8_pairs_file_is_named(tmp_path):
         read_pairs_file(p)
 
 
+def test_a_pairs_file_quotes_names_with_spaces_and_keeps_backslashes_and_apostrophes(tmp_path):
+    p = tmp_path / "pairs.txt"
+    p.write_text('"my photo #1.jpg" b.jpg  # a comment\nO\'Brien.jpg C:\\photos\\c.jpg\n\n# only a comment\n')
+    pairs = read_pairs_file(p)
+    assert [(q.name1, q.name2) for q in pairs] == [("my photo #1.jpg", "b.jpg"), ("O'Brien.jpg", "C:\\photos\\c.jpg")]
+    assert pairs[0].path1 == tmp_path / "my photo #1.jpg"
+    p.write_text('"unclosed.jpg b.jpg\n')
+    with pytest.raises(ValueError, match=f"{p} line 1: unclosed double quote"):
+        read_pairs_file(p)
+
+
 def test_colmap_db_maps_by_default_and_reports_a_graph_that_falls_apart(run_cli, five_pairs, tmp_path, test_weights):
     from conftest import random_texture
 

@@ -165,7 +165,16 @@ def test_missing_and_directory(tmp_path):
         read_intrinsics_file(tmp_path)
 
 
-@pytest.mark.parametrize("text,needle", [("500,510,320,240,1", "got 5"), ("0,500,320,240", "non-positive")])
+@pytest.mark.parametrize(
+    "text,needle",
+    [
+        ("500,510,320,240,1", "got 5"),
+        ("0,500,320,240", "non-positive"),
+        ("0.1,0.1,320,240", "implausible intrinsics"),  # normalised units, not pixels
+        ("1e300,1e300,320,240", "implausible intrinsics"),  # would overflow every later product
+        ("500,500,1e200,240", "implausible intrinsics"),
+    ],
+)
 def test_bad_inline(text, needle):
     with pytest.raises(IntrinsicsError, match=needle) as e:
         load_intrinsics(text, what="--K2")

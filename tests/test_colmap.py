@@ -65,6 +65,14 @@ def test_colmap_database(corner_result, tmp_path):
     # a second write with the same keypoints keeps everything; images are reused by name
     with ColmapDatabase(path) as db:
         assert db.add_result(corner_result, "a.png", "b.png") == (2, 1) and not db.notes
+    # other keypoints for image a (other settings): its match list goes, and the database says so in one line
+    import dataclasses
+
+    moved = dataclasses.replace(corner_result, keypoints1=corner_result.keypoints1 + 1.0)
+    with ColmapDatabase(path) as db:
+        db.add_result(moved, "a.png", "b.png")
+        assert db.notes == [f"{path}: a.png had other keypoints (other settings before); replaced them and "
+                            "dropped 1 earlier match list(s) that indexed the old ones"]  # fmt: skip
 
 
 def test_database_inliers_keep_the_surest_unless_too_few_remain():
@@ -139,6 +147,18 @@ def test_a_file_that_is_not_sqlite_is_refused_untouched(tmp_path):
     with pytest.raises(ColmapDatabaseError, match="not an SQLite database"):
         ColmapDatabase(path)
     assert path.read_bytes() == b"my notes"
+
+
+def test_another_programs_sqlite_database_is_refused_untouched(tmp_path):
+    path = tmp_path / "app.db"
+    con = sqlite3.connect(path)
+    con.execute("CREATE TABLE foo (x)")
+    con.commit()
+    con.close()
+    before = path.read_bytes()
+    with pytest.raises(ColmapDatabaseError, match="app.db: an SQLite database of something else \\(tables foo\\)"):
+        ColmapDatabase(path)
+    assert path.read_bytes() == before
 
 
 def test_camera_models_written():

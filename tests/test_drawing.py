@@ -30,6 +30,17 @@ def test_figure_has_a_header_and_stays_bounded(example_match):
     np.testing.assert_array_equal(fig, draw_result(result, im1, im2, max_width=1000))  # deterministic
 
 
+def test_a_rerun_draws_the_same_figure(example_match):
+    """Only the timings differ between two runs of one pair, and the figure does not show them."""
+    import dataclasses
+
+    from llha_cli.io.drawing import draw_result
+
+    result, im1, im2 = example_match
+    slower = dataclasses.replace(result, timings={k: 10 * v + 1 for k, v in result.timings.items()})
+    np.testing.assert_array_equal(draw_result(result, im1, im2), draw_result(slower, im1, im2))
+
+
 def test_line_cap_rejected_and_epipolar_lines_change_the_figure(example_match):
     from llha_cli.io.drawing import draw_result
 

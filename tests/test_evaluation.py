@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -94,10 +95,50 @@ def test_eval_cli_errors(eval_set, tmp_path, run_cli):
         ([folder, "--weights", tmp_path / "none.safetensors"], "none.safetensors"),
         ([folder, "--max-pairs", -1], "--max-pairs -1: must be at least 1"),
         ([folder, "--max-pairs", 0], "--max-pairs 0"),
+        ([folder, "--out", tmp_path], "is a directory"),  # refused before the evaluation runs
+        ([folder, "--markdown", tmp_path / "no" / "x.md"], "does not exist"),
+        ([folder, "--feature-cache", weights], "exists and is not a folder"),
     ]:
         out = run_cli("eval", *args)
         assert out.returncode == 2 and needle in out.stderr and "Traceback" not in out.stderr, out.stderr
-        assert len(out.stderr.strip().splitlines()) == 1
+        assert len(out.stderr.rstrip("\n").splitlines()) == 1, out.stderr  # no blank line either
+
+
+def _pairs_file(tmp_path, example_dir, **changes) -> Path:
+    pair = {"image1": str(example_dir / "leuvenA.jpg"), "image2": str(example_dir / "leuvenB.jpg"),
+            "K1": np.diag([700.0, 700.0, 1.0]).tolist(), "R": np.eye(3).tolist(), "t": [1.0, 0.0, 0.0]}  # fmt: skip
+    path = tmp_path / "pairs.jsonl"
+    path.write_text(json.dumps({**pair, **changes}, allow_nan=True) + "\n")
+    return path
+
+
+@pytest.mark.parametrize(
+    "changes, needle",
+    [
+        ({"K1": [[float("nan"), 0, 1], [0, 1, 1], [0, 0, 1]]}, "K1: intrinsics contain non-finite numbers"),
+        ({"K1": np.zeros((3, 3)).tolist()}, "K1: non-positive focal length"),
+        ({"R": np.zeros((3, 3)).tolist()}, "R is not a rotation matrix"),
+        ({"R": np.diag([1.0, 1.0, -1.0]).tolist()}, "R is not a rotation matrix"),  # a reflection
+        ({"t": [0.0, 0.0, 0.0]}, "t is not a translation direction"),
+        ({"image2": "nope.jpg"}, "nope.jpg: image not found"),
+    ],
+)
+def test_a_pairs_file_without_a_usable_ground_truth_is_refused_by_line(tmp_path, example_dir, changes, needle):
+    from llha_cli.data.realpairs import read_pairs_jsonl
+
+    path = _pairs_file(tmp_path, example_dir, **changes)
+    with pytest.raises(ValueError, match=f"pairs.jsonl:1: .*{needle}"):
+        read_pairs_jsonl(path)
+    assert len(read_pairs_jsonl(_pairs_file(tmp_path, example_dir))) == 1  # the same line, usable
+
+
+def test_eval_refuses_a_bad_ground_truth_in_one_line(tmp_path, example_dir, run_cli):
+    path = _pairs_file(tmp_path, example_dir, t=[0.0, 0.0, 0.0])
+    out = run_cli("eval", path, "--methods", "opencv-ransac")
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    why = "t is not a translation direction (non-finite or zero: the pose error measures its direction)"
+    expected = f"error: {path}:1: {why}"
+    assert out.stderr.rstrip("\n").splitlines() == [expected]
 
 
 @pytest.mark.parametrize("mode", ["auto", "none", "network", "magsac", "ransac"])

@@ -76,3 +76,36 @@ def test_too_small_and_not_an_image_array():
 
 def test_suffixes_are_lower_case():
     assert all(s == s.lower() and s.startswith(".") for s in IMAGE_SUFFIXES)
+
+
+def test_a_jpeg_with_data_after_its_end_marker_loads(tmp_path, texture):
+    """A phone's motion photo appends a video after the image; stray scan markers in it are not the image's."""
+    jpg = cv2.imencode(".jpg", texture)[1].tobytes()
+    (tmp_path / "tail.jpg").write_bytes(jpg + b"\x00\x00\xff\xda" + bytes(range(256)) * 2)
+    np.testing.assert_array_equal(load_image(tmp_path / "tail.jpg").gray, load_image_bytes(tmp_path, jpg).gray)
+
+
+def load_image_bytes(tmp_path, data: bytes):
+    (tmp_path / "plain.jpg").write_bytes(data)
+    return load_image(tmp_path / "plain.jpg")
+
+
+def test_a_truncated_jpeg_behind_a_complete_thumbnail_is_still_truncated(tmp_path, texture):
+    thumb = cv2.imencode(".jpg", texture[:32, :32])[1].tobytes()  # a whole JPEG, end marker included
+    app1 = b"Exif\x00\x00" + thumb
+    jpg = cv2.imencode(".jpg", texture)[1].tobytes()
+    data = jpg[:2] + b"\xff\xe1" + (len(app1) + 2).to_bytes(2, "big") + app1 + jpg[2:]
+    (tmp_path / "cut.jpg").write_bytes(data[: len(data) - 200])
+    with pytest.raises(ImageError, match="truncated JPEG"):
+        load_image(tmp_path / "cut.jpg")
+
+
+def test_a_corrupt_png_is_one_error_and_nothing_else_on_stderr(tmp_path, texture, capfd):
+    png = bytearray(cv2.imencode(".png", texture)[1].tobytes())
+    start = png.index(b"IDAT") + 8
+    png[start : start + 64] = bytes(range(64))  # compressed data broken, chunk structure intact
+    (tmp_path / "bad.png").write_bytes(bytes(png))
+    with pytest.raises(ImageError, match="bad.png: not a readable image") as e:
+        load_image(tmp_path / "bad.png")
+    assert "\n" not in str(e.value)
+    assert capfd.readouterr().err == ""  # libpng's own complaint is in the error, not on stderr

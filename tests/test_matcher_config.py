@@ -22,6 +22,7 @@ from llha_cli.matcher_config import MatcherConfig
         ("seed", 2**31, "seed 2147483648"),
         ("seed", -1, "seed -1"),
         ("max_keypoints", 3, "max_keypoints 3"),
+        ("max_keypoints", 2**31, "max_keypoints 2147483648: must be between 8 and 1000000"),
         ("max_size", 4, "max_size 4"),
         ("device", "tpu", "device 'tpu'"),
         ("device", "cuda:x", "device 'cuda:x'"),

@@ -34,6 +34,8 @@ def test_model_round_trip_and_monotone_confidence(tmp_path):
     assert loaded == model
     lo, hi = np.zeros(6), np.r_[3.0, 0, 0, 2.0, 0, 0]
     assert 0 <= model.confidence(lo) == 0.5 < model.confidence(hi) <= 1
+    with np.errstate(all="raise"):  # extreme features saturate without an overflow
+        assert model.confidence(np.full(6, -1e6)) < 1e-200 and model.confidence(np.full(6, 1e6)) == 1.0
 
 
 def test_a_model_for_other_features_is_refused(tmp_path):

@@ -67,7 +67,10 @@ def batch(
         f"{mapping_pairing_text()}).",
     ),
     pairs_file: Optional[Path] = typer.Option(
-        None, "--pairs", help="Pairs file: 'img1 img2 [K1 (9 numbers) K2 (9 numbers)]' per line."
+        None,
+        "--pairs",
+        help="Pairs file: 'img1 img2 [K1 (9 numbers) K2 (9 numbers)]' per line; '#' comments;"
+        " a name with spaces in double quotes.",
     ),
     image_dir: Optional[Path] = typer.Option(
         None, "--image-dir", help="Root of the pairs file's image paths (default: its folder)."
@@ -270,6 +273,8 @@ def batch(
     finally:
         if db is not None:
             db.close()
+    for note in db.notes if db is not None else ():  # even with -q: it is about an existing file's contents
+        common.warn(note)
     if not quiet:
         if report.recomputed:
             common.warn(

@@ -76,10 +76,12 @@ def print_fields(rows: list[tuple[str, str]]) -> None:
             err().print(indent + escape(line), highlight=False, soft_wrap=True)
 
 
-def check_at_least(option: str, value: Optional[float], minimum: float) -> None:
-    """Fail unless ``value`` (when given) is at least ``minimum``."""
+def check_at_least(option: str, value: Optional[float], minimum: float, maximum: Optional[float] = None) -> None:
+    """Fail unless ``value`` (when given) is at least ``minimum`` (and at most ``maximum``)."""
     if value is not None and value < minimum:
         fail(f"{option} {value}: must be at least {minimum}")
+    if value is not None and maximum is not None and value > maximum:
+        fail(f"{option} {value}: must be at most {maximum}")
 
 
 def check_positive(option: str, value: Optional[float]) -> None:
@@ -140,6 +142,33 @@ def check_output_dirs(*paths: Optional[Path]) -> None:
     for p in paths:
         if p is not None and not p.parent.exists():
             fail(f"{p}: output directory {p.parent} does not exist")
+
+
+def check_output_files(*paths: Optional[Path]) -> None:
+    """Before a long run: every output file (when given) can be written where it goes, its
+    folder exists, it is not a folder itself and a file can be created beside it (a probe
+    file, removed at once), so the run does not end in a failed write."""
+    import os
+    import tempfile
+
+    check_output_dirs(*paths)
+    for p in paths:
+        if p is None:
+            continue
+        if p.is_dir():
+            fail(f"{p}: is a directory (an output file name is needed)")
+        try:
+            fd, probe = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".probe")
+        except OSError as e:
+            fail(f"{p}: cannot write there ({e.strerror or e})")
+        os.close(fd)
+        os.unlink(probe)
+
+
+def check_cache_folder(option: str, folder: Optional[Path]) -> None:
+    """A cache folder (when given) that exists must be a folder."""
+    if folder is not None and folder.exists() and not folder.is_dir():
+        fail(f"{option} {folder}: exists and is not a folder")
 
 
 def check_not_an_input(outputs, inputs) -> None:

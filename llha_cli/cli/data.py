@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from ..defaults import DEFAULT_MAX_KEYPOINTS, DEGRADATIONS, DESCRIPTOR_KINDS
+from ..defaults import DEFAULT_MAX_KEYPOINTS, DEGRADATIONS, DESCRIPTOR_KINDS, MAX_KEYPOINTS
 from .common import check_at_least, fail, progress_bar
 
 data_app = typer.Typer(no_args_is_help=True, help="Build and inspect training datasets.")
@@ -59,7 +59,7 @@ def data_build(
             fail(f"--max-images {max_images}: must be 0 (all) or at least 2")
         check_at_least("--pairs-per-scene", pairs_per_scene, 1)
         check_at_least("--threads", threads, 1)
-        check_at_least("--max-keypoints", max_keypoints, 8)
+        check_at_least("--max-keypoints", max_keypoints, 8, MAX_KEYPOINTS)
         if descriptors not in DESCRIPTOR_KINDS:
             fail(f"--descriptors {descriptors!r}: choose from {', '.join(DESCRIPTOR_KINDS)}")
         if degrade not in DEGRADATIONS:

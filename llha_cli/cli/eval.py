@@ -8,8 +8,8 @@ from typing import Optional
 
 import typer
 
-from ..defaults import DEFAULT_MAX_KEYPOINTS
-from .common import check_at_least, check_output_dirs, check_weights_file, err, fail, warn
+from ..defaults import DEFAULT_MAX_KEYPOINTS, MAX_KEYPOINTS
+from .common import check_at_least, check_cache_folder, check_output_files, check_weights_file, err, fail, warn
 
 
 def _print_tables(results: dict, mean: dict, methods: list[str], to_stderr: bool) -> None:
@@ -66,7 +66,7 @@ def evaluate(
     if unknown or not chosen:
         fail(f"unknown method(s) {', '.join(unknown) or '(none given)'} (choose from {', '.join(ALL_METHODS)})")
     check_at_least("--max-pairs", max_pairs, 1)
-    check_at_least("--max-keypoints", max_keypoints, 8)
+    check_at_least("--max-keypoints", max_keypoints, 8, MAX_KEYPOINTS)
     dropped = [m for m in chosen if m not in available_methods(chosen)]
     if dropped:
         warn(f"skipping {', '.join(dropped)}: poselib not installed (pip install poselib)")
@@ -74,7 +74,8 @@ def evaluate(
     for s in sets:
         if not s.exists():
             fail(f"{s}: not found")
-    check_output_dirs(out, markdown, plot, per_pair)
+    check_output_files(out, markdown, plot, per_pair)
+    check_cache_folder("--feature-cache", feature_cache)
     check_weights_file(weights)
     if plot is not None:
         try:
@@ -99,19 +100,25 @@ def evaluate(
     results: dict[str, dict] = {}
     errors: dict[str, dict] = {}
     rows: list[dict] = []
-    with Progress(console=err(), transient=True) as prog:
+    problem = None
+    console = err()
+    # a transient display only on a terminal: elsewhere (a log, a pipe) it leaves a blank line behind
+    with Progress(console=console, transient=True, disable=not console.is_terminal) as prog:
         for s in sets:
             name = set_name(s)
             task = prog.add_task(f"{name}: features", total=None)
             try:
                 recs = load_eval_set(s, cache, max_pairs)
-            except (ValueError, FileNotFoundError, OSError) as e:
-                fail(str(e))
+            except (ValueError, OSError) as e:  # reported once the progress display is gone
+                problem = str(e)
+                break
             prog.update(task, description=f"{name}: methods", total=len(recs), completed=0)
             r = evaluate_set(model, recs, chosen, progress=lambda k, task=task: prog.advance(task, k))
             results[name], errors[name] = r["metrics"], r["errors"]
             rows += [{"set": name, **q} for q in r["per_pair"]]
             prog.remove_task(task)
+    if problem:
+        fail(problem)
     mean = mean_over_sets(results)
     summary = {
         "sets": results,
@@ -125,11 +132,14 @@ def evaluate(
     text = json.dumps(summary, indent=1, default=float)
     if as_json:
         print(text)
-    if out:
-        atomic_write_text(out, text)
-    if markdown:
-        atomic_write_text(markdown, markdown_report(results, mean, chosen))
-    if per_pair:
-        atomic_write_text(per_pair, "".join(json.dumps(r, default=float) + "\n" for r in rows))
-    if plot:
-        write_plot(plot, errors)
+    try:
+        if out:
+            atomic_write_text(out, text)
+        if markdown:
+            atomic_write_text(markdown, markdown_report(results, mean, chosen))
+        if per_pair:
+            atomic_write_text(per_pair, "".join(json.dumps(r, default=float) + "\n" for r in rows))
+        if plot:
+            write_plot(plot, errors)
+    except OSError as e:  # the disk filled up meanwhile: the files written so far are whole
+        fail(str(e))

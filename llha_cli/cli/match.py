@@ -162,7 +162,7 @@ def match(
         fail(str(e))
     if not quiet:
         print_summary(result, image1, image2)
-        for note in db.notes if db is not None else ():
-            warn(note)
+    for note in db.notes if db is not None else ():  # even with -q: it is about an existing file's contents
+        warn(note)
     if as_json:
         write_stdout(dumps_json(result_document(result)) + "\n")

@@ -8,8 +8,15 @@ from typing import Optional
 
 import typer
 
-from ..defaults import CANDIDATE_RULES, DEFAULT_MAX_KEYPOINTS, DESCRIPTOR_KINDS, MIN_MATCHES, PROFILE_NAMES
-from .common import check_at_least, err, fail, progress_bar
+from ..defaults import (
+    CANDIDATE_RULES,
+    DEFAULT_MAX_KEYPOINTS,
+    DESCRIPTOR_KINDS,
+    MAX_KEYPOINTS,
+    MIN_MATCHES,
+    PROFILE_NAMES,
+)
+from .common import check_at_least, check_cache_folder, err, fail, progress_bar
 
 
 def train(
@@ -90,7 +97,8 @@ def train(
 ):
     """Train LLHA-Net (resumes from OUT/state.safetensors when present)."""
     check_at_least("--val-max-pairs", val_max_pairs, 1)
-    check_at_least("--val-max-keypoints", val_max_keypoints, 8)
+    check_cache_folder("--feature-cache", feature_cache)
+    check_at_least("--val-max-keypoints", val_max_keypoints, 8, MAX_KEYPOINTS)
     if val_descriptors not in DESCRIPTOR_KINDS:
         fail(f"--val-descriptors {val_descriptors!r}: choose from {', '.join(DESCRIPTOR_KINDS)}")
     if not math.isfinite(hard_pair_power) or hard_pair_power < 0:

@@ -31,6 +31,27 @@ class GTPair:
     extra: dict
 
 
+ROTATION_TOLERANCE = 1e-3  # |R^T R - I| of a ground-truth rotation stored with a few digits
+
+
+def gt_pair_problem(K1: np.ndarray, K2: np.ndarray, R: np.ndarray, t: np.ndarray) -> str | None:
+    """Why a ground-truth pose with these intrinsics cannot be evaluated against, or None:
+    intrinsics as :func:`~llha_cli.camera.validate_K` checks them, ``R`` a rotation, ``t``
+    finite and non-zero (the translation direction is measured)."""
+    from ..camera import validate_K
+
+    for name, K in (("K1", K1), ("K2", K2)):
+        try:
+            validate_K(K, name)
+        except ValueError as e:
+            return str(e)
+    if not np.all(np.isfinite(R)) or np.abs(R.T @ R - np.eye(3)).max() > ROTATION_TOLERANCE or np.linalg.det(R) < 0:
+        return "R is not a rotation matrix (orthonormal, determinant +1)"
+    if not np.all(np.isfinite(t)) or np.linalg.norm(t) < 1e-12:
+        return "t is not a translation direction (non-finite or zero: the pose error measures its direction)"
+    return None
+
+
 def read_pairs_jsonl(path: str | Path) -> list[GTPair]:
     """Parse a pairs file; raises ``ValueError`` naming the file and line on bad input."""
     path = Path(path)
@@ -53,6 +74,11 @@ def read_pairs_jsonl(path: str | Path) -> list[GTPair]:
             im1, im2 = path.parent / d["image1"], path.parent / d["image2"]
         except (json.JSONDecodeError, KeyError, ValueError, TypeError) as e:
             raise ValueError(f"{path}:{lineno}: bad pair line ({type(e).__name__}: {e})") from None
+        problem = gt_pair_problem(K1, K2, R, t) or next(
+            (f"{im}: image not found" for im in (im1, im2) if not im.is_file()), None
+        )
+        if problem:
+            raise ValueError(f"{path}:{lineno}: {problem}")
         extra = {k: v for k, v in d.items() if k not in ("image1", "image2", "K1", "K2", "R", "t")}
         out.append(GTPair(im1, im2, K1, K2, R, t, extra))
     if not out:

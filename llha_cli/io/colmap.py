@@ -114,6 +114,9 @@ def _quaternion_wxyz(R: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
+COLMAP_CORE_TABLES = {"cameras", "images", "keypoints", "matches", "two_view_geometries"}
+
+
 def check_sqlite_file(path: str | Path) -> None:
     """Raise :class:`ColmapDatabaseError` when ``path`` is a non-empty file that is not an
     SQLite database (a new or empty file is fine: the schema is created)."""
@@ -146,6 +149,14 @@ class ColmapDatabase:
         check_sqlite_file(self.path)
         try:
             self.db = sqlite3.connect(str(self.path))
+            tables = {r[0] for r in self.db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+            if tables and not tables & COLMAP_CORE_TABLES:
+                self.db.close()
+                listed = ", ".join(sorted(tables)[:5]) + (", ..." if len(tables) > 5 else "")
+                raise ColmapDatabaseError(
+                    f"{self.path}: an SQLite database of something else (tables {listed}); refusing to add COLMAP's"
+                    " tables to it: give a new file name or an existing COLMAP database"
+                )
             for stmt in COLMAP_SCHEMA:
                 self.db.execute(stmt)
             self.db.commit()
@@ -157,7 +168,19 @@ class ColmapDatabase:
             self._has_unlinked = self.db.execute(q, (UNLINKED_TABLE,)).fetchone() is not None  # set_unlinked's table
         except sqlite3.DatabaseError as e:
             raise ColmapDatabaseError(f"{self.path}: not a usable COLMAP database ({e})") from None
-        self.notes: list[str] = []
+        self.replaced: list[tuple[str, int]] = []  # (image name, its match lists dropped) for images re-keypointed
+
+    @property
+    def notes(self) -> list[str]:
+        """What this session changed in what the database held: one line, or none."""
+        if not self.replaced:
+            return []
+        dropped = sum(n for _, n in self.replaced)
+        which = f"{self.replaced[0][0]} had" if len(self.replaced) == 1 else f"{len(self.replaced)} images had"
+        return [
+            f"{self.path}: {which} other keypoints (other settings before); replaced them and dropped "
+            f"{dropped} earlier match list(s) that indexed the old ones"
+        ]
 
     def __enter__(self) -> "ColmapDatabase":
         return self
@@ -262,10 +285,8 @@ class ColmapDatabase:
             n = self.db.execute(f"SELECT COUNT(*) FROM matches WHERE {cond[0]}", cond[1]).fetchone()[0]
             self.db.execute(f"DELETE FROM matches WHERE {cond[0]}", cond[1])
             self.db.execute(f"DELETE FROM two_view_geometries WHERE {cond[0]}", cond[1])
-            self.notes.append(
-                f"{self.path}: image {image_id} had other keypoints; replaced them and "
-                f"dropped its {n} earlier match lists"
-            )
+            name = self.db.execute("SELECT name FROM images WHERE image_id = ?", (image_id,)).fetchone()
+            self.replaced.append((name[0] if name else f"image {image_id}", int(n)))
         self.db.execute(
             "INSERT OR REPLACE INTO keypoints (image_id, rows, cols, data) VALUES (?, ?, ?, ?)",
             (image_id, len(kp), 2, np.ascontiguousarray(kp).tobytes()),

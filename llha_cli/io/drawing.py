@@ -1,7 +1,7 @@
 """The match figure of ``llha match --draw``: the two photos side by side under a header
-(names, counts, rotation, timings, a colour bar), thin anti-aliased match lines coloured
-by the network's score, keypoint dots, optionally the rejected matches in faint red and a
-few epipolar lines."""
+(names, counts, rotation, a colour bar; no timings, so the same result draws the same
+file), thin anti-aliased match lines coloured by the network's score, keypoint dots,
+optionally the rejected matches in faint red and a few epipolar lines."""
 
 from __future__ import annotations
 
@@ -171,8 +171,6 @@ def _header(result, width: int, shown: int, rejected_shown: int) -> np.ndarray:
     second = f"R {result.rotation_angle_deg:.1f} deg, pose {result.pose_method}"
     if geo is not None:
         second += f", {geo.config}, triangulation angle {geo.median_triangulation_angle_deg:.1f} deg"
-    t = result.timings
-    second += "   " + ", ".join(f"{k} {1000 * t[k]:.0f} ms" for k in ("sift", "matching", "network", "pose") if k in t)
     for i, text in enumerate((first, second)):
         cv2.putText(
             band, text, (8, 6 + line_h * (i + 1) - int(8 * scale)), font, scale, (240, 240, 240), 1, cv2.LINE_AA
