@@ -121,23 +121,29 @@ def _decode_quietly(data: np.ndarray, path: Path) -> np.ndarray | None:
     there itself) captured: a failure's first complaint joins the one-line error, and any
     other text written meanwhile (another thread's) is passed on. Raises
     :class:`ImageError` for an image OpenCV refuses to decode (over its pixel limit)."""
+    error = None
     with _STDERR_LOCK, tempfile.TemporaryFile() as captured:
-        sys.stderr.flush()
-        saved = os.dup(2)
-        os.dup2(captured.fileno(), 2)
+        _flush_stderr()
+        try:
+            saved = os.dup(2)
+        except OSError:  # no stderr to capture (closed): decode as is
+            saved = None
+        else:
+            os.dup2(captured.fileno(), 2)
         try:
             img = cv2.imdecode(data, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
-            error = None
         except cv2.error as e:
             img, error = None, e
         finally:
-            sys.stderr.flush()
-            os.dup2(saved, 2)
-            os.close(saved)
+            if saved is not None:
+                _flush_stderr()
+                os.dup2(saved, 2)
+                os.close(saved)
         captured.seek(0)
         lines = captured.read().splitlines(keepends=True)
     chatter = [ln for ln in lines if ln.lstrip().startswith(_DECODER_CHATTER)]
-    passed_on = b"".join(ln for ln in lines if ln not in chatter and ln.strip())
+    # OpenCV's log lines end in a blank line: with chatter, blank lines are taken as its own
+    passed_on = b"".join(ln for ln in lines if ln not in chatter and (ln.strip() or not chatter))
     if passed_on:
         os.write(2, passed_on)
     if error is not None:
@@ -148,6 +154,11 @@ def _decode_quietly(data: np.ndarray, path: Path) -> np.ndarray | None:
     if img is None and complaints:
         raise ImageError(f"{path}: not a readable image ({complaints[0]})")
     return img
+
+
+def _flush_stderr() -> None:
+    if sys.stderr is not None:  # None under pythonw
+        sys.stderr.flush()
 
 
 def _decoder_complaint(line: bytes) -> str | None:
