@@ -28,11 +28,7 @@ def atomic_path(path: str | Path, suffix: str = ".tmp") -> Iterator[Path]:
     file written there replaces ``path`` (with the usual file mode); otherwise it is
     removed. ``suffix`` is for writers that insist on an extension (``np.savez``)."""
     path = Path(path)
-    try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
-    except OSError as e:
-        raise _naming(e, path) from None
-    os.close(fd)
+    tmp = _temporary_file(path, suffix)
     try:
         try:
             yield Path(tmp)
@@ -43,6 +39,26 @@ def atomic_path(path: str | Path, suffix: str = ".tmp") -> Iterator[Path]:
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def _temporary_file(path: Path, suffix: str = ".tmp") -> str:
+    """A new empty file next to ``path`` (its name hidden, from ``path``'s); raises an
+    OSError naming ``path``."""
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
+    except OSError as e:
+        raise _naming(e, path) from None
+    os.close(fd)
+    return tmp
+
+
+def check_writable(path: str | Path) -> None:
+    """Raise an OSError naming ``path`` unless :func:`atomic_path` can write it now: its
+    folder takes the temporary file (created and removed here) and ``path`` is no folder."""
+    path = Path(path)
+    if path.is_dir():
+        raise NamedOSError(f"{path}: is a directory (an output file name is needed)")
+    os.unlink(_temporary_file(path))
 
 
 class NamedOSError(OSError):

@@ -109,13 +109,19 @@ def mapping_pairs(folder: Path) -> list[PairSpec]:
 def pair_line_fields(line: str) -> list[str]:
     """The whitespace-separated fields of a pairs-file line, up to a ``#`` comment; a name with
     spaces or ``#`` in double quotes (``"my photo.jpg" b.jpg``); backslashes and apostrophes are
-    literal (Windows paths, ``O'Brien.jpg``). Raises ``ValueError`` on an unclosed quote."""
+    literal (Windows paths, ``O'Brien.jpg``). Raises ``ValueError`` on an unclosed quote or an
+    empty quoted name."""
+    if '"' not in line:  # the common case, as before quoting existed (any whitespace separates)
+        return line.split("#", 1)[0].split()
     lex = shlex.shlex(line, posix=True)
     lex.whitespace_split, lex.escape, lex.quotes, lex.commenters = True, "", '"', "#"
     try:
-        return list(lex)
+        fields = list(lex)
     except ValueError:
         raise ValueError("unclosed double quote") from None
+    if "" in fields:
+        raise ValueError('an empty name ("")')
+    return fields
 
 
 def read_pairs_file(path: Path, image_dir: Path | None = None) -> list[PairSpec]:

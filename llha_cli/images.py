@@ -2,10 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import sys
-import tempfile
-import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -13,6 +9,7 @@ import cv2
 import numpy as np
 
 from .errors import LlhaError, first_line
+from .image_files import incomplete_file
 
 # the image files llha picks up from a folder (compared lower-cased)
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp", ".pgm", ".ppm", ".pnm", ".jp2")
@@ -78,98 +75,24 @@ def image_from_array(arr: np.ndarray, name: str = "<array>", max_size: int | Non
     return LoadedImage(np.ascontiguousarray(gray), np.ascontiguousarray(color), (w, h), name)
 
 
-def _jpeg_scan_start(data: bytes) -> int | None:
-    """Offset of the first start-of-scan marker of the main JPEG image, walking its marker
-    segments from the start (an EXIF thumbnail inside APP1 is skipped whole); None when the
-    segments do not parse (the decoder then decides)."""
-    i, n = 2, len(data)
-    while i + 4 <= n:
-        if data[i] != 0xFF:
-            return None
-        marker = data[i + 1]
-        if marker == 0xFF:  # fill byte
-            i += 1
-        elif marker == 0xDA:
-            return i
-        elif marker == 0x01 or 0xD0 <= marker <= 0xD7:  # no length field
-            i += 2
-        else:
-            i += 2 + int.from_bytes(data[i + 2 : i + 4], "big")
-    return None
-
-
 def _check_complete(data: bytes, path: Path) -> None:
-    """Reject truncated JPEG / PNG files before decoding: some OpenCV builds decode a
-    truncated JPEG as grey-filled. A JPEG is complete when an end-of-image marker follows
-    its first scan (scan data cannot hold one), whatever comes after it (a phone's motion
-    photo appends a video)."""
-    if data[:3] == b"\xff\xd8\xff":
-        scan = _jpeg_scan_start(data)
-        if scan is not None and data.find(b"\xff\xd9", scan) == -1:
-            raise ImageError(f"{path}: truncated JPEG file (no end-of-image marker after the scan)")
-    if data[:8] == b"\x89PNG\r\n\x1a\n" and data.rfind(b"IEND") == -1:
-        raise ImageError(f"{path}: truncated PNG file (no IEND chunk)")
+    """:func:`~llha_cli.image_files.incomplete_file` as an :class:`ImageError`."""
+    problem = incomplete_file(data)
+    if problem:
+        raise ImageError(f"{path}: {problem}")
 
 
-_STDERR_LOCK = threading.Lock()
-# what decoders print themselves: libpng's errors and warnings, OpenCV's log lines
-_DECODER_CHATTER = (b"libpng ", b"[ WARN:", b"[ERROR:", b"[ INFO:")
-
-
-def _decode_quietly(data: np.ndarray, path: Path) -> np.ndarray | None:
-    """``cv2.imdecode`` with what the decoders print to stderr (libpng writes its errors
-    there itself) captured: a failure's first complaint joins the one-line error, and any
-    other text written meanwhile (another thread's) is passed on. Raises
-    :class:`ImageError` for an image OpenCV refuses to decode (over its pixel limit)."""
-    error = None
-    with _STDERR_LOCK, tempfile.TemporaryFile() as captured:
-        _flush_stderr()
-        try:
-            saved = os.dup(2)
-        except OSError:  # no stderr to capture (closed): decode as is
-            saved = None
-        else:
-            os.dup2(captured.fileno(), 2)
-        try:
-            img = cv2.imdecode(data, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
-        except cv2.error as e:
-            img, error = None, e
-        finally:
-            if saved is not None:
-                _flush_stderr()
-                os.dup2(saved, 2)
-                os.close(saved)
-        captured.seek(0)
-        lines = captured.read().splitlines(keepends=True)
-    chatter = [ln for ln in lines if ln.lstrip().startswith(_DECODER_CHATTER)]
-    # OpenCV's log lines end in a blank line: with chatter, blank lines are taken as its own
-    passed_on = b"".join(ln for ln in lines if ln not in chatter and (ln.strip() or not chatter))
-    if passed_on:
-        os.write(2, passed_on)
-    if error is not None:
-        if "CV_IO_MAX_IMAGE_PIXELS" in str(error):
-            raise ImageError(f"{path}: image too large to decode (over OpenCV's limit of 2^30 pixels)")
-        raise ImageError(f"{path}: not a readable image ({first_line(error)})")
-    complaints = [c for c in (_decoder_complaint(ln) for ln in chatter) if c]
-    if img is None and complaints:
-        raise ImageError(f"{path}: not a readable image ({complaints[0]})")
-    return img
-
-
-def _flush_stderr() -> None:
-    if sys.stderr is not None:  # None under pythonw
-        sys.stderr.flush()
-
-
-def _decoder_complaint(line: bytes) -> str | None:
-    """The reason in a decoder's error line (libpng's ``libpng error: ...``, OpenCV's
-    ``[ERROR:..] ... error: (-2:...) reason in function ...``); None for warnings."""
-    text = line.decode("utf-8", "replace").strip()
-    if text.startswith("libpng error"):
-        return text
-    if text.startswith("[ERROR:"):
-        return text.rsplit("error:", 1)[-1].strip()[:300] if "error:" in text else text.split("]", 1)[-1].strip()
-    return None
+def _decode(data: np.ndarray, path: Path) -> np.ndarray | None:
+    """``cv2.imdecode`` keeping 16-bit and grey (None: not an image OpenCV reads); an image
+    over OpenCV's pixel limit raises :class:`ImageError`."""
+    try:
+        # IMREAD_ANYDEPTH keeps 16-bit, IMREAD_ANYCOLOR keeps grey images grey, and OpenCV
+        # applies the EXIF orientation (IMREAD_UNCHANGED would skip it; alpha is dropped later)
+        return cv2.imdecode(data, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
+    except cv2.error as e:
+        if "CV_IO_MAX_IMAGE_PIXELS" in str(e):
+            raise ImageError(f"{path}: image too large to decode (over OpenCV's limit of 2^30 pixels)") from None
+        raise ImageError(f"{path}: not a readable image ({first_line(e)})") from None
 
 
 def load_image(path: str | Path, max_size: int | None = None) -> LoadedImage:
@@ -184,10 +107,7 @@ def load_image(path: str | Path, max_size: int | None = None) -> LoadedImage:
         raise ImageError(f"{path}: empty file")
     data = np.fromfile(str(path), dtype=np.uint8)
     _check_complete(data.tobytes(), path)
-    # One decode: IMREAD_ANYDEPTH keeps 16-bit, IMREAD_ANYCOLOR keeps grey images grey, and
-    # OpenCV applies the EXIF orientation (IMREAD_UNCHANGED would skip it; alpha is dropped
-    # later anyway).
-    img = _decode_quietly(data, path)
+    img = _decode(data, path)
     if img is None:
         raise ImageError(f"{path}: not a readable image (unknown format or truncated file)")
     return image_from_array(img, str(path), max_size)

@@ -70,6 +70,20 @@ def test_resume_readds_pairs_missing_from_the_database(run_cli, five_pairs, tmp_
     assert sum(not x["resumed"] for x in lines) >= 3
 
 
+def test_a_database_rewritten_with_other_keypoints_says_so_even_quietly(run_cli, five_pairs, tmp_path, test_weights):
+    db = tmp_path / "db.db"
+    first = _batch(run_cli, five_pairs, tmp_path / "a", test_weights, "--window", 1, "--colmap-db", db)
+    assert first.returncode == 0 and "other keypoints" not in first.stderr
+    again = _batch(
+        run_cli, five_pairs, tmp_path / "b", test_weights, "--window", 1, "--colmap-db", db, "--max-keypoints", 200
+    )
+    assert again.returncode == 0
+    assert [line for line in again.stderr.splitlines() if "other keypoints" in line] == [
+        f"warning: {db}: 6 images had other keypoints (other settings before); replaced them and dropped "
+        "5 earlier match list(s) that indexed the old ones"
+    ]
+
+
 def test_rootsift_descriptors_reach_the_database_in_colmaps_scale(run_cli, five_pairs, tmp_path, test_weights):
     import numpy as np
 
@@ -229,6 +243,9 @@ def test_a_pairs_file_quotes_names_with_spaces_and_keeps_backslashes_and_apostro
     assert pairs[0].path1 == tmp_path / "my photo #1.jpg"
     p.write_text('"unclosed.jpg b.jpg\n')
     with pytest.raises(ValueError, match=f"{p} line 1: unclosed double quote"):
+        read_pairs_file(p)
+    p.write_text('"" b.jpg\n')
+    with pytest.raises(ValueError, match=f"{p} line 1: an empty name"):
         read_pairs_file(p)
 
 

@@ -124,12 +124,24 @@ def _pairs_file(tmp_path, example_dir, **changes) -> Path:
     ],
 )
 def test_a_pairs_file_without_a_usable_ground_truth_is_refused_by_line(tmp_path, example_dir, changes, needle):
-    from llha_cli.data.realpairs import read_pairs_jsonl
+    from llha_cli.evaluation.report import eval_set_pairs
 
     path = _pairs_file(tmp_path, example_dir, **changes)
     with pytest.raises(ValueError, match=f"pairs.jsonl:1: .*{needle}"):
-        read_pairs_jsonl(path)
-    assert len(read_pairs_jsonl(_pairs_file(tmp_path, example_dir))) == 1  # the same line, usable
+        eval_set_pairs(path, None)
+    assert len(eval_set_pairs(_pairs_file(tmp_path, example_dir), None)) == 1  # the same line, usable
+
+
+def test_a_missing_image_of_a_pair_left_out_by_max_pairs_is_no_error(tmp_path, example_dir):
+    from llha_cli.evaluation.report import eval_set_pairs
+
+    good = _pairs_file(tmp_path, example_dir).read_text()
+    bad = _pairs_file(tmp_path, example_dir, image2="nope.jpg").read_text()
+    path = tmp_path / "pairs.jsonl"
+    path.write_text(good + bad)
+    assert len(eval_set_pairs(path, 1)) == 1  # the first pair only: the second's image is not needed
+    with pytest.raises(ValueError, match="pairs.jsonl:2: .*nope.jpg: image not found"):
+        eval_set_pairs(path, None)
 
 
 def test_eval_refuses_a_bad_ground_truth_in_one_line(tmp_path, example_dir, run_cli):

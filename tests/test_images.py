@@ -100,12 +100,58 @@ def test_a_truncated_jpeg_behind_a_complete_thumbnail_is_still_truncated(tmp_pat
         load_image(tmp_path / "cut.jpg")
 
 
-def test_a_corrupt_png_is_one_error_and_nothing_else_on_stderr(tmp_path, texture, capfd):
-    png = bytearray(cv2.imencode(".png", texture)[1].tobytes())
-    start = png.index(b"IDAT") + 8
-    png[start : start + 64] = bytes(range(64))  # compressed data broken, chunk structure intact
+def _png(width: int, height: int, raw: bytes, interlaced: bool = False, colour_type: int = 0) -> bytes:
+    """A PNG built by hand (8-bit): ``raw`` is the filtered scanlines, compressed as one IDAT."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, colour_type, 0, 0, int(interlaced))
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b"")
+
+
+def test_an_interlaced_png_of_odd_size_loads(tmp_path):
+    """Adam7's seven passes, each row with its filter byte: the size check must count them as libpng does."""
+    from llha_cli.image_files import png_raw_size
+
+    w, h = 37, 21
+    need = png_raw_size(w, h, 8, 0, True)
+    (tmp_path / "i.png").write_bytes(_png(w, h, bytes(need), interlaced=True))
+    assert load_image(tmp_path / "i.png").size == (w, h)
+    (tmp_path / "short.png").write_bytes(_png(w, h, bytes(need - 1), interlaced=True))
+    with pytest.raises(ImageError, match=f"short.png: truncated PNG image data \\({need - 1} of the {need} bytes"):
+        load_image(tmp_path / "short.png")
+
+
+@pytest.mark.parametrize(
+    "damage, needle",
+    [
+        ("crc", "corrupt PNG file \\(chunk 'IDAT' fails its CRC\\)"),
+        ("inflate", "corrupt PNG image data"),
+        ("claims", "truncated PNG image data \\(1220 of the 900030000 bytes its 30000x30000 header needs\\)"),
+    ],
+)
+def test_a_broken_png_is_one_error_and_nothing_on_stderr(tmp_path, capfd, damage, needle):
+    """libpng prints its own complaint to stderr: such a file is refused before it reaches libpng."""
+    import zlib
+
+    raw = bytes(20 * (1 + 60))
+    png = bytearray(_png(60, 20, raw))
+    at = png.index(b"IDAT") + 4
+    if damage == "crc":
+        png[at + 3] ^= 0xFF
+    elif damage == "inflate":  # the stream broken, the CRC made to match: only inflating finds it
+        body = bytearray(zlib.compress(raw))
+        body[2:8] = b"\xff" * 6
+        png = bytearray(_png(60, 20, b"")[: png.index(b"IDAT") - 4])
+        png += len(body).to_bytes(4, "big") + b"IDAT" + body + zlib.crc32(b"IDAT" + body).to_bytes(4, "big")
+        png += (0).to_bytes(4, "big") + b"IEND" + zlib.crc32(b"IEND").to_bytes(4, "big")
+    else:
+        png = bytearray(_png(30000, 30000, raw))
     (tmp_path / "bad.png").write_bytes(bytes(png))
-    with pytest.raises(ImageError, match="bad.png: not a readable image") as e:
+    with pytest.raises(ImageError, match=f"bad.png: {needle}") as e:
         load_image(tmp_path / "bad.png")
     assert "\n" not in str(e.value)
-    assert capfd.readouterr().err == ""  # libpng's own complaint is in the error, not on stderr
+    assert capfd.readouterr().err == ""

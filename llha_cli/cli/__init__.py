@@ -83,6 +83,9 @@ def __getattr__(name: str):
 
 
 def main():  # console-script entry point
+    # OpenCV's decoders log their complaints about a broken file to stderr ("[ WARN:0@...] ..."); the
+    # command's own one-line error says what is wrong. Set before OpenCV loads; a user's own value wins
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "SILENT")
     args = sys.argv[1:]
     if args[:1] == ["match"]:  # SIFT starts now and runs while typer and the command load
         from .prefetch import discard_prefetch, start_match_prefetch

@@ -145,24 +145,17 @@ def check_output_dirs(*paths: Optional[Path]) -> None:
 
 
 def check_output_files(*paths: Optional[Path]) -> None:
-    """Before a long run: every output file (when given) can be written where it goes, its
-    folder exists, it is not a folder itself and a file can be created beside it (a probe
-    file, removed at once), so the run does not end in a failed write."""
-    import os
-    import tempfile
+    """Before a long run: every output file (when given) can be written where it goes
+    (:func:`~llha_cli.atomic.check_writable`), so the run does not end in a failed write."""
+    from ..atomic import check_writable
 
     check_output_dirs(*paths)
     for p in paths:
-        if p is None:
-            continue
-        if p.is_dir():
-            fail(f"{p}: is a directory (an output file name is needed)")
-        try:
-            fd, probe = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".probe")
-        except OSError as e:
-            fail(f"{p}: cannot write there ({e.strerror or e})")
-        os.close(fd)
-        os.unlink(probe)
+        if p is not None:
+            try:
+                check_writable(p)
+            except OSError as e:
+                fail(str(e))
 
 
 def check_cache_folder(option: str, folder: Optional[Path]) -> None:

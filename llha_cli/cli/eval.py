@@ -86,9 +86,23 @@ def evaluate(
     from rich.progress import Progress
 
     from ..checkpoint import CheckpointError, default_weights_path, file_sha256, load_network
-    from ..evaluation.report import evaluate_set, load_eval_set, markdown_report, mean_over_sets, set_name, write_plot
+    from ..evaluation.report import (
+        eval_set_pairs,
+        evaluate_set,
+        load_eval_set,
+        markdown_report,
+        mean_over_sets,
+        set_name,
+        write_plot,
+    )
     from ..feature_cache import FeatureCache
 
+    for s in sets:  # every pairs file checked before hours of evaluation: a bad line in the last set fails now
+        if not s.is_dir():
+            try:
+                eval_set_pairs(s, max_pairs)
+            except (ValueError, OSError) as e:
+                fail(str(e))
     model = None
     wpath = weights or default_weights_path()
     if any(needs_network(m) for m in chosen):
@@ -117,7 +131,7 @@ def evaluate(
             results[name], errors[name] = r["metrics"], r["errors"]
             rows += [{"set": name, **q} for q in r["per_pair"]]
             prog.remove_task(task)
-    if problem:
+    if problem is not None:
         fail(problem)
     mean = mean_over_sets(results)
     summary = {

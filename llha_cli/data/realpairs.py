@@ -29,6 +29,14 @@ class GTPair:
     R: np.ndarray
     t: np.ndarray
     extra: dict
+    where: str = ""  # "file:line" it was read from
+
+    def missing_image(self) -> str | None:
+        """``where: image: image not found`` for the first of its images that is not a file, else None."""
+        for im in (self.image1, self.image2):
+            if not im.is_file():
+                return f"{self.where}: {im}: image not found"
+        return None
 
 
 ROTATION_TOLERANCE = 1e-3  # |R^T R - I| of a ground-truth rotation stored with a few digits
@@ -74,13 +82,11 @@ def read_pairs_jsonl(path: str | Path) -> list[GTPair]:
             im1, im2 = path.parent / d["image1"], path.parent / d["image2"]
         except (json.JSONDecodeError, KeyError, ValueError, TypeError) as e:
             raise ValueError(f"{path}:{lineno}: bad pair line ({type(e).__name__}: {e})") from None
-        problem = gt_pair_problem(K1, K2, R, t) or next(
-            (f"{im}: image not found" for im in (im1, im2) if not im.is_file()), None
-        )
+        problem = gt_pair_problem(K1, K2, R, t)
         if problem:
             raise ValueError(f"{path}:{lineno}: {problem}")
         extra = {k: v for k, v in d.items() if k not in ("image1", "image2", "K1", "K2", "R", "t")}
-        out.append(GTPair(im1, im2, K1, K2, R, t, extra))
+        out.append(GTPair(im1, im2, K1, K2, R, t, extra, f"{path}:{lineno}"))
     if not out:
         raise ValueError(f"{path}: no pairs in file")
     return out

@@ -25,20 +25,32 @@ METRIC_COLUMNS = (
 )
 
 
-def load_eval_set(path: Path, cache, max_pairs: int | None):
-    """Records of a ``pairs.jsonl`` (SIFT + NN computed, features cached in ``cache``, a
-    :class:`~llha_cli.data.realpairs.FeatureCache`) or of a dataset folder built by
-    ``llha data build``; at most ``max_pairs``, evenly spaced."""
-    from ..data.realpairs import read_pairs_jsonl, record_from_gt_pair
-    from ..data.records import load_cache
+def eval_set_pairs(path: Path, max_pairs: int | None) -> list:
+    """The ground-truth pairs of a ``pairs.jsonl`` that an evaluation uses: at most
+    ``max_pairs``, evenly spaced; raises ``ValueError`` naming the file and line of a bad
+    line or of a used pair whose image is missing (cheap: no image is read)."""
+    from ..data.realpairs import read_pairs_jsonl
 
-    if path.is_dir():
-        return load_cache(path, max_pairs)
     pairs = read_pairs_jsonl(path)
     if max_pairs:
         step = max(1, len(pairs) // max_pairs)
         pairs = pairs[::step][:max_pairs]
-    return [record_from_gt_pair(p, cache) for p in pairs]
+    missing = next((m for m in (p.missing_image() for p in pairs) if m), None)
+    if missing:
+        raise ValueError(missing)
+    return pairs
+
+
+def load_eval_set(path: Path, cache, max_pairs: int | None):
+    """Records of a ``pairs.jsonl`` (:func:`eval_set_pairs`; SIFT + NN computed, features
+    cached in ``cache``, a :class:`~llha_cli.data.realpairs.FeatureCache`) or of a dataset
+    folder built by ``llha data build``; at most ``max_pairs``, evenly spaced."""
+    from ..data.realpairs import record_from_gt_pair
+    from ..data.records import load_cache
+
+    if path.is_dir():
+        return load_cache(path, max_pairs)
+    return [record_from_gt_pair(p, cache) for p in eval_set_pairs(path, max_pairs)]
 
 
 def set_name(path: Path) -> str:
