@@ -13,7 +13,9 @@ whose image triplets miss closing by that many degrees than close is taken out w
 copy of the database, and the incremental mapper again. Prints,
 before and after: the verified pairs, how many are more than 10 deg off the GT relative rotation and how
 many of those the check took out, the registered images, points and the median relative-rotation error
-of the largest model against GT.
+of the largest model against GT; and how the kept pairs that are right (within 10 deg) link the images: the
+parts they form, and the kept pairs between the two largest (a scene with a symmetric object splits in two
+halves linked mostly by flipped pairs).
 """
 
 from __future__ import annotations
@@ -56,6 +58,25 @@ def verified_rotations(pairs_dir: Path) -> dict[tuple[str, str], np.ndarray]:
 def gt_error_deg(R: np.ndarray, gt: dict, a: str, b: str) -> float:
     """Angle between a pair's relative rotation ``R`` and the GT cameras' (``gt_cameras.json``'s images)."""
     return rotation_angle_deg(R.T @ relative_pose(*_gt_pose(gt[a]), *_gt_pose(gt[b]))[0])
+
+
+def right_pair_parts(names: list[str], right: set) -> list[set]:
+    """The parts (largest first) that the pairs ``right`` (the kept verified pairs within 10 deg
+    of GT) link ``names`` into: what a correct map of the scene could be built on."""
+    parent = {n: n for n in names}
+
+    def root(n: str) -> str:
+        while parent[n] != n:
+            parent[n] = parent[parent[n]]
+            n = parent[n]
+        return n
+
+    for a, b in right:
+        parent[root(a)] = root(b)
+    parts: dict[str, set] = {}
+    for n in names:
+        parts.setdefault(root(n), set()).add(n)
+    return sorted(parts.values(), key=len, reverse=True)
 
 
 def fmt_error(err: float | None) -> str:
@@ -115,6 +136,19 @@ def main() -> None:
                 f"{'':32s} {rule + ':':9s} dropped {len(drop)} ({len(wrong & set(drop))} of the wrong), "
                 f"{m['registered']}/{len(names)} registered, {m['points']} points, error {fmt_error(m['error'])} deg"
             )
+            dropped = {frozenset(d) for d in drop}
+            kept = {e for e in rotations if frozenset(e) not in dropped}
+            parts = right_pair_parts(names, kept - wrong)
+            line = f"{'':32s} {'':9s} the kept right pairs link the images in parts of {[len(p) for p in parts]}"
+            if len(parts) > 1:
+                between = [e for e in rotations if {*e} & parts[0] and {*e} & parts[1]]
+                right_cut = sum(e not in wrong for e in between)
+                wrong_kept = sum(e in wrong and e in kept for e in between)
+                line += (
+                    f"; between the two largest {len(between)} verified pairs: {right_cut} right (all dropped by "
+                    f"the check), {len(between) - right_cut} wrong ({wrong_kept} kept)"
+                )
+            lines.append(line)
         print("\n".join(lines), flush=True)
 
 

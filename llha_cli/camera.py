@@ -150,11 +150,9 @@ def validate_K(K: np.ndarray, origin: str) -> np.ndarray:
             f"{origin}: implausible intrinsics (fx={K[0, 0]:g}, fy={K[1, 1]:g}, cx={K[0, 2]:g}, cy={K[1, 2]:g}):"
             f" in pixels, the focal lengths at least {MIN_FOCAL_PX:g} and every entry at most {MAX_INTRINSICS_PX:g}"
         )
-    if abs(np.linalg.det(K)) <= 1e-12 * max(np.abs(K).max(), 1.0) ** 3:
-        raise IntrinsicsError(f"{origin}: singular intrinsics matrix")
     if np.any(np.abs(K[[1, 2, 2], [0, 0, 1]]) > 1e-9) or abs(K[2, 2] - 1) > 1e-9:
         raise IntrinsicsError(f"{origin}: not an intrinsics matrix (need zeros below the diagonal and K[2,2] = 1)")
-    return K
+    return K  # upper triangular with fx, fy > 0: invertible
 
 
 def K_from_numbers(values: list[float], origin: str) -> np.ndarray:
@@ -364,7 +362,10 @@ def load_intrinsics(
     if isinstance(spec, Intrinsics):
         return spec
     if isinstance(spec, np.ndarray) or isinstance(spec, (list, tuple)):
-        arr = np.asarray(spec, np.float64)
+        try:
+            arr = np.asarray(spec, np.float64)
+        except (ValueError, TypeError):  # strings, ragged rows
+            raise IntrinsicsError(f"{what}: intrinsics must be numbers (3, 4 or a 3x3 matrix of them)") from None
         if arr.size in (3, 4) and arr.ndim == 1:
             return Intrinsics(K_from_numbers(arr.tolist(), what), "inline", what)
         return Intrinsics(validate_K(arr, what), "inline", what)

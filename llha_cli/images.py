@@ -41,9 +41,9 @@ def _to_uint8(img: np.ndarray) -> np.ndarray:
         return img
     if img.dtype == np.uint16:
         return (img / 257.0).round().astype(np.uint8)
-    img = img.astype(np.float64)
-    lo, hi = np.nanmin(img), np.nanmax(img)
-    if not np.isfinite(lo) or not np.isfinite(hi) or hi <= lo:
+    img = img.astype(np.float64)  # finite: image_from_array refuses NaN and infinity
+    lo, hi = img.min(), img.max()
+    if hi <= lo:
         return np.zeros(img.shape, np.uint8)
     if lo >= 0 and hi <= 1.0:
         return (img * 255).round().astype(np.uint8)
@@ -51,8 +51,16 @@ def _to_uint8(img: np.ndarray) -> np.ndarray:
 
 
 def image_from_array(arr: np.ndarray, name: str = "<array>", max_size: int | None = None) -> LoadedImage:
-    """Wrap an array (H x W grey, H x W x 3 BGR or H x W x 4 BGRA; uint8/uint16/float)."""
-    arr = np.asarray(arr)
+    """Wrap an array (H x W grey, H x W x 3 BGR or H x W x 4 BGRA; uint8/uint16/float, float
+    pixels finite). Raises :class:`ImageError` naming ``name``."""
+    try:
+        arr = np.asarray(arr)
+    except (ValueError, TypeError) as e:  # ragged nested lists
+        raise ImageError(f"{name}: not an image array ({first_line(e)})") from None
+    if arr.dtype.kind not in "buif":  # strings, objects, complex numbers
+        raise ImageError(f"{name}: not an image array (dtype {arr.dtype}: pixels must be real numbers)")
+    if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+        raise ImageError(f"{name}: image holds non-finite pixel values (NaN or infinity)")
     if arr.ndim == 3 and arr.shape[2] == 1:
         arr = arr[..., 0]
     if arr.ndim not in (2, 3) or (arr.ndim == 3 and arr.shape[2] not in (3, 4)) or arr.size == 0:

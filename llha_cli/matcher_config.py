@@ -10,7 +10,6 @@ naming the option.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,6 +31,7 @@ from .defaults import (
     UNCALIBRATED_MODELS,
 )
 from .errors import ConfigError
+from .validation import is_integer, is_real_number
 
 BACKENDS = ("auto", "numpy", "torch")
 MAX_SEED = 2**31 - 1  # OpenCV's and PoseLib's generators take a 32-bit seed
@@ -136,36 +136,24 @@ class MatcherConfig:
         if self.min_verified_inliers is not None:
             _check_int("min_verified_inliers", self.min_verified_inliers, 0)
         if self.prior_focal_factor is not None and not (
-            isinstance(self.prior_focal_factor, (int, float))
-            and not isinstance(self.prior_focal_factor, bool)
-            and math.isfinite(self.prior_focal_factor)
-            and MIN_FOCAL_FACTOR <= self.prior_focal_factor <= MAX_FOCAL_FACTOR
+            is_real_number(self.prior_focal_factor) and MIN_FOCAL_FACTOR <= self.prior_focal_factor <= MAX_FOCAL_FACTOR
         ):
             raise ConfigError(
                 f"prior_focal_factor {self.prior_focal_factor!r}: must be a number between {MIN_FOCAL_FACTOR} and "
                 f"{MAX_FOCAL_FACTOR} (the focal length over the image's long side)"
             )
-        if not (
-            isinstance(self.sift_contrast, (int, float))
-            and not isinstance(self.sift_contrast, bool)
-            and 0 < self.sift_contrast < 1
-        ):
+        if not (is_real_number(self.sift_contrast) and 0 < self.sift_contrast < 1):
             raise ConfigError(f"sift_contrast {self.sift_contrast!r}: must be a number between 0 and 1 (exclusive)")
-        if not (isinstance(self.keep_logit, (int, float)) and math.isfinite(self.keep_logit)):
+        if not is_real_number(self.keep_logit):
             raise ConfigError(f"keep_logit {self.keep_logit!r}: must be a finite number (a logit)")
-        if self.ransac_threshold_px is not None and not (
-            isinstance(self.ransac_threshold_px, (int, float))
-            and math.isfinite(self.ransac_threshold_px)
-            and self.ransac_threshold_px > 0
-        ):
-            raise ConfigError(f"ransac_threshold_px {self.ransac_threshold_px!r}: must be a positive number of pixels")
-        if self.refine_scale_px is not None and not (
-            isinstance(self.refine_scale_px, (int, float))
-            and not isinstance(self.refine_scale_px, bool)
-            and math.isfinite(self.refine_scale_px)
-            and self.refine_scale_px > 0
-        ):
-            raise ConfigError(f"refine_scale_px {self.refine_scale_px!r}: must be a positive number of pixels")
+        check_pixels("ransac_threshold_px", self.ransac_threshold_px, optional=True)
+        check_pixels("refine_scale_px", self.refine_scale_px, optional=True)
+        for name in ("max_keypoints", "max_size", "ransac_iterations", "seed", "min_verified_inliers"):
+            if getattr(self, name) is not None:  # numpy integers in, plain ints stored (the document is JSON)
+                object.__setattr__(self, name, int(getattr(self, name)))
+        for name in ("keep_logit", "ransac_threshold_px", "refine_scale_px", "sift_contrast", "prior_focal_factor"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, float(getattr(self, name)))
         if self.robust == "poselib":
             from .robust import poselib_available
 
@@ -212,8 +200,17 @@ class MatcherConfig:
         return cls(**d)
 
 
+def check_pixels(name: str, value, optional: bool = False) -> None:
+    """Raise :class:`ConfigError` unless ``value`` is a positive finite number of pixels (or
+    None with ``optional``)."""
+    if optional and value is None:
+        return
+    if not (is_real_number(value) and value > 0):
+        raise ConfigError(f"{name} {value!r}: must be a positive number of pixels")
+
+
 def _check_int(name: str, value, minimum: int, maximum: int | None = None) -> None:
-    if isinstance(value, bool) or not isinstance(value, int):
+    if not is_integer(value):
         raise ConfigError(f"{name} {value!r}: must be an integer")
     if value < minimum or (maximum is not None and value > maximum):
         bound = f"between {minimum} and {maximum}" if maximum is not None else f"at least {minimum}"

@@ -145,6 +145,10 @@ class Matcher:
 
         if isinstance(config, (str, Path)):  # Matcher("w.safetensors", ...): 0.3's first argument, the weights
             config, options = None, {"weights": config, **options}
+        elif config is not None and not isinstance(config, MatcherConfig):
+            raise ConfigError(
+                f"Matcher: the first argument is a MatcherConfig or a weights path, not {type(config).__name__}"
+            )
         if "threshold" in options:  # the 0.3 name of keep_logit
             options["keep_logit"] = options.pop("threshold")
         try:

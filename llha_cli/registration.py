@@ -20,6 +20,7 @@ import numpy as np
 
 from .defaults import MIN_MATCHES
 from .errors import PipelineError
+from .matcher_config import check_pixels
 from .scoring import PairResult, pair_fields, stage_timings
 from .two_view import MIN_VERIFIED_INLIERS
 
@@ -107,6 +108,7 @@ def register_scored(
     transform is found."""
     if model not in TRANSFORMS:
         raise PipelineError(f"unknown transform model {model!r} (choose from {', '.join(TRANSFORMS)})")
+    check_pixels("threshold_px", threshold_px)
     t0 = time.perf_counter()
     kept = scored.logits > keep_threshold
     warnings = []

@@ -4,7 +4,19 @@ one-line message, not deep inside a training run."""
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
 import typing
+
+
+def is_real_number(value) -> bool:
+    """A finite real number (int, float or a numpy scalar of one), not a bool."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def is_integer(value) -> bool:
+    """An integer (int or a numpy integer), not a bool."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
 
 def check_literal_fields(config) -> None:

@@ -143,8 +143,8 @@ def test_intrinsics_scale_to_image_size(colmap_file):
     "content,needle",
     [
         ("focal length five hundred\n", "not an intrinsics file"),
-        ("500 0 320\n0 500 240\n0 0 0\n", "singular"),
-        ("1 2 3\n2 4 6\n0 0 1\n", "singular"),
+        ("500 0 320\n0 500 240\n0 0 0\n", "not an intrinsics matrix"),
+        ("1 2 3\n2 4 6\n0 0 1\n", "not an intrinsics matrix"),
         ("-500 0 320\n0 500 240\n0 0 1\n", "non-positive focal"),
         ("500 0 320 0 500 240\n", "got 6"),
         ("500 0 320\n0 500 240\n1 0 1\n", "not an intrinsics matrix"),

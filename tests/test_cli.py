@@ -91,6 +91,10 @@ def test_bad_inputs_fail_without_importing_torch(probe, bad_inputs, example_dir,
         ["eval", a, "--max-pairs", "-1"],
         ["info", "--weights", tmp_path / "none.safetensors"],
         ["info", "--profile", "huge"],
+        ["info", "--profile", "cpu", "--weights", a],  # two things to describe
+        ["match", a, b, "--max-keypoints", str(2**31)],
+        ["match", a, b, "--K", "0.1,0.1,376,280"],  # normalised units
+        ["data", "build", a],  # a file, not a folder
         ["data", "build", tmp_path / "d", "--source", "nope"],
         ["data", "build", tmp_path / "d", "--source", "sfm", "--scenes", tmp_path, "--descriptors", "orb"],
         ["train", "--data", tmp_path, "--out", tmp_path / "run", "--val-descriptors", "orb"],

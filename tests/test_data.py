@@ -1,6 +1,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from llha_cli.data.build import build_synthetic
 from llha_cli.data.records import dataset_statistics, load_cache, make_record
@@ -53,6 +54,11 @@ def test_build_is_resumable_and_cli_prints_statistics(tmp_path, run_cli):
     assert [p.stat().st_mtime_ns for p in sorted((tmp_path / "d").glob("shard_*.npz"))] == first
     recs = load_cache(tmp_path / "d")
     assert len(recs) == 6 and dataset_statistics(recs)["pairs"] == 6
+    build_synthetic(tmp_path / "d", 7, seed=3, shard_size=4)  # more pairs: the short last shard is rebuilt
+    grown, fresh = load_cache(tmp_path / "d"), build_synthetic(tmp_path / "f", 7, seed=3, shard_size=4)
+    assert fresh["pairs"] == len(grown) == 7
+    np.testing.assert_array_equal(np.concatenate([r.corr for r in grown]),
+                                  np.concatenate([r.corr for r in load_cache(tmp_path / "f")]))  # fmt: skip
     out = run_cli("data", "build", tmp_path / "e", "--pairs", 3)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["pairs"] == 3
@@ -89,3 +95,14 @@ def test_the_candidate_rule_on_a_record_read_back_from_a_shard_is_the_pipelines(
     keep = back.candidates("mutual-or-ratio")
     assert len(keep) == int((side[:, 0] < CANDIDATE_RATIO).sum())
     assert keep.side[:, 0].max() < CANDIDATE_RATIO  # ratio 0.9 and just above left out, as llha match does
+
+
+def test_a_file_that_is_not_a_shard_is_named(tmp_path):
+    from llha_cli.data.records import load_shard
+
+    (tmp_path / "garbage.npz").write_text("garbage")
+    with pytest.raises(ValueError, match="garbage.npz: not a readable dataset shard \\(not an .npz archive\\)"):
+        load_shard(tmp_path / "garbage.npz")
+    np.savez(tmp_path / "other.npz", counts=np.array([3]))
+    with pytest.raises(ValueError, match="other.npz: not an llha dataset shard \\(no 'corr'"):
+        load_shard(tmp_path / "other.npz")

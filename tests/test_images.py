@@ -74,6 +74,22 @@ def test_too_small_and_not_an_image_array():
         image_from_array(np.zeros((10, 10, 2), np.uint8))
 
 
+@pytest.mark.parametrize(
+    "arr, needle",
+    [
+        (np.full((20, 20), "a"), "dtype <U1: pixels must be real numbers"),
+        (np.ones((20, 20), complex), "dtype complex128"),
+        ([[1, 2], [3]], "not an image array"),  # ragged
+        (np.where(np.eye(20) > 0, np.nan, 0.5), "non-finite pixel values"),
+        (np.where(np.eye(20) > 0, np.inf, 0.5), "non-finite pixel values"),
+    ],
+)
+def test_arrays_that_are_not_images_are_named(arr, needle):
+    with np.errstate(all="raise"), pytest.raises(ImageError, match=needle) as e:
+        image_from_array(arr, name="mine")
+    assert str(e.value).startswith("mine: ")
+
+
 def test_suffixes_are_lower_case():
     assert all(s == s.lower() and s.startswith(".") for s in IMAGE_SUFFIXES)
 

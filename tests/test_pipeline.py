@@ -142,6 +142,8 @@ def test_pipeline_errors(matcher, tmp_path, bad_inputs, corner_pair):
         matcher.match(bad_inputs["oneblob"], corner_pair["a"])
     with pytest.raises(ImageError, match="truncated"):
         matcher.extract(bad_inputs["truncated"])
+    with pytest.raises(ConfigError, match="the first argument is a MatcherConfig or a weights path, not int"):
+        Matcher(5)
     with pytest.raises(ConfigError, match="robust method 'foo'"):
         Matcher(robust="foo")
 

@@ -69,6 +69,16 @@ def test_matcher_register_finds_the_warp(warped_example):
     assert set(r.to_dict()) >= {"transform", "counts", "matches", "inliers", "settings", "timings"}
 
 
+@pytest.mark.parametrize("threshold", [-1.0, 0.0, float("nan"), "2", True])
+def test_register_refuses_a_threshold_that_is_no_pixel_distance(warped_example, threshold):
+    from llha_cli.errors import ConfigError
+    from llha_cli.pipeline import Matcher
+
+    src, dst, _ = warped_example
+    with pytest.raises(ConfigError, match="threshold_px .*: must be a positive number of pixels"):
+        Matcher(max_keypoints=200).register(src, dst, "homography", threshold_px=threshold)
+
+
 def test_cli_register_writes_json_warp_and_checkerboard(run_cli, warped_example, tmp_path):
     src, dst, (w, h) = warped_example
     proc = run_cli(

@@ -86,6 +86,8 @@ def test_cli_rejects_bad_training_options_in_one_line(run_cli, tmp_path):
         (["--hard-pair-power", "-1"], "--hard-pair-power"),
         (["--iterations", "0"], "iterations=0"),
         (["--batch-size", "0"], "batch_size=0"),
+        (["--out", str(tmp_path / "shard_00000.npz")], "shard_00000.npz: exists and is not a folder"),
+        (["--out", str(tmp_path / "shard_00000.npz" / "run")], "(" + str(tmp_path / "shard_00000.npz") + " is a file)"),
         (["--profile", "x"], "--profile"),
         (["--teacher", str(tmp_path / "none.safetensors"), "--distill-weight", "1"], "--teacher"),
         (["--distill-weight", "1"], "--teacher and --distill-weight"),

@@ -158,10 +158,15 @@ def check_output_files(*paths: Optional[Path]) -> None:
                 fail(str(e))
 
 
-def check_cache_folder(option: str, folder: Optional[Path]) -> None:
-    """A cache folder (when given) that exists must be a folder."""
-    if folder is not None and folder.exists() and not folder.is_dir():
-        fail(f"{option} {folder}: exists and is not a folder")
+def check_folder_option(option: str, folder: Optional[Path]) -> None:
+    """A folder the command creates or reuses (when given): if it exists, it must be a folder
+    (``option``: how the user gave it, or "" for an argument)."""
+    if folder is None:
+        return
+    existing = next((p for p in (folder, *folder.parents) if p.exists()), None)  # the folder or its nearest ancestor
+    if existing is not None and not existing.is_dir():
+        why = "exists and is not a folder" if existing == folder else f"cannot be a folder ({existing} is a file)"
+        fail(f"{option + ' ' if option else ''}{folder}: {why}")
 
 
 def check_not_an_input(outputs, inputs) -> None:

@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 
 from ..defaults import DEFAULT_MAX_KEYPOINTS, DEGRADATIONS, DESCRIPTOR_KINDS, MAX_KEYPOINTS
-from .common import check_at_least, fail, progress_bar
+from .common import check_at_least, check_folder_option, fail, progress_bar
 
 data_app = typer.Typer(no_args_is_help=True, help="Build and inspect training datasets.")
 
@@ -51,6 +51,7 @@ def data_build(
 
     if source not in SOURCES:
         fail(f"unknown data source {source!r} (choose from {', '.join(SOURCES)})")
+    check_folder_option("", out)
     check_at_least("--pairs", pairs, 1)
     if source == "rendered" and (textures is None or not textures.is_dir()):
         fail(f"--textures {textures}: the rendered source needs a folder of photos")
@@ -119,6 +120,7 @@ def data_prior(
     """Copy a dataset with the prior pose's residual as a side channel (for side_info ...+prior)."""
     if not src.is_dir():
         fail(f"{src}: not a dataset folder")
+    check_folder_option("--out", out)
     from ..data.build import add_prior_residuals, statistics_of
 
     try:

@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 
 from ..defaults import DEFAULT_MAX_KEYPOINTS, MAX_KEYPOINTS
-from .common import check_at_least, check_cache_folder, check_output_files, check_weights_file, err, fail, warn
+from .common import check_at_least, check_folder_option, check_output_files, check_weights_file, err, fail, warn
 
 
 def _print_tables(results: dict, mean: dict, methods: list[str], to_stderr: bool) -> None:
@@ -75,7 +75,7 @@ def evaluate(
         if not s.exists():
             fail(f"{s}: not found")
     check_output_files(out, markdown, plot, per_pair)
-    check_cache_folder("--feature-cache", feature_cache)
+    check_folder_option("--feature-cache", feature_cache)
     check_weights_file(weights)
     if plot is not None:
         try:

@@ -14,12 +14,16 @@ from .common import check_weights_file, fail
 
 def info(
     weights: Optional[Path] = typer.Option(None, help="A checkpoint (default: the bundled one)."),
-    profile: Optional[str] = typer.Option(None, help="Describe a model profile instead (paper, cpu, tiny)."),
+    profile: Optional[str] = typer.Option(
+        None, help=f"Describe a model profile instead ({', '.join(PROFILE_NAMES)}); not with --weights."
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print JSON to stdout."),
 ):
     """Model configuration, parameter count and checkpoint sha256."""
     from .. import __version__
 
+    if weights is not None and profile is not None:
+        fail("--weights and --profile describe different things: give one")
     check_weights_file(weights)
     if profile is not None and profile not in PROFILE_NAMES:
         fail(f"unknown profile {profile!r} (choose from {', '.join(PROFILE_NAMES)})")

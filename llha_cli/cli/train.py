@@ -16,7 +16,7 @@ from ..defaults import (
     MIN_MATCHES,
     PROFILE_NAMES,
 )
-from .common import check_at_least, check_cache_folder, err, fail, progress_bar
+from .common import check_at_least, check_folder_option, err, fail, progress_bar
 
 
 def train(
@@ -97,7 +97,8 @@ def train(
 ):
     """Train LLHA-Net (resumes from OUT/state.safetensors when present)."""
     check_at_least("--val-max-pairs", val_max_pairs, 1)
-    check_cache_folder("--feature-cache", feature_cache)
+    check_folder_option("--feature-cache", feature_cache)
+    check_folder_option("--out", out)
     check_at_least("--val-max-keypoints", val_max_keypoints, 8, MAX_KEYPOINTS)
     if val_descriptors not in DESCRIPTOR_KINDS:
         fail(f"--val-descriptors {val_descriptors!r}: choose from {', '.join(DESCRIPTOR_KINDS)}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -39,6 +40,15 @@ def refuse_other_settings(folder: Path, expected: dict) -> None:
             raise ValueError(f"{folder}: holds a dataset built with other settings ({old}); use another folder")
 
 
+def _records_in_shard(path: Path) -> int | None:
+    """How many records the shard at ``path`` holds; None when there is none readable."""
+    try:
+        with np.load(path) as z:
+            return len(z["counts"])
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
+        return None
+
+
 def build_sharded(
     folder: str | Path,
     info: dict,
@@ -50,7 +60,8 @@ def build_sharded(
     ``info["shard_size"]``, shard ``s`` drawn from ``shard_rng(seed, source, s)``;
     ``make_pair(rng, i)`` makes record ``i``.
     Finished shards are skipped, so an interrupted build resumes and gives the same
-    data; a folder built with other ``match_keys`` values is refused."""
+    data (and a build for more pairs extends one for fewer, as a fresh build would); a
+    folder built with other ``match_keys`` values is refused."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     refuse_other_settings(folder, {k: info[k] for k in match_keys})
@@ -59,7 +70,7 @@ def build_sharded(
     for s in range(-(-pairs // shard_size)):
         path = folder / f"shard_{s:05d}.npz"
         count = min(shard_size, pairs - s * shard_size)
-        if path.exists():
+        if _records_in_shard(path) == count:  # a shard built for fewer pairs (a smaller --pairs) is rebuilt
             if progress:
                 progress(count)
             continue

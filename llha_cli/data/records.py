@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,6 +19,7 @@ import numpy as np
 
 from ..atomic import atomic_path
 from ..config import PRIOR_COLUMN
+from ..errors import first_line
 from ..features import candidate_mask
 from ..geometry import essential_from_pose, sampson_distance_px, symmetric_epipolar_distance
 
@@ -169,11 +171,26 @@ def save_shard(records: list[PairRecord], path: str | Path) -> None:
         np.savez(tmp, **arrays)
 
 
+SHARD_KEYS = ("counts", "corr", "side", "epi", "sampson_px", "true_match", "R", "t", "K1", "K2", "source", "meta")
+
+
 def load_shard(path: str | Path) -> list[PairRecord]:
-    with np.load(path) as z:
-        counts = z["counts"]
-        offs = np.concatenate([[0], np.cumsum(counts)])
-        data = {k: z[k] for k in z.files}
+    """The records of one shard (:func:`save_shard`); raises ``ValueError`` naming the file
+    when it is not one."""
+    if not zipfile.is_zipfile(path):  # numpy would take it for a pickle and suggest allow_pickle
+        raise ValueError(f"{path}: not a readable dataset shard (not an .npz archive)")
+    try:
+        with np.load(path) as z:
+            missing = [k for k in SHARD_KEYS if k not in z.files]
+            if missing:
+                raise ValueError(f"{path}: not an llha dataset shard (no {', '.join(repr(k) for k in missing)})")
+            data = {k: z[k] for k in z.files}
+    except (OSError, EOFError, zipfile.BadZipFile, ValueError) as e:
+        if str(path) in str(e):
+            raise
+        raise ValueError(f"{path}: not a readable dataset shard ({first_line(e)})") from None
+    counts = data["counts"]
+    offs = np.concatenate([[0], np.cumsum(counts)])
     out = []
     for i in range(len(counts)):
         s = slice(offs[i], offs[i + 1])
