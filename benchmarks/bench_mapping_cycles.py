@@ -92,7 +92,19 @@ def map_database(db: Path, images: Path, out: Path, n_images: int, scene_dir: Pa
     rec, gt = bench_mapping.largest_model(models, out, scene_dir)
     if rec is None:
         return {"registered": 0, "points": 0, "error": None}
-    return {"registered": rec.num_reg_images(), "points": rec.num_points3D(), "error": gt["rot_err_median_deg"]}
+    error = gt["rot_err_median_deg"] if gt else None  # a scene judged by --reference-model has no GT file
+    return {"registered": rec.num_reg_images(), "points": rec.num_points3D(), "error": error}
+
+
+def reference_cameras(model_dir: Path) -> dict:
+    """``gt_cameras.json``-like entries (name -> {"R", "t"}, x_cam = R X + t) of a COLMAP model's registered images."""
+    pycolmap = _pycolmap()
+    out = {}
+    for image in pycolmap.Reconstruction(model_dir).images.values():
+        if image.has_pose:
+            pose = image.cam_from_world()
+            out[image.name] = {"R": pose.rotation.matrix().tolist(), "t": np.asarray(pose.translation).tolist()}
+    return out
 
 
 def main() -> None:
@@ -102,6 +114,9 @@ def main() -> None:
     ap.add_argument("--prior", action="store_true", help="the scenes' focal prior for llha (--K), as bench_mapping.py")
     ap.add_argument("--tolerance", type=float, default=5.0, help="degrees a triangle may be off and still close")
     ap.add_argument("--seed", type=int, default=0, help="llha batch --seed (the two-view RANSAC seed)")
+    ap.add_argument("--reference-model", type=Path, default=None,
+                    help="judge a scene without GT cameras (one --scenes) by this COLMAP model's poses instead, "
+                    "e.g. one mapped from more of its images; pairs of images outside it are not judged")  # fmt: skip
     ap.add_argument("--rules", nargs="+", default=["votes"], choices=CYCLE_RULES,
                     help="contradicted_pairs rules, each on its own copy of the same database")  # fmt: skip
     args = ap.parse_args()
@@ -109,7 +124,10 @@ def main() -> None:
     scenes = args.scenes or sorted(with_gt)
     for name in scenes:
         scene_dir = bench_mapping.ROOT / name
-        gt = json.loads((scene_dir / "meta" / "gt_cameras.json").read_text())["images"]
+        if args.reference_model is not None:
+            gt = reference_cameras(args.reference_model)
+        else:
+            gt = json.loads((scene_dir / "meta" / "gt_cameras.json").read_text())["images"]
         names = scene_images(scene_dir, args.max_images)
         with tempfile.TemporaryDirectory() as tmp:
             work = Path(tmp) / "llha"
@@ -138,11 +156,12 @@ def main() -> None:
             )
             dropped = {frozenset(d) for d in drop}
             kept = {e for e in rotations if frozenset(e) not in dropped}
-            parts = right_pair_parts(names, kept - wrong)
+            judged = {e for e in rotations if e[0] in gt and e[1] in gt}
+            parts = right_pair_parts(names, (kept & judged) - wrong)
             line = f"{'':32s} {'':9s} the kept right pairs link the images in parts of {[len(p) for p in parts]}"
             if len(parts) > 1:
                 between = [e for e in rotations if {*e} & parts[0] and {*e} & parts[1]]
-                right_cut = sum(e not in wrong for e in between)
+                right_cut = sum(e in judged and e not in wrong for e in between)
                 wrong_kept = sum(e in wrong and e in kept for e in between)
                 line += (
                     f"; between the two largest {len(between)} verified pairs: {right_cut} right (all dropped by "
