@@ -10,6 +10,7 @@ import contextlib
 import functools
 import os
 import tempfile
+import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO
@@ -28,7 +29,11 @@ def atomic_path(path: str | Path, suffix: str = ".tmp") -> Iterator[Path]:
     file written there replaces ``path`` (with the usual file mode); otherwise it is
     removed. ``suffix`` is for writers that insist on an extension (``np.savez``)."""
     path = Path(path)
-    tmp = _temporary_file(path, suffix)
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
+    except OSError as e:
+        raise _naming(e, path) from None
+    os.close(fd)
     try:
         try:
             yield Path(tmp)
@@ -39,26 +44,6 @@ def atomic_path(path: str | Path, suffix: str = ".tmp") -> Iterator[Path]:
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
-
-
-def _temporary_file(path: Path, suffix: str = ".tmp") -> str:
-    """A new empty file next to ``path`` (its name hidden, from ``path``'s); raises an
-    OSError naming ``path``."""
-    try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
-    except OSError as e:
-        raise _naming(e, path) from None
-    os.close(fd)
-    return tmp
-
-
-def check_writable(path: str | Path) -> None:
-    """Raise an OSError naming ``path`` unless :func:`atomic_path` can write it now: its
-    folder takes the temporary file (created and removed here) and ``path`` is no folder."""
-    path = Path(path)
-    if path.is_dir():
-        raise NamedOSError(f"{path}: is a directory (an output file name is needed)")
-    os.unlink(_temporary_file(path))
 
 
 class NamedOSError(OSError):
@@ -79,14 +64,32 @@ def _naming(e: OSError, path: Path) -> OSError:
     return named
 
 
+_HELD: dict[str, int] = {}  # the locks this process holds (resolved path -> nesting depth)
+_HELD_GUARD = threading.Lock()
+
+
 @contextlib.contextmanager
 def exclusive_lock(path: str | Path, what: str) -> Iterator[None]:
     """Hold an exclusive advisory lock on ``path`` (created if needed) for the block; a
     second holder fails at once with ``BlockingIOError`` naming ``what``. The operating
-    system releases the lock when the process dies, so a killed run never leaves it stuck."""
+    system releases the lock when the process dies, so a killed run never leaves it stuck.
+    Re-entrant in one process: a block inside another on the same path holds it already
+    (the command line takes a batch folder's lock before its first write, the batch again)."""
     import fcntl
 
     path = Path(path)
+    key = os.path.realpath(path)
+    with _HELD_GUARD:
+        nested = key in _HELD
+        if nested:
+            _HELD[key] += 1
+    if nested:
+        try:
+            yield
+        finally:
+            with _HELD_GUARD:
+                _HELD[key] -= 1
+        return
     f = open(path, "a+")
     try:
         try:
@@ -101,7 +104,13 @@ def exclusive_lock(path: str | Path, what: str) -> Iterator[None]:
         f.truncate()
         f.write(f"llha (pid {os.getpid()})")
         f.flush()
-        yield
+        with _HELD_GUARD:
+            _HELD[key] = 1
+        try:
+            yield
+        finally:
+            with _HELD_GUARD:
+                del _HELD[key]
     finally:
         f.close()
 

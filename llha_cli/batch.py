@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
 import shlex
 import time
@@ -249,6 +250,15 @@ def load_existing_result(path: Path, kind: str = "match") -> dict | None:
 
 
 LOCK_NAME = ".llha-batch.lock"
+PARTIAL_SUFFIX = ".part"  # the summary being written
+
+
+def batch_folder_lock(out_dir: Path):
+    """The exclusive lock of a batch output folder (:func:`~llha_cli.atomic.exclusive_lock`, a
+    context manager; the folder must exist): one batch writes a folder at a time."""
+    return exclusive_lock(Path(out_dir) / LOCK_NAME, f"{out_dir} (an llha batch output folder)")
+
+
 CYCLE_CHECK_FILE = "cycle_check.json"  # run_batch with cycle_tolerance_deg: the pairs it took out of the database
 
 
@@ -333,7 +343,9 @@ def run_batch(
     features=None,
 ) -> BatchReport:
     """Match every pair, writing ``out_dir/<result name>.json`` and ``out_dir/summary.jsonl``
-    (one line per pair, in pair order; written as it goes). Pair-file intrinsics take
+    (one line per pair, in pair order; written as it goes to ``summary.jsonl.part``, renamed
+    to ``summary.jsonl`` when the last pair is in, so an interrupted run leaves the previous
+    summary whole). Pair-file intrinsics take
     precedence over ``K1`` / ``K2``. With ``resume``, pairs whose complete result file
     exists are not recomputed (their summary line is rebuilt from it). A failing pair is
     recorded and the batch goes on. ``colmap_db``: a
@@ -372,7 +384,7 @@ def run_batch(
     names = unique_result_names(pairs)
     report = BatchReport(len(pairs), summary_path=out_dir / "summary.jsonl", engine=engine)
     # the lock before the resume scan: another run must not write what this one decides on
-    with exclusive_lock(out_dir / LOCK_NAME, f"{out_dir} (an llha batch output folder)"):
+    with batch_folder_lock(out_dir):
         done = _reusable_results(matcher, pairs, names, task, out_dir, colmap_db, report) if resume else {}
         todo = [i for i in range(len(pairs)) if i not in done]
         t_start = time.perf_counter()
@@ -382,8 +394,9 @@ def run_batch(
             ready = {}  # else the local engine's store takes them (and empties the dict)
         job = EngineJob(matcher, pairs, todo, task, workers, colmap_db is not None, address, processes, ready)
         outcomes = run_engine(job)
+        partial = report.summary_path.with_name(report.summary_path.name + PARTIAL_SUFFIX)
         try:
-            with open(report.summary_path, "w", encoding="utf-8") as summary:
+            with open(partial, "w", encoding="utf-8") as summary:
                 for i, (pair, name) in enumerate(zip(pairs, names)):
                     if i in done:
                         doc = done[i]
@@ -406,6 +419,8 @@ def run_batch(
                     report.seconds = time.perf_counter() - t_start
                     if on_pair:
                         on_pair(report)
+                os.fsync(summary.fileno())
+            os.replace(partial, report.summary_path)  # whole: an interrupted rerun leaves the last one in place
         finally:
             outcomes.close()
         if colmap_db is not None and cycle_tolerance_deg is not None:

@@ -177,21 +177,29 @@ def calibration_pairs(pairs: Sequence, n: int = SELF_CALIBRATION_PAIRS) -> list:
     return chosen
 
 
-def save_focal_estimate(folder: str | Path, est: FocalEstimate) -> Path:
+def save_focal_estimate(folder: str | Path, est: FocalEstimate, made_with: dict | None = None) -> Path:
     """Write ``est`` to :data:`SELF_CALIBRATION_FILE` in ``folder`` (atomically; a cycle
-    error that is nan is written as null)."""
+    error that is nan is written as null), with ``made_with`` (:func:`estimate_inputs`)."""
     from .atomic import atomic_write_text
 
-    d = asdict(est)
+    d = {**asdict(est), "made_with": made_with}
     if d["cycles"] is not None:
         d["cycles"]["errors"] = [None if not np.isfinite(e) else e for e in d["cycles"]["errors"]]
     return atomic_write_text(Path(folder) / SELF_CALIBRATION_FILE, json.dumps(d, indent=1, allow_nan=False) + "\n")
 
 
-def load_focal_estimate(folder: str | Path) -> FocalEstimate | None:
-    """The estimate a previous batch saved in ``folder``, or None (absent or unreadable)."""
+def estimate_inputs(config: MatcherConfig, chosen: Sequence) -> dict:
+    """What a folder's estimate depends on: the batch's settings and the pairs fitted (by name)."""
+    return json.loads(json.dumps({"settings": config.to_dict(), "pairs": [[p.name1, p.name2] for p in chosen]}))
+
+
+def load_focal_estimate(folder: str | Path, made_with: dict | None = None) -> FocalEstimate | None:
+    """The estimate a previous batch saved in ``folder``, or None (absent, unreadable, or,
+    given ``made_with``, made from other settings or pairs: then it is measured again)."""
     try:
         d = json.loads((Path(folder) / SELF_CALIBRATION_FILE).read_text())
+        if made_with is not None and d.get("made_with") != made_with:
+            return None
         factor = d["factor"]
         if factor is not None and not (MIN_FOCAL_FACTOR <= float(factor) <= MAX_FOCAL_FACTOR):
             return None
@@ -455,18 +463,19 @@ def folder_focal_estimate(
     on_pair: Callable[[int, int], None] | None = None,
     features: FeaturesOf | None = None,
 ) -> tuple[FocalEstimate | None, bool]:
-    """A batch's focal estimate: the one saved in ``out_dir`` by an earlier run into it
-    (``reused`` True), else :func:`estimate_focal_factor` on :func:`calibration_pairs`
-    and, when that is refused, :func:`estimate_focal_by_cycles` on the same pairs without
-    intrinsics of their own; saved there. ``(None, False)`` when no pair qualifies (EXIF
-    focal lengths or K's of their own). ``on_pair(done, total)`` reports progress; ``features``:
-    as in :func:`estimate_focal_factor`."""
-    est = load_focal_estimate(out_dir)
-    if est is not None:
-        return est, True
+    """A batch's focal estimate: the one saved in ``out_dir`` by an earlier run into it with
+    the same settings and pairs (``reused`` True: the same value, without the work), else
+    :func:`estimate_focal_factor` on :func:`calibration_pairs` and, when that is refused,
+    :func:`estimate_focal_by_cycles` on the same pairs without intrinsics of their own; saved
+    there. ``(None, False)`` when no pair qualifies (EXIF focal lengths or K's of their own).
+    ``on_pair(done, total)`` reports progress; ``features``: as in :func:`estimate_focal_factor`."""
     chosen = calibration_pairs(pairs)
     if not chosen:
         return None, False
+    made_with = estimate_inputs(config, chosen)
+    est = load_focal_estimate(out_dir, made_with)
+    if est is not None:
+        return est, True
     report = None if on_pair is None else (lambda k: on_pair(k, len(chosen)))
     est = estimate_focal_factor(config, chosen, len(chosen), report, features=features)
     if est.factor is None:
@@ -475,5 +484,5 @@ def folder_focal_estimate(
             est = replace(est, cycles=cycles)
             if cycles.factor is not None:
                 est = replace(est, factor=cycles.factor, method="rotation cycles")
-    save_focal_estimate(out_dir, est)
+    save_focal_estimate(out_dir, est, made_with)
     return est, False

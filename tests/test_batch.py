@@ -140,10 +140,12 @@ def test_a_second_batch_on_the_same_folder_is_refused(run_cli, five_pairs, tmp_p
     out = tmp_path / "out"
     out.mkdir()
     with exclusive_lock(out / LOCK_NAME, "the test"):
-        proc = _batch(run_cli, five_pairs, out, test_weights)
+        with exclusive_lock(out / LOCK_NAME, "the test"):  # re-entrant in one process
+            proc = _batch(run_cli, five_pairs, out, test_weights, "--colmap-db", tmp_path / "db.db")
     assert proc.returncode != 0 and "Traceback" not in proc.stderr
     assert "in use by" in proc.stderr and str(out) in proc.stderr
-    assert not (out / "summary.jsonl").exists()
+    # refused before its first write: no summary, no self-calibration file, no database
+    assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME] and not (tmp_path / "db.db").exists()
     assert _batch(run_cli, five_pairs, out, test_weights).returncode == 0  # free again once released
 
 
@@ -167,18 +169,22 @@ def test_ctrl_c_says_how_to_resume(five_pairs, tmp_path, test_weights):
         "300",
         "--exhaustive",
     ]
+    out.mkdir()
+    (out / "summary.jsonl").write_text('{"an earlier": "summary"}\n')
     # a launcher that ignores SIGINT (a background job of a shell script: nohup CMD &) passes that on, and
     # Python then installs no KeyboardInterrupt handler; the batch must see Ctrl-C as a terminal sends it
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_cli_env(), cwd=REPO,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     deadline = time.time() + 60
-    while time.time() < deadline and not (out / "summary.jsonl").exists():
+    while time.time() < deadline and not (out / "summary.jsonl.part").exists():  # the batch is under way
         time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=60)
     if proc.returncode == 0:
         pytest.skip("the batch finished before the interrupt")
     assert proc.returncode == 130 and "--resume" in stderr and "Traceback" not in stderr
+    assert (out / "summary.jsonl").read_text() == '{"an earlier": "summary"}\n'  # the last whole summary stays
+    assert (out / "summary.jsonl.part").read_text().count("\n") < 276  # the interrupted run's lines so far
 
 
 def _children(pid: int) -> list[int]:

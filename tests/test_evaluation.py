@@ -96,7 +96,7 @@ def test_eval_cli_errors(eval_set, tmp_path, run_cli):
         ([folder, "--max-pairs", -1], "--max-pairs -1: must be at least 1"),
         ([folder, "--max-pairs", 0], "--max-pairs 0"),
         ([folder, "--out", tmp_path], "is a directory"),  # refused before the evaluation runs
-        ([folder, "--markdown", tmp_path / "no" / "x.md"], "does not exist"),
+        ([folder, "--markdown", weights / "x.md"], "cannot create output directory"),  # under a file
         ([folder, "--feature-cache", weights], "exists and is not a folder"),
     ]:
         out = run_cli("eval", *args)

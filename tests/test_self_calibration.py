@@ -295,3 +295,16 @@ def test_a_saved_estimate_with_undetermined_cycle_errors_reads_back(tmp_path):
     (tmp_path / "self_calibration.json").write_text('{"factor": 0.6, "estimates": [0.6, 0.6, 0.6], "tried": 8}')
     old = load_focal_estimate(tmp_path)  # written by llha 0.24: the pairs' estimate
     assert old.factor == 0.6 and old.method == "pairs" and old.cycles is None
+
+
+def test_a_saved_estimate_is_reused_only_for_the_settings_and_pairs_it_was_made_with(tmp_path):
+    from llha_cli.engines.base import PairSpec
+    from llha_cli.self_calibration import FocalEstimate, estimate_inputs, load_focal_estimate, save_focal_estimate
+
+    pairs = [PairSpec("a.jpg", "b.jpg", tmp_path / "a.jpg", tmp_path / "b.jpg")]
+    made = estimate_inputs(MatcherConfig(max_keypoints=8000), pairs)
+    save_focal_estimate(tmp_path, FocalEstimate(0.7, (0.7, 0.7, 0.7), 8, "pairs", None), made)
+    assert load_focal_estimate(tmp_path, made).factor == 0.7  # a rerun with the same flags: the same value
+    assert load_focal_estimate(tmp_path, estimate_inputs(MatcherConfig(max_keypoints=4000), pairs)) is None
+    other = [PairSpec("a.jpg", "c.jpg", tmp_path / "a.jpg", tmp_path / "c.jpg")]
+    assert load_focal_estimate(tmp_path, estimate_inputs(MatcherConfig(max_keypoints=8000), other)) is None

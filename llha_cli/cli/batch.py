@@ -61,6 +61,7 @@ def _pairs(
 
 @o.with_matcher_options(mapping=True)
 def batch(
+    ctx: typer.Context,
     folder: Optional[Path] = typer.Argument(
         None,
         help="A folder of images (default pairs: consecutive by sorted name; with --colmap-db "
@@ -152,7 +153,7 @@ def batch(
     """Match many pairs (a folder or a pairs file), SIFT once per image; exit 1 if any pair failed."""
     from rich.progress import TextColumn
 
-    from ..batch import CYCLE_CHECK_FILE, EngineError, run_batch
+    from ..batch import CYCLE_CHECK_FILE, EngineError, batch_folder_lock, run_batch
     from ..io.colmap import check_sqlite_file
     from ..io.results import check_directory_writable, check_writable
 
@@ -190,6 +191,10 @@ def batch(
             check_writable(colmap_db, "COLMAP database")
             check_sqlite_file(colmap_db)  # before the self-calibration's work
     except OSError as e:
+        common.fail(str(e))
+    try:  # the folder's lock before its first write (the self-calibration's file, the database), held to the end:
+        ctx.with_resource(batch_folder_lock(out_dir))  # a batch refused for a busy folder leaves nothing behind
+    except BlockingIOError as e:
         common.fail(str(e))
     shared = None
     if self_calibrate and colmap_db is not None and intr1 is None and intr2 is None:

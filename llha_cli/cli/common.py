@@ -138,18 +138,12 @@ def check_input_image(path: Path) -> None:
         fail(f"{path}: is a directory, not an image")
 
 
-def check_output_dirs(*paths: Optional[Path]) -> None:
-    for p in paths:
-        if p is not None and not p.parent.exists():
-            fail(f"{p}: output directory {p.parent} does not exist")
-
-
 def check_output_files(*paths: Optional[Path]) -> None:
     """Before a long run: every output file (when given) can be written where it goes
-    (:func:`~llha_cli.atomic.check_writable`), so the run does not end in a failed write."""
-    from ..atomic import check_writable
+    (:func:`~llha_cli.io.results.check_writable`: its folder is made and takes files, it is no
+    folder itself), so the run does not end in a failed write."""
+    from ..io.results import check_writable
 
-    check_output_dirs(*paths)
     for p in paths:
         if p is not None:
             try:
