@@ -242,12 +242,18 @@ def test_error_is_one_clean_line(case, run_cli, good, bad_inputs, test_weights, 
     _assert_clean_error(proc, needle)
 
 
-def test_example_pairs_file(example_dir):
+def test_example_pairs_file_runs_as_examples_readme_says(example_dir, run_cli, tmp_path):
     from llha_cli.batch import read_pairs_file
 
     pairs = read_pairs_file(example_dir.parent / "pairs.txt")
     assert len(pairs) == 2 and all(p.path1.is_file() and p.path2.is_file() for p in pairs)
-    assert pairs[0].K1 is not None and pairs[0].K1.source == "inline" and pairs[1].K1 is None
+    assert all(p.K1 is not None and p.K1.source == "inline" for p in pairs)
+    out = tmp_path / "results"  # the command of examples/README.md
+    proc = run_cli(
+        "batch", "--pairs", example_dir.parent / "pairs.txt", "--out-dir", out, "--colmap-db", out / "database.db"
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert len(list(out.glob("*__*.json"))) == 2 and (out / "summary.jsonl").is_file()
 
 
 def test_folder_pair_modes(tmp_path):

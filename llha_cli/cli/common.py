@@ -34,7 +34,7 @@ def escape(text: str) -> str:
 
 K_HELP = (
     "Intrinsics of both images: a file (3x3 text matrix, 9 numbers, OpenCV YAML/XML with camera_matrix, "
-    "COLMAP cameras.txt) or inline fx,fy,cx,cy. Default: EXIF focal length, else f = 1.2 max(w, h)."
+    "COLMAP cameras.txt) or inline fx,fy,cx,cy. Default: the EXIF focal length, else --uncalibrated decides."
 )
 ROBUST_HELP = (
     "Pose from the network-kept matches: auto (poselib when installed, else magsac), none (no "

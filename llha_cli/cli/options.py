@@ -53,8 +53,8 @@ ColmapCamera = Annotated[
     typer.Option(
         "--colmap-camera",
         help="--colmap-db: how a camera given without distortion is written: radial (SIMPLE_RADIAL, k1 = 0, "
-        "refined by COLMAP's bundle adjustment, as COLMAP's own extractor writes it) or as-given (PINHOLE). "
-        "Cameras from a COLMAP file or with distortion are written as given.",
+        "refined by COLMAP's bundle adjustment, as COLMAP's own extractor writes it; a camera with fx != fy stays "
+        "PINHOLE) or as-given (PINHOLE). Cameras from a COLMAP file or with distortion are written as given.",
     ),
 ]
 
@@ -193,7 +193,7 @@ def renamed(value: float, old_value: Optional[float], old_names: str, new_name: 
     with a deprecation line."""
     if old_value is None:
         return value
-    warn(f"{old_names} deprecated and will be removed in 0.5: use {new_name}")
+    warn(f"{old_names} deprecated: use {new_name}")
     return old_value
 
 
