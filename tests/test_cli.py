@@ -191,3 +191,19 @@ def test_version_answers_without_typer():
                          capture_output=True, text=True, timeout=60, env=_cli_env(), cwd=REPO)  # fmt: skip
     assert json.loads(out.stderr.strip().splitlines()[-1]) == {"code": 0, "typer": False}
     assert out.stdout.strip() == f"llha {__version__}"
+
+
+def test_usage_errors_are_one_line_too(run_cli, tmp_path):
+    """An unknown option, a value of the wrong type, a missing argument: one line naming it, exit 2."""
+    for args, needle in [
+        (["batch", tmp_path, "--threads", "2"], "No such option: --threads"),
+        (["match", "a.jpg", "b.jpg", "--max-keypoints", "abc"], "'abc' is not a valid int"),
+        (["match"], "Missing argument"),
+        (["nosuch"], "No such command 'nosuch'"),
+    ]:
+        out = run_cli(*args)
+        assert out.returncode == 2 and out.stdout == "", (args, out.stderr)
+        assert out.stderr.splitlines() == [out.stderr.strip()] and out.stderr.startswith("error: "), out.stderr
+        assert needle in out.stderr and "--help" in out.stderr
+    bare = run_cli()  # no arguments: the help, as before
+    assert bare.returncode == 2 and "match" in bare.stdout and bare.stderr == ""

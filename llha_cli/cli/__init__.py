@@ -109,4 +109,24 @@ def _run(args: list[str]) -> None:
         return
     else:  # --help, no arguments, an unknown command: every command, to list them
         names = None
-    build_app(names)()
+    sys.exit(_invoke(build_app(names), args))
+
+
+def _invoke(app, args: list[str]) -> int:
+    """Run the typer ``app`` on ``args`` -> exit code. A usage error (an unknown option, a
+    value of the wrong type, a missing argument) is one line on stderr, as every other bad
+    input is, not typer's box: ``error: <what is wrong> (llha CMD --help)``, exit code 2."""
+    import typer
+
+    usage_error = typer.BadParameter.__mro__[1]  # click's UsageError, as typer bundles it
+    try:
+        code = app(args=args, prog_name="llha", standalone_mode=False)
+    except usage_error as e:
+        command = e.ctx.command_path if e.ctx is not None else "llha"
+        if e.format_message():  # empty after no arguments at all: the help was the answer
+            print(f"error: {e.format_message()} (see {command} --help)", file=sys.stderr)
+        return e.exit_code
+    except typer.Abort:  # stdin closed at a prompt (llha asks none; click's own behaviour)
+        print("Aborted!", file=sys.stderr)
+        return 1
+    return code if isinstance(code, int) else 0
