@@ -64,7 +64,7 @@ def _naming(e: OSError, path: Path) -> OSError:
     return named
 
 
-_HELD: dict[str, int] = {}  # the locks this process holds (resolved path -> nesting depth)
+_HELD: set[str] = set()  # the locks this process holds (resolved paths)
 _HELD_GUARD = threading.Lock()
 
 
@@ -81,14 +81,8 @@ def exclusive_lock(path: str | Path, what: str) -> Iterator[None]:
     key = os.path.realpath(path)
     with _HELD_GUARD:
         nested = key in _HELD
-        if nested:
-            _HELD[key] += 1
-    if nested:
-        try:
-            yield
-        finally:
-            with _HELD_GUARD:
-                _HELD[key] -= 1
+    if nested:  # the outer block holds it and lets it go
+        yield
         return
     f = open(path, "a+")
     try:
@@ -105,12 +99,12 @@ def exclusive_lock(path: str | Path, what: str) -> Iterator[None]:
         f.write(f"llha (pid {os.getpid()})")
         f.flush()
         with _HELD_GUARD:
-            _HELD[key] = 1
+            _HELD.add(key)
         try:
             yield
         finally:
             with _HELD_GUARD:
-                del _HELD[key]
+                _HELD.discard(key)
     finally:
         f.close()
 

@@ -34,16 +34,17 @@ def png_raw_size(width: int, height: int, bit_depth: int, colour_type: int, inte
 def png_problem(data: bytes) -> str | None:
     """Why libpng would refuse this PNG, or None: a chunk cut short or failing its CRC, no IEND, image
     data that does not inflate or holds fewer bytes than the header's size needs."""
+    view = memoryview(data)  # the chunks' bodies and CRC spans as views, not copies of a large file
     pos, ihdr, idat = 8, None, []
     while True:
         if pos + 12 > len(data):
             return "truncated PNG file (no IEND chunk)"
         length = int.from_bytes(data[pos : pos + 4], "big")
         kind = data[pos + 4 : pos + 8]
-        body = data[pos + 8 : pos + 8 + length]
+        body = view[pos + 8 : pos + 8 + length]
         if len(body) < length or pos + 12 + length > len(data):
             return "truncated PNG file (no IEND chunk)"
-        if zlib.crc32(data[pos + 4 : pos + 8 + length]) != int.from_bytes(
+        if zlib.crc32(view[pos + 4 : pos + 8 + length]) != int.from_bytes(
             data[pos + 8 + length : pos + 12 + length], "big"
         ):
             return f"corrupt PNG file (chunk {kind.decode('latin-1')!r} fails its CRC)"

@@ -97,10 +97,11 @@ def evaluate(
     )
     from ..feature_cache import FeatureCache
 
-    for s in sets:  # every pairs file checked before hours of evaluation: a bad line in the last set fails now
+    checked = {}  # every pairs file read and checked before hours of evaluation: a bad line in the last set fails now
+    for s in sets:
         if not s.is_dir():
             try:
-                eval_set_pairs(s, max_pairs)
+                checked[s] = eval_set_pairs(s, max_pairs)
             except (ValueError, OSError) as e:
                 fail(str(e))
     model = None
@@ -122,7 +123,7 @@ def evaluate(
             name = set_name(s)
             task = prog.add_task(f"{name}: features", total=None)
             try:
-                recs = load_eval_set(s, cache, max_pairs)
+                recs = load_eval_set(s, cache, max_pairs, checked.get(s))
             except (ValueError, OSError) as e:  # reported once the progress display is gone
                 problem = str(e)
                 break

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..camera import validate_K
 from ..feature_cache import FeatureCache
 from ..features import match_nearest_neighbour, side_information
 from ..geometry import normalize_keypoints
@@ -46,8 +47,6 @@ def gt_pair_problem(K1: np.ndarray, K2: np.ndarray, R: np.ndarray, t: np.ndarray
     """Why a ground-truth pose with these intrinsics cannot be evaluated against, or None:
     intrinsics as :func:`~llha_cli.camera.validate_K` checks them, ``R`` a rotation, ``t``
     finite and non-zero (the translation direction is measured)."""
-    from ..camera import validate_K
-
     for name, K in (("K1", K1), ("K2", K2)):
         try:
             validate_K(K, name)

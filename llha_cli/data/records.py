@@ -181,14 +181,12 @@ def load_shard(path: str | Path) -> list[PairRecord]:
         raise ValueError(f"{path}: not a readable dataset shard (not an .npz archive)")
     try:
         with np.load(path) as z:
-            missing = [k for k in SHARD_KEYS if k not in z.files]
-            if missing:
-                raise ValueError(f"{path}: not an llha dataset shard (no {', '.join(repr(k) for k in missing)})")
             data = {k: z[k] for k in z.files}
     except (OSError, EOFError, zipfile.BadZipFile, ValueError) as e:
-        if str(path) in str(e):
-            raise
         raise ValueError(f"{path}: not a readable dataset shard ({first_line(e)})") from None
+    missing = [k for k in SHARD_KEYS if k not in data]
+    if missing:
+        raise ValueError(f"{path}: not an llha dataset shard (no {', '.join(repr(k) for k in missing)})")
     counts = data["counts"]
     offs = np.concatenate([[0], np.cumsum(counts)])
     out = []

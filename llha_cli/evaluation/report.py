@@ -41,16 +41,17 @@ def eval_set_pairs(path: Path, max_pairs: int | None) -> list:
     return pairs
 
 
-def load_eval_set(path: Path, cache, max_pairs: int | None):
-    """Records of a ``pairs.jsonl`` (:func:`eval_set_pairs`; SIFT + NN computed, features
-    cached in ``cache``, a :class:`~llha_cli.data.realpairs.FeatureCache`) or of a dataset
-    folder built by ``llha data build``; at most ``max_pairs``, evenly spaced."""
+def load_eval_set(path: Path, cache, max_pairs: int | None, pairs: list | None = None):
+    """Records of a ``pairs.jsonl`` (:func:`eval_set_pairs`, or ``pairs`` when the caller has
+    them already; SIFT + NN computed, features cached in ``cache``, a
+    :class:`~llha_cli.data.realpairs.FeatureCache`) or of a dataset folder built by ``llha data
+    build``; at most ``max_pairs``, evenly spaced."""
     from ..data.realpairs import record_from_gt_pair
     from ..data.records import load_cache
 
     if path.is_dir():
         return load_cache(path, max_pairs)
-    return [record_from_gt_pair(p, cache) for p in eval_set_pairs(path, max_pairs)]
+    return [record_from_gt_pair(p, cache) for p in (pairs if pairs is not None else eval_set_pairs(path, max_pairs))]
 
 
 def set_name(path: Path) -> str:
