@@ -170,3 +170,18 @@ def test_hard_pair_weights_draw_low_inlier_pairs_more_often():
     np.testing.assert_allclose(hard_pair_weights(np.full(4, 0.2), 1.0, base), base)  # same fraction: the mix stays
     with pytest.raises(ValueError, match="power"):
         hard_pair_weights(fractions, -0.5)
+
+
+@pytest.mark.parametrize("roll", [True, False])
+def test_the_roll_augmentation_moves_the_coordinates_only_when_on(records, roll):
+    import dataclasses
+
+    from llha_cli.training.loop import make_batch
+
+    c = dataclasses.replace(cfg(1), rotate_in_plane=roll)
+    idx = np.array([0, 1])
+    batch = make_batch(records, idx, c, np.random.default_rng(0))
+    n = batch["corr"].shape[1]
+    sel = np.sort(np.random.default_rng(0).choice(len(records[0]), n, replace=False))
+    same = np.allclose(batch["corr"][0].numpy(), records[0].corr[sel].astype(np.float32))
+    assert same != roll

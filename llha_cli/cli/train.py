@@ -73,6 +73,9 @@ def train(
         help="Fraction of pairs trained with the false matches' prior pose (data from `llha data prior "
         "--false-prior`; side_info ...+prior).",
     ),
+    rotate_in_plane: Optional[bool] = typer.Option(
+        None, help="Augment by rolling both cameras by random angles (default: the recipe's; cpu on, paper off)."
+    ),
     lr: Optional[float] = typer.Option(None, help="Adam learning rate."),
     lr_decay_at: Optional[float] = typer.Option(
         None, help="Fraction of the iterations after which lr drops 10x (1 = never)."
@@ -146,6 +149,7 @@ def train(
             distill_weight=distill_weight,
             precision_weight=precision_weight,
             prior_swap=prior_swap,
+            rotate_in_plane=rotate_in_plane,
             profile=profile,
             lr=lr,
             lr_decay_at=lr_decay_at,
