@@ -38,10 +38,10 @@ EXAMPLE = ROOT / "examples" / "leuven"
 PEAK_RSS: dict[str, list[int]] = {}  # command name -> peak resident memory of each run, KiB
 
 
-def wall(cmd: list[str], name: str = "", env: dict | None = None) -> float:
-    """Wall seconds of one run of ``cmd``; its peak resident memory goes to :data:`PEAK_RSS`."""
+def wall(cmd: list[str], name: str = "", env: dict | None = None, cwd: Path | None = None) -> float:
+    """Wall seconds of one run of ``cmd`` (in ``cwd``); its peak resident memory goes to :data:`PEAK_RSS`."""
     t = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, cwd=cwd)
     _, status, usage = os.wait4(proc.pid, 0)
     elapsed = time.perf_counter() - t
     proc.returncode = os.waitstatus_to_exitcode(status)
@@ -90,6 +90,14 @@ def main() -> None:
         # this checkout first on the path for the others (an editable install may point elsewhere)
         envs["llha match (baseline tree)"] = {**os.environ, "PYTHONPATH": str(args.baseline_tree.resolve())}
     here = {**os.environ, "PYTHONPATH": str(ROOT)}
+    # `python -m` puts its working folder before PYTHONPATH: each side runs in its own tree (until
+    # 0.28 the baseline ran in this one when the bench was started from it, and timed this tree twice)
+    cwds = {"llha match (baseline tree)": args.baseline_tree.resolve()} if envs else {}
+    for name, env in envs.items():
+        probe = [sys.executable, "-c", "import llha_cli; print(llha_cli.__file__)"]
+        where = subprocess.run(probe, env=env, cwd=cwds[name], capture_output=True, text=True, check=True).stdout
+        if not Path(where.strip()).resolve().is_relative_to(cwds[name]):
+            raise SystemExit(f"{name}: imports {where.strip()}, not the tree's own llha_cli")
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -116,10 +124,10 @@ def main() -> None:
             cmds["llha match (baseline tree)"] = cmds["llha match"]
         times: dict[str, list[float]] = {k: [] for k in cmds}
         for name, cmd in cmds.items():
-            wall(cmd, env=envs.get(name, here))  # warm-up
+            wall(cmd, env=envs.get(name, here), cwd=cwds.get(name, ROOT))  # warm-up
         for _ in range(args.runs):
             for name, cmd in cmds.items():
-                times[name].append(wall(cmd, name, envs.get(name, here)))
+                times[name].append(wall(cmd, name, envs.get(name, here), cwds.get(name, ROOT)))
         doc = json.loads((tmp / "llha.json").read_text())
         cv_doc = json.loads((tmp / "cv.json").read_text())
     med = {k: statistics.median(v) for k, v in times.items()}

@@ -162,8 +162,12 @@ def load_state(path: str | Path | None = None) -> tuple[Path, LLHAConfig, dict[s
         tensors = upgrade_state_keys(load_file(str(path)))
     except (SafetensorError, OSError, ValueError, RuntimeError) as e:
         raise CheckpointError(f"{path}: tensors unreadable ({first_line(e)})") from None
-    bad = sorted(k for k, v in tensors.items() if np.issubdtype(v.dtype, np.floating) and not np.all(np.isfinite(v)))
-    if bad:
+    floating = [v.ravel() for v in tensors.values() if np.issubdtype(v.dtype, np.floating)]
+    # one pass over all of them (a call per tensor was 9 ms of a small pair's run); names only on failure
+    if floating and not np.isfinite(np.concatenate(floating)).all():
+        bad = sorted(
+            k for k, v in tensors.items() if np.issubdtype(v.dtype, np.floating) and not np.all(np.isfinite(v))
+        )
         raise CheckpointError(
             f"{path}: {len(bad)} tensor(s) hold NaN or infinite values (e.g. {bad[0]}): the weights are corrupt"
         )

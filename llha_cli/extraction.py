@@ -111,18 +111,13 @@ def extract_features(
 
 @dataclass
 class PendingPair:
-    """Two images being extracted on background threads (:func:`extract_pair_async`)."""
+    """Two images being extracted on a background thread (:func:`extract_pair_async`)."""
 
     futures: tuple[Future, Future]
 
     def result(self) -> tuple[ImageFeatures, ImageFeatures]:
         """Wait for both; image 1's error is raised first."""
         return self.futures[0].result(), self.futures[1].result()
-
-
-# OpenCV's SIFT holds a float pyramid of the image doubled in size, about 250 bytes per
-# input pixel: above this many pixels together a pair's two SIFTs run one after the other
-PAIR_SIFT_PIXEL_BUDGET = 2_100_000  # two images of up to ~1 MP (e.g. 1280 x 800) side by side
 
 
 class ExtractionSkipped(Exception):
@@ -152,12 +147,12 @@ def extract_pair_async(
     (the caller can load the network meanwhile). With ``max_pixels``, a pair whose decoded
     images hold more pixels together is not SIFTed: both results raise :class:`ExtractionSkipped`.
 
-    Both are decoded first; when their pixels fit :data:`PAIR_SIFT_PIXEL_BUDGET` their SIFT
-    runs on two threads (OpenCV's SIFT does not keep 2 cores busy on its own: two 1536 px
-    images took 767 ms this way against 895 ms one after the other), else one after the
-    other on one thread: the second then reuses the memory the first freed
-    (on two threads glibc keeps it in the first thread's arena, and the peak doubles: two
-    1.5-megapixel images peaked at 893 MiB against 480 MiB, ``bench_process.py``)."""
+    Both are decoded first, then SIFTed one after the other on one thread. OpenCV's SIFT
+    keeps both cores busy on its own, so two SIFT threads gained nothing measurable (the
+    bundled pair 539 / 542 ms as a whole ``llha match``, a 1024 x 767 pair 654 / 652 ms) and
+    doubled the peak memory: the second image reuses what the first freed, where on two
+    threads glibc keeps each in its own arena (the 1024 x 767 pair 423 / 266 MiB, the plain
+    OpenCV script 230 MiB; ``bench_process.py``)."""
     futures = (Future(), Future())
 
     def work():
@@ -180,18 +175,12 @@ def extract_pair_async(
             for inp, f in zip(inputs, futures):
                 f.set_exception(inp if isinstance(inp, Exception) else failed)
             return
-        todo = list(zip(inputs, futures))
         pixels = sum(inp.pixels for inp in inputs)
         if max_pixels is not None and pixels > max_pixels:
             for f in futures:
                 f.set_exception(ExtractionSkipped(f"{pixels} pixels, more than {max_pixels}"))
             return
-        if pixels <= PAIR_SIFT_PIXEL_BUDGET:
-            inp, f = todo.pop()
-            threading.Thread(target=_run_into, args=(f, detect_features, inp, max_keypoints, keep_image,
-                                                     contrast_threshold, descriptors),
-                             name="llha-extract").start()  # fmt: skip
-        for inp, f in todo:
+        for inp, f in zip(inputs, futures):
             _run_into(f, detect_features, inp, max_keypoints, keep_image, contrast_threshold, descriptors)
 
     threading.Thread(target=work, name="llha-extract").start()

@@ -159,3 +159,17 @@ def test_a_checkpoint_with_0_3_tensor_names_loads_the_same(tmp_path, test_weight
     corr, side = rng.uniform(-0.5, 0.5, (80, 4)), rng.uniform(0, 1, (80, 2))
     a, b = load_numpy_model(test_weights), load_numpy_model(legacy)
     np.testing.assert_array_equal(a.score(corr, side)[0], b.score(corr, side)[0])
+
+
+def test_a_checkpoint_with_a_nan_weight_is_refused_by_name(tiny_checkpoint, tmp_path):
+    import numpy as np
+
+    from llha_cli.checkpoint import load_numpy_model, load_state, save_state
+
+    _, config, tensors, _ = load_state(tiny_checkpoint[1])
+    name = sorted(k for k, v in tensors.items() if np.issubdtype(v.dtype, np.floating))[3]
+    tensors = {k: v.copy() for k, v in tensors.items()}
+    tensors[name].flat[0] = np.nan
+    bad = save_state(tensors, config, tmp_path / "nan.safetensors")
+    with pytest.raises(CheckpointError, match=rf"1 tensor\(s\) hold NaN or infinite values \(e.g. {name}\)"):
+        load_numpy_model(bad)

@@ -6,7 +6,6 @@ import sys
 import numpy as np
 import pytest
 
-from llha_cli import extraction
 from llha_cli.extraction import ExtractionSkipped, extract_features, extract_pair_async
 from llha_cli.images import ImageError
 
@@ -18,13 +17,32 @@ def same_features(f, g):
     np.testing.assert_array_equal(f.scale_angle, g.scale_angle)
 
 
-@pytest.mark.parametrize("budget", [extraction.PAIR_SIFT_PIXEL_BUDGET, 0])  # two threads / one after the other
-def test_a_pair_in_the_background_is_each_image_on_its_own(corner_pair, monkeypatch, budget):
-    monkeypatch.setattr(extraction, "PAIR_SIFT_PIXEL_BUDGET", budget)
+def test_a_pair_in_the_background_is_each_image_on_its_own(corner_pair):
     a, b = corner_pair["a"], corner_pair["b"]
     f1, f2 = extract_pair_async(a, b, max_keypoints=500, names=("a", "b")).result()
     same_features(f1, extract_features(a, max_keypoints=500, name="a"))
     same_features(f2, extract_features(b, max_keypoints=500, name="b"))
+
+
+def test_the_two_sifts_of_a_pair_run_one_after_the_other(corner_pair, monkeypatch):
+    """Not on two threads: OpenCV's SIFT keeps the cores busy itself, and two at once double the peak memory."""
+    import threading
+    import time
+
+    from llha_cli import extraction
+
+    spans, real = [], extraction.detect_features
+
+    def timed(*args, **kwargs):
+        t0 = time.perf_counter()
+        out = real(*args, **kwargs)
+        spans.append((t0, time.perf_counter(), threading.current_thread().name))
+        return out
+
+    monkeypatch.setattr(extraction, "detect_features", timed)
+    extract_pair_async(corner_pair["a"], corner_pair["b"], max_keypoints=500).result()
+    (s1, e1, t1), (s2, e2, t2) = sorted(spans)
+    assert e1 <= s2 and t1 == t2
 
 
 def test_an_unreadable_image_fails_both_halves_with_its_error(corner_pair, bad_inputs):
