@@ -148,11 +148,11 @@ def extract_pair_async(
     images hold more pixels together is not SIFTed: both results raise :class:`ExtractionSkipped`.
 
     Both are decoded first, then SIFTed one after the other on one thread. OpenCV's SIFT
-    keeps both cores busy on its own, so two SIFT threads gained nothing measurable (the
-    bundled pair 539 / 542 ms as a whole ``llha match``, a 1024 x 767 pair 654 / 652 ms) and
-    doubled the peak memory: the second image reuses what the first freed, where on two
-    threads glibc keeps each in its own arena (the 1024 x 767 pair 423 / 266 MiB, the plain
-    OpenCV script 230 MiB; ``bench_process.py``)."""
+    keeps both cores busy on its own, so two SIFT threads were no faster and doubled the peak
+    memory: one after the other, the second image reuses what the first freed, where on two
+    threads glibc keeps each in its own arena (a whole ``llha match`` of a 1024 x 768 pair:
+    818 ms and 265 MiB against 862 ms and 422 MiB on two threads, the plain OpenCV script
+    231 MiB; ``benchmarks/process_0.28.txt``)."""
     futures = (Future(), Future())
 
     def work():
