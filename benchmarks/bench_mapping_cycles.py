@@ -15,7 +15,10 @@ before and after: the verified pairs, how many are more than 10 deg off the GT r
 many of those the check took out, the registered images, points and the median relative-rotation error
 of the largest model against GT; and how the kept pairs that are right (within 10 deg) link the images: the
 parts they form, and the kept pairs between the two largest (a scene with a symmetric object splits in two
-halves linked mostly by flipped pairs).
+halves linked mostly by flipped pairs). ``--list-wrong``: every verified pair more than 10 deg off, with its
+inliers, the share of them a homography explains (``H_E_inlier_ratio``: near 1, a planar scene part whose E is
+ambiguous), its confidence, whether the first rule drops it, and the share of its inliers within 4 px (Sampson)
+of the GT epipolar geometry (right matches under a wrong E, or wrong matches; GT cameras with K only).
 """
 
 from __future__ import annotations
@@ -40,7 +43,12 @@ from llha_cli.data.sfm import (  # noqa: E402
     relative_pose,
     scene_images,
 )
-from llha_cli.geometry import rotation_angle_deg  # noqa: E402
+from llha_cli.geometry import (  # noqa: E402
+    essential_from_pose,
+    fundamental_from_essential,
+    rotation_angle_deg,
+    sampson_distance,
+)
 from llha_cli.io.colmap import ColmapDatabase  # noqa: E402
 from llha_cli.rotation_cycles import CYCLE_RULES, contradicted_pairs  # noqa: E402
 
@@ -53,6 +61,32 @@ def verified_rotations(pairs_dir: Path) -> dict[tuple[str, str], np.ndarray]:
         if d.get("verified"):
             out[(d["image1"]["name"], d["image2"]["name"])] = np.asarray(d["pose"]["R"], float)
     return out
+
+
+def wrong_pair_lines(pairs_dir: Path, wrong: set, gt: dict, dropped: set) -> list[str]:
+    """One line per pair of ``wrong`` (see ``--list-wrong``), the largest GT error first."""
+    rows = []
+    for f in sorted(pairs_dir.glob("*__*.json")):
+        d = json.loads(f.read_text())
+        pair = (d["image1"]["name"], d["image2"]["name"])
+        if pair not in wrong:
+            continue
+        inl = np.asarray(d["inliers"], bool)
+        m = np.asarray(d["matches"])[inl]
+        share = None
+        if "K" in gt[pair[0]] and "K" in gt[pair[1]]:
+            R, t = relative_pose(*_gt_pose(gt[pair[0]]), *_gt_pose(gt[pair[1]]))
+            K1, K2 = (np.asarray(gt[n]["K"], float) for n in pair)
+            F = fundamental_from_essential(essential_from_pose(R, t), K1, K2)
+            kp1, kp2 = np.asarray(d["keypoints1"], float), np.asarray(d["keypoints2"], float)
+            share = float(np.mean(sampson_distance(kp1[m[:, 0]], kp2[m[:, 1]], F) < 4)) if len(m) else 0.0
+        err = gt_error_deg(np.asarray(d["pose"]["R"], float), gt, *pair)
+        g = d["geometry"]
+        rows.append((err, f"{pair[0]} {pair[1]}: {err:5.1f} deg off, {int(inl.sum())} inliers, H/E "
+                     f"{g['H_E_inlier_ratio']:.2f}, confidence {d['confidence']:.2f}, "
+                     f"{'dropped' if frozenset(pair) in dropped else 'kept'}, "
+                     f"{'-' if share is None else f'{share:.0%}'} of the inliers fit the GT geometry"))  # fmt: skip
+    return [line for _, line in sorted(rows, reverse=True)]
 
 
 def gt_error_deg(R: np.ndarray, gt: dict, a: str, b: str) -> float:
@@ -119,6 +153,7 @@ def main() -> None:
                     "e.g. one mapped from more of its images; pairs of images outside it are not judged")  # fmt: skip
     ap.add_argument("--rules", nargs="+", default=["votes"], choices=CYCLE_RULES,
                     help="contradicted_pairs rules, each on its own copy of the same database")  # fmt: skip
+    ap.add_argument("--list-wrong", action="store_true", help="print every verified pair more than 10 deg off GT")
     args = ap.parse_args()
     with_gt = (p.name for p in bench_mapping.ROOT.iterdir() if (p / "meta" / "gt_cameras.json").is_file())
     scenes = args.scenes or sorted(with_gt)
@@ -143,6 +178,10 @@ def main() -> None:
                 with ColmapDatabase(db) as cdb:
                     cdb.set_unlinked(drop)
                 after[rule] = (drop, map_database(db, work / "images", work / rule, len(names), scene_dir))
+            listed = []
+            if args.list_wrong:
+                first = {frozenset(d) for d in after[args.rules[0]][0]}
+                listed = wrong_pair_lines(work / "pairs", wrong, gt, first)
         err0 = (before.get("gt") or {}).get("rot_err_median_deg")
         lines = [
             f"{name:32s} seed {args.seed}: verified pairs {len(rotations)}, {len(wrong)} > 10 deg off GT",
@@ -168,6 +207,7 @@ def main() -> None:
                     f"the check), {len(between) - right_cut} wrong ({wrong_kept} kept)"
                 )
             lines.append(line)
+        lines += [f"{'':32s} {line}" for line in listed]
         print("\n".join(lines), flush=True)
 
 
