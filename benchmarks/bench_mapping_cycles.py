@@ -19,6 +19,8 @@ halves linked mostly by flipped pairs). ``--list-wrong``: every verified pair mo
 inliers, the share of them a homography explains (``H_E_inlier_ratio``: near 1, a planar scene part whose E is
 ambiguous), its confidence, whether the first rule drops it, and the share of its inliers within 4 px (Sampson)
 of the GT epipolar geometry (right matches under a wrong E, or wrong matches; GT cameras with K only).
+``--exempt-planar H``: the check keeps every pair whose homography share is at least H (a probe: a planar
+pair's E is ambiguous, its matches may still be right).
 """
 
 from __future__ import annotations
@@ -60,6 +62,16 @@ def verified_rotations(pairs_dir: Path) -> dict[tuple[str, str], np.ndarray]:
         d = json.loads(f.read_text())
         if d.get("verified"):
             out[(d["image1"]["name"], d["image2"]["name"])] = np.asarray(d["pose"]["R"], float)
+    return out
+
+
+def planar_pairs(pairs_dir: Path, min_share: float) -> set[frozenset]:
+    """The verified pairs of ``pairs_dir`` whose inliers a homography explains at least ``min_share`` of."""
+    out = set()
+    for f in sorted(pairs_dir.glob("*__*.json")):
+        d = json.loads(f.read_text())
+        if d.get("verified") and (d["geometry"].get("H_E_inlier_ratio") or 0) >= min_share:
+            out.add(frozenset((d["image1"]["name"], d["image2"]["name"])))
     return out
 
 
@@ -154,6 +166,8 @@ def main() -> None:
     ap.add_argument("--rules", nargs="+", default=["votes"], choices=CYCLE_RULES,
                     help="contradicted_pairs rules, each on its own copy of the same database")  # fmt: skip
     ap.add_argument("--list-wrong", action="store_true", help="print every verified pair more than 10 deg off GT")
+    ap.add_argument("--exempt-planar", type=float, default=None, metavar="H",
+                    help="the check keeps the pairs whose H_E_inlier_ratio is at least H")  # fmt: skip
     args = ap.parse_args()
     with_gt = (p.name for p in bench_mapping.ROOT.iterdir() if (p / "meta" / "gt_cameras.json").is_file())
     scenes = args.scenes or sorted(with_gt)
@@ -173,6 +187,9 @@ def main() -> None:
             after = {}
             for rule in args.rules:
                 drop = contradicted_pairs(rotations, args.tolerance, rule)
+                if args.exempt_planar is not None:
+                    planar = planar_pairs(work / "pairs", args.exempt_planar)
+                    drop = [e for e in drop if frozenset(e) not in planar]
                 db = work / f"database_{rule}.db"
                 shutil.copy(work / "database.db", db)
                 with ColmapDatabase(db) as cdb:
