@@ -3,7 +3,7 @@
 with GT cameras.
 
     python benchmarks/bench_mapping_cycles.py [--scenes desk_gum ...] [--max-images 30] [--tolerance 5] [--prior]
-        [--seed S] [--rules votes greedy]
+        [--seed S] [--rules votes greedy] [--reference-model DIR] [--list-wrong] [--exempt-planar H]
 
 Per scene: ``llha batch --colmap-db --cycle-check 0`` with the mapping defaults otherwise (no focal prior, as
 a new user runs it; ``--prior``: the scene's focal prior as ``--K``; ``bench_mapping.run_llha``), then the
@@ -94,8 +94,9 @@ def wrong_pair_lines(pairs_dir: Path, wrong: set, gt: dict, dropped: set) -> lis
             share = float(np.mean(sampson_distance(kp1[m[:, 0]], kp2[m[:, 1]], F) < 4)) if len(m) else 0.0
         err = gt_error_deg(np.asarray(d["pose"]["R"], float), gt, *pair)
         g = d["geometry"]
+        conf = "-" if d["confidence"] is None else f"{d['confidence']:.2f}"  # weights without a verdict model
         rows.append((err, f"{pair[0]} {pair[1]}: {err:5.1f} deg off, {int(inl.sum())} inliers, H/E "
-                     f"{g['H_E_inlier_ratio']:.2f}, confidence {d['confidence']:.2f}, "
+                     f"{g['H_E_inlier_ratio']:.2f}, confidence {conf}, "
                      f"{'dropped' if frozenset(pair) in dropped else 'kept'}, "
                      f"{'-' if share is None else f'{share:.0%}'} of the inliers fit the GT geometry"))  # fmt: skip
     return [line for _, line in sorted(rows, reverse=True)]

@@ -11,7 +11,9 @@ also times `llha --help` and `llha --version`. `benchmarks/opencv_match.py` is t
 script: SIFT 2000 (the same detector settings as llha) + ratio test + USAC_MAGSAC +
 recoverPose. ``--baseline-tree DIR`` (a checkout of another llha commit, e.g. a `git worktree`)
 adds that checkout's `llha match` to the same alternation, so a change is measured against its
-parent on the same host minutes. llha's modules are byte-compiled first, as an installed package's are. Peak
+parent on the same host minutes; each side runs in its own tree (``python -m`` puts the working folder
+first on the path), and relative paths in ``--extra-args`` resolve in each side's tree. llha's modules
+are byte-compiled first, as an installed package's are. Peak
 memory: the largest resident set of each command over its runs (never below this script's
 own, which the child has before it execs).
 """
@@ -87,7 +89,7 @@ def main() -> None:
     if args.baseline_tree is not None:
         compileall.compile_dir(args.baseline_tree / "llha_cli", quiet=1)
         compileall.compile_dir(args.baseline_tree / "weights", quiet=1)
-        # this checkout first on the path for the others (an editable install may point elsewhere)
+        # each tree first on its own side's path (an editable install may point elsewhere)
         envs["llha match (baseline tree)"] = {**os.environ, "PYTHONPATH": str(args.baseline_tree.resolve())}
     here = {**os.environ, "PYTHONPATH": str(ROOT)}
     # `python -m` puts its working folder before PYTHONPATH: each side runs in its own tree (until
@@ -121,7 +123,10 @@ def main() -> None:
             "python -c pass": [sys.executable, "-c", "pass"],
         }
         if envs:
-            cmds["llha match (baseline tree)"] = cmds["llha match"]
+            # its own output file: the inliers printed below are this tree's
+            cmds["llha match (baseline tree)"] = [
+                str(tmp / "baseline.json") if arg == str(tmp / "llha.json") else arg for arg in cmds["llha match"]
+            ]
         times: dict[str, list[float]] = {k: [] for k in cmds}
         for name, cmd in cmds.items():
             wall(cmd, env=envs.get(name, here), cwd=cwds.get(name, ROOT))  # warm-up

@@ -148,9 +148,9 @@ def extract_pair_async(
     images hold more pixels together is not SIFTed: both results raise :class:`ExtractionSkipped`.
 
     Both are decoded first, then SIFTed one after the other on one thread. OpenCV's SIFT
-    keeps both cores busy on its own, so two SIFT threads were no faster and doubled the peak
-    memory: one after the other, the second image reuses what the first freed, where on two
-    threads glibc keeps each in its own arena (a whole ``llha match`` of a 1024 x 768 pair:
+    keeps both cores busy on its own, so two SIFT threads were no faster and raised the peak
+    memory by 40-60%: one after the other, the second image reuses what the first freed, where
+    on two threads glibc keeps each in its own arena (a whole ``llha match`` of a 1024 x 768 pair:
     818 ms and 265 MiB against 862 ms and 422 MiB on two threads, the plain OpenCV script
     231 MiB; ``benchmarks/process_0.28.txt``)."""
     futures = (Future(), Future())
@@ -180,8 +180,11 @@ def extract_pair_async(
             for f in futures:
                 f.set_exception(ExtractionSkipped(f"{pixels} pixels, more than {max_pixels}"))
             return
-        for inp, f in zip(inputs, futures):
-            _run_into(f, detect_features, inp, max_keypoints, keep_image, contrast_threshold, descriptors)
+        _run_into(futures[0], detect_features, inputs[0], max_keypoints, keep_image, contrast_threshold, descriptors)
+        if futures[0].exception() is not None:  # the pair cannot be matched: image 2 is not SIFTed
+            futures[1].set_exception(futures[0].exception())
+            return
+        _run_into(futures[1], detect_features, inputs[1], max_keypoints, keep_image, contrast_threshold, descriptors)
 
     threading.Thread(target=work, name="llha-extract").start()
     return PendingPair(futures)

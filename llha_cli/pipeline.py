@@ -356,7 +356,8 @@ class Matcher:
     def match(
         self, img1: ImageInput, img2: ImageInput, K1: IntrinsicsInput = None, K2: IntrinsicsInput = None
     ) -> MatchResult:
-        """Extract both images (concurrently) and match them (see :meth:`match_features`)."""
+        """Extract both images (one after the other, on a background thread) and match them
+        (see :meth:`match_features`)."""
         f1, f2 = extract_pair(img1, img2, **self.config.extraction)
         return self.match_features(f1, f2, K1, K2)
 

@@ -1,4 +1,5 @@
 import json
+import re
 
 import pytest
 import torch
@@ -171,5 +172,7 @@ def test_a_checkpoint_with_a_nan_weight_is_refused_by_name(tiny_checkpoint, tmp_
     tensors = {k: v.copy() for k, v in tensors.items()}
     tensors[name].flat[0] = np.nan
     bad = save_state(tensors, config, tmp_path / "nan.safetensors")
-    with pytest.raises(CheckpointError, match=rf"1 tensor\(s\) hold NaN or infinite values \(e.g. {name}\)"):
+    with pytest.raises(
+        CheckpointError, match=r"1 tensor\(s\) hold NaN or infinite values \(e.g. " + re.escape(name) + r"\)"
+    ):
         load_numpy_model(bad)

@@ -25,7 +25,7 @@ def test_a_pair_in_the_background_is_each_image_on_its_own(corner_pair):
 
 
 def test_the_two_sifts_of_a_pair_run_one_after_the_other(corner_pair, monkeypatch):
-    """Not on two threads: OpenCV's SIFT keeps the cores busy itself, and two at once double the peak memory."""
+    """Not on two threads: OpenCV's SIFT keeps the cores busy itself, and two at once raise the peak memory."""
     import threading
     import time
 
@@ -43,6 +43,24 @@ def test_the_two_sifts_of_a_pair_run_one_after_the_other(corner_pair, monkeypatc
     extract_pair_async(corner_pair["a"], corner_pair["b"], max_keypoints=500).result()
     (s1, e1, t1), (s2, e2, t2) = sorted(spans)
     assert e1 <= s2 and t1 == t2
+
+
+def test_when_the_first_sift_fails_the_second_image_is_not_sifted(corner_pair, monkeypatch):
+    from llha_cli import extraction
+    from llha_cli.errors import PipelineError
+
+    calls = []
+
+    def failing(*args, **kwargs):
+        calls.append(1)
+        raise PipelineError("a.png: no SIFT keypoints")
+
+    monkeypatch.setattr(extraction, "detect_features", failing)
+    pending = extract_pair_async(corner_pair["a"], corner_pair["b"])
+    for future in pending.futures:
+        with pytest.raises(PipelineError, match="no SIFT keypoints"):
+            future.result()
+    assert calls == [1]
 
 
 def test_an_unreadable_image_fails_both_halves_with_its_error(corner_pair, bad_inputs):

@@ -119,7 +119,7 @@ def match(
     except ValueError as e:
         fail(str(e))
 
-    # Both images are decoded and SIFTed on background threads (from before the command line
+    # Both images are decoded and SIFTed on a background thread (from before the command line
     # was parsed, when main() could read it: prefetch.py); the numpy network loads meanwhile.
     # The torch backend waits for them: bad inputs fail without importing torch.
     def extract():
