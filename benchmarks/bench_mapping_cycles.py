@@ -31,6 +31,7 @@ import shutil
 import sys
 import tempfile
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -55,34 +56,29 @@ from llha_cli.io.colmap import ColmapDatabase  # noqa: E402
 from llha_cli.rotation_cycles import CYCLE_RULES, contradicted_pairs  # noqa: E402
 
 
-def verified_rotations(pairs_dir: Path) -> dict[tuple[str, str], np.ndarray]:
-    """(image1, image2) -> R (3 x 3, image 1 to image 2) of every verified pair result in ``pairs_dir``."""
+class VerifiedPair(NamedTuple):
+    R: np.ndarray  # 3 x 3, image 1 to image 2
+    homography_share: float  # the pair's H_E_inlier_ratio (0 when absent)
+    file: Path  # its result document
+
+
+def verified_pairs(pairs_dir: Path) -> dict[tuple[str, str], VerifiedPair]:
+    """(image1, image2) -> :class:`VerifiedPair` of every verified pair result in ``pairs_dir`` (one read each)."""
     out = {}
     for f in sorted(pairs_dir.glob("*__*.json")):
         d = json.loads(f.read_text())
         if d.get("verified"):
-            out[(d["image1"]["name"], d["image2"]["name"])] = np.asarray(d["pose"]["R"], float)
+            share = (d.get("geometry") or {}).get("H_E_inlier_ratio") or 0.0
+            out[(d["image1"]["name"], d["image2"]["name"])] = VerifiedPair(np.asarray(d["pose"]["R"], float), share, f)
     return out
 
 
-def planar_pairs(pairs_dir: Path, min_share: float) -> set[frozenset]:
-    """The verified pairs of ``pairs_dir`` whose inliers a homography explains at least ``min_share`` of."""
-    out = set()
-    for f in sorted(pairs_dir.glob("*__*.json")):
-        d = json.loads(f.read_text())
-        if d.get("verified") and (d["geometry"].get("H_E_inlier_ratio") or 0) >= min_share:
-            out.add(frozenset((d["image1"]["name"], d["image2"]["name"])))
-    return out
-
-
-def wrong_pair_lines(pairs_dir: Path, wrong: set, gt: dict, dropped: set) -> list[str]:
-    """One line per pair of ``wrong`` (see ``--list-wrong``), the largest GT error first."""
+def wrong_pair_lines(pairs: dict, wrong: set, gt: dict, dropped: set) -> list[str]:
+    """One line per pair of ``wrong`` (see ``--list-wrong``; ``pairs``: :func:`verified_pairs`), the
+    largest GT error first."""
     rows = []
-    for f in sorted(pairs_dir.glob("*__*.json")):
-        d = json.loads(f.read_text())
-        pair = (d["image1"]["name"], d["image2"]["name"])
-        if pair not in wrong:
-            continue
+    for pair in wrong:
+        d = json.loads(pairs[pair].file.read_text())
         inl = np.asarray(d["inliers"], bool)
         m = np.asarray(d["matches"])[inl]
         share = None
@@ -92,7 +88,7 @@ def wrong_pair_lines(pairs_dir: Path, wrong: set, gt: dict, dropped: set) -> lis
             F = fundamental_from_essential(essential_from_pose(R, t), K1, K2)
             kp1, kp2 = np.asarray(d["keypoints1"], float), np.asarray(d["keypoints2"], float)
             share = float(np.mean(sampson_distance(kp1[m[:, 0]], kp2[m[:, 1]], F) < 4)) if len(m) else 0.0
-        err = gt_error_deg(np.asarray(d["pose"]["R"], float), gt, *pair)
+        err = gt_error_deg(pairs[pair].R, gt, *pair)
         g = d["geometry"]
         conf = "-" if d["confidence"] is None else f"{d['confidence']:.2f}"  # weights without a verdict model
         rows.append((err, f"{pair[0]} {pair[1]}: {err:5.1f} deg off, {int(inl.sum())} inliers, H/E "
@@ -183,14 +179,15 @@ def main() -> None:
             work = Path(tmp) / "llha"
             extra = ["--cycle-check", "0", "--seed", str(args.seed)]
             before = bench_mapping.run_llha(scene_dir, names, work, extra, 2, prior=args.prior)
-            rotations = verified_rotations(work / "pairs")
+            pairs = verified_pairs(work / "pairs")
+            rotations = {e: v.R for e, v in pairs.items()}
+            planar = set()
+            if args.exempt_planar is not None:
+                planar = {frozenset(e) for e, v in pairs.items() if v.homography_share >= args.exempt_planar}
             wrong = {e for e in rotations if e[0] in gt and e[1] in gt and gt_error_deg(rotations[e], gt, *e) > 10}
             after = {}
             for rule in args.rules:
-                drop = contradicted_pairs(rotations, args.tolerance, rule)
-                if args.exempt_planar is not None:
-                    planar = planar_pairs(work / "pairs", args.exempt_planar)
-                    drop = [e for e in drop if frozenset(e) not in planar]
+                drop = [e for e in contradicted_pairs(rotations, args.tolerance, rule) if frozenset(e) not in planar]
                 db = work / f"database_{rule}.db"
                 shutil.copy(work / "database.db", db)
                 with ColmapDatabase(db) as cdb:
@@ -199,7 +196,7 @@ def main() -> None:
             listed = []
             if args.list_wrong:
                 first = {frozenset(d) for d in after[args.rules[0]][0]}
-                listed = wrong_pair_lines(work / "pairs", wrong, gt, first)
+                listed = wrong_pair_lines(pairs, wrong, gt, first)
         err0 = (before.get("gt") or {}).get("rot_err_median_deg")
         lines = [
             f"{name:32s} seed {args.seed}: verified pairs {len(rotations)}, {len(wrong)} > 10 deg off GT",

@@ -164,8 +164,7 @@ class ColmapDatabase:
                 t: [r[1] for r in self.db.execute(f"PRAGMA table_info({t})")]
                 for t in ("cameras", "images", "descriptors", "two_view_geometries")
             }
-            q = "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = ?"
-            self._has_unlinked = self.db.execute(q, (UNLINKED_TABLE,)).fetchone() is not None  # set_unlinked's table
+            self._has_unlinked = UNLINKED_TABLE in tables  # set_unlinked's table (the schema does not make it)
         except sqlite3.DatabaseError as e:
             raise ColmapDatabaseError(f"{self.path}: not a usable COLMAP database ({e})") from None
         self.replaced: list[tuple[str, int]] = []  # (image name, its match lists dropped) for images re-keypointed
