@@ -90,6 +90,11 @@ PROFILES: dict[str, LLHAConfig] = {
     "cpu": LLHAConfig(
         **_SHALLOW, channels=64, bottleneck=32, clusters=64, oa_filters=2, ha_squeeze=8, side_info="ratio+mutual"
     ),  # fmt: skip
+    # The cpu profile's depth at the paper's width (566,739 parameters, about 1.6x the cpu profile's
+    # training step): issue 20's "profile between cpu and paper", trained from scratch (model card, run 30).
+    "wide": LLHAConfig(
+        **_SHALLOW, channels=128, bottleneck=64, clusters=64, oa_filters=2, ha_squeeze=16, side_info="ratio+mutual"
+    ),  # fmt: skip
     # Half the cpu profile's width (about 2x faster at 4000 matches): for the many pairs of a
     # mapping batch; trained by distilling a cpu checkpoint (``llha train --teacher``).
     "fast": LLHAConfig(

@@ -110,7 +110,7 @@ DEFAULT_COLMAP_CAMERA_MODEL = "radial"
 SELF_CALIBRATION_PAIRS = 8
 MIN_MATCHES = 8
 NN_SEARCHES = ("exact", "approximate")  # llha_cli.features / llha_cli.nn_index
-PROFILE_NAMES = ("paper", "cpu", "fast", "tiny")  # llha_cli.model.PROFILES, by name
+PROFILE_NAMES = ("paper", "cpu", "wide", "fast", "tiny")  # llha_cli.model.PROFILES, by name
 DEFAULT_MAX_LINES = 500  # match lines in a drawing (llha match --draw-max-lines)
 UNCALIBRATED_MODELS = ("auto", "prior", "shared-focal", "fundamental")  # Matcher(uncalibrated=...)
 UNCALIBRATED_DEFAULT = "shared-focal"  # what ``auto`` fits: benchmarks/bench_no_intrinsics.py, see the README
