@@ -378,7 +378,7 @@ def run_batch(
     task = (
         PairTask("register", model=register, threshold_px=register_threshold_px)
         if register
-        else PairTask("match", K1, K2)
+        else PairTask("match", K1, K2, database_inliers=colmap_db.inlier_source if colmap_db is not None else "pose")
     )
     run_engine = get_engine(engine)
     names = unique_result_names(pairs)
@@ -482,7 +482,9 @@ def _record(
         try:
             doc = result_document(outcome.result)
             if colmap_db is not None:  # first: a pair the database refuses leaves no result file to resume from
-                colmap_db.add_result(outcome.result, pair.name1, pair.name2, *outcome.descriptors)
+                colmap_db.add_result(
+                    outcome.result, pair.name1, pair.name2, *outcome.descriptors, inliers=outcome.database_inliers
+                )
             write_json(out_dir / name, doc)
             report.ok += 1
             return summary_line(pair, name, doc), doc

@@ -86,6 +86,11 @@ MIN_MAPPING_INLIERS = 15  # a verified pair links two images of the scene graph 
 # pair's when fewer than MIN_MAPPING_INLIERS are), so the mapper triangulates the surest matches
 # (io.colmap.database_inliers; measured with several mapper seeds: README, mapping, 0.11)
 MAPPING_INLIER_LOGIT = 2.0
+# Where a pair's database inliers come from (llha_cli.io.colmap.ColmapDatabase's inlier_source): "pose",
+# the pose's E inliers; "fundamental", a fundamental matrix fitted to the network-kept matches, which needs
+# no focal length (COLMAP's own verification of cameras without a focal prior; README, mapping, 0.29)
+COLMAP_INLIER_SOURCES = ("pose", "fundamental")
+MAPPING_DATABASE_INLIERS = "pose"
 # --colmap-db verifies a pair only with at least this many pose inliers, on top of the learned verdict:
 # at 8000 keypoints the verdict (fitted at 2000) verified 10.4% of a pooled run's cross-scene pairs, 30
 # inliers with it 0.00% (98.2% of the correct pairs kept: benchmarks/mapping_verdict_0.12.txt); the GT

@@ -9,6 +9,7 @@ import shutil
 import sqlite3
 import subprocess
 import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -74,6 +75,15 @@ def test_unrelated_photos_are_not_verified(run_cli, leuven, tmp_path):
 def test_out_of_range_options_are_one_line_errors(run_cli, leuven, option, value, needle):
     a, b, K = leuven
     _one_line_error(run_cli("match", a, b, "--K", K, option, value), needle)
+
+
+def test_an_unknown_colmap_inlier_source_is_one_line(run_cli, leuven, tmp_path):
+    a, b, K = leuven
+    out = tmp_path / "out"
+    proc = run_cli("batch", str(Path(a).parent), "--out-dir", out, "--colmap-db", tmp_path / "db.db",
+                   "--colmap-inliers", "essential")  # fmt: skip
+    _one_line_error(proc, "--colmap-inliers 'essential'", "fundamental")
+    assert not (tmp_path / "db.db").exists() and not out.exists()
 
 
 def test_stdout_on_a_full_disk_is_one_line(leuven):

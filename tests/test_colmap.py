@@ -15,6 +15,7 @@ from llha_cli.io.colmap import (
     colmap_camera_params,
     colmap_pair_id,
     database_inliers,
+    fundamental_inliers,
 )
 
 pytestmark = pytest.mark.usefixtures("single_thread_torch")
@@ -95,6 +96,51 @@ def test_the_database_gets_the_strong_inliers_and_every_match(corner_result, tmp
     assert con.execute("SELECT rows FROM two_view_geometries").fetchone()[0] == want.sum()
     assert con.execute("SELECT rows FROM matches").fetchone()[0] == corner_result.num_matches
     con.close()
+
+
+def _two_view_matches(n_true=200, n_false=100, seed=0):
+    """A result-like pair: ``n_true`` projections of random 3-D points into two cameras (f = 500),
+    then ``n_false`` random pixel pairs; every match network-kept, the "pose" inliers the first 20."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(seed)
+    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    X = np.c_[rng.uniform(-2, 2, (n_true, 2)), rng.uniform(4, 8, n_true)]
+    a = np.radians(10)
+    R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    x1 = X @ K.T
+    x2 = (X @ R.T + [-1.0, 0.1, 0.2]) @ K.T
+    kp1 = np.r_[x1[:, :2] / x1[:, 2:], rng.uniform(0, [640, 480], (n_false, 2))]
+    kp2 = np.r_[x2[:, :2] / x2[:, 2:], rng.uniform(0, [640, 480], (n_false, 2))]
+    m = np.repeat(np.arange(n_true + n_false)[:, None], 2, 1)
+    inliers = np.zeros(len(m), bool)
+    inliers[:20] = True
+    return SimpleNamespace(keypoints1=kp1, keypoints2=kp2, matches=m, scores=rng.normal(3, 1, len(m)),
+                           network_inliers=np.ones(len(m), bool), inliers=inliers)  # fmt: skip
+
+
+def test_fundamental_inliers_are_the_matches_on_the_epipolar_geometry():
+    r = _two_view_matches()
+    got = fundamental_inliers(r, 1.0, seed=0)
+    assert got[:200].mean() > 0.95 and got[200:].mean() < 0.05  # whatever the pose's (20) inliers were
+    assert np.array_equal(got, fundamental_inliers(r, 1.0, seed=0))  # seeded: the same every run
+    r.network_inliers[:100] = False  # only network-kept matches can be inliers
+    assert not fundamental_inliers(r, 1.0)[:100].any()
+    r.network_inliers[:] = False
+    r.network_inliers[:5] = True  # too few to fit: the pose's inliers
+    assert np.array_equal(fundamental_inliers(r, 1.0), r.inliers)
+
+
+def test_the_database_can_take_the_fundamental_inliers(corner_result, tmp_path):
+    want = database_inliers(fundamental_inliers(corner_result, 1.0, seed=3), corner_result.scores, 2.0)
+    with ColmapDatabase(tmp_path / "db.db", inlier_min_logit=2.0, inlier_source="fundamental", seed=3) as db:
+        db.add_result(corner_result, "a.png", "b.png")
+    con = sqlite3.connect(tmp_path / "db.db")
+    rows, blob = con.execute("SELECT rows, data FROM two_view_geometries").fetchone()
+    con.close()
+    np.testing.assert_array_equal(np.frombuffer(blob, np.uint32).reshape(rows, 2), corner_result.matches[want])
+    with pytest.raises(ValueError, match="inlier_source"):
+        ColmapDatabase(tmp_path / "other.db", inlier_source="essential")
 
 
 def test_colmap_database_reads_in_pycolmap(corner_result, tmp_path):

@@ -8,10 +8,12 @@ from typing import Annotated, Optional
 import typer
 
 from ..defaults import (
+    COLMAP_INLIER_SOURCES,
     DEFAULT_COLMAP_CAMERA_MODEL,
     DEFAULT_REGISTER_THRESHOLD_PX,
     ENGINES,
     MAPPING_CYCLE_TOLERANCE_DEG,
+    MAPPING_DATABASE_INLIERS,
     MAPPING_INLIER_LOGIT,
     MAPPING_MAX_KEYPOINTS,
     MIN_MAPPING_INLIERS,
@@ -127,6 +129,12 @@ def batch(
         help="--colmap-db: the two-view inliers written are the pose inliers whose network logit is above this "
         f"(all of a pair's when fewer than {MIN_MAPPING_INLIERS} are; -inf: every inlier). Result files keep all.",
     ),
+    colmap_inliers: str = typer.Option(
+        MAPPING_DATABASE_INLIERS,
+        "--colmap-inliers",
+        help="--colmap-db: where the two-view inliers written come from: fundamental (a fundamental matrix fitted "
+        "to the network-kept matches at the RANSAC threshold: no focal length needed) or pose (the pose's E).",
+    ),
     self_calibrate: bool = typer.Option(
         True,
         "--self-calibrate/--no-self-calibrate",
@@ -166,6 +174,8 @@ def batch(
         common.fail("--colmap-db takes relative poses: not with --register")
     register_threshold = o.transform_threshold(transform_threshold, register_threshold)
     o.check_colmap_camera(colmap_camera)
+    if colmap_inliers not in COLMAP_INLIER_SOURCES:
+        common.fail(f"--colmap-inliers {colmap_inliers!r}: choose from {', '.join(COLMAP_INLIER_SOURCES)}")
     if colmap_inlier_logit != colmap_inlier_logit:  # NaN
         common.fail("--colmap-inlier-logit nan: give a number (-inf: every inlier)")
     if not (cycle_check >= 0 and cycle_check < 180):
@@ -211,7 +221,9 @@ def batch(
             common.err().print(
                 escape(f"ray: {'local cluster' if address is None else address}, {cpus} CPUs"), highlight=False
             )
-    db = common.open_colmap(colmap_db, colmap_camera, colmap_inlier_logit)
+    db = common.open_colmap(
+        colmap_db, colmap_camera, colmap_inlier_logit, colmap_inliers, config.inlier_threshold_px, config.seed
+    )
     if colmap_db is not None and not quiet:
         n_images = len({p.path1 for p in pairs} | {p.path2 for p in pairs})
         n_all = n_images * (n_images - 1) // 2
@@ -228,7 +240,7 @@ def batch(
                 + (f", at most {config.ransac_iterations} RANSAC iterations" if config.ransac_iterations else "")
                 + (f", verified from {config.min_verified_inliers} inliers" if config.min_verified_inliers else "")
                 + f", without intrinsics: {config.uncalibrated}, cameras without distortion: {colmap_camera}"
-                + f", inliers written above logit {colmap_inlier_logit:g}"
+                + f", {colmap_inliers} inliers written above logit {colmap_inlier_logit:g}"
             ),
             highlight=False,
             soft_wrap=True,

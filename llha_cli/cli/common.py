@@ -191,14 +191,19 @@ def write_stdout(text: str) -> None:
 
 
 def open_colmap(
-    path: Optional[Path], camera_model: str = DEFAULT_COLMAP_CAMERA_MODEL, inlier_min_logit: Optional[float] = None
+    path: Optional[Path],
+    camera_model: str = DEFAULT_COLMAP_CAMERA_MODEL,
+    inlier_min_logit: Optional[float] = None,
+    inlier_source: str = "pose",
+    fundamental_threshold_px: float = 1.0,
+    seed: int = 0,
 ):
     if path is None:
         return None
     from ..io.colmap import ColmapDatabase
 
     try:
-        return ColmapDatabase(path, camera_model, inlier_min_logit)
+        return ColmapDatabase(path, camera_model, inlier_min_logit, inlier_source, fundamental_threshold_px, seed)
     except OSError as e:
         fail(str(e))
 

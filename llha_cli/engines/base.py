@@ -45,6 +45,9 @@ class PairTask:
     K2: Intrinsics | None = None
     model: str = "homography"
     threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX
+    # a COLMAP database's inlier source (llha_cli.defaults.COLMAP_INLIER_SOURCES): "fundamental" fits the
+    # fundamental matrix of each verified pair where the pair ran, in parallel, for PairOutcome.database_inliers
+    database_inliers: str = "pose"
 
     def settings(self, matcher: Matcher) -> dict:
         """The ``settings`` a result of this task records (what resume compares)."""
@@ -67,6 +70,7 @@ class PairOutcome:
     result: MatchResult | None = None
     reason: str | None = None
     descriptors: tuple[np.ndarray, np.ndarray] | None = None
+    database_inliers: np.ndarray | None = None  # M bool: the task's "fundamental" inliers for the database
 
 
 @dataclass
@@ -102,8 +106,17 @@ def run_pair(
         result = task.run(matcher, pair, f1, f2)
     except PAIR_ERRORS as e:
         return PairOutcome(index, reason=first_line(e))
+    inliers = None
+    if task.database_inliers == "fundamental" and isinstance(result, MatchResult) and result.verified:
+        from ..io.colmap import fundamental_inliers
+
+        cfg = matcher.config
+        inliers = fundamental_inliers(result, cfg.inlier_threshold_px, cfg.seed, cfg.ransac_iterations)
     return PairOutcome(
-        index, result, descriptors=(f1.descriptor_bytes(), f2.descriptor_bytes()) if want_descriptors else None
+        index,
+        result,
+        descriptors=(f1.descriptor_bytes(), f2.descriptor_bytes()) if want_descriptors else None,
+        database_inliers=inliers,
     )
 
 

@@ -8,7 +8,13 @@ from pathlib import Path
 import numpy as np
 
 from ..camera import COLMAP_MODELS, Intrinsics
-from ..defaults import COLMAP_CAMERA_MODELS, COLMAP_PIXEL_SHIFT, DEFAULT_COLMAP_CAMERA_MODEL, MIN_MAPPING_INLIERS
+from ..defaults import (
+    COLMAP_CAMERA_MODELS,
+    COLMAP_INLIER_SOURCES,
+    COLMAP_PIXEL_SHIFT,
+    DEFAULT_COLMAP_CAMERA_MODEL,
+    MIN_MAPPING_INLIERS,
+)
 from ..errors import LlhaError
 from ..geometry import fundamental_from_essential
 
@@ -140,12 +146,23 @@ class ColmapDatabase:
     """
 
     def __init__(
-        self, path: str | Path, camera_model: str = DEFAULT_COLMAP_CAMERA_MODEL, inlier_min_logit: float | None = None
+        self,
+        path: str | Path,
+        camera_model: str = DEFAULT_COLMAP_CAMERA_MODEL,
+        inlier_min_logit: float | None = None,
+        inlier_source: str = "pose",
+        fundamental_threshold_px: float = 1.0,
+        seed: int = 0,
     ):
         check_camera_model(camera_model)
+        if inlier_source not in COLMAP_INLIER_SOURCES:
+            raise ValueError(f"inlier_source {inlier_source!r}: choose from {', '.join(COLMAP_INLIER_SOURCES)}")
         self.path = Path(path)
         self.camera_model = camera_model
-        self.inlier_min_logit = inlier_min_logit  # database_inliers: which pose inliers the mapper gets
+        self.inlier_min_logit = inlier_min_logit  # database_inliers: which inliers the mapper gets
+        self.inlier_source = inlier_source  # ... and where they come from (COLMAP_INLIER_SOURCES)
+        self.fundamental_threshold_px = fundamental_threshold_px  # inlier_source "fundamental": Sampson, pixels
+        self.seed = seed  # ... its RANSAC seed
         check_sqlite_file(self.path)
         try:
             self.db = sqlite3.connect(str(self.path))
@@ -401,9 +418,12 @@ class ColmapDatabase:
         name2: str,
         descriptors1: np.ndarray | None = None,
         descriptors2: np.ndarray | None = None,
+        inliers: np.ndarray | None = None,
     ) -> tuple[int, int]:
         """Images (by name), keypoints, raw matches and the two-view geometry of one
-        :class:`~llha_cli.pipeline.MatchResult`; committed. Returns the two image ids."""
+        :class:`~llha_cli.pipeline.MatchResult`; committed. Returns the two image ids.
+        ``inliers``: the pair's inliers from :attr:`inlier_source` when already computed (M bool;
+        a batch fits them where the pair ran), before the logit cut."""
         try:
             id1 = self.image_id(name1, result.intrinsics1, *result.image_size1)
             id2 = self.image_id(name2, result.intrinsics2, *result.image_size2)
@@ -416,7 +436,11 @@ class ColmapDatabase:
             # an unverified pair keeps its raw matches but no inlier matches, as COLMAP stores a pair
             # that fails its own verification: the mapper does not build on it
             if getattr(result, "verified", True):
-                inliers = database_inliers(result.inliers, result.scores, self.inlier_min_logit)
+                if inliers is None:
+                    inliers = result.inliers
+                    if self.inlier_source == "fundamental":
+                        inliers = fundamental_inliers(result, self.fundamental_threshold_px, self.seed)
+                inliers = database_inliers(inliers, result.scores, self.inlier_min_logit)
             else:
                 inliers = np.zeros(len(result.matches), bool)
             self.add_pair(id1, id2, result.matches, inliers, result.E, F, result.R, result.t, config)
@@ -437,6 +461,28 @@ def _same_camera(row, model: int, width: int, height: int, params: np.ndarray) -
         return False
     old = np.frombuffer(blob, np.float64)
     return old.shape == params.shape and bool(np.allclose(old, params, rtol=1e-9, atol=1e-9))
+
+
+def fundamental_inliers(
+    result, threshold_px: float, seed: int = 0, max_iterations: int | None = None, fallback: np.ndarray | None = None
+) -> np.ndarray:
+    """The matches (M bool) of a pair ``result`` (a :class:`~llha_cli.scoring.PairResult`) within
+    ``threshold_px`` (Sampson) of a fundamental matrix fitted to its network-kept matches (PoseLib,
+    PROSAC by score, at most ``max_iterations``): inliers that do not depend on the focal length the
+    pose assumed. ``fallback`` (default: ``result.inliers``) when the fit fails."""
+    from ..robust import fundamental_matrix
+
+    kept = np.flatnonzero(np.asarray(result.network_inliers, bool))
+    m = np.asarray(result.matches)[kept]
+    pts1 = np.asarray(result.keypoints1, np.float64)[m[:, 0]]
+    pts2 = np.asarray(result.keypoints2, np.float64)[m[:, 1]]
+    scores = np.asarray(result.scores, np.float64)[kept]
+    fit = fundamental_matrix(pts1, pts2, threshold_px, seed, scores=scores, max_iterations=max_iterations)
+    if fit is None:
+        return np.asarray(result.inliers if fallback is None else fallback, bool)
+    out = np.zeros(len(result.matches), bool)
+    out[kept[fit[1]]] = True
+    return out
 
 
 def database_inliers(inliers: np.ndarray, logits: np.ndarray, min_logit: float | None) -> np.ndarray:
