@@ -6,7 +6,7 @@ of a rule stricter than the rotation-cycle check), against the ground truth.
 
 Per scene: ``llha batch --colmap-db --cycle-check 0`` with the mapping defaults otherwise (no focal prior;
 ``bench_mapping.run_llha``), then one absolute rotation per image from the verified pairs' relative rotations
-(chained along a spanning tree of the pairs the cycle check keeps, most inliers first, then iteratively
+(chained along a spanning tree grown through the pairs the cycle check keeps, most inliers first, then iteratively
 reweighted least squares on the rotations' log, a Cauchy weight at 2 deg), and the incremental mapper on copies
 of the database with the pairs taken out that each rule names: ``votes`` (the batch's cycle check,
 ``contradicted_pairs`` at 5 deg) and ``averaged`` (every pair whose rotation is more than ``--residual`` deg off
@@ -40,34 +40,24 @@ Pair = tuple[str, str]
 
 
 def chained_rotations(relative: dict[Pair, np.ndarray], order: list[Pair]) -> dict[str, np.ndarray]:
-    """Absolute rotations (world to camera, ``R_ab = R_b R_a^T``) chained along the spanning tree
-    that the pairs in ``order`` (best first) build; each part of the graph starts at the identity."""
-    names = sorted({n for p in relative for n in p})
-    parent = {n: n for n in names}
-
-    def root(n: str) -> str:
-        while parent[n] != n:
-            parent[n] = parent[parent[n]]
-            n = parent[n]
-        return n
-
-    links: dict[str, list[tuple[str, np.ndarray]]] = {n: [] for n in names}
-    for a, b in order:
-        if root(a) != root(b):
-            parent[root(a)] = root(b)
-            links[a].append((b, relative[(a, b)]))
-            links[b].append((a, relative[(a, b)].T))
+    """Absolute rotations (world to camera, ``R_ab = R_b R_a^T``) chained along a spanning tree grown
+    from the first pair of ``order`` (best first), each step the first pair that reaches a new image;
+    each part of the graph starts at the identity."""
     out: dict[str, np.ndarray] = {}
-    for start in names:
-        if start in out:
-            continue
-        out[start], stack = np.eye(3), [start]
-        while stack:
-            i = stack.pop()
-            for j, R_ij in links[i]:
-                if j not in out:
-                    out[j] = R_ij @ out[i]
-                    stack.append(j)
+    while len(out) < len({n for p in relative for n in p}):
+        grown = False
+        for a, b in order:
+            if (a in out) != (b in out):
+                if a in out:
+                    out[b] = relative[(a, b)] @ out[a]
+                else:
+                    out[a] = relative[(a, b)].T @ out[b]
+                grown = True
+                break
+        if not grown:  # a new part: its first pair in ``order`` starts it
+            a, b = next(p for p in order if p[0] not in out)
+            out[a] = np.eye(3)
+            out[b] = relative[(a, b)] @ out[a]
     return out
 
 
