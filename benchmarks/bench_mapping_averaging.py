@@ -32,6 +32,7 @@ import bench_mapping  # noqa: E402
 from bench_mapping_cycles import gt_error_deg, map_database, verified_pairs  # noqa: E402
 
 from llha_cli.data.sfm import scene_images  # noqa: E402
+from llha_cli.defaults import MAPPING_CYCLE_TOLERANCE_DEG  # noqa: E402
 from llha_cli.geometry import rotation_angle_deg  # noqa: E402
 from llha_cli.io.colmap import ColmapDatabase  # noqa: E402
 from llha_cli.rotation_cycles import contradicted_pairs  # noqa: E402
@@ -102,7 +103,7 @@ def main() -> None:
             pairs = verified_pairs(work / "pairs")
             relative = {e: v.R for e, v in pairs.items()}
             inliers = {e: int(np.sum(json.loads(v.file.read_text())["inliers"])) for e, v in pairs.items()}
-            votes = contradicted_pairs(relative, 5.0)
+            votes = contradicted_pairs(relative, MAPPING_CYCLE_TOLERANCE_DEG)
             voted = set(votes)
             order = sorted(relative, key=lambda e: (e in voted, -inliers[e]))
             R = averaged_rotations(relative, chained_rotations(relative, order))

@@ -310,6 +310,7 @@ class BatchReport:
     unverified: list[str] = field(default_factory=list)  # "name1 / name2" of ok pairs that failed verification
     recomputed: int = 0  # result files found but made with other settings
     readded: int = 0  # results recomputed because the COLMAP database lacked them
+    rewritten: int = 0  # ... because its inliers were written with other inlier settings
     failures: list[str] = field(default_factory=list)
     seconds: float = 0.0
     summary_path: Path | None = None
@@ -378,7 +379,7 @@ def run_batch(
     task = (
         PairTask("register", model=register, threshold_px=register_threshold_px)
         if register
-        else PairTask("match", K1, K2, database_inliers=colmap_db.inlier_source if colmap_db is not None else "pose")
+        else PairTask("match", K1, K2, database_inlier_source=getattr(colmap_db, "inlier_source", "pose"))
     )
     run_engine = get_engine(engine)
     names = unique_result_names(pairs)
@@ -467,6 +468,8 @@ def _reusable_results(matcher, pairs, names, task, out_dir: Path, colmap_db, rep
             report.recomputed += 1  # made with other options, weights or intrinsics
         elif colmap_db is not None and not colmap_db.has_pair(pairs[i].name1, pairs[i].name2):
             report.readded += 1  # the database lacks it (a new database, or a run cut short)
+        elif colmap_db is not None and colmap_db.inlier_settings_changed:
+            report.rewritten += 1  # its database row holds the inliers of other --colmap-inliers / -logit settings
         else:
             done[i] = doc
     return done

@@ -90,8 +90,8 @@ PROFILES: dict[str, LLHAConfig] = {
     "cpu": LLHAConfig(
         **_SHALLOW, channels=64, bottleneck=32, clusters=64, oa_filters=2, ha_squeeze=8, side_info="ratio+mutual"
     ),  # fmt: skip
-    # The cpu profile's depth at the paper's width (566,739 parameters, about 1.6x the cpu profile's
-    # training step): issue 20's "profile between cpu and paper", trained from scratch (model card, run 30).
+    # The cpu profile's depth at the paper's width (566,739 parameters; its forward 1.7x the cpu profile's at
+    # N = 2000, benchmarks/model_wide_0.29.txt): issue 20's "profile between cpu and paper" (model card, run 30).
     "wide": LLHAConfig(
         **_SHALLOW, channels=128, bottleneck=64, clusters=64, oa_filters=2, ha_squeeze=16, side_info="ratio+mutual"
     ),  # fmt: skip

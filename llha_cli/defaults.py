@@ -82,7 +82,7 @@ def mapping_pairing_text() -> str:
 
 
 MIN_MAPPING_INLIERS = 15  # a verified pair links two images of the scene graph (COLMAP's min_num_inliers)
-# The two-view inliers --colmap-db writes: the pose inliers whose network logit is above this (all of a
+# The two-view inliers --colmap-db writes: those of MAPPING_DATABASE_INLIERS whose network logit is above this (all of a
 # pair's when fewer than MIN_MAPPING_INLIERS are), so the mapper triangulates the surest matches
 # (io.colmap.database_inliers; measured with several mapper seeds: README, mapping, 0.11)
 MAPPING_INLIER_LOGIT = 2.0

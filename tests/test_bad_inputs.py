@@ -9,7 +9,6 @@ import shutil
 import sqlite3
 import subprocess
 import sys
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -80,7 +79,7 @@ def test_out_of_range_options_are_one_line_errors(run_cli, leuven, option, value
 def test_an_unknown_colmap_inlier_source_is_one_line(run_cli, leuven, tmp_path):
     a, b, K = leuven
     out = tmp_path / "out"
-    proc = run_cli("batch", str(Path(a).parent), "--out-dir", out, "--colmap-db", tmp_path / "db.db",
+    proc = run_cli("batch", a.parent, "--out-dir", out, "--colmap-db", tmp_path / "db.db",
                    "--colmap-inliers", "essential")  # fmt: skip
     _one_line_error(proc, "--colmap-inliers 'essential'", "fundamental")
     assert not (tmp_path / "db.db").exists() and not out.exists()

@@ -100,38 +100,48 @@ def test_rootsift_descriptors_reach_the_database_in_colmaps_scale(run_cli, five_
     np.testing.assert_allclose(np.linalg.norm(desc / 512, axis=1), 1.0, atol=0.05)  # unit L2 norm
 
 
-def test_the_database_takes_fundamental_inliers_fitted_where_the_pair_ran(run_cli, example_dir, tmp_path):
+def test_the_database_takes_fundamental_inliers_and_a_resume_rewrites_them(run_cli, example_dir, tmp_path):
     from types import SimpleNamespace
 
     import numpy as np
 
-    from llha_cli.io.colmap import colmap_pair_id, fundamental_inliers
+    from llha_cli.io.colmap import colmap_pair_id, pair_inliers
 
     folder, out, db = tmp_path / "photos", tmp_path / "out", tmp_path / "db.db"
     folder.mkdir()
     for name in ("leuvenA.jpg", "leuvenB.jpg"):
         (folder / name).symlink_to(example_dir / name)
-    proc = run_cli("batch", folder, "--out-dir", out, "--K", example_dir / "K.txt", "--max-keypoints", 2000, "-q",
-                   "--colmap-db", db, "--colmap-inliers", "fundamental", "--colmap-inlier-logit", "-inf")  # fmt: skip
-    assert proc.returncode == 0, proc.stderr
+    args = ("batch", folder, "--out-dir", out, "--K", example_dir / "K.txt", "--max-keypoints", 2000,
+            "--colmap-db", db, "--colmap-inlier-logit", "-inf")  # fmt: skip
+
+    def stored() -> np.ndarray:
+        con = sqlite3.connect(db)
+        ids = dict(con.execute("SELECT name, image_id FROM images"))
+        i1, i2 = ids["leuvenA.jpg"], ids["leuvenB.jpg"]
+        rows, data = con.execute(
+            "SELECT rows, data FROM two_view_geometries WHERE pair_id = ?", (colmap_pair_id(i1, i2),)
+        ).fetchone()
+        con.close()
+        got = np.frombuffer(data, np.uint32).reshape(rows, 2)
+        return got if i1 < i2 else got[:, ::-1]
+
+    first = run_cli(*args, "-q")
+    assert first.returncode == 0, first.stderr
     (line,) = (out / "summary.jsonl").read_text().splitlines()
     doc = json.loads((out / json.loads(line)["result"]).read_text())
     assert doc["verified"]
     r = SimpleNamespace(**{k: np.asarray(doc[k]) for k in ("keypoints1", "keypoints2", "matches", "scores")},
                         network_inliers=np.asarray(doc["network_inliers"], bool),
-                        inliers=np.asarray(doc["inliers"], bool))  # fmt: skip
-    s = doc["settings"]
-    want = r.matches[fundamental_inliers(r, s["ransac_threshold_px"], s["seed"], s["ransac_iterations"])]
-    con = sqlite3.connect(db)
-    ids = dict(con.execute("SELECT name, image_id FROM images"))
-    i1, i2 = ids["leuvenA.jpg"], ids["leuvenB.jpg"]
-    rows, data = con.execute(
-        "SELECT rows, data FROM two_view_geometries WHERE pair_id = ?", (colmap_pair_id(i1, i2),)
-    ).fetchone()
-    con.close()
-    got = np.frombuffer(data, np.uint32).reshape(rows, 2)
-    np.testing.assert_array_equal(got if i1 < i2 else got[:, ::-1], want)
-    assert len(want) != r.inliers.sum()  # the fundamental matrix's, not the pose's
+                        inliers=np.asarray(doc["inliers"], bool), settings=doc["settings"])  # fmt: skip
+    np.testing.assert_array_equal(stored(), r.matches[r.inliers])  # the default: the pose's
+    again = run_cli(*args, "--resume", "--colmap-inliers", "fundamental")
+    assert again.returncode == 0, again.stderr
+    assert "1 finished pair(s) of" in again.stderr and "other --colmap-inliers" in again.stderr, again.stderr
+    want = pair_inliers(r, "fundamental")
+    assert want.sum() != r.inliers.sum()
+    np.testing.assert_array_equal(stored(), r.matches[want])
+    same = run_cli(*args, "--resume", "--colmap-inliers", "fundamental")  # the same settings: nothing rewritten
+    assert same.returncode == 0 and "other --colmap-inliers" not in same.stderr, same.stderr
 
 
 def test_resume_into_a_new_database_fills_it(run_cli, five_pairs, tmp_path, test_weights):

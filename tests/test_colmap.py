@@ -16,6 +16,7 @@ from llha_cli.io.colmap import (
     colmap_pair_id,
     database_inliers,
     fundamental_inliers,
+    pair_inliers,
 )
 
 pytestmark = pytest.mark.usefixtures("single_thread_torch")
@@ -132,15 +133,40 @@ def test_fundamental_inliers_are_the_matches_on_the_epipolar_geometry():
 
 
 def test_the_database_can_take_the_fundamental_inliers(corner_result, tmp_path):
-    want = database_inliers(fundamental_inliers(corner_result, 1.0, seed=3), corner_result.scores, 2.0)
-    with ColmapDatabase(tmp_path / "db.db", inlier_min_logit=2.0, inlier_source="fundamental", seed=3) as db:
+    want = database_inliers(pair_inliers(corner_result, "fundamental"), corner_result.scores, 2.0)
+    assert not np.array_equal(want, database_inliers(corner_result.inliers, corner_result.scores, 2.0))
+    with ColmapDatabase(tmp_path / "db.db", inlier_min_logit=2.0, inlier_source="fundamental") as db:
+        assert db.written_inlier_settings is None and not db.inlier_settings_changed  # a new database
         db.add_result(corner_result, "a.png", "b.png")
     con = sqlite3.connect(tmp_path / "db.db")
     rows, blob = con.execute("SELECT rows, data FROM two_view_geometries").fetchone()
     con.close()
     np.testing.assert_array_equal(np.frombuffer(blob, np.uint32).reshape(rows, 2), corner_result.matches[want])
+    # the database remembers how its inliers were written: other settings are a change, the same are not
+    with ColmapDatabase(tmp_path / "db.db", inlier_min_logit=2.0, inlier_source="fundamental") as db:
+        assert db.written_inlier_settings == {"source": "fundamental", "min_logit": 2.0}
+        assert not db.inlier_settings_changed
+    with ColmapDatabase(tmp_path / "db.db", inlier_min_logit=2.0) as db:
+        assert db.inlier_settings_changed
     with pytest.raises(ValueError, match="inlier_source"):
         ColmapDatabase(tmp_path / "other.db", inlier_source="essential")
+
+
+def test_pairs_fit_their_database_inliers_where_they_run(corner_pair, test_weights):
+    import pickle
+
+    from llha_cli.engines.base import PairSpec, PairTask, run_pair
+    from llha_cli.extraction import extract_pair
+
+    matcher = Matcher(test_weights, keep_logit=-1e9, max_keypoints=1000, min_verified_inliers=0)
+    f1, f2 = extract_pair(corner_pair["a"], corner_pair["b"], **matcher.config.extraction)
+    pair = PairSpec("a.png", "b.png", corner_pair["a"], corner_pair["b"])
+    task = pickle.loads(pickle.dumps(PairTask("match", database_inlier_source="fundamental")))  # to a process
+    outcome = pickle.loads(pickle.dumps(run_pair(matcher, task, 0, pair, f1, f2, False)))  # and back
+    if not outcome.result.verified:
+        pytest.skip("the untrained test network's pair is not verified")
+    np.testing.assert_array_equal(outcome.database_inliers, pair_inliers(outcome.result, "fundamental"))
+    assert run_pair(matcher, PairTask("match"), 0, pair, f1, f2, False).database_inliers is None  # "pose": nothing
 
 
 def test_colmap_database_reads_in_pycolmap(corner_result, tmp_path):

@@ -17,6 +17,11 @@ def test_paper_profile_parameter_count():
     assert n == 3_944_786  # stated in the README
 
 
+def test_cpu_and_wide_profile_parameter_counts():
+    assert count_parameters(build_model("cpu")) == 170_323  # the README's profile table
+    assert count_parameters(build_model("wide")) == 566_739
+
+
 def test_ha_attention_scalars_start_at_one():
     ha = HA(64, LLHAConfig())
     assert ha.a1.item() == 1.0 and ha.a2.item() == 1.0

@@ -126,14 +126,16 @@ def batch(
     colmap_inlier_logit: float = typer.Option(
         MAPPING_INLIER_LOGIT,
         "--colmap-inlier-logit",
-        help="--colmap-db: the two-view inliers written are the pose inliers whose network logit is above this "
+        help="--colmap-db: the two-view inliers written are those of --colmap-inliers whose network logit is "
+        "above this "
         f"(all of a pair's when fewer than {MIN_MAPPING_INLIERS} are; -inf: every inlier). Result files keep all.",
     ),
     colmap_inliers: str = typer.Option(
         MAPPING_DATABASE_INLIERS,
         "--colmap-inliers",
-        help="--colmap-db: where the two-view inliers written come from: fundamental (a fundamental matrix fitted "
-        "to the network-kept matches at the RANSAC threshold: no focal length needed) or pose (the pose's E).",
+        help="--colmap-db: where the two-view inliers written come from: pose (the pose's E) or fundamental (a "
+        "fundamental matrix fitted to the network-kept matches at the RANSAC threshold: no focal length needed). "
+        "The geometry written is the pose's either way.",
     ),
     self_calibrate: bool = typer.Option(
         True,
@@ -221,9 +223,7 @@ def batch(
             common.err().print(
                 escape(f"ray: {'local cluster' if address is None else address}, {cpus} CPUs"), highlight=False
             )
-    db = common.open_colmap(
-        colmap_db, colmap_camera, colmap_inlier_logit, colmap_inliers, config.inlier_threshold_px, config.seed
-    )
+    db = common.open_colmap(colmap_db, colmap_camera, colmap_inlier_logit, colmap_inliers)
     if colmap_db is not None and not quiet:
         n_images = len({p.path1 for p in pairs} | {p.path2 for p in pairs})
         n_all = n_images * (n_images - 1) // 2
@@ -301,6 +301,11 @@ def batch(
         if report.readded:
             common.warn(
                 f"--resume: {report.readded} finished pair(s) missing from {colmap_db} were recomputed and added to it"
+            )
+        if report.rewritten:
+            common.warn(
+                f"--resume: {report.rewritten} finished pair(s) of {colmap_db} held inliers of other --colmap-inliers "
+                "/ --colmap-inlier-logit settings and were recomputed"
             )
         if report.unverified:
             shown = ", ".join(report.unverified[:10]) + (" ..." if len(report.unverified) > 10 else "")

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, NoReturn, Optional
 
 import typer
 
-from ..defaults import DEFAULT_COLMAP_CAMERA_MODEL
+from ..defaults import DEFAULT_COLMAP_CAMERA_MODEL, MAPPING_DATABASE_INLIERS
 
 if TYPE_CHECKING:
     from rich.console import Console
@@ -194,16 +194,14 @@ def open_colmap(
     path: Optional[Path],
     camera_model: str = DEFAULT_COLMAP_CAMERA_MODEL,
     inlier_min_logit: Optional[float] = None,
-    inlier_source: str = "pose",
-    fundamental_threshold_px: float = 1.0,
-    seed: int = 0,
+    inlier_source: str = MAPPING_DATABASE_INLIERS,
 ):
     if path is None:
         return None
     from ..io.colmap import ColmapDatabase
 
     try:
-        return ColmapDatabase(path, camera_model, inlier_min_logit, inlier_source, fundamental_threshold_px, seed)
+        return ColmapDatabase(path, camera_model, inlier_min_logit, inlier_source)
     except OSError as e:
         fail(str(e))
 

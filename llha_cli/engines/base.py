@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 
 from ..camera import Intrinsics
-from ..defaults import DEFAULT_REGISTER_THRESHOLD_PX
+from ..defaults import DEFAULT_REGISTER_THRESHOLD_PX, MAPPING_DATABASE_INLIERS
 from ..errors import LlhaError, first_line
 from ..pipeline import Matcher, MatchResult
 
@@ -45,9 +45,9 @@ class PairTask:
     K2: Intrinsics | None = None
     model: str = "homography"
     threshold_px: float = DEFAULT_REGISTER_THRESHOLD_PX
-    # a COLMAP database's inlier source (llha_cli.defaults.COLMAP_INLIER_SOURCES): "fundamental" fits the
-    # fundamental matrix of each verified pair where the pair ran, in parallel, for PairOutcome.database_inliers
-    database_inliers: str = "pose"
+    # a COLMAP database's inlier source (llha_cli.io.colmap.pair_inliers): other than "pose", the verified
+    # pairs' inliers are computed where the pair ran, in parallel, as PairOutcome.database_inliers
+    database_inlier_source: str = MAPPING_DATABASE_INLIERS
 
     def settings(self, matcher: Matcher) -> dict:
         """The ``settings`` a result of this task records (what resume compares)."""
@@ -70,7 +70,7 @@ class PairOutcome:
     result: MatchResult | None = None
     reason: str | None = None
     descriptors: tuple[np.ndarray, np.ndarray] | None = None
-    database_inliers: np.ndarray | None = None  # M bool: the task's "fundamental" inliers for the database
+    database_inliers: np.ndarray | None = None  # M bool: PairTask.database_inlier_source's, when not "pose"
 
 
 @dataclass
@@ -107,11 +107,10 @@ def run_pair(
     except PAIR_ERRORS as e:
         return PairOutcome(index, reason=first_line(e))
     inliers = None
-    if task.database_inliers == "fundamental" and isinstance(result, MatchResult) and result.verified:
-        from ..io.colmap import fundamental_inliers
+    if task.database_inlier_source != "pose" and isinstance(result, MatchResult) and result.verified:
+        from ..io.colmap import pair_inliers
 
-        cfg = matcher.config
-        inliers = fundamental_inliers(result, cfg.inlier_threshold_px, cfg.seed, cfg.ransac_iterations)
+        inliers = pair_inliers(result, task.database_inlier_source)
     return PairOutcome(
         index,
         result,

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import sqlite3
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -13,10 +15,14 @@ from ..defaults import (
     COLMAP_INLIER_SOURCES,
     COLMAP_PIXEL_SHIFT,
     DEFAULT_COLMAP_CAMERA_MODEL,
+    MAPPING_DATABASE_INLIERS,
     MIN_MAPPING_INLIERS,
 )
 from ..errors import LlhaError
 from ..geometry import fundamental_from_essential
+
+if TYPE_CHECKING:
+    from ..scoring import PairResult
 
 SQLITE_HEADER = b"SQLite format 3\x00"
 COLMAP_PAIR_ID_FACTOR = 2147483647
@@ -64,6 +70,9 @@ COLMAP_SENSOR_CAMERA = 0
 # The inlier matches of pairs a rotation-cycle check took out of the mapping (ColmapDatabase.set_unlinked):
 # COLMAP reads no table it does not know, and a later check can put them back
 UNLINKED_TABLE = "llha_unlinked_inliers"
+# The inlier settings (source, logit cut) the database's two-view inliers were written with, so that a
+# --resume with other settings rewrites the pairs it would otherwise keep (ColmapDatabase.inlier_settings_changed)
+SETTINGS_TABLE = "llha_inlier_settings"
 
 
 def colmap_pair_id(image_id1: int, image_id2: int) -> int:
@@ -150,9 +159,7 @@ class ColmapDatabase:
         path: str | Path,
         camera_model: str = DEFAULT_COLMAP_CAMERA_MODEL,
         inlier_min_logit: float | None = None,
-        inlier_source: str = "pose",
-        fundamental_threshold_px: float = 1.0,
-        seed: int = 0,
+        inlier_source: str = MAPPING_DATABASE_INLIERS,
     ):
         check_camera_model(camera_model)
         if inlier_source not in COLMAP_INLIER_SOURCES:
@@ -160,9 +167,7 @@ class ColmapDatabase:
         self.path = Path(path)
         self.camera_model = camera_model
         self.inlier_min_logit = inlier_min_logit  # database_inliers: which inliers the mapper gets
-        self.inlier_source = inlier_source  # ... and where they come from (COLMAP_INLIER_SOURCES)
-        self.fundamental_threshold_px = fundamental_threshold_px  # inlier_source "fundamental": Sampson, pixels
-        self.seed = seed  # ... its RANSAC seed
+        self.inlier_source = inlier_source  # ... and where they come from (pair_inliers)
         check_sqlite_file(self.path)
         try:
             self.db = sqlite3.connect(str(self.path))
@@ -182,9 +187,37 @@ class ColmapDatabase:
                 for t in ("cameras", "images", "descriptors", "two_view_geometries")
             }
             self._has_unlinked = UNLINKED_TABLE in tables  # set_unlinked's table (the schema does not make it)
+            self.written_inlier_settings = None  # the inlier settings of the pairs already in it (None: unknown)
+            if SETTINGS_TABLE in tables:
+                row = self.db.execute(f"SELECT value FROM {SETTINGS_TABLE} WHERE key = 'inliers'").fetchone()
+                self.written_inlier_settings = None if row is None else json.loads(row[0])
+            self._settings_saved = False
         except sqlite3.DatabaseError as e:
             raise ColmapDatabaseError(f"{self.path}: not a usable COLMAP database ({e})") from None
         self.replaced: list[tuple[str, int]] = []  # (image name, its match lists dropped) for images re-keypointed
+
+    @property
+    def inlier_settings(self) -> dict:
+        """How this session writes the two-view inliers: ``{"source", "min_logit"}`` (``min_logit``
+        None for every inlier)."""
+        logit = self.inlier_min_logit
+        return {"source": self.inlier_source, "min_logit": None if logit is None or logit == -np.inf else logit}
+
+    @property
+    def inlier_settings_changed(self) -> bool:
+        """Whether the pairs already in the database were written with other inlier settings (False
+        when unknown: a database from before llha 0.29 or from elsewhere)."""
+        return self.written_inlier_settings is not None and self.written_inlier_settings != self.inlier_settings
+
+    def _save_inlier_settings(self) -> None:
+        if self._settings_saved:
+            return
+        self.db.execute(f"CREATE TABLE IF NOT EXISTS {SETTINGS_TABLE} (key TEXT PRIMARY KEY NOT NULL, value TEXT)")
+        self.db.execute(
+            f"INSERT OR REPLACE INTO {SETTINGS_TABLE} (key, value) VALUES ('inliers', ?)",
+            (json.dumps(self.inlier_settings),),
+        )
+        self._settings_saved = True
 
     @property
     def notes(self) -> list[str]:
@@ -362,6 +395,7 @@ class ColmapDatabase:
         ]
         have = set(self._columns["two_view_geometries"])
         keep = [k for k, c in enumerate(cols) if c in have]
+        self._save_inlier_settings()
         if self._has_unlinked:  # a rewritten pair is no longer one a check took out
             self.db.execute(f"DELETE FROM {UNLINKED_TABLE} WHERE pair_id = ?", (pid,))
         self.db.execute(
@@ -422,8 +456,9 @@ class ColmapDatabase:
     ) -> tuple[int, int]:
         """Images (by name), keypoints, raw matches and the two-view geometry of one
         :class:`~llha_cli.pipeline.MatchResult`; committed. Returns the two image ids.
-        ``inliers``: the pair's inliers from :attr:`inlier_source` when already computed (M bool;
-        a batch fits them where the pair ran), before the logit cut."""
+        ``inliers``: :func:`pair_inliers` of :attr:`inlier_source` when already computed (M bool;
+        a batch fits them where the pair ran), before the logit cut. The geometry written (E, F,
+        configuration, pose) is the pose's either way."""
         try:
             id1 = self.image_id(name1, result.intrinsics1, *result.image_size1)
             id2 = self.image_id(name2, result.intrinsics2, *result.image_size2)
@@ -437,9 +472,9 @@ class ColmapDatabase:
             # that fails its own verification: the mapper does not build on it
             if getattr(result, "verified", True):
                 if inliers is None:
-                    inliers = result.inliers
-                    if self.inlier_source == "fundamental":
-                        inliers = fundamental_inliers(result, self.fundamental_threshold_px, self.seed)
+                    inliers = pair_inliers(result, self.inlier_source)
+                elif len(inliers) != len(result.matches):
+                    raise ValueError(f"{len(inliers)} inliers given for {len(result.matches)} matches")
                 inliers = database_inliers(inliers, result.scores, self.inlier_min_logit)
             else:
                 inliers = np.zeros(len(result.matches), bool)
@@ -464,12 +499,13 @@ def _same_camera(row, model: int, width: int, height: int, params: np.ndarray) -
 
 
 def fundamental_inliers(
-    result, threshold_px: float, seed: int = 0, max_iterations: int | None = None, fallback: np.ndarray | None = None
+    result: "PairResult", threshold_px: float, seed: int = 0, max_iterations: int | None = None
 ) -> np.ndarray:
-    """The matches (M bool) of a pair ``result`` (a :class:`~llha_cli.scoring.PairResult`) within
-    ``threshold_px`` (Sampson) of a fundamental matrix fitted to its network-kept matches (PoseLib,
-    PROSAC by score, at most ``max_iterations``): inliers that do not depend on the focal length the
-    pose assumed. ``fallback`` (default: ``result.inliers``) when the fit fails."""
+    """The matches (M bool) of a pair ``result`` within ``threshold_px`` (Sampson, pixels) of a
+    fundamental matrix fitted to its network-kept matches (PoseLib, PROSAC by score, at most
+    ``max_iterations``): inliers that do not depend on the focal length the pose assumed. On the
+    keypoints as detected (lens distortion, when given, is not removed: COLMAP's own F does the
+    same). ``result.inliers`` when the fit fails (fewer than 8 kept matches, degenerate)."""
     from ..robust import fundamental_matrix
 
     kept = np.flatnonzero(np.asarray(result.network_inliers, bool))
@@ -479,14 +515,29 @@ def fundamental_inliers(
     scores = np.asarray(result.scores, np.float64)[kept]
     fit = fundamental_matrix(pts1, pts2, threshold_px, seed, scores=scores, max_iterations=max_iterations)
     if fit is None:
-        return np.asarray(result.inliers if fallback is None else fallback, bool)
+        return np.asarray(result.inliers, bool)
     out = np.zeros(len(result.matches), bool)
     out[kept[fit[1]]] = True
     return out
 
 
+def pair_inliers(result: "PairResult", source: str = MAPPING_DATABASE_INLIERS) -> np.ndarray:
+    """A pair's inliers (M bool) from ``source`` (:data:`~llha_cli.defaults.COLMAP_INLIER_SOURCES`):
+    ``pose``, the pose's; ``fundamental``, :func:`fundamental_inliers` at the pose's own threshold,
+    seed and iteration cap (``result.settings``), so a batch's workers and the database agree."""
+    if source not in COLMAP_INLIER_SOURCES:
+        raise ValueError(f"inlier source {source!r}: choose from {', '.join(COLMAP_INLIER_SOURCES)}")
+    if source == "pose":
+        return np.asarray(result.inliers, bool)
+    from ..matcher_config import default_ransac_threshold_px
+
+    s = result.settings
+    threshold = s.get("ransac_threshold_px") or default_ransac_threshold_px(s.get("robust", "auto"))
+    return fundamental_inliers(result, float(threshold), int(s.get("seed", 0)), s.get("ransac_iterations"))
+
+
 def database_inliers(inliers: np.ndarray, logits: np.ndarray, min_logit: float | None) -> np.ndarray:
-    """The inlier matches a COLMAP database gets for a pair: the pose's ``inliers`` (M bool)
+    """The inlier matches a COLMAP database gets for a pair: its ``inliers`` (M bool, :func:`pair_inliers`)
     whose network ``logits`` (M) are above ``min_logit``, or all of them when None or when
     fewer than :data:`~llha_cli.defaults.MIN_MAPPING_INLIERS` are (so no pair loses its
     link). The pose itself, and the result files, keep every inlier."""
