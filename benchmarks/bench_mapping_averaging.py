@@ -102,10 +102,9 @@ def main() -> None:
                                    prior=False)  # fmt: skip
             pairs = verified_pairs(work / "pairs")
             relative = {e: v.R for e, v in pairs.items()}
-            inliers = {e: int(np.sum(json.loads(v.file.read_text())["inliers"])) for e, v in pairs.items()}
             votes = contradicted_pairs(relative, MAPPING_CYCLE_TOLERANCE_DEG)
             voted = set(votes)
-            order = sorted(relative, key=lambda e: (e in voted, -inliers[e]))
+            order = sorted(relative, key=lambda e: (e in voted, -pairs[e].inliers))
             R = averaged_rotations(relative, chained_rotations(relative, order))
             off = {e: rotation_angle_deg(relative[e].T @ R[e[1]] @ R[e[0]].T) for e in relative}
             wrong = {e for e in relative if gt_error_deg(relative[e], gt, *e) > 10}

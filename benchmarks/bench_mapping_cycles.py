@@ -59,6 +59,7 @@ from llha_cli.rotation_cycles import CYCLE_RULES, contradicted_pairs  # noqa: E4
 class VerifiedPair(NamedTuple):
     R: np.ndarray  # 3 x 3, image 1 to image 2
     homography_share: float  # the pair's H_E_inlier_ratio (0 when absent)
+    inliers: int  # its pose inliers
     file: Path  # its result document
 
 
@@ -69,7 +70,8 @@ def verified_pairs(pairs_dir: Path) -> dict[tuple[str, str], VerifiedPair]:
         d = json.loads(f.read_text())
         if d.get("verified"):
             share = (d.get("geometry") or {}).get("H_E_inlier_ratio") or 0.0
-            out[(d["image1"]["name"], d["image2"]["name"])] = VerifiedPair(np.asarray(d["pose"]["R"], float), share, f)
+            R = np.asarray(d["pose"]["R"], float)
+            out[(d["image1"]["name"], d["image2"]["name"])] = VerifiedPair(R, share, int(d["counts"]["inliers"]), f)
     return out
 
 
