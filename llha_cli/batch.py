@@ -468,7 +468,7 @@ def _reusable_results(matcher, pairs, names, task, out_dir: Path, colmap_db, rep
             report.recomputed += 1  # made with other options, weights or intrinsics
         elif colmap_db is not None and not colmap_db.has_pair(pairs[i].name1, pairs[i].name2):
             report.readded += 1  # the database lacks it (a new database, or a run cut short)
-        elif colmap_db is not None and colmap_db.inlier_settings_changed:
+        elif colmap_db is not None and colmap_db.inlier_settings_changed(pairs[i].name1, pairs[i].name2):
             report.rewritten += 1  # its database row holds the inliers of other --colmap-inliers / -logit settings
         else:
             done[i] = doc

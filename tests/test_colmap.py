@@ -136,20 +136,52 @@ def test_the_database_can_take_the_fundamental_inliers(corner_result, tmp_path):
     want = database_inliers(pair_inliers(corner_result, "fundamental"), corner_result.scores, 2.0)
     assert not np.array_equal(want, database_inliers(corner_result.inliers, corner_result.scores, 2.0))
     with ColmapDatabase(tmp_path / "db.db", inlier_min_logit=2.0, inlier_source="fundamental") as db:
-        assert db.written_inlier_settings is None and not db.inlier_settings_changed  # a new database
+        assert db.written_inlier_settings("a.png", "b.png") is None  # a new database
+        assert not db.inlier_settings_changed("a.png", "b.png")
         db.add_result(corner_result, "a.png", "b.png")
     con = sqlite3.connect(tmp_path / "db.db")
     rows, blob = con.execute("SELECT rows, data FROM two_view_geometries").fetchone()
     con.close()
     np.testing.assert_array_equal(np.frombuffer(blob, np.uint32).reshape(rows, 2), corner_result.matches[want])
-    # the database remembers how its inliers were written: other settings are a change, the same are not
+    # the database remembers how each pair's inliers were written: other settings are a change, the same are not
     with ColmapDatabase(tmp_path / "db.db", inlier_min_logit=2.0, inlier_source="fundamental") as db:
-        assert db.written_inlier_settings == {"source": "fundamental", "min_logit": 2.0}
-        assert not db.inlier_settings_changed
+        assert db.written_inlier_settings("b.png", "a.png") == {"source": "fundamental", "min_logit": 2.0}
+        assert not db.inlier_settings_changed("a.png", "b.png")
     with ColmapDatabase(tmp_path / "db.db", inlier_min_logit=2.0) as db:
-        assert db.inlier_settings_changed
+        assert db.inlier_settings_changed("a.png", "b.png")
     with pytest.raises(ValueError, match="inlier_source"):
         ColmapDatabase(tmp_path / "other.db", inlier_source="essential")
+
+
+def test_inlier_settings_are_recorded_per_pair(corner_result, tmp_path):
+    # a --resume with new settings cut short leaves pairs of both: each pair's own record tells them apart
+    with ColmapDatabase(tmp_path / "db.db") as db:
+        db.add_result(corner_result, "a.png", "b.png")
+        db.add_result(corner_result, "a.png", "c.png")
+    with ColmapDatabase(tmp_path / "db.db", inlier_source="fundamental") as db:
+        db.add_result(corner_result, "a.png", "c.png")  # ... and then interrupted
+    with ColmapDatabase(tmp_path / "db.db", inlier_source="fundamental") as db:
+        assert db.inlier_settings_changed("a.png", "b.png")
+        assert not db.inlier_settings_changed("a.png", "c.png")
+        assert db.written_inlier_settings("b.png", "c.png") is None  # no such pair
+        db.set_features(db.image_id("c.png", corner_result.intrinsics2, *corner_result.image_size2),
+                        corner_result.keypoints2[:-1])  # fmt: skip
+        assert db.written_inlier_settings("a.png", "c.png") is None  # its rows went with the old keypoints
+
+
+def test_a_database_of_llha_0_29_keeps_its_one_record(corner_result, tmp_path):
+    with ColmapDatabase(tmp_path / "db.db") as db:
+        db.add_result(corner_result, "a.png", "b.png")
+    con = sqlite3.connect(tmp_path / "db.db")  # as 0.29 wrote it: one row for every pair, none per pair
+    con.execute("DROP TABLE llha_pair_inlier_settings")
+    con.execute("CREATE TABLE llha_inlier_settings (key TEXT PRIMARY KEY NOT NULL, value TEXT)")
+    con.execute("""INSERT INTO llha_inlier_settings VALUES ('inliers', '{"source": "pose", "min_logit": null}')""")
+    con.commit()
+    con.close()
+    with ColmapDatabase(tmp_path / "db.db", inlier_source="fundamental") as db:
+        assert db.inlier_settings_changed("a.png", "b.png")
+        db.add_result(corner_result, "a.png", "b.png")
+        assert not db.inlier_settings_changed("a.png", "b.png")  # its own record now
 
 
 def test_pairs_fit_their_database_inliers_where_they_run(corner_pair, test_weights):

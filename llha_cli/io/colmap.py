@@ -70,9 +70,12 @@ COLMAP_SENSOR_CAMERA = 0
 # The inlier matches of pairs a rotation-cycle check took out of the mapping (ColmapDatabase.set_unlinked):
 # COLMAP reads no table it does not know, and a later check can put them back
 UNLINKED_TABLE = "llha_unlinked_inliers"
-# The inlier settings (source, logit cut) the database's two-view inliers were written with, so that a
-# --resume with other settings rewrites the pairs it would otherwise keep (ColmapDatabase.inlier_settings_changed)
-SETTINGS_TABLE = "llha_inlier_settings"
+# Per pair, the inlier settings (source, logit cut) its two-view inliers were written with, so that a
+# --resume with other settings rewrites exactly the pairs it would otherwise keep, even after an
+# interrupted resume left some of each (ColmapDatabase.inlier_settings_changed)
+PAIR_SETTINGS_TABLE = "llha_pair_inlier_settings"
+# llha 0.29 recorded the settings once per database: read for the pairs that have no row of their own
+DATABASE_SETTINGS_TABLE = "llha_inlier_settings"
 
 
 def colmap_pair_id(image_id1: int, image_id2: int) -> int:
@@ -187,11 +190,11 @@ class ColmapDatabase:
                 for t in ("cameras", "images", "descriptors", "two_view_geometries")
             }
             self._has_unlinked = UNLINKED_TABLE in tables  # set_unlinked's table (the schema does not make it)
-            self.written_inlier_settings = None  # the inlier settings of the pairs already in it (None: unknown)
-            if SETTINGS_TABLE in tables:
-                row = self.db.execute(f"SELECT value FROM {SETTINGS_TABLE} WHERE key = 'inliers'").fetchone()
-                self.written_inlier_settings = None if row is None else json.loads(row[0])
-            self._settings_saved = False
+            self._database_inlier_settings = None  # llha 0.29's one record for every pair (None: none)
+            if DATABASE_SETTINGS_TABLE in tables:
+                row = self.db.execute(f"SELECT value FROM {DATABASE_SETTINGS_TABLE} WHERE key = 'inliers'").fetchone()
+                self._database_inlier_settings = None if row is None else json.loads(row[0])
+            self._has_pair_settings = PAIR_SETTINGS_TABLE in tables
         except sqlite3.DatabaseError as e:
             raise ColmapDatabaseError(f"{self.path}: not a usable COLMAP database ({e})") from None
         self.replaced: list[tuple[str, int]] = []  # (image name, its match lists dropped) for images re-keypointed
@@ -203,21 +206,32 @@ class ColmapDatabase:
         logit = self.inlier_min_logit
         return {"source": self.inlier_source, "min_logit": None if logit is None or logit == -np.inf else logit}
 
-    @property
-    def inlier_settings_changed(self) -> bool:
-        """Whether the pairs already in the database were written with other inlier settings (False
-        when unknown: a database from before llha 0.29 or from elsewhere)."""
-        return self.written_inlier_settings is not None and self.written_inlier_settings != self.inlier_settings
+    def written_inlier_settings(self, name1: str, name2: str) -> dict | None:
+        """The inlier settings the pair's two-view inliers were written with: its own record, else
+        the database's (llha 0.29), else None (unknown: no such pair, a database from before llha
+        0.29 or from elsewhere)."""
+        pid = self._pair_id(name1, name2)
+        if pid is not None and self._has_pair_settings:
+            row = self.db.execute(f"SELECT settings FROM {PAIR_SETTINGS_TABLE} WHERE pair_id = ?", (pid,)).fetchone()
+            if row is not None:
+                return json.loads(row[0])
+        return self._database_inlier_settings
 
-    def _save_inlier_settings(self) -> None:
-        if self._settings_saved:
-            return
-        self.db.execute(f"CREATE TABLE IF NOT EXISTS {SETTINGS_TABLE} (key TEXT PRIMARY KEY NOT NULL, value TEXT)")
+    def inlier_settings_changed(self, name1: str, name2: str) -> bool:
+        """Whether the pair's two-view inliers were written with other inlier settings than this
+        session's (False when unknown)."""
+        written = self.written_inlier_settings(name1, name2)
+        return written is not None and written != self.inlier_settings
+
+    def _save_inlier_settings(self, pair_id: int) -> None:
+        if not self._has_pair_settings:
+            columns = "pair_id INTEGER PRIMARY KEY NOT NULL, settings TEXT"
+            self.db.execute(f"CREATE TABLE IF NOT EXISTS {PAIR_SETTINGS_TABLE} ({columns})")
+            self._has_pair_settings = True
         self.db.execute(
-            f"INSERT OR REPLACE INTO {SETTINGS_TABLE} (key, value) VALUES ('inliers', ?)",
-            (json.dumps(self.inlier_settings),),
+            f"INSERT OR REPLACE INTO {PAIR_SETTINGS_TABLE} (pair_id, settings) VALUES (?, ?)",
+            (pair_id, json.dumps(self.inlier_settings)),
         )
-        self._settings_saved = True
 
     @property
     def notes(self) -> list[str]:
@@ -334,6 +348,8 @@ class ColmapDatabase:
             n = self.db.execute(f"SELECT COUNT(*) FROM matches WHERE {cond[0]}", cond[1]).fetchone()[0]
             self.db.execute(f"DELETE FROM matches WHERE {cond[0]}", cond[1])
             self.db.execute(f"DELETE FROM two_view_geometries WHERE {cond[0]}", cond[1])
+            if self._has_pair_settings:
+                self.db.execute(f"DELETE FROM {PAIR_SETTINGS_TABLE} WHERE {cond[0]}", cond[1])
             name = self.db.execute("SELECT name FROM images WHERE image_id = ?", (image_id,)).fetchone()
             self.replaced.append((name[0] if name else f"image {image_id}", int(n)))
         self.db.execute(
@@ -395,7 +411,7 @@ class ColmapDatabase:
         ]
         have = set(self._columns["two_view_geometries"])
         keep = [k for k, c in enumerate(cols) if c in have]
-        self._save_inlier_settings()
+        self._save_inlier_settings(pid)
         if self._has_unlinked:  # a rewritten pair is no longer one a check took out
             self.db.execute(f"DELETE FROM {UNLINKED_TABLE} WHERE pair_id = ?", (pid,))
         self.db.execute(
