@@ -1,6 +1,7 @@
 """llha_cli.io.colmap: the COLMAP database export (keypoints, matches, two-view
 geometries), as COLMAP and pycolmap read it, and what it refuses."""
 
+import dataclasses
 import sqlite3
 
 import numpy as np
@@ -167,6 +168,30 @@ def test_inlier_settings_are_recorded_per_pair(corner_result, tmp_path):
         db.set_features(db.image_id("c.png", corner_result.intrinsics2, *corner_result.image_size2),
                         corner_result.keypoints2[:-1])  # fmt: skip
         assert db.written_inlier_settings("a.png", "c.png") is None  # its rows went with the old keypoints
+
+
+def test_an_unverified_pair_holds_no_inliers_under_any_settings(corner_result, tmp_path):
+    geometry = dataclasses.replace(corner_result.geometry, verified=False)
+    unverified = dataclasses.replace(corner_result, geometry=geometry)
+    with ColmapDatabase(tmp_path / "db.db") as db:
+        db.add_result(unverified, "a.png", "b.png")
+    with ColmapDatabase(tmp_path / "db.db", inlier_source="fundamental", inlier_min_logit=1.0) as db:
+        assert not db.inlier_settings_changed("a.png", "b.png")  # nothing for a resume to recompute
+
+
+def test_a_failed_first_write_leaves_the_database_writable(corner_result, tmp_path):
+    path = tmp_path / "db.db"
+    ColmapDatabase(path).close()
+    con = sqlite3.connect(path)  # the first pair's write fails (a full disk, a locked file) and is rolled back
+    con.execute("CREATE TRIGGER refuse BEFORE INSERT ON two_view_geometries BEGIN SELECT RAISE(ABORT, 'full'); END")
+    con.commit()
+    con.close()
+    with ColmapDatabase(path) as db:
+        with pytest.raises(ColmapDatabaseError, match="full"):
+            db.add_result(corner_result, "a.png", "b.png")
+        db.db.execute("DROP TRIGGER refuse")
+        db.add_result(corner_result, "a.png", "b.png")  # the cause gone, the next write goes through
+        assert db.written_inlier_settings("a.png", "b.png") == db.inlier_settings
 
 
 def test_a_database_of_llha_0_29_keeps_its_one_record(corner_result, tmp_path):

@@ -184,6 +184,9 @@ class ColmapDatabase:
                 )
             for stmt in COLMAP_SCHEMA:
                 self.db.execute(stmt)
+            # made here, committed, not with a pair's first write: a rollback of that would take it away
+            columns = "pair_id INTEGER PRIMARY KEY NOT NULL, settings TEXT"
+            self.db.execute(f"CREATE TABLE IF NOT EXISTS {PAIR_SETTINGS_TABLE} ({columns})")
             self.db.commit()
             self._columns = {
                 t: [r[1] for r in self.db.execute(f"PRAGMA table_info({t})")]
@@ -194,7 +197,6 @@ class ColmapDatabase:
             if DATABASE_SETTINGS_TABLE in tables:
                 row = self.db.execute(f"SELECT value FROM {DATABASE_SETTINGS_TABLE} WHERE key = 'inliers'").fetchone()
                 self._database_inlier_settings = None if row is None else json.loads(row[0])
-            self._has_pair_settings = PAIR_SETTINGS_TABLE in tables
         except sqlite3.DatabaseError as e:
             raise ColmapDatabaseError(f"{self.path}: not a usable COLMAP database ({e})") from None
         self.replaced: list[tuple[str, int]] = []  # (image name, its match lists dropped) for images re-keypointed
@@ -208,10 +210,10 @@ class ColmapDatabase:
 
     def written_inlier_settings(self, name1: str, name2: str) -> dict | None:
         """The inlier settings the pair's two-view inliers were written with: its own record, else
-        the database's (llha 0.29), else None (unknown: no such pair, a database from before llha
-        0.29 or from elsewhere)."""
+        the database's (llha 0.29), else None (unknown: a database from before llha 0.29 or from
+        elsewhere; or any: an unverified pair, written without inliers)."""
         pid = self._pair_id(name1, name2)
-        if pid is not None and self._has_pair_settings:
+        if pid is not None:
             row = self.db.execute(f"SELECT settings FROM {PAIR_SETTINGS_TABLE} WHERE pair_id = ?", (pid,)).fetchone()
             if row is not None:
                 return json.loads(row[0])
@@ -223,14 +225,10 @@ class ColmapDatabase:
         written = self.written_inlier_settings(name1, name2)
         return written is not None and written != self.inlier_settings
 
-    def _save_inlier_settings(self, pair_id: int) -> None:
-        if not self._has_pair_settings:
-            columns = "pair_id INTEGER PRIMARY KEY NOT NULL, settings TEXT"
-            self.db.execute(f"CREATE TABLE IF NOT EXISTS {PAIR_SETTINGS_TABLE} ({columns})")
-            self._has_pair_settings = True
+    def _save_inlier_settings(self, pair_id: int, settings: dict | None) -> None:
         self.db.execute(
             f"INSERT OR REPLACE INTO {PAIR_SETTINGS_TABLE} (pair_id, settings) VALUES (?, ?)",
-            (pair_id, json.dumps(self.inlier_settings)),
+            (pair_id, json.dumps(settings)),
         )
 
     @property
@@ -348,8 +346,7 @@ class ColmapDatabase:
             n = self.db.execute(f"SELECT COUNT(*) FROM matches WHERE {cond[0]}", cond[1]).fetchone()[0]
             self.db.execute(f"DELETE FROM matches WHERE {cond[0]}", cond[1])
             self.db.execute(f"DELETE FROM two_view_geometries WHERE {cond[0]}", cond[1])
-            if self._has_pair_settings:
-                self.db.execute(f"DELETE FROM {PAIR_SETTINGS_TABLE} WHERE {cond[0]}", cond[1])
+            self.db.execute(f"DELETE FROM {PAIR_SETTINGS_TABLE} WHERE {cond[0]}", cond[1])
             name = self.db.execute("SELECT name FROM images WHERE image_id = ?", (image_id,)).fetchone()
             self.replaced.append((name[0] if name else f"image {image_id}", int(n)))
         self.db.execute(
@@ -378,10 +375,13 @@ class ColmapDatabase:
         R: np.ndarray,
         t: np.ndarray,
         config: int = COLMAP_CONFIG_CALIBRATED,
+        by_inlier_settings: bool = True,
     ) -> None:
         """Raw matches and the two-view geometry of a pair (image 1 -> image 2 as given;
         swapped into COLMAP's id order when ``image_id1 > image_id2``); ``config``: COLMAP's
-        configuration type (:data:`llha_cli.two_view.COLMAP_CONFIGS`)."""
+        configuration type (:data:`llha_cli.two_view.COLMAP_CONFIGS`). ``by_inlier_settings``:
+        whether :attr:`inlier_settings` chose ``inliers`` (recorded for the pair; False: the same
+        under any settings, as an unverified pair's none)."""
         matches = np.asarray(matches, np.int64)
         inl = matches[np.asarray(inliers, bool)]
         E, F, R, t = (np.asarray(a, np.float64) for a in (E, F_colmap, R, t))
@@ -411,7 +411,7 @@ class ColmapDatabase:
         ]
         have = set(self._columns["two_view_geometries"])
         keep = [k for k, c in enumerate(cols) if c in have]
-        self._save_inlier_settings(pid)
+        self._save_inlier_settings(pid, self.inlier_settings if by_inlier_settings else None)
         if self._has_unlinked:  # a rewritten pair is no longer one a check took out
             self.db.execute(f"DELETE FROM {UNLINKED_TABLE} WHERE pair_id = ?", (pid,))
         self.db.execute(
@@ -486,7 +486,8 @@ class ColmapDatabase:
             config = result.geometry.colmap_config if result.geometry is not None else COLMAP_CONFIG_CALIBRATED
             # an unverified pair keeps its raw matches but no inlier matches, as COLMAP stores a pair
             # that fails its own verification: the mapper does not build on it
-            if getattr(result, "verified", True):
+            verified = getattr(result, "verified", True)
+            if verified:
                 if inliers is None:
                     inliers = pair_inliers(result, self.inlier_source)
                 elif len(inliers) != len(result.matches):
@@ -494,7 +495,7 @@ class ColmapDatabase:
                 inliers = database_inliers(inliers, result.scores, self.inlier_min_logit)
             else:
                 inliers = np.zeros(len(result.matches), bool)
-            self.add_pair(id1, id2, result.matches, inliers, result.E, F, result.R, result.t, config)
+            self.add_pair(id1, id2, result.matches, inliers, result.E, F, result.R, result.t, config, verified)
             self.db.commit()
         except sqlite3.DatabaseError as e:
             self.db.rollback()
