@@ -81,6 +81,7 @@ def test_eval_cli_end_to_end(eval_set, tmp_path, run_cli):
     r = d["sets"]["set"]
     assert set(r) >= {"llha:network", "spec:ransac", "opencv-ransac", "opencv-magsac", "_prf"}
     assert r["opencv-magsac"]["mAP@5"] == 100.0  # 50% uniform junk is easy for MAGSAC
+    assert 0 <= r["_prf"]["P"] <= 100 and 0 <= r["_prf"]["AP"] <= 100  # the network's ranking, beside its P / R
     assert d["mean"]["opencv-magsac"]["AUC@10"] == r["opencv-magsac"]["AUC@10"]
     assert "| opencv-magsac |" in md.read_text()
     lines = [json.loads(x) for x in pp.read_text().splitlines()]

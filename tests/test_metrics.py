@@ -3,10 +3,12 @@ import pytest
 
 from llha_cli.evaluation.metrics import (
     accuracy,
+    average_precision,
     map_at,
     pose_auc,
     pose_errors,
     pose_summary,
+    precision_at,
     precision_recall,
     precision_recall_f,
 )
@@ -44,3 +46,21 @@ def test_auc_hand_computed():
     # a perfect estimator scores 100 everywhere
     s = pose_summary([0.0] * 5, [0.0] * 5)
     assert all(s[k] == pytest.approx(100.0) for k in ("mAP@5", "mAP@20", "AUC@5", "AUC@20"))
+
+
+def test_average_precision_hand_computed():
+    label = np.array([True, False, True, False, False])
+    # ranked: index 0 (true), 1, 2 (true): precisions 1/1 and 2/3 at the true matches
+    assert average_precision(np.array([5.0, 4.0, 3.0, 2.0, 1.0]), label) == pytest.approx((1 + 2 / 3) / 2)
+    assert average_precision(np.array([0.0, 9.0, 1.0, 8.0, 7.0]), label) == pytest.approx((1 / 4 + 2 / 5) / 2)
+    assert average_precision(np.array([1.0, 1.0, 1.0, 1.0, 1.0]), label) == pytest.approx((1 + 2 / 3) / 2)  # ties
+    assert average_precision(np.ones(3), np.zeros(3, bool)) == 0.0
+
+
+def test_precision_at_k_counts_the_best_scored():
+    label = np.array([True, False, True, False])
+    scores = np.array([0.1, 0.9, 0.8, 0.2])  # best first: 1 (false), 2 (true), 3 (false), 0 (true)
+    assert precision_at(scores, label, 1) == 0.0
+    assert precision_at(scores, label, 2) == 0.5
+    assert precision_at(scores, label, 100) == 0.5  # fewer than k: all of them
+    assert precision_at(np.zeros(0), np.zeros(0, bool), 5) == 0.0

@@ -35,7 +35,14 @@ from ..pose_policy import estimate_pair_pose
 from ..robust import PoseEstimate, estimate_pose, needs_poselib, poselib_available
 from ..threads import single_threaded
 from ..validation import check_literal_fields
-from .metrics import FAILURE_ROTATION_DEG, FAILURE_TRANSLATION_DEG, pose_summary, precision_recall, precision_recall_f
+from .metrics import (
+    FAILURE_ROTATION_DEG,
+    FAILURE_TRANSLATION_DEG,
+    average_precision,
+    pose_summary,
+    precision_recall,
+    precision_recall_f,
+)
 
 PIXEL_THRESHOLD = 1.0
 SPEC_RANSAC_THRESHOLD = 1e-3  # normalised units (the paper's OpenCV RANSAC setting)
@@ -168,23 +175,25 @@ def evaluate_records(
 ) -> dict:
     """Every method on every record (record ``i`` seeds the RANSAC methods with ``i``).
     Returns ``{method: metrics}`` plus ``_prf`` (the network's P / R / F against the
-    label) and ``_timing``."""
+    label, and the mean over pairs of its logits' average precision, AP) and ``_timing``."""
     if hasattr(model, "eval"):  # a torch model (training's validation); the numpy forward has no modes
         model.eval()
     methods = available_methods(methods)
     needs_net = model is not None and any(needs_network(m) for m in methods)
     errs: dict[str, list[tuple[float, float, bool]]] = {m: [] for m in methods}
     times: dict[str, list[float]] = {m: [] for m in methods}
-    ps, rs, net_times = [], [], []
+    ps, rs, aps, net_times = [], [], [], []
     for i, rec in enumerate(records):
         logits = E = None
         if needs_net:
             t0 = time.perf_counter()
             logits, E = model.score(rec.corr, network_side(rec, model.config.side_channels))
             net_times.append(time.perf_counter() - t0)
-            p, r = precision_recall(logits > 0, rec.labels(label_rule))
+            labels = rec.labels(label_rule)
+            p, r = precision_recall(logits > 0, labels)
             ps.append(p)
             rs.append(r)
+            aps.append(average_precision(logits, labels))
         for m in methods:
             if needs_network(m) and logits is None:
                 continue
@@ -220,6 +229,6 @@ def evaluate_records(
         out[m] = s
     if ps:
         P, R, F = precision_recall_f(ps, rs)
-        out["_prf"] = {"P": 100 * P, "R": 100 * R, "F": 100 * F}
+        out["_prf"] = {"P": 100 * P, "R": 100 * R, "F": 100 * F, "AP": 100 * float(np.mean(aps))}
         out["_timing"] = {"network_ms": 1000 * float(np.mean(net_times))}
     return out

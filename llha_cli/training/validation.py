@@ -56,6 +56,7 @@ def validation_metrics(
         out[name] = {
             "P": round(r["_prf"]["P"], 2),
             "R": round(r["_prf"]["R"], 2),
+            "AP": round(r["_prf"]["AP"], 2),  # the logits' ranking: no RANSAC draws, steadier than the AUC
             **{m: round(r[m]["AUC@10"], 2) for m in tracked},
         }
         real_scores.append(np.mean([r[m]["AUC@10"] for m in methods]))
