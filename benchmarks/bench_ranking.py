@@ -26,7 +26,7 @@ from llha_cli.checkpoint import file_sha256, load_network
 from llha_cli.data.realpairs import record_from_gt_pair
 from llha_cli.data.records import network_side
 from llha_cli.defaults import DEFAULT_MAX_KEYPOINTS
-from llha_cli.evaluation.metrics import average_precision, precision_at
+from llha_cli.evaluation.metrics import average_precision, precision_at, precision_recall
 from llha_cli.feature_cache import FeatureCache
 from llha_cli.features import RATIO_TEST_THRESHOLD
 
@@ -35,12 +35,10 @@ RATIO_ROW = "ratio test (the baseline: ranked by Lowe's ratio, kept below 0.8)"
 
 def pair_ranking(logits: np.ndarray, labels: np.ndarray, ks: list[int]) -> dict[str, float]:
     """AP, P@k for each ``k`` and the keep rule's (logit > 0) P / R of one pair, in percent."""
-    kept = logits > 0
     out = {"AP": 100 * average_precision(logits, labels)}
     out.update({f"P@{k}": 100 * precision_at(logits, labels, k) for k in ks})
-    out["P"] = 100 * float(labels[kept].mean()) if kept.any() else 0.0
-    out["R"] = 100 * float(kept[labels].mean()) if labels.any() else 0.0
-    return out
+    p, r = precision_recall(logits > 0, labels)
+    return {**out, "P": 100 * p, "R": 100 * r}
 
 
 def main() -> None:

@@ -20,14 +20,18 @@ def precision_recall(pred: np.ndarray, label: np.ndarray) -> tuple[float, float]
     return float(p), float(r)
 
 
+def ranked_labels(scores: np.ndarray, label: np.ndarray) -> np.ndarray:
+    """``label`` (N bool) in the order of ``scores`` (N), best first; ties keep the input order."""
+    return np.asarray(label, bool)[np.argsort(-np.asarray(scores, np.float64), kind="stable")]
+
+
 def average_precision(scores: np.ndarray, label: np.ndarray) -> float:
     """Average precision of ranking ``scores`` (N, higher first) for ``label`` (N bool): the
     mean of the precision at each true match's rank; 0 for a pair without one. Ties keep the
     input order (a stable sort), so the number does not depend on the platform's sort."""
-    label = np.asarray(label, bool)
-    if not label.any():
+    hits = ranked_labels(scores, label)
+    if not hits.any():
         return 0.0
-    hits = label[np.argsort(-np.asarray(scores, np.float64), kind="stable")]
     ranks = np.flatnonzero(hits) + 1
     return float(np.mean(np.arange(1, len(ranks) + 1) / ranks))
 
@@ -35,10 +39,8 @@ def average_precision(scores: np.ndarray, label: np.ndarray) -> float:
 def precision_at(scores: np.ndarray, label: np.ndarray, k: int) -> float:
     """The share of true matches among the ``k`` best-scored (all N when fewer; 0 when N = 0),
     ties in input order."""
-    label = np.asarray(label, bool)
-    if len(label) == 0:
-        return 0.0
-    return float(label[np.argsort(-np.asarray(scores, np.float64), kind="stable")[:k]].mean())
+    hits = ranked_labels(scores, label)
+    return float(hits[:k].mean()) if len(hits) else 0.0
 
 
 def precision_recall_f(precisions: Sequence[float], recalls: Sequence[float]) -> tuple[float, float, float]:
