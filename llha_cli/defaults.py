@@ -87,13 +87,9 @@ MIN_MAPPING_INLIERS = 15  # a verified pair links two images of the scene graph 
 # (io.colmap.database_inliers; measured with several mapper seeds: README, mapping, 0.11)
 MAPPING_INLIER_LOGIT = 2.0
 # Where a pair's database inliers come from (llha_cli.io.colmap.ColmapDatabase's inlier_source): "pose",
-# the pose's E inliers; "fundamental", the inliers of a fundamental
-# matrix fitted to the network-kept matches, which needs no focal length (COLMAP's own verification of cameras without
-# a focal prior; README, mapping, 0.29); "pose-or-fundamental", per pair the pose's unless it holds fewer than
-# MIN_E_F_INLIER_RATIO of the fundamental matrix's inliers (COLMAP's own rule between its E and F,
-# TwoViewGeometryOptions.min_E_F_inlier_ratio: an E that explains fewer matches than F assumes a wrong focal length)
-COLMAP_INLIER_SOURCES = ("pose", "fundamental", "pose-or-fundamental")
-MIN_E_F_INLIER_RATIO = 0.95
+# the pose's E inliers; "fundamental", a fundamental matrix fitted to the network-kept matches, which needs
+# no focal length (COLMAP's own verification of cameras without a focal prior; README, mapping, 0.29)
+COLMAP_INLIER_SOURCES = ("pose", "fundamental")
 MAPPING_DATABASE_INLIERS = "pose"
 # --colmap-db verifies a pair only with at least this many pose inliers, on top of the learned verdict:
 # at 8000 keypoints the verdict (fitted at 2000) verified 10.4% of a pooled run's cross-scene pairs, 30

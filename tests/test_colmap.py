@@ -133,19 +133,6 @@ def test_fundamental_inliers_are_the_matches_on_the_epipolar_geometry():
     assert np.array_equal(fundamental_inliers(r, 1.0), r.inliers)
 
 
-def test_pose_or_fundamental_takes_the_pose_unless_the_fundamental_matrix_explains_more():
-    r = _two_view_matches()
-    r.settings = {"ransac_threshold_px": 1.0, "seed": 0}
-    fundamental = pair_inliers(r, "fundamental")
-    # the "pose" holds 20 of the ~200 matches F explains: an E at a wrong focal length, so F's are written
-    np.testing.assert_array_equal(pair_inliers(r, "pose-or-fundamental"), fundamental)
-    r.inliers = fundamental.copy()
-    r.inliers[np.flatnonzero(fundamental)[: int(0.04 * fundamental.sum())]] = False  # 96% of F's: the pose's
-    np.testing.assert_array_equal(pair_inliers(r, "pose-or-fundamental"), r.inliers)
-    r.inliers[np.flatnonzero(r.inliers)[: int(0.02 * fundamental.sum())]] = False  # 94%: F's again
-    np.testing.assert_array_equal(pair_inliers(r, "pose-or-fundamental"), fundamental)
-
-
 def test_the_database_can_take_the_fundamental_inliers(corner_result, tmp_path):
     want = database_inliers(pair_inliers(corner_result, "fundamental"), corner_result.scores, 2.0)
     assert not np.array_equal(want, database_inliers(corner_result.inliers, corner_result.scores, 2.0))

@@ -16,7 +16,6 @@ from ..defaults import (
     MAPPING_DATABASE_INLIERS,
     MAPPING_INLIER_LOGIT,
     MAPPING_MAX_KEYPOINTS,
-    MIN_E_F_INLIER_RATIO,
     MIN_MAPPING_INLIERS,
     REGISTRATION_MODELS,
     SELF_CALIBRATION_PAIRS,
@@ -134,10 +133,9 @@ def batch(
     colmap_inliers: str = typer.Option(
         MAPPING_DATABASE_INLIERS,
         "--colmap-inliers",
-        help="--colmap-db: where the two-view inliers written come from: pose (the pose's E), fundamental (a "
-        "fundamental matrix fitted to the network-kept matches at the RANSAC threshold: no focal length needed) or "
-        f"pose-or-fundamental (per pair the pose's unless fewer than {MIN_E_F_INLIER_RATIO:g} x the fundamental "
-        "matrix's, COLMAP's own rule). The geometry written is the pose's either way.",
+        help="--colmap-db: where the two-view inliers written come from: pose (the pose's E) or fundamental (a "
+        "fundamental matrix fitted to the network-kept matches at the RANSAC threshold: no focal length needed). "
+        "The geometry written is the pose's either way.",
     ),
     self_calibrate: bool = typer.Option(
         True,

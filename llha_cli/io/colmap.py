@@ -16,7 +16,6 @@ from ..defaults import (
     COLMAP_PIXEL_SHIFT,
     DEFAULT_COLMAP_CAMERA_MODEL,
     MAPPING_DATABASE_INLIERS,
-    MIN_E_F_INLIER_RATIO,
     MIN_MAPPING_INLIERS,
 )
 from ..errors import LlhaError
@@ -542,23 +541,16 @@ def fundamental_inliers(
 def pair_inliers(result: "PairResult", source: str = MAPPING_DATABASE_INLIERS) -> np.ndarray:
     """A pair's inliers (M bool) from ``source`` (:data:`~llha_cli.defaults.COLMAP_INLIER_SOURCES`):
     ``pose``, the pose's; ``fundamental``, :func:`fundamental_inliers` at the pose's own threshold,
-    seed and iteration cap (``result.settings``), so a batch's workers and the database agree;
-    ``pose-or-fundamental``, the pose's unless they are fewer than
-    :data:`~llha_cli.defaults.MIN_E_F_INLIER_RATIO` of the fundamental matrix's (COLMAP's rule
-    between its own E and F), then the fundamental matrix's."""
+    seed and iteration cap (``result.settings``), so a batch's workers and the database agree."""
     if source not in COLMAP_INLIER_SOURCES:
         raise ValueError(f"inlier source {source!r}: choose from {', '.join(COLMAP_INLIER_SOURCES)}")
-    pose = np.asarray(result.inliers, bool)
     if source == "pose":
-        return pose
+        return np.asarray(result.inliers, bool)
     from ..matcher_config import default_ransac_threshold_px
 
     s = result.settings
     threshold = s.get("ransac_threshold_px") or default_ransac_threshold_px(s.get("robust", "auto"))
-    fundamental = fundamental_inliers(result, float(threshold), int(s.get("seed", 0)), s.get("ransac_iterations"))
-    if source == "fundamental":
-        return fundamental
-    return pose if pose.sum() >= MIN_E_F_INLIER_RATIO * fundamental.sum() else fundamental
+    return fundamental_inliers(result, float(threshold), int(s.get("seed", 0)), s.get("ransac_iterations"))
 
 
 def database_inliers(inliers: np.ndarray, logits: np.ndarray, min_logit: float | None) -> np.ndarray:
