@@ -9,7 +9,8 @@ Per scene of ``../shared/data/scenes`` with ``meta/gt_cameras.json``, on the ima
 (evenly spaced, ``--max-images``, no focal prior): one ``llha batch --colmap-db --colmap-inliers fundamental
 --colmap-inlier-logit -inf``, so the database holds every F inlier and the result files the pose's; a
 homography (PoseLib, the mapping threshold of 1 px, 2000 iterations) on each pair's network-kept matches. Prints
-the quantiles of E / F, the share of pairs below 0.95 / 0.9 / 0.8 / 0.7, and of H / F.
+the quantiles of E / F, the share of pairs below 0.95 / 0.9 / 0.8 / 0.7, and of H / F. The pairs the batch's
+rotation-cycle check takes out of the database (no inliers there) are not counted.
 """
 
 from __future__ import annotations
@@ -44,7 +45,9 @@ def pair_ratios(scene_dir: Path, names: list[str], seed: int) -> tuple[np.ndarra
         cmd = [sys.executable, "-m", "llha_cli", "batch", str(images), "--out-dir", f"{tmp}/out",
                "--colmap-db", f"{tmp}/db.db", "-q", "--seed", str(seed), "--colmap-inliers", "fundamental",
                "--colmap-inlier-logit", "-inf"]  # fmt: skip
-        subprocess.run(cmd, check=True, capture_output=True)
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode not in (0, 1):  # 1: some pairs failed, the rest written
+            raise SystemExit(f"{scene_dir.name}: llha batch failed: {(proc.stderr.strip().splitlines() or ['?'])[-1]}")
         con = sqlite3.connect(f"{tmp}/db.db")
         ids = dict(con.execute("SELECT name, image_id FROM images"))
         n_f = dict(con.execute("SELECT pair_id, rows FROM two_view_geometries"))
@@ -79,6 +82,9 @@ def main() -> None:
         scenes = [p for p in scenes if p.name in args.scenes]
     for scene_dir in scenes:
         e_f, h_f = pair_ratios(scene_dir, scene_images(scene_dir, args.max_images), args.seed)
+        if not len(e_f):
+            print(f"{scene_dir.name:32s} no verified pairs", flush=True)
+            continue
         low = e_f < E_F_CUTS[0]
         q = " ".join(f"{x:.3f}" for x in np.percentile(e_f, [10, 25, 50, 75, 90]))
         print(
