@@ -24,8 +24,8 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from bench_mapping import ROOT, link_images
 
-ROOT = Path(__file__).resolve().parents[2] / "shared" / "data" / "scenes"
 E_F_CUTS = (0.95, 0.9, 0.8, 0.7)
 PLANAR_H_F = 0.8  # COLMAP's max_H_inlier_ratio
 
@@ -38,10 +38,7 @@ def pair_ratios(scene_dir: Path, names: list[str], seed: int) -> tuple[np.ndarra
     from llha_cli.io.colmap import colmap_pair_id
 
     with tempfile.TemporaryDirectory() as tmp:
-        images = Path(tmp) / "images"
-        images.mkdir()
-        for n in names:
-            (images / n).symlink_to((scene_dir / "images" / n).resolve())
+        images = link_images(scene_dir, names, Path(tmp))
         cmd = [sys.executable, "-m", "llha_cli", "batch", str(images), "--out-dir", f"{tmp}/out",
                "--colmap-db", f"{tmp}/db.db", "-q", "--seed", str(seed), "--colmap-inliers", "fundamental",
                "--colmap-inlier-logit", "-inf"]  # fmt: skip
