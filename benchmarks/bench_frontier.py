@@ -2,7 +2,8 @@
 ``Matcher.match_features`` with GT K) and the best classical pipeline (PoseLib on
 ratio-test matches, SIFT or RootSIFT descriptors), on the same images in one process.
 
-    python benchmarks/bench_frontier.py [--per-set 40] [--budgets 2000 4000 8000] [--seeds 3] [--plot FILE.png]
+    python benchmarks/bench_frontier.py [--per-set 40] [--budgets 2000 4000 8000] [--seeds 3] [--json F] [--plot FILE.png]
+    python benchmarks/bench_frontier.py --from-json F --plot FILE.png   # the plot again, nothing measured
 
 Pairs: evenly spaced from each development set of ``../shared/data/realpairs``. Time per
 pair: llha's stage timings (load, SIFT, matching, network, pose); the classical pipeline's
@@ -138,6 +139,33 @@ def llha(matchers: list[Matcher], pair, rootsift: bool = False):
     return errors, dt
 
 
+def plot_frontier(rows: list[dict], path: Path) -> None:
+    """A PNG at ``path`` of each method's mean AUC@10 against its median time per pair, one point per budget."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    for name in dict.fromkeys(r["method"] for r in rows):
+        rs = [r for r in rows if r["method"] == name]
+        ax.plot([1000 * r["seconds_per_pair"] for r in rs], [r["mean"] for r in rs], "o-", label=name)
+        for r in rs:
+            ax.annotate(
+                str(r["budget"]),
+                (1000 * r["seconds_per_pair"], r["mean"]),
+                fontsize=7,
+                textcoords="offset points",
+                xytext=(4, -8),
+            )
+    ax.set_xlabel("median time per pair, ms (2 CPU cores)")
+    ax.set_ylabel("mean AUC@10 over the sets, %")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--per-set", type=int, default=40)
@@ -151,7 +179,18 @@ def main() -> None:
                     help="its refinement's Cauchy scale, px (default: llha's, the best measured)")  # fmt: skip
     ap.add_argument("--json", type=Path)
     ap.add_argument("--plot", type=Path, help="PNG of AUC@10 against time per pair (needs matplotlib)")
+    ap.add_argument("--from-json", type=Path, help="no measuring: plot (--plot) the rows an earlier run's --json wrote")
     args = ap.parse_args()
+    if args.plot:
+        try:  # before a run of half an hour, not after it
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise SystemExit("--plot needs matplotlib: pip install matplotlib (or llha[plot])") from None
+    if args.from_json:
+        if not args.plot:
+            raise SystemExit("--from-json needs --plot")
+        plot_frontier(json.loads(args.from_json.read_text()), args.plot)
+        return
     sets = {s: read_pairs_jsonl(ROOT / s / "pairs.jsonl") for s in SETS if (ROOT / s / "pairs.jsonl").is_file()}
     if not sets:
         raise SystemExit(f"no development sets under {ROOT}")
@@ -212,29 +251,7 @@ def main() -> None:
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1) + "\n")
     if args.plot:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
-        for name in dict.fromkeys(r["method"] for r in rows):
-            rs = [r for r in rows if r["method"] == name]
-            ax.plot([1000 * r["seconds_per_pair"] for r in rs], [r["mean"] for r in rs], "o-", label=name)
-            for r in rs:
-                ax.annotate(
-                    str(r["budget"]),
-                    (1000 * r["seconds_per_pair"], r["mean"]),
-                    fontsize=7,
-                    textcoords="offset points",
-                    xytext=(4, -8),
-                )
-        ax.set_xlabel("median time per pair, ms (2 CPU cores)")
-        ax.set_ylabel("mean AUC@10 over the sets, %")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(args.plot)
+        plot_frontier(rows, args.plot)
 
 
 if __name__ == "__main__":
