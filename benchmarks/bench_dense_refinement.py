@@ -87,9 +87,14 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--per-set", type=int, default=None, help="at most this many pairs a set (evenly spaced)")
     ap.add_argument("--dense", type=int, nargs="+", default=[4000, 8000], help="the refinement's keypoint budgets")
-    ap.add_argument("--feature-cache", type=Path, default=None, help="SIFT features on disk, at max(--dense)")
+    ap.add_argument("--feature-cache", type=Path, default=None,
+                    help="SIFT features on disk, at max(--dense); without it SIFT runs twice an image")  # fmt: skip
     ap.add_argument("--no-classical", action="store_true", help="llha's rows only")
     args = ap.parse_args()
+    if args.seeds < 1:
+        ap.error("--seeds must be at least 1")
+    if min(args.dense) < NETWORK_KEYPOINTS:
+        ap.error(f"--dense budgets must be at least the network's {NETWORK_KEYPOINTS} keypoints")
     model = load_network(args.weights or default_weights_path())
     top = max(args.dense)
     sift = FeatureCache(args.feature_cache, top)

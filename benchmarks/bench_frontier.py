@@ -2,7 +2,8 @@
 ``Matcher.match_features`` with GT K) and the best classical pipeline (PoseLib on
 ratio-test matches, SIFT or RootSIFT descriptors), on the same images in one process.
 
-    python benchmarks/bench_frontier.py [--per-set 40] [--budgets 2000 4000 8000] [--seeds 3] [--json F] [--plot FILE.png]
+    python benchmarks/bench_frontier.py [--per-set 40] [--budgets 2000 4000 8000] [--seeds 3] [--json F]
+        [--plot FILE.png]
     python benchmarks/bench_frontier.py --from-json F --plot FILE.png   # the plot again, nothing measured
 
 Pairs: evenly spaced from each development set of ``../shared/data/realpairs``. Time per
@@ -181,6 +182,8 @@ def main() -> None:
     ap.add_argument("--plot", type=Path, help="PNG of AUC@10 against time per pair (needs matplotlib)")
     ap.add_argument("--from-json", type=Path, help="no measuring: plot (--plot) the rows an earlier run's --json wrote")
     args = ap.parse_args()
+    if args.seeds < 1:
+        ap.error("--seeds must be at least 1")
     if args.plot:
         try:  # before a run of half an hour, not after it
             import matplotlib  # noqa: F401
