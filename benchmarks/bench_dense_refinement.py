@@ -35,7 +35,7 @@ from llha_cli.data.records import network_side
 from llha_cli.defaults import DEFAULT_RANSAC_THRESHOLD_PX, DEFAULT_REFINE_SCALE_PX
 from llha_cli.evaluation.methods import pose_error, run_user_mode
 from llha_cli.feature_cache import FeatureCache
-from llha_cli.features import Features, ratio_test
+from llha_cli.features import Features, describe, ratio_test
 from llha_cli.matcher_config import MatcherConfig
 from llha_cli.robust import estimate_pose, guided_refinement
 
@@ -43,10 +43,11 @@ NETWORK_KEYPOINTS = 2000  # llha match's default budget: the network's input
 
 
 class StrongestKeypoints:
-    """A :class:`FeatureCache` view handing out each image's ``n`` strongest keypoints."""
+    """A :class:`FeatureCache` view handing out each image's ``n`` strongest keypoints, their
+    descriptors as ``descriptors`` (``sift`` or ``rootsift``: one SIFT cache serves both)."""
 
-    def __init__(self, cache: FeatureCache, n: int):
-        self.cache, self.n = cache, n
+    def __init__(self, cache: FeatureCache, n: int, descriptors: str = "sift"):
+        self.cache, self.n, self.descriptors = cache, n, descriptors
         self.sift_seconds = cache.sift_seconds
 
     def get(self, path) -> Features:
@@ -55,7 +56,7 @@ class StrongestKeypoints:
         return dataclasses.replace(
             f,
             keypoints=f.keypoints[:n],
-            descriptors=f.descriptors[:n],
+            descriptors=describe(f.descriptors[:n], self.descriptors),
             scores=f.scores[:n],
             scale_angle=None if f.scale_angle is None else f.scale_angle[:n],
         )
@@ -87,8 +88,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--per-set", type=int, default=None, help="at most this many pairs a set (evenly spaced)")
     ap.add_argument("--dense", type=int, nargs="+", default=[4000, 8000], help="the refinement's keypoint budgets")
-    ap.add_argument("--feature-cache", type=Path, default=None,
-                    help="SIFT features on disk, at max(--dense); without it SIFT runs twice an image")  # fmt: skip
+    ap.add_argument("--feature-cache", type=Path, default=None, help="SIFT features on disk, at max(--dense)")
     ap.add_argument("--no-classical", action="store_true", help="llha's rows only")
     args = ap.parse_args()
     if args.seeds < 1:
@@ -98,7 +98,6 @@ def main() -> None:
     model = load_network(args.weights or default_weights_path())
     top = max(args.dense)
     sift = FeatureCache(args.feature_cache, top)
-    root = FeatureCache(args.feature_cache, top, descriptors="rootsift")  # the same files on disk
     table: dict[str, dict[str, float]] = {}
     for name, pairs in development_sets(list(SETS), args.per_set):
         errors: dict[str, dict[int, list[float]]] = {}  # variant -> seed -> pose errors
@@ -108,7 +107,7 @@ def main() -> None:
             dense_root = (
                 {}
                 if args.no_classical
-                else {d: record_from_gt_pair(p, StrongestKeypoints(root, d)) for d in args.dense}
+                else {d: record_from_gt_pair(p, StrongestKeypoints(sift, d, "rootsift")) for d in args.dense}
             )
             logits, E_net = model.score(rec.corr, network_side(rec, model.config.side_channels))
             for s in range(args.seeds):
