@@ -226,7 +226,11 @@ def run_pooled(n: int, work: Path, threads: int, extra: list[str]) -> dict:
         for scene, k in scenes.items():
             best[scene] = max(best[scene], k)
     ok = sum(1 for x in summary if x.get("status") == "ok")
-    return {"n_images": len(chosen), "pairs": len(summary), "pairs_ok": ok,
+    from llha_cli.self_calibration import load_folder_calibration
+
+    cal = load_folder_calibration(work / "pairs")
+    cameras = [] if cal is None else [(c.name, c.estimate.factor, c.estimate.method) for c in cal.cameras]
+    return {"n_images": len(chosen), "pairs": len(summary), "pairs_ok": ok, "cameras": cameras,
             "verified": sum(1 for x in summary if x.get("verified")), "batch_s": batch_s, "map_s": map_s,
             "models": len(models), "mixed_models": mixed,
             "scenes": {s: {"pooled": pooled[s], "largest_model": best[s]} for s in sorted(pooled)}}  # fmt: skip
@@ -265,6 +269,9 @@ def main() -> None:
         print(f"pooled {r['n_images']} images: llha batch --colmap-db {r['pairs']} pairs ({r['verified']} verified) "
               f"in {r['batch_s']:.0f} s, mapping {r['map_s']:.0f} s, {r['models']} models, "
               f"{r['mixed_models']} with images of more than one scene")  # fmt: skip
+        for name, factor, method in r["cameras"]:  # the batch's self-calibration, one focal length a camera
+            taken = "not determined: 1.2" if factor is None else f"{factor:.3f} ({method})"
+            print(f"  self-calibration: camera {name}: focal length over the long side {taken}")
         for scene, c in r["scenes"].items():
             print(f"  {scene:32s} pooled {c['pooled']:4d}, in its largest model {c['largest_model']:4d}")
         if args.json:

@@ -8,7 +8,7 @@ benchmark uses (evenly spaced, ``--max-images``) and the pairs ``llha batch --co
 match (``llha_cli.batch.mapping_pairs``), at the batch's mapping settings: the GT focal length
 over the long side (the median of the images'), the pairs' estimate (``estimate_focal_factor``:
 its factor or why it refused), the rotation cycles' (``estimate_focal_by_cycles``: factor,
-triplets, contrast) and what the batch takes (``folder_focal_estimate``: the pairs' unless
+triplets, contrast) and what the batch takes (``folder_calibration``: the pairs' unless
 refused, then the cycles', else the 1.2 prior), with the error of each against GT and the wall
 seconds of each step. ``--seeds``: the RANSAC seed of every fit (``llha batch --seed``).
 """
@@ -52,7 +52,7 @@ def measure(scene_dir: Path, names: list[str], seed: int) -> dict:
         calibration_pairs,
         estimate_focal_by_cycles,
         estimate_focal_factor,
-        folder_focal_estimate,
+        folder_calibration,
     )
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -70,7 +70,8 @@ def measure(scene_dir: Path, names: list[str], seed: int) -> dict:
         t1 = time.perf_counter()
         cycles = estimate_focal_by_cycles(config, pairs)
         t2 = time.perf_counter()
-        chosen, _ = folder_focal_estimate(config, pairs, tmp)
+        cal, _ = folder_calibration(config, pairs, tmp)  # one camera: a scene's images share a size
+        chosen = None if cal is None else cal.cameras[0].estimate
     return {"two_view": two_view, "cycles": cycles, "chosen": chosen, "two_view_s": t1 - t0, "cycles_s": t2 - t1}
 
 

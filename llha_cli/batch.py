@@ -271,9 +271,10 @@ def result_matches_run(doc: dict, settings: dict, weights_sha256: str, task: "Pa
         # before 0.7 the prior focal factor 1.2 (None); before 0.8 every SIFT at the default contrast threshold
         # and every candidate scored; before 0.13 the verdict's own inlier floor; before 0.15 OpenCV's keypoints
         # as it gives them; before 0.23 SIFT descriptors and PoseLib's own refinement scale; before 0.24 no
-        # guided refinement; before 0.26 the approximate search probed 8 cells
+        # guided refinement; before 0.26 the approximate search probed 8 cells; before 0.33 one focal factor a folder
         probes = 8 if stored.get("nn_search") == "approximate" else None
         stored = {"nn_search": "exact", "nn_probes": probes, "ransac_iterations": None, "prior_focal_factor": None,
+                  "camera_focal_factors": [],
                   "sift_contrast": DEFAULT_SIFT_CONTRAST, "candidates": "all", "min_verified_inliers": None,
                   "sift_offset_px": 0.0, "descriptors": "sift", "refine_scale_px": None,
                   "guided_refinement": False, **stored}  # fmt: skip
@@ -319,6 +320,7 @@ class BatchReport:
     # --colmap-db with the rotation-cycle check: the verified pairs it took out of the database
     cycle_unlinked: list[str] = field(default_factory=list)  # "name1 / name2"
     cycle_checked: int = 0  # verified pairs the check read
+    cycle_unmeasured: int = 0  # verified pairs it did not read: an image at the unmeasured 1.2 x prior (focal_measured)
 
     @property
     def pairs_per_s(self) -> float:
@@ -389,7 +391,7 @@ def run_batch(
         done = _reusable_results(matcher, pairs, names, task, out_dir, colmap_db, report) if resume else {}
         todo = [i for i in range(len(pairs)) if i not in done]
         t_start = time.perf_counter()
-        links, rotations = [], {}
+        links, rotations, unmeasured = [], {}, set()
         ready = {} if features is None else features.take()  # handed over: this call holds none of them
         if engine != "local" or (features is not None and features.extraction != matcher.config.extraction):
             ready = {}  # else the local engine's store takes them (and empties the dict)
@@ -414,7 +416,12 @@ def run_batch(
                         links.append((pair.name1, pair.name2))
                         if task.kind == "match":  # a pair listed twice: the last result, as the database holds
                             rotations.pop((pair.name2, pair.name1), None)
-                            rotations[(pair.name1, pair.name2)] = np.asarray(doc["pose"]["R"], np.float64)
+                            unmeasured.discard(frozenset((pair.name1, pair.name2)))
+                            if focal_measured(doc, matcher.config):
+                                rotations[(pair.name1, pair.name2)] = np.asarray(doc["pose"]["R"], np.float64)
+                            else:
+                                rotations.pop((pair.name1, pair.name2), None)
+                                unmeasured.add(frozenset((pair.name1, pair.name2)))
                     summary.write(dumps_json(line) + "\n")
                     summary.flush()
                     report.seconds = time.perf_counter() - t_start
@@ -427,6 +434,7 @@ def run_batch(
         if colmap_db is not None and cycle_tolerance_deg is not None:
             unlinked = {frozenset(p) for p in _cycle_check(rotations, cycle_tolerance_deg, colmap_db, out_dir)}
             report.cycle_checked = len(rotations)
+            report.cycle_unmeasured = len(unmeasured)
             report.cycle_unlinked = [f"{a} / {b}" for a, b in rotations if frozenset((a, b)) in unlinked]
             links = [p for p in links if frozenset(p) not in unlinked]
         elif colmap_db is not None and task.kind == "match":  # no check: what an earlier one took out comes back
@@ -435,6 +443,22 @@ def run_batch(
     if task.kind == "match":
         report.graph = scene_graph([n for p in pairs for n in (p.name1, p.name2)], links)
     return report
+
+
+def focal_measured(doc: dict, config) -> bool:
+    """Whether both images of a pair's result ``doc`` have a focal length that was given or
+    measured (``--K``, EXIF, a camera's self-calibration: ``config``'s
+    :meth:`~llha_cli.matcher_config.MatcherConfig.focal_factor_of`), not the 1.2 x long-side
+    guess. The rotation-cycle check reads only those pairs: a wrong focal length bends every
+    rotation, so right pairs miss closing their triplets (fox at 1.2: 10 of 30 images lost, 0.25)."""
+    try:
+        for which in ("1", "2"):
+            intr = doc["intrinsics"][f"K{which}"]
+            if intr["source"] == "prior" and config.focal_factor_of(tuple(doc[f"image{which}"]["size"])) is None:
+                return False
+    except (KeyError, TypeError):
+        return False
+    return True
 
 
 def _cycle_check(rotations: dict, tolerance_deg: float, colmap_db, out_dir: Path) -> list[tuple[str, str]]:

@@ -21,6 +21,7 @@ class ExifFocal:
     focal_plane_x_resolution: float | None = None  # pixels per resolution unit
     focal_plane_unit_mm: float | None = None
     pixel_size: tuple[int, int] | None = None  # PixelX/YDimension
+    orientation: int | None = None  # 1-8; 5-8 turn the stored image by 90 degrees
 
     @property
     def has_focal(self) -> bool:
@@ -95,6 +96,7 @@ def _tiff_exif(tiff: bytes) -> ExifFocal | None:
         focal_plane_x_resolution=num(0xA20E),
         focal_plane_unit_mm=_RESOLUTION_UNIT_MM.get(unit) if isinstance(unit, int) else None,
         pixel_size=(int(px), int(py)) if isinstance(px, int) and isinstance(py, int) else None,
+        orientation=tags.get(0x0112) if isinstance(tags.get(0x0112), int) else None,
     )
 
 

@@ -94,6 +94,35 @@ def jpeg_scan_start(data: bytes) -> int | None:
     return None
 
 
+_JPEG_FRAME_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}  # SOF0-15 (not DHT, JPG, DAC)
+
+
+def header_size(data: bytes) -> tuple[int, int] | None:
+    """``(width, height)`` a JPEG's frame header or a PNG's IHDR gives, before any EXIF
+    orientation; None for other formats or a header that does not parse. ``data``: the
+    file's first bytes (the JPEG frame header follows its metadata segments)."""
+    if data[:3] == b"\xff\xd8\xff":
+        i, n = 2, len(data)
+        while i + 9 <= n and data[i] == 0xFF:
+            marker = data[i + 1]
+            if marker == 0xFF:
+                i += 1
+            elif marker in _JPEG_FRAME_MARKERS:
+                height, width = int.from_bytes(data[i + 5 : i + 7], "big"), int.from_bytes(data[i + 7 : i + 9], "big")
+                return (width, height) if width > 0 and height > 0 else None
+            elif marker == 0xDA:
+                return None
+            elif marker == 0x01 or 0xD0 <= marker <= 0xD7:
+                i += 2
+            else:
+                i += 2 + int.from_bytes(data[i + 2 : i + 4], "big")
+        return None
+    if data[:8] == PNG_SIGNATURE and data[12:16] == b"IHDR" and len(data) >= 24:
+        width, height = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+        return (width, height) if width > 0 and height > 0 else None
+    return None
+
+
 def incomplete_file(data: bytes) -> str | None:
     """Why this JPEG or PNG file cannot be decoded whole, or None (other formats: None).
 

@@ -69,7 +69,10 @@ class MatcherConfig:
     ``ransac_iterations``: the robust estimator's iteration cap, None for its own (PoseLib
     sampling best first: 20,000; OpenCV: 1,000); ``prior_focal_factor``: the focal length,
     as a multiple of the long side, assumed for images without intrinsics or EXIF (None:
-    1.2; ``llha batch --colmap-db`` measures it per folder, :mod:`llha_cli.self_calibration`);
+    1.2; ``llha batch --colmap-db`` measures it per camera, :mod:`llha_cli.self_calibration`);
+    ``camera_focal_factors``: ``(width, height, factor)`` per image size (as decoded, EXIF orientation
+    applied), the focal factor of the images of that size without intrinsics or EXIF, in place of
+    ``prior_focal_factor`` (``llha batch --colmap-db`` on a folder of several cameras);
     ``sift_contrast``: OpenCV SIFT's contrast threshold (the default, near 0, fills the
     keypoint budget on every image; higher leaves weak keypoints out: faster on texture-poor
     photos, less accurate on others, see :data:`~llha_cli.defaults.DEFAULT_SIFT_CONTRAST`);
@@ -102,6 +105,7 @@ class MatcherConfig:
     nn_search: str = "exact"
     ransac_iterations: int | None = None
     prior_focal_factor: float | None = None
+    camera_focal_factors: tuple[tuple[int, int, float], ...] = ()  # (width, height, factor)
     sift_contrast: float = DEFAULT_SIFT_CONTRAST
     candidates: str = "all"
     min_verified_inliers: int | None = None
@@ -142,6 +146,7 @@ class MatcherConfig:
                 f"prior_focal_factor {self.prior_focal_factor!r}: must be a number between {MIN_FOCAL_FACTOR} and "
                 f"{MAX_FOCAL_FACTOR} (the focal length over the image's long side)"
             )
+        object.__setattr__(self, "camera_focal_factors", _checked_camera_factors(self.camera_focal_factors))
         if not (is_real_number(self.sift_contrast) and 0 < self.sift_contrast < 1):
             raise ConfigError(f"sift_contrast {self.sift_contrast!r}: must be a number between 0 and 1 (exclusive)")
         if not is_real_number(self.keep_logit):
@@ -159,6 +164,14 @@ class MatcherConfig:
 
             if not poselib_available():
                 raise ConfigError("robust method 'poselib' needs PoseLib, which is not installed: pip install poselib")
+
+    def focal_factor_of(self, size: tuple[int, int]) -> float | None:
+        """The focal factor of an image of ``size`` (w, h) without intrinsics or EXIF: its size's
+        entry of ``camera_focal_factors``, else ``prior_focal_factor`` (None: the prior's 1.2)."""
+        for width, height, factor in self.camera_focal_factors:
+            if (width, height) == tuple(size):
+                return factor
+        return self.prior_focal_factor
 
     @property
     def inlier_threshold_px(self) -> float:
@@ -215,3 +228,23 @@ def _check_int(name: str, value, minimum: int, maximum: int | None = None) -> No
     if value < minimum or (maximum is not None and value > maximum):
         bound = f"between {minimum} and {maximum}" if maximum is not None else f"at least {minimum}"
         raise ConfigError(f"{name} {value}: must be {bound}")
+
+
+def _checked_camera_factors(entries) -> tuple[tuple[int, int, float], ...]:
+    """``camera_focal_factors`` as sorted ``(width, height, factor)`` tuples of plain numbers (a JSON
+    document gives lists), one entry a size; a ConfigError names a bad entry."""
+    out = {}
+    for entry in entries:
+        try:
+            width, height, factor = entry
+            ok = is_integer(width) and is_integer(height) and width > 0 and height > 0
+            ok = ok and is_real_number(factor) and MIN_FOCAL_FACTOR <= factor <= MAX_FOCAL_FACTOR
+        except (TypeError, ValueError):
+            ok = False
+        if not ok or (int(width), int(height)) in out:
+            raise ConfigError(
+                f"camera_focal_factors entry {entry!r}: must be (width, height, factor) with sizes in pixels, "
+                f"one entry a size, and a factor between {MIN_FOCAL_FACTOR} and {MAX_FOCAL_FACTOR}"
+            )
+        out[(int(width), int(height))] = float(factor)
+    return tuple((width, height, factor) for (width, height), factor in sorted(out.items()))

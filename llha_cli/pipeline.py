@@ -224,6 +224,7 @@ class Matcher:
             "ransac_iterations": self.config.ransac_iterations,
             "min_verified_inliers": self.config.min_verified_inliers,
             "prior_focal_factor": self.config.prior_focal_factor,
+            "camera_focal_factors": self.config.camera_focal_factors,
             "min_matches": MIN_MATCHES,
             "model": self.model.config.to_dict(),
         }
@@ -233,8 +234,8 @@ class Matcher:
         return extract_features(img, name=name, keep_image=keep_image, **self.config.extraction)
 
     def _default_intrinsics(self, f: ImageFeatures) -> Intrinsics:
-        """The image's EXIF or prior intrinsics, the prior with this matcher's focal factor."""
-        factor = self.config.prior_focal_factor
+        """The image's EXIF or prior intrinsics, the prior with this matcher's focal factor for its size."""
+        factor = self.config.focal_factor_of(f.original_size)
         if factor is None or f.default_intrinsics.source != "prior":
             return f.default_intrinsics
         return noted_prior_intrinsics(f.path or f.name, *f.original_size, factor)

@@ -1,4 +1,4 @@
-"""One focal length for a folder of photos without intrinsics, measured on a few of its pairs.
+"""Focal lengths for a folder of photos without intrinsics, one per camera, measured on a few of its pairs.
 
 Without ``--K`` or EXIF, every pair is fitted with the prior focal length (1.2 x the long
 side, :data:`~llha_cli.camera.PRIOR_FOCAL_FACTOR`) so that all pairs of an image write one
@@ -10,6 +10,12 @@ shared-focal model (:mod:`llha_cli.robust`, PoseLib's 6-point solver) on a few p
 spread over the pair list and takes the median focal length of those that verify and
 rotate enough to determine it, as a multiple of the long side; every pair then uses it
 (:attr:`~llha_cli.matcher_config.MatcherConfig.prior_focal_factor`).
+
+A folder of several cameras is calibrated per camera, the images told apart by their size
+(:func:`camera_key`): each camera's pairs within it give its focal length
+(:attr:`~llha_cli.matcher_config.MatcherConfig.camera_focal_factors`). One estimate for a
+folder of 23 scenes took a fit from each of three of them, which disagreed, and every image
+fell back to the prior (``benchmarks/bench_mapping.py --pooled 1000``, ``pooled_1000_0.32.txt``).
 
 When the pairs do not determine it (too few estimates, or estimates that disagree: cameras
 orbiting one point), the focal length is measured from **rotation cycles**
@@ -149,6 +155,50 @@ class CycleFocal:
         return f"the minimum lies outside {lo}-{hi} x the long side"
 
 
+CameraKey = tuple[int, int]  # an image size, (width, height) in pixels: a camera (camera_key)
+
+
+@dataclass(frozen=True)
+class CameraFocal:
+    """One camera's self-calibration: its size (:func:`camera_key`), how many of the batch's
+    images without intrinsics have it, and its :class:`FocalEstimate`."""
+
+    camera: CameraKey
+    images: int
+    estimate: FocalEstimate
+
+    @property
+    def name(self) -> str:
+        return f"{self.camera[0]} x {self.camera[1]} px ({self.images} image{'s' if self.images != 1 else ''})"
+
+
+@dataclass(frozen=True)
+class FolderCalibration:
+    """A batch's self-calibration: one :class:`CameraFocal` per camera that has pairs within it;
+    ``images``: the batch's images without intrinsics (those of cameras without a pair
+    within them included: they keep the prior)."""
+
+    cameras: tuple[CameraFocal, ...]
+    images: int
+
+    @property
+    def single_camera(self) -> bool:
+        """Whether every image is of the one camera calibrated."""
+        return len(self.cameras) == 1 and self.cameras[0].images == self.images
+
+    def apply(self, config: MatcherConfig) -> MatcherConfig:
+        """``config`` with the measured focal factors: one camera for every image,
+        :attr:`~llha_cli.matcher_config.MatcherConfig.prior_focal_factor` (as before llha 0.33:
+        the same settings, results and database); several,
+        :attr:`~llha_cli.matcher_config.MatcherConfig.camera_focal_factors` of those determined
+        (the others keep the prior)."""
+        if self.single_camera:
+            factor = self.cameras[0].estimate.factor
+            return config if factor is None else config.replace(prior_focal_factor=round(factor, 6))
+        table = tuple((*c.camera, round(c.estimate.factor, 6)) for c in self.cameras if c.estimate.factor is not None)
+        return config.replace(camera_focal_factors=table) if table else config
+
+
 def spread_pairs(pairs: Sequence, n: int = SELF_CALIBRATION_PAIRS) -> list:
     """At most ``n`` pairs, evenly spaced over ``pairs`` (the first and last included)."""
     if len(pairs) <= n:
@@ -163,8 +213,9 @@ def pairs_without_intrinsics(pairs: Sequence) -> list:
 
 
 def calibration_pairs(pairs: Sequence, n: int = SELF_CALIBRATION_PAIRS) -> list:
-    """The pairs self-calibration would fit: of those without intrinsics of their own (a
-    pairs file's K) and whose images carry no EXIF focal length, ``n`` spread over the list;
+    """The pairs self-calibration would fit (of one camera, :func:`folder_cameras`): of those
+    without intrinsics of their own (a pairs file's K) and whose images carry no EXIF focal
+    length, ``n`` spread over the list;
     empty when any chosen image has an EXIF focal length (each image keeps its own then)."""
     from .exif import read_exif_focal
 
@@ -177,43 +228,81 @@ def calibration_pairs(pairs: Sequence, n: int = SELF_CALIBRATION_PAIRS) -> list:
     return chosen
 
 
-def save_focal_estimate(folder: str | Path, est: FocalEstimate, made_with: dict | None = None) -> Path:
-    """Write ``est`` to :data:`SELF_CALIBRATION_FILE` in ``folder`` (atomically; a cycle
-    error that is nan is written as null), with ``made_with`` (:func:`estimate_inputs`)."""
+def estimate_inputs(config: MatcherConfig, chosen: Mapping[CameraKey, Sequence]) -> dict:
+    """What a folder's calibration depends on: the batch's settings and, per camera, the pairs
+    fitted (by name)."""
+    cameras = [[list(key), [[p.name1, p.name2] for p in ps]] for key, ps in sorted(chosen.items())]
+    return json.loads(json.dumps({"settings": config.to_dict(), "cameras": cameras}))
+
+
+def _estimate_to_dict(est: FocalEstimate) -> dict:
+    d = asdict(est)
+    if d["cycles"] is not None:  # a cycle error that is nan is written as null (standard JSON)
+        d["cycles"]["errors"] = [None if not np.isfinite(e) else e for e in d["cycles"]["errors"]]
+    return d
+
+
+def _estimate_from_dict(d: dict) -> FocalEstimate:
+    """A :class:`FocalEstimate` as :func:`_estimate_to_dict` wrote it (ValueError, KeyError or
+    TypeError when it is not one, or its factor is out of range)."""
+    factor = d["factor"]
+    if factor is not None and not (MIN_FOCAL_FACTOR <= float(factor) <= MAX_FOCAL_FACTOR):
+        raise ValueError(f"focal factor {factor} out of range")
+    c = d.get("cycles")
+    cycles = None
+    if c is not None:
+        cf = None if c["factor"] is None else float(c["factor"])
+        errors = tuple(np.nan if e is None else float(e) for e in c["errors"])
+        cycles = CycleFocal(cf, tuple(map(float, c["grid"])), errors, int(c["triplets"]), float(c["contrast"]))
+    return FocalEstimate(
+        None if factor is None else float(factor),
+        tuple(map(float, d["estimates"])),
+        int(d["tried"]),
+        str(d.get("method", "pairs")),
+        cycles,
+    )
+
+
+def save_folder_calibration(folder: str | Path, cal: FolderCalibration, made_with: dict | None = None) -> Path:
+    """Write ``cal`` to :data:`SELF_CALIBRATION_FILE` in ``folder`` (atomically), with
+    ``made_with`` (:func:`estimate_inputs`)."""
     from .atomic import atomic_write_text
 
-    d = {**asdict(est), "made_with": made_with}
-    if d["cycles"] is not None:
-        d["cycles"]["errors"] = [None if not np.isfinite(e) else e for e in d["cycles"]["errors"]]
+    d = {
+        "cameras": [
+            {"camera": list(c.camera), "images": c.images, **_estimate_to_dict(c.estimate)} for c in cal.cameras
+        ],
+        "images": cal.images,
+        "made_with": made_with,
+    }
     return atomic_write_text(Path(folder) / SELF_CALIBRATION_FILE, json.dumps(d, indent=1, allow_nan=False) + "\n")
 
 
-def estimate_inputs(config: MatcherConfig, chosen: Sequence) -> dict:
-    """What a folder's estimate depends on: the batch's settings and the pairs fitted (by name)."""
-    return json.loads(json.dumps({"settings": config.to_dict(), "pairs": [[p.name1, p.name2] for p in chosen]}))
-
-
-def load_focal_estimate(folder: str | Path, made_with: dict | None = None) -> FocalEstimate | None:
-    """The estimate a previous batch saved in ``folder``, or None (absent, unreadable, or,
-    given ``made_with``, made from other settings or pairs: then it is measured again)."""
+def load_folder_calibration(folder: str | Path, made_with: dict | None = None) -> FolderCalibration | None:
+    """The calibration a previous batch saved in ``folder``, or None (absent, unreadable, or,
+    given ``made_with``, made from other settings or pairs: then it is measured again). A file
+    of llha 0.32 or before (one estimate for the folder) reads as one camera when its settings
+    and pairs are ``made_with``'s one camera's."""
     try:
         d = json.loads((Path(folder) / SELF_CALIBRATION_FILE).read_text())
+        if "cameras" not in d:  # one estimate for the folder
+            if made_with is not None:
+                cams = made_with.get("cameras") or []
+                if len(cams) != 1 or d.get("made_with") != {"settings": made_with["settings"], "pairs": cams[0][1]}:
+                    return None
+                key = tuple(cams[0][0])
+            else:
+                key = (0, 0)
+            n = len({name for pair in (d.get("made_with") or {}).get("pairs", []) for name in pair})
+            return FolderCalibration((CameraFocal(key, n, _estimate_from_dict(d)),), n)
         if made_with is not None and d.get("made_with") != made_with:
             return None
-        factor = d["factor"]
-        if factor is not None and not (MIN_FOCAL_FACTOR <= float(factor) <= MAX_FOCAL_FACTOR):
-            return None
-        estimates = tuple(map(float, d["estimates"]))
-        c = d.get("cycles")
-        cycles = None
-        if c is not None:
-            cf = None if c["factor"] is None else float(c["factor"])
-            errors = tuple(np.nan if e is None else float(e) for e in c["errors"])
-            cycles = CycleFocal(cf, tuple(map(float, c["grid"])), errors, int(c["triplets"]), float(c["contrast"]))
-        return FocalEstimate(
-            None if factor is None else float(factor), estimates, int(d["tried"]), str(d.get("method", "pairs")), cycles
+        cameras = tuple(
+            CameraFocal((int(c["camera"][0]), int(c["camera"][1])), int(c["images"]), _estimate_from_dict(c))
+            for c in d["cameras"]
         )
-    except (OSError, ValueError, KeyError, TypeError):
+        return FolderCalibration(cameras, int(d["images"]))
+    except (OSError, ValueError, KeyError, TypeError, IndexError, AttributeError):
         return None
 
 
@@ -456,33 +545,110 @@ def estimate_focal_by_cycles(
     return focal_from_rotation_cycles(fits, triplets(fits), size)
 
 
-def folder_focal_estimate(
+def camera_key(path: str | Path) -> CameraKey | None:
+    """The camera an image without intrinsics is taken to come from: its size ``(width,
+    height)`` as decoded (EXIF orientation applied, as :attr:`~llha_cli.scoring.ImageFeatures.original_size`),
+    read from the file's header (other formats than JPEG and PNG are decoded); None when it
+    cannot be read (the batch reports the file). The size, not the EXIF make and model: a
+    photo that names its camera nearly always gives its focal length too, so the photos that
+    need self-calibration are told apart by size. Portrait and landscape frames are two
+    cameras: a folder of several phones' videos holds both, at different focal lengths."""
+    import cv2
+
+    from .exif import read_exif_focal
+    from .image_files import header_size
+
+    try:
+        with open(path, "rb") as f:
+            head = f.read(1 << 16)
+            size = header_size(head)
+            if size is None and head[:3] == b"\xff\xd8\xff":  # metadata segments longer than the first read
+                size = header_size(head + f.read())
+    except OSError:
+        return None
+    if size is None:
+        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        return None if img is None else (img.shape[1], img.shape[0])
+    exif = read_exif_focal(path) if head[:3] == b"\xff\xd8\xff" else None
+    if exif is not None and exif.orientation in (5, 6, 7, 8):
+        size = size[::-1]
+    return size
+
+
+def folder_cameras(pairs: Sequence) -> tuple[dict[CameraKey, list], dict[CameraKey, int]]:
+    """The pairs without intrinsics of their own whose two images share a camera
+    (:func:`camera_key`), by camera (sorted by size, each in pair order), and the number of
+    those pairs' images of each camera (cameras without such a pair included)."""
+    keys: dict[Path, CameraKey | None] = {}
+
+    def key_of(path) -> CameraKey | None:
+        path = Path(path)
+        if path not in keys:
+            keys[path] = camera_key(path)
+        return keys[path]
+
+    by_camera: dict[CameraKey, list] = {}
+    for pair in pairs_without_intrinsics(pairs):
+        k1, k2 = key_of(pair.path1), key_of(pair.path2)
+        if k1 is not None and k1 == k2:
+            by_camera.setdefault(k1, []).append(pair)
+    images: dict[CameraKey, int] = {}
+    for key in keys.values():
+        if key is not None:
+            images[key] = images.get(key, 0) + 1
+    return dict(sorted(by_camera.items())), dict(sorted(images.items()))
+
+
+def camera_focal_estimate(
     config: MatcherConfig,
+    chosen: Sequence,
     pairs: Sequence,
-    out_dir: str | Path,
     on_pair: Callable[[int, int], None] | None = None,
     features: FeaturesOf | None = None,
-) -> tuple[FocalEstimate | None, bool]:
-    """A batch's focal estimate: the one saved in ``out_dir`` by an earlier run into it with
-    the same settings and pairs (``reused`` True: the same value, without the work), else
-    :func:`estimate_focal_factor` on :func:`calibration_pairs` and, when that is refused,
-    :func:`estimate_focal_by_cycles` on the same pairs without intrinsics of their own; saved
-    there. ``(None, False)`` when no pair qualifies (EXIF focal lengths or K's of their own).
-    ``on_pair(done, total)`` reports progress; ``features``: as in :func:`estimate_focal_factor`."""
-    chosen = calibration_pairs(pairs)
-    if not chosen:
-        return None, False
-    made_with = estimate_inputs(config, chosen)
-    est = load_focal_estimate(out_dir, made_with)
-    if est is not None:
-        return est, True
+) -> FocalEstimate:
+    """One camera's focal estimate: :func:`estimate_focal_factor` on ``chosen`` (its
+    :func:`calibration_pairs`) and, when that is refused, :func:`estimate_focal_by_cycles`
+    on ``pairs`` (all of its pairs). ``on_pair(done, total)`` reports progress."""
     report = None if on_pair is None else (lambda k: on_pair(k, len(chosen)))
     est = estimate_focal_factor(config, chosen, len(chosen), report, features=features)
     if est.factor is None:
-        cycles = estimate_focal_by_cycles(config, pairs_without_intrinsics(pairs), on_pair, features=features)
+        cycles = estimate_focal_by_cycles(config, pairs, on_pair, features=features)
         if cycles is not None:
             est = replace(est, cycles=cycles)
             if cycles.factor is not None:
                 est = replace(est, factor=cycles.factor, method="rotation cycles")
-    save_focal_estimate(out_dir, est, made_with)
-    return est, False
+    return est
+
+
+def folder_calibration(
+    config: MatcherConfig,
+    pairs: Sequence,
+    out_dir: str | Path,
+    on_camera: Callable[[int, int, CameraKey], None] | None = None,
+    on_pair: Callable[[int, int], None] | None = None,
+    features: FeaturesOf | None = None,
+) -> tuple[FolderCalibration | None, bool]:
+    """A batch's focal lengths, one per camera (:func:`folder_cameras`): the calibration saved
+    in ``out_dir`` by an earlier run into it with the same settings and pairs (``reused``
+    True: the same values, without the work), else :func:`camera_focal_estimate` of each
+    camera on its :func:`calibration_pairs`; saved there. ``(None, False)`` when no camera
+    qualifies (EXIF focal lengths or K's of their own, or no pair within one camera).
+    ``on_camera(i, n, camera)`` announces each camera, ``on_pair(done, total)`` its progress;
+    ``features``: as in :func:`estimate_focal_factor`."""
+    by_camera, images = folder_cameras(pairs)
+    chosen = {key: c for key, ps in by_camera.items() if (c := calibration_pairs(ps))}
+    if not chosen:
+        return None, False
+    made_with = estimate_inputs(config, chosen)
+    saved = load_folder_calibration(out_dir, made_with)
+    if saved is not None:
+        return saved, True
+    cameras = []
+    for i, (key, c) in enumerate(chosen.items()):
+        if on_camera is not None:
+            on_camera(i + 1, len(chosen), key)
+        est = camera_focal_estimate(config, c, by_camera[key], on_pair, features)
+        cameras.append(CameraFocal(key, images[key], est))
+    cal = FolderCalibration(tuple(cameras), sum(images.values()))
+    save_folder_calibration(out_dir, cal, made_with)
+    return cal, False

@@ -464,7 +464,7 @@ def test_results_from_before_a_setting_existed_resume_with_its_default():
     now = {"max_keypoints": 2000, "nn_search": "exact", "ransac_iterations": None, "prior_focal_factor": None,
            "sift_contrast": 1e-5, "candidates": "all", "min_verified_inliers": None,
            "sift_offset_px": 0.0, "descriptors": "sift", "refine_scale_px": None,
-           "guided_refinement": False, "nn_probes": None}  # fmt: skip
+           "guided_refinement": False, "nn_probes": None, "camera_focal_factors": []}  # fmt: skip
     pair = PairSpec("a.jpg", "b.jpg", Path("a.jpg"), Path("b.jpg"))
     doc_06 = {"settings": {"max_keypoints": 2000, "nn_search": "exact", "ransac_iterations": None}}
     doc_04 = {"settings": {"max_keypoints": 2000}}
@@ -485,6 +485,10 @@ def test_results_from_before_a_setting_existed_resume_with_its_default():
     assert result_matches_run(doc_014, now, "sha", PairTask("register"), pair)
     unbiased = {**now, "sift_offset_px": 0.25}  # 0.15: 0.14's keypoints were 0.25 px off, not reused
     assert not result_matches_run(doc_014, unbiased, "sha", PairTask("register"), pair)
+    doc_032 = {"settings": {k: v for k, v in now.items() if k != "camera_focal_factors"}}  # one focal a folder
+    assert result_matches_run(doc_032, now, "sha", PairTask("register"), pair)
+    per_camera = {**now, "camera_focal_factors": [[1024, 576, 0.68]]}
+    assert not result_matches_run(doc_032, per_camera, "sha", PairTask("register"), pair)
     doc_022 = {"settings": {k: v for k, v in now.items() if k not in ("descriptors", "refine_scale_px")}}  # 0.23
     assert result_matches_run(doc_022, now, "sha", PairTask("register"), pair)  # before, SIFT's
     assert not result_matches_run(doc_022, {**now, "descriptors": "rootsift"}, "sha", PairTask("register"), pair)
@@ -564,3 +568,20 @@ def test_features_handed_to_the_store_are_dropped_after_their_images_last_pair(f
     gc.collect()
     assert alive() is None
     store.close()
+
+
+def test_the_cycle_check_reads_only_pairs_whose_focal_length_was_given_or_measured():
+    from llha_cli.batch import focal_measured
+    from llha_cli.matcher_config import MatcherConfig
+
+    def doc(source1, source2="file", size1=(640, 480)):
+        return {"intrinsics": {"K1": {"source": source1}, "K2": {"source": source2}},
+                "image1": {"size": list(size1)}, "image2": {"size": [640, 480]}}  # fmt: skip
+
+    guess = MatcherConfig()
+    assert focal_measured(doc("file"), guess) and focal_measured(doc("exif", "estimated"), guess)
+    assert not focal_measured(doc("prior"), guess) and not focal_measured(doc("file", "prior"), guess)
+    assert focal_measured(doc("prior"), guess.replace(prior_focal_factor=0.8))  # self-calibrated
+    per_camera = guess.replace(camera_focal_factors=((640, 480, 0.8),))
+    assert focal_measured(doc("prior"), per_camera) and not focal_measured(doc("prior", size1=(800, 600)), per_camera)
+    assert not focal_measured({}, guess)

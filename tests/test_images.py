@@ -171,3 +171,24 @@ def test_a_broken_png_is_one_error_and_nothing_on_stderr(tmp_path, capfd, damage
         load_image(tmp_path / "bad.png")
     assert "\n" not in str(e.value)
     assert capfd.readouterr().err == ""
+
+
+def test_header_size_reads_jpeg_and_png_without_decoding(tmp_path, texture):
+    from llha_cli.image_files import header_size
+    from llha_cli.self_calibration import camera_key
+
+    jpg = cv2.imencode(".jpg", texture)[1].tobytes()
+    thumb = cv2.imencode(".jpg", texture[:32, :48])[1].tobytes()  # a thumbnail's frame header comes first in the file
+    app1 = b"Exif\x00\x00" + thumb
+    with_thumb = jpg[:2] + b"\xff\xe1" + (len(app1) + 2).to_bytes(2, "big") + app1 + jpg[2:]
+    assert header_size(jpg) == header_size(with_thumb) == (160, 120)  # (width, height): the main image's
+    assert header_size(cv2.imencode(".png", texture[:, :100])[1].tobytes()) == (100, 120)
+    assert header_size(b"plain text") is None and header_size(jpg[:4]) is None
+    cv2.imwrite(str(tmp_path / "a.bmp"), texture)  # other formats are decoded for their size
+    (tmp_path / "a.jpg").write_bytes(with_thumb)
+    assert camera_key(tmp_path / "a.jpg") == camera_key(tmp_path / "a.bmp") == (160, 120)
+    tiff = b"II*\x00\x08\x00\x00\x00" + b"\x01\x00" + b"\x12\x01\x03\x00\x01\x00\x00\x00\x06\x00\x00\x00" + b"\x00" * 4
+    app1 = b"Exif\x00\x00" + tiff  # orientation 6: the image decodes turned by 90 degrees
+    (tmp_path / "rot.jpg").write_bytes(jpg[:2] + b"\xff\xe1" + (len(app1) + 2).to_bytes(2, "big") + app1 + jpg[2:])
+    assert camera_key(tmp_path / "rot.jpg") == load_image(tmp_path / "rot.jpg").size == (120, 160)
+    assert camera_key(tmp_path / "missing.jpg") is None

@@ -40,6 +40,11 @@ from llha_cli.matcher_config import MatcherConfig
         ("refine_scale_px", 0.0, "refine_scale_px 0.0"),
         ("guided_refinement", "yes", "guided_refinement 'yes'"),
         ("refine_scale_px", float("inf"), "refine_scale_px inf"),
+        ("camera_focal_factors", [(640, 480, 0.01)], "camera_focal_factors entry"),
+        ("camera_focal_factors", [(0, 640, 0.8)], "camera_focal_factors entry"),
+        ("camera_focal_factors", [(640, 480, 0.8), (640, 480, 0.9)], "one entry a size"),
+        ("camera_focal_factors", [(640.5, 480, 0.8)], "camera_focal_factors entry"),
+        ("camera_focal_factors", [(640, 480)], "camera_focal_factors entry"),
     ],
 )
 def test_bad_values_fail_at_construction(field, value, needle):
@@ -53,6 +58,15 @@ def test_round_trips_through_a_dict():
     assert MatcherConfig.from_dict(cfg.to_dict()) == cfg
     with pytest.raises(ConfigError, match="unknown matcher option"):
         MatcherConfig.from_dict({**cfg.to_dict(), "threads": 2})
+
+
+def test_camera_focal_factors_pick_the_focal_length_by_image_size():
+    cfg = MatcherConfig(prior_focal_factor=1.1, camera_focal_factors=[[1024, 576, 0.68], (576, 1024, 0.56)])
+    assert cfg.camera_focal_factors == ((576, 1024, 0.56), (1024, 576, 0.68))  # as a JSON document gives them
+    assert cfg.focal_factor_of((1024, 576)) == 0.68 and cfg.focal_factor_of((576, 1024)) == 0.56
+    assert cfg.focal_factor_of((800, 600)) == 1.1  # a size without an entry: prior_focal_factor
+    assert MatcherConfig.from_dict(cfg.to_dict()) == cfg
+    assert MatcherConfig().focal_factor_of((640, 480)) is None  # the prior's 1.2
 
 
 def test_the_public_configs_import_without_torch():

@@ -1,5 +1,5 @@
-"""llha_cli.self_calibration: one focal length for a folder of photos without intrinsics,
-as ``llha batch --colmap-db`` measures it and writes it to the database."""
+"""llha_cli.self_calibration: focal lengths for a folder of photos without intrinsics, one per
+camera, as ``llha batch --colmap-db`` measures them and writes them to the database."""
 
 import itertools
 import json
@@ -20,26 +20,26 @@ from llha_cli.self_calibration import calibration_pairs, estimate_focal_factor, 
 FOCAL, SIZE = 500.0, (640, 480)  # a factor of 0.78 of the long side, where the prior assumes 1.2
 
 
-def _render_folder(folder, general_motion: bool):
-    """Six renderings of one textured scene with f = FOCAL: cameras on an arc all looking at
+def _render_folder(folder, general_motion: bool, focal: float = FOCAL, size=SIZE, prefix: str = "", seed: int = 0):
+    """Six renderings of one textured scene with f = ``focal``: cameras on an arc all looking at
     its centre (their optical axes meet: the focal length is not determined), or moved and
     aimed off-centre at random (general motion)."""
     from llha_cli.data.rendered import RenderConfig, TextureBank, _pose, _scene_boxes, _View
 
-    K = np.array([[FOCAL, 0, 319.5], [0, FOCAL, 239.5], [0, 0, 1]])
+    K = np.array([[focal, 0, (size[0] - 1) / 2], [0, focal, (size[1] - 1) / 2], [0, 0, 1]])
     if not general_motion:
-        images, _ = render_orbit(np.random.default_rng(0), TextureBank(EXAMPLE_DIR), 6, K, SIZE)
+        images, _ = render_orbit(np.random.default_rng(seed), TextureBank(EXAMPLE_DIR), 6, K, size)
     else:
-        rng = np.random.default_rng(0)
+        rng = np.random.default_rng(seed)
         quads, _, _ = _scene_boxes(rng, TextureBank(EXAMPLE_DIR), RenderConfig())
         images = []
         for i in range(6):
             a = np.radians(10 * i)
             C = np.array([7 * np.sin(a), -1.5, -7 * np.cos(a)]) + rng.uniform(-1, 1, 3)
             R, t = _pose(C, np.array([0.0, -0.5, 0.0]) + rng.uniform(-1.5, 1.5, 3), np.radians(rng.uniform(-10, 10)))
-            images.append(np.clip(_View(quads, R, t, K, *SIZE).render(quads, rng), 0, 255).astype(np.uint8))
+            images.append(np.clip(_View(quads, R, t, K, *size).render(quads, rng), 0, 255).astype(np.uint8))
     for i, img in enumerate(images):
-        cv2.imwrite(str(folder / f"{i:02d}.png"), img)
+        cv2.imwrite(str(folder / f"{prefix}{i:02d}.png"), img)
     return folder
 
 
@@ -116,7 +116,7 @@ def test_the_batch_extracts_each_image_once_for_the_fits_and_its_pairs(general_f
     import llha_cli.shared_features
     from llha_cli import Matcher
     from llha_cli.batch import run_batch
-    from llha_cli.self_calibration import folder_focal_estimate, shares_batch_features
+    from llha_cli.self_calibration import folder_calibration, shares_batch_features
     from llha_cli.shared_features import SharedFeatures
 
     config = MatcherConfig(uncalibrated="prior", max_keypoints=3000)
@@ -134,13 +134,14 @@ def test_the_batch_extracts_each_image_once_for_the_fits_and_its_pairs(general_f
     (tmp_path / "shared").mkdir()
     (tmp_path / "own").mkdir()
     shared = SharedFeatures(pairs, config.extraction)
-    est, _ = folder_focal_estimate(config, pairs, tmp_path / "shared", features=shared)
+    cal, _ = folder_calibration(config, pairs, tmp_path / "shared", features=shared)
     fitted = set(calls)
-    assert est.factor is not None and len(calls) == len(fitted) > 0
-    alone, _ = folder_focal_estimate(config, pairs, tmp_path / "own")
-    assert alone == est  # the fits see the same features without the batch's
+    assert cal.single_camera and cal.cameras[0].estimate.factor is not None and len(calls) == len(fitted) > 0
+    alone, _ = folder_calibration(config, pairs, tmp_path / "own")
+    assert alone == cal  # the fits see the same features without the batch's
     calls.clear()
-    matcher = Matcher(config.replace(prior_focal_factor=est.factor))
+    matcher = Matcher(cal.apply(config))
+    assert matcher.config.prior_focal_factor == round(cal.cameras[0].estimate.factor, 6)
     run_batch(matcher, pairs, tmp_path / "shared", workers=1, processes=False, features=shared)
     assert fitted.isdisjoint(calls) and len(calls) == 6 - len(fitted)  # the rest once each
     run_batch(matcher, pairs, tmp_path / "own", workers=1, processes=False)
@@ -197,11 +198,13 @@ def test_batch_colmap_db_writes_the_measured_focal_length(run_cli, general_folde
     assert _linked_pairs(tmp_path / "a.db") == check["verified_pairs"]
     off = run_cli(
         "batch", general_folder, "--out-dir", tmp_path / "b", "--colmap-db", tmp_path / "b.db", "--no-self-calibrate",
-        "--cycle-check", "0",
     )  # fmt: skip
     assert off.returncode == 0 and "self-calibration" not in off.stderr
-    assert not (tmp_path / "b" / "cycle_check.json").exists()  # --cycle-check 0: no check
     assert _db_focal(tmp_path / "b.db") == [pytest.approx(1.2 * max(SIZE))]
+    # at the 1.2 x guess the rotations are bent: the check reads none of the pairs, and every verified one is linked
+    unchecked = json.loads((tmp_path / "b" / "cycle_check.json").read_text())
+    assert unchecked["verified_pairs"] == 0 and unchecked["unlinked"] == [], unchecked
+    assert "were not checked" in off.stderr and _linked_pairs(tmp_path / "b.db") > 0
 
 
 def test_a_non_sqlite_database_is_refused_before_the_self_calibration(run_cli, general_folder, tmp_path):
@@ -263,16 +266,19 @@ def test_rotation_cycles_refuse_when_the_rotations_do_not_depend_on_the_focal_le
 
 
 def test_an_orbit_folder_is_self_calibrated_by_rotation_cycles(tmp_path):
-    from llha_cli.self_calibration import folder_focal_estimate, load_focal_estimate
+    from llha_cli.self_calibration import folder_calibration, load_folder_calibration
 
     (tmp_path / "orbit").mkdir()
     folder = _render_folder(tmp_path / "orbit", general_motion=False)
-    est, reused = folder_focal_estimate(MatcherConfig(uncalibrated="prior"), mapping_pairs(folder), tmp_path)
-    assert not reused and est.method == "rotation cycles" and est.cycles is not None, est.summary
+    cal, reused = folder_calibration(MatcherConfig(uncalibrated="prior"), mapping_pairs(folder), tmp_path)
+    (cam,) = cal.cameras
+    est = cam.estimate
+    assert not reused and cam.camera == SIZE and cam.images == 6 and cal.single_camera
+    assert est.method == "rotation cycles" and est.cycles is not None, est.summary
     assert est.pairs_refusal  # the pairs alone refused
     assert abs(est.factor * max(SIZE) - FOCAL) / FOCAL < 0.05, est.summary
     assert "rotation cycles" in est.summary
-    back = load_focal_estimate(tmp_path)  # kept beside the results with the cycles' curve
+    back = load_folder_calibration(tmp_path).cameras[0].estimate  # kept beside the results with the cycles' curve
     assert (back.factor, back.method, back.cycles.factor, back.cycles.grid) == (
         est.factor,
         est.method,
@@ -282,29 +288,94 @@ def test_an_orbit_folder_is_self_calibrated_by_rotation_cycles(tmp_path):
 
 
 def test_a_saved_estimate_with_undetermined_cycle_errors_reads_back(tmp_path):
-    from llha_cli.self_calibration import CycleFocal, FocalEstimate, load_focal_estimate, save_focal_estimate
+    from llha_cli.self_calibration import (
+        CameraFocal,
+        CycleFocal,
+        FocalEstimate,
+        FolderCalibration,
+        load_folder_calibration,
+        save_folder_calibration,
+    )
 
     cycles = CycleFocal(0.7, (0.5, 0.7, 0.9), (float("nan"), 0.2, 0.6), 8, 3.0)
     est = FocalEstimate(0.7, (0.5, 0.9), 8, "rotation cycles", cycles)
-    text = save_focal_estimate(tmp_path, est).read_text()
+    undetermined = CameraFocal((800, 600), 4, FocalEstimate(None, (), 3))
+    cal = FolderCalibration((CameraFocal((640, 480), 6, est), undetermined), 11)
+    text = save_folder_calibration(tmp_path, cal).read_text()
     assert "NaN" not in text and "null" in text  # standard JSON
-    back = load_focal_estimate(tmp_path)
-    assert back.factor == 0.7 and back.method == "rotation cycles" and back.cycles.triplets == 8
-    assert np.isnan(back.cycles.errors[0]) and back.cycles.errors[1:] == (0.2, 0.6)
-    assert "rotation cycles of 8 image triplets" in back.summary
-    (tmp_path / "self_calibration.json").write_text('{"factor": 0.6, "estimates": [0.6, 0.6, 0.6], "tried": 8}')
-    old = load_focal_estimate(tmp_path)  # written by llha 0.24: the pairs' estimate
-    assert old.factor == 0.6 and old.method == "pairs" and old.cycles is None
+    back = load_folder_calibration(tmp_path)
+    (a, b) = back.cameras
+    assert back.images == 11 and not back.single_camera
+    assert (a.camera, a.images, b.camera) == ((640, 480), 6, (800, 600))
+    assert a.estimate.factor == 0.7 and a.estimate.method == "rotation cycles" and a.estimate.cycles.triplets == 8
+    assert np.isnan(a.estimate.cycles.errors[0]) and a.estimate.cycles.errors[1:] == (0.2, 0.6)
+    assert "rotation cycles of 8 image triplets" in a.estimate.summary and b.estimate.factor is None
+    config = back.apply(MatcherConfig())  # the camera not determined keeps the prior
+    assert config.camera_focal_factors == ((640, 480, 0.7),) and config.prior_focal_factor is None
+    (tmp_path / "self_calibration.json").write_text('{"cameras": [{"camera": [640, 480], "factor": 99}]}')
+    assert load_folder_calibration(tmp_path) is None  # a damaged file is measured again
 
 
 def test_a_saved_estimate_is_reused_only_for_the_settings_and_pairs_it_was_made_with(tmp_path):
     from llha_cli.engines.base import PairSpec
-    from llha_cli.self_calibration import FocalEstimate, estimate_inputs, load_focal_estimate, save_focal_estimate
+    from llha_cli.self_calibration import (
+        CameraFocal,
+        FocalEstimate,
+        FolderCalibration,
+        estimate_inputs,
+        load_folder_calibration,
+        save_folder_calibration,
+    )
 
     pairs = [PairSpec("a.jpg", "b.jpg", tmp_path / "a.jpg", tmp_path / "b.jpg")]
-    made = estimate_inputs(MatcherConfig(max_keypoints=8000), pairs)
-    save_focal_estimate(tmp_path, FocalEstimate(0.7, (0.7, 0.7, 0.7), 8, "pairs", None), made)
-    assert load_focal_estimate(tmp_path, made).factor == 0.7  # a rerun with the same flags: the same value
-    assert load_focal_estimate(tmp_path, estimate_inputs(MatcherConfig(max_keypoints=4000), pairs)) is None
+
+    def inputs(max_keypoints, chosen):
+        return estimate_inputs(MatcherConfig(max_keypoints=max_keypoints), {(640, 480): chosen})
+
+    made = inputs(8000, pairs)
+    cal = FolderCalibration((CameraFocal((640, 480), 2, FocalEstimate(0.7, (0.7, 0.7, 0.7), 8, "pairs", None)),), 2)
+    save_folder_calibration(tmp_path, cal, made)
+    assert load_folder_calibration(tmp_path, made) == cal  # a rerun with the same flags: the same value
+    assert load_folder_calibration(tmp_path, inputs(4000, pairs)) is None
     other = [PairSpec("a.jpg", "c.jpg", tmp_path / "a.jpg", tmp_path / "c.jpg")]
-    assert load_focal_estimate(tmp_path, estimate_inputs(MatcherConfig(max_keypoints=8000), other)) is None
+    assert load_folder_calibration(tmp_path, inputs(8000, other)) is None
+    # llha 0.32 kept one estimate for the folder: a rerun of a one-camera folder with its settings and pairs reuses it
+    old_made = {"settings": made["settings"], "pairs": [["a.jpg", "b.jpg"]]}
+    (tmp_path / "self_calibration.json").write_text(
+        json.dumps({"factor": 0.6, "estimates": [0.6, 0.6, 0.6], "tried": 8, "made_with": old_made})
+    )
+    old = load_folder_calibration(tmp_path, made)
+    assert old.single_camera and old.cameras[0].camera == (640, 480) and old.cameras[0].estimate.factor == 0.6
+    assert old.apply(MatcherConfig()).prior_focal_factor == 0.6
+    assert load_folder_calibration(tmp_path, inputs(4000, pairs)) is None
+
+
+def test_a_folder_of_two_cameras_is_calibrated_per_camera(run_cli, general_folder, tmp_path):
+    # the 640 x 480 camera at 0.78 x the long side beside an 800 x 600 one at 1.5: one estimate for the folder
+    # would give both one focal length (or none, when the pairs' fits disagree)
+    from llha_cli.self_calibration import folder_calibration
+
+    folder = tmp_path / "two"
+    folder.mkdir()
+    for p in general_folder.iterdir():
+        (folder / f"a{p.name}").symlink_to(p)
+    _render_folder(folder, general_motion=True, focal=1200.0, size=(800, 600), prefix="b", seed=1)
+    config = MatcherConfig(uncalibrated="prior")
+    pairs = mapping_pairs(folder)
+    cal, _ = folder_calibration(config, pairs, tmp_path)
+    assert [(c.camera, c.images) for c in cal.cameras] == [((640, 480), 6), ((800, 600), 6)] and cal.images == 12
+    a, b = (c.estimate.factor for c in cal.cameras)
+    assert abs(a * 640 - FOCAL) / FOCAL < 0.1 and abs(b * 800 - 1200) / 1200 < 0.1, cal
+    assert cal.apply(config).camera_focal_factors == ((640, 480, round(a, 6)), (800, 600, round(b, 6)))
+    proc = run_cli("batch", folder, "--out-dir", tmp_path / "out", "--colmap-db", tmp_path / "two.db",
+                   "--cycle-check", "0")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "camera 640 x 480 px (6 images)" in proc.stderr and "camera 800 x 600 px (6 images)" in proc.stderr
+    con = sqlite3.connect(tmp_path / "two.db")
+    rows = con.execute("SELECT name, width, params FROM cameras JOIN images USING (camera_id)").fetchall()
+    con.close()
+    focal = {}
+    for name, width, params in rows:  # the a* images are the 640 x 480 camera's
+        assert name.startswith("a") == (width == 640)
+        focal.setdefault(width, []).append(float(np.frombuffer(params, np.float64)[0]))
+    assert focal[640] == pytest.approx([a * 640] * 6) and focal[800] == pytest.approx([b * 800] * 6), focal

@@ -140,8 +140,9 @@ def batch(
     self_calibrate: bool = typer.Option(
         True,
         "--self-calibrate/--no-self-calibrate",
-        help=f"--colmap-db on photos without --K or EXIF focal length: measure one focal length for the folder "
-        f"(shared-focal fits of {SELF_CALIBRATION_PAIRS} of its pairs) instead of assuming 1.2 x the long side.",
+        help=f"--colmap-db on photos without --K or EXIF focal length: measure one focal length per camera (the "
+        f"images of one size; shared-focal fits of {SELF_CALIBRATION_PAIRS} of its pairs) instead of assuming 1.2 x "
+        "the long side.",
     ),
     cycle_check: float = typer.Option(
         MAPPING_CYCLE_TOLERANCE_DEG,
@@ -319,6 +320,16 @@ def batch(
                 f"contradicted by most of their image triplets (> {cycle_check:g} deg) were left out of "
                 f"{colmap_db} (listed in {out_dir / CYCLE_CHECK_FILE})"
             )
+        if report.cycle_unmeasured and not quiet:
+            common.err().print(
+                escape(
+                    f"rotation cycles: {report.cycle_unmeasured} verified pair(s) with an image at the 1.2 x long-side "
+                    "guess (no --K, EXIF or self-calibrated focal length) were not checked: a wrong focal length "
+                    "bends every rotation"
+                ),
+                highlight=False,
+                soft_wrap=True,
+            )
         _report_graph(report.graph, colmap_db)
         for f in report.failures[:20]:
             common.err().print(f"[red]failed:[/] {escape(f)}", highlight=False, soft_wrap=True)
@@ -342,43 +353,65 @@ def batch(
 
 
 def _self_calibrated(config, pairs, out_dir: Path, quiet: bool):
-    """``config`` with the folder's measured focal factor (:mod:`llha_cli.self_calibration`)
+    """``config`` with the measured focal factor of each camera (:mod:`llha_cli.self_calibration`)
     when its photos have no EXIF focal length and every pair uses one prior camera; the
-    estimate is kept in ``out_dir`` and reused by a rerun into it. Also the
+    calibration is kept in ``out_dir`` and reused by a rerun into it. Also the
     :class:`~llha_cli.shared_features.SharedFeatures` the fits extracted (None if none), for the pairs."""
     from ..errors import LlhaError
-    from ..self_calibration import SELF_CALIBRATION_FILE, folder_focal_estimate, shares_batch_features
+    from ..self_calibration import SELF_CALIBRATION_FILE, folder_calibration, shares_batch_features
     from ..shared_features import SharedFeatures
 
-    if config.prior_focal_factor is not None or config.uncalibrated not in ("prior", "fundamental"):
+    if (
+        config.prior_focal_factor is not None
+        or config.camera_focal_factors
+        or config.uncalibrated not in ("prior", "fundamental")
+    ):
         return config, None
     shared = SharedFeatures(pairs, config.extraction) if shares_batch_features(config) else None
     progress = common.progress_bar("self-calibration", disable=quiet, transient=True)
     with progress:
         task = progress.add_task("self-calibration", total=None)
+
+        def on_camera(i: int, n: int, camera) -> None:
+            what = "self-calibration" if n == 1 else f"self-calibration, camera {i}/{n} ({camera[0]} x {camera[1]})"
+            progress.update(task, description=what, completed=0, total=None)
+
         try:
-            est, reused = folder_focal_estimate(
-                config, pairs, out_dir, lambda k, n: progress.update(task, completed=k, total=n), shared
+            cal, reused = folder_calibration(
+                config, pairs, out_dir, on_camera, lambda k, n: progress.update(task, completed=k, total=n), shared
             )
         except LlhaError as e:
             common.fail(str(e))
         except OSError as e:
             common.fail(f"{out_dir / SELF_CALIBRATION_FILE}: {e.strerror or e}")
-    if est is None:
+    if cal is None:
         return config, shared  # EXIF focal lengths or K's of their own: each image keeps its own
-    if est.factor is None:
-        common.warn(f"self-calibration: {est.summary}; assuming 1.2 x the long side (pass --K for an accurate map)")
-        return config, shared
-    if not quiet:
+    reuse_note = f", reused from {out_dir / SELF_CALIBRATION_FILE}" if reused else ""
+    for c in cal.cameras:
+        est = c.estimate
+        where = "" if cal.single_camera else f"camera {c.name}: "
+        if est.factor is None:
+            common.warn(
+                f"self-calibration: {where}{est.summary}; assuming 1.2 x the long side (pass --K for an accurate map)"
+            )
+        elif not quiet:
+            whose = "the photos without intrinsics" if cal.single_camera else "its photos"
+            common.err().print(
+                escape(f"self-calibration: {where}{est.summary} for {whose}{reuse_note}"),
+                highlight=False,
+                soft_wrap=True,
+            )
+    uncalibrated = cal.images - sum(c.images for c in cal.cameras)
+    if uncalibrated and not quiet:
         common.err().print(
             escape(
-                f"self-calibration: {est.summary} for the photos without intrinsics"
-                + (f", reused from {out_dir / SELF_CALIBRATION_FILE}" if reused else "")
+                f"self-calibration: {uncalibrated} image(s) were not calibrated (no pair with another image of their "
+                "size, or EXIF focal lengths): each keeps its EXIF focal length, else 1.2 x the long side"
             ),
             highlight=False,
             soft_wrap=True,
         )
-    return config.replace(prior_focal_factor=round(est.factor, 6)), shared
+    return cal.apply(config), shared
 
 
 def _report_graph(graph, colmap_db: Optional[Path]) -> None:
