@@ -18,13 +18,14 @@ Prints registered images, 3-D points, the median relative-rotation error of the 
 cameras against ``meta/gt_cameras.json``, and wall seconds on this machine's cores: to the
 database (COLMAP: extraction + matching + verification; llha: the whole batch) and in all.
 
-``--pooled N``: N images spread evenly over every image of every scene folder (each scene's
+``--pooled N [--scenes ...]``: N images spread evenly over every image of every scene folder (each scene's
 in name order), linked into one folder as ``SCENE__NAME``, as a user with a large mixed
 collection would run it: ``llha batch FOLDER --colmap-db DB`` with the mapping defaults
 (above 100 images each image with the next 10 by name and its 20 most similar), then the
 incremental mapper, which builds one model per connected part. Prints the batch's time and
 pairs, the mapping time, and per scene the images pooled, the images of its largest model
-and the models holding images of more than one scene (a false link). No COLMAP side:
+and the models holding images of more than one scene (a false link); with ``--scenes``, only
+those scenes' images of the same pool (one camera group of it, say). No COLMAP side:
 exhaustive matching of N images is N (N - 1) / 2 pairs.
 """
 
@@ -186,8 +187,9 @@ def run_seeds(scene_dir: Path, names: list[str], args, configs: list[str], label
     return {"scene": scene_dir.name, "seeds": args.seeds, "runs": runs}
 
 
-def run_pooled(n: int, work: Path, threads: int, extra: list[str]) -> dict:
-    """``--pooled``: llha batch on ``n`` images of every scene in one folder, then the mapper."""
+def run_pooled(n: int, work: Path, threads: int, extra: list[str], only: list[str] | None = None) -> dict:
+    """``--pooled``: llha batch on ``n`` images of every scene in one folder, then the mapper;
+    ``only``: of those images, the named scenes' (the same images as the whole pool's)."""
     from collections import Counter
 
     import numpy as np
@@ -197,6 +199,8 @@ def run_pooled(n: int, work: Path, threads: int, extra: list[str]) -> dict:
 
     every = [(scene.name, p) for scene in list_scenes(ROOT) for p in folder_images(scene / "images")]
     chosen = [every[i] for i in np.unique(np.linspace(0, len(every) - 1, min(n, len(every))).round().astype(int))]
+    if only:
+        chosen = [(scene, p) for scene, p in chosen if scene in only]
     images = work / "images"
     images.mkdir(parents=True)
     for scene, p in chosen:
@@ -265,7 +269,7 @@ def main() -> None:
         with tempfile.TemporaryDirectory(dir="/var/tmp") as tmp:
             extra = shlex.split((args.llha_args or [""])[0])
             work = args.keep if args.keep is not None else Path(tmp)
-            r = run_pooled(args.pooled, work, args.threads, extra)
+            r = run_pooled(args.pooled, work, args.threads, extra, args.scenes)
         print(f"pooled {r['n_images']} images: llha batch --colmap-db {r['pairs']} pairs ({r['verified']} verified) "
               f"in {r['batch_s']:.0f} s, mapping {r['map_s']:.0f} s, {r['models']} models, "
               f"{r['mixed_models']} with images of more than one scene")  # fmt: skip
