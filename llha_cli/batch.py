@@ -432,7 +432,8 @@ def run_batch(
         finally:
             outcomes.close()
         if colmap_db is not None and cycle_tolerance_deg is not None:
-            unlinked = {frozenset(p) for p in _cycle_check(rotations, cycle_tolerance_deg, colmap_db, out_dir)}
+            checked = _cycle_check(rotations, cycle_tolerance_deg, colmap_db, out_dir, len(unmeasured))
+            unlinked = {frozenset(p) for p in checked}
             report.cycle_checked = len(rotations)
             report.cycle_unmeasured = len(unmeasured)
             report.cycle_unlinked = [f"{a} / {b}" for a, b in rotations if frozenset((a, b)) in unlinked]
@@ -461,7 +462,9 @@ def focal_measured(doc: dict, config) -> bool:
     return True
 
 
-def _cycle_check(rotations: dict, tolerance_deg: float, colmap_db, out_dir: Path) -> list[tuple[str, str]]:
+def _cycle_check(
+    rotations: dict, tolerance_deg: float, colmap_db, out_dir: Path, unmeasured: int = 0
+) -> list[tuple[str, str]]:
     """The rotation-cycle check of :func:`run_batch`: the contradicted pairs, out of the
     database and written to :data:`CYCLE_CHECK_FILE`."""
     from .atomic import atomic_write_text
@@ -471,7 +474,8 @@ def _cycle_check(rotations: dict, tolerance_deg: float, colmap_db, out_dir: Path
     colmap_db.set_unlinked(unlinked)
     doc = {
         "tolerance_deg": tolerance_deg,
-        "verified_pairs": len(rotations),
+        "verified_pairs": len(rotations),  # those read: given or measured focal lengths (focal_measured)
+        "unmeasured_pairs": unmeasured,  # verified pairs not read: an image at the 1.2 x guess
         "triplets": len(triplets(rotations)),
         "unlinked": [list(p) for p in unlinked],
     }

@@ -234,6 +234,8 @@ def _checked_camera_factors(entries) -> tuple[tuple[int, int, float], ...]:
     """``camera_focal_factors`` as sorted ``(width, height, factor)`` tuples of plain numbers (a JSON
     document gives lists), one entry a size; a ConfigError names a bad entry."""
     out = {}
+    if isinstance(entries, (str, bytes)) or not hasattr(entries, "__iter__"):
+        raise ConfigError(f"camera_focal_factors {entries!r}: must be a sequence of (width, height, factor)")
     for entry in entries:
         try:
             width, height, factor = entry

@@ -189,7 +189,7 @@ class FolderCalibration:
     def apply(self, config: MatcherConfig) -> MatcherConfig:
         """``config`` with the measured focal factors: one camera for every image,
         :attr:`~llha_cli.matcher_config.MatcherConfig.prior_focal_factor` (as before llha 0.33:
-        the same settings, results and database); several,
+        the same settings); several,
         :attr:`~llha_cli.matcher_config.MatcherConfig.camera_focal_factors` of those determined
         (the others keep the prior)."""
         if self.single_camera:
@@ -288,7 +288,10 @@ def load_folder_calibration(folder: str | Path, made_with: dict | None = None) -
         if "cameras" not in d:  # one estimate for the folder
             if made_with is not None:
                 cams = made_with.get("cameras") or []
-                if len(cams) != 1 or d.get("made_with") != {"settings": made_with["settings"], "pairs": cams[0][1]}:
+                settings = {
+                    k: v for k, v in made_with["settings"].items() if k != "camera_focal_factors"
+                }  # new in 0.33
+                if len(cams) != 1 or d.get("made_with") != {"settings": settings, "pairs": cams[0][1]}:
                     return None
                 key = tuple(cams[0][0])
             else:
@@ -329,6 +332,7 @@ def _calibration_config(config: MatcherConfig) -> MatcherConfig:
         nn_search="exact",
         ransac_iterations=None,
         prior_focal_factor=None,
+        camera_focal_factors=(),
     )
 
 
@@ -553,10 +557,8 @@ def camera_key(path: str | Path) -> CameraKey | None:
     photo that names its camera nearly always gives its focal length too, so the photos that
     need self-calibration are told apart by size. Portrait and landscape frames are two
     cameras: a folder of several phones' videos holds both, at different focal lengths."""
-    import cv2
-
     from .exif import read_exif_focal
-    from .image_files import header_size
+    from .image_files import PNG_SIGNATURE, header_size
 
     try:
         with open(path, "rb") as f:
@@ -566,13 +568,26 @@ def camera_key(path: str | Path) -> CameraKey | None:
                 size = header_size(head + f.read())
     except OSError:
         return None
-    if size is None:
-        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-        return None if img is None else (img.shape[1], img.shape[0])
+    if size is None or (head[:8] == PNG_SIGNATURE and b"eXIf" in head):  # the decoder applies a PNG's orientation
+        return _decoded_size(path)
     exif = read_exif_focal(path) if head[:3] == b"\xff\xd8\xff" else None
     if exif is not None and exif.orientation in (5, 6, 7, 8):
         size = size[::-1]
     return size
+
+
+def _decoded_size(path: str | Path) -> CameraKey | None:
+    """``(width, height)`` of the image as :func:`~llha_cli.images.load_image` decodes it; None
+    when it does not (the batch reports the file)."""
+    import cv2
+
+    from .errors import LlhaError
+    from .images import load_image
+
+    try:
+        return tuple(load_image(path).size)
+    except (LlhaError, OSError, ValueError, cv2.error):
+        return None
 
 
 def folder_cameras(pairs: Sequence) -> tuple[dict[CameraKey, list], dict[CameraKey, int]]:
@@ -641,8 +656,9 @@ def folder_calibration(
         return None, False
     made_with = estimate_inputs(config, chosen)
     saved = load_folder_calibration(out_dir, made_with)
-    if saved is not None:
-        return saved, True
+    if saved is not None:  # the images of each camera as the folder holds them now (one may have joined)
+        cameras = tuple(replace(c, images=images.get(c.camera, c.images)) for c in saved.cameras)
+        return FolderCalibration(cameras, sum(images.values())), True
     cameras = []
     for i, (key, c) in enumerate(chosen.items()):
         if on_camera is not None:

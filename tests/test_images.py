@@ -192,3 +192,15 @@ def test_header_size_reads_jpeg_and_png_without_decoding(tmp_path, texture):
     (tmp_path / "rot.jpg").write_bytes(jpg[:2] + b"\xff\xe1" + (len(app1) + 2).to_bytes(2, "big") + app1 + jpg[2:])
     assert camera_key(tmp_path / "rot.jpg") == load_image(tmp_path / "rot.jpg").size == (120, 160)
     assert camera_key(tmp_path / "missing.jpg") is None
+    import struct
+    import zlib
+
+    png = cv2.imencode(".png", texture)[1].tobytes()
+    exif = tiff  # orientation 6 in a PNG's eXIf chunk, which the decoder applies too
+    chunk = struct.pack(">I", len(exif)) + b"eXIf" + exif + struct.pack(">I", zlib.crc32(b"eXIf" + exif))
+    (tmp_path / "rot.png").write_bytes(png[:33] + chunk + png[33:])
+    assert camera_key(tmp_path / "rot.png") == load_image(tmp_path / "rot.png").size
+    bmp = bytearray(cv2.imencode(".bmp", texture)[1].tobytes())
+    bmp[18:26] = struct.pack("<ii", 40000, 40000)  # a header no decoder takes: no size, no exception
+    (tmp_path / "huge.bmp").write_bytes(bytes(bmp))
+    assert camera_key(tmp_path / "huge.bmp") is None

@@ -45,6 +45,7 @@ from llha_cli.matcher_config import MatcherConfig
         ("camera_focal_factors", [(640, 480, 0.8), (640, 480, 0.9)], "one entry a size"),
         ("camera_focal_factors", [(640.5, 480, 0.8)], "camera_focal_factors entry"),
         ("camera_focal_factors", [(640, 480)], "camera_focal_factors entry"),
+        ("camera_focal_factors", None, "camera_focal_factors None"),
     ],
 )
 def test_bad_values_fail_at_construction(field, value, needle):

@@ -204,6 +204,7 @@ def test_batch_colmap_db_writes_the_measured_focal_length(run_cli, general_folde
     # at the 1.2 x guess the rotations are bent: the check reads none of the pairs, and every verified one is linked
     unchecked = json.loads((tmp_path / "b" / "cycle_check.json").read_text())
     assert unchecked["verified_pairs"] == 0 and unchecked["unlinked"] == [], unchecked
+    assert unchecked["unmeasured_pairs"] == _linked_pairs(tmp_path / "b.db")
     assert "were not checked" in off.stderr and _linked_pairs(tmp_path / "b.db") > 0
 
 
@@ -340,7 +341,8 @@ def test_a_saved_estimate_is_reused_only_for_the_settings_and_pairs_it_was_made_
     other = [PairSpec("a.jpg", "c.jpg", tmp_path / "a.jpg", tmp_path / "c.jpg")]
     assert load_folder_calibration(tmp_path, inputs(8000, other)) is None
     # llha 0.32 kept one estimate for the folder: a rerun of a one-camera folder with its settings and pairs reuses it
-    old_made = {"settings": made["settings"], "pairs": [["a.jpg", "b.jpg"]]}
+    settings_032 = {k: v for k, v in made["settings"].items() if k != "camera_focal_factors"}  # as 0.32 wrote them
+    old_made = {"settings": settings_032, "pairs": [["a.jpg", "b.jpg"]]}
     (tmp_path / "self_calibration.json").write_text(
         json.dumps({"factor": 0.6, "estimates": [0.6, 0.6, 0.6], "tried": 8, "made_with": old_made})
     )
@@ -353,6 +355,8 @@ def test_a_saved_estimate_is_reused_only_for_the_settings_and_pairs_it_was_made_
 def test_a_folder_of_two_cameras_is_calibrated_per_camera(run_cli, general_folder, tmp_path):
     # the 640 x 480 camera at 0.78 x the long side beside an 800 x 600 one at 1.5: one estimate for the folder
     # would give both one focal length (or none, when the pairs' fits disagree)
+    from dataclasses import replace
+
     from llha_cli.self_calibration import folder_calibration
 
     folder = tmp_path / "two"
@@ -367,6 +371,10 @@ def test_a_folder_of_two_cameras_is_calibrated_per_camera(run_cli, general_folde
     a, b = (c.estimate.factor for c in cal.cameras)
     assert abs(a * 640 - FOCAL) / FOCAL < 0.1 and abs(b * 800 - 1200) / 1200 < 0.1, cal
     assert cal.apply(config).camera_focal_factors == ((640, 480, round(a, 6)), (800, 600, round(b, 6)))
+    # a rerun reuses the calibration; an image of a third size joined since keeps the prior, as in a fresh run
+    cv2.imwrite(str(tmp_path / "c00.png"), np.zeros((300, 400), np.uint8))  # outside the folder the CLI runs on
+    again, reused = folder_calibration(config, pairs + [replace(pairs[0], path2=tmp_path / "c00.png")], tmp_path)
+    assert reused and again.images == 13 and not again.single_camera and again.apply(config) == cal.apply(config)
     proc = run_cli("batch", folder, "--out-dir", tmp_path / "out", "--colmap-db", tmp_path / "two.db",
                    "--cycle-check", "0")  # fmt: skip
     assert proc.returncode == 0, proc.stderr
