@@ -196,6 +196,7 @@ def run_pooled(n: int, work: Path, threads: int, extra: list[str], only: list[st
 
     from llha_cli.batch import folder_images
     from llha_cli.data.sfm import SfmConfig, _incremental_mapping, _pycolmap, list_scenes
+    from llha_cli.self_calibration import load_folder_calibration
 
     every = [(scene.name, p) for scene in list_scenes(ROOT) for p in folder_images(scene / "images")]
     chosen = [every[i] for i in np.unique(np.linspace(0, len(every) - 1, min(n, len(every))).round().astype(int))]
@@ -230,8 +231,6 @@ def run_pooled(n: int, work: Path, threads: int, extra: list[str], only: list[st
         for scene, k in scenes.items():
             best[scene] = max(best[scene], k)
     ok = sum(1 for x in summary if x.get("status") == "ok")
-    from llha_cli.self_calibration import load_folder_calibration
-
     cal = load_folder_calibration(work / "pairs")
     cameras = [] if cal is None else [(c.name, c.estimate.factor, c.estimate.method) for c in cal.cameras]
     return {"n_images": len(chosen), "pairs": len(summary), "pairs_ok": ok, "cameras": cameras,

@@ -100,14 +100,22 @@ def _tiff_exif(tiff: bytes) -> ExifFocal | None:
     )
 
 
+EXIF_READ_BYTES = 1 << 18  # the metadata segments come first: a JPEG's EXIF lies in its first bytes
+
+
 def read_exif_focal(path: str | Path) -> ExifFocal | None:
     """EXIF focal-length facts of a JPEG (APP1 segment) or TIFF file; None if there are none.
     A small own parser: no imaging library needed, never raises on odd files."""
     try:
         with open(path, "rb") as f:
-            data = f.read(1 << 18)
+            data = f.read(EXIF_READ_BYTES)
     except OSError:
         return None
+    return exif_from_bytes(data)
+
+
+def exif_from_bytes(data: bytes) -> ExifFocal | None:
+    """:func:`read_exif_focal` of a file's first :data:`EXIF_READ_BYTES` bytes, already read."""
     try:
         if data[:2] == b"\xff\xd8":
             pos = 2

@@ -285,19 +285,15 @@ def load_folder_calibration(folder: str | Path, made_with: dict | None = None) -
     and pairs are ``made_with``'s one camera's."""
     try:
         d = json.loads((Path(folder) / SELF_CALIBRATION_FILE).read_text())
-        if "cameras" not in d:  # one estimate for the folder
-            if made_with is not None:
-                cams = made_with.get("cameras") or []
-                settings = {
-                    k: v for k, v in made_with["settings"].items() if k != "camera_focal_factors"
-                }  # new in 0.33
-                if len(cams) != 1 or d.get("made_with") != {"settings": settings, "pairs": cams[0][1]}:
-                    return None
-                key = tuple(cams[0][0])
-            else:
-                key = (0, 0)
-            n = len({name for pair in (d.get("made_with") or {}).get("pairs", []) for name in pair})
-            return FolderCalibration((CameraFocal(key, n, _estimate_from_dict(d)),), n)
+        if "cameras" not in d:  # one estimate for the folder: it names no camera, so only made_with's one
+            cams = (made_with or {}).get("cameras") or []
+            if len(cams) != 1:
+                return None
+            settings = {k: v for k, v in made_with["settings"].items() if k != "camera_focal_factors"}  # 0.33's
+            if d.get("made_with") != {"settings": settings, "pairs": cams[0][1]}:
+                return None
+            n = len({name for pair in cams[0][1] for name in pair})
+            return FolderCalibration((CameraFocal(tuple(cams[0][0]), n, _estimate_from_dict(d)),), n)
         if made_with is not None and d.get("made_with") != made_with:
             return None
         cameras = tuple(
@@ -557,12 +553,12 @@ def camera_key(path: str | Path) -> CameraKey | None:
     photo that names its camera nearly always gives its focal length too, so the photos that
     need self-calibration are told apart by size. Portrait and landscape frames are two
     cameras: a folder of several phones' videos holds both, at different focal lengths."""
-    from .exif import read_exif_focal
+    from .exif import EXIF_READ_BYTES, exif_from_bytes
     from .image_files import PNG_SIGNATURE, header_size
 
     try:
         with open(path, "rb") as f:
-            head = f.read(1 << 16)
+            head = f.read(EXIF_READ_BYTES)  # one read for the size and the orientation
             size = header_size(head)
             if size is None and head[:3] == b"\xff\xd8\xff":  # metadata segments longer than the first read
                 size = header_size(head + f.read())
@@ -570,7 +566,7 @@ def camera_key(path: str | Path) -> CameraKey | None:
         return None
     if size is None or (head[:8] == PNG_SIGNATURE and b"eXIf" in head):  # the decoder applies a PNG's orientation
         return _decoded_size(path)
-    exif = read_exif_focal(path) if head[:3] == b"\xff\xd8\xff" else None
+    exif = exif_from_bytes(head) if head[:3] == b"\xff\xd8\xff" else None
     if exif is not None and exif.orientation in (5, 6, 7, 8):
         size = size[::-1]
     return size
