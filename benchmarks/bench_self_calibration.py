@@ -8,7 +8,7 @@ benchmark uses (evenly spaced, ``--max-images``) and the pairs ``llha batch --co
 match (``llha_cli.batch.mapping_pairs``), at the batch's mapping settings: the GT focal length
 over the long side (the median of the images'), the pairs' estimate (``estimate_focal_factor``:
 its factor or why it refused), the rotation cycles' (``estimate_focal_by_cycles``: factor,
-triplets, contrast) and what the batch takes (``folder_calibration``: the pairs' unless
+triplets, contrast, each image group's own minimum) and what the batch takes (``folder_calibration``: the pairs' unless
 refused, then the cycles', else the 1.2 prior), with the error of each against GT and the wall
 seconds of each step. ``--seeds``: the RANSAC seed of every fit (``llha batch --seed``).
 """
@@ -108,6 +108,8 @@ def main() -> None:
                 cy_txt = f"{cy.factor:.3f} ({rel(cy.factor):+.0f}%), {cy.triplets} triplets, contrast {cy.contrast:.2f}"
             else:
                 cy_txt = f"refused ({cy.refusal})"
+            if cy is not None and cy.group_factors:
+                cy_txt += f", groups' minima {'/'.join(f'{g:.2f}' for g in cy.group_factors)}"
             print(f"{scene_dir.name:32s} seed {seed}  GT {gt:.3f} | pairs {pairs_txt} [{r['two_view_s']:.0f} s] | "
                   f"cycles {cy_txt} [{r['cycles_s']:.0f} s] | taken {taken:.3f} ({rel(taken):+.0f}%)",
                   flush=True)  # fmt: skip

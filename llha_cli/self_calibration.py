@@ -73,6 +73,17 @@ MIN_CYCLE_TRIPLETS = 6
 # at the grid's end; a fox-head orbit 1.9-2.3, a rendered orbit 2.3; the lounge 1.7-2.5 but 8% short,
 # which is why the cycles are only the fallback)
 MIN_CYCLE_CONTRAST = 1.5
+# One image size can be several cameras (1000 images of 23 scenes: a 576 x 1024 size of four phone
+# videos, whose joint minimum, 0.37, was right for none; benchmarks/bench_mapping.py --pooled 1000).
+# So at least two of the image groups must find a minimum on their own (the median over the group's
+# triplets, not within a 1.5x step of the grid's ends, where the triplets close: at most
+# MAPPING_CYCLE_TOLERANCE_DEG), and those minima must agree within MAX_CYCLE_GROUP_RATIO (largest over
+# smallest). On the seven mapping scenes (seeds 1-3) this refuses none of the cycles' estimates: the groups'
+# minima 0.59-0.72 for the fox-head orbit (GT 0.72), 0.38-0.53 for the lounge (GT 0.59), 0.44 for desk_gum
+# (GT 0.46); the 576 x 1024 size of the pool has one such group (0.46; of the others two close at no focal
+# length, one has no triplet)
+MIN_CYCLE_GROUPS = 2
+MAX_CYCLE_GROUP_RATIO = 1.5
 
 
 @dataclass(frozen=True)
@@ -132,13 +143,21 @@ class CycleFocal:
     """The rotation-cycle measurement: ``factor`` (None: not determined), the grid of
     factors tried and the median cycle error (degrees) at each (nan where fewer than
     :data:`MIN_CYCLE_TRIPLETS` triplets closed), ``triplets`` at the minimum and its
-    ``contrast`` (:data:`MIN_CYCLE_CONTRAST`)."""
+    ``contrast`` (:data:`MIN_CYCLE_CONTRAST`); ``group_factors``: the minima of the image
+    groups that find one on their own (:data:`MIN_CYCLE_GROUPS`, :data:`MAX_CYCLE_GROUP_RATIO`)."""
 
     factor: float | None
     grid: tuple[float, ...] = ()
     errors: tuple[float, ...] = ()
     triplets: int = 0
     contrast: float = 0.0
+    group_factors: tuple[float, ...] = ()
+
+    @property
+    def group_ratio(self) -> float:
+        """The largest of :attr:`group_factors` over the smallest (1 with fewer than two)."""
+        g = self.group_factors
+        return max(g) / min(g) if len(g) >= 2 else 1.0
 
     @property
     def refusal(self) -> str:
@@ -152,7 +171,18 @@ class CycleFocal:
         if self.contrast < MIN_CYCLE_CONTRAST:
             return f"the minimum is not clear: contrast {self.contrast:.2f} < {MIN_CYCLE_CONTRAST}"
         lo, hi = SELF_CALIBRATION_FACTOR_RANGE
-        return f"the minimum lies outside {lo}-{hi} x the long side"
+        outside = f"the minimum lies outside {lo}-{hi} x the long side"
+        if self.errors and not lo <= self.grid[int(np.nanargmin(self.errors))] <= hi:
+            return outside
+        if len(self.group_factors) < MIN_CYCLE_GROUPS:
+            return (
+                f"{len(self.group_factors)} image group(s) close their triplets at a focal length of their own, "
+                f"need {MIN_CYCLE_GROUPS} (several cameras of one size?)"
+            )
+        if self.group_ratio > MAX_CYCLE_GROUP_RATIO:
+            spread = ", ".join(f"{g:.2f}" for g in self.group_factors)
+            return f"the image groups disagree ({spread} x the long side: several cameras of one size?)"
+        return outside
 
 
 CameraKey = tuple[int, int]  # an image size, (width, height) in pixels: a camera (camera_key)
@@ -253,7 +283,8 @@ def _estimate_from_dict(d: dict) -> FocalEstimate:
     if c is not None:
         cf = None if c["factor"] is None else float(c["factor"])
         errors = tuple(np.nan if e is None else float(e) for e in c["errors"])
-        cycles = CycleFocal(cf, tuple(map(float, c["grid"])), errors, int(c["triplets"]), float(c["contrast"]))
+        groups = tuple(map(float, c.get("group_factors", ())))  # absent before llha 0.34
+        cycles = CycleFocal(cf, tuple(map(float, c["grid"])), errors, int(c["triplets"]), float(c["contrast"]), groups)
     return FocalEstimate(
         None if factor is None else float(factor),
         tuple(map(float, d["estimates"])),
@@ -432,6 +463,7 @@ def focal_from_rotation_cycles(
     fits: Mapping[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]],
     among: Sequence[tuple[str, str, str]],
     image_size: tuple[int, int],
+    groups: Sequence[Sequence[str]] = (),
 ) -> CycleFocal:
     """The shared focal length (over the long side) under which the pairs' rotations close
     best over the triplets ``among``. ``fits``: ``(a, b) -> (F, x1, x2)``, the pair's
@@ -440,15 +472,24 @@ def focal_from_rotation_cycles(
     cycle error is taken on the grid :data:`CYCLE_FACTOR_GRID` / :data:`CYCLE_FACTOR_STEP`,
     its minimum refined by a parabola in log focal length; the factor is None when the
     minimum has fewer than :data:`MIN_CYCLE_TRIPLETS` triplets, lies within a 1.5x step of
-    the grid's ends or outside :data:`SELF_CALIBRATION_FACTOR_RANGE`, or is not
-    :data:`MIN_CYCLE_CONTRAST` times below the errors 1.5x either side."""
+    the grid's ends or outside :data:`SELF_CALIBRATION_FACTOR_RANGE`, is not
+    :data:`MIN_CYCLE_CONTRAST` times below the errors 1.5x either side, or when ``groups``
+    (the images of each :func:`cycle_groups` group) do not corroborate it: fewer than
+    :data:`MIN_CYCLE_GROUPS` groups with a minimum of their own (the grid factor of least
+    median error over the triplets of ``among`` within the group, not within a 1.5x step of
+    the grid's ends, that error at most
+    :data:`~llha_cli.defaults.MAPPING_CYCLE_TOLERANCE_DEG`), or their minima more than
+    :data:`MAX_CYCLE_GROUP_RATIO` apart. ``groups`` empty: no group check."""
     from .camera import prior_intrinsics
     from .robust import pose_from_fundamental
     from .rotation_cycles import cycle_errors_deg
 
     lo, hi = CYCLE_FACTOR_GRID
     grid = lo * CYCLE_FACTOR_STEP ** np.arange(int(np.floor(np.log(hi / lo) / np.log(CYCLE_FACTOR_STEP))) + 1)
-    errors, counts = [], []
+    members = [set(g) for g in groups]
+    within = [[t for t in among if set(t) <= g] for g in members]
+    within = [w for w in within if w]
+    errors, counts, group_errors = [], [], []
     for factor in grid:
         K = prior_intrinsics(*image_size, focal_factor=float(factor)).K
         rotations = {}
@@ -459,22 +500,42 @@ def focal_from_rotation_cycles(
         e = cycle_errors_deg(rotations, among)
         counts.append(len(e))
         errors.append(float(np.median(e)) if len(e) >= MIN_CYCLE_TRIPLETS else np.nan)
+        group_errors.append([_median_or_nan(cycle_errors_deg(rotations, w)) for w in within])
     err = np.asarray(errors)
+    group_err = np.asarray(group_errors, np.float64).reshape(len(grid), len(within))
+    k = int(round(np.log(1.5) / np.log(CYCLE_FACTOR_STEP)))  # grid steps in a factor of 1.5
+    group_factors = tuple(float(grid[j]) for j in (_own_minimum(col, k) for col in group_err.T) if j is not None)
     grid_t, err_t = tuple(map(float, grid)), tuple(map(float, err))
     if not np.any(np.isfinite(err)):
-        return CycleFocal(None, grid_t, err_t, int(max(counts, default=0)))
+        return CycleFocal(None, grid_t, err_t, int(max(counts, default=0)), group_factors=group_factors)
     i = int(np.nanargmin(err))
-    k = int(round(np.log(1.5) / np.log(CYCLE_FACTOR_STEP)))  # grid steps in a factor of 1.5
     if i < k or i + k >= len(grid) or not (np.isfinite(err[i - k]) and np.isfinite(err[i + k])):
-        return CycleFocal(None, grid_t, err_t, counts[i])
+        return CycleFocal(None, grid_t, err_t, counts[i], group_factors=group_factors)
     contrast = float(min(err[i - k], err[i + k]) / max(err[i], 1e-12))
     y0, y1, y2 = err[i - 1], err[i], err[i + 1]  # the vertex of the parabola through the three
     curvature = y0 - 2 * y1 + y2
     shift = 0.5 * (y0 - y2) / curvature if np.isfinite(curvature) and curvature > 0 else 0.0
     factor = float(grid[i] * CYCLE_FACTOR_STEP ** float(np.clip(shift, -0.5, 0.5)))
     lo_ok, hi_ok = SELF_CALIBRATION_FACTOR_RANGE
-    ok = contrast >= MIN_CYCLE_CONTRAST and lo_ok <= factor <= hi_ok
-    return CycleFocal(factor if ok else None, grid_t, err_t, counts[i], contrast)
+    found = CycleFocal(factor, grid_t, err_t, counts[i], contrast, group_factors)
+    corroborated = not groups or (len(group_factors) >= MIN_CYCLE_GROUPS and found.group_ratio <= MAX_CYCLE_GROUP_RATIO)
+    ok = contrast >= MIN_CYCLE_CONTRAST and corroborated and lo_ok <= factor <= hi_ok
+    return found if ok else replace(found, factor=None)
+
+
+def _own_minimum(errors: np.ndarray, k: int) -> int | None:
+    """The grid index of a group's least median cycle error (G,), or None when it lies within
+    ``k`` steps of the grid's ends or its triplets do not close there."""
+    from .defaults import MAPPING_CYCLE_TOLERANCE_DEG
+
+    if not np.any(np.isfinite(errors)):
+        return None
+    j = int(np.nanargmin(errors))
+    return j if k <= j < len(errors) - k and errors[j] <= MAPPING_CYCLE_TOLERANCE_DEG else None
+
+
+def _median_or_nan(x: np.ndarray) -> float:
+    return float(np.median(x)) if len(x) else np.nan
 
 
 def estimate_focal_by_cycles(
@@ -542,7 +603,7 @@ def estimate_focal_by_cycles(
                 fits[pair] = result
             if on_pair is not None:
                 on_pair(k + 1, len(group_pairs))
-    return focal_from_rotation_cycles(fits, triplets(fits), size)
+    return focal_from_rotation_cycles(fits, triplets(fits), size, [tuple(map(str, g)) for g in groups])
 
 
 def camera_key(path: str | Path) -> CameraKey | None:

@@ -266,6 +266,34 @@ def test_rotation_cycles_refuse_when_the_rotations_do_not_depend_on_the_focal_le
     assert est.factor is None and est.refusal, est
 
 
+def _orbit_fits(focal: float, prefix: str) -> dict:
+    """:func:`_synthetic_fits` of five cameras on an arc aimed at one point, with focal length
+    ``focal``, the images named ``prefix`` + index."""
+    K = np.array([[focal, 0, 319.5], [0, focal, 239.5], [0, 0, 1]])
+    target = np.array([0.0, 0.0, 8.0])
+    centres = [target + 8 * np.array([np.sin(a), 0.0, -np.cos(a)]) for a in np.radians([-30, -15, 0, 15, 30])]
+    fits = _synthetic_fits(K, centres, [_look_at(C, target) for C in centres])
+    return {(prefix + a, prefix + b): fit for (a, b), fit in fits.items()}
+
+
+def test_rotation_cycles_refuse_image_groups_of_two_cameras_of_one_size():
+    from llha_cli.rotation_cycles import triplets
+    from llha_cli.self_calibration import MAX_CYCLE_GROUP_RATIO, focal_from_rotation_cycles
+
+    groups = [[f"a{i}" for i in range(5)], [f"b{i}" for i in range(5)]]
+    one = {**_orbit_fits(FOCAL, "a"), **_orbit_fits(FOCAL, "b")}  # two orbits of one camera
+    est = focal_from_rotation_cycles(one, triplets(one), SIZE, groups)
+    assert est.factor is not None, est.refusal
+    assert len(est.group_factors) == 2 and est.group_ratio <= MAX_CYCLE_GROUP_RATIO
+    assert est.factor * max(SIZE) == pytest.approx(FOCAL, rel=0.03)
+    two = {**_orbit_fits(FOCAL, "a"), **_orbit_fits(FOCAL / 2, "b")}  # the same size, half the focal length
+    est = focal_from_rotation_cycles(two, triplets(two), SIZE, groups)
+    assert est.factor is None and "groups disagree" in est.refusal, est
+    a, b = est.group_factors  # each group alone still finds its own camera
+    assert a * max(SIZE) == pytest.approx(FOCAL, rel=0.05) and b * max(SIZE) == pytest.approx(FOCAL / 2, rel=0.05)
+    assert focal_from_rotation_cycles(two, triplets(two), SIZE).factor is not None  # without the groups: one answer
+
+
 def test_an_orbit_folder_is_self_calibrated_by_rotation_cycles(tmp_path):
     from llha_cli.self_calibration import folder_calibration, load_folder_calibration
 
