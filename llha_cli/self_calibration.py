@@ -172,7 +172,7 @@ class CycleFocal:
             return f"the minimum is not clear: contrast {self.contrast:.2f} < {MIN_CYCLE_CONTRAST}"
         lo, hi = SELF_CALIBRATION_FACTOR_RANGE
         outside = f"the minimum lies outside {lo}-{hi} x the long side"
-        if self.errors and not lo <= self.grid[int(np.nanargmin(self.errors))] <= hi:
+        if np.any(np.isfinite(self.errors)) and not lo <= self.grid[int(np.nanargmin(self.errors))] <= hi:
             return outside
         if len(self.group_factors) < MIN_CYCLE_GROUPS:
             return (

@@ -326,7 +326,7 @@ def test_a_saved_estimate_with_undetermined_cycle_errors_reads_back(tmp_path):
         save_folder_calibration,
     )
 
-    cycles = CycleFocal(0.7, (0.5, 0.7, 0.9), (float("nan"), 0.2, 0.6), 8, 3.0)
+    cycles = CycleFocal(0.7, (0.5, 0.7, 0.9), (float("nan"), 0.2, 0.6), 8, 3.0, (0.69, 0.72))
     est = FocalEstimate(0.7, (0.5, 0.9), 8, "rotation cycles", cycles)
     undetermined = CameraFocal((800, 600), 4, FocalEstimate(None, (), 3))
     cal = FolderCalibration((CameraFocal((640, 480), 6, est), undetermined), 11)
@@ -338,6 +338,7 @@ def test_a_saved_estimate_with_undetermined_cycle_errors_reads_back(tmp_path):
     assert (a.camera, a.images, b.camera) == ((640, 480), 6, (800, 600))
     assert a.estimate.factor == 0.7 and a.estimate.method == "rotation cycles" and a.estimate.cycles.triplets == 8
     assert np.isnan(a.estimate.cycles.errors[0]) and a.estimate.cycles.errors[1:] == (0.2, 0.6)
+    assert a.estimate.cycles.group_factors == (0.69, 0.72)
     assert "rotation cycles of 8 image triplets" in a.estimate.summary and b.estimate.factor is None
     config = back.apply(MatcherConfig())  # the camera not determined keeps the prior
     assert config.camera_focal_factors == ((640, 480, 0.7),) and config.prior_focal_factor is None
