@@ -24,7 +24,9 @@ collection would run it: ``llha batch FOLDER --colmap-db DB`` with the mapping d
 (above 100 images each image with the next 10 by name and its 20 most similar), then the
 incremental mapper, which builds one model per connected part. Prints the batch's time and
 pairs, the mapping time, and per scene the images pooled, the images of its largest model
-and the models holding images of more than one scene (a false link); with ``--scenes``, only
+and the models holding images of more than one scene (a false link), and for a scene with GT
+cameras the median rotation error of its largest model and its verified pairs, how many of
+them wrong (rotation more than 5 deg from GT's); with ``--scenes``, only
 those scenes' images of the same pool (one camera group of it, say). No COLMAP side:
 exhaustive matching of N images is N (N - 1) / 2 pairs.
 """
@@ -190,13 +192,11 @@ def run_seeds(scene_dir: Path, names: list[str], args, configs: list[str], label
 def run_pooled(n: int, work: Path, threads: int, extra: list[str], only: list[str] | None = None) -> dict:
     """``--pooled``: llha batch on ``n`` images of every scene in one folder, then the mapper;
     ``only``: of those images, the named scenes' (the same images as the whole pool's)."""
-    from collections import Counter
 
     import numpy as np
 
     from llha_cli.batch import folder_images
     from llha_cli.data.sfm import SfmConfig, _incremental_mapping, _pycolmap, list_scenes
-    from llha_cli.self_calibration import load_folder_calibration
 
     every = [(scene.name, p) for scene in list_scenes(ROOT) for p in folder_images(scene / "images")]
     chosen = [every[i] for i in np.unique(np.linspace(0, len(every) - 1, min(n, len(every))).round().astype(int))]
@@ -214,29 +214,85 @@ def run_pooled(n: int, work: Path, threads: int, extra: list[str], only: list[st
     batch_s = time.perf_counter() - t0
     if proc.returncode not in (0, 1):
         raise SystemExit(f"llha batch failed: {proc.stderr.strip().splitlines()[-1:]}")
-    summary = [json.loads(x) for x in (work / "pairs" / "summary.jsonl").read_text().splitlines()]
     pycolmap = _pycolmap()
     pycolmap.logging.minloglevel = 2
     t0 = time.perf_counter()
     models = _incremental_mapping(pycolmap, db, images, work / "sparse", SfmConfig(threads=threads), 3,
                                   relaxed=False, refine_focal=True)  # fmt: skip
     map_s = time.perf_counter() - t0
-    pooled = Counter(scene for scene, _ in chosen)
+    return {"n_images": len(chosen), "batch_s": batch_s, "map_s": map_s, **pooled_result(work, models)}
+
+
+def pooled_result(work: Path, models: dict) -> dict:
+    """What ``--pooled`` prints of its folder ``work`` (``images/``, ``pairs/``) and the mapper's
+    ``models``: pairs, verified, cameras, models, those mixing scenes, and per scene the images
+    pooled, in its largest model and :func:`pooled_gt_check`."""
+    from collections import Counter
+
+    from llha_cli.self_calibration import load_folder_calibration
+
+    summary = [json.loads(x) for x in (work / "pairs" / "summary.jsonl").read_text().splitlines()]
+    pooled = Counter(p.name.split("__")[0] for p in (work / "images").iterdir())
     best: Counter = Counter()
+    best_model: dict = {}
     mixed = 0
     for rec in models.values():
         scenes = Counter(im.name.split("__")[0] for im in rec.images.values() if im.has_pose)
         if len(scenes) > 1:
             mixed += 1
         for scene, k in scenes.items():
-            best[scene] = max(best[scene], k)
+            if k > best[scene]:
+                best[scene], best_model[scene] = k, rec
+    gt = {s: pooled_gt_check(ROOT / s, best_model.get(s), summary) for s in sorted(pooled)}
     ok = sum(1 for x in summary if x.get("status") == "ok")
     cal = load_folder_calibration(work / "pairs")
     cameras = [] if cal is None else [(c.name, c.estimate.factor, c.estimate.method) for c in cal.cameras]
-    return {"n_images": len(chosen), "pairs": len(summary), "pairs_ok": ok, "cameras": cameras,
-            "verified": sum(1 for x in summary if x.get("verified")), "batch_s": batch_s, "map_s": map_s,
+    return {"pairs": len(summary), "pairs_ok": ok, "cameras": cameras,
+            "verified": sum(1 for x in summary if x.get("verified")),
             "models": len(models), "mixed_models": mixed,
-            "scenes": {s: {"pooled": pooled[s], "largest_model": best[s]} for s in sorted(pooled)}}  # fmt: skip
+            "scenes": {s: {"pooled": pooled[s], "largest_model": best[s], **gt[s]}
+                       for s in sorted(pooled)}}  # fmt: skip
+
+
+WRONG_PAIR_DEG = 5.0  # a verified pair whose rotation is this far from GT's is wrong (the cycle check's tolerance)
+
+
+def pooled_gt_check(scene_dir: Path, rec, summary: list[dict]) -> dict:
+    """``--pooled``, a scene with ``meta/gt_cameras.json``: the median relative-rotation error
+    (deg) of its largest model's cameras against GT (``rec``: that model, None without one),
+    and its verified pairs (both images of the scene) and those whose rotation misses GT's by
+    more than :data:`WRONG_PAIR_DEG`. Empty for a scene without GT cameras."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from llha_cli.data.sfm import _angle_deg, _gt_pose, check_against_gt, relative_pose
+
+    gt_file = scene_dir / "meta" / "gt_cameras.json"
+    if not gt_file.is_file():
+        return {}
+    gt = json.loads(gt_file.read_text())["images"]
+    prefix = scene_dir.name + "__"
+    verified = wrong = 0
+    for row in summary:
+        a, b = row["image1"], row["image2"]
+        if not (row.get("verified") and a.startswith(prefix) and b.startswith(prefix)):
+            continue
+        Rg, _ = relative_pose(*_gt_pose(gt[a[len(prefix) :]]), *_gt_pose(gt[b[len(prefix) :]]))
+        verified += 1
+        wrong += _angle_deg(np.asarray(row["R"], float) @ Rg.T) > WRONG_PAIR_DEG
+    out = {"verified_pairs": verified, "wrong_pairs": wrong}
+    if rec is not None:
+        cams = SimpleNamespace(R={}, t={})
+        for im in rec.images.values():
+            if im.has_pose and im.name.startswith(prefix):
+                pose = im.cam_from_world()
+                cams.R[im.name[len(prefix) :]] = np.asarray(pose.rotation.matrix(), float)
+                cams.t[im.name[len(prefix) :]] = np.asarray(pose.translation, float)
+        check = check_against_gt(cams, gt_file)
+        if check.get("pairs"):
+            out["rot_err_median_deg"] = check["rot_err_median_deg"]
+    return out
 
 
 def main() -> None:
@@ -262,21 +318,37 @@ def main() -> None:
     ap.add_argument("--pooled", type=int, default=0, help="N images of every scene in one folder (llha only)")
     ap.add_argument("--keep", type=Path, default=None,
                     help="--pooled: work in this new folder, kept (for bench_mapping_verdict.py)")  # fmt: skip
+    ap.add_argument("--recheck", type=Path, default=None,
+                    help="print --pooled's result again from a folder it kept (--keep), not rerun")  # fmt: skip
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
-    if args.pooled:
-        with tempfile.TemporaryDirectory(dir="/var/tmp") as tmp:
-            extra = shlex.split((args.llha_args or [""])[0])
-            work = args.keep if args.keep is not None else Path(tmp)
-            r = run_pooled(args.pooled, work, args.threads, extra, args.scenes)
+    if args.pooled or args.recheck:
+        if args.recheck:
+            from llha_cli.data.sfm import _pycolmap
+
+            pycolmap = _pycolmap()
+            models = {d.name: pycolmap.Reconstruction(str(d)) for d in sorted((args.recheck / "sparse").iterdir())}
+            r = pooled_result(args.recheck, models)
+            r["n_images"] = sum(c["pooled"] for c in r["scenes"].values())
+            timing = "(kept)"
+        else:
+            with tempfile.TemporaryDirectory(dir="/var/tmp") as tmp:
+                extra = shlex.split((args.llha_args or [""])[0])
+                work = args.keep if args.keep is not None else Path(tmp)
+                r = run_pooled(args.pooled, work, args.threads, extra, args.scenes)
+            timing = f"in {r['batch_s']:.0f} s, mapping {r['map_s']:.0f} s,"
         print(f"pooled {r['n_images']} images: llha batch --colmap-db {r['pairs']} pairs ({r['verified']} verified) "
-              f"in {r['batch_s']:.0f} s, mapping {r['map_s']:.0f} s, {r['models']} models, "
-              f"{r['mixed_models']} with images of more than one scene")  # fmt: skip
+              f"{timing} {r['models']} models, {r['mixed_models']} with images of more than one scene")  # fmt: skip
         for name, factor, method in r["cameras"]:  # the batch's self-calibration, one focal length a camera
             taken = "not determined: 1.2" if factor is None else f"{factor:.3f} ({method})"
             print(f"  self-calibration: camera {name}: focal length over the long side {taken}")
         for scene, c in r["scenes"].items():
-            print(f"  {scene:32s} pooled {c['pooled']:4d}, in its largest model {c['largest_model']:4d}")
+            line = f"  {scene:32s} pooled {c['pooled']:4d}, in its largest model {c['largest_model']:4d}"
+            if "rot_err_median_deg" in c:
+                line += f" (rotation error vs GT median {c['rot_err_median_deg']:.3f} deg)"
+            if "verified_pairs" in c:
+                line += f"; {c['verified_pairs']} pairs verified, {c['wrong_pairs']} > {WRONG_PAIR_DEG:g} deg from GT"
+            print(line)
         if args.json:
             args.json.write_text(json.dumps(r, indent=1, default=float) + "\n")
         return
