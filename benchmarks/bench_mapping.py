@@ -26,7 +26,8 @@ incremental mapper, which builds one model per connected part. Prints the batch'
 pairs, the mapping time, and per scene the images pooled, the images of its largest model
 and the models holding images of more than one scene (a false link), and for a scene with GT
 cameras the median rotation error of its largest model and its verified pairs, how many of
-them wrong (rotation more than 5 deg from GT's); with ``--scenes``, only
+them off GT (the pair's rotation, at the focal length the batch used, more than 5 deg from
+GT's); ``--recheck DIR`` prints it again from a folder kept with ``--keep``; with ``--scenes``, only
 those scenes' images of the same pool (one camera group of it, say). No COLMAP side:
 exhaustive matching of N images is N (N - 1) / 2 pairs.
 """
@@ -246,7 +247,8 @@ def pooled_result(work: Path, models: dict) -> dict:
     gt = {s: pooled_gt_check(ROOT / s, best_model.get(s), summary) for s in sorted(pooled)}
     ok = sum(1 for x in summary if x.get("status") == "ok")
     cal = load_folder_calibration(work / "pairs")
-    cameras = [] if cal is None else [(c.name, c.estimate.factor, c.estimate.method) for c in cal.cameras]
+    cameras = [] if cal is None else [(c.name, c.estimate.factor, c.estimate.method, c.estimate.summary)
+                                      for c in cal.cameras]  # fmt: skip
     return {"pairs": len(summary), "pairs_ok": ok, "cameras": cameras,
             "verified": sum(1 for x in summary if x.get("verified")),
             "models": len(models), "mixed_models": mixed,
@@ -261,7 +263,9 @@ def pooled_gt_check(scene_dir: Path, rec, summary: list[dict]) -> dict:
     """``--pooled``, a scene with ``meta/gt_cameras.json``: the median relative-rotation error
     (deg) of its largest model's cameras against GT (``rec``: that model, None without one),
     and its verified pairs (both images of the scene) and those whose rotation misses GT's by
-    more than :data:`WRONG_PAIR_DEG`. Empty for a scene without GT cameras."""
+    more than :data:`WRONG_PAIR_DEG`: the two-view rotation at the focal length the batch used
+    (at the 1.2 x guess mostly that focal length's error) and before the cycle check (whose
+    pairs are counted). Empty for a scene without GT cameras."""
     from types import SimpleNamespace
 
     import numpy as np
@@ -277,6 +281,8 @@ def pooled_gt_check(scene_dir: Path, rec, summary: list[dict]) -> dict:
     for row in summary:
         a, b = row["image1"], row["image2"]
         if not (row.get("verified") and a.startswith(prefix) and b.startswith(prefix)):
+            continue
+        if a[len(prefix) :] not in gt or b[len(prefix) :] not in gt:
             continue
         Rg, _ = relative_pose(*_gt_pose(gt[a[len(prefix) :]]), *_gt_pose(gt[b[len(prefix) :]]))
         verified += 1
@@ -327,7 +333,8 @@ def main() -> None:
             from llha_cli.data.sfm import _pycolmap
 
             pycolmap = _pycolmap()
-            models = {d.name: pycolmap.Reconstruction(str(d)) for d in sorted((args.recheck / "sparse").iterdir())}
+            kept = sorted(d for d in (args.recheck / "sparse").iterdir() if d.is_dir())
+            models = {d.name: pycolmap.Reconstruction(str(d)) for d in kept}
             r = pooled_result(args.recheck, models)
             r["n_images"] = sum(c["pooled"] for c in r["scenes"].values())
             timing = "(kept)"
@@ -339,8 +346,8 @@ def main() -> None:
             timing = f"in {r['batch_s']:.0f} s, mapping {r['map_s']:.0f} s,"
         print(f"pooled {r['n_images']} images: llha batch --colmap-db {r['pairs']} pairs ({r['verified']} verified) "
               f"{timing} {r['models']} models, {r['mixed_models']} with images of more than one scene")  # fmt: skip
-        for name, factor, method in r["cameras"]:  # the batch's self-calibration, one focal length a camera
-            taken = "not determined: 1.2" if factor is None else f"{factor:.3f} ({method})"
+        for name, factor, method, why in r["cameras"]:  # the batch's self-calibration, one focal length a camera
+            taken = f"not determined: 1.2 ({why})" if factor is None else f"{factor:.3f} ({method})"
             print(f"  self-calibration: camera {name}: focal length over the long side {taken}")
         for scene, c in r["scenes"].items():
             line = f"  {scene:32s} pooled {c['pooled']:4d}, in its largest model {c['largest_model']:4d}"

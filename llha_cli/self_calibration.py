@@ -77,8 +77,10 @@ MIN_CYCLE_CONTRAST = 1.5
 # videos, whose joint minimum, 0.37, was right for none; benchmarks/bench_mapping.py --pooled 1000).
 # So at least two of the image groups must find a minimum on their own (the median over the group's
 # triplets, not within a 1.5x step of the grid's ends, where the triplets close: at most
-# MAPPING_CYCLE_TOLERANCE_DEG), and those minima must agree within MAX_CYCLE_GROUP_RATIO (largest over
-# smallest). On the seven mapping scenes (seeds 1-3) this refuses none of the cycles' estimates: the groups'
+# MAPPING_CYCLE_TOLERANCE_DEG), and those minima and the joint one must agree within MAX_CYCLE_GROUP_RATIO
+# (largest over smallest). With few images the groups overlap (6 images: windows 0-3, 1-4, 2-5) and share
+# some fits, so there the check is weaker.
+# On the seven mapping scenes (seeds 1-3) this refuses none of the cycles' estimates: the groups'
 # minima 0.59-0.72 for the fox-head orbit (GT 0.72), 0.38-0.53 for the lounge (GT 0.59), 0.44 for desk_gum
 # (GT 0.46); the 576 x 1024 size of the pool has one such group (0.46; of the others two close at no focal
 # length, one has no triplet)
@@ -155,8 +157,9 @@ class CycleFocal:
 
     @property
     def group_ratio(self) -> float:
-        """The largest of :attr:`group_factors` over the smallest (1 with fewer than two)."""
-        g = self.group_factors
+        """The largest of :attr:`group_factors` and :attr:`factor` (when there is one) over the
+        smallest (1 with fewer than two)."""
+        g = self.group_factors + (() if self.factor is None else (self.factor,))
         return max(g) / min(g) if len(g) >= 2 else 1.0
 
     @property
@@ -171,18 +174,20 @@ class CycleFocal:
         if self.contrast < MIN_CYCLE_CONTRAST:
             return f"the minimum is not clear: contrast {self.contrast:.2f} < {MIN_CYCLE_CONTRAST}"
         lo, hi = SELF_CALIBRATION_FACTOR_RANGE
-        outside = f"the minimum lies outside {lo}-{hi} x the long side"
-        if np.any(np.isfinite(self.errors)) and not lo <= self.grid[int(np.nanargmin(self.errors))] <= hi:
-            return outside
+        joint = float(self.grid[int(np.nanargmin(self.errors))]) if np.any(np.isfinite(self.errors)) else None
+        if joint is not None and not lo <= joint <= hi:
+            return f"the minimum lies outside {lo}-{hi} x the long side"
         if len(self.group_factors) < MIN_CYCLE_GROUPS:
             return (
-                f"{len(self.group_factors)} image group(s) close their triplets at a focal length of their own, "
-                f"need {MIN_CYCLE_GROUPS} (several cameras of one size?)"
+                f"{len(self.group_factors)} image group(s) close their triplets at a focal length of their own"
+                f"{''.join(f' ({g:.2f})' for g in self.group_factors)}, need {MIN_CYCLE_GROUPS} (several cameras of "
+                "one size?)"
             )
-        if self.group_ratio > MAX_CYCLE_GROUP_RATIO:
-            spread = ", ".join(f"{g:.2f}" for g in self.group_factors)
-            return f"the image groups disagree ({spread} x the long side: several cameras of one size?)"
-        return outside
+        spread = ", ".join(f"{g:.2f}" for g in self.group_factors)
+        return (
+            f"the image groups' minima ({spread}) and the joint one ({joint or float('nan'):.2f}) are more than "
+            f"{MAX_CYCLE_GROUP_RATIO}x apart (several cameras of one size?)"
+        )
 
 
 CameraKey = tuple[int, int]  # an image size, (width, height) in pixels: a camera (camera_key)
@@ -478,8 +483,8 @@ def focal_from_rotation_cycles(
     :data:`MIN_CYCLE_GROUPS` groups with a minimum of their own (the grid factor of least
     median error over the triplets of ``among`` within the group, not within a 1.5x step of
     the grid's ends, that error at most
-    :data:`~llha_cli.defaults.MAPPING_CYCLE_TOLERANCE_DEG`), or their minima more than
-    :data:`MAX_CYCLE_GROUP_RATIO` apart. ``groups`` empty: no group check."""
+    :data:`~llha_cli.defaults.MAPPING_CYCLE_TOLERANCE_DEG`), or their minima and the joint
+    one more than :data:`MAX_CYCLE_GROUP_RATIO` apart. ``groups`` empty: no group check."""
     from .camera import prior_intrinsics
     from .robust import pose_from_fundamental
     from .rotation_cycles import cycle_errors_deg
@@ -519,19 +524,23 @@ def focal_from_rotation_cycles(
     lo_ok, hi_ok = SELF_CALIBRATION_FACTOR_RANGE
     found = CycleFocal(factor, grid_t, err_t, counts[i], contrast, group_factors)
     corroborated = not groups or (len(group_factors) >= MIN_CYCLE_GROUPS and found.group_ratio <= MAX_CYCLE_GROUP_RATIO)
+    # group_ratio includes the joint factor: two agreeing groups must also agree with the value taken
     ok = contrast >= MIN_CYCLE_CONTRAST and corroborated and lo_ok <= factor <= hi_ok
     return found if ok else replace(found, factor=None)
 
 
 def _own_minimum(errors: np.ndarray, k: int) -> int | None:
     """The grid index of a group's least median cycle error (G,), or None when it lies within
-    ``k`` steps of the grid's ends or its triplets do not close there."""
+    ``k`` steps of the grid's ends, is not bracketed by finite errors ``k`` steps either side
+    (as the joint minimum must be) or its triplets do not close there."""
     from .defaults import MAPPING_CYCLE_TOLERANCE_DEG
 
     if not np.any(np.isfinite(errors)):
         return None
     j = int(np.nanargmin(errors))
-    return j if k <= j < len(errors) - k and errors[j] <= MAPPING_CYCLE_TOLERANCE_DEG else None
+    if not (k <= j < len(errors) - k and np.isfinite(errors[j - k]) and np.isfinite(errors[j + k])):
+        return None
+    return j if errors[j] <= MAPPING_CYCLE_TOLERANCE_DEG else None
 
 
 def _median_or_nan(x: np.ndarray) -> float:

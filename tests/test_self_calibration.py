@@ -286,12 +286,33 @@ def test_rotation_cycles_refuse_image_groups_of_two_cameras_of_one_size():
     assert est.factor is not None, est.refusal
     assert len(est.group_factors) == 2 and est.group_ratio <= MAX_CYCLE_GROUP_RATIO
     assert est.factor * max(SIZE) == pytest.approx(FOCAL, rel=0.03)
-    two = {**_orbit_fits(FOCAL, "a"), **_orbit_fits(FOCAL / 2, "b")}  # the same size, half the focal length
+    two = {**_orbit_fits(FOCAL, "a"), **_orbit_fits(1.8 * FOCAL, "b")}  # the same size, 1.8 x the focal length
     est = focal_from_rotation_cycles(two, triplets(two), SIZE, groups)
-    assert est.factor is None and "groups disagree" in est.refusal, est
+    assert est.factor is None and "more than 1.5x apart" in est.refusal, est
     a, b = est.group_factors  # each group alone still finds its own camera
-    assert a * max(SIZE) == pytest.approx(FOCAL, rel=0.05) and b * max(SIZE) == pytest.approx(FOCAL / 2, rel=0.05)
+    assert a * max(SIZE) == pytest.approx(FOCAL, rel=0.05) and b * max(SIZE) == pytest.approx(1.8 * FOCAL, rel=0.05)
     assert focal_from_rotation_cycles(two, triplets(two), SIZE).factor is not None  # without the groups: one answer
+
+
+def test_rotation_cycles_refuse_a_focal_length_only_one_image_group_finds():
+    from llha_cli.rotation_cycles import triplets
+    from llha_cli.self_calibration import focal_from_rotation_cycles
+
+    rng = np.random.default_rng(1)
+    fits = _orbit_fits(FOCAL, "a")
+    noise = {}  # a second group of wrong fits (random rank-2 matrices): its triplets close at no focal length
+    for (a, b), (_, x1, x2) in _orbit_fits(FOCAL, "b").items():
+        if a < "b4" and b < "b4":  # 4 images, 4 triplets: fewer than the good group's 10
+            U, _, Vt = np.linalg.svd(rng.normal(size=(3, 3)))
+            noise[(a, b)] = (U @ np.diag([1.0, 0.5, 0.0]) @ Vt, x1, x2)
+    both = {**fits, **noise}
+    groups = [[f"a{i}" for i in range(5)], [f"b{i}" for i in range(4)]]
+    alone = focal_from_rotation_cycles(fits, triplets(fits), SIZE, groups[:1])
+    assert alone.factor is None and "1 image group(s)" in alone.refusal, alone  # one group never corroborates
+    est = focal_from_rotation_cycles(both, triplets(both), SIZE, groups)
+    assert est.factor is None and len(est.group_factors) == 1 and "1 image group(s)" in est.refusal, est
+    assert focal_from_rotation_cycles(both, triplets(both), SIZE).factor is not None  # the joint minimum alone passes
+    assert focal_from_rotation_cycles(fits, triplets(fits), SIZE).factor is not None  # without the group check
 
 
 def test_an_orbit_folder_is_self_calibrated_by_rotation_cycles(tmp_path):
@@ -342,6 +363,11 @@ def test_a_saved_estimate_with_undetermined_cycle_errors_reads_back(tmp_path):
     assert "rotation cycles of 8 image triplets" in a.estimate.summary and b.estimate.factor is None
     config = back.apply(MatcherConfig())  # the camera not determined keeps the prior
     assert config.camera_focal_factors == ((640, 480, 0.7),) and config.prior_focal_factor is None
+    d = json.loads(text)  # a file of llha 0.33: its cycles have no group minima
+    del d["cameras"][0]["cycles"]["group_factors"]
+    (tmp_path / "self_calibration.json").write_text(json.dumps(d))
+    old = load_folder_calibration(tmp_path).cameras[0].estimate
+    assert old.factor == 0.7 and old.cycles.group_factors == () and old.cycles.triplets == 8
     (tmp_path / "self_calibration.json").write_text('{"cameras": [{"camera": [640, 480], "factor": 99}]}')
     assert load_folder_calibration(tmp_path) is None  # a damaged file is measured again
 
