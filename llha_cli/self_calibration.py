@@ -491,9 +491,7 @@ def focal_from_rotation_cycles(
 
     lo, hi = CYCLE_FACTOR_GRID
     grid = lo * CYCLE_FACTOR_STEP ** np.arange(int(np.floor(np.log(hi / lo) / np.log(CYCLE_FACTOR_STEP))) + 1)
-    members = [set(g) for g in groups]
-    within = [[t for t in among if set(t) <= g] for g in members]
-    within = [w for w in within if w]
+    within = [w for g in groups if (w := [t for t in among if set(t) <= set(g)])]  # each group's triplets
     errors, counts, group_errors = [], [], []
     for factor in grid:
         K = prior_intrinsics(*image_size, focal_factor=float(factor)).K
@@ -514,7 +512,7 @@ def focal_from_rotation_cycles(
     if not np.any(np.isfinite(err)):
         return CycleFocal(None, grid_t, err_t, int(max(counts, default=0)), group_factors=group_factors)
     i = int(np.nanargmin(err))
-    if i < k or i + k >= len(grid) or not (np.isfinite(err[i - k]) and np.isfinite(err[i + k])):
+    if not _bracketed(err, i, k):
         return CycleFocal(None, grid_t, err_t, counts[i], group_factors=group_factors)
     contrast = float(min(err[i - k], err[i + k]) / max(err[i], 1e-12))
     y0, y1, y2 = err[i - 1], err[i], err[i + 1]  # the vertex of the parabola through the three
@@ -538,9 +536,13 @@ def _own_minimum(errors: np.ndarray, k: int) -> int | None:
     if not np.any(np.isfinite(errors)):
         return None
     j = int(np.nanargmin(errors))
-    if not (k <= j < len(errors) - k and np.isfinite(errors[j - k]) and np.isfinite(errors[j + k])):
-        return None
-    return j if errors[j] <= MAPPING_CYCLE_TOLERANCE_DEG else None
+    return j if _bracketed(errors, j, k) and errors[j] <= MAPPING_CYCLE_TOLERANCE_DEG else None
+
+
+def _bracketed(errors: np.ndarray, i: int, k: int) -> bool:
+    """Whether grid index ``i`` of ``errors`` (G,) lies at least ``k`` steps from the grid's ends
+    with finite errors ``k`` steps either side: a minimum that the curve rises from both ways."""
+    return k <= i < len(errors) - k and bool(np.isfinite(errors[i - k]) and np.isfinite(errors[i + k]))
 
 
 def _median_or_nan(x: np.ndarray) -> float:
