@@ -2,7 +2,7 @@
 
 from .lazy import lazy_attributes
 
-__version__ = "0.34.0"
+__version__ = "0.35.0"
 
 # Public names, imported on first use (PEP 562): ``import llha_cli.cli`` stays torch-free,
 # so the command line starts fast and reports bad inputs quickly.

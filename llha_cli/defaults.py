@@ -47,23 +47,23 @@ MAPPING_NN_SEARCH = "approximate"
 # Which nearest-neighbour matches the network scores: "all", or "mutual-or-ratio" (mutual nearest
 # neighbours and those with ratio < CANDIDATE_RATIO; at 8000 keypoints about half of them, holding
 # 80-97% of the true matches). Mapping scores the latter: the database in about 0.7x the time with
-# maps as accurate (bench_mapping.py, README mapping)
+# maps as accurate (bench_mapping.py, benchmarks/HISTORY.md, mapping)
 CANDIDATE_RULES = ("all", "mutual-or-ratio")
 CANDIDATE_RATIO = 0.9
 MAPPING_CANDIDATES = "mutual-or-ratio"
 # Images without intrinsics: E with the prior focal length, so every pair of an image writes the same
 # camera (a per-pair shared-focal fit gave each pair its own, and the database refused them); COLMAP
-# refines the focal length. "prior" over "fundamental" by bench_mapping.py --no-prior (README, mapping)
+# refines the focal length. "prior" over "fundamental" by bench_mapping.py --no-prior (benchmarks/HISTORY.md, mapping)
 MAPPING_UNCALIBRATED = "prior"
 # PoseLib's iteration cap per pair (20,000 otherwise): at 8000 keypoints most pairs of a scene
-# ran to the cap, and 2000 verified as many pairs in a sixth of the time (README, mapping)
+# ran to the cap, and 2000 verified as many pairs in a sixth of the time (benchmarks/HISTORY.md, mapping)
 MAPPING_RANSAC_ITERATIONS = 2000
 # The pairs --colmap-db matches in a folder of N images: the first tier with N <= its size, as (size, window,
 # retrieval); window None = all pairs. Up to 20 images all pairs; up to 100 each image with the next 5 by name
 # and its 10 most similar (llha_cli.retrieval): at 30 images of the seven GT scenes as many images registered
 # as with all pairs, fox 0.252 against 0.238 deg, the others within 0.02 (desk_gum broken either way), the
-# databases in 0.72x the time (README, mapping, 0.14); beyond, the next 10 and the 20 most similar (1000
-# pooled images: README, mapping, 0.12)
+# databases in 0.72x the time (benchmarks/HISTORY.md, mapping, 0.14); beyond, the next 10 and the 20 most similar (1000
+# pooled images: benchmarks/HISTORY.md, mapping, 0.12)
 MAPPING_PAIRING: tuple[tuple[int | None, int | None, int | None], ...] = (
     (20, None, None),
     (100, 5, 10),
@@ -84,21 +84,21 @@ def mapping_pairing_text() -> str:
 MIN_MAPPING_INLIERS = 15  # a verified pair links two images of the scene graph (COLMAP's min_num_inliers)
 # The two-view inliers --colmap-db writes: those of MAPPING_DATABASE_INLIERS whose network logit is above this (all of a
 # pair's when fewer than MIN_MAPPING_INLIERS are), so the mapper triangulates the surest matches
-# (io.colmap.database_inliers; measured with several mapper seeds: README, mapping, 0.11)
+# (io.colmap.database_inliers; measured with several mapper seeds: benchmarks/HISTORY.md, mapping, 0.11)
 MAPPING_INLIER_LOGIT = 2.0
 # Where a pair's database inliers come from (llha_cli.io.colmap.ColmapDatabase's inlier_source): "pose",
 # the pose's E inliers; "fundamental", a fundamental matrix fitted to the network-kept matches, which needs
-# no focal length (COLMAP's own verification of cameras without a focal prior; README, mapping, 0.29)
+# no focal length (COLMAP's own verification of cameras without a focal prior; benchmarks/HISTORY.md, mapping, 0.29)
 COLMAP_INLIER_SOURCES = ("pose", "fundamental")
 MAPPING_DATABASE_INLIERS = "pose"
 # --colmap-db verifies a pair only with at least this many pose inliers, on top of the learned verdict:
 # at 8000 keypoints the verdict (fitted at 2000) verified 10.4% of a pooled run's cross-scene pairs, 30
 # inliers with it 0.00% (98.2% of the correct pairs kept: benchmarks/mapping_verdict_0.12.txt); the GT
-# maps with it: README, mapping (0.13)
+# maps with it: benchmarks/HISTORY.md, mapping, 0.13
 MAPPING_MIN_VERIFIED_INLIERS = 30
 # --colmap-db leaves out the verified pairs more of whose image triplets miss closing their rotation cycle by
 # this many degrees than close it (llha_cli.rotation_cycles; benchmarks/bench_mapping_cycles.py: desk_gum's
-# folded map 125.95 -> 0.300 deg, the other scenes level at 5 deg; README, mapping, 0.25)
+# folded map 125.95 -> 0.300 deg, the other scenes level at 5 deg; benchmarks/HISTORY.md, mapping, 0.25)
 MAPPING_CYCLE_TOLERANCE_DEG = 5.0
 # Mapping keeps the pose settings its maps were measured with (1 px, PoseLib's own refinement scale): a
 # 2 px database was no better on the lounge and worse on the hall (benchmarks/mapping_0.10.txt)
@@ -106,7 +106,7 @@ MAPPING_RANSAC_THRESHOLD_PX = 1.0
 MAPPING_REFINE_SCALE_PX = None
 # How --colmap-db writes a camera given without lens distortion (inline K, 3x3 K, EXIF or the prior):
 # "radial" as COLMAP's own extractor does, SIMPLE_RADIAL with k1 = 0 that its bundle adjustment refines
-# (fern's median rotation error vs GT 0.136 -> 0.058 deg, COLMAP's own 0.056: README, mapping);
+# (fern's median rotation error vs GT 0.136 -> 0.058 deg, COLMAP's own 0.056: benchmarks/HISTORY.md, mapping);
 # "as-given" writes PINHOLE. A camera read from a COLMAP file or with distortion is written as given.
 COLMAP_CAMERA_MODELS = ("radial", "as-given")
 DEFAULT_COLMAP_CAMERA_MODEL = "radial"

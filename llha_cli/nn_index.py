@@ -22,9 +22,10 @@ from .threads import single_threaded
 CELLS_PER_DESCRIPTOR = 1 / 128  # cells: one per 128 descriptors (64 at 8000 keypoints)
 MIN_CELLS = 4
 KMEANS_ITERATIONS = 8
-# 6 of 64 cells at 8000 keypoints, 8 before 0.26: on the seven GT mapping scenes x 3 seeds (README, mapping,
-# 0.26) buddha 0.193 against 0.183 deg, fox and the lounge lower, the rest level, south_building's 25 images
-# 7 registered either way; 4 probes lost wide-baseline south_building images in 0.9 (mapping_0.9.txt)
+# 6 of 64 cells at 8000 keypoints, 8 before 0.26: on the seven GT mapping scenes x 3 seeds
+# (benchmarks/HISTORY.md, mapping, 0.26) buddha 0.193 against 0.183 deg, fox and the lounge lower, the rest
+# level, south_building's 25 images 7 registered either way; 4 probes lost wide-baseline south_building
+# images in 0.9 (mapping_0.9.txt)
 DEFAULT_PROBES = 6
 
 

@@ -14,8 +14,8 @@ different scenes) at 2000 keypoints, and shipped with the package; its output is
 file the rule is the inlier count (:data:`~llha_cli.two_view.MIN_VERIFIED_INLIERS`). Under it, a
 floor on the inliers (``MatcherConfig.min_verified_inliers``, 30 by default: for mapping since 0.13,
 where 8000 keypoints and the mapping candidates let look-alike pairs through the confidence alone,
-README, "Mapping", and a refit with the number of scored matches as a feature did not do better there;
-for pairs since 0.23, whose 2 px pose threshold leaves more chance inliers than the 1 px the model was
+benchmarks/HISTORY.md, mapping, 0.12-0.13, and a refit with the number of scored matches as a feature did not
+do better there; for pairs since 0.23, whose 2 px pose threshold leaves more chance inliers than the 1 px the model was
 fitted on, :data:`~llha_cli.two_view.VERDICT_MIN_INLIERS`).
 """
 
