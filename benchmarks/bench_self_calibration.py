@@ -11,6 +11,10 @@ its factor or why it refused), the rotation cycles' (``estimate_focal_by_cycles`
 triplets, contrast, each image group's own minimum) and what the batch takes (``folder_calibration``: the pairs' unless
 refused, then the cycles', else the 1.2 prior), with the error of each against GT and the wall
 seconds of each step. ``--seeds``: the RANSAC seed of every fit (``llha batch --seed``).
+
+``--pair-counts 8 12 16``: instead, the pairs' estimate alone with each number of pairs spread over
+the pair list (``calibration_pairs(pairs, n)``; the batch fits
+``llha_cli.defaults.SELF_CALIBRATION_PAIRS``), each image extracted once for all of them.
 """
 
 from __future__ import annotations
@@ -39,8 +43,8 @@ def relative_error(factor: float, gt: float) -> float:
     return 100 * (factor - gt) / gt
 
 
-def measure(scene_dir: Path, names: list[str], seed: int) -> dict:
-    from llha_cli.batch import mapping_pairs
+def calibration_config(seed: int):
+    """What the self-calibration step reads of the batch's mapping settings."""
     from llha_cli.defaults import (
         MAPPING_MIN_VERIFIED_INLIERS,
         MAPPING_RANSAC_THRESHOLD_PX,
@@ -48,6 +52,40 @@ def measure(scene_dir: Path, names: list[str], seed: int) -> dict:
         MAPPING_UNCALIBRATED,
     )
     from llha_cli.matcher_config import MatcherConfig
+
+    return MatcherConfig(
+        uncalibrated=MAPPING_UNCALIBRATED, seed=seed, ransac_threshold_px=MAPPING_RANSAC_THRESHOLD_PX,
+        refine_scale_px=MAPPING_REFINE_SCALE_PX, min_verified_inliers=MAPPING_MIN_VERIFIED_INLIERS,
+    )  # fmt: skip
+
+
+def linked_images(scene_dir: Path, names: list[str], tmp: str) -> Path:
+    images = Path(tmp) / "images"
+    images.mkdir()
+    for n in names:
+        (images / n).symlink_to((scene_dir / "images" / n).resolve())
+    return images
+
+
+def measure_pair_counts(scene_dir: Path, names: list[str], seeds: list[int], counts: list[int]) -> dict:
+    """``--pair-counts``: per (seed, count), the pairs' :class:`FocalEstimate` on ``count`` pairs."""
+    from llha_cli.batch import mapping_pairs
+    from llha_cli.self_calibration import calibration_pairs, estimate_focal_factor
+    from llha_cli.shared_features import SharedFeatures
+
+    with tempfile.TemporaryDirectory() as tmp:
+        pairs = mapping_pairs(linked_images(scene_dir, names, tmp))
+        features = SharedFeatures(pairs, calibration_config(0).extraction)
+        out = {}
+        for seed in seeds:
+            for n in counts:
+                chosen = calibration_pairs(pairs, n)
+                out[seed, n] = estimate_focal_factor(calibration_config(seed), chosen, len(chosen), features=features)
+    return out
+
+
+def measure(scene_dir: Path, names: list[str], seed: int) -> dict:
+    from llha_cli.batch import mapping_pairs
     from llha_cli.self_calibration import (
         calibration_pairs,
         estimate_focal_by_cycles,
@@ -56,15 +94,8 @@ def measure(scene_dir: Path, names: list[str], seed: int) -> dict:
     )
 
     with tempfile.TemporaryDirectory() as tmp:
-        images = Path(tmp) / "images"
-        images.mkdir()
-        for n in names:
-            (images / n).symlink_to((scene_dir / "images" / n).resolve())
-        pairs = mapping_pairs(images)
-        config = MatcherConfig(  # what the self-calibration step reads of the batch's mapping settings
-            uncalibrated=MAPPING_UNCALIBRATED, seed=seed, ransac_threshold_px=MAPPING_RANSAC_THRESHOLD_PX,
-            refine_scale_px=MAPPING_REFINE_SCALE_PX, min_verified_inliers=MAPPING_MIN_VERIFIED_INLIERS,
-        )  # fmt: skip
+        pairs = mapping_pairs(linked_images(scene_dir, names, tmp))
+        config = calibration_config(seed)
         t0 = time.perf_counter()
         two_view = estimate_focal_factor(config, calibration_pairs(pairs))
         t1 = time.perf_counter()
@@ -82,10 +113,14 @@ def main() -> None:
     ap.add_argument("--scenes", nargs="+", help="scene folder names (default: every scene with GT cameras)")
     ap.add_argument("--max-images", type=int, default=30, help="images per scene, evenly spaced (the mapping table's)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--pair-counts", type=int, nargs="+", help="the pairs' estimate alone with each number of pairs")
     args = ap.parse_args()
     scenes = [p for p in list_scenes(ROOT) if (p / "meta" / "gt_cameras.json").is_file()]
     if args.scenes:
         scenes = [p for p in scenes if p.name in args.scenes]
+    if args.pair_counts:
+        print_pair_counts(scenes, args)
+        return
     print("focal length over the long side; error against GT in %; pairs: the 8 pairs' shared-focal fits; "
           "cycles: the rotation cycles; taken: what llha batch --colmap-db uses (1.2 when both refuse)")  # fmt: skip
     errors = {"pairs": [], "cycles": [], "taken": [], "prior": []}
@@ -122,6 +157,38 @@ def main() -> None:
     for k, v in errors.items():
         if v:
             print(f"{k:7s}: {len(v)} estimates, median |error| {np.median(v):.1f}%, max {np.max(v):.1f}%")
+
+
+def print_pair_counts(scenes: list[Path], args) -> None:
+    """``--pair-counts``: one line per scene and seed, then per count the median and largest error of
+    the estimates taken and how many were refused (the batch then tries the rotation cycles)."""
+    from llha_cli.data.sfm import scene_images
+
+    print("the pairs' shared-focal estimate alone (focal length over the long side, error against GT, pairs that "
+          "determined it of those fitted), by the number of pairs fitted")  # fmt: skip
+    errors = {n: [] for n in args.pair_counts}
+    refused = dict.fromkeys(args.pair_counts, 0)
+    for scene_dir in scenes:
+        names = scene_images(scene_dir, args.max_images)
+        gt = gt_factor(scene_dir, names)
+        ests = measure_pair_counts(scene_dir, names, args.seeds, args.pair_counts)
+        for seed in args.seeds:
+            cells = []
+            for n in args.pair_counts:
+                e = ests[seed, n]
+                if e.factor is None:
+                    refused[n] += 1
+                    cells.append(f"{n}: refused ({len(e.estimates)} of {e.tried}, spread {100 * e.spread:.0f}%)")
+                else:
+                    errors[n].append(abs(relative_error(e.factor, gt)))
+                    cells.append(
+                        f"{n}: {e.factor:.3f} ({relative_error(e.factor, gt):+.1f}%, {len(e.estimates)} of {e.tried})"
+                    )
+            print(f"{scene_dir.name:32s} seed {seed}  GT {gt:.3f} | " + " | ".join(cells), flush=True)
+    for n in args.pair_counts:
+        v = errors[n]
+        print(f"{n:2d} pairs: {len(v)} estimates, median |error| {np.median(v):.1f}%, max {np.max(v):.1f}%; "
+              f"{refused[n]} refused")  # fmt: skip
 
 
 if __name__ == "__main__":
