@@ -44,8 +44,11 @@ def relative_error(factor: float, gt: float) -> float:
 
 
 def calibration_config(seed: int):
-    """What the self-calibration step reads of the batch's mapping settings."""
+    """What the self-calibration step reads of the batch's mapping settings (its SIFT budget too: the fits
+    take the strongest keypoints of the batch's own SIFT, which orders ties otherwise than a SIFT at the
+    fits' budget; before 0.35 this script ran that SIFT, so its estimates differ a little from the batch's)."""
     from llha_cli.defaults import (
+        MAPPING_MAX_KEYPOINTS,
         MAPPING_MIN_VERIFIED_INLIERS,
         MAPPING_RANSAC_THRESHOLD_PX,
         MAPPING_REFINE_SCALE_PX,
@@ -56,6 +59,7 @@ def calibration_config(seed: int):
     return MatcherConfig(
         uncalibrated=MAPPING_UNCALIBRATED, seed=seed, ransac_threshold_px=MAPPING_RANSAC_THRESHOLD_PX,
         refine_scale_px=MAPPING_REFINE_SCALE_PX, min_verified_inliers=MAPPING_MIN_VERIFIED_INLIERS,
+        max_keypoints=MAPPING_MAX_KEYPOINTS,
     )  # fmt: skip
 
 
@@ -121,8 +125,13 @@ def main() -> None:
     if args.pair_counts:
         print_pair_counts(scenes, args)
         return
-    print("focal length over the long side; error against GT in %; pairs: the 8 pairs' shared-focal fits; "
-          "cycles: the rotation cycles; taken: what llha batch --colmap-db uses (1.2 when both refuse)")  # fmt: skip
+    from llha_cli.defaults import SELF_CALIBRATION_PAIRS
+
+    print(
+        f"focal length over the long side; error against GT in %; pairs: the {SELF_CALIBRATION_PAIRS} pairs' "
+        "shared-focal fits; cycles: the rotation cycles; taken: what llha batch --colmap-db uses (1.2 when both "
+        "refuse)"
+    )
     errors = {"pairs": [], "cycles": [], "taken": [], "prior": []}
     for scene_dir in scenes:
         names = scene_images(scene_dir, args.max_images)

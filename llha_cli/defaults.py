@@ -110,9 +110,14 @@ MAPPING_REFINE_SCALE_PX = None
 # "as-given" writes PINHOLE. A camera read from a COLMAP file or with distortion is written as given.
 COLMAP_CAMERA_MODELS = ("radial", "as-given")
 DEFAULT_COLMAP_CAMERA_MODEL = "radial"
-# --colmap-db on photos without intrinsics: the folder's focal length from shared-focal fits of this many
-# pairs (llha_cli.self_calibration)
-SELF_CALIBRATION_PAIRS = 8
+# --colmap-db on photos without intrinsics: each camera's focal length from shared-focal fits of this many
+# pairs (llha_cli.self_calibration; --self-calibration-pairs). 16 since 0.35: on the seven GT scenes x seeds 1-3
+# the pairs' estimate is 1.3% off GT at the median (max 4.3%) against 3.0% (8.3%) at 8, 12 refused the hall 3 times
+# (benchmarks/self_calibration_pairs_0.35.txt), and the maps' medians moved buddha 0.197 -> 0.186, the hall
+# 0.270 -> 0.242, fox 0.260 -> 0.234, the lounge 0.080 -> 0.075, saharov32 0.853 -> 0.873 deg
+# (benchmarks/mapping_pairs16_0.35.txt)
+SELF_CALIBRATION_PAIRS = 16
+MIN_FOCAL_PAIRS, MAX_FOCAL_PAIRS = 3, 200  # --self-calibration-pairs (3: self_calibration.MIN_FOCAL_ESTIMATES)
 MIN_MATCHES = 8
 NN_SEARCHES = ("exact", "approximate")  # llha_cli.features / llha_cli.nn_index
 PROFILE_NAMES = ("paper", "cpu", "wide", "fast", "tiny")  # llha_cli.model.PROFILES, by name

@@ -59,6 +59,7 @@ SELF_CALIBRATION_FACTOR_RANGE = (0.35, 5.0)
 # Kept beside a batch's results: a rerun or --resume into the folder reuses the focal length (a new
 # estimate from other pairs would give the images another camera than the database already holds)
 SELF_CALIBRATION_FILE = "self_calibration.json"
+LEGACY_CALIBRATION_PAIRS = 8  # the pairs a camera of llha 0.34 and before: their files are reused (folder_calibration)
 
 # Rotation cycles (measured on the seven mapping scenes, benchmarks/bench_self_calibration.py):
 CYCLE_GROUP_SIZE = 4  # consecutive images whose 6 pairs are all in the list: 4 triplets a group
@@ -710,20 +711,26 @@ def folder_calibration(
     on_camera: Callable[[int, int, CameraKey], None] | None = None,
     on_pair: Callable[[int, int], None] | None = None,
     features: FeaturesOf | None = None,
+    n_pairs: int = SELF_CALIBRATION_PAIRS,
 ) -> tuple[FolderCalibration | None, bool]:
     """A batch's focal lengths, one per camera (:func:`folder_cameras`): the calibration saved
     in ``out_dir`` by an earlier run into it with the same settings and pairs (``reused``
     True: the same values, without the work), else :func:`camera_focal_estimate` of each
-    camera on its :func:`calibration_pairs`; saved there. ``(None, False)`` when no camera
+    camera on its :func:`calibration_pairs` (``n_pairs`` of them; at the default, a file of llha 0.34 or before,
+    made with :data:`LEGACY_CALIBRATION_PAIRS`, is reused too); saved there. ``(None, False)`` when no camera
     qualifies (EXIF focal lengths or K's of their own, or no pair within one camera).
     ``on_camera(i, n, camera)`` announces each camera, ``on_pair(done, total)`` its progress;
     ``features``: as in :func:`estimate_focal_factor`."""
     by_camera, images = folder_cameras(pairs)
-    chosen = {key: c for key, ps in by_camera.items() if (c := calibration_pairs(ps))}
+    chosen = {key: c for key, ps in by_camera.items() if (c := calibration_pairs(ps, n_pairs))}
     if not chosen:
         return None, False
     made_with = estimate_inputs(config, chosen)
     saved = load_folder_calibration(out_dir, made_with)
+    if saved is None and n_pairs == SELF_CALIBRATION_PAIRS != LEGACY_CALIBRATION_PAIRS:
+        # a folder of llha 0.34 or before, made with 8 pairs a camera: its database holds those cameras
+        legacy = {key: c for key, ps in by_camera.items() if (c := calibration_pairs(ps, LEGACY_CALIBRATION_PAIRS))}
+        saved = load_folder_calibration(out_dir, estimate_inputs(config, legacy))
     if saved is not None:  # the images of each camera as the folder holds them now (one may have joined)
         cameras = tuple(replace(c, images=images.get(c.camera, c.images)) for c in saved.cameras)
         return FolderCalibration(cameras, sum(images.values())), True

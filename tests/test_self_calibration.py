@@ -13,6 +13,7 @@ from conftest import EXAMPLE_DIR
 from helpers import batch_summary, render_orbit
 
 from llha_cli.batch import mapping_pairs
+from llha_cli.defaults import SELF_CALIBRATION_PAIRS
 from llha_cli.io.colmap import colmap_pair_id
 from llha_cli.matcher_config import MatcherConfig
 from llha_cli.self_calibration import calibration_pairs, estimate_focal_factor, spread_pairs
@@ -60,7 +61,9 @@ def test_calibration_pairs_leave_out_pairs_with_their_own_K(general_folder):
     from llha_cli.exif import ExifFocal
 
     pairs = mapping_pairs(general_folder)
-    assert len(calibration_pairs(pairs)) == 8
+    assert len(calibration_pairs(pairs, 8)) == 8 and len(calibration_pairs(pairs)) == min(
+        len(pairs), SELF_CALIBRATION_PAIRS
+    )
     with_K = [replace(p, K1=prior_intrinsics(*SIZE)) for p in pairs]
     assert calibration_pairs(with_K) == []
     assert not ExifFocal().has_focal and ExifFocal(focal_35mm=28.0).has_focal  # an EXIF block without a focal
@@ -68,7 +71,7 @@ def test_calibration_pairs_leave_out_pairs_with_their_own_K(general_folder):
 
 def test_the_folder_focal_length_is_measured(general_folder):
     est = estimate_focal_factor(MatcherConfig(uncalibrated="prior"), mapping_pairs(general_folder))
-    assert est.factor is not None and len(est.estimates) >= 3 and est.tried == 8
+    assert est.factor is not None and len(est.estimates) >= 3 and est.tried == min(15, SELF_CALIBRATION_PAIRS)
     assert abs(est.factor * max(SIZE) - FOCAL) / FOCAL < 0.1, est
     again = estimate_focal_factor(MatcherConfig(uncalibrated="prior"), mapping_pairs(general_folder))
     assert again == est  # deterministic
@@ -116,7 +119,7 @@ def test_the_batch_extracts_each_image_once_for_the_fits_and_its_pairs(general_f
     import llha_cli.shared_features
     from llha_cli import Matcher
     from llha_cli.batch import run_batch
-    from llha_cli.self_calibration import folder_calibration, shares_batch_features
+    from llha_cli.self_calibration import LEGACY_CALIBRATION_PAIRS, folder_calibration, shares_batch_features
     from llha_cli.shared_features import SharedFeatures
 
     config = MatcherConfig(uncalibrated="prior", max_keypoints=3000)
@@ -133,12 +136,19 @@ def test_the_batch_extracts_each_image_once_for_the_fits_and_its_pairs(general_f
     monkeypatch.setattr(llha_cli.extraction, "extract_features", counted)  # the batch's own (Matcher.extract)
     (tmp_path / "shared").mkdir()
     (tmp_path / "own").mkdir()
+    (tmp_path / "old").mkdir()
     shared = SharedFeatures(pairs, config.extraction)
     cal, _ = folder_calibration(config, pairs, tmp_path / "shared", features=shared)
     fitted = set(calls)
     assert cal.single_camera and cal.cameras[0].estimate.factor is not None and len(calls) == len(fitted) > 0
     alone, _ = folder_calibration(config, pairs, tmp_path / "own")
     assert alone == cal  # the fits see the same features without the batch's
+    assert cal.cameras[0].estimate.tried == min(len(pairs), SELF_CALIBRATION_PAIRS)
+    fewer, reused = folder_calibration(config, pairs, tmp_path / "own", features=shared, n_pairs=3)
+    assert fewer.cameras[0].estimate.tried == 3 and not reused  # other pairs: measured again, not the saved file
+    old, _ = folder_calibration(config, pairs, tmp_path / "old", features=shared, n_pairs=LEGACY_CALIBRATION_PAIRS)
+    again, reused = folder_calibration(config, pairs, tmp_path / "old", features=shared)
+    assert reused and again == old  # a folder of llha 0.34 (8 pairs a camera) keeps the cameras its database holds
     calls.clear()
     matcher = Matcher(cal.apply(config))
     assert matcher.config.prior_focal_factor == round(cal.cameras[0].estimate.factor, 6)

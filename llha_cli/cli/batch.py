@@ -16,6 +16,8 @@ from ..defaults import (
     MAPPING_DATABASE_INLIERS,
     MAPPING_INLIER_LOGIT,
     MAPPING_MAX_KEYPOINTS,
+    MAX_FOCAL_PAIRS,
+    MIN_FOCAL_PAIRS,
     MIN_MAPPING_INLIERS,
     REGISTRATION_MODELS,
     SELF_CALIBRATION_PAIRS,
@@ -140,9 +142,15 @@ def batch(
     self_calibrate: bool = typer.Option(
         True,
         "--self-calibrate/--no-self-calibrate",
-        help=f"--colmap-db on photos without --K or EXIF focal length: measure one focal length per camera (the "
-        f"images of one size; shared-focal fits of {SELF_CALIBRATION_PAIRS} of its pairs) instead of assuming 1.2 x "
+        help="--colmap-db on photos without --K or EXIF focal length: measure one focal length per camera (the "
+        "images of one size; shared-focal fits of --self-calibration-pairs of its pairs) instead of assuming 1.2 x "
         "the long side.",
+    ),
+    self_calibration_pairs: int = typer.Option(
+        SELF_CALIBRATION_PAIRS,
+        "--self-calibration-pairs",
+        help=f"--self-calibrate: the pairs of each camera fitted, spread over its pair list ({MIN_FOCAL_PAIRS}-"
+        f"{MAX_FOCAL_PAIRS}; more measure the focal length better and take longer).",
     ),
     cycle_check: float = typer.Option(
         MAPPING_CYCLE_TOLERANCE_DEG,
@@ -183,6 +191,8 @@ def batch(
         common.fail("--colmap-inlier-logit nan: give a number (-inf: every inlier)")
     if not (cycle_check >= 0 and cycle_check < 180):
         common.fail(f"--cycle-check {cycle_check:g}: give degrees from 0 (no check) to below 180")
+    if not MIN_FOCAL_PAIRS <= self_calibration_pairs <= MAX_FOCAL_PAIRS:
+        common.fail(f"--self-calibration-pairs {self_calibration_pairs}: give {MIN_FOCAL_PAIRS} to {MAX_FOCAL_PAIRS}")
     common.check_positive("--transform-threshold", register_threshold)
     if engine not in ENGINES:
         common.fail(f"--engine {engine!r}: choose from {', '.join(ENGINES)}")
@@ -211,7 +221,7 @@ def batch(
         common.fail(str(e))
     shared = None
     if self_calibrate and colmap_db is not None and intr1 is None and intr2 is None:
-        config, shared = _self_calibrated(config, pairs, out_dir, quiet)
+        config, shared = _self_calibrated(config, pairs, out_dir, quiet, self_calibration_pairs)
     matcher = common.load_matcher(config)
     if engine == "ray":  # join (or start) the cluster before any output: an unreachable one is one line
         from ..engines.ray_cluster import connect
@@ -352,10 +362,10 @@ def batch(
         raise typer.Exit(1)
 
 
-def _self_calibrated(config, pairs, out_dir: Path, quiet: bool):
+def _self_calibrated(config, pairs, out_dir: Path, quiet: bool, n_pairs: int = SELF_CALIBRATION_PAIRS):
     """``config`` with the measured focal factor of each camera (:mod:`llha_cli.self_calibration`)
     when its photos have no EXIF focal length and every pair uses one prior camera; the
-    calibration is kept in ``out_dir`` and reused by a rerun into it. Also the
+    calibration (``n_pairs`` fits a camera) is kept in ``out_dir`` and reused by a rerun into it. Also the
     :class:`~llha_cli.shared_features.SharedFeatures` the fits extracted (None if none), for the pairs."""
     from ..errors import LlhaError
     from ..self_calibration import SELF_CALIBRATION_FILE, folder_calibration, shares_batch_features
@@ -378,7 +388,13 @@ def _self_calibrated(config, pairs, out_dir: Path, quiet: bool):
 
         try:
             cal, reused = folder_calibration(
-                config, pairs, out_dir, on_camera, lambda k, n: progress.update(task, completed=k, total=n), shared
+                config,
+                pairs,
+                out_dir,
+                on_camera,
+                lambda k, n: progress.update(task, completed=k, total=n),
+                shared,
+                n_pairs,
             )
         except LlhaError as e:
             common.fail(str(e))
