@@ -31,9 +31,7 @@ from bench_mapping import ROOT, largest_model, run_colmap, run_llha  # noqa: E40
 
 from llha_cli.defaults import COLMAP_PIXEL_SHIFT  # noqa: E402
 from llha_cli.geometry import sampson_distance  # noqa: E402
-from llha_cli.io.colmap import UNLINKED_TABLE, ColmapDatabase  # noqa: E402
-
-PAIR_ID_BASE = 2147483647  # COLMAP's pair_id = image_id1 * base + image_id2
+from llha_cli.io.colmap import COLMAP_PAIR_ID_FACTOR, UNLINKED_TABLE, ColmapDatabase  # noqa: E402
 
 
 def gt_fundamental(a: dict, b: dict) -> np.ndarray:
@@ -58,45 +56,35 @@ def undistorted(points: np.ndarray, cam: dict) -> np.ndarray:
     return cv2.undistortPoints(points.reshape(-1, 1, 2).astype(np.float64), K, dist, P=K).reshape(-1, 2)
 
 
-def verified_pairs(db: Path) -> dict[tuple[str, str], np.ndarray]:
-    """Every pair of ``db`` with two-view inliers (llha's rotation-cycle check's taken-out pairs
-    included): ``(name1, name2) -> M x 2`` keypoint rows, by COLMAP image id order."""
+def read_database(db: Path) -> tuple[dict[str, np.ndarray], dict[tuple[str, str], np.ndarray]]:
+    """``db``'s keypoints by image (N x 2, OpenCV pixels: COLMAP's less its +0.5) and every pair
+    with two-view inliers (llha's rotation-cycle check's taken-out pairs included):
+    ``(name1, name2) -> M x 2`` keypoint rows, by COLMAP image id order."""
     con = sqlite3.connect(str(db))
     try:
         names = dict(con.execute("SELECT image_id, name FROM images"))
+        kp = {
+            names[image_id]: np.frombuffer(data, np.float32).reshape(n, c)[:, :2] - COLMAP_PIXEL_SHIFT
+            for image_id, n, c, data in con.execute("SELECT image_id, rows, cols, data FROM keypoints")
+        }
         tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
         rows = list(con.execute("SELECT pair_id, rows, data FROM two_view_geometries WHERE rows > 0"))
         if UNLINKED_TABLE in tables:
             rows += list(con.execute(f"SELECT pair_id, rows, data FROM {UNLINKED_TABLE} WHERE rows > 0"))
     finally:
         con.close()
-    out = {}
+    pairs = {}
     for pair_id, n, data in rows:
-        i2 = pair_id % PAIR_ID_BASE
-        i1 = (pair_id - i2) // PAIR_ID_BASE
-        out[(names[i1], names[i2])] = np.frombuffer(data, np.uint32).reshape(n, 2)
-    return out
-
-
-def keypoints(db: Path) -> dict[str, np.ndarray]:
-    """Each image's keypoints (N x 2, OpenCV pixels: COLMAP's less its +0.5)."""
-    con = sqlite3.connect(str(db))
-    try:
-        names = dict(con.execute("SELECT image_id, name FROM images"))
-        out = {}
-        for image_id, n, c, data in con.execute("SELECT image_id, rows, cols, data FROM keypoints"):
-            out[names[image_id]] = np.frombuffer(data, np.float32).reshape(n, c)[:, :2] - COLMAP_PIXEL_SHIFT
-    finally:
-        con.close()
-    return out
+        i1, i2 = divmod(pair_id, COLMAP_PAIR_ID_FACTOR)
+        pairs[(names[i1], names[i2])] = np.frombuffer(data, np.uint32).reshape(n, 2)
+    return kp, pairs
 
 
 def oracle_wrong_pairs(db: Path, gt: dict, wrong_px: float) -> tuple[list[tuple[str, str]], int, list[float]]:
     """The verified pairs of ``db`` that GT contradicts (median Sampson distance of their inliers
     above ``wrong_px``), the number verified, and every pair's median distance."""
-    kp = keypoints(db)
+    kp, pairs = read_database(db)
     wrong, medians = [], []
-    pairs = verified_pairs(db)
     for (a, b), m in pairs.items():
         x1 = undistorted(kp[a][m[:, 0]].astype(np.float64), gt[a])
         x2 = undistorted(kp[b][m[:, 1]].astype(np.float64), gt[b])

@@ -722,15 +722,18 @@ def folder_calibration(
     ``on_camera(i, n, camera)`` announces each camera, ``on_pair(done, total)`` its progress;
     ``features``: as in :func:`estimate_focal_factor`."""
     by_camera, images = folder_cameras(pairs)
-    chosen = {key: c for key, ps in by_camera.items() if (c := calibration_pairs(ps, n_pairs))}
+
+    def chosen_pairs(n: int) -> dict:
+        return {key: c for key, ps in by_camera.items() if (c := calibration_pairs(ps, n))}
+
+    chosen = chosen_pairs(n_pairs)
     if not chosen:
         return None, False
     made_with = estimate_inputs(config, chosen)
     saved = load_folder_calibration(out_dir, made_with)
-    if saved is None and n_pairs == SELF_CALIBRATION_PAIRS != LEGACY_CALIBRATION_PAIRS:
-        # a folder of llha 0.34 or before, made with 8 pairs a camera: its database holds those cameras
-        legacy = {key: c for key, ps in by_camera.items() if (c := calibration_pairs(ps, LEGACY_CALIBRATION_PAIRS))}
-        saved = load_folder_calibration(out_dir, estimate_inputs(config, legacy))
+    legacy = n_pairs == SELF_CALIBRATION_PAIRS and (Path(out_dir) / SELF_CALIBRATION_FILE).is_file()
+    if saved is None and legacy:  # a folder of llha 0.34 or before, whose database holds its 8-pair cameras
+        saved = load_folder_calibration(out_dir, estimate_inputs(config, chosen_pairs(LEGACY_CALIBRATION_PAIRS)))
     if saved is not None:  # the images of each camera as the folder holds them now (one may have joined)
         cameras = tuple(replace(c, images=images.get(c.camera, c.images)) for c in saved.cameras)
         return FolderCalibration(cameras, sum(images.values())), True
